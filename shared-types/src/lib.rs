@@ -1,1 +1,14 @@
+//! The contract every process of the stack shares: the session configuration (SPEC §6), the
+//! desired trajectory (SPEC §3), the motors' nameplate and the controllers' nominal model
+//! (SPEC §1-2), and the wire messages and service names exchanged over iceoryx2.
 
+pub mod config;
+pub mod motor;
+pub mod trajectory;
+
+pub use config::{ConfigError, SessionConfig};
+pub use motor::{MotorParams, NominalModel, PAPER_MOTOR};
+pub use trajectory::DesiredTrajectory;
+
+/// Number of joints of the paper's articulated arm.
+pub const JOINTS: usize = 3;

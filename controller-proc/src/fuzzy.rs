@@ -1,0 +1,160 @@
+//! The fuzzy system of Sect. 4: nine rules over two inputs, product inference and the
+//! centre-average defuzzifier (eqs. 22-24), in factorised form.
+//!
+//! With three Gaussian sets at -1, 0, 1 per input and the full 3x3 rule grid, the fuzzy basis
+//! of eq. (24) factorises into per-input normalised memberships, `zeta_ab = mhat_a(x1) mhat_b(x2)`.
+//! Each input then needs one `exp`, taken relative to its largest membership, so nothing
+//! overflows or underflows to 0/0 however large |x| grows (SPEC §2).
+
+/// Number of fuzzy rules (3 sets on each of 2 inputs).
+pub const RULES: usize = 9;
+
+/// Fuzzy basis zeta (eq. 24) of the NAFC's uncertainty estimator, indexed `l = 3a + b`
+/// with a over x1's sets and b over x2's, each in the order N, Z, P.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FuzzyEstimator {
+    /// Input scale of x1 = k1 e (1/rad).
+    pub k1: f64,
+    /// Input scale of x2 = k2 edot (s/rad).
+    pub k2: f64,
+    inv_sigma2: f64,
+    exp_inv_sigma2: f64,
+}
+
+impl FuzzyEstimator {
+    /// Sets of width `sigma` (must keep exp(1/sigma^2) finite, which config validation ensures).
+    pub fn new(k1: f64, k2: f64, sigma: f64) -> Self {
+        let inv_sigma2 = 1.0 / (sigma * sigma);
+        Self {
+            k1,
+            k2,
+            inv_sigma2,
+            exp_inv_sigma2: inv_sigma2.exp(),
+        }
+    }
+
+    /// Normalised memberships (N, Z, P) of one input: mu_c(x) / sum_c mu_c(x).
+    #[inline]
+    pub fn normalised_memberships(&self, x: f64) -> [f64; 3] {
+        // Relative to the outer set on x's side: mu_Z/mu_outer = exp((1 - 2|x|)/sigma^2) and
+        // mu_far/mu_outer = exp(-4|x|/sigma^2), both from one exp(-2|x|/sigma^2).
+        let w = (-2.0 * x.abs() * self.inv_sigma2).exp();
+        let zero = w * self.exp_inv_sigma2;
+        let far = w * w;
+        let outer = 1.0 / (1.0 + zero + far);
+        if x >= 0.0 {
+            [far * outer, zero * outer, outer]
+        } else {
+            [outer, zero * outer, far * outer]
+        }
+    }
+
+    /// The fuzzy basis zeta(e, edot) of eq. (24); its entries are non-negative and sum to 1.
+    #[inline]
+    pub fn basis(&self, e: f64, edot: f64) -> [f64; RULES] {
+        let a = self.normalised_memberships(self.k1 * e);
+        let b = self.normalised_memberships(self.k2 * edot);
+        [
+            a[0] * b[0],
+            a[0] * b[1],
+            a[0] * b[2],
+            a[1] * b[0],
+            a[1] * b[1],
+            a[1] * b[2],
+            a[2] * b[0],
+            a[2] * b[1],
+            a[2] * b[2],
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eq. (24) as printed: nine rule firing strengths, each a product of two Gaussians,
+    /// normalised; `None` where the firing strengths leave f64's normal range, so that eq. (24)
+    /// is no longer representable to full precision.
+    fn literal_basis(k1: f64, k2: f64, sigma: f64, e: f64, edot: f64) -> Option<[f64; RULES]> {
+        let centres = [-1.0, 0.0, 1.0];
+        let mu = |x: f64, c: f64| (-((x - c) / sigma).powi(2)).exp();
+        let (x1, x2) = (k1 * e, k2 * edot);
+        let mut w = [0.0; RULES];
+        for a in 0..3 {
+            for b in 0..3 {
+                w[3 * a + b] = mu(x1, centres[a]) * mu(x2, centres[b]);
+            }
+        }
+        let sum: f64 = w.iter().sum();
+        (sum >= 1e-290).then(|| w.map(|wl| wl / sum))
+    }
+
+    /// A deterministic generator, so a failure can be replayed.
+    struct Lcg(u64);
+    impl Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn factorised_basis_equals_literal_eq_24_over_random_inputs() {
+        let mut rng = Lcg(7);
+        let mut checked = 0;
+        for &(k1, k2, sigma) in &[
+            (1.0, 1000.0, 3.0),
+            (1.0, 1.0, 1.0),
+            (2.5, 40.0, 0.5),
+            (1.0, 1.0, 10.0),
+        ] {
+            let f = FuzzyEstimator::new(k1, k2, sigma);
+            for i in 0..20_000 {
+                // Spread inputs over small and large magnitudes, up to where eq. (24) still has a
+                // representable denominator (|x| < 1 + sigma sqrt(745)).
+                let scale = [1e-6, 1e-3, 0.1, 1.0, 10.0, 80.0][i % 6] * sigma / 3.0;
+                let x1 = (2.0 * rng.uniform() - 1.0) * scale;
+                let x2 = (2.0 * rng.uniform() - 1.0) * scale;
+                let Some(lit) = literal_basis(k1, k2, sigma, x1 / k1, x2 / k2) else {
+                    continue;
+                };
+                let fac = f.basis(x1 / k1, x2 / k2);
+                for l in 0..RULES {
+                    assert!(
+                        (fac[l] - lit[l]).abs() <= 1e-12,
+                        "rule {l} at x1={x1} x2={x2} sigma={sigma}: {} vs {}",
+                        fac[l],
+                        lit[l]
+                    );
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked > 60_000, "only {checked} inputs were representable");
+    }
+
+    #[test]
+    fn factorised_basis_stays_a_partition_of_unity_where_eq_24_is_0_over_0() {
+        let f = FuzzyEstimator::new(1.0, 1000.0, 3.0);
+        // x2 = k2 edot = 400 happens in saturating runs; eq. (24) is NaN there.
+        assert!(literal_basis(1.0, 1000.0, 3.0, 0.0, 0.4).is_none());
+        for &(e, edot) in &[
+            (0.0, 0.4),
+            (-500.0, 0.0),
+            (1e6, -1e3),
+            (f64::MAX / 4.0, 0.0),
+        ] {
+            let z = f.basis(e, edot);
+            assert!(z.iter().all(|v| v.is_finite() && *v >= 0.0), "{z:?}");
+            assert!((z.iter().sum::<f64>() - 1.0).abs() < 1e-15, "{z:?}");
+        }
+        // Far on the positive side of x2, all weight is on x2's P set.
+        let z = f.basis(0.0, 0.4);
+        assert!((z[2] + z[5] + z[8] - 1.0).abs() < 1e-15);
+        let z = f.basis(-1000.0, 0.0);
+        assert!((z[0] + z[1] + z[2] - 1.0).abs() < 1e-15);
+    }
+}

@@ -1,0 +1,281 @@
+//! One control session as the plant runs it (SPEC §4): sample k at t_k, the commands computed
+//! from it held over [t_k, t_{k+1}), and everything a report needs recorded on the way into
+//! buffers sized before the first cycle, so that the loop allocates nothing.
+
+use crate::faults::DisturbanceSchedule;
+use crate::plant::{split, Plant, State};
+use nalgebra::Vector3;
+use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS, PAPER_MOTOR};
+
+/// The plant state published at sample k.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sample {
+    /// Cycle index k.
+    pub cycle: u64,
+    /// t_k = k / rate (s).
+    pub t_s: f64,
+    /// Joint positions q (rad).
+    pub q_rad: [f64; JOINTS],
+    /// Joint velocities qd (rad/s).
+    pub qd_rad_s: [f64; JOINTS],
+    /// Armature currents Ia (A).
+    pub ia_a: [f64; JOINTS],
+}
+
+/// The commands the plant applies over one period.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AppliedCommand {
+    /// Voltages v (V), already clamped to +/-u_max.
+    pub voltage_v: [f64; JOINTS],
+    /// Each controller's F^ for this period (V), for the estimation-error figures.
+    pub f_hat_v: [f64; JOINTS],
+    /// Whether each controller saturated.
+    pub saturated: [bool; JOINTS],
+}
+
+/// One row of the per-sample trace: the state at t_k and the command computed from it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TraceRow {
+    /// The sample.
+    pub sample: Sample,
+    /// Desired positions q_d(t_k) (rad).
+    pub q_desired_rad: [f64; JOINTS],
+    /// The command applied from t_k (at t_N, the last one).
+    pub command: AppliedCommand,
+}
+
+/// Fine-grid figures of one joint, taken at the start of every integration step (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct FineStats {
+    max_abs_error: f64,
+    abs_error_integral: f64,
+    max_abs_estimation_error: f64,
+    max_abs_estimation_error_after_0p5: f64,
+}
+
+/// Per-joint figures of a finished session.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct JointFigures {
+    /// max |e| over the recorded samples k = 0..N (rad).
+    pub max_abs_error_rad: f64,
+    /// Time mean of |e| over [0, D] from the samples, trapezoidal (rad).
+    pub mean_abs_error_rad: f64,
+    /// max |e| at every integration step and t = D (rad), the reference's grid.
+    pub max_abs_error_fine_rad: f64,
+    /// Trapezoidal time mean of |e| on the integration grid (rad).
+    pub mean_abs_error_fine_rad: f64,
+    /// max |F - F^| at the start of every integration step (V).
+    pub max_abs_estimation_error_v: f64,
+    /// The same after t = 0.5 s (V).
+    pub max_abs_estimation_error_after_0p5_v: f64,
+    /// max |v| over the commands k < N (V).
+    pub max_abs_voltage_v: f64,
+    /// Commands k < N that saturated.
+    pub saturated_samples: u64,
+}
+
+/// Why the plant stopped a session.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SessionError {
+    /// The state left the finite numbers: the integration or the closed loop diverged.
+    #[error("the plant state became non-finite at t = {t_s} s (cycle {cycle}): the closed loop diverged")]
+    Diverged {
+        /// Cycle whose period produced it.
+        cycle: u64,
+        /// Time at the end of that period (s).
+        t_s: f64,
+    },
+    /// A command came for a cycle the session does not have.
+    #[error("session already finished all {cycles} cycles")]
+    Finished {
+        /// N.
+        cycles: u64,
+    },
+}
+
+/// The plant's side of a session: state, schedule and records.
+#[derive(Debug, Clone)]
+pub struct PlantSession {
+    /// The simulated arm.
+    pub plant: Plant,
+    /// What the tracking error is measured against.
+    pub trajectory: DesiredTrajectory,
+    /// The controllers' nominal model, to report F - F^.
+    pub nominal: NominalModel,
+    /// Disturbance voltages.
+    pub disturbances: DisturbanceSchedule,
+    rate_hz: f64,
+    cycles: u64,
+    substeps: u64,
+    state: State,
+    cycle: u64,
+    fine: [FineStats; JOINTS],
+    last_command: AppliedCommand,
+    trace: Vec<TraceRow>,
+}
+
+impl PlantSession {
+    /// A session at rest at q0, with its trace preallocated for N + 1 rows.
+    pub fn new(cfg: &SessionConfig) -> Self {
+        let cycles = cfg.cycles();
+        Self {
+            plant: Plant::from_config(cfg),
+            trajectory: DesiredTrajectory::from_config(cfg),
+            nominal: NominalModel::new(&PAPER_MOTOR, cfg.controller.estimate_ratio),
+            disturbances: DisturbanceSchedule::from_config(cfg),
+            rate_hz: cfg.rate_hz,
+            cycles,
+            substeps: cfg.substeps(),
+            state: Plant::rest_state(&cfg.plant.initial_q_rad),
+            cycle: 0,
+            fine: [FineStats::default(); JOINTS],
+            last_command: AppliedCommand::default(),
+            trace: Vec::with_capacity(cycles as usize + 1),
+        }
+    }
+
+    /// N, the number of control cycles.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// The next cycle to run, k.
+    pub fn cycle(&self) -> u64 {
+        self.cycle
+    }
+
+    /// Whether all N cycles have run.
+    pub fn is_done(&self) -> bool {
+        self.cycle >= self.cycles
+    }
+
+    /// The sample at t_k for the current k (after the last cycle, the final state at t_N).
+    #[inline]
+    pub fn sample(&self) -> Sample {
+        let (q, qd, ia) = split(&self.state);
+        Sample {
+            cycle: self.cycle,
+            t_s: self.cycle as f64 / self.rate_hz,
+            q_rad: q.into(),
+            qd_rad_s: qd.into(),
+            ia_a: ia.into(),
+        }
+    }
+
+    /// The command held from the last cycle.
+    pub fn last_command(&self) -> AppliedCommand {
+        self.last_command
+    }
+
+    /// Applies command k over [t_k, t_{k+1}): records row k, integrates the substeps with the
+    /// voltage held, and takes the fine-grid figures at the start of each step.
+    pub fn advance(&mut self, command: &AppliedCommand) -> Result<(), SessionError> {
+        if self.is_done() {
+            return Err(SessionError::Finished {
+                cycles: self.cycles,
+            });
+        }
+        let v = Vector3::from(command.voltage_v);
+        let first_step = self.cycle * self.substeps;
+        self.record_row(command);
+        for i in 0..self.substeps {
+            let n = first_step + i;
+            self.take_fine_figures(n, Some(command));
+            self.state = self
+                .plant
+                .rk4_step(&self.state, &v, &self.disturbances.phi(n));
+        }
+        self.last_command = *command;
+        self.cycle += 1;
+        if !self.state.iter().all(|x| x.is_finite()) {
+            return Err(SessionError::Diverged {
+                cycle: self.cycle - 1,
+                t_s: self.cycle as f64 / self.rate_hz,
+            });
+        }
+        if self.is_done() {
+            // The final state at t_N is recorded too; no command is computed from it.
+            self.take_fine_figures(self.cycle * self.substeps, None);
+            let last = self.last_command;
+            self.record_row(&last);
+        }
+        Ok(())
+    }
+
+    fn record_row(&mut self, command: &AppliedCommand) {
+        let sample = self.sample();
+        let q_desired_rad = std::array::from_fn(|j| self.trajectory.desired(j, sample.t_s).0);
+        if self.trace.len() < self.trace.capacity() {
+            self.trace.push(TraceRow {
+                sample,
+                q_desired_rad,
+                command: *command,
+            });
+        }
+    }
+
+    #[inline]
+    fn take_fine_figures(&mut self, n: u64, command: Option<&AppliedCommand>) {
+        let h = self.plant.step_s;
+        let t = n as f64 * h;
+        let (q, qd, ia) = split(&self.state);
+        let end = n == self.cycles * self.substeps;
+        for j in 0..JOINTS {
+            let f = &mut self.fine[j];
+            let e = (self.trajectory.desired(j, t).0 - q[j]).abs();
+            f.max_abs_error = f.max_abs_error.max(e);
+            let weight = if n == 0 || end { 0.5 } else { 1.0 };
+            f.abs_error_integral += weight * e * h;
+            if let Some(c) = command {
+                let df = (self
+                    .nominal
+                    .measured_uncertainty(c.voltage_v[j], ia[j], qd[j])
+                    - c.f_hat_v[j])
+                    .abs();
+                f.max_abs_estimation_error = f.max_abs_estimation_error.max(df);
+                if t >= 0.5 {
+                    f.max_abs_estimation_error_after_0p5 =
+                        f.max_abs_estimation_error_after_0p5.max(df);
+                }
+            }
+        }
+    }
+
+    /// The recorded rows, k = 0..N once done.
+    pub fn trace(&self) -> &[TraceRow] {
+        &self.trace
+    }
+
+    /// Per-joint figures over what has run.
+    pub fn figures(&self) -> [JointFigures; JOINTS] {
+        let duration = self.cycle as f64 / self.rate_hz;
+        std::array::from_fn(|j| {
+            let mut out = JointFigures {
+                max_abs_error_fine_rad: self.fine[j].max_abs_error,
+                mean_abs_error_fine_rad: self.fine[j].abs_error_integral
+                    / duration.max(f64::MIN_POSITIVE),
+                max_abs_estimation_error_v: self.fine[j].max_abs_estimation_error,
+                max_abs_estimation_error_after_0p5_v: self.fine[j]
+                    .max_abs_estimation_error_after_0p5,
+                ..Default::default()
+            };
+            let rows = &self.trace;
+            let mut integral = 0.0;
+            for (i, r) in rows.iter().enumerate() {
+                let e = (r.q_desired_rad[j] - r.sample.q_rad[j]).abs();
+                out.max_abs_error_rad = out.max_abs_error_rad.max(e);
+                if i > 0 {
+                    let prev = &rows[i - 1];
+                    let ep = (prev.q_desired_rad[j] - prev.sample.q_rad[j]).abs();
+                    integral += 0.5 * (e + ep) * (r.sample.t_s - prev.sample.t_s);
+                }
+                if (r.sample.cycle) < self.cycles.min(self.cycle) {
+                    out.max_abs_voltage_v = out.max_abs_voltage_v.max(r.command.voltage_v[j].abs());
+                    out.saturated_samples += r.command.saturated[j] as u64;
+                }
+            }
+            out.mean_abs_error_rad = integral / duration.max(f64::MIN_POSITIVE);
+            out
+        })
+    }
+}

@@ -1,0 +1,687 @@
+//! The session file of SPEC §6 (TOML). Every key is optional with SPEC's default; unknown keys
+//! are refused, and [`SessionConfig::validate`] names the key, the value and the rule it breaks.
+
+use crate::JOINTS;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+
+/// Highest control rate a session accepts (Hz).
+pub const MAX_RATE_HZ: f64 = 20_000.0;
+/// Most control cycles one session may run: the trace is preallocated, so this bounds its memory.
+pub const MAX_CYCLES: u64 = 2_000_000;
+
+/// Why a session configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The session file could not be read.
+    #[error("cannot read session file {path}: {source}")]
+    Read {
+        /// The file named by the user.
+        path: String,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not fit the schema (unknown key, wrong type...).
+    #[error("session file {origin}: {message}")]
+    Parse {
+        /// The file name, or "embedded default" / "command line".
+        origin: String,
+        /// The TOML parser's message, with line and column.
+        message: String,
+    },
+    /// A value is well-formed but breaks a rule.
+    #[error("invalid {key} = {value}: {rule}")]
+    Invalid {
+        /// Dotted path of the key, e.g. `controller.nafc.sigma` or `fault[0].joint`.
+        key: String,
+        /// The offending value as given.
+        value: String,
+        /// The rule it breaks.
+        rule: String,
+    },
+}
+
+impl ConfigError {
+    /// A rule violation of `key` holding `value`.
+    pub fn invalid(
+        key: impl Into<String>,
+        value: impl fmt::Display,
+        rule: impl Into<String>,
+    ) -> Self {
+        Self::Invalid {
+            key: key.into(),
+            value: value.to_string(),
+            rule: rule.into(),
+        }
+    }
+}
+
+/// How the plant paces the control cycles (SPEC §4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Wait for every joint's command k before integrating: deterministic, as fast as the loop allows.
+    #[default]
+    Lockstep,
+    /// Keep wall-clock periods with absolute deadlines; late commands are deadline misses.
+    Realtime,
+}
+
+/// How joints are spread over controller processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Topology {
+    /// One controller process per joint (the paper's decentralised control).
+    #[default]
+    PerJoint,
+    /// One controller process hosting every joint.
+    Single,
+}
+
+/// Desired trajectory shape (SPEC §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum TrajectoryShape {
+    /// q_d = q0 + travel/2 (1 - cos(pi t / T)).
+    #[default]
+    Cosine,
+    /// Fifth-order polynomial with zero velocity and acceleration at both ends.
+    Quintic,
+}
+
+/// Which uncertainty estimator completes the voltage law (SPEC §2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// Nonlinear adaptive fuzzy controller (Sects. 3-4).
+    #[default]
+    Nafc,
+    /// Robust nonlinear controller by time-delay estimation (eqs. 78-79).
+    Rnc,
+    /// F^ = 0: the nominal law alone.
+    None,
+}
+
+/// How a process waits for the next sample or command in real time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitStrategy {
+    /// Block on an iceoryx2 WaitSet until notified.
+    #[default]
+    Event,
+    /// Spin for a short budget, then block.
+    Hybrid,
+    /// Busy-poll: lowest latency, one core per waiting process.
+    Spin,
+}
+
+/// The whole session (SPEC §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SessionConfig {
+    /// Simulated duration D (s); the session runs N = D x rate cycles.
+    pub duration_s: f64,
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// Control rate (Hz), 1/Ts.
+    pub rate_hz: f64,
+    /// Controller processes: one per joint, or one for all.
+    pub topology: Topology,
+    /// Plant parameters.
+    pub plant: PlantConfig,
+    /// Desired trajectory.
+    pub trajectory: TrajectoryConfig,
+    /// Controller parameters.
+    pub controller: ControllerConfig,
+    /// Real-time options.
+    pub realtime: RealtimeConfig,
+    /// Faults to inject, `[[fault]]` in the file.
+    #[serde(rename = "fault")]
+    pub faults: Vec<FaultConfig>,
+}
+
+/// `[plant]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// Start pose q(0) = q0 (rad); also the trajectory's start. Default upright (0, pi/2, 0).
+    pub initial_q_rad: [f64; JOINTS],
+    /// Fixed RK4 step h (s); must divide the control period.
+    pub integration_step_s: f64,
+    /// Viscous joint friction fv, tau_f = fv qd (N m s/rad).
+    pub viscous_friction_n_m_s: [f64; JOINTS],
+}
+
+/// `[trajectory]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectoryConfig {
+    /// Shape of the move.
+    pub shape: TrajectoryShape,
+    /// Distance each joint travels (rad).
+    pub travel_rad: [f64; JOINTS],
+    /// Duration of the move T (s).
+    pub time_s: f64,
+}
+
+/// `[controller]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Estimator completing the voltage law.
+    pub kind: ControllerKind,
+    /// Position gain kp of s = edot + kp e (1/s).
+    pub kp: f64,
+    /// Ratio of nominal to true motor parameters (R^ = ratio R, ...).
+    pub estimate_ratio: f64,
+    /// `[controller.nafc]`.
+    pub nafc: NafcConfig,
+    /// `[controller.rnc]`.
+    pub rnc: RncConfig,
+}
+
+/// `[controller.nafc]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NafcConfig {
+    /// Adaptation gain gamma of eq. (41).
+    pub gamma: f64,
+    /// Input scale of x1 = k1 e (1/rad).
+    pub k1: f64,
+    /// Input scale of x2 = k2 edot (s/rad).
+    pub k2: f64,
+    /// Width of the Gaussian membership functions.
+    pub sigma: f64,
+}
+
+/// `[controller.rnc]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RncConfig {
+    /// Time delay of the estimate (s), rounded to whole samples (at least one).
+    pub delay_s: f64,
+}
+
+/// `[realtime]`: how processes wait and what they ask of the operating system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Wait strategy of plant and controllers.
+    pub wait: WaitStrategy,
+    /// Commands must arrive within this fraction of the period after the sample is published.
+    pub deadline_fraction: f64,
+    /// Spin budget of the hybrid strategy before it blocks (us).
+    pub spin_budget_us: f64,
+    /// Pin the plant and controllers to cores (core_affinity).
+    pub pin: bool,
+    /// Ask for SCHED_FIFO and mlockall (granted only where permitted).
+    pub rt: bool,
+    /// SCHED_FIFO priority when `rt` is on (1-99).
+    pub rt_priority: i32,
+}
+
+/// Which joint a fault acts on: a 1-based index, as in the paper, or "all".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum JointSelector {
+    /// One joint, 1-based.
+    One(i64),
+    /// Every joint (sim3's disturbance).
+    All(AllJoints),
+}
+
+/// The literal `"all"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AllJoints {
+    /// Every joint.
+    All,
+}
+
+impl JointSelector {
+    /// Whether the 0-based joint `j` is selected.
+    pub fn selects(&self, j: usize) -> bool {
+        match *self {
+            JointSelector::All(_) => true,
+            JointSelector::One(n) => n >= 1 && (n - 1) as usize == j,
+        }
+    }
+}
+
+impl fmt::Display for JointSelector {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            JointSelector::One(n) => write!(f, "{n}"),
+            JointSelector::All(_) => write!(f, "\"all\""),
+        }
+    }
+}
+
+/// One `[[fault]]` entry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FaultConfig {
+    /// A constant disturbance voltage phi on the motor from `at_s` on (eq. 80).
+    StepDisturbance {
+        /// Joint(s) it acts on.
+        joint: JointSelector,
+        /// Start time (s).
+        at_s: f64,
+        /// phi (V).
+        volts: f64,
+    },
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            duration_s: 5.0,
+            mode: Mode::Lockstep,
+            rate_hz: 1000.0,
+            topology: Topology::PerJoint,
+            plant: PlantConfig::default(),
+            trajectory: TrajectoryConfig::default(),
+            controller: ControllerConfig::default(),
+            realtime: RealtimeConfig::default(),
+            faults: Vec::new(),
+        }
+    }
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            initial_q_rad: [0.0, std::f64::consts::FRAC_PI_2, 0.0],
+            integration_step_s: 1e-5,
+            viscous_friction_n_m_s: [0.0; JOINTS],
+        }
+    }
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        Self {
+            shape: TrajectoryShape::Cosine,
+            travel_rad: [2.0; JOINTS],
+            time_s: 5.0,
+        }
+    }
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            kind: ControllerKind::Nafc,
+            kp: 100.0,
+            estimate_ratio: 0.8,
+            nafc: NafcConfig::default(),
+            rnc: RncConfig::default(),
+        }
+    }
+}
+
+impl Default for NafcConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 2000.0,
+            k1: 1.0,
+            k2: 1000.0,
+            sigma: 3.0,
+        }
+    }
+}
+
+impl Default for RncConfig {
+    fn default() -> Self {
+        Self { delay_s: 0.001 }
+    }
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            wait: WaitStrategy::Event,
+            deadline_fraction: 0.9,
+            spin_budget_us: 50.0,
+            pin: true,
+            rt: false,
+            rt_priority: 80,
+        }
+    }
+}
+
+/// A numeric rule: the predicate and how to say it.
+fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<(), ConfigError> {
+    if value.is_finite() && ok {
+        Ok(())
+    } else if !value.is_finite() {
+        Err(ConfigError::invalid(key, value, "must be a finite number"))
+    } else {
+        Err(ConfigError::invalid(key, value, rule))
+    }
+}
+
+fn positive(key: &str, value: f64) -> Result<(), ConfigError> {
+    check(key, value, value > 0.0, "must be greater than 0")
+}
+
+fn finite_array(key: &str, values: &[f64]) -> Result<(), ConfigError> {
+    for (i, v) in values.iter().enumerate() {
+        check(&format!("{key}[{i}]"), *v, true, "")?;
+    }
+    Ok(())
+}
+
+/// Whether `x` is within a relative 1e-9 of a whole number (at least 1); that number.
+fn whole(x: f64) -> Option<u64> {
+    let n = x.round();
+    (n >= 1.0 && (x - n).abs() <= 1e-9 * n).then_some(n as u64)
+}
+
+impl SessionConfig {
+    /// Parses a session file's text; `origin` names it in errors. The result is validated.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let cfg: SessionConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses a session file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The session as TOML, every key spelled out.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# cannot serialise session: {e}\n"))
+    }
+
+    /// Control period Ts (s).
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Number of control cycles N = D x rate.
+    pub fn cycles(&self) -> u64 {
+        (self.duration_s * self.rate_hz).round() as u64
+    }
+
+    /// RK4 steps per control period.
+    pub fn substeps(&self) -> u64 {
+        (self.period_s() / self.plant.integration_step_s).round() as u64
+    }
+
+    /// Checks every rule; the first broken one is returned with its key and value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        check(
+            "rate_hz",
+            self.rate_hz,
+            self.rate_hz > 0.0 && self.rate_hz <= MAX_RATE_HZ,
+            &format!("must be greater than 0 and at most {MAX_RATE_HZ} Hz"),
+        )?;
+        positive("duration_s", self.duration_s)?;
+        let cycles = self.duration_s * self.rate_hz;
+        let Some(n) = whole(cycles) else {
+            return Err(ConfigError::invalid(
+                "duration_s",
+                self.duration_s,
+                format!(
+                    "must be a whole number of control periods at rate_hz = {} (gives {cycles} cycles)",
+                    self.rate_hz
+                ),
+            ));
+        };
+        if n > MAX_CYCLES {
+            return Err(ConfigError::invalid(
+                "duration_s",
+                self.duration_s,
+                format!("gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES} (the trace is preallocated)", self.rate_hz),
+            ));
+        }
+        finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;
+        let h = self.plant.integration_step_s;
+        positive("plant.integration_step_s", h)?;
+        if whole(self.period_s() / h).is_none() {
+            return Err(ConfigError::invalid(
+                "plant.integration_step_s",
+                h,
+                format!(
+                    "must divide the control period 1/rate_hz = {} s into whole steps",
+                    self.period_s()
+                ),
+            ));
+        }
+        for (i, fv) in self.plant.viscous_friction_n_m_s.iter().enumerate() {
+            check(
+                &format!("plant.viscous_friction_n_m_s[{i}]"),
+                *fv,
+                *fv >= 0.0,
+                "must be 0 or more",
+            )?;
+        }
+        finite_array("trajectory.travel_rad", &self.trajectory.travel_rad)?;
+        positive("trajectory.time_s", self.trajectory.time_s)?;
+        let c = &self.controller;
+        positive("controller.kp", c.kp)?;
+        positive("controller.estimate_ratio", c.estimate_ratio)?;
+        check(
+            "controller.nafc.gamma",
+            c.nafc.gamma,
+            c.nafc.gamma >= 0.0,
+            "must be 0 or more",
+        )?;
+        positive("controller.nafc.k1", c.nafc.k1)?;
+        positive("controller.nafc.k2", c.nafc.k2)?;
+        check(
+            "controller.nafc.sigma",
+            c.nafc.sigma,
+            c.nafc.sigma >= 0.04,
+            "must be at least 0.04 (exp(1/sigma^2) must stay representable)",
+        )?;
+        positive("controller.rnc.delay_s", c.rnc.delay_s)?;
+        let rt = &self.realtime;
+        check(
+            "realtime.deadline_fraction",
+            rt.deadline_fraction,
+            rt.deadline_fraction > 0.0 && rt.deadline_fraction <= 1.0,
+            "must be greater than 0 and at most 1 (the deadline lies inside the period)",
+        )?;
+        check(
+            "realtime.spin_budget_us",
+            rt.spin_budget_us,
+            rt.spin_budget_us >= 0.0,
+            "must be 0 or more",
+        )?;
+        if !(1..=99).contains(&rt.rt_priority) {
+            return Err(ConfigError::invalid(
+                "realtime.rt_priority",
+                rt.rt_priority,
+                "must be a SCHED_FIFO priority from 1 to 99",
+            ));
+        }
+        for (i, fault) in self.faults.iter().enumerate() {
+            fault.validate(&format!("fault[{i}]"))?;
+        }
+        Ok(())
+    }
+}
+
+impl FaultConfig {
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        match self {
+            FaultConfig::StepDisturbance { joint, at_s, volts } => {
+                validate_joint(&format!("{key}.joint"), joint)?;
+                check(
+                    &format!("{key}.at_s"),
+                    *at_s,
+                    *at_s >= 0.0,
+                    "must be 0 or more",
+                )?;
+                check(&format!("{key}.volts"), *volts, true, "")
+            }
+        }
+    }
+}
+
+fn validate_joint(key: &str, joint: &JointSelector) -> Result<(), ConfigError> {
+    match joint {
+        JointSelector::One(n) if !(1..=JOINTS as i64).contains(n) => Err(ConfigError::invalid(
+            key,
+            n,
+            format!("must be a joint from 1 to {JOINTS}, or \"all\""),
+        )),
+        _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<SessionConfig, ConfigError> {
+        SessionConfig::from_toml_str(text, "test.toml")
+    }
+
+    #[test]
+    fn empty_file_is_spec_default() {
+        let cfg = parse("").expect("empty file is valid");
+        assert_eq!(cfg, SessionConfig::default());
+        assert_eq!(cfg.cycles(), 5000);
+        assert_eq!(cfg.substeps(), 100);
+        assert_eq!(cfg.controller.nafc.k2, 1000.0);
+        assert_eq!(cfg.plant.initial_q_rad[1], std::f64::consts::FRAC_PI_2);
+    }
+
+    #[test]
+    fn spec_example_file_parses() {
+        let text = r#"
+            duration_s = 5.0
+            mode = "lockstep"
+            rate_hz = 1000.0
+            [plant]
+            initial_q_rad = [0.0, 1.5707963267948966, 0.0]
+            [trajectory]
+            shape = "cosine"
+            travel_rad = [2.0, 2.0, 2.0]
+            time_s = 5.0
+            [controller]
+            kind = "nafc"
+            kp = 100.0
+            estimate_ratio = 0.8
+            [controller.nafc]
+            gamma = 2000.0
+            k1 = 1.0
+            k2 = 1000.0
+            sigma = 3.0
+            [controller.rnc]
+            delay_s = 0.001
+            [[fault]]
+            kind = "step_disturbance"
+            joint = 2
+            at_s = 2.0
+            volts = 2.0
+            [[fault]]
+            kind = "step_disturbance"
+            joint = "all"
+            at_s = 2.0
+            volts = 2.0
+        "#;
+        let cfg = parse(text).expect("SPEC's example is valid");
+        assert_eq!(cfg.faults.len(), 2);
+        match &cfg.faults[1] {
+            FaultConfig::StepDisturbance { joint, .. } => {
+                assert!(joint.selects(0) && joint.selects(2))
+            }
+        }
+        match &cfg.faults[0] {
+            FaultConfig::StepDisturbance { joint, .. } => {
+                assert!(joint.selects(1) && !joint.selects(0))
+            }
+        }
+        let again = parse(&cfg.to_toml_string()).expect("round trip");
+        assert_eq!(again, cfg);
+    }
+
+    fn invalid_key(text: &str) -> String {
+        match parse(text) {
+            Err(ConfigError::Invalid { key, .. }) => key,
+            other => panic!("expected a rule violation for {text:?}, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn rule_violations_name_the_key() {
+        assert_eq!(invalid_key("rate_hz = 0.0"), "rate_hz");
+        assert_eq!(invalid_key("rate_hz = -5.0"), "rate_hz");
+        assert_eq!(invalid_key("rate_hz = 25000.0"), "rate_hz");
+        assert_eq!(invalid_key("rate_hz = nan"), "rate_hz");
+        assert_eq!(invalid_key("duration_s = 0.0"), "duration_s");
+        assert_eq!(invalid_key("duration_s = 0.00055"), "duration_s");
+        assert_eq!(
+            invalid_key("[plant]\nintegration_step_s = 3e-5"),
+            "plant.integration_step_s"
+        );
+        assert_eq!(
+            invalid_key("[plant]\ninitial_q_rad = [0.0, inf, 0.0]"),
+            "plant.initial_q_rad[1]"
+        );
+        assert_eq!(
+            invalid_key("[controller.nafc]\nsigma = 0.0"),
+            "controller.nafc.sigma"
+        );
+        assert_eq!(
+            invalid_key(
+                "[[fault]]\nkind = \"step_disturbance\"\njoint = 4\nat_s = 1.0\nvolts = 2.0"
+            ),
+            "fault[0].joint"
+        );
+        assert_eq!(
+            invalid_key(
+                "[[fault]]\nkind = \"step_disturbance\"\njoint = 0\nat_s = 1.0\nvolts = 2.0"
+            ),
+            "fault[0].joint"
+        );
+    }
+
+    #[test]
+    fn invalid_message_has_key_value_and_rule() {
+        let msg = parse("rate_hz = 25000.0").unwrap_err().to_string();
+        assert!(
+            msg.contains("rate_hz") && msg.contains("25000") && msg.contains("at most"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn schema_errors_are_parse_errors_with_location() {
+        for text in [
+            "rate_hz = \"fast\"",
+            "ratehz = 1000.0",
+            "[controller]\nkind = \"pid\"",
+            "[[fault]]\nkind = \"meteor\"",
+            "duration_s = = 5",
+            "[controller.nafc]\nsigma = 3.0\nsigmma = 2.0",
+        ] {
+            match parse(text) {
+                Err(ConfigError::Parse { message, .. }) => {
+                    assert!(message.contains("line"), "{text:?}: {message}")
+                }
+                other => panic!("expected a parse error for {text:?}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn unreadable_file_is_a_read_error() {
+        let e = SessionConfig::from_file(Path::new("/nonexistent/session.toml")).unwrap_err();
+        assert!(matches!(e, ConfigError::Read { .. }), "{e}");
+    }
+}
