@@ -5,6 +5,7 @@
 pub mod fuzzy;
 pub mod nafc;
 pub mod rnc;
+pub mod run_loop;
 pub mod voltage_law;
 
 use fuzzy::{FuzzyEstimator, RULES};

@@ -1,1 +1,127 @@
-fn main() {}
+//! controller-proc: one or more joints' voltage controllers as a process of a control session.
+
+use clap::Parser;
+use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, LoopOptions};
+use controller_proc::JointController;
+use shared_types::latency;
+use shared_types::os::setup_realtime;
+use shared_types::{SessionConfig, JOINTS};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    name = "controller-proc",
+    version,
+    about = "Decentralised NAFC / RNC joint controller"
+)]
+struct Cli {
+    /// Session id; every iceoryx2 service name carries it.
+    #[arg(long)]
+    session: String,
+    /// Session file (TOML, SPEC §6).
+    #[arg(long)]
+    config: PathBuf,
+    /// Joint to control, 1-based; repeat or comma-separate to host several (`single` topology).
+    #[arg(long, value_delimiter = ',', required = true)]
+    joint: Vec<usize>,
+    /// Run directory to write this controller's compute-time histogram into.
+    #[arg(long)]
+    out: PathBuf,
+    /// Seconds to wait for the plant's services.
+    #[arg(long, default_value_t = 30.0)]
+    open_timeout_s: f64,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let cfg = match SessionConfig::from_file(&cli.config) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("controller-proc: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let mut joints = cli.joint.clone();
+    joints.sort_unstable();
+    joints.dedup();
+    if let Some(bad) = joints.iter().find(|j| !(1..=JOINTS).contains(*j)) {
+        eprintln!("controller-proc: invalid --joint = {bad}: must be a joint from 1 to {JOINTS}");
+        return ExitCode::from(2);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+            eprintln!("controller-proc: cannot handle signal {sig}: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    // The plant has core 0; controllers share the next one.
+    let core = cfg.realtime.pin.then_some(1);
+    let grants = setup_realtime(core, cfg.realtime.rt, cfg.realtime.rt_priority);
+    let mut controllers: Vec<JointController> = joints
+        .iter()
+        .map(|j| JointController::from_config(&cfg, j - 1))
+        .collect();
+    let label = joints
+        .iter()
+        .map(|j| j.to_string())
+        .collect::<Vec<_>>()
+        .join("_");
+    let node_name = format!("controller-{}-joint{label}", cli.session);
+    let ports = match ControllerPorts::open(
+        &cli.session,
+        &node_name,
+        Duration::from_secs_f64(cli.open_timeout_s),
+    ) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("controller-proc: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let opts = LoopOptions {
+        mode: cfg.mode,
+        wait: cfg.realtime.wait,
+        spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3) as u64,
+    };
+    let outcome = run(&mut controllers, &ports, &opts, &stop);
+    drop(ports);
+    let report = match outcome {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("controller-proc: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = ControllerResult {
+        joints: joints.clone(),
+        pid: std::process::id(),
+        ending: report.ending,
+        updates: report.updates,
+        skipped_samples: report.skipped_samples,
+        grants,
+    };
+    let base = cli
+        .out
+        .join(format!("compute-joint{label}-{}", std::process::id()));
+    let written = std::fs::create_dir_all(&cli.out)
+        .and_then(|_| {
+            std::fs::write(
+                base.with_extension("hist"),
+                latency::serialize(&report.compute),
+            )
+        })
+        .and_then(|_| {
+            let json = serde_json::to_string_pretty(&result).map_err(std::io::Error::other)?;
+            std::fs::write(base.with_extension("json"), json)
+        });
+    if let Err(e) = written {
+        eprintln!("controller-proc: cannot write {}: {e}", base.display());
+        return ExitCode::FAILURE;
+    }
+    ExitCode::SUCCESS
+}

@@ -156,11 +156,19 @@ impl Inertia {
     }
 }
 
-/// `sin_cos` of a DH twist; twists of exactly 0 are common and skipping the call is exact.
+/// `FRAC_PI_2.cos()`: the f64 nearest pi/2 is not pi/2, so this is not 0 (checked in tests).
+const COS_FRAC_PI_2: f64 = 6.123233995736766e-17;
+
+/// `sin_cos` of a DH twist. Twists of 0 and +-pi/2 are nearly universal, and returning libm's
+/// own values for them saves a call on every evaluation without changing a bit.
 #[inline(always)]
 fn twist_sin_cos(alpha: f64) -> (f64, f64) {
     if alpha == 0.0 {
         (0.0, 1.0)
+    } else if alpha == std::f64::consts::FRAC_PI_2 {
+        (1.0, COS_FRAC_PI_2)
+    } else if alpha == -std::f64::consts::FRAC_PI_2 {
+        (-1.0, COS_FRAC_PI_2)
     } else {
         alpha.sin_cos()
     }
@@ -248,14 +256,19 @@ impl<const N: usize> DhChain<N> {
         let mut y = Vector3::y();
         let mut z = Vector3::z();
         let mut p = Vector3::zeros();
+        // All libm calls first: every xmm register is caller-saved, so calling inside the
+        // propagation loop would spill the live frame state around each call.
+        let q_sc: [(f64, f64); N] = std::array::from_fn(|i| q[i].sin_cos());
+        let alpha_sc: [(f64, f64); N] =
+            std::array::from_fn(|i| twist_sin_cos(self.links[i].alpha_rad));
         for i in 0..N {
             let link = &self.links[i];
             joint[i] = Motion {
                 ang: z,
                 lin: p.cross(&z),
             };
-            let (s, c) = q[i].sin_cos();
-            let (sa, ca) = twist_sin_cos(link.alpha_rad);
+            let (s, c) = q_sc[i];
+            let (sa, ca) = alpha_sc[i];
             let x_new = x * c + y * s;
             let y_rot = y * c - x * s;
             let y_new = y_rot * ca + z * sa;
@@ -273,19 +286,21 @@ impl<const N: usize> DhChain<N> {
     /// Body spatial inertias about the base origin (parallel-axis shift from each COM).
     #[inline(always)]
     fn inertias(&self, frames: &Frames<N>) -> [Inertia; N] {
-        std::array::from_fn(|i| {
-            let link = &self.links[i];
+        // A plain loop, not `array::from_fn`: the latter's closure was left un-inlined.
+        let mut out = [Inertia::ZERO; N];
+        for (i, (body, link)) in out.iter_mut().zip(&self.links).enumerate() {
             let r = &frames.rot[i];
             let c = &frames.com[i];
             let m = link.mass_kg;
             let ic = r * link.inertia_kg_m2 * r.transpose();
             let shift = Matrix3::from_diagonal_element(c.norm_squared()) - c * c.transpose();
-            Inertia {
+            *body = Inertia {
                 m,
                 h: c * m,
                 io: ic + shift * m,
-            }
-        })
+            };
+        }
+        out
     }
 
     /// Composite-rigid-body algorithm; `D_ij = S_i . (I^c_j S_j)` for `i <= j` holds without
@@ -691,69 +706,50 @@ mod tests {
 mod throwaway_timing {
     use super::*;
     use std::hint::black_box;
+    fn bench<F: FnMut(usize) -> f64>(name: &str, mut f: F) {
+        let n = 2_000_000;
+        let mut best = f64::MAX;
+        let mut acc = 0.0;
+        for _ in 0..5 {
+            let t = std::time::Instant::now();
+            for k in 0..n {
+                acc += f(k);
+            }
+            best = best.min(t.elapsed().as_nanos() as f64 / n as f64);
+        }
+        println!("{name:>24}: {best:6.1} ns ({acc:e})");
+    }
     #[test]
     fn timing() {
         let arm = paper_arm();
-        let n = 2_000_000;
-        let mut q = Vector3::new(0.3, 1.2, -0.4);
         let qd = Vector3::new(0.5, -0.7, 1.1);
-        for round in 0..3 {
-            let t = std::time::Instant::now();
-            let mut acc = 0.0;
-            for k in 0..n {
-                q[0] = (k as f64) * 1e-6;
-                let (d, h) = arm.mass_matrix_and_nonlinear_effects(black_box(&q), black_box(&qd));
-                acc += d[(0, 0)] + h[2];
-            }
-            let comb = t.elapsed().as_nanos() as f64 / n as f64;
-            let t = std::time::Instant::now();
-            for k in 0..n {
-                q[0] = (k as f64) * 1e-6;
-                let d = arm.mass_matrix(black_box(&q));
-                let h = arm.nonlinear_effects(black_box(&q), black_box(&qd));
-                acc += d[(0, 0)] + h[2];
-            }
-            let sep = t.elapsed().as_nanos() as f64 / n as f64;
-            let t = std::time::Instant::now();
-            for k in 0..n {
-                q[0] = (k as f64) * 1e-6;
-                acc += arm.inverse_dynamics(black_box(&q), black_box(&qd), black_box(&qd))[1];
-            }
-            let id = t.elapsed().as_nanos() as f64 / n as f64;
-            let t = std::time::Instant::now();
-            for k in 0..n {
-                q[0] = (k as f64) * 1e-6;
-                acc += black_box(q[0]).sin_cos().0 + black_box(q[1]).sin_cos().1;
-            }
-            let sc = t.elapsed().as_nanos() as f64 / n as f64 / 2.0;
-            println!("round {round}: combined {comb:.1} ns, separate D + h {sep:.1} ns, inverse_dynamics {id:.1} ns, sin_cos {sc:.1} ns ({acc})");
-        }
-        let text = std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/reference/dynamics.json"
-        ))
-        .unwrap();
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        let mut worst = [0.0f64; 4];
-        let get3 = |x: &serde_json::Value| {
-            Vector3::new(
-                x[0].as_f64().unwrap(),
-                x[1].as_f64().unwrap(),
-                x[2].as_f64().unwrap(),
-            )
-        };
-        for s in v["states"].as_array().unwrap() {
-            let (q, qd, qdd) = (get3(&s["q"]), get3(&s["qd"]), get3(&s["qdd"]));
-            let dm = Matrix3::from_fn(|r, c| s["mass_matrix"][r][c].as_f64().unwrap());
-            worst[0] = worst[0].max((arm.mass_matrix(&q) - dm).amax());
-            worst[1] = worst[1]
-                .max((arm.coriolis_times_qd(&q, &qd) - get3(&s["coriolis_times_qd"])).amax());
-            worst[2] = worst[2].max((arm.gravity(&q) - get3(&s["gravity"])).amax());
-            worst[3] = worst[3].max((arm.inverse_dynamics(&q, &qd, &qdd) - get3(&s["tau"])).amax());
-        }
-        println!(
-            "worst abs err D {:e} Cqd {:e} g {:e} tau {:e}",
-            worst[0], worst[1], worst[2], worst[3]
-        );
+        let q = |k: usize| Vector3::new(k as f64 * 1e-6, 1.2, -0.4);
+        bench("combined", |k| {
+            let (d, h) = arm.mass_matrix_and_nonlinear_effects(black_box(&q(k)), black_box(&qd));
+            d[(0, 0)] + h[2]
+        });
+        bench("mass_matrix", |k| arm.mass_matrix(black_box(&q(k)))[(1, 2)]);
+        bench("nonlinear_effects", |k| {
+            arm.nonlinear_effects(black_box(&q(k)), black_box(&qd))[1]
+        });
+        bench("inverse_dynamics", |k| {
+            arm.inverse_dynamics(black_box(&q(k)), black_box(&qd), black_box(&qd))[1]
+        });
+        bench("gravity", |k| arm.gravity(black_box(&q(k)))[1]);
+        bench("frames", |k| {
+            let f = arm.frames(black_box(&q(k)));
+            f.com[2].x + f.joint[2].lin.y + f.rot[1][(0, 1)]
+        });
+        bench("frames+inertias", |k| {
+            let f = arm.frames(black_box(&q(k)));
+            let i = arm.inertias(&f);
+            i[2].io[(0, 1)] + i[1].io[(2, 2)] + i[0].h.x
+        });
+        bench("frames+inertias+crba", |k| {
+            let f = arm.frames(black_box(&q(k)));
+            let i = arm.inertias(&f);
+            DhChain::<3>::crba(&f, &i)[(0, 1)]
+        });
+        bench("sin_cos", |k| (k as f64 * 1e-6).sin_cos().0);
     }
 }

@@ -1,1 +1,142 @@
-fn main() {}
+//! plant-proc: the simulated arm as a process of a control session, and a model checker.
+
+use clap::{Parser, Subcommand};
+use plant_proc::output::{write_run, PlantResult};
+use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts};
+use plant_proc::session::PlantSession;
+use shared_types::os::setup_realtime;
+use shared_types::SessionConfig;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(
+    name = "plant-proc",
+    version,
+    about = "Simulated 3-DOF electrically driven arm"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the plant of a session (started by the supervisor).
+    Run {
+        /// Session id; every iceoryx2 service name carries it.
+        #[arg(long)]
+        session: String,
+        /// Session file (TOML, SPEC §6).
+        #[arg(long)]
+        config: PathBuf,
+        /// Run directory to write the trace and results into.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seconds to wait for every controller to connect.
+        #[arg(long, default_value_t = 30.0)]
+        handshake_timeout_s: f64,
+        /// Lockstep: seconds to wait for a command before failing.
+        #[arg(long, default_value_t = 10.0)]
+        command_timeout_s: f64,
+    },
+    /// Evaluate the arm's dynamics at the states of a JSON file and print them as JSON.
+    Dynamics {
+        /// JSON with a `states` list of objects holding `q`, `qd`, `qdd` (rad, rad/s, rad/s^2).
+        #[arg(long)]
+        states: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Dynamics { states } => {
+            let text = match std::fs::read_to_string(&states) {
+                Ok(t) => t,
+                Err(e) => {
+                    eprintln!("plant-proc: cannot read {}: {e}", states.display());
+                    return ExitCode::from(2);
+                }
+            };
+            match plant_proc::dynamics_cli::evaluate_states_json(&text) {
+                Ok(json) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("plant-proc: {}: {e}", states.display());
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Run {
+            session,
+            config,
+            out,
+            handshake_timeout_s,
+            command_timeout_s,
+        } => {
+            let cfg = match SessionConfig::from_file(&config) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("plant-proc: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            run_plant(&cfg, &session, &out, handshake_timeout_s, command_timeout_s)
+        }
+    }
+}
+
+fn run_plant(
+    cfg: &SessionConfig,
+    session_id: &str,
+    out: &std::path::Path,
+    hs_s: f64,
+    cmd_s: f64,
+) -> ExitCode {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+            eprintln!("plant-proc: cannot handle signal {sig}: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    let grants = setup_realtime(
+        cfg.realtime.pin.then_some(0),
+        cfg.realtime.rt,
+        cfg.realtime.rt_priority,
+    );
+    let mut session = PlantSession::new(cfg);
+    let ports = match PlantPorts::create(session_id) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("plant-proc: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
+    let outcome = handshake(&ports, Duration::from_secs_f64(hs_s), &stop)
+        .and_then(|_| run(&mut session, &ports, &pacing, &stop));
+    drop(ports);
+    let (report, error) = match outcome {
+        Ok(r) => (Some(r), None),
+        Err(e) => (None, Some(e.to_string())),
+    };
+    let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
+    if let Err(e) = write_run(out, &session, report.as_ref(), &result) {
+        eprintln!("plant-proc: cannot write results to {}: {e}", out.display());
+        return ExitCode::FAILURE;
+    }
+    match error {
+        Some(e) => {
+            eprintln!("plant-proc: {e}");
+            ExitCode::FAILURE
+        }
+        None => ExitCode::SUCCESS,
+    }
+}

@@ -1,9 +1,14 @@
 //! The contract every process of the stack shares: the session configuration (SPEC §6), the
 //! desired trajectory (SPEC §3), the motors' nameplate and the controllers' nominal model
-//! (SPEC §1-2), and the wire messages and service names exchanged over iceoryx2.
+//! (SPEC §1-2), the wire messages and service names exchanged over iceoryx2, and the
+//! real-time process setup.
 
 pub mod config;
+pub mod latency;
+pub mod messages;
 pub mod motor;
+pub mod os;
+pub mod services;
 pub mod trajectory;
 
 pub use config::{ConfigError, SessionConfig};

@@ -1,4 +1,8 @@
 //! The supervisor: validates a session, launches and watches the plant and controller
 //! processes, and reports what they did.
 
+pub mod cli;
 pub mod inprocess;
+pub mod launch;
+pub mod report;
+pub mod run;

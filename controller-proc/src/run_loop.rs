@@ -1,0 +1,268 @@
+//! A controller process's loop over iceoryx2: wait for the plant's sample, compute the hosted
+//! joints' commands, publish them and notify. Lockstep and real time share it; in real time a
+//! controller that fell behind answers only the newest sample, since older ones are past their
+//! deadline already.
+
+use crate::{JointController, JointSample};
+use hdrhistogram::Histogram;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shared_types::config::{Mode, WaitStrategy};
+use shared_types::latency::new_histogram;
+use shared_types::messages::{
+    CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+};
+use shared_types::os::monotonic_ns;
+use shared_types::services::{self, Role, ServiceNames, TransportError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Longest a blocking wait lasts before the loop re-checks for a stop request.
+const POLL_SLICE: Duration = Duration::from_millis(50);
+/// How often an unanswered Ready is sent again while waiting for the first sample.
+const READY_REPEAT: Duration = Duration::from_millis(100);
+
+/// The controller's ports; it opens the services the plant created.
+pub struct ControllerPorts {
+    publisher: Publisher<ipc::Service, JointCommand, ()>,
+    subscriber: Subscriber<ipc::Service, PlantSample, ()>,
+    notifier: Notifier<ipc::Service>,
+    listener: Listener<ipc::Service>,
+    _state: services::StateService,
+    _command: services::CommandService,
+    _state_event: services::EventService,
+    _command_event: services::EventService,
+    _node: Node<ipc::Service>,
+}
+
+impl ControllerPorts {
+    /// Opens session `session`'s services, waiting up to `timeout` for the plant to create them.
+    pub fn open(session: &str, node_name: &str, timeout: Duration) -> Result<Self, TransportError> {
+        let names = ServiceNames::new(session);
+        let node = services::create_node(node_name)?;
+        let role = Role::Open(timeout);
+        let state = services::state_service(&node, &names, role)?;
+        let command = services::command_service(&node, &names, role)?;
+        let state_event = services::event_service(&node, &names.state_event(), role)?;
+        let command_event = services::event_service(&node, &names.command_event(), role)?;
+        Ok(Self {
+            // Subscribe before saying Ready, so the plant's first sample finds us.
+            subscriber: services::subscriber(&state)?,
+            listener: services::listener(&state_event)?,
+            publisher: services::publisher(&command)?,
+            notifier: services::notifier(&command_event)?,
+            _state: state,
+            _command: command,
+            _state_event: state_event,
+            _command_event: command_event,
+            _node: node,
+        })
+    }
+
+    fn send(&self, msg: JointCommand) -> Result<(), TransportError> {
+        let loan = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| TransportError::new("loan command", e))?;
+        loan.write_payload(msg)
+            .send()
+            .map(|_| ())
+            .map_err(|e| TransportError::new("send command", e))
+    }
+
+    fn notify(&self) -> Result<(), TransportError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| TransportError::new("notify command", e))
+    }
+
+    fn wait_for_sample(&self, timeout: Duration) -> Result<(), TransportError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| TransportError::new("wait for sample", e))
+    }
+
+    fn receive(&self) -> Result<Option<PlantSample>, TransportError> {
+        self.subscriber
+            .receive()
+            .map(|s| s.map(|s| *s))
+            .map_err(|e| TransportError::new("receive sample", e))
+    }
+}
+
+/// How the session ended for this controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Ending {
+    /// The plant sent the final sample.
+    Finished,
+    /// The plant said the session was interrupted.
+    Interrupted,
+    /// This process was asked to stop.
+    Stopped,
+}
+
+/// What a controller measured.
+#[derive(Debug, Clone)]
+pub struct ControllerReport {
+    /// How it ended.
+    pub ending: Ending,
+    /// Commands computed and published, per hosted joint.
+    pub updates: u64,
+    /// Samples skipped in real time because a newer one was already waiting.
+    pub skipped_samples: u64,
+    /// Compute time of each joint update (ns).
+    pub compute: Histogram<u64>,
+}
+
+/// Options of the loop.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopOptions {
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// How to wait for samples.
+    pub wait: WaitStrategy,
+    /// Hybrid spin budget (ns).
+    pub spin_budget_ns: u64,
+}
+
+/// Runs the hosted joints' controllers until the plant ends the session or `stop` is set.
+pub fn run(
+    controllers: &mut [JointController],
+    ports: &ControllerPorts,
+    opts: &LoopOptions,
+    stop: &AtomicBool,
+) -> Result<ControllerReport, TransportError> {
+    let mut report = ControllerReport {
+        ending: Ending::Stopped,
+        updates: 0,
+        skipped_samples: 0,
+        compute: new_histogram(),
+    };
+    let pid = std::process::id();
+    // Handshake: Ready for every hosted joint, repeated until the first sample shows up.
+    let mut first: Option<PlantSample> = None;
+    while first.is_none() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(report);
+        }
+        for c in controllers.iter() {
+            ports.send(JointCommand::ready(c.joint as u32, pid))?;
+        }
+        ports.notify()?;
+        ports.wait_for_sample(READY_REPEAT)?;
+        first = ports.receive()?;
+    }
+    let notify = opts.wait != WaitStrategy::Spin;
+    let mut pending = first;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            report.ending = Ending::Stopped;
+            return Ok(report);
+        }
+        // Take what has arrived; in real time only the newest matters.
+        while let Some(s) = ports.receive()? {
+            if pending.is_some() && opts.mode == Mode::Realtime {
+                report.skipped_samples += 1;
+            } else if let Some(p) = pending {
+                if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify)? {
+                    report.ending = end;
+                    return Ok(report);
+                }
+            }
+            pending = Some(s);
+        }
+        if let Some(p) = pending.take() {
+            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify)? {
+                report.ending = end;
+                return Ok(report);
+            }
+            continue;
+        }
+        match opts.wait {
+            WaitStrategy::Event => ports.wait_for_sample(POLL_SLICE)?,
+            WaitStrategy::Spin => std::hint::spin_loop(),
+            WaitStrategy::Hybrid => {
+                let until = monotonic_ns() + opts.spin_budget_ns;
+                let mut seen = false;
+                while monotonic_ns() < until {
+                    if ports.subscriber.has_samples().unwrap_or(true) {
+                        seen = true;
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+                if !seen {
+                    ports.wait_for_sample(POLL_SLICE)?;
+                }
+            }
+        }
+    }
+}
+
+/// Computes and publishes the commands for one sample; `Some` when the sample ends the session.
+#[inline]
+fn answer(
+    controllers: &mut [JointController],
+    ports: &ControllerPorts,
+    s: &PlantSample,
+    report: &mut ControllerReport,
+    pid: u32,
+    notify: bool,
+) -> Result<Option<Ending>, TransportError> {
+    if s.flags & SAMPLE_INTERRUPTED != 0 {
+        return Ok(Some(Ending::Interrupted));
+    }
+    if s.flags & SAMPLE_FINAL != 0 {
+        return Ok(Some(Ending::Finished));
+    }
+    for c in controllers.iter_mut() {
+        let j = c.joint;
+        let t0 = monotonic_ns();
+        let out = c.update(&JointSample {
+            t_s: s.t_s,
+            q_rad: s.q_rad[j],
+            qd_rad_s: s.qd_rad_s[j],
+            ia_a: s.ia_a[j],
+        });
+        let compute_ns = monotonic_ns() - t0;
+        report.compute.saturating_record(compute_ns);
+        ports.send(JointCommand {
+            cycle: s.cycle,
+            joint: j as u32,
+            kind: CommandKind::Voltage as u32,
+            voltage_v: out.voltage_v,
+            f_hat_v: out.f_hat_v,
+            compute_ns,
+            saturated: out.saturated as u32,
+            pid,
+            adaptive_parameters: c.adaptive_parameters(),
+        })?;
+        report.updates += 1;
+    }
+    if notify {
+        ports.notify()?;
+    }
+    Ok(None)
+}
+
+/// What a controller process leaves in the run directory (`compute-joint*.json`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ControllerResult {
+    /// Hosted joints, 1-based.
+    pub joints: Vec<usize>,
+    /// Process id.
+    pub pid: u32,
+    /// How it ended.
+    pub ending: Ending,
+    /// Commands published.
+    pub updates: u64,
+    /// Samples skipped in real time.
+    pub skipped_samples: u64,
+    /// What the OS granted.
+    pub grants: shared_types::os::Grants,
+}

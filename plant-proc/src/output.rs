@@ -1,0 +1,192 @@
+//! What the plant leaves in the run directory once the loop has ended: its result (figures,
+//! counters, latency percentiles, what the OS granted), the per-sample trace as CSV, and its
+//! histograms for the supervisor to merge and report.
+
+use crate::run_loop::LoopReport;
+use crate::session::{JointFigures, PlantSession};
+use serde::{Deserialize, Serialize};
+use shared_types::latency::{self, LatencySummary};
+use shared_types::os::Grants;
+use shared_types::JOINTS;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// File name of the plant's result in the run directory.
+pub const PLANT_RESULT_FILE: &str = "plant.json";
+/// File name of the per-sample trace.
+pub const TRACE_FILE: &str = "trace.csv";
+/// Serialized (HdrHistogram V2) round-trip histogram.
+pub const ROUND_TRIP_HIST: &str = "round_trip.hist";
+/// Serialized wake-up lateness histogram.
+pub const WAKE_JITTER_HIST: &str = "wake_jitter.hist";
+
+/// Per-joint figures as JSON.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JointResult {
+    /// 1-based joint.
+    pub joint: usize,
+    /// max |e| over the samples k = 0..N (rad).
+    pub max_abs_error_rad: f64,
+    /// Trapezoidal mean |e| over the samples (rad).
+    pub mean_abs_error_rad: f64,
+    /// max |e| on the integration grid (rad).
+    pub max_abs_error_fine_rad: f64,
+    /// Mean |e| on the integration grid (rad).
+    pub mean_abs_error_fine_rad: f64,
+    /// max |F - F^| at every integration step (V).
+    pub max_abs_estimation_error_v: f64,
+    /// The same after 0.5 s (V).
+    pub max_abs_estimation_error_after_0p5_v: f64,
+    /// max |v| over commands k < N (V).
+    pub max_abs_voltage_v: f64,
+    /// Saturated commands k < N.
+    pub saturated_samples: u64,
+    /// Commands that missed their deadline.
+    pub deadline_misses: u64,
+}
+
+impl JointResult {
+    fn new(joint: usize, f: &JointFigures, misses: u64) -> Self {
+        Self {
+            joint: joint + 1,
+            max_abs_error_rad: f.max_abs_error_rad,
+            mean_abs_error_rad: f.mean_abs_error_rad,
+            max_abs_error_fine_rad: f.max_abs_error_fine_rad,
+            mean_abs_error_fine_rad: f.mean_abs_error_fine_rad,
+            max_abs_estimation_error_v: f.max_abs_estimation_error_v,
+            max_abs_estimation_error_after_0p5_v: f.max_abs_estimation_error_after_0p5_v,
+            max_abs_voltage_v: f.max_abs_voltage_v,
+            saturated_samples: f.saturated_samples,
+            deadline_misses: misses,
+        }
+    }
+}
+
+/// The plant's account of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantResult {
+    /// Cycles N the session asked for.
+    pub cycles: u64,
+    /// Cycles that ran.
+    pub cycles_run: u64,
+    /// Whether a stop request ended it early.
+    pub interrupted: bool,
+    /// What stopped the plant, if it failed.
+    pub error: Option<String>,
+    /// Cycles with at least one missed command.
+    pub deadline_misses: u64,
+    /// Commands refused (non-finite, wrong joint, wrong kind, future cycle).
+    pub rejected_commands: u64,
+    /// Commands for an earlier cycle.
+    pub late_commands: u64,
+    /// Voltages clamped to +/-u_max on arrival.
+    pub clamped_commands: u64,
+    /// Wall time of the loop (s).
+    pub wall_s: f64,
+    /// Per-joint figures.
+    pub joints: Vec<JointResult>,
+    /// Sample published to last command received (ns).
+    pub round_trip: LatencySummary,
+    /// Period start lateness (ns), real time only.
+    pub wake_jitter: LatencySummary,
+    /// Controller compute time as carried by the commands (ns).
+    pub controller_compute_reported: LatencySummary,
+    /// What the OS granted the plant.
+    pub grants: Grants,
+}
+
+impl PlantResult {
+    /// The result of a loop that ran (fully, partly, or until it failed).
+    pub fn new(
+        session: &PlantSession,
+        report: Option<&LoopReport>,
+        error: Option<String>,
+        grants: Grants,
+    ) -> Self {
+        let figures = session.figures();
+        let misses = report.map(|r| r.joint_misses).unwrap_or([0; JOINTS]);
+        Self {
+            cycles: session.cycles(),
+            cycles_run: session.cycle(),
+            interrupted: report.is_some_and(|r| r.interrupted),
+            error,
+            deadline_misses: report.map_or(0, |r| r.deadline_misses),
+            rejected_commands: report.map_or(0, |r| r.rejected_commands),
+            late_commands: report.map_or(0, |r| r.late_commands),
+            clamped_commands: report.map_or(0, |r| r.clamped_commands),
+            wall_s: report.map_or(0.0, |r| r.wall_s),
+            joints: (0..JOINTS)
+                .map(|j| JointResult::new(j, &figures[j], misses[j]))
+                .collect(),
+            round_trip: report
+                .map(|r| LatencySummary::of(&r.round_trip))
+                .unwrap_or_default(),
+            wake_jitter: report
+                .map(|r| LatencySummary::of(&r.wake_lateness))
+                .unwrap_or_default(),
+            controller_compute_reported: report
+                .map(|r| LatencySummary::of(&r.controller_compute))
+                .unwrap_or_default(),
+            grants,
+        }
+    }
+}
+
+/// Writes the trace: one row per sample k = 0..N with t and, per joint, q, qd, q_d, e, Ia,
+/// v, F, F^ and saturated, every number in its shortest exact form.
+pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
+    let mut w = BufWriter::new(std::fs::File::create(path)?);
+    write!(w, "t_s")?;
+    for j in 1..=JOINTS {
+        write!(
+            w,
+            ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j}"
+        )?;
+    }
+    writeln!(w)?;
+    for r in session.trace() {
+        let s = &r.sample;
+        write!(w, "{}", s.t_s)?;
+        for j in 0..JOINTS {
+            let v = r.command.voltage_v[j];
+            let f = session
+                .nominal
+                .measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
+            write!(
+                w,
+                ",{},{},{},{},{},{},{},{},{}",
+                s.q_rad[j],
+                s.qd_rad_s[j],
+                r.q_desired_rad[j],
+                r.q_desired_rad[j] - s.q_rad[j],
+                s.ia_a[j],
+                v,
+                f,
+                r.command.f_hat_v[j],
+                r.command.saturated[j] as u8
+            )?;
+        }
+        writeln!(w)?;
+    }
+    w.flush()
+}
+
+/// Writes result, trace and histograms into `dir`.
+pub fn write_run(
+    dir: &Path,
+    session: &PlantSession,
+    report: Option<&LoopReport>,
+    result: &PlantResult,
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    write_trace(session, &dir.join(TRACE_FILE))?;
+    if let Some(r) = report {
+        std::fs::write(dir.join(ROUND_TRIP_HIST), latency::serialize(&r.round_trip))?;
+        std::fs::write(
+            dir.join(WAKE_JITTER_HIST),
+            latency::serialize(&r.wake_lateness),
+        )?;
+    }
+    let json = serde_json::to_string_pretty(result).map_err(std::io::Error::other)?;
+    std::fs::write(dir.join(PLANT_RESULT_FILE), json)
+}

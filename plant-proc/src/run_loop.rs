@@ -1,0 +1,505 @@
+//! The plant's control loop over iceoryx2 (SPEC §4). Lockstep and real time are one loop:
+//! publish sample k, collect every joint's command k, integrate the period, go on. They differ
+//! only in how they wait: lockstep waits for the commands however long they take; real time
+//! starts each period at an absolute time and holds the last command of any joint whose
+//! command misses the deadline inside the period.
+//!
+//! Nothing on the loop allocates, locks or does I/O: the ports, the histograms and the trace
+//! are created before the first cycle, and the results are written after the last.
+
+use crate::session::{AppliedCommand, PlantSession, SessionError};
+use hdrhistogram::Histogram;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shared_types::config::{Mode, WaitStrategy};
+use shared_types::latency::new_histogram;
+use shared_types::messages::{
+    CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+};
+use shared_types::os::{monotonic_ns, sleep_until_ns};
+use shared_types::services::{self, Role, ServiceNames, TransportError};
+use shared_types::{SessionConfig, JOINTS};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Longest a blocking wait lasts before the loop re-checks for a stop request.
+const POLL_SLICE: Duration = Duration::from_millis(50);
+
+/// Why the plant loop failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantLoopError {
+    /// Setting up or using the iceoryx2 ports failed.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// Not every controller said it was ready in time.
+    #[error("controllers of joints {missing:?} did not connect within {timeout_s} s")]
+    Handshake {
+        /// 1-based joints that never sent Ready.
+        missing: Vec<usize>,
+        /// How long the plant waited (s).
+        timeout_s: f64,
+    },
+    /// In lockstep a joint's command did not come at all.
+    #[error("no command from joints {missing:?} for cycle {cycle} within {timeout_s} s (controller dead or stalled)")]
+    CommandTimeout {
+        /// 1-based joints that did not answer.
+        missing: Vec<usize>,
+        /// The cycle k waited on.
+        cycle: u64,
+        /// How long the plant waited (s).
+        timeout_s: f64,
+    },
+    /// The plant itself stopped the session.
+    #[error(transparent)]
+    Session(#[from] SessionError),
+}
+
+/// Counters and histograms of a run, beside the plant's own records.
+#[derive(Debug, Clone)]
+pub struct LoopReport {
+    /// Cycles that ran.
+    pub cycles_run: u64,
+    /// Whether a stop request ended the run early.
+    pub interrupted: bool,
+    /// Cycles in which at least one joint's command missed its deadline.
+    pub deadline_misses: u64,
+    /// Missed commands per joint.
+    pub joint_misses: [u64; JOINTS],
+    /// Commands refused: non-finite values, unknown joint or kind.
+    pub rejected_commands: u64,
+    /// Commands that came for an earlier cycle, after their deadline.
+    pub late_commands: u64,
+    /// Voltages that arrived beyond +/-u_max and were clamped.
+    pub clamped_commands: u64,
+    /// Wall time of the cycles, from the first sample to the last integration (s).
+    pub wall_s: f64,
+    /// Sample published to last command received (ns), cycles where all commands came.
+    pub round_trip: Histogram<u64>,
+    /// Period start lateness in real time (ns).
+    pub wake_lateness: Histogram<u64>,
+    /// Controller compute time carried by the accepted commands (ns).
+    pub controller_compute: Histogram<u64>,
+}
+
+/// How the loop waits, derived from the session.
+#[derive(Debug, Clone, Copy)]
+pub struct Pacing {
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// Event, hybrid or spin.
+    pub wait: WaitStrategy,
+    /// Control period (ns).
+    pub period_ns: u64,
+    /// Deadline after the period start (ns).
+    pub deadline_ns: u64,
+    /// Hybrid spin budget (ns).
+    pub spin_budget_ns: u64,
+    /// Lockstep: longest wait for a command before the session fails.
+    pub command_timeout: Duration,
+}
+
+impl Pacing {
+    /// The pacing a session asks for.
+    pub fn from_config(cfg: &SessionConfig, command_timeout: Duration) -> Self {
+        let period_ns = (1e9 / cfg.rate_hz).round() as u64;
+        Self {
+            mode: cfg.mode,
+            wait: cfg.realtime.wait,
+            period_ns,
+            deadline_ns: (period_ns as f64 * cfg.realtime.deadline_fraction).round() as u64,
+            spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3).round() as u64,
+            command_timeout,
+        }
+    }
+}
+
+/// The plant's ports of one session; the plant creates every service.
+pub struct PlantPorts {
+    // Field order is drop order: ports before their services, services before the node.
+    publisher: Publisher<ipc::Service, PlantSample, ()>,
+    subscriber: Subscriber<ipc::Service, JointCommand, ()>,
+    notifier: Notifier<ipc::Service>,
+    listener: Listener<ipc::Service>,
+    _state: services::StateService,
+    _command: services::CommandService,
+    _state_event: services::EventService,
+    _command_event: services::EventService,
+    _node: Node<ipc::Service>,
+}
+
+impl PlantPorts {
+    /// Creates the session's services and the plant's ports on them.
+    pub fn create(session: &str) -> Result<Self, TransportError> {
+        let names = ServiceNames::new(session);
+        let node = services::create_node(&format!("plant-{session}"))?;
+        let state = services::state_service(&node, &names, Role::Create)?;
+        let command = services::command_service(&node, &names, Role::Create)?;
+        let state_event = services::event_service(&node, &names.state_event(), Role::Create)?;
+        let command_event = services::event_service(&node, &names.command_event(), Role::Create)?;
+        Ok(Self {
+            subscriber: services::subscriber(&command)?,
+            listener: services::listener(&command_event)?,
+            publisher: services::publisher(&state)?,
+            notifier: services::notifier(&state_event)?,
+            _state: state,
+            _command: command,
+            _state_event: state_event,
+            _command_event: command_event,
+            _node: node,
+        })
+    }
+
+    fn publish(&self, sample: PlantSample, notify: bool) -> Result<(), TransportError> {
+        let loan = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| TransportError::new("loan sample", e))?;
+        loan.write_payload(sample)
+            .send()
+            .map_err(|e| TransportError::new("send sample", e))?;
+        if notify {
+            self.notifier
+                .notify()
+                .map_err(|e| TransportError::new("notify sample", e))?;
+        }
+        Ok(())
+    }
+
+    /// Blocks until a command is notified or `timeout` passes; drains the notifications.
+    fn wait_for_command(&self, timeout: Duration) -> Result<(), TransportError> {
+        self.listener
+            .timed_wait(|_| {}, timeout)
+            .map(|_| ())
+            .map_err(|e| TransportError::new("wait for command", e))
+    }
+
+    fn drain_notifications(&self) {
+        let _ = self.listener.try_wait(|_| {});
+    }
+}
+
+fn missing_joints(mask: u32, expected: u32) -> Vec<usize> {
+    (0..JOINTS)
+        .filter(|j| expected & (1 << j) != 0 && mask & (1 << j) == 0)
+        .map(|j| j + 1)
+        .collect()
+}
+
+/// Waits until every joint's controller has sent Ready (its subscriber exists by then, so no
+/// sample is lost); returns early on a stop request.
+pub fn handshake(
+    ports: &PlantPorts,
+    timeout: Duration,
+    stop: &AtomicBool,
+) -> Result<bool, PlantLoopError> {
+    let all = (1u32 << JOINTS) - 1;
+    let mut ready = 0u32;
+    let start = monotonic_ns();
+    while ready != all {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(false);
+        }
+        while let Some(msg) = ports
+            .subscriber
+            .receive()
+            .map_err(|e| TransportError::new("receive handshake", e))?
+        {
+            if msg.kind() == Some(CommandKind::Ready) && (msg.joint as usize) < JOINTS {
+                ready |= 1 << msg.joint;
+            }
+        }
+        if ready == all {
+            break;
+        }
+        if monotonic_ns() - start > timeout.as_nanos() as u64 {
+            return Err(PlantLoopError::Handshake {
+                missing: missing_joints(ready, all),
+                timeout_s: timeout.as_secs_f64(),
+            });
+        }
+        ports.wait_for_command(POLL_SLICE)?;
+    }
+    ports.drain_notifications();
+    Ok(true)
+}
+
+/// Runs the session's cycles over `ports` until done or `stop` is set.
+pub fn run(
+    session: &mut PlantSession,
+    ports: &PlantPorts,
+    pacing: &Pacing,
+    stop: &AtomicBool,
+) -> Result<LoopReport, PlantLoopError> {
+    let mut report = LoopReport {
+        cycles_run: 0,
+        interrupted: false,
+        deadline_misses: 0,
+        joint_misses: [0; JOINTS],
+        rejected_commands: 0,
+        late_commands: 0,
+        clamped_commands: 0,
+        wall_s: 0.0,
+        round_trip: new_histogram(),
+        wake_lateness: new_histogram(),
+        controller_compute: new_histogram(),
+    };
+    let realtime = pacing.mode == Mode::Realtime;
+    // Spinning readers poll; only blocking ones need the notification's system call.
+    let notify = pacing.wait != WaitStrategy::Spin;
+    let all = (1u32 << JOINTS) - 1;
+    let u_max = session.nominal.max_voltage_v;
+    // Real time starts a little ahead so the first period is not already late.
+    let start_ns = monotonic_ns() + 2 * pacing.period_ns;
+    let wall_start = monotonic_ns();
+    while !session.is_done() {
+        if stop.load(Ordering::Relaxed) {
+            report.interrupted = true;
+            break;
+        }
+        let k = session.cycle();
+        let period_start = start_ns + k * pacing.period_ns;
+        if realtime {
+            wait_until(period_start, pacing);
+            report
+                .wake_lateness
+                .saturating_record(monotonic_ns().saturating_sub(period_start));
+        }
+        let s = session.sample();
+        let published_ns = monotonic_ns();
+        ports.publish(
+            PlantSample {
+                cycle: s.cycle,
+                t_s: s.t_s,
+                q_rad: s.q_rad,
+                qd_rad_s: s.qd_rad_s,
+                ia_a: s.ia_a,
+                published_ns,
+                flags: 0,
+                joints: JOINTS as u32,
+            },
+            notify,
+        )?;
+        let mut command: AppliedCommand = session.last_command();
+        let mut got = 0u32;
+        let deadline = period_start + pacing.deadline_ns;
+        let wait_start = monotonic_ns();
+        let mut last_received = published_ns;
+        loop {
+            while let Some(msg) = ports
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::new("receive command", e))?
+            {
+                match accept(&msg, k, u_max) {
+                    Verdict::Accept {
+                        joint,
+                        voltage,
+                        clamped,
+                    } => {
+                        got |= 1 << joint;
+                        command.voltage_v[joint] = voltage;
+                        command.f_hat_v[joint] = msg.f_hat_v;
+                        command.saturated[joint] = msg.saturated != 0;
+                        report.clamped_commands += clamped as u64;
+                        report.controller_compute.saturating_record(msg.compute_ns);
+                        last_received = monotonic_ns();
+                    }
+                    Verdict::Late => report.late_commands += 1,
+                    Verdict::Handshake => {}
+                    Verdict::Reject => report.rejected_commands += 1,
+                }
+            }
+            if got == all {
+                break;
+            }
+            let now = monotonic_ns();
+            if realtime && now >= deadline {
+                report.deadline_misses += 1;
+                for j in 0..JOINTS {
+                    report.joint_misses[j] += (got & (1 << j) == 0) as u64;
+                }
+                break;
+            }
+            if !realtime {
+                if stop.load(Ordering::Relaxed) {
+                    report.interrupted = true;
+                    break;
+                }
+                if now - published_ns > pacing.command_timeout.as_nanos() as u64 {
+                    return Err(PlantLoopError::CommandTimeout {
+                        missing: missing_joints(got, all),
+                        cycle: k,
+                        timeout_s: pacing.command_timeout.as_secs_f64(),
+                    });
+                }
+            }
+            let remaining = if realtime {
+                Duration::from_nanos(deadline - now).min(POLL_SLICE)
+            } else {
+                POLL_SLICE
+            };
+            match pacing.wait {
+                WaitStrategy::Spin => std::hint::spin_loop(),
+                WaitStrategy::Hybrid if now - wait_start < pacing.spin_budget_ns => {
+                    std::hint::spin_loop()
+                }
+                _ => ports.wait_for_command(remaining)?,
+            }
+        }
+        if report.interrupted {
+            break;
+        }
+        if got == all {
+            report
+                .round_trip
+                .saturating_record(last_received - published_ns);
+        }
+        session.advance(&command)?;
+        report.cycles_run += 1;
+    }
+    report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
+    let s = session.sample();
+    ports.publish(
+        PlantSample {
+            cycle: s.cycle,
+            t_s: s.t_s,
+            q_rad: s.q_rad,
+            qd_rad_s: s.qd_rad_s,
+            ia_a: s.ia_a,
+            published_ns: monotonic_ns(),
+            flags: if report.interrupted {
+                SAMPLE_INTERRUPTED
+            } else {
+                SAMPLE_FINAL
+            },
+            joints: JOINTS as u32,
+        },
+        true,
+    )?;
+    Ok(report)
+}
+
+/// Sleeps, spins, or both, until the absolute time `t_ns`.
+#[inline]
+fn wait_until(t_ns: u64, pacing: &Pacing) {
+    match pacing.wait {
+        WaitStrategy::Event => sleep_until_ns(t_ns),
+        WaitStrategy::Hybrid => {
+            sleep_until_ns(t_ns.saturating_sub(pacing.spin_budget_ns));
+            while monotonic_ns() < t_ns {
+                std::hint::spin_loop();
+            }
+        }
+        WaitStrategy::Spin => {
+            while monotonic_ns() < t_ns {
+                std::hint::spin_loop();
+            }
+        }
+    }
+}
+
+/// What the plant makes of one received command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// A valid voltage for this cycle, clamped to +/-u_max.
+    Accept {
+        /// 0-based joint.
+        joint: usize,
+        /// The voltage to apply (V).
+        voltage: f64,
+        /// Whether it had to be clamped.
+        clamped: bool,
+    },
+    /// A valid command for an earlier cycle.
+    Late,
+    /// A Ready message (a restarted controller's, once running).
+    Handshake,
+    /// Non-finite values, an unknown joint or kind, or a future cycle.
+    Reject,
+}
+
+/// The plant defends itself: it applies only finite voltages for this cycle and a known joint,
+/// clamped to +/-u_max whatever arrives.
+#[inline]
+pub fn accept(msg: &JointCommand, cycle: u64, u_max: f64) -> Verdict {
+    match msg.kind() {
+        Some(CommandKind::Ready) => return Verdict::Handshake,
+        Some(CommandKind::Voltage) => {}
+        None => return Verdict::Reject,
+    }
+    if msg.joint as usize >= JOINTS || !msg.voltage_v.is_finite() || !msg.f_hat_v.is_finite() {
+        return Verdict::Reject;
+    }
+    if msg.cycle < cycle {
+        return Verdict::Late;
+    }
+    if msg.cycle > cycle {
+        return Verdict::Reject;
+    }
+    let voltage = msg.voltage_v.clamp(-u_max, u_max);
+    Verdict::Accept {
+        joint: msg.joint as usize,
+        voltage,
+        clamped: voltage != msg.voltage_v,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmd(cycle: u64, joint: u32, v: f64) -> JointCommand {
+        JointCommand {
+            cycle,
+            joint,
+            voltage_v: v,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn plant_refuses_what_it_must_not_apply() {
+        assert_eq!(
+            accept(&cmd(5, 1, 3.0), 5, 40.0),
+            Verdict::Accept {
+                joint: 1,
+                voltage: 3.0,
+                clamped: false
+            }
+        );
+        assert_eq!(
+            accept(&cmd(5, 2, 1e6), 5, 40.0),
+            Verdict::Accept {
+                joint: 2,
+                voltage: 40.0,
+                clamped: true
+            }
+        );
+        assert_eq!(
+            accept(&cmd(5, 0, -41.0), 5, 40.0),
+            Verdict::Accept {
+                joint: 0,
+                voltage: -40.0,
+                clamped: true
+            }
+        );
+        assert_eq!(accept(&cmd(5, 1, f64::NAN), 5, 40.0), Verdict::Reject);
+        assert_eq!(accept(&cmd(5, 1, f64::INFINITY), 5, 40.0), Verdict::Reject);
+        assert_eq!(accept(&cmd(5, 3, 1.0), 5, 40.0), Verdict::Reject);
+        assert_eq!(accept(&cmd(6, 1, 1.0), 5, 40.0), Verdict::Reject);
+        assert_eq!(accept(&cmd(4, 1, 1.0), 5, 40.0), Verdict::Late);
+        let mut bad_f = cmd(5, 1, 1.0);
+        bad_f.f_hat_v = f64::NAN;
+        assert_eq!(accept(&bad_f, 5, 40.0), Verdict::Reject);
+        let mut unknown = cmd(5, 1, 1.0);
+        unknown.kind = 7;
+        assert_eq!(accept(&unknown, 5, 40.0), Verdict::Reject);
+        assert_eq!(
+            accept(&JointCommand::ready(1, 1), 5, 40.0),
+            Verdict::Handshake
+        );
+    }
+}

@@ -1,0 +1,93 @@
+//! Wire messages: `repr(C)` and [`ZeroCopySend`], so iceoryx2 moves them through shared memory
+//! without serialising. Each carries an explicit type name, so any language can open the
+//! services without knowing Rust's module paths.
+
+use crate::JOINTS;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Number of NAFC adaptive parameters carried with each command (nine rules).
+pub const ADAPTIVE_PARAMETERS: usize = 9;
+
+/// [`PlantSample::flags`]: the final state at t_N; no command is wanted and controllers stop.
+pub const SAMPLE_FINAL: u32 = 1;
+/// [`PlantSample::flags`]: the session was interrupted; controllers stop.
+pub const SAMPLE_INTERRUPTED: u32 = 2;
+
+/// The sampled plant state at t_k, published by plant-proc once per cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nafc_stack::PlantSample")]
+pub struct PlantSample {
+    /// Cycle index k.
+    pub cycle: u64,
+    /// t_k = k / rate (s).
+    pub t_s: f64,
+    /// Joint positions q (rad).
+    pub q_rad: [f64; JOINTS],
+    /// Joint velocities qd (rad/s).
+    pub qd_rad_s: [f64; JOINTS],
+    /// Armature currents Ia (A).
+    pub ia_a: [f64; JOINTS],
+    /// CLOCK_MONOTONIC time the plant published this sample (ns).
+    pub published_ns: u64,
+    /// `SAMPLE_*` bits.
+    pub flags: u32,
+    /// Number of joints whose command the plant expects per cycle.
+    pub joints: u32,
+}
+
+/// What a [`JointCommand`] message is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandKind {
+    /// A voltage for cycle `cycle`.
+    Voltage = 0,
+    /// The controller of `joint` is connected and subscribed; the plant may start.
+    Ready = 1,
+}
+
+/// One joint's answer to a sample, published by controller-proc.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nafc_stack::JointCommand")]
+pub struct JointCommand {
+    /// The cycle k of the sample this answers.
+    pub cycle: u64,
+    /// 0-based joint index.
+    pub joint: u32,
+    /// A [`CommandKind`] as u32.
+    pub kind: u32,
+    /// Applied voltage v = sat(u) (V).
+    pub voltage_v: f64,
+    /// Uncertainty estimate F^ (V).
+    pub f_hat_v: f64,
+    /// Time the controller spent computing this command (ns).
+    pub compute_ns: u64,
+    /// 1 if the voltage saturated at +/-u_max, else 0.
+    pub saturated: u32,
+    /// Process id of the sending controller.
+    pub pid: u32,
+    /// NAFC adaptive parameters p^ after this update (V), zeros for other controllers.
+    pub adaptive_parameters: [f64; ADAPTIVE_PARAMETERS],
+}
+
+impl JointCommand {
+    /// The handshake message of `joint`.
+    pub fn ready(joint: u32, pid: u32) -> Self {
+        Self {
+            joint,
+            kind: CommandKind::Ready as u32,
+            pid,
+            ..Default::default()
+        }
+    }
+
+    /// The message's kind, if it is a known one.
+    pub fn kind(&self) -> Option<CommandKind> {
+        match self.kind {
+            0 => Some(CommandKind::Voltage),
+            1 => Some(CommandKind::Ready),
+            _ => None,
+        }
+    }
+}

@@ -1,0 +1,104 @@
+//! What a real-time process asks of Linux: a monotonic clock shared by all processes,
+//! absolute-deadline sleeps, timer slack, core pinning, SCHED_FIFO and locked memory.
+
+use serde::{Deserialize, Serialize};
+
+/// CLOCK_MONOTONIC now (ns); comparable across processes of one machine.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute, so periods do not drift).
+#[inline]
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: plain syscall on a timespec we own; EINTR just returns early and the caller re-checks.
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        );
+    }
+}
+
+/// What a process asked for and what it got.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Grants {
+    /// Core the process was pinned to, if pinning was asked and granted.
+    pub pinned_core: Option<usize>,
+    /// Whether SCHED_FIFO was granted.
+    pub sched_fifo: bool,
+    /// Whether mlockall was granted.
+    pub memory_locked: bool,
+    /// Whether the timer slack was set to 1 ns.
+    pub timer_slack_1ns: bool,
+    /// Why something asked for was refused.
+    pub refused: Vec<String>,
+}
+
+/// Online cores, counted by sysconf rather than the current mask (a pinned parent would hide the rest).
+pub fn online_cores() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n < 1 {
+        1
+    } else {
+        n as usize
+    }
+}
+
+/// Applies the real-time setup: timer slack always, pinning to `core % online` if asked,
+/// SCHED_FIFO at `priority` and mlockall if `rt`.
+pub fn setup_realtime(core: Option<usize>, rt: bool, priority: i32) -> Grants {
+    let mut g = Grants::default();
+    // SAFETY: prctl with PR_SET_TIMERSLACK takes an integer and touches no memory of ours.
+    g.timer_slack_1ns =
+        unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0;
+    if let Some(c) = core {
+        let id = c % online_cores();
+        if core_affinity_set(id) {
+            g.pinned_core = Some(id);
+        } else {
+            g.refused.push(format!("pinning to core {id}"));
+        }
+    }
+    if rt {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: sched_setscheduler reads the param we own; pid 0 is this process.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            g.sched_fifo = true;
+        } else {
+            g.refused.push(format!(
+                "SCHED_FIFO {priority}: {}",
+                std::io::Error::last_os_error()
+            ));
+        }
+        // SAFETY: mlockall takes flags only.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            g.memory_locked = true;
+        } else {
+            g.refused
+                .push(format!("mlockall: {}", std::io::Error::last_os_error()));
+        }
+    }
+    g
+}
+
+fn core_affinity_set(id: usize) -> bool {
+    // Built from the id, not from get_core_ids(), which lists only the cores of the current mask.
+    core_affinity::set_for_current(core_affinity::CoreId { id })
+}

@@ -1,0 +1,285 @@
+//! iceoryx2 services of one session and the settings they are created with.
+//!
+//! Every name carries the session id, so two sessions on one machine never cross. iceoryx2's
+//! defaults (2 publishers, buffer 2, history 0) do not fit this stack: three controller
+//! processes publish commands, each cycle brings one command per joint, and a restarted or
+//! monitoring process must be able to join; the limits below say why each is what it is.
+
+use crate::messages::{JointCommand, PlantSample};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::time::{Duration, Instant};
+
+/// Prefix of every service name of the stack.
+pub const SERVICE_PREFIX: &str = "nafc_stack";
+
+/// Command publishers: three per-joint controllers plus room for restarted ones whose dead
+/// predecessors are not cleaned up yet.
+pub const MAX_COMMAND_PUBLISHERS: usize = 12;
+/// Sample subscribers: three controllers, the supervisor's progress view, restarts and monitors.
+pub const MAX_STATE_SUBSCRIBERS: usize = 16;
+/// Commands the plant can have queued: three per cycle, plus handshakes and late ones; the
+/// plant drains its queue every cycle, so this bounds nothing in steady state.
+pub const COMMAND_BUFFER: usize = 32;
+/// Samples a subscriber can have queued. In lockstep only one is ever outstanding; in real
+/// time a late reader only needs the newest, and safe overflow drops the oldest, so a stalled
+/// reader never blocks the plant.
+pub const STATE_BUFFER: usize = 4;
+/// Nodes that may share a service (processes, restarts, monitors).
+pub const MAX_NODES: usize = 32;
+
+/// Failure to set up or use the session's iceoryx2 ports.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct TransportError {
+    /// What was being done.
+    pub what: String,
+    /// What iceoryx2 said.
+    pub detail: String,
+}
+
+impl TransportError {
+    /// Wraps an iceoryx2 error.
+    pub fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
+        Self {
+            what: what.into(),
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+/// The names of one session's services.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceNames {
+    /// The session id.
+    pub session: String,
+}
+
+impl ServiceNames {
+    /// Names for session `session`.
+    pub fn new(session: &str) -> Self {
+        Self {
+            session: session.to_string(),
+        }
+    }
+
+    /// Pub/sub of [`PlantSample`].
+    pub fn state(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/state", self.session)
+    }
+
+    /// Pub/sub of [`JointCommand`].
+    pub fn command(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/command", self.session)
+    }
+
+    /// Event: a sample was published.
+    pub fn state_event(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/state_event", self.session)
+    }
+
+    /// Event: a command was published.
+    pub fn command_event(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/command_event", self.session)
+    }
+}
+
+/// Whether a process creates the session's services (the plant) or opens them (the others).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Create; fail if they exist (a session id must be unique).
+    Create,
+    /// Open, waiting for the creator until the timeout.
+    Open(Duration),
+}
+
+/// A node of this stack; iceoryx2's own signal handling is off, the processes handle signals.
+pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
+    quiet_log();
+    let node_name: NodeName = name
+        .try_into()
+        .map_err(|e| TransportError::new(format!("node name {name:?}"), e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| TransportError::new("create node", e))
+}
+
+/// iceoryx2 warns on stderr that it found no config file, which is expected here;
+/// `IOX2_LOG_LEVEL` still overrides.
+fn quiet_log() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+fn service_name(name: &str) -> Result<ServiceName, TransportError> {
+    name.try_into()
+        .map_err(|e| TransportError::new(format!("service name {name:?}"), e))
+}
+
+/// Retries `attempt` until it succeeds or the role's timeout passes (opening waits for the creator).
+fn with_retry<T, E: std::fmt::Debug>(
+    role: Role,
+    what: &str,
+    mut attempt: impl FnMut() -> Result<T, E>,
+) -> Result<T, TransportError> {
+    let deadline = match role {
+        Role::Create => Instant::now(),
+        Role::Open(timeout) => Instant::now() + timeout,
+    };
+    loop {
+        match attempt() {
+            Ok(v) => return Ok(v),
+            Err(e) if Instant::now() >= deadline => return Err(TransportError::new(what, e)),
+            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
+/// The sample service.
+pub type StateService = publish_subscribe::PortFactory<ipc::Service, PlantSample, ()>;
+/// The command service.
+pub type CommandService = publish_subscribe::PortFactory<ipc::Service, JointCommand, ()>;
+/// An event service.
+pub type EventService = event::PortFactory<ipc::Service>;
+
+/// The sample service of a session.
+pub fn state_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    role: Role,
+) -> Result<StateService, TransportError> {
+    let name = service_name(&names.state())?;
+    with_retry(
+        role,
+        &format!("{} service {}", verb(role), names.state()),
+        || {
+            let b = node
+                .service_builder(&name)
+                .publish_subscribe::<PlantSample>()
+                .max_publishers(1)
+                .max_subscribers(MAX_STATE_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .subscriber_max_buffer_size(STATE_BUFFER)
+                .history_size(0)
+                .enable_safe_overflow(true);
+            match role {
+                Role::Create => b.create().map_err(|e| format!("{e:?}")),
+                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+            }
+        },
+    )
+}
+
+/// The command service of a session.
+pub fn command_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    role: Role,
+) -> Result<CommandService, TransportError> {
+    let name = service_name(&names.command())?;
+    with_retry(
+        role,
+        &format!("{} service {}", verb(role), names.command()),
+        || {
+            let b = node
+                .service_builder(&name)
+                .publish_subscribe::<JointCommand>()
+                .max_publishers(MAX_COMMAND_PUBLISHERS)
+                .max_subscribers(4)
+                .max_nodes(MAX_NODES)
+                .subscriber_max_buffer_size(COMMAND_BUFFER)
+                .history_size(0)
+                // A dead plant must never block a controller's send.
+                .enable_safe_overflow(true);
+            match role {
+                Role::Create => b.create().map_err(|e| format!("{e:?}")),
+                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+            }
+        },
+    )
+}
+
+/// An event service of a session (`name` from [`ServiceNames`]).
+pub fn event_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+    role: Role,
+) -> Result<EventService, TransportError> {
+    let sname = service_name(name)?;
+    with_retry(role, &format!("{} event {name}", verb(role)), || {
+        let b = node
+            .service_builder(&sname)
+            .event()
+            .max_notifiers(MAX_COMMAND_PUBLISHERS + 4)
+            .max_listeners(MAX_STATE_SUBSCRIBERS)
+            .max_nodes(MAX_NODES);
+        match role {
+            Role::Create => b.create().map_err(|e| format!("{e:?}")),
+            Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+        }
+    })
+}
+
+fn verb(role: Role) -> &'static str {
+    match role {
+        Role::Create => "create",
+        Role::Open(_) => "open",
+    }
+}
+
+/// A publisher that never blocks: with safe overflow the oldest sample of a slow reader goes.
+pub fn publisher<T: std::fmt::Debug + ZeroCopySend>(
+    svc: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
+) -> Result<Publisher<ipc::Service, T, ()>, TransportError> {
+    svc.publisher_builder()
+        .max_loaned_samples(2)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| TransportError::new("create publisher", e))
+}
+
+/// A subscriber with the service's full buffer.
+pub fn subscriber<T: std::fmt::Debug + ZeroCopySend>(
+    svc: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
+) -> Result<Subscriber<ipc::Service, T, ()>, TransportError> {
+    svc.subscriber_builder()
+        .create()
+        .map_err(|e| TransportError::new("create subscriber", e))
+}
+
+/// A notifier on an event service.
+pub fn notifier(svc: &EventService) -> Result<Notifier<ipc::Service>, TransportError> {
+    svc.notifier_builder()
+        .create()
+        .map_err(|e| TransportError::new("create notifier", e))
+}
+
+/// A listener on an event service.
+pub fn listener(svc: &EventService) -> Result<Listener<ipc::Service>, TransportError> {
+    svc.listener_builder()
+        .create()
+        .map_err(|e| TransportError::new("create listener", e))
+}
+
+/// Removes what dead nodes of any session left in shared memory; returns (cleaned, failed).
+pub fn cleanup_dead_nodes() -> (usize, usize) {
+    quiet_log();
+    let cfg = Config::global_config();
+    let mut cleaned = 0;
+    let mut failed = 0;
+    let _ = Node::<ipc::Service>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.try_remove_stale_resources() {
+                Ok(_) => cleaned += 1,
+                Err(_) => failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    });
+    (cleaned, failed)
+}

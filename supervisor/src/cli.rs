@@ -1,0 +1,248 @@
+//! The supervisor's command line: a session file, if any, then flags that override it.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use shared_types::config::{
+    ControllerKind, FaultConfig, JointSelector, Mode, Topology, WaitStrategy,
+};
+use shared_types::{ConfigError, SessionConfig};
+use std::path::PathBuf;
+
+/// The session file used when none is given (SPEC §6's defaults, every key spelled out).
+pub const EMBEDDED_DEFAULT: &str = include_str!("../default-session.toml");
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "supervisor",
+    version,
+    about = "Run, measure and compare NAFC/RNC control sessions of an electrically driven arm"
+)]
+pub struct Cli {
+    /// What to do; with none, run the embedded default session.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// Subcommands.
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Run a control session across plant and controller processes.
+    Run(RunArgs),
+    /// Print a finished run's report again.
+    Report {
+        /// Run directory (holds summary.json).
+        run_dir: PathBuf,
+    },
+}
+
+/// `supervisor run`.
+#[derive(Args, Debug, Default, Clone)]
+pub struct RunArgs {
+    /// Session file (TOML); without one, the embedded default.
+    pub session: Option<PathBuf>,
+    /// Lockstep or real time.
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// Control rate (Hz).
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Simulated duration (s).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Controller kind.
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerArg>,
+    /// A step disturbance JOINT:VOLTS@SECONDS (joint 1-3 or "all"); repeatable.
+    #[arg(long, value_name = "JOINT:VOLTS@SECONDS")]
+    pub step_disturbance: Vec<String>,
+    /// One controller process per joint, or one for all.
+    #[arg(long, value_enum)]
+    pub topology: Option<TopologyArg>,
+    /// How processes wait in real time.
+    #[arg(long, value_enum)]
+    pub wait: Option<WaitArg>,
+    /// Ask for SCHED_FIFO and mlockall.
+    #[arg(long)]
+    pub rt: bool,
+    /// Do not pin processes to cores.
+    #[arg(long)]
+    pub no_pin: bool,
+    /// Run directory (default runs/<time>-<session id>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print summary.json instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--mode`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ModeArg {
+    /// Deterministic, as fast as possible.
+    Lockstep,
+    /// Wall-clock periods with deadlines.
+    Realtime,
+}
+
+/// `--controller`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum ControllerArg {
+    /// Adaptive fuzzy.
+    Nafc,
+    /// Time-delay estimation.
+    Rnc,
+    /// Nominal law only.
+    None,
+}
+
+/// `--topology`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum TopologyArg {
+    /// One process per joint.
+    PerJoint,
+    /// One process for all joints.
+    Single,
+}
+
+/// `--wait`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum WaitArg {
+    /// Block on events.
+    Event,
+    /// Spin, then block.
+    Hybrid,
+    /// Busy-poll.
+    Spin,
+}
+
+/// Parses `JOINT:VOLTS@SECONDS`.
+pub fn parse_step_disturbance(text: &str) -> Result<FaultConfig, ConfigError> {
+    let bad = |rule: &str| ConfigError::invalid("--step-disturbance", text, rule);
+    let (joint, rest) = text
+        .split_once(':')
+        .ok_or_else(|| bad("must be JOINT:VOLTS@SECONDS, e.g. 2:2.0@2.0"))?;
+    let (volts, at) = rest
+        .split_once('@')
+        .ok_or_else(|| bad("must be JOINT:VOLTS@SECONDS, e.g. 2:2.0@2.0"))?;
+    let joint = if joint == "all" {
+        JointSelector::All(shared_types::config::AllJoints::All)
+    } else {
+        JointSelector::One(
+            joint
+                .parse()
+                .map_err(|_| bad("JOINT must be 1, 2, 3 or all"))?,
+        )
+    };
+    Ok(FaultConfig::StepDisturbance {
+        joint,
+        volts: volts.parse().map_err(|_| bad("VOLTS must be a number"))?,
+        at_s: at.parse().map_err(|_| bad("SECONDS must be a number"))?,
+    })
+}
+
+impl RunArgs {
+    /// The session: the file (or the embedded default) with the flags applied, validated.
+    pub fn session_config(&self) -> Result<SessionConfig, ConfigError> {
+        let mut cfg = match &self.session {
+            Some(path) => SessionConfig::from_file(path)?,
+            None => SessionConfig::from_toml_str(EMBEDDED_DEFAULT, "embedded default")?,
+        };
+        if let Some(m) = self.mode {
+            cfg.mode = match m {
+                ModeArg::Lockstep => Mode::Lockstep,
+                ModeArg::Realtime => Mode::Realtime,
+            };
+        }
+        if let Some(r) = self.rate_hz {
+            cfg.rate_hz = r;
+        }
+        if let Some(d) = self.duration_s {
+            cfg.duration_s = d;
+        }
+        if let Some(c) = self.controller {
+            cfg.controller.kind = match c {
+                ControllerArg::Nafc => ControllerKind::Nafc,
+                ControllerArg::Rnc => ControllerKind::Rnc,
+                ControllerArg::None => ControllerKind::None,
+            };
+        }
+        if let Some(t) = self.topology {
+            cfg.topology = match t {
+                TopologyArg::PerJoint => Topology::PerJoint,
+                TopologyArg::Single => Topology::Single,
+            };
+        }
+        if let Some(w) = self.wait {
+            cfg.realtime.wait = match w {
+                WaitArg::Event => WaitStrategy::Event,
+                WaitArg::Hybrid => WaitStrategy::Hybrid,
+                WaitArg::Spin => WaitStrategy::Spin,
+            };
+        }
+        if self.rt {
+            cfg.realtime.rt = true;
+        }
+        if self.no_pin {
+            cfg.realtime.pin = false;
+        }
+        for s in &self.step_disturbance {
+            cfg.faults.push(parse_step_disturbance(s)?);
+        }
+        // Flags name themselves in errors the same way the file's keys do.
+        cfg.validate().map_err(|e| match e {
+            ConfigError::Invalid { key, value, rule } => ConfigError::Invalid {
+                key: flag_for(&key, self).unwrap_or(key),
+                value,
+                rule,
+            },
+            other => other,
+        })?;
+        Ok(cfg)
+    }
+}
+
+/// The flag that set `key`, when a flag did.
+fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
+    let flag = match key {
+        "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
+        "duration_s" if a.duration_s.is_some() => "--duration-s",
+        k if k.starts_with("fault[") && !a.step_disturbance.is_empty() => "--step-disturbance",
+        _ => return None,
+    };
+    Some(format!("{flag} ({key})"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_is_spec_default() {
+        let cfg = RunArgs::default().session_config().expect("valid");
+        assert_eq!(cfg, SessionConfig::default());
+    }
+
+    #[test]
+    fn flags_override_and_are_validated() {
+        let a = RunArgs {
+            rate_hz: Some(10_000.0),
+            step_disturbance: vec!["all:2@2".into()],
+            ..Default::default()
+        };
+        let cfg = a.session_config().expect("valid");
+        assert_eq!(cfg.rate_hz, 10_000.0);
+        assert_eq!(cfg.faults.len(), 1);
+        let bad = RunArgs {
+            rate_hz: Some(0.0),
+            ..Default::default()
+        };
+        let msg = bad.session_config().unwrap_err().to_string();
+        assert!(msg.contains("--rate-hz") && msg.contains('0'), "{msg}");
+        for s in ["2:2.0", "x:1@1", "4:1@1", "2:a@1"] {
+            let a = RunArgs {
+                step_disturbance: vec![s.into()],
+                ..Default::default()
+            };
+            assert!(a.session_config().is_err(), "{s}");
+        }
+    }
+}
