@@ -160,7 +160,7 @@ impl Inertia {
 const COS_FRAC_PI_2: f64 = 6.123233995736766e-17;
 
 /// `sin_cos` of a DH twist. Twists of 0 and +-pi/2 are nearly universal, and returning libm's
-/// own values for them saves a call on every evaluation without changing a bit.
+/// own values for them saves a call on every evaluation without changing any result.
 #[inline(always)]
 fn twist_sin_cos(alpha: f64) -> (f64, f64) {
     if alpha == 0.0 {
@@ -540,6 +540,14 @@ mod tests {
     }
 
     #[test]
+    fn twist_shortcuts_are_bit_identical_to_libm() {
+        use std::f64::consts::FRAC_PI_2;
+        for alpha in [0.0, FRAC_PI_2, -FRAC_PI_2, 0.3, -2.0] {
+            assert_eq!(twist_sin_cos(alpha), alpha.sin_cos(), "alpha = {alpha}");
+        }
+    }
+
+    #[test]
     fn paper_arm_sanity_at_zero() {
         let arm = paper_arm();
         let q = SVector::<f64, 3>::zeros();
@@ -700,56 +708,5 @@ mod tests {
             let tau_ref = d_ref * qdd + c_ref + g_ref;
             assert!(max_abs(&(chain.inverse_dynamics(&q, &qd, &qdd) - tau_ref)) < 1e-12);
         }
-    }
-}
-#[cfg(test)]
-mod throwaway_timing {
-    use super::*;
-    use std::hint::black_box;
-    fn bench<F: FnMut(usize) -> f64>(name: &str, mut f: F) {
-        let n = 2_000_000;
-        let mut best = f64::MAX;
-        let mut acc = 0.0;
-        for _ in 0..5 {
-            let t = std::time::Instant::now();
-            for k in 0..n {
-                acc += f(k);
-            }
-            best = best.min(t.elapsed().as_nanos() as f64 / n as f64);
-        }
-        println!("{name:>24}: {best:6.1} ns ({acc:e})");
-    }
-    #[test]
-    fn timing() {
-        let arm = paper_arm();
-        let qd = Vector3::new(0.5, -0.7, 1.1);
-        let q = |k: usize| Vector3::new(k as f64 * 1e-6, 1.2, -0.4);
-        bench("combined", |k| {
-            let (d, h) = arm.mass_matrix_and_nonlinear_effects(black_box(&q(k)), black_box(&qd));
-            d[(0, 0)] + h[2]
-        });
-        bench("mass_matrix", |k| arm.mass_matrix(black_box(&q(k)))[(1, 2)]);
-        bench("nonlinear_effects", |k| {
-            arm.nonlinear_effects(black_box(&q(k)), black_box(&qd))[1]
-        });
-        bench("inverse_dynamics", |k| {
-            arm.inverse_dynamics(black_box(&q(k)), black_box(&qd), black_box(&qd))[1]
-        });
-        bench("gravity", |k| arm.gravity(black_box(&q(k)))[1]);
-        bench("frames", |k| {
-            let f = arm.frames(black_box(&q(k)));
-            f.com[2].x + f.joint[2].lin.y + f.rot[1][(0, 1)]
-        });
-        bench("frames+inertias", |k| {
-            let f = arm.frames(black_box(&q(k)));
-            let i = arm.inertias(&f);
-            i[2].io[(0, 1)] + i[1].io[(2, 2)] + i[0].h.x
-        });
-        bench("frames+inertias+crba", |k| {
-            let f = arm.frames(black_box(&q(k)));
-            let i = arm.inertias(&f);
-            DhChain::<3>::crba(&f, &i)[(0, 1)]
-        });
-        bench("sin_cos", |k| (k as f64 * 1e-6).sin_cos().0);
     }
 }

@@ -133,14 +133,15 @@ impl PlantResult {
 }
 
 /// Writes the trace: one row per sample k = 0..N with t and, per joint, q, qd, q_d, e, Ia,
-/// v, F, F^ and saturated, every number in its shortest exact form.
+/// v, F, F^, saturated and held (the command missed its deadline and the last one was held),
+/// every number in its shortest exact form, so that runs compare bit for bit.
 pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
     let mut w = BufWriter::new(std::fs::File::create(path)?);
     write!(w, "t_s")?;
     for j in 1..=JOINTS {
         write!(
             w,
-            ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j}"
+            ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j},held{j}"
         )?;
     }
     writeln!(w)?;
@@ -154,7 +155,7 @@ pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
                 .measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
             write!(
                 w,
-                ",{},{},{},{},{},{},{},{},{}",
+                ",{},{},{},{},{},{},{},{},{},{}",
                 s.q_rad[j],
                 s.qd_rad_s[j],
                 r.q_desired_rad[j],
@@ -163,7 +164,8 @@ pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
                 v,
                 f,
                 r.command.f_hat_v[j],
-                r.command.saturated[j] as u8
+                r.command.saturated[j] as u8,
+                r.command.held[j] as u8
             )?;
         }
         writeln!(w)?;

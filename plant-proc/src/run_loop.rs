@@ -283,6 +283,7 @@ pub fn run(
             notify,
         )?;
         let mut command: AppliedCommand = session.last_command();
+        command.held = [false; JOINTS];
         let mut got = 0u32;
         let deadline = period_start + pacing.deadline_ns;
         let wait_start = monotonic_ns();
@@ -319,7 +320,9 @@ pub fn run(
             if realtime && now >= deadline {
                 report.deadline_misses += 1;
                 for j in 0..JOINTS {
-                    report.joint_misses[j] += (got & (1 << j) == 0) as u64;
+                    let missed = got & (1 << j) == 0;
+                    report.joint_misses[j] += missed as u64;
+                    command.held[j] = missed;
                 }
                 break;
             }

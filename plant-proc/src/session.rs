@@ -31,6 +31,8 @@ pub struct AppliedCommand {
     pub f_hat_v: [f64; JOINTS],
     /// Whether each controller saturated.
     pub saturated: [bool; JOINTS],
+    /// Whether each joint's command is the previous one, held because the new one missed its deadline.
+    pub held: [bool; JOINTS],
 }
 
 /// One row of the per-sample trace: the state at t_k and the command computed from it.

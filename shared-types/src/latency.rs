@@ -134,8 +134,7 @@ mod tests {
         assert!(text.contains("Total count    =        10000"));
         let last = text
             .lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-            .last()
+            .rfind(|l| !l.starts_with('#') && !l.trim().is_empty())
             .expect("rows");
         assert!(last.contains("1.000000000000"), "{last}");
         let back = deserialize(&serialize(&h)).expect("round trip");

@@ -62,10 +62,13 @@ pub fn online_cores() -> usize {
 /// Applies the real-time setup: timer slack always, pinning to `core % online` if asked,
 /// SCHED_FIFO at `priority` and mlockall if `rt`.
 pub fn setup_realtime(core: Option<usize>, rt: bool, priority: i32) -> Grants {
-    let mut g = Grants::default();
     // SAFETY: prctl with PR_SET_TIMERSLACK takes an integer and touches no memory of ours.
-    g.timer_slack_1ns =
+    let slack_ok =
         unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0;
+    let mut g = Grants {
+        timer_slack_1ns: slack_ok,
+        ..Default::default()
+    };
     if let Some(c) = core {
         let id = c % online_cores();
         if core_affinity_set(id) {

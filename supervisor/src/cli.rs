@@ -43,10 +43,10 @@ pub struct RunArgs {
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
     /// Control rate (Hz).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
     /// Simulated duration (s).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub duration_s: Option<f64>,
     /// Controller kind.
     #[arg(long, value_enum)]

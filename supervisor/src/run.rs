@@ -219,17 +219,20 @@ fn watch(
     }
 }
 
+/// The supervisor's subscription to the samples, with what keeps it alive (drop order).
+type ProgressPorts = (
+    iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::prelude::ipc::Service,
+        shared_types::messages::PlantSample,
+        (),
+    >,
+    services::StateService,
+    iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+);
+
 /// A progress bar on a terminal, fed by the supervisor's own subscription to the samples.
 struct ProgressView {
-    ports: Option<(
-        iceoryx2::port::subscriber::Subscriber<
-            iceoryx2::prelude::ipc::Service,
-            shared_types::messages::PlantSample,
-            (),
-        >,
-        services::StateService,
-        iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-    )>,
+    ports: Option<ProgressPorts>,
     session: String,
     duration_s: f64,
     rate_hz: f64,

@@ -1,0 +1,205 @@
+//! Real control sessions: supervisor, plant-proc and controller-proc as separate processes
+//! over real iceoryx2 services.
+
+use serde_json::Value;
+use shared_types::SessionConfig;
+use stack_tests::*;
+use supervisor::inprocess::run_in_process;
+
+fn run_ok(dir: &std::path::Path, extra: &[&str]) -> Value {
+    let out_dir = dir.display().to_string();
+    let mut args = vec!["run", "--out", out_dir.as_str()];
+    args.extend_from_slice(extra);
+    let out = supervisor(&args);
+    assert_exit(&out, 0);
+    summary(dir)
+}
+
+fn assert_nothing_left(before: &std::collections::BTreeSet<String>, s: &Value) {
+    let after = iceoryx2_resources();
+    let new: Vec<_> = after.difference(before).collect();
+    assert!(new.is_empty(), "iceoryx2 resources left behind: {new:?}");
+    for pid in controller_pids(s) {
+        assert!(!pid_alive(pid), "controller process {pid} survived the run");
+    }
+}
+
+/// Compares the summary's per-joint figures with the in-process loop's to 1e-12 (relative).
+fn assert_same_figures(s: &Value, cfg: &SessionConfig) {
+    let reference = run_in_process(cfg).expect("in-process run");
+    let figures = reference.figures();
+    for (j, f) in figures.iter().enumerate() {
+        let joint = &s["joints"][j];
+        for (key, ours) in [
+            ("max_abs_error_rad", f.max_abs_error_rad),
+            ("mean_abs_error_rad", f.mean_abs_error_rad),
+            ("max_abs_estimation_error_v", f.max_abs_estimation_error_v),
+            ("max_abs_voltage_v", f.max_abs_voltage_v),
+        ] {
+            let theirs = joint[key].as_f64().expect("number");
+            assert!(
+                (ours - theirs).abs() <= 1e-12 * ours.abs(),
+                "joint {} {key}: in-process {ours:e}, session {theirs:e}",
+                j + 1
+            );
+        }
+        assert_eq!(
+            joint["saturated_samples"].as_u64(),
+            Some(f.saturated_samples)
+        );
+    }
+}
+
+/// SPEC §5 table, joint 2 at 1 kHz, through real processes: the lockstep session gives the
+/// in-process loop's figures and matches reference/closed_loop.json's nafc_default_upright_1kHz.
+#[test]
+fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("lockstep_default");
+    let s = run_ok(&dir, &[]);
+    assert_eq!(s["mode"], "lockstep");
+    assert_eq!(s["cycles"].as_u64(), Some(5000));
+    assert_eq!(s["cycles_run"].as_u64(), Some(5000));
+    assert_eq!(s["deadline_misses"].as_u64(), Some(0));
+    assert_eq!(
+        controller_pids(&s).len(),
+        3,
+        "per-joint topology runs three controller processes"
+    );
+    assert_same_figures(&s, &SessionConfig::default());
+    let refs: Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../shared/reference/closed_loop.json"
+        ))
+        .expect("reference"),
+    )
+    .expect("json");
+    let r = &refs["nafc_default_upright_1kHz"]["summary"];
+    for j in 0..3 {
+        for (key, theirs) in [
+            ("max_abs_error_rad", "max_e"),
+            ("mean_abs_error_rad", "mean_e"),
+            ("max_abs_voltage_v", "max_v"),
+        ] {
+            let ours = s["joints"][j][key].as_f64().expect("number");
+            let theirs = r[theirs][j].as_f64().expect("number");
+            assert!(
+                (ours - theirs).abs() <= 0.01 * theirs,
+                "joint {} {key}: {ours:e} vs reference {theirs:e}",
+                j + 1
+            );
+        }
+    }
+    let (header, rows) = trace(&dir);
+    assert_eq!(header[0], "t_s");
+    assert_eq!(rows.len(), 5001, "one row per sample k = 0..N");
+    for name in ["round_trip.hgrm", "controller_compute.hgrm", "session.toml"] {
+        assert!(dir.join(name).is_file(), "{name} missing");
+    }
+    assert!(s["latency_ns"]["controller_compute"]["count"].as_u64() >= Some(15_000));
+    assert_eq!(s["latency_ns"]["round_trip"]["count"].as_u64(), Some(5000));
+    assert_nothing_left(&before, &s);
+}
+
+/// SPEC §4: a real-time run gives exactly the lockstep numbers up to its first deadline miss
+/// (all of them when nothing misses); a miss holds the previous command and is counted.
+#[test]
+fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let lock_dir = scratch_dir("rt_lockstep");
+    run_ok(&lock_dir, &["--duration-s", "1"]);
+    let rt_dir = scratch_dir("rt_realtime");
+    let s = run_ok(&rt_dir, &["--duration-s", "1", "--mode", "realtime"]);
+    assert_eq!(s["mode"], "realtime");
+    assert_eq!(s["cycles_run"].as_u64(), Some(1000));
+    assert_eq!(s["latency_ns"]["wake_jitter"]["count"].as_u64(), Some(1000));
+    let (header, lock_rows) = trace(&lock_dir);
+    let (_, rt_rows) = trace(&rt_dir);
+    assert_eq!(lock_rows.len(), rt_rows.len());
+    let held: Vec<usize> = header
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| h.starts_with("held"))
+        .map(|(i, _)| i)
+        .collect();
+    let first_miss = rt_rows
+        .iter()
+        .position(|r| held.iter().any(|&i| r[i] == "1"));
+    let misses = s["deadline_misses"].as_u64().expect("count");
+    assert_eq!(
+        first_miss.is_none(),
+        misses == 0,
+        "held commands and counted misses agree"
+    );
+    // Rows before the first miss are bit-identical; the missed row still has the same state.
+    let identical = first_miss.unwrap_or(rt_rows.len());
+    for k in 0..identical {
+        assert_eq!(lock_rows[k], rt_rows[k], "row {k} differs before any miss");
+    }
+    if let Some(k) = first_miss {
+        assert_eq!(
+            lock_rows[k][..6],
+            rt_rows[k][..6],
+            "the state at the first missed cycle is the lockstep state"
+        );
+    }
+    eprintln!("real time 1 kHz: {misses} deadline misses; {identical} of {} rows bit-identical to lockstep", rt_rows.len());
+    assert_nothing_left(&before, &s);
+}
+
+/// The `single` topology runs one controller process for all joints, with the same numbers.
+#[test]
+fn single_topology_runs_one_controller_process_with_the_same_numbers() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("single");
+    let s = run_ok(&dir, &["--topology", "single", "--duration-s", "1"]);
+    let controllers = s["grants"]["controllers"].as_array().expect("controllers");
+    assert_eq!(controllers.len(), 1);
+    assert_eq!(controllers[0]["joints"], serde_json::json!([1, 2, 3]));
+    let cfg = SessionConfig {
+        duration_s: 1.0,
+        ..Default::default()
+    };
+    assert_same_figures(&s, &cfg);
+    assert_nothing_left(&before, &s);
+}
+
+/// Two sessions at once on one machine never cross: each gives its own in-process figures.
+#[test]
+fn two_sessions_at_once_do_not_cross() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let a = scratch_dir("two_a");
+    let b = scratch_dir("two_b");
+    let (a_s, b_s) = (a.display().to_string(), b.display().to_string());
+    let ta = std::thread::spawn(move || supervisor(&["run", "--out", &a_s, "--duration-s", "1"]));
+    let tb = std::thread::spawn(move || {
+        supervisor(&[
+            "run",
+            "--out",
+            &b_s,
+            "--duration-s",
+            "1",
+            "--controller",
+            "none",
+        ])
+    });
+    let (oa, ob) = (ta.join().expect("thread"), tb.join().expect("thread"));
+    assert_exit(&oa, 0);
+    assert_exit(&ob, 0);
+    let (sa, sb) = (summary(&a), summary(&b));
+    assert_ne!(sa["session_id"], sb["session_id"]);
+    let mut cfg = SessionConfig {
+        duration_s: 1.0,
+        ..Default::default()
+    };
+    assert_same_figures(&sa, &cfg);
+    cfg.controller.kind = shared_types::config::ControllerKind::None;
+    assert_same_figures(&sb, &cfg);
+    assert_nothing_left(&before, &sa);
+    assert_nothing_left(&before, &sb);
+}

@@ -1,0 +1,189 @@
+//! Bad input, interruption and crashed children: exit codes, messages, and nothing left behind.
+
+use stack_tests::*;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Bad input is refused with exit code 2 and a message naming the key, before any process
+/// starts (no run directory, nothing in shared memory).
+#[test]
+fn bad_input_exits_2_before_any_process_starts() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("bad_input");
+    let unknown_key = dir.join("unknown.toml");
+    std::fs::write(&unknown_key, "duration_s = 1.0\nratehz = 5.0\n").expect("write");
+    let syntax = dir.join("syntax.toml");
+    std::fs::write(&syntax, "duration_s = = 1.0\n").expect("write");
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (vec!["--rate-hz".into(), "0".into()], vec!["rate_hz", "0"]),
+        (
+            vec!["--rate-hz".into(), "25000".into()],
+            vec!["rate_hz", "25000", "20000"],
+        ),
+        (
+            vec!["--duration-s".into(), "-1".into()],
+            vec!["duration_s", "-1"],
+        ),
+        (
+            vec!["--step-disturbance".into(), "4:2@2".into()],
+            vec!["joint", "4"],
+        ),
+        (
+            vec![unknown_key.display().to_string()],
+            vec!["ratehz", "line 2"],
+        ),
+        (vec![syntax.display().to_string()], vec!["line 1"]),
+        (
+            vec!["/nonexistent/session.toml".into()],
+            vec!["/nonexistent/session.toml"],
+        ),
+        (vec!["--controller".into(), "pid".into()], vec!["pid"]),
+    ];
+    for (args, needles) in cases {
+        let out_dir = dir.join("run");
+        let mut full = vec![
+            "run".to_string(),
+            "--out".into(),
+            out_dir.display().to_string(),
+        ];
+        full.extend(args.iter().cloned());
+        let refs: Vec<&str> = full.iter().map(String::as_str).collect();
+        let out = supervisor(&refs);
+        assert_exit(&out, 2);
+        let err = String::from_utf8_lossy(&out.stderr);
+        for n in needles {
+            assert!(
+                err.contains(n),
+                "{args:?}: message {err:?} does not mention {n:?}"
+            );
+        }
+        assert!(!out_dir.exists(), "{args:?}: a run directory was created");
+    }
+    assert_eq!(iceoryx2_resources(), before);
+}
+
+/// SIGINT (Ctrl-C) stops every child, writes what ran with `interrupted`, and leaves nothing.
+#[test]
+fn interrupt_stops_children_and_writes_what_ran() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("interrupt");
+    let child = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--out",
+            &dir.display().to_string(),
+            "--duration-s",
+            "60",
+            "--rate-hz",
+            "10000",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start");
+    // Let it get going: the trace and logs appear once processes run.
+    let start = Instant::now();
+    while !dir.join("plant.log").exists() && start.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(700));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
+    let out = child.wait_with_output().expect("wait");
+    assert_exit(&out, 130);
+    let s = summary(&dir);
+    assert_eq!(s["interrupted"], true);
+    let run = s["cycles_run"].as_u64().expect("count");
+    assert!(run > 0 && run < 600_000, "cycles_run {run}");
+    let (_, rows) = trace(&dir);
+    assert_eq!(rows.len() as u64, run, "the trace holds what ran");
+    for pid in controller_pids(&s) {
+        assert!(!pid_alive(pid), "controller {pid} survived");
+    }
+    assert_eq!(
+        iceoryx2_resources(),
+        before,
+        "iceoryx2 resources left behind"
+    );
+}
+
+/// A controller killed mid-run ends the session as a runtime failure (exit 1) naming it; the
+/// supervisor cleans up what the dead process left in shared memory.
+#[test]
+fn killed_controller_is_reported_and_cleaned_up() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("killed_controller");
+    let child = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--out",
+            &dir.display().to_string(),
+            "--duration-s",
+            "60",
+            "--rate-hz",
+            "10000",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start");
+    let start = Instant::now();
+    let victim = loop {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "controller never started"
+        );
+        if let Some(pid) = child_pids(child.id())
+            .into_iter()
+            .find(|p| cmdline(*p).contains("--joint\u{0}2"))
+        {
+            break pid;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: the victim is a grandchild of this test, found by its command line.
+    unsafe { libc::kill(victim as libc::pid_t, libc::SIGKILL) };
+    let out = child.wait_with_output().expect("wait");
+    assert_exit(&out, 1);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("joint") && err.contains("signal 9"), "{err}");
+    let s = summary(&dir);
+    for pid in controller_pids(&s) {
+        assert!(!pid_alive(pid), "controller {pid} survived");
+    }
+    assert!(!pid_alive(victim as u64));
+    assert_eq!(
+        iceoryx2_resources(),
+        before,
+        "iceoryx2 resources left behind"
+    );
+}
+
+fn child_pids(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        // Fields after the parenthesised name: state, ppid, ...
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(parent) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+fn cmdline(pid: u32) -> String {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|b| String::from_utf8_lossy(&b).to_string())
+        .unwrap_or_default()
+}
