@@ -6,6 +6,7 @@ use crate::run_loop::LoopReport;
 use crate::session::{JointFigures, PlantSession};
 use serde::{Deserialize, Serialize};
 use shared_types::latency::{self, LatencySummary};
+use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
 use shared_types::JOINTS;
 use std::io::{BufWriter, Write};
@@ -133,8 +134,9 @@ impl PlantResult {
 }
 
 /// Writes the trace: one row per sample k = 0..N with t and, per joint, q, qd, q_d, e, Ia,
-/// v, F, F^, saturated and held (the command missed its deadline and the last one was held),
-/// every number in its shortest exact form, so that runs compare bit for bit.
+/// v, F, F^, saturated, held (the command missed its deadline and the last one was held) and
+/// the nine NAFC adaptive parameters p^, every number in its shortest exact form, so that runs
+/// compare bit for bit.
 pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
     let mut w = BufWriter::new(std::fs::File::create(path)?);
     write!(w, "t_s")?;
@@ -143,6 +145,9 @@ pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
             w,
             ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j},held{j}"
         )?;
+        for l in 1..=ADAPTIVE_PARAMETERS {
+            write!(w, ",p{j}_{l}_v")?;
+        }
     }
     writeln!(w)?;
     for r in session.trace() {
@@ -167,6 +172,9 @@ pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
                 r.command.saturated[j] as u8,
                 r.command.held[j] as u8
             )?;
+            for p in &r.command.adaptive_parameters[j] {
+                write!(w, ",{p}")?;
+            }
         }
         writeln!(w)?;
     }

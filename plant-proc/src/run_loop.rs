@@ -304,6 +304,7 @@ pub fn run(
                         command.voltage_v[joint] = voltage;
                         command.f_hat_v[joint] = msg.f_hat_v;
                         command.saturated[joint] = msg.saturated != 0;
+                        command.adaptive_parameters[joint] = msg.adaptive_parameters;
                         report.clamped_commands += clamped as u64;
                         report.controller_compute.saturating_record(msg.compute_ns);
                         last_received = monotonic_ns();

@@ -5,6 +5,7 @@
 use crate::faults::DisturbanceSchedule;
 use crate::plant::{split, Plant, State};
 use nalgebra::Vector3;
+use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS, PAPER_MOTOR};
 
 /// The plant state published at sample k.
@@ -33,6 +34,8 @@ pub struct AppliedCommand {
     pub saturated: [bool; JOINTS],
     /// Whether each joint's command is the previous one, held because the new one missed its deadline.
     pub held: [bool; JOINTS],
+    /// Each controller's NAFC adaptive parameters p^ after computing this command (V).
+    pub adaptive_parameters: [[f64; ADAPTIVE_PARAMETERS]; JOINTS],
 }
 
 /// One row of the per-sample trace: the state at t_k and the command computed from it.

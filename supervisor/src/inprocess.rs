@@ -36,6 +36,7 @@ pub fn compute_commands(
         command.voltage_v[j] = out.voltage_v;
         command.f_hat_v[j] = out.f_hat_v;
         command.saturated[j] = out.saturated;
+        command.adaptive_parameters[j] = c.adaptive_parameters();
     }
     command
 }
