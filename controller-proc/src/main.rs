@@ -3,6 +3,7 @@
 use clap::Parser;
 use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, LoopOptions};
 use controller_proc::JointController;
+use shared_types::config::FaultConfig;
 use shared_types::latency;
 use shared_types::os::setup_realtime;
 use shared_types::{SessionConfig, JOINTS};
@@ -31,6 +32,9 @@ struct Cli {
     /// Run directory to write this controller's compute-time histogram into.
     #[arg(long)]
     out: PathBuf,
+    /// A restart: resume from the plant's record of each joint's last accepted command.
+    #[arg(long)]
+    resume: bool,
     /// Seconds to wait for the plant's services.
     #[arg(long, default_value_t = 30.0)]
     open_timeout_s: f64,
@@ -83,10 +87,19 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    // Fault injection: the first stall configured for a hosted joint.
+    let stall = cfg.faults.iter().find_map(|f| match f {
+        FaultConfig::ControllerStall { joint, at_s, duration_s } if joints.iter().any(|j| joint.selects(j - 1)) => {
+            Some((*at_s, Duration::from_secs_f64(*duration_s)))
+        }
+        _ => None,
+    });
     let opts = LoopOptions {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
         spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3) as u64,
+        resume: cli.resume,
+        stall,
     };
     let outcome = run(&mut controllers, &ports, &opts, &stop);
     drop(ports);
@@ -103,6 +116,8 @@ fn main() -> ExitCode {
         ending: report.ending,
         updates: report.updates,
         skipped_samples: report.skipped_samples,
+        resumed_joints: report.resumed_joints.clone(),
+        stalled: report.stalled,
         grants,
     };
     let base = cli

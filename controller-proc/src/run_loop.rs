@@ -13,7 +13,7 @@ use iceoryx2::prelude::*;
 use shared_types::config::{Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
-    CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+    CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
 };
 use shared_types::os::monotonic_ns;
 use shared_types::services::{self, Role, ServiceNames, TransportError};
@@ -31,6 +31,8 @@ pub struct ControllerPorts {
     subscriber: Subscriber<ipc::Service, PlantSample, ()>,
     notifier: Notifier<ipc::Service>,
     listener: Listener<ipc::Service>,
+    resume: Subscriber<ipc::Service, JointResume, ()>,
+    _resume: services::ResumeService,
     _state: services::StateService,
     _command: services::CommandService,
     _state_event: services::EventService,
@@ -48,7 +50,10 @@ impl ControllerPorts {
         let command = services::command_service(&node, &names, role)?;
         let state_event = services::event_service(&node, &names.state_event(), role)?;
         let command_event = services::event_service(&node, &names.command_event(), role)?;
+        let resume = services::resume_service(&node, &names, role)?;
         Ok(Self {
+            resume: services::subscriber(&resume)?,
+            _resume: resume,
             // Subscribe before saying Ready, so the plant's first sample finds us.
             subscriber: services::subscriber(&state)?,
             listener: services::listener(&state_event)?,
@@ -117,6 +122,10 @@ pub struct ControllerReport {
     pub skipped_samples: u64,
     /// Compute time of each joint update (ns).
     pub compute: Histogram<u64>,
+    /// Joints whose adaptive parameters were restored from the plant (1-based).
+    pub resumed_joints: Vec<usize>,
+    /// Whether the injected stall happened.
+    pub stalled: bool,
 }
 
 /// Options of the loop.
@@ -128,6 +137,10 @@ pub struct LoopOptions {
     pub wait: WaitStrategy,
     /// Hybrid spin budget (ns).
     pub spin_budget_ns: u64,
+    /// A restarted controller: resume from the plant's record of the last accepted command.
+    pub resume: bool,
+    /// Fault injection: at this simulated time (s), stay silent for this wall time.
+    pub stall: Option<(f64, Duration)>,
 }
 
 /// Runs the hosted joints' controllers until the plant ends the session or `stop` is set.
@@ -142,11 +155,19 @@ pub fn run(
         updates: 0,
         skipped_samples: 0,
         compute: new_histogram(),
+        resumed_joints: Vec::new(),
+        stalled: false,
     };
     let pid = std::process::id();
-    // Handshake: Ready for every hosted joint, repeated until the first sample shows up.
+    // Handshake: Ready for every hosted joint, repeated until the first sample shows up (and,
+    // for a restarted controller, until the plant has said where each joint stood).
     let mut first: Option<PlantSample> = None;
-    while first.is_none() {
+    let mut to_resume: Vec<usize> = if opts.resume {
+        controllers.iter().map(|c| c.joint).collect()
+    } else {
+        Vec::new()
+    };
+    while first.is_none() || !to_resume.is_empty() {
         if stop.load(Ordering::Relaxed) {
             return Ok(report);
         }
@@ -155,8 +176,23 @@ pub fn run(
         }
         ports.notify()?;
         ports.wait_for_sample(READY_REPEAT)?;
-        first = ports.receive()?;
+        while let Some(r) = ports.resume.receive().map_err(|e| TransportError::new("receive resume", e))? {
+            if let Some(pos) = to_resume.iter().position(|j| *j == r.joint as usize) {
+                to_resume.swap_remove(pos);
+                if let Some(c) = controllers.iter_mut().find(|c| c.joint == r.joint as usize) {
+                    if r.valid != 0 {
+                        c.restore_adaptive_parameters(&r.adaptive_parameters);
+                        report.resumed_joints.push(c.joint + 1);
+                    }
+                }
+            }
+        }
+        // Keep the newest sample; a resuming controller answers only after its resume.
+        while let Some(s) = ports.receive()? {
+            first = Some(s);
+        }
     }
+    let mut stall = opts.stall;
     let notify = opts.wait != WaitStrategy::Spin;
     let mut pending = first;
     loop {
@@ -169,7 +205,7 @@ pub fn run(
             if pending.is_some() && opts.mode == Mode::Realtime {
                 report.skipped_samples += 1;
             } else if let Some(p) = pending {
-                if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify)? {
+                if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)? {
                     report.ending = end;
                     return Ok(report);
                 }
@@ -177,7 +213,7 @@ pub fn run(
             pending = Some(s);
         }
         if let Some(p) = pending.take() {
-            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify)? {
+            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)? {
                 report.ending = end;
                 return Ok(report);
             }
@@ -213,12 +249,21 @@ fn answer(
     report: &mut ControllerReport,
     pid: u32,
     notify: bool,
+    stall: &mut Option<(f64, Duration)>,
 ) -> Result<Option<Ending>, TransportError> {
     if s.flags & SAMPLE_INTERRUPTED != 0 {
         return Ok(Some(Ending::Interrupted));
     }
     if s.flags & SAMPLE_FINAL != 0 {
         return Ok(Some(Ending::Finished));
+    }
+    if let Some((at_s, silence)) = *stall {
+        if s.t_s >= at_s {
+            // The injected fault: this controller goes silent, then answers as if nothing happened.
+            std::thread::sleep(silence);
+            *stall = None;
+            report.stalled = true;
+        }
     }
     for c in controllers.iter_mut() {
         let j = c.joint;
@@ -263,6 +308,10 @@ pub struct ControllerResult {
     pub updates: u64,
     /// Samples skipped in real time.
     pub skipped_samples: u64,
+    /// Joints resumed from the plant's record (1-based).
+    pub resumed_joints: Vec<usize>,
+    /// Whether an injected stall happened.
+    pub stalled: bool,
     /// What the OS granted.
     pub grants: shared_types::os::Grants,
 }

@@ -2,7 +2,7 @@
 //! counters, latency percentiles, what the OS granted), the per-sample trace as CSV, and its
 //! histograms for the supervisor to merge and report.
 
-use crate::run_loop::LoopReport;
+use crate::run_loop::{LoopReport, PlantEvent};
 use crate::session::{JointFigures, PlantSession};
 use serde::{Deserialize, Serialize};
 use shared_types::latency::{self, LatencySummary};
@@ -94,6 +94,8 @@ pub struct PlantResult {
     pub controller_compute_reported: LatencySummary,
     /// What the OS granted the plant.
     pub grants: Grants,
+    /// Watchdog trips and controller changes.
+    pub events: Vec<PlantEvent>,
 }
 
 impl PlantResult {
@@ -129,6 +131,7 @@ impl PlantResult {
                 .map(|r| LatencySummary::of(&r.controller_compute))
                 .unwrap_or_default(),
             grants,
+            events: report.map(|r| r.events.clone()).unwrap_or_default(),
         }
     }
 }

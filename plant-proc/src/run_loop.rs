@@ -14,10 +14,10 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use shared_types::config::{Mode, WaitStrategy};
+use shared_types::config::{Mode, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
-    CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+    CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns};
 use shared_types::services::{self, Role, ServiceNames, TransportError};
@@ -82,6 +82,44 @@ pub struct LoopReport {
     pub wake_lateness: Histogram<u64>,
     /// Controller compute time carried by the accepted commands (ns).
     pub controller_compute: Histogram<u64>,
+    /// Watchdog trips and controller changes, in the order they happened.
+    pub events: Vec<PlantEvent>,
+    /// Events that did not fit the preallocated list.
+    pub events_dropped: u64,
+}
+
+/// Most events a run records; the list is allocated before the first cycle.
+pub const MAX_EVENTS: usize = 1024;
+
+/// What happened to a joint's command stream, as the plant saw it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantEventKind {
+    /// No valid command for `watchdog_periods` periods: the safe action applies.
+    WatchdogTripped,
+    /// Valid commands are back.
+    WatchdogCleared,
+    /// A Ready came during the run (a restarted controller); the plant answered with its state.
+    ResumeSent,
+    /// The first command accepted from a new controller process.
+    ControllerChanged,
+}
+
+/// One event of a run.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PlantEvent {
+    /// What happened.
+    pub kind: PlantEventKind,
+    /// 1-based joint.
+    pub joint: usize,
+    /// Cycle k it happened in.
+    pub cycle: u64,
+    /// Simulated time t_k (s).
+    pub t_s: f64,
+    /// CLOCK_MONOTONIC when the plant saw it (ns).
+    pub wall_ns: u64,
+    /// Process id of the controller concerned (0 if unknown).
+    pub pid: u32,
 }
 
 /// How the loop waits, derived from the session.
@@ -123,6 +161,8 @@ pub struct PlantPorts {
     subscriber: Subscriber<ipc::Service, JointCommand, ()>,
     notifier: Notifier<ipc::Service>,
     listener: Listener<ipc::Service>,
+    resume: Publisher<ipc::Service, JointResume, ()>,
+    _resume: services::ResumeService,
     _state: services::StateService,
     _command: services::CommandService,
     _state_event: services::EventService,
@@ -139,7 +179,10 @@ impl PlantPorts {
         let command = services::command_service(&node, &names, Role::Create)?;
         let state_event = services::event_service(&node, &names.state_event(), Role::Create)?;
         let command_event = services::event_service(&node, &names.command_event(), Role::Create)?;
+        let resume = services::resume_service(&node, &names, Role::Create)?;
         Ok(Self {
+            resume: services::publisher(&resume)?,
+            _resume: resume,
             subscriber: services::subscriber(&command)?,
             listener: services::listener(&command_event)?,
             publisher: services::publisher(&state)?,
@@ -166,6 +209,13 @@ impl PlantPorts {
                 .map_err(|e| TransportError::new("notify sample", e))?;
         }
         Ok(())
+    }
+
+    fn send_resume(&self, msg: JointResume) -> Result<(), TransportError> {
+        self.resume
+            .send_copy(msg)
+            .map(|_| ())
+            .map_err(|e| TransportError::new("send resume", e))
     }
 
     /// Blocks until a command is notified or `timeout` passes; drains the notifications.
@@ -245,7 +295,14 @@ pub fn run(
         round_trip: new_histogram(),
         wake_lateness: new_histogram(),
         controller_compute: new_histogram(),
+        events: Vec::with_capacity(MAX_EVENTS),
+        events_dropped: 0,
     };
+    let watchdog = WatchdogSettings {
+        periods: session.watchdog_periods,
+        action: session.safe_action,
+    };
+    let mut joints = [JointWatch::default(); JOINTS];
     let realtime = pacing.mode == Mode::Realtime;
     // Spinning readers poll; only blocking ones need the notification's system call.
     let notify = pacing.wait != WaitStrategy::Spin;
@@ -267,7 +324,7 @@ pub fn run(
                 .wake_lateness
                 .saturating_record(monotonic_ns().saturating_sub(period_start));
         }
-        let s = session.sample();
+        let s = session.measure();
         let published_ns = monotonic_ns();
         ports.publish(
             PlantSample {
@@ -301,6 +358,20 @@ pub fn run(
                         clamped,
                     } => {
                         got |= 1 << joint;
+                        let w = &mut joints[joint];
+                        let now = monotonic_ns();
+                        if w.pid != 0 && w.pid != msg.pid {
+                            record(&mut report, PlantEventKind::ControllerChanged, joint, &s, now, msg.pid);
+                        }
+                        if w.tripped {
+                            record(&mut report, PlantEventKind::WatchdogCleared, joint, &s, now, msg.pid);
+                        }
+                        *w = JointWatch {
+                            pid: msg.pid,
+                            silent: 0,
+                            tripped: false,
+                            accepted_any: true,
+                        };
                         command.voltage_v[joint] = voltage;
                         command.f_hat_v[joint] = msg.f_hat_v;
                         command.saturated[joint] = msg.saturated != 0;
@@ -310,7 +381,21 @@ pub fn run(
                         last_received = monotonic_ns();
                     }
                     Verdict::Late => report.late_commands += 1,
-                    Verdict::Handshake => {}
+                    Verdict::Handshake => {
+                        let j = msg.joint as usize;
+                        if j < JOINTS {
+                            let last = session.last_command();
+                            ports.send_resume(JointResume {
+                                cycle: k.saturating_sub(1),
+                                joint: msg.joint,
+                                valid: joints[j].accepted_any as u32,
+                                voltage_v: last.voltage_v[j],
+                                f_hat_v: last.f_hat_v[j],
+                                adaptive_parameters: last.adaptive_parameters[j],
+                            })?;
+                            record(&mut report, PlantEventKind::ResumeSent, j, &s, monotonic_ns(), msg.pid);
+                        }
+                    }
                     Verdict::Reject => report.rejected_commands += 1,
                 }
             }
@@ -324,6 +409,21 @@ pub fn run(
                     let missed = got & (1 << j) == 0;
                     report.joint_misses[j] += missed as u64;
                     command.held[j] = missed;
+                    if !missed {
+                        continue;
+                    }
+                    let w = &mut joints[j];
+                    w.silent += 1;
+                    if w.silent >= watchdog.periods && !w.tripped {
+                        w.tripped = true;
+                        let pid = w.pid;
+                        record(&mut report, PlantEventKind::WatchdogTripped, j, &s, now, pid);
+                    }
+                    if w.tripped && watchdog.action == SafeAction::Zero {
+                        command.voltage_v[j] = 0.0;
+                        command.f_hat_v[j] = 0.0;
+                        command.saturated[j] = false;
+                    }
                 }
                 break;
             }
@@ -384,6 +484,43 @@ pub fn run(
         true,
     )?;
     Ok(report)
+}
+
+/// The watchdog's settings.
+#[derive(Debug, Clone, Copy)]
+struct WatchdogSettings {
+    periods: u32,
+    action: SafeAction,
+}
+
+/// What the plant tracks of one joint's command stream.
+#[derive(Debug, Clone, Copy, Default)]
+struct JointWatch {
+    /// Process id of the last accepted command's sender.
+    pid: u32,
+    /// Consecutive periods without a valid command.
+    silent: u32,
+    /// Whether the safe action applies.
+    tripped: bool,
+    /// Whether any command was accepted yet.
+    accepted_any: bool,
+}
+
+/// Appends an event without ever growing the preallocated list.
+#[inline]
+fn record(report: &mut LoopReport, kind: PlantEventKind, joint: usize, s: &crate::session::Sample, wall_ns: u64, pid: u32) {
+    if report.events.len() < report.events.capacity() {
+        report.events.push(PlantEvent {
+            kind,
+            joint: joint + 1,
+            cycle: s.cycle,
+            t_s: s.t_s,
+            wall_ns,
+            pid,
+        });
+    } else {
+        report.events_dropped += 1;
+    }
 }
 
 /// Sleeps, spins, or both, until the absolute time `t_ns`.

@@ -2,9 +2,10 @@
 //! from it held over [t_k, t_{k+1}), and everything a report needs recorded on the way into
 //! buffers sized before the first cycle, so that the loop allocates nothing.
 
-use crate::faults::DisturbanceSchedule;
+use crate::faults::{payload_from_config, DisturbanceSchedule, PayloadChange, SensorNoise};
 use crate::plant::{split, Plant, State};
 use nalgebra::Vector3;
+use shared_types::config::SafeAction;
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS, PAPER_MOTOR};
 
@@ -109,6 +110,13 @@ pub struct PlantSession {
     pub nominal: NominalModel,
     /// Disturbance voltages.
     pub disturbances: DisturbanceSchedule,
+    /// Noise on the published measurements.
+    pub noise: SensorNoise,
+    /// Real time: periods without a valid command before a joint gets the safe action.
+    pub watchdog_periods: u32,
+    /// What it gets then.
+    pub safe_action: SafeAction,
+    payload: Option<PayloadChange<3>>,
     rate_hz: f64,
     cycles: u64,
     substeps: u64,
@@ -123,8 +131,13 @@ impl PlantSession {
     /// A session at rest at q0, with its trace preallocated for N + 1 rows.
     pub fn new(cfg: &SessionConfig) -> Self {
         let cycles = cfg.cycles();
+        let plant = Plant::from_config(cfg);
         Self {
-            plant: Plant::from_config(cfg),
+            payload: payload_from_config(cfg, &plant.arm),
+            noise: SensorNoise::from_config(cfg),
+            watchdog_periods: cfg.plant.watchdog_periods,
+            safe_action: cfg.plant.safe_action,
+            plant,
             trajectory: DesiredTrajectory::from_config(cfg),
             nominal: NominalModel::new(&PAPER_MOTOR, cfg.controller.estimate_ratio),
             disturbances: DisturbanceSchedule::from_config(cfg),
@@ -167,6 +180,15 @@ impl PlantSession {
         }
     }
 
+    /// The sample as the sensors report it: the state at t_k plus any configured noise. The
+    /// controllers see this one; the trace and the figures keep the exact state.
+    #[inline]
+    pub fn measure(&mut self) -> Sample {
+        let mut s = self.sample();
+        self.noise.apply(s.t_s, &mut s.q_rad, &mut s.qd_rad_s, &mut s.ia_a);
+        s
+    }
+
     /// The command held from the last cycle.
     pub fn last_command(&self) -> AppliedCommand {
         self.last_command
@@ -185,6 +207,11 @@ impl PlantSession {
         self.record_row(command);
         for i in 0..self.substeps {
             let n = first_step + i;
+            if self.payload.as_ref().is_some_and(|p| n >= p.start_step) {
+                if let Some(p) = self.payload.take() {
+                    self.plant.arm = p.arm;
+                }
+            }
             self.take_fine_figures(n, Some(command));
             self.state = self
                 .plant

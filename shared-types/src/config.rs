@@ -136,6 +136,8 @@ pub struct SessionConfig {
     pub controller: ControllerConfig,
     /// Real-time options.
     pub realtime: RealtimeConfig,
+    /// Supervision of the processes.
+    pub supervisor: SupervisorConfig,
     /// Faults to inject, `[[fault]]` in the file.
     #[serde(rename = "fault")]
     pub faults: Vec<FaultConfig>,
@@ -151,6 +153,10 @@ pub struct PlantConfig {
     pub integration_step_s: f64,
     /// Viscous joint friction fv, tau_f = fv qd (N m s/rad).
     pub viscous_friction_n_m_s: [f64; JOINTS],
+    /// Real time: periods without a valid command after which a joint gets the safe action.
+    pub watchdog_periods: u32,
+    /// What a joint gets once its watchdog trips.
+    pub safe_action: SafeAction,
 }
 
 /// `[trajectory]`.
@@ -271,6 +277,74 @@ pub enum FaultConfig {
         /// phi (V).
         volts: f64,
     },
+    /// Seeded Gaussian noise on the q, qd and Ia the plant publishes (its own state stays exact).
+    SensorNoise {
+        /// Joint(s) whose measurements are noisy.
+        joint: JointSelector,
+        /// Start time (s).
+        #[serde(default)]
+        at_s: f64,
+        /// Standard deviation on q (rad).
+        #[serde(default)]
+        q_std_rad: f64,
+        /// Standard deviation on qd (rad/s).
+        #[serde(default)]
+        qd_std_rad_s: f64,
+        /// Standard deviation on Ia (A).
+        #[serde(default)]
+        ia_std_a: f64,
+        /// Seed of the generator, so a noisy run repeats exactly.
+        #[serde(default)]
+        seed: u64,
+    },
+    /// An extra point mass at the tool (the origin of frame 3) from `at_s` on.
+    Payload {
+        /// Start time (s).
+        at_s: f64,
+        /// Mass (kg).
+        mass_kg: f64,
+    },
+    /// A joint's controller stops answering for `duration_s` of wall time from `at_s` on.
+    ControllerStall {
+        /// The joint (one, 1-based).
+        joint: JointSelector,
+        /// Simulated time it stalls at (s).
+        at_s: f64,
+        /// Wall time it stays silent (s).
+        duration_s: f64,
+    },
+    /// The supervisor SIGKILLs a joint's controller process at a simulated time.
+    KillController {
+        /// The joint (one, 1-based).
+        joint: JointSelector,
+        /// Simulated time of the kill (s).
+        at_s: f64,
+    },
+}
+
+/// What the plant applies to a joint whose controller has been silent too long.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SafeAction {
+    /// Keep the last valid voltage.
+    #[default]
+    Hold,
+    /// Apply 0 V.
+    Zero,
+}
+
+/// `[supervisor]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    /// Restarts allowed per joint's controller before the session fails.
+    pub max_restarts: u32,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self { max_restarts: 3 }
+    }
 }
 
 impl Default for SessionConfig {
@@ -284,6 +358,7 @@ impl Default for SessionConfig {
             trajectory: TrajectoryConfig::default(),
             controller: ControllerConfig::default(),
             realtime: RealtimeConfig::default(),
+            supervisor: SupervisorConfig::default(),
             faults: Vec::new(),
         }
     }
@@ -295,6 +370,8 @@ impl Default for PlantConfig {
             initial_q_rad: [0.0, std::f64::consts::FRAC_PI_2, 0.0],
             integration_step_s: 1e-5,
             viscous_friction_n_m_s: [0.0; JOINTS],
+            watchdog_periods: 10,
+            safe_action: SafeAction::Hold,
         }
     }
 }
@@ -507,6 +584,9 @@ impl SessionConfig {
                 "must be a SCHED_FIFO priority from 1 to 99",
             ));
         }
+        if self.plant.watchdog_periods == 0 {
+            return Err(ConfigError::invalid("plant.watchdog_periods", 0, "must be at least 1"));
+        }
         for (i, fault) in self.faults.iter().enumerate() {
             fault.validate(&format!("fault[{i}]"))?;
         }
@@ -515,19 +595,61 @@ impl SessionConfig {
 }
 
 impl FaultConfig {
-    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+    /// The simulated time the fault starts (s).
+    pub fn at_s(&self) -> f64 {
         match self {
-            FaultConfig::StepDisturbance { joint, at_s, volts } => {
+            FaultConfig::StepDisturbance { at_s, .. }
+            | FaultConfig::SensorNoise { at_s, .. }
+            | FaultConfig::Payload { at_s, .. }
+            | FaultConfig::ControllerStall { at_s, .. }
+            | FaultConfig::KillController { at_s, .. } => *at_s,
+        }
+    }
+
+    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+        let at = self.at_s();
+        check(&format!("{key}.at_s"), at, at >= 0.0, "must be 0 or more")?;
+        match self {
+            FaultConfig::StepDisturbance { joint, volts, .. } => {
                 validate_joint(&format!("{key}.joint"), joint)?;
-                check(
-                    &format!("{key}.at_s"),
-                    *at_s,
-                    *at_s >= 0.0,
-                    "must be 0 or more",
-                )?;
                 check(&format!("{key}.volts"), *volts, true, "")
             }
+            FaultConfig::SensorNoise {
+                joint,
+                q_std_rad,
+                qd_std_rad_s,
+                ia_std_a,
+                ..
+            } => {
+                validate_joint(&format!("{key}.joint"), joint)?;
+                for (name, v) in [("q_std_rad", q_std_rad), ("qd_std_rad_s", qd_std_rad_s), ("ia_std_a", ia_std_a)] {
+                    check(&format!("{key}.{name}"), *v, *v >= 0.0, "must be 0 or more")?;
+                }
+                Ok(())
+            }
+            FaultConfig::Payload { mass_kg, .. } => check(
+                &format!("{key}.mass_kg"),
+                *mass_kg,
+                *mass_kg > 0.0,
+                "must be greater than 0",
+            ),
+            FaultConfig::ControllerStall { joint, duration_s, .. } => {
+                validate_single_joint(&format!("{key}.joint"), joint)?;
+                positive(&format!("{key}.duration_s"), *duration_s)
+            }
+            FaultConfig::KillController { joint, .. } => validate_single_joint(&format!("{key}.joint"), joint),
         }
+    }
+}
+
+fn validate_single_joint(key: &str, joint: &JointSelector) -> Result<(), ConfigError> {
+    match joint {
+        JointSelector::All(_) => Err(ConfigError::invalid(
+            key,
+            joint,
+            format!("must be one joint from 1 to {JOINTS}: a process fault acts on one controller"),
+        )),
+        _ => validate_joint(key, joint),
     }
 }
 
@@ -596,16 +718,14 @@ mod tests {
         "#;
         let cfg = parse(text).expect("SPEC's example is valid");
         assert_eq!(cfg.faults.len(), 2);
-        match &cfg.faults[1] {
-            FaultConfig::StepDisturbance { joint, .. } => {
-                assert!(joint.selects(0) && joint.selects(2))
-            }
-        }
-        match &cfg.faults[0] {
-            FaultConfig::StepDisturbance { joint, .. } => {
-                assert!(joint.selects(1) && !joint.selects(0))
-            }
-        }
+        let FaultConfig::StepDisturbance { joint, .. } = &cfg.faults[1] else {
+            panic!("a step disturbance")
+        };
+        assert!(joint.selects(0) && joint.selects(2));
+        let FaultConfig::StepDisturbance { joint, .. } = &cfg.faults[0] else {
+            panic!("a step disturbance")
+        };
+        assert!(joint.selects(1) && !joint.selects(0));
         let again = parse(&cfg.to_toml_string()).expect("round trip");
         assert_eq!(again, cfg);
     }
@@ -648,6 +768,34 @@ mod tests {
                 "[[fault]]\nkind = \"step_disturbance\"\njoint = 0\nat_s = 1.0\nvolts = 2.0"
             ),
             "fault[0].joint"
+        );
+    }
+
+    #[test]
+    fn every_fault_kind_parses_and_is_checked() {
+        let cfg = parse(
+            "[[fault]]\nkind = \"sensor_noise\"\njoint = \"all\"\nq_std_rad = 1e-6\nseed = 7\n\
+             [[fault]]\nkind = \"payload\"\nat_s = 2.0\nmass_kg = 3.0\n\
+             [[fault]]\nkind = \"controller_stall\"\njoint = 1\nat_s = 1.0\nduration_s = 0.05\n\
+             [[fault]]\nkind = \"kill_controller\"\njoint = 3\nat_s = 1.5\n",
+        )
+        .expect("valid");
+        assert_eq!(cfg.faults.len(), 4);
+        assert_eq!(
+            invalid_key("[[fault]]\nkind = \"kill_controller\"\njoint = \"all\"\nat_s = 1.0"),
+            "fault[0].joint"
+        );
+        assert_eq!(
+            invalid_key("[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass_kg = -1.0"),
+            "fault[0].mass_kg"
+        );
+        assert_eq!(
+            invalid_key("[[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 1.0\nduration_s = 0.0"),
+            "fault[0].duration_s"
+        );
+        assert_eq!(
+            invalid_key("[[fault]]\nkind = \"sensor_noise\"\njoint = 2\nia_std_a = nan"),
+            "fault[0].ia_std_a"
         );
     }
 

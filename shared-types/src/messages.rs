@@ -91,3 +91,23 @@ impl JointCommand {
         }
     }
 }
+
+/// The plant's answer to a Ready in mid-session: the state a restarted controller resumes from,
+/// taken from the last command the plant accepted for that joint.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nafc_stack::JointResume")]
+pub struct JointResume {
+    /// Cycle of the last accepted command.
+    pub cycle: u64,
+    /// 0-based joint index.
+    pub joint: u32,
+    /// 1 if the plant had accepted any command for this joint, else 0 (start from scratch).
+    pub valid: u32,
+    /// Voltage of that command (V).
+    pub voltage_v: f64,
+    /// F^ of that command (V).
+    pub f_hat_v: f64,
+    /// NAFC adaptive parameters p^ after that command (V).
+    pub adaptive_parameters: [f64; ADAPTIVE_PARAMETERS],
+}

@@ -5,7 +5,7 @@
 //! processes publish commands, each cycle brings one command per joint, and a restarted or
 //! monitoring process must be able to join; the limits below say why each is what it is.
 
-use crate::messages::{JointCommand, PlantSample};
+use crate::messages::{JointCommand, JointResume, PlantSample};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -75,6 +75,11 @@ impl ServiceNames {
     /// Pub/sub of [`JointCommand`].
     pub fn command(&self) -> String {
         format!("{SERVICE_PREFIX}/{}/command", self.session)
+    }
+
+    /// Pub/sub of [`JointResume`], the plant's answer to a restarted controller.
+    pub fn resume(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/resume", self.session)
     }
 
     /// Event: a sample was published.
@@ -202,6 +207,29 @@ pub fn command_service(
             }
         },
     )
+}
+
+/// The resume service: few messages, each answering one Ready, so a small buffer does.
+pub type ResumeService = publish_subscribe::PortFactory<ipc::Service, JointResume, ()>;
+
+/// The resume service of a session.
+pub fn resume_service(node: &Node<ipc::Service>, names: &ServiceNames, role: Role) -> Result<ResumeService, TransportError> {
+    let name = service_name(&names.resume())?;
+    with_retry(role, &format!("{} service {}", verb(role), names.resume()), || {
+        let b = node
+            .service_builder(&name)
+            .publish_subscribe::<JointResume>()
+            .max_publishers(1)
+            .max_subscribers(MAX_STATE_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(8)
+            .history_size(0)
+            .enable_safe_overflow(true);
+        match role {
+            Role::Create => b.create().map_err(|e| format!("{e:?}")),
+            Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+        }
+    })
 }
 
 /// An event service of a session (`name` from [`ServiceNames`]).

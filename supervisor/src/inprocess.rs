@@ -12,7 +12,7 @@ pub fn run_in_process(cfg: &SessionConfig) -> Result<PlantSession, SessionError>
     let mut controllers: [JointController; JOINTS] =
         std::array::from_fn(|j| JointController::from_config(cfg, j));
     while !session.is_done() {
-        let sample = session.sample();
+        let sample = session.measure();
         let command = compute_commands(&mut controllers, &sample);
         session.advance(&command)?;
     }

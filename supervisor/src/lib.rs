@@ -4,5 +4,7 @@
 pub mod cli;
 pub mod inprocess;
 pub mod launch;
+pub mod plots;
 pub mod report;
 pub mod run;
+pub mod trace;

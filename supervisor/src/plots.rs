@@ -1,0 +1,872 @@
+//! SVG plots of a run: the paper's figures from `trace.csv`, and latency percentile
+//! curves from the `.hgrm` files.
+//!
+//! | function | file | paper |
+//! |---|---|---|
+//! | [`tracking_error`] | `tracking_error.svg` | Figs. 4, 9 |
+//! | [`uncertainty`] | `uncertainty_joint{j}.svg` | Figs. 6, 7, 11 |
+//! | [`voltages`] | `voltages.svg` | Fig. 8 |
+//! | [`adaptive_parameters`] | `adaptive_parameters_joint{j}.svg` | Fig. 5 |
+//! | [`compare_joint_error`] | caller's path | Fig. 10 |
+//! | [`latency_percentiles`] | caller's path (`latency_percentiles.svg` in a run) | - |
+//!
+//! Text is written as SVG `<text>` elements (plotters' SVG backend with its built-in
+//! size estimate), so no font files or font libraries are needed. Long traces are
+//! decimated for drawing only ([`decimate`]: first and last point plus the minimum and
+//! maximum of every pixel column), never for any number a report prints.
+
+use crate::trace::{Trace, TraceError};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::path::{Path, PathBuf};
+
+/// The command limit u_max (Table 4), drawn on the voltage plot when it is approached.
+pub const U_MAX_V: f64 = 40.0;
+/// Voltages above this magnitude make [`voltages`] draw the +/- u_max lines.
+pub const U_LIMIT_DRAW_THRESHOLD_V: f64 = 30.0;
+/// Pixel columns a series is decimated to; each keeps at most two points.
+pub const DECIMATION_BUCKETS: usize = 1000;
+/// The file names of the run plots.
+pub const TRACKING_ERROR_SVG: &str = "tracking_error.svg";
+/// See [`voltages`].
+pub const VOLTAGES_SVG: &str = "voltages.svg";
+/// See [`latency_percentiles`].
+pub const LATENCY_SVG: &str = "latency_percentiles.svg";
+/// The joint whose uncertainty and adaptive parameters a run directory gets (the paper's).
+pub const RUN_PLOT_JOINT: usize = 2;
+/// Names of the fuzzy sets of each input, in rule order.
+pub const FUZZY_SETS: [&str; 3] = ["N", "Z", "P"];
+
+const WIDTH: u32 = 1200;
+const HEIGHT: u32 = 640;
+const LEGEND_WIDTH: u32 = 190;
+const FONT: &str = "sans-serif";
+
+/// Why a plot could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The trace could not be read.
+    #[error(transparent)]
+    Trace(#[from] TraceError),
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The trace lacks a column the plot needs.
+    #[error("trace has no column `{0}`")]
+    MissingColumn(String),
+    /// A `.hgrm` line is not a percentile row.
+    #[error("{}:{line}: {message}", path.display())]
+    Hgrm {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// There is nothing to draw.
+    #[error("{0}: nothing to plot")]
+    NoData(String),
+    /// plotters failed.
+    #[error("drawing {}: {message}", path.display())]
+    Draw {
+        /// The file being drawn.
+        path: PathBuf,
+        /// plotters' message.
+        message: String,
+    },
+}
+
+// ---------------------------------------------------------------------------------
+// Decimation
+
+/// Points of `(x, y)` to draw at most `buckets` pixel columns wide: the first and the
+/// last point, and in every column (equal spans of x between the first and last x) the
+/// point of minimum and of maximum y, in their original order. Non-finite points are
+/// dropped. Series of at most `2 * buckets + 2` points are returned whole.
+pub fn decimate(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> {
+    let pts: Vec<(f64, f64)> = x
+        .iter()
+        .zip(y)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(&a, &b)| (a, b))
+        .collect();
+    let buckets = buckets.max(1);
+    if pts.len() <= 2 * buckets + 2 {
+        return pts;
+    }
+    let n = pts.len();
+    let (x0, x1) = (pts[0].0, pts[n - 1].0);
+    let span = x1 - x0;
+    // Column of point i: by x when x spans a range, else by index.
+    let column = |i: usize| -> usize {
+        let f = if span > 0.0 {
+            (pts[i].0 - x0) / span
+        } else {
+            i as f64 / (n - 1) as f64
+        };
+        ((f * buckets as f64) as usize).min(buckets - 1)
+    };
+    let mut out = Vec::with_capacity(2 * buckets + 2);
+    out.push(pts[0]);
+    let mut last_kept = 0usize;
+    let mut i = 1usize;
+    while i < n - 1 {
+        let b = column(i);
+        let (mut imin, mut imax) = (i, i);
+        let mut j = i + 1;
+        while j < n - 1 && column(j) == b {
+            if pts[j].1 < pts[imin].1 {
+                imin = j;
+            }
+            if pts[j].1 > pts[imax].1 {
+                imax = j;
+            }
+            j += 1;
+        }
+        let (lo, hi) = if imin <= imax {
+            (imin, imax)
+        } else {
+            (imax, imin)
+        };
+        for k in [lo, hi] {
+            if k != last_kept {
+                out.push(pts[k]);
+                last_kept = k;
+            }
+        }
+        i = j;
+    }
+    out.push(pts[n - 1]);
+    out
+}
+
+// ---------------------------------------------------------------------------------
+// .hgrm
+
+/// Reads an HdrHistogram percentile file (`Value Percentile TotalCount 1/(1-Percentile)`
+/// rows after a header, `#[...` footer lines) into `(value in the file's unit, here
+/// microseconds, percentile in 0..=1)`. An empty histogram gives an empty list.
+pub fn read_hgrm(path: &Path) -> Result<Vec<(f64, f64)>, PlotError> {
+    let text = std::fs::read_to_string(path).map_err(|source| PlotError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_hgrm(&text).map_err(|(line, message)| PlotError::Hgrm {
+        path: path.to_path_buf(),
+        line,
+        message,
+    })
+}
+
+/// [`read_hgrm`] on text; errors are `(1-based line, message)`.
+pub fn parse_hgrm(text: &str) -> Result<Vec<(f64, f64)>, (usize, String)> {
+    let mut rows = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line_no = i + 1;
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with("Value") {
+            continue;
+        }
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if !(3..=4).contains(&fields.len()) {
+            return Err((
+                line_no,
+                format!("expected 3 or 4 fields, found {}", fields.len()),
+            ));
+        }
+        let num = |k: usize, what: &str| -> Result<f64, (usize, String)> {
+            fields[k]
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| (line_no, format!("{what} `{}` is not a number", fields[k])))
+        };
+        let value = num(0, "value")?;
+        let p = num(1, "percentile")?;
+        num(2, "total count")?;
+        if !(0.0..=1.0).contains(&p) {
+            return Err((line_no, format!("percentile {p} is outside 0..1")));
+        }
+        rows.push((value, p));
+    }
+    Ok(rows)
+}
+
+// ---------------------------------------------------------------------------------
+// Drawing helpers
+
+const PALETTE: [RGBColor; 9] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(100, 100, 100),
+    RGBColor(23, 190, 207),
+];
+
+struct Series {
+    label: String,
+    points: Vec<(f64, f64)>,
+    color: RGBColor,
+    dashed: bool,
+}
+
+impl Series {
+    fn line(label: impl Into<String>, x: &[f64], y: &[f64], color: RGBColor) -> Series {
+        Series {
+            label: label.into(),
+            points: decimate(x, y, DECIMATION_BUCKETS),
+            color,
+            dashed: false,
+        }
+    }
+}
+
+/// How an axis maps its numbers to labels.
+#[derive(Clone, Copy)]
+enum Axis {
+    /// Plain numbers.
+    Linear,
+    /// Values are log10 of the quantity; labelled by 10^v.
+    Log10,
+    /// Values are log10(1/(1-p)); labelled 0%, 90%, 99%, 99.9%, ...
+    PercentileLog,
+}
+
+struct Panel {
+    caption: String,
+    x_desc: String,
+    y_desc: String,
+    x_axis: Axis,
+    y_axis: Axis,
+    /// Forced x range (else the data's).
+    x_range: Option<(f64, f64)>,
+    /// Values the y range must include.
+    y_include: Vec<f64>,
+    series: Vec<Series>,
+}
+
+fn draw_err(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    move |message| PlotError::Draw {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+fn data_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    values.fold(None, |acc, v| match acc {
+        None => Some((v, v)),
+        Some((lo, hi)) => Some((lo.min(v), hi.max(v))),
+    })
+}
+
+fn padded(lo: f64, hi: f64, frac: f64) -> (f64, f64) {
+    let span = hi - lo;
+    if span > 0.0 {
+        (lo - frac * span, hi + frac * span)
+    } else {
+        let pad = if lo != 0.0 { 0.1 * lo.abs() } else { 1.0 };
+        (lo - pad, hi + pad)
+    }
+}
+
+/// Tick labels readable at any scale: fixed decimals for ordinary magnitudes, and
+/// mantissa-exponent for very small or large ones, with as many digits as the tick
+/// step needs.
+fn number_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
+    let span = (hi - lo).abs().max(f64::MIN_POSITIVE);
+    let step = span / 10.0;
+    let max_abs = lo.abs().max(hi.abs());
+    let step_exp = step.log10().floor() as i32;
+    let exp = max_abs.max(f64::MIN_POSITIVE).log10().floor() as i32;
+    move |v: &f64| {
+        let v = *v;
+        if v.abs() < step * 1e-6 {
+            return "0".to_string();
+        }
+        if max_abs < 1e-3 || max_abs >= 1e5 {
+            // One exponent for the whole axis, so the labels line up.
+            let digits = (exp - step_exp).clamp(0, 4) as usize;
+            let mantissa = v / 10f64.powi(exp);
+            format!("{mantissa:.digits$}e{exp}")
+        } else {
+            let digits = (-step_exp).clamp(0, 8) as usize;
+            format!("{v:.digits$}")
+        }
+    }
+}
+
+fn log10_label(v: &f64) -> String {
+    let x = 10f64.powf(*v);
+    if x >= 1e5 || x < 1e-2 {
+        format!("{x:.1e}")
+    } else if x >= 10.0 {
+        format!("{x:.0}")
+    } else if x >= 1.0 {
+        format!("{x:.1}")
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+/// 0 -> "0%", 1 -> "90%", 2 -> "99%", 3 -> "99.9%", ...; "" off the decades.
+fn percentile_label(v: &f64) -> String {
+    let d = v.round();
+    if (v - d).abs() > 1e-6 || d < 0.0 {
+        return String::new();
+    }
+    match d as u32 {
+        0 => "0%".to_string(),
+        1 => "90%".to_string(),
+        2 => "99%".to_string(),
+        n => format!("99.{}%", "9".repeat(n as usize - 2)),
+    }
+}
+
+fn formatter(axis: Axis, lo: f64, hi: f64) -> Box<dyn Fn(&f64) -> String> {
+    match axis {
+        Axis::Linear => Box::new(number_formatter(lo, hi)),
+        Axis::Log10 => Box::new(log10_label),
+        Axis::PercentileLog => Box::new(percentile_label),
+    }
+}
+
+/// Draws one chart with its legend (a column at the right, when there are several
+/// series) into `area`.
+fn draw_panel(
+    area: &DrawingArea<SVGBackend<'_>, Shift>,
+    panel: &Panel,
+    path: &Path,
+) -> Result<(), PlotError> {
+    let err = draw_err(path);
+    let all = || panel.series.iter().flat_map(|s| s.points.iter());
+    let (x_lo, x_hi) = match panel.x_range {
+        Some(r) => r,
+        None => {
+            let (lo, hi) = data_range(all().map(|p| p.0))
+                .ok_or_else(|| PlotError::NoData(panel.caption.clone()))?;
+            if hi > lo {
+                (lo, hi)
+            } else {
+                padded(lo, hi, 0.0)
+            }
+        }
+    };
+    let (y_lo, y_hi) = data_range(all().map(|p| p.1).chain(panel.y_include.iter().copied()))
+        .ok_or_else(|| PlotError::NoData(panel.caption.clone()))?;
+    let (y_lo, y_hi) = padded(y_lo, y_hi, 0.05);
+
+    // Series with an empty label (e.g. the second limit line) share the entry before.
+    let labelled: Vec<&Series> = panel.series.iter().filter(|s| !s.label.is_empty()).collect();
+    let legend = labelled.len() > 1;
+    let (chart_area, legend_area) = if legend {
+        let (w, _) = area.dim_in_pixel();
+        let (a, b) = area.split_horizontally(w.saturating_sub(LEGEND_WIDTH));
+        (a, Some(b))
+    } else {
+        (area.clone(), None)
+    };
+
+    let mut chart = ChartBuilder::on(&chart_area)
+        .caption(&panel.caption, (FONT, 24))
+        .margin(12)
+        .x_label_area_size(52)
+        .y_label_area_size(96)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
+        .map_err(|e| err(e.to_string()))?;
+    let x_fmt = formatter(panel.x_axis, x_lo, x_hi);
+    let y_fmt = formatter(panel.y_axis, y_lo, y_hi);
+    let x_labels = match panel.x_axis {
+        Axis::PercentileLog => (x_hi - x_lo).round() as usize + 1,
+        _ => 10,
+    };
+    chart
+        .configure_mesh()
+        .x_desc(panel.x_desc.as_str())
+        .y_desc(panel.y_desc.as_str())
+        .axis_desc_style((FONT, 18))
+        .label_style((FONT, 15))
+        .x_labels(x_labels)
+        .y_labels(10)
+        .x_label_formatter(&*x_fmt)
+        .y_label_formatter(&*y_fmt)
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(205, 205, 205))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+
+    for s in &panel.series {
+        let style = ShapeStyle::from(&s.color).stroke_width(if s.dashed { 2 } else { 1 });
+        if s.dashed {
+            chart
+                .draw_series(DashedLineSeries::new(s.points.iter().copied(), 10, 6, style))
+                .map_err(|e| err(e.to_string()))?;
+        } else {
+            chart
+                .draw_series(LineSeries::new(s.points.iter().copied(), style))
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+
+    if let Some(legend_area) = legend_area {
+        // Lined up with the plotting area's top edge.
+        let top = 12 + 34;
+        let row = 24;
+        for (i, s) in labelled.iter().enumerate() {
+            let y = top + row * i as i32 + 8;
+            let style = ShapeStyle::from(&s.color).stroke_width(2);
+            if s.dashed {
+                for x0 in [6, 22] {
+                    legend_area
+                        .draw(&PathElement::new(vec![(x0, y), (x0 + 10, y)], style))
+                        .map_err(|e| err(e.to_string()))?;
+                }
+            } else {
+                legend_area
+                    .draw(&PathElement::new(vec![(6, y), (32, y)], style))
+                    .map_err(|e| err(e.to_string()))?;
+            }
+            legend_area
+                .draw(&Text::new(
+                    s.label.clone(),
+                    (40, y),
+                    TextStyle::from((FONT, 16).into_font())
+                        .pos(Pos::new(HPos::Left, VPos::Center)),
+                ))
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    Ok(())
+}
+
+/// Draws `panels` stacked vertically into one SVG at `path`, under `title` when the
+/// figure has more than one panel.
+fn write_svg(path: &Path, title: Option<&str>, panels: &[Panel]) -> Result<PathBuf, PlotError> {
+    let err = draw_err(path);
+    let height = if panels.len() > 1 {
+        (HEIGHT * 2 / 3) * panels.len() as u32 + 40
+    } else {
+        HEIGHT
+    };
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+        let body = match title {
+            Some(t) => root
+                .titled(t, (FONT, 26))
+                .map_err(|e| err(e.to_string()))?,
+            None => root.clone(),
+        };
+        let areas = body.split_evenly((panels.len().max(1), 1));
+        for (area, panel) in areas.iter().zip(panels) {
+            draw_panel(area, panel, path)?;
+        }
+        root.present().map_err(|e| err(e.to_string()))?;
+    }
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    std::fs::write(path, svg).map_err(|source| PlotError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(path.to_path_buf())
+}
+
+fn col<'a>(trace: &'a Trace, name: &str) -> Result<&'a [f64], PlotError> {
+    trace
+        .column(name)
+        .ok_or_else(|| PlotError::MissingColumn(name.to_string()))
+}
+
+/// Joints present in the trace (1, 2, ... while `e{j}_rad` exists).
+pub fn joints(trace: &Trace) -> Vec<usize> {
+    (1..)
+        .take_while(|j| trace.column(&format!("e{j}_rad")).is_some())
+        .collect()
+}
+
+fn joints_or_err(trace: &Trace) -> Result<Vec<usize>, PlotError> {
+    let js = joints(trace);
+    if js.is_empty() {
+        return Err(PlotError::MissingColumn("e1_rad".to_string()));
+    }
+    Ok(js)
+}
+
+const TIME_DESC: &str = "time t (s)";
+
+// ---------------------------------------------------------------------------------
+// The figures
+
+/// Tracking error e = q_d - q of every joint against time (the paper's Figs. 4 and 9):
+/// `out_dir/tracking_error.svg`.
+pub fn tracking_error(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
+    let t = col(trace, "t_s")?;
+    let mut series = Vec::new();
+    for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
+        let e = col(trace, &format!("e{j}_rad"))?;
+        series.push(Series::line(
+            format!("e{j} (joint {j})"),
+            t,
+            e,
+            PALETTE[i % 9],
+        ));
+    }
+    let panel = Panel {
+        caption: "Tracking error e = q_d - q".into(),
+        x_desc: TIME_DESC.into(),
+        y_desc: "tracking error e (rad)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![],
+        series,
+    };
+    write_svg(&out_dir.join(TRACKING_ERROR_SVG), None, &[panel])
+}
+
+/// The lumped uncertainty F, its estimate F^ and the estimation error F - F^ of one
+/// joint (Figs. 6, 7, 11): `out_dir/uncertainty_joint{j}.svg`, F and F^ above, F - F^
+/// below (its own scale: it is orders of magnitude smaller).
+pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBuf, PlotError> {
+    let t = col(trace, "t_s")?;
+    let f = col(trace, &format!("f{joint}_v"))?;
+    let f_hat = col(trace, &format!("f_hat{joint}_v"))?;
+    let diff: Vec<f64> = f.iter().zip(f_hat).map(|(a, b)| a - b).collect();
+    let top = Panel {
+        caption: format!("Uncertainty F and its estimate F^, joint {joint}"),
+        x_desc: TIME_DESC.into(),
+        y_desc: "voltage (V)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![],
+        series: vec![
+            Series::line("F", t, f, PALETTE[0]),
+            Series::line("F^ (estimate)", t, f_hat, PALETTE[1]),
+        ],
+    };
+    let bottom = Panel {
+        caption: format!("Estimation error F - F^, joint {joint}"),
+        x_desc: TIME_DESC.into(),
+        y_desc: "F - F^ (V)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![],
+        series: vec![Series::line("F - F^", t, &diff, PALETTE[2])],
+    };
+    write_svg(
+        &out_dir.join(format!("uncertainty_joint{joint}.svg")),
+        Some(&format!("Uncertainty estimation, joint {joint}")),
+        &[top, bottom],
+    )
+}
+
+/// The applied voltage v of every joint (Fig. 8): `out_dir/voltages.svg`, with the
+/// +/- 40 V limit as dashed lines when any |v| exceeds 30 V.
+pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
+    let t = col(trace, "t_s")?;
+    let mut series = Vec::new();
+    let mut v_max = 0.0f64;
+    for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
+        let v = col(trace, &format!("v{j}_v"))?;
+        v_max = v
+            .iter()
+            .filter(|x| x.is_finite())
+            .fold(v_max, |m, x| m.max(x.abs()));
+        series.push(Series::line(
+            format!("v{j} (joint {j})"),
+            t,
+            v,
+            PALETTE[i % 9],
+        ));
+    }
+    let mut y_include = vec![];
+    if v_max > U_LIMIT_DRAW_THRESHOLD_V {
+        let (t0, t1) = data_range(t.iter().copied().filter(|x| x.is_finite()))
+            .ok_or_else(|| PlotError::NoData("voltages".into()))?;
+        for (k, lim) in [U_MAX_V, -U_MAX_V].into_iter().enumerate() {
+            series.push(Series {
+                label: if k == 0 {
+                    format!("+/-{U_MAX_V:.0} V limit")
+                } else {
+                    String::new()
+                },
+                points: vec![(t0, lim), (t1, lim)],
+                color: RGBColor(0, 0, 0),
+                dashed: true,
+            });
+        }
+        y_include = vec![U_MAX_V, -U_MAX_V];
+    }
+    let panel = Panel {
+        caption: "Motor voltages v".into(),
+        x_desc: TIME_DESC.into(),
+        y_desc: "voltage v (V)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include,
+        series,
+    };
+    write_svg(&out_dir.join(VOLTAGES_SVG), None, &[panel])
+}
+
+/// The nine adaptive parameters p^ of one joint's NAFC (Fig. 5):
+/// `out_dir/adaptive_parameters_joint{j}.svg`. Rule l = 3a + b + 1 (1-based) pairs the
+/// a-th set of x1 = k1 e with the b-th set of x2 = k2 edot, each in the order N, Z, P.
+pub fn adaptive_parameters(
+    trace: &Trace,
+    joint: usize,
+    out_dir: &Path,
+) -> Result<PathBuf, PlotError> {
+    let t = col(trace, "t_s")?;
+    let mut series = Vec::new();
+    for l in 1..=9usize {
+        let p = col(trace, &format!("p{joint}_{l}_v"))?;
+        let (a, b) = ((l - 1) / 3, (l - 1) % 3);
+        series.push(Series::line(
+            format!("p{l} (x1 {}, x2 {})", FUZZY_SETS[a], FUZZY_SETS[b]),
+            t,
+            p,
+            PALETTE[l - 1],
+        ));
+    }
+    let panel = Panel {
+        caption: format!("NAFC adaptive parameters p^, joint {joint}"),
+        x_desc: TIME_DESC.into(),
+        y_desc: "parameter p^ (V)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![],
+        series,
+    };
+    write_svg(
+        &out_dir.join(format!("adaptive_parameters_joint{joint}.svg")),
+        None,
+        &[panel],
+    )
+}
+
+/// The tracking error of one joint from two runs on one chart (Fig. 10: NAFC against
+/// RNC on joint 2 under a step disturbance), written to `out_path`.
+pub fn compare_joint_error(
+    a: (&str, &Trace),
+    b: (&str, &Trace),
+    joint: usize,
+    out_path: &Path,
+) -> Result<PathBuf, PlotError> {
+    let name = format!("e{joint}_rad");
+    let mut series = Vec::new();
+    for (i, (label, trace)) in [a, b].into_iter().enumerate() {
+        series.push(Series::line(
+            label,
+            col(trace, "t_s")?,
+            col(trace, &name)?,
+            PALETTE[i],
+        ));
+    }
+    let panel = Panel {
+        caption: format!("Tracking error e{joint}, joint {joint}: {} vs {}", a.0, b.0),
+        x_desc: TIME_DESC.into(),
+        y_desc: format!("tracking error e{joint} (rad)"),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![],
+        series,
+    };
+    write_svg(out_path, None, &[panel])
+}
+
+/// Percentile curves of `.hgrm` files, drawn the way HdrHistogram's own plotter draws
+/// them: x = percentile on a logarithmic 1/(1-p) axis (0%, 90%, 99%, 99.9%, ...), y =
+/// latency in microseconds, one series per file. The y axis turns logarithmic when the
+/// curves span more than two decades (then it says so). Empty files are skipped; if
+/// all are empty, this is [`PlotError::NoData`].
+pub fn latency_percentiles(
+    hgrm_files: &[(&str, &Path)],
+    out_path: &Path,
+) -> Result<PathBuf, PlotError> {
+    let mut curves = Vec::new();
+    for (label, path) in hgrm_files {
+        // The p = 1 row (the maximum) has no finite 1/(1-p); the row before it already
+        // holds the maximum value.
+        let pts: Vec<(f64, f64)> = read_hgrm(path)?
+            .into_iter()
+            .filter(|&(_, p)| p < 1.0)
+            .map(|(v, p)| ((1.0 / (1.0 - p)).log10(), v))
+            .collect();
+        if !pts.is_empty() {
+            curves.push((label.to_string(), pts));
+        }
+    }
+    if curves.is_empty() {
+        return Err(PlotError::NoData(out_path.display().to_string()));
+    }
+    let x_max = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.0))
+        .fold(0.0f64, f64::max);
+    // At least to 99.999%, as HdrHistogram's plotter shows; further if the data goes.
+    let x_hi = x_max.ceil().max(5.0);
+    let (v_lo, v_hi) = data_range(
+        curves
+            .iter()
+            .flat_map(|(_, c)| c.iter().map(|p| p.1))
+            .filter(|v| *v > 0.0),
+    )
+    .unwrap_or((1.0, 1.0));
+    let log_y = v_hi / v_lo > 100.0;
+    let series = curves
+        .into_iter()
+        .enumerate()
+        .map(|(i, (label, pts))| Series {
+            label,
+            points: if log_y {
+                pts.into_iter()
+                    .filter(|p| p.1 > 0.0)
+                    .map(|(x, v)| (x, v.log10()))
+                    .collect()
+            } else {
+                pts
+            },
+            color: PALETTE[i % 9],
+            dashed: false,
+        })
+        .collect();
+    let panel = Panel {
+        caption: "Latency by percentile".into(),
+        x_desc: "percentile".into(),
+        y_desc: if log_y {
+            "latency (us, log scale)".into()
+        } else {
+            "latency (us)".into()
+        },
+        x_axis: Axis::PercentileLog,
+        y_axis: if log_y { Axis::Log10 } else { Axis::Linear },
+        x_range: Some((0.0, x_hi)),
+        y_include: if log_y { vec![] } else { vec![0.0] },
+        series,
+    };
+    write_svg(out_path, None, &[panel])
+}
+
+/// The `.hgrm` files of a run directory that hold at least one percentile row, with
+/// labels: round trip, controller compute and wake-up lateness first, then any others
+/// by name.
+pub fn run_hgrm_files(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotError> {
+    const KNOWN: [(&str, &str); 3] = [
+        ("round_trip.hgrm", "round trip"),
+        ("controller_compute.hgrm", "controller compute"),
+        ("wake_jitter.hgrm", "wake-up lateness"),
+    ];
+    let entries = std::fs::read_dir(run_dir).map_err(|source| PlotError::Io {
+        path: run_dir.to_path_buf(),
+        source,
+    })?;
+    let mut names: Vec<String> = entries
+        .filter_map(Result::ok)
+        .filter(|e| e.path().is_file())
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".hgrm"))
+        .collect();
+    names.sort_by_key(|n| {
+        (
+            KNOWN.iter().position(|(k, _)| k == n).unwrap_or(KNOWN.len()),
+            n.clone(),
+        )
+    });
+    let mut out = Vec::new();
+    for name in names {
+        let path = run_dir.join(&name);
+        if read_hgrm(&path)?.is_empty() {
+            continue;
+        }
+        let label = KNOWN
+            .iter()
+            .find(|(k, _)| *k == name)
+            .map(|(_, l)| l.to_string())
+            .unwrap_or_else(|| name.trim_end_matches(".hgrm").replace('_', " "));
+        out.push((label, path));
+    }
+    Ok(out)
+}
+
+/// Every plot that applies to a run directory, written into it: from `trace.csv` (if
+/// present) the tracking error, voltages, and for joint 2 the uncertainty and (when
+/// any is non-zero, i.e. NAFC ran) the adaptive parameters; and the latency
+/// percentiles of the non-empty `.hgrm` files. Returns the files written.
+pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    let mut out = Vec::new();
+    let trace_path = run_dir.join("trace.csv");
+    if trace_path.is_file() {
+        let trace = Trace::read(&trace_path)?;
+        if !trace.is_empty() {
+            out.push(tracking_error(&trace, run_dir)?);
+            out.push(voltages(&trace, run_dir)?);
+            let j = RUN_PLOT_JOINT;
+            if trace.column(&format!("f{j}_v")).is_some() {
+                out.push(uncertainty(&trace, j, run_dir)?);
+            }
+            let adapted = (1..=9).any(|l| {
+                trace
+                    .column(&format!("p{j}_{l}_v"))
+                    .is_some_and(|c| c.iter().any(|&p| p != 0.0))
+            });
+            if adapted {
+                out.push(adaptive_parameters(&trace, j, run_dir)?);
+            }
+        }
+    }
+    let files = run_hgrm_files(run_dir)?;
+    if !files.is_empty() {
+        let refs: Vec<(&str, &Path)> = files
+            .iter()
+            .map(|(l, p)| (l.as_str(), p.as_path()))
+            .collect();
+        out.push(latency_percentiles(&refs, &run_dir.join(LATENCY_SVG))?);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_labels() {
+        let l: Vec<String> = (0..6).map(|d| percentile_label(&(d as f64))).collect();
+        assert_eq!(l, ["0%", "90%", "99%", "99.9%", "99.99%", "99.999%"]);
+        assert_eq!(percentile_label(&0.5), "");
+    }
+
+    #[test]
+    fn number_labels() {
+        let f = number_formatter(-1.2e-4, 1.1e-4);
+        assert_eq!(f(&0.0), "0");
+        assert_eq!(f(&5e-5), "0.5e-4");
+        assert_eq!(f(&-1e-4), "-1.0e-4");
+        let f = number_formatter(-2.0, 12.0);
+        assert_eq!(f(&4.0), "4");
+        let f = number_formatter(0.0, 0.35);
+        assert_eq!(f(&0.05), "0.05");
+    }
+}

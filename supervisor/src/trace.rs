@@ -1,0 +1,272 @@
+//! Reading a run's per-sample trace (`trace.csv`) back into columns.
+//!
+//! The file is a plain CSV of numbers with one header row (`t_s`, then per joint
+//! `q{j}_rad, qd{j}_rad_s, ..., p{j}_9_v`) and one row per control sample. It is read
+//! line by line through a [`BufReader`]; every malformed line is reported with the
+//! file, the 1-based line number and the column, never with a panic.
+
+use std::fs::File;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+
+/// Why a trace could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum TraceError {
+    /// The file could not be opened or read.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// The file has no header row.
+    #[error("{}: no header row", path.display())]
+    NoHeader {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Two header fields have the same name, so `column` could not tell them apart.
+    #[error("{}:{line}: column {column} `{name}` appears twice in the header", path.display())]
+    DuplicateColumn {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number (the header's).
+        line: usize,
+        /// 1-based column number of the second occurrence.
+        column: usize,
+        /// The repeated name.
+        name: String,
+    },
+    /// A field is not a number.
+    #[error(
+        "{}:{line}: column {column} `{name}`: `{text}` is not a number",
+        path.display()
+    )]
+    BadNumber {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// 1-based column number.
+        column: usize,
+        /// The column's header name.
+        name: String,
+        /// The offending field.
+        text: String,
+    },
+    /// A row has a different number of fields from the header.
+    #[error(
+        "{}:{line}: {found} fields, but the header has {expected} (ragged row)",
+        path.display()
+    )]
+    Ragged {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: usize,
+        /// Fields in the header.
+        expected: usize,
+        /// Fields on this line.
+        found: usize,
+    },
+}
+
+/// A trace held column by column.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Trace {
+    /// The header row's names, in file order.
+    pub header: Vec<String>,
+    columns: Vec<Vec<f64>>,
+}
+
+impl Trace {
+    /// Reads a trace CSV. Blank lines are skipped; every other line must have as many
+    /// fields as the header, each a number as Rust's `f64` parser reads it.
+    pub fn read(path: &Path) -> Result<Trace, TraceError> {
+        let io_err = |source| TraceError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let file = File::open(path).map_err(io_err)?;
+        let mut reader = BufReader::new(file);
+        let mut buf = String::new();
+        let mut line_no = 0usize;
+
+        // Header: the first non-blank line.
+        let header: Vec<String> = loop {
+            buf.clear();
+            if reader.read_line(&mut buf).map_err(io_err)? == 0 {
+                return Err(TraceError::NoHeader {
+                    path: path.to_path_buf(),
+                });
+            }
+            line_no += 1;
+            let line = buf.trim_end_matches(['\n', '\r']);
+            if !line.trim().is_empty() {
+                break line.split(',').map(|s| s.trim().to_string()).collect();
+            }
+        };
+        for (i, name) in header.iter().enumerate() {
+            if header[..i].contains(name) {
+                return Err(TraceError::DuplicateColumn {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    column: i + 1,
+                    name: name.clone(),
+                });
+            }
+        }
+
+        let mut columns: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+        loop {
+            buf.clear();
+            if reader.read_line(&mut buf).map_err(io_err)? == 0 {
+                break;
+            }
+            line_no += 1;
+            let line = buf.trim_end_matches(['\n', '\r']);
+            if line.trim().is_empty() {
+                continue;
+            }
+            let mut found = 0usize;
+            for (i, field) in line.split(',').enumerate() {
+                found += 1;
+                let Some(col) = columns.get_mut(i) else {
+                    continue; // counted, reported as ragged below
+                };
+                let text = field.trim();
+                let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    column: i + 1,
+                    name: header[i].clone(),
+                    text: text.to_string(),
+                })?;
+                col.push(value);
+            }
+            if found != header.len() {
+                return Err(TraceError::Ragged {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    expected: header.len(),
+                    found,
+                });
+            }
+        }
+        Ok(Trace { header, columns })
+    }
+
+    /// Builds a trace from named columns of equal length (for tools and tests).
+    /// Returns `None` if the lengths differ or a name repeats.
+    pub fn from_columns(columns: Vec<(String, Vec<f64>)>) -> Option<Trace> {
+        let n = columns.first().map_or(0, |(_, c)| c.len());
+        let mut header = Vec::with_capacity(columns.len());
+        let mut data = Vec::with_capacity(columns.len());
+        for (name, col) in columns {
+            if col.len() != n || header.contains(&name) {
+                return None;
+            }
+            header.push(name);
+            data.push(col);
+        }
+        Some(Trace {
+            header,
+            columns: data,
+        })
+    }
+
+    /// The column with this header name.
+    pub fn column(&self, name: &str) -> Option<&[f64]> {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .and_then(|i| self.columns.get(i))
+            .map(Vec::as_slice)
+    }
+
+    /// Number of rows (samples).
+    pub fn len(&self) -> usize {
+        self.columns.first().map_or(0, Vec::len)
+    }
+
+    /// True when the trace has no rows.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(name: &str, text: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("trace-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn reads_columns() {
+        let p = write("ok.csv", "t_s,e1_rad\r\n0,1e-5\n0.001,-2\n\n");
+        let t = Trace::read(&p).unwrap();
+        assert_eq!(t.header, vec!["t_s", "e1_rad"]);
+        assert_eq!(t.len(), 2);
+        assert!(!t.is_empty());
+        assert_eq!(t.column("e1_rad"), Some(&[1e-5, -2.0][..]));
+        assert_eq!(t.column("nope"), None);
+    }
+
+    #[test]
+    fn header_only_is_empty() {
+        let p = write("empty.csv", "t_s,e1_rad\n");
+        let t = Trace::read(&p).unwrap();
+        assert!(t.is_empty());
+        assert_eq!(t.column("t_s"), Some(&[][..]));
+    }
+
+    #[test]
+    fn bad_number_names_line_and_column() {
+        let p = write("bad.csv", "t_s,e1_rad\n0,1\n0.1,x\n");
+        let err = Trace::read(&p).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            matches!(err, TraceError::BadNumber { line: 3, column: 2, .. }),
+            "{msg}"
+        );
+        assert!(msg.contains("bad.csv:3") && msg.contains("e1_rad"), "{msg}");
+    }
+
+    #[test]
+    fn ragged_row_is_an_error() {
+        let p = write("ragged.csv", "t_s,e1_rad\n0,1\n0.1\n");
+        let err = Trace::read(&p).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                TraceError::Ragged {
+                    line: 3,
+                    expected: 2,
+                    found: 1,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        let p = write("long.csv", "t_s,e1_rad\n0,1,2\n");
+        assert!(matches!(
+            Trace::read(&p),
+            Err(TraceError::Ragged { found: 3, .. })
+        ));
+    }
+
+    #[test]
+    fn missing_file_and_no_header() {
+        let p = std::env::temp_dir().join("definitely-not-here-trace.csv");
+        assert!(matches!(Trace::read(&p), Err(TraceError::Io { .. })));
+        let p = write("blank.csv", "\n\n");
+        assert!(matches!(Trace::read(&p), Err(TraceError::NoHeader { .. })));
+    }
+}
