@@ -89,7 +89,11 @@ fn main() -> ExitCode {
     };
     // Fault injection: the first stall configured for a hosted joint.
     let stall = cfg.faults.iter().find_map(|f| match f {
-        FaultConfig::ControllerStall { joint, at_s, duration_s } if joints.iter().any(|j| joint.selects(j - 1)) => {
+        FaultConfig::ControllerStall {
+            joint,
+            at_s,
+            duration_s,
+        } if joints.iter().any(|j| joint.selects(j - 1)) => {
             Some((*at_s, Duration::from_secs_f64(*duration_s)))
         }
         _ => None,

@@ -176,7 +176,11 @@ pub fn run(
         }
         ports.notify()?;
         ports.wait_for_sample(READY_REPEAT)?;
-        while let Some(r) = ports.resume.receive().map_err(|e| TransportError::new("receive resume", e))? {
+        while let Some(r) = ports
+            .resume
+            .receive()
+            .map_err(|e| TransportError::new("receive resume", e))?
+        {
             if let Some(pos) = to_resume.iter().position(|j| *j == r.joint as usize) {
                 to_resume.swap_remove(pos);
                 if let Some(c) = controllers.iter_mut().find(|c| c.joint == r.joint as usize) {
@@ -205,7 +209,9 @@ pub fn run(
             if pending.is_some() && opts.mode == Mode::Realtime {
                 report.skipped_samples += 1;
             } else if let Some(p) = pending {
-                if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)? {
+                if let Some(end) =
+                    answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)?
+                {
                     report.ending = end;
                     return Ok(report);
                 }
@@ -213,7 +219,8 @@ pub fn run(
             pending = Some(s);
         }
         if let Some(p) = pending.take() {
-            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)? {
+            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)?
+            {
                 report.ending = end;
                 return Ok(report);
             }

@@ -96,7 +96,13 @@ impl SensorNoise {
 
     /// Adds this sample's noise to q (rad), qd (rad/s) and Ia (A) at time `t_s`.
     #[inline]
-    pub fn apply(&mut self, t_s: f64, q: &mut [f64; JOINTS], qd: &mut [f64; JOINTS], ia: &mut [f64; JOINTS]) {
+    pub fn apply(
+        &mut self,
+        t_s: f64,
+        q: &mut [f64; JOINTS],
+        qd: &mut [f64; JOINTS],
+        ia: &mut [f64; JOINTS],
+    ) {
         for src in &mut self.sources {
             if t_s < src.from_s {
                 continue;
@@ -124,7 +130,9 @@ pub fn with_tool_mass<const N: usize>(arm: &DhChain<N>, mass_kg: f64) -> DhChain
     let total = m + mass_kg;
     // The point mass sits at the frame's origin, so the new COM moves towards it.
     let new_c = c * (m / total);
-    let shift = |mass: f64, r: Vector3<f64>| mass * (Matrix3::identity() * r.norm_squared() - r * r.transpose());
+    let shift = |mass: f64, r: Vector3<f64>| {
+        mass * (Matrix3::identity() * r.norm_squared() - r * r.transpose())
+    };
     last.inertia_kg_m2 = last.inertia_kg_m2 + shift(m, c - new_c) + shift(mass_kg, -new_c);
     last.mass_kg = total;
     last.com_m = new_c;
@@ -158,7 +166,11 @@ pub fn payload_from_config(cfg: &SessionConfig, arm: &DhChain<3>) -> Option<Payl
     let total: f64 = loads.iter().map(|l| l.1).sum();
     if loads.len() > 1 {
         // Several payloads: the stack models the common case of one; they are merged at the first time.
-        eprintln!("plant-proc: {} payload faults merged into one of {total} kg at {} s", loads.len(), loads[0].0);
+        eprintln!(
+            "plant-proc: {} payload faults merged into one of {total} kg at {} s",
+            loads.len(),
+            loads[0].0
+        );
     }
     Some(PayloadChange {
         start_step: (loads[0].0 / h).round() as u64,

@@ -361,10 +361,24 @@ pub fn run(
                         let w = &mut joints[joint];
                         let now = monotonic_ns();
                         if w.pid != 0 && w.pid != msg.pid {
-                            record(&mut report, PlantEventKind::ControllerChanged, joint, &s, now, msg.pid);
+                            record(
+                                &mut report,
+                                PlantEventKind::ControllerChanged,
+                                joint,
+                                &s,
+                                now,
+                                msg.pid,
+                            );
                         }
                         if w.tripped {
-                            record(&mut report, PlantEventKind::WatchdogCleared, joint, &s, now, msg.pid);
+                            record(
+                                &mut report,
+                                PlantEventKind::WatchdogCleared,
+                                joint,
+                                &s,
+                                now,
+                                msg.pid,
+                            );
                         }
                         *w = JointWatch {
                             pid: msg.pid,
@@ -393,7 +407,14 @@ pub fn run(
                                 f_hat_v: last.f_hat_v[j],
                                 adaptive_parameters: last.adaptive_parameters[j],
                             })?;
-                            record(&mut report, PlantEventKind::ResumeSent, j, &s, monotonic_ns(), msg.pid);
+                            record(
+                                &mut report,
+                                PlantEventKind::ResumeSent,
+                                j,
+                                &s,
+                                monotonic_ns(),
+                                msg.pid,
+                            );
                         }
                     }
                     Verdict::Reject => report.rejected_commands += 1,
@@ -417,7 +438,14 @@ pub fn run(
                     if w.silent >= watchdog.periods && !w.tripped {
                         w.tripped = true;
                         let pid = w.pid;
-                        record(&mut report, PlantEventKind::WatchdogTripped, j, &s, now, pid);
+                        record(
+                            &mut report,
+                            PlantEventKind::WatchdogTripped,
+                            j,
+                            &s,
+                            now,
+                            pid,
+                        );
                     }
                     if w.tripped && watchdog.action == SafeAction::Zero {
                         command.voltage_v[j] = 0.0;
@@ -508,7 +536,14 @@ struct JointWatch {
 
 /// Appends an event without ever growing the preallocated list.
 #[inline]
-fn record(report: &mut LoopReport, kind: PlantEventKind, joint: usize, s: &crate::session::Sample, wall_ns: u64, pid: u32) {
+fn record(
+    report: &mut LoopReport,
+    kind: PlantEventKind,
+    joint: usize,
+    s: &crate::session::Sample,
+    wall_ns: u64,
+    pid: u32,
+) {
     if report.events.len() < report.events.capacity() {
         report.events.push(PlantEvent {
             kind,

@@ -185,7 +185,8 @@ impl PlantSession {
     #[inline]
     pub fn measure(&mut self) -> Sample {
         let mut s = self.sample();
-        self.noise.apply(s.t_s, &mut s.q_rad, &mut s.qd_rad_s, &mut s.ia_a);
+        self.noise
+            .apply(s.t_s, &mut s.q_rad, &mut s.qd_rad_s, &mut s.ia_a);
         s
     }
 

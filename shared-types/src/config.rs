@@ -585,7 +585,11 @@ impl SessionConfig {
             ));
         }
         if self.plant.watchdog_periods == 0 {
-            return Err(ConfigError::invalid("plant.watchdog_periods", 0, "must be at least 1"));
+            return Err(ConfigError::invalid(
+                "plant.watchdog_periods",
+                0,
+                "must be at least 1",
+            ));
         }
         for (i, fault) in self.faults.iter().enumerate() {
             fault.validate(&format!("fault[{i}]"))?;
@@ -622,7 +626,11 @@ impl FaultConfig {
                 ..
             } => {
                 validate_joint(&format!("{key}.joint"), joint)?;
-                for (name, v) in [("q_std_rad", q_std_rad), ("qd_std_rad_s", qd_std_rad_s), ("ia_std_a", ia_std_a)] {
+                for (name, v) in [
+                    ("q_std_rad", q_std_rad),
+                    ("qd_std_rad_s", qd_std_rad_s),
+                    ("ia_std_a", ia_std_a),
+                ] {
                     check(&format!("{key}.{name}"), *v, *v >= 0.0, "must be 0 or more")?;
                 }
                 Ok(())
@@ -633,11 +641,15 @@ impl FaultConfig {
                 *mass_kg > 0.0,
                 "must be greater than 0",
             ),
-            FaultConfig::ControllerStall { joint, duration_s, .. } => {
+            FaultConfig::ControllerStall {
+                joint, duration_s, ..
+            } => {
                 validate_single_joint(&format!("{key}.joint"), joint)?;
                 positive(&format!("{key}.duration_s"), *duration_s)
             }
-            FaultConfig::KillController { joint, .. } => validate_single_joint(&format!("{key}.joint"), joint),
+            FaultConfig::KillController { joint, .. } => {
+                validate_single_joint(&format!("{key}.joint"), joint)
+            }
         }
     }
 }
@@ -790,7 +802,9 @@ mod tests {
             "fault[0].mass_kg"
         );
         assert_eq!(
-            invalid_key("[[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 1.0\nduration_s = 0.0"),
+            invalid_key(
+                "[[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 1.0\nduration_s = 0.0"
+            ),
             "fault[0].duration_s"
         );
         assert_eq!(

@@ -213,23 +213,31 @@ pub fn command_service(
 pub type ResumeService = publish_subscribe::PortFactory<ipc::Service, JointResume, ()>;
 
 /// The resume service of a session.
-pub fn resume_service(node: &Node<ipc::Service>, names: &ServiceNames, role: Role) -> Result<ResumeService, TransportError> {
+pub fn resume_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    role: Role,
+) -> Result<ResumeService, TransportError> {
     let name = service_name(&names.resume())?;
-    with_retry(role, &format!("{} service {}", verb(role), names.resume()), || {
-        let b = node
-            .service_builder(&name)
-            .publish_subscribe::<JointResume>()
-            .max_publishers(1)
-            .max_subscribers(MAX_STATE_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .subscriber_max_buffer_size(8)
-            .history_size(0)
-            .enable_safe_overflow(true);
-        match role {
-            Role::Create => b.create().map_err(|e| format!("{e:?}")),
-            Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
-        }
-    })
+    with_retry(
+        role,
+        &format!("{} service {}", verb(role), names.resume()),
+        || {
+            let b = node
+                .service_builder(&name)
+                .publish_subscribe::<JointResume>()
+                .max_publishers(1)
+                .max_subscribers(MAX_STATE_SUBSCRIBERS)
+                .max_nodes(MAX_NODES)
+                .subscriber_max_buffer_size(8)
+                .history_size(0)
+                .enable_safe_overflow(true);
+            match role {
+                Role::Create => b.create().map_err(|e| format!("{e:?}")),
+                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+            }
+        },
+    )
 }
 
 /// An event service of a session (`name` from [`ServiceNames`]).

@@ -367,7 +367,11 @@ fn draw_panel(
     let (y_lo, y_hi) = padded(y_lo, y_hi, 0.05);
 
     // Series with an empty label (e.g. the second limit line) share the entry before.
-    let labelled: Vec<&Series> = panel.series.iter().filter(|s| !s.label.is_empty()).collect();
+    let labelled: Vec<&Series> = panel
+        .series
+        .iter()
+        .filter(|s| !s.label.is_empty())
+        .collect();
     let legend = labelled.len() > 1;
     let (chart_area, legend_area) = if legend {
         let (w, _) = area.dim_in_pixel();
@@ -409,7 +413,12 @@ fn draw_panel(
         let style = ShapeStyle::from(&s.color).stroke_width(if s.dashed { 2 } else { 1 });
         if s.dashed {
             chart
-                .draw_series(DashedLineSeries::new(s.points.iter().copied(), 10, 6, style))
+                .draw_series(DashedLineSeries::new(
+                    s.points.iter().copied(),
+                    10,
+                    6,
+                    style,
+                ))
                 .map_err(|e| err(e.to_string()))?;
         } else {
             chart
@@ -440,8 +449,7 @@ fn draw_panel(
                 .draw(&Text::new(
                     s.label.clone(),
                     (40, y),
-                    TextStyle::from((FONT, 16).into_font())
-                        .pos(Pos::new(HPos::Left, VPos::Center)),
+                    TextStyle::from((FONT, 16).into_font()).pos(Pos::new(HPos::Left, VPos::Center)),
                 ))
                 .map_err(|e| err(e.to_string()))?;
         }
@@ -463,9 +471,7 @@ fn write_svg(path: &Path, title: Option<&str>, panels: &[Panel]) -> Result<PathB
         let root = SVGBackend::with_string(&mut svg, (WIDTH, height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let body = match title {
-            Some(t) => root
-                .titled(t, (FONT, 26))
-                .map_err(|e| err(e.to_string()))?,
+            Some(t) => root.titled(t, (FONT, 26)).map_err(|e| err(e.to_string()))?,
             None => root.clone(),
         };
         let areas = body.split_evenly((panels.len().max(1), 1));
@@ -790,7 +796,10 @@ pub fn run_hgrm_files(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotErro
         .collect();
     names.sort_by_key(|n| {
         (
-            KNOWN.iter().position(|(k, _)| k == n).unwrap_or(KNOWN.len()),
+            KNOWN
+                .iter()
+                .position(|(k, _)| k == n)
+                .unwrap_or(KNOWN.len()),
             n.clone(),
         )
     });

@@ -3,7 +3,7 @@
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::JointResult;
 use serde::{Deserialize, Serialize};
-use shared_types::config::{ControllerKind, Mode, Topology, WaitStrategy};
+use shared_types::config::{ControllerKind, FaultConfig, Mode, SafeAction, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
 use shared_types::os::Grants;
 use std::fmt::Write as _;
@@ -72,6 +72,53 @@ pub struct Summary {
     pub latency_ns: Latencies,
     /// What the OS granted.
     pub grants: ProcessGrants,
+    /// Configured faults and what happened: restarts, watchdog trips.
+    pub faults: Vec<FaultReport>,
+}
+
+/// One entry of summary.json's `faults`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum FaultReport {
+    /// A fault of the session file or the flags.
+    Configured {
+        /// As configured.
+        fault: FaultConfig,
+    },
+    /// A controller process died (or was killed) and was restarted.
+    ControllerRestart {
+        /// Whether it was the `kill_controller` fault.
+        injected: bool,
+        /// Joints it hosted (1-based).
+        joints: Vec<usize>,
+        /// Simulated time it went down (s).
+        at_s: f64,
+        /// How it ended.
+        ended: String,
+        /// The dead process.
+        old_pid: u32,
+        /// Its replacement (none when restarts were used up).
+        new_pid: Option<u32>,
+        /// Whether the plant sent the replacement the last accepted state.
+        resumed: bool,
+        /// Down (kill or noticed death) to the first accepted command of the replacement (ms).
+        recovery_ms: Option<f64>,
+        /// Simulated time of that first command (s).
+        recovered_at_s: Option<f64>,
+        /// Peak |e| of its joints from going down to 0.5 s after recovery (rad).
+        peak_error_rad: Option<f64>,
+    },
+    /// A joint had no valid command for `watchdog_periods` periods.
+    Watchdog {
+        /// 1-based joint.
+        joint: usize,
+        /// Simulated time it tripped (s).
+        tripped_at_s: f64,
+        /// When valid commands came back (s).
+        cleared_at_s: Option<f64>,
+        /// What the joint got meanwhile.
+        safe_action: SafeAction,
+    },
 }
 
 fn us(ns: u64) -> String {
@@ -158,6 +205,17 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             us(l.max)
         );
     }
+    let events: Vec<&FaultReport> = s
+        .faults
+        .iter()
+        .filter(|f| !matches!(f, FaultReport::Configured { .. }))
+        .collect();
+    if !events.is_empty() {
+        let _ = writeln!(o, "\nfaults:");
+        for f in events {
+            let _ = writeln!(o, "  {}", fault_text(f));
+        }
+    }
     let _ = writeln!(o, "\ngranted: plant {}", grants_text(&s.grants.plant));
     for c in &s.grants.controllers {
         let _ = writeln!(
@@ -189,4 +247,44 @@ fn grants_text(g: &Grants) -> String {
         parts.push(format!("refused: {r}"));
     }
     parts.join(", ")
+}
+
+fn fault_text(f: &FaultReport) -> String {
+    let opt = |v: Option<f64>, unit: &str, digits: usize| match v {
+        Some(x) => format!("{x:.digits$} {unit}"),
+        None => "never".to_string(),
+    };
+    match f {
+        FaultReport::Configured { fault } => format!("{fault:?}"),
+        FaultReport::ControllerRestart {
+            injected,
+            joints,
+            at_s,
+            ended,
+            old_pid,
+            new_pid,
+            resumed,
+            recovery_ms,
+            peak_error_rad,
+            ..
+        } => format!(
+            "{} joints {joints:?} at t = {at_s:.4} s: pid {old_pid} {ended}; {}; recovery {}, peak |e| {}",
+            if *injected { "kill_controller" } else { "controller died" },
+            match new_pid {
+                Some(p) => format!("restarted as pid {p}{}", if *resumed { " from the last accepted state" } else { "" }),
+                None => "not restarted".into(),
+            },
+            opt(*recovery_ms, "ms", 2),
+            peak_error_rad.map_or("-".into(), |e| format!("{e:.3e} rad")),
+        ),
+        FaultReport::Watchdog {
+            joint,
+            tripped_at_s,
+            cleared_at_s,
+            safe_action,
+        } => format!(
+            "watchdog joint {joint}: tripped at t = {tripped_at_s:.4} s ({safe_action:?}), cleared at {}",
+            opt(*cleared_at_s, "s", 4)
+        ),
+    }
 }

@@ -2,12 +2,17 @@
 //! clean-up and the summary.
 
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
+use crate::report::FaultReport;
 use crate::report::{Latencies, ProcessGrants, Summary, SUMMARY_FILE};
+use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
+use plant_proc::run_loop::PlantEventKind;
+use shared_types::config::FaultConfig;
 use shared_types::latency::{self, LatencySummary};
+use shared_types::os::monotonic_ns;
 use shared_types::services::{self, Role, ServiceNames};
-use shared_types::SessionConfig;
+use shared_types::{SessionConfig, JOINTS};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -59,6 +64,32 @@ pub struct RunOutcome {
     pub run_dir: PathBuf,
 }
 
+/// One controller process slot: the joints it hosts, its current process, its restarts.
+struct ControllerSlot {
+    joints: Vec<usize>,
+    process: Process,
+    restarts: u32,
+}
+
+/// A controller the supervisor killed (fault injection) or found dead, and its replacement.
+#[derive(Debug, Clone)]
+pub struct RestartRecord {
+    /// Joints the process hosted (1-based).
+    pub joints: Vec<usize>,
+    /// Whether the supervisor killed it on purpose (`kill_controller`).
+    pub injected: bool,
+    /// Simulated time when it was killed or found dead (s).
+    pub at_s: f64,
+    /// CLOCK_MONOTONIC of the kill, or of noticing the death (ns).
+    pub down_ns: u64,
+    /// How it ended.
+    pub ended: String,
+    /// The dead process.
+    pub old_pid: u32,
+    /// Its replacement, if one was started.
+    pub new_pid: Option<u32>,
+}
+
 /// Runs `cfg` to its end (or until `stop`), returning the summary of what ran.
 pub fn run_session(
     cfg: &SessionConfig,
@@ -66,6 +97,8 @@ pub fn run_session(
     progress: bool,
     stop: &AtomicBool,
 ) -> Result<RunOutcome, RunError> {
+    // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
+    services::cleanup_dead_nodes();
     let session = new_session_id();
     let run_dir = out.unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
@@ -77,53 +110,44 @@ pub fn run_session(
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
     let config_path = run_dir.join("session.toml");
     std::fs::write(&config_path, cfg.to_toml_string()).map_err(io_err(&config_path))?;
-    let plant_exe = launch::executable("plant-proc")?;
-    let controller_exe = launch::executable("controller-proc")?;
+    let launcher = Launcher {
+        plant_exe: launch::executable("plant-proc")?,
+        controller_exe: launch::executable("controller-proc")?,
+        session: session.clone(),
+        config_path,
+        run_dir: run_dir.clone(),
+    };
 
     // Children first: the supervisor's own iceoryx2 node comes after, so nothing leaks into them.
-    let plant_args: Vec<String> = vec![
-        "run".into(),
-        "--session".into(),
-        session.clone(),
-        "--config".into(),
-        config_path.display().to_string(),
-        "--out".into(),
-        run_dir.display().to_string(),
-    ];
-    let mut plant = launch::spawn("plant", &plant_exe, &plant_args, &run_dir.join("plant.log"))?;
-    let mut controllers: Vec<Process> = Vec::new();
+    let mut plant = launcher.plant()?;
+    let mut slots: Vec<ControllerSlot> = Vec::new();
     for group in controller_groups(cfg) {
-        let label = format!(
-            "controller joint{} {:?}",
-            if group.len() > 1 { "s" } else { "" },
-            group
-        );
-        let log = run_dir.join(format!(
-            "controller-{}.log",
-            group
-                .iter()
-                .map(|j| j.to_string())
-                .collect::<Vec<_>>()
-                .join("_")
-        ));
-        match launch::spawn(
-            &label,
-            &controller_exe,
-            &controller_args(&session, &config_path, &run_dir, &group),
-            &log,
-        ) {
-            Ok(p) => controllers.push(p),
+        match launcher.controller(&group, 0) {
+            Ok(process) => slots.push(ControllerSlot {
+                joints: group,
+                process,
+                restarts: 0,
+            }),
             Err(e) => {
                 plant.kill();
-                controllers.iter_mut().for_each(Process::kill);
+                slots.iter_mut().for_each(|s| s.process.kill());
                 return Err(e.into());
             }
         }
     }
 
-    let failure = watch(cfg, &session, &mut plant, &mut controllers, progress, stop);
-    for c in controllers.iter_mut() {
-        c.wait_or_kill(Duration::from_secs(5));
+    let mut restarts = Vec::new();
+    let failure = watch(
+        cfg,
+        &launcher,
+        &mut plant,
+        &mut slots,
+        &mut restarts,
+        progress,
+        stop,
+    );
+    for s in slots.iter_mut() {
+        s.process.wait_or_kill(Duration::from_secs(5));
     }
     plant.wait_or_kill(Duration::from_secs(5));
     // Whatever a killed process left in shared memory goes now, not at the next run.
@@ -134,7 +158,7 @@ pub fn run_session(
         &session,
         &run_dir,
         &plant,
-        &controllers,
+        &restarts,
         failure.clone(),
         stop.load(Ordering::Relaxed),
     );
@@ -159,24 +183,87 @@ pub fn run_session(
     }
 }
 
-/// Watches the children until the plant ends; returns what went wrong, if anything.
+/// Starts the session's processes.
+struct Launcher {
+    plant_exe: PathBuf,
+    controller_exe: PathBuf,
+    session: String,
+    config_path: PathBuf,
+    run_dir: PathBuf,
+}
+
+impl Launcher {
+    fn plant(&self) -> Result<Process, launch::LaunchError> {
+        let args: Vec<String> = vec![
+            "run".into(),
+            "--session".into(),
+            self.session.clone(),
+            "--config".into(),
+            self.config_path.display().to_string(),
+            "--out".into(),
+            self.run_dir.display().to_string(),
+        ];
+        launch::spawn(
+            "plant",
+            &self.plant_exe,
+            &args,
+            &self.run_dir.join("plant.log"),
+        )
+    }
+
+    /// A controller for `joints`; `restart` > 0 makes it resume from the plant's record.
+    fn controller(&self, joints: &[usize], restart: u32) -> Result<Process, launch::LaunchError> {
+        let ids = joints
+            .iter()
+            .map(|j| j.to_string())
+            .collect::<Vec<_>>()
+            .join("_");
+        let label = format!(
+            "controller of joint{} {ids}",
+            if joints.len() > 1 { "s" } else { "" }
+        );
+        let log = if restart == 0 {
+            self.run_dir.join(format!("controller-{ids}.log"))
+        } else {
+            self.run_dir
+                .join(format!("controller-{ids}.restart{restart}.log"))
+        };
+        let mut args = controller_args(&self.session, &self.config_path, &self.run_dir, joints);
+        if restart > 0 {
+            args.push("--resume".into());
+        }
+        launch::spawn(&label, &self.controller_exe, &args, &log)
+    }
+}
+
+/// Watches the children until the plant ends: injects process faults, restarts dead
+/// controllers (a bounded number of times); returns what went wrong, if anything.
 fn watch(
     cfg: &SessionConfig,
-    session: &str,
+    launcher: &Launcher,
     plant: &mut Process,
-    controllers: &mut [Process],
+    slots: &mut [ControllerSlot],
+    restarts: &mut Vec<RestartRecord>,
     progress: bool,
     stop: &AtomicBool,
 ) -> Option<String> {
-    let mut view = progress.then(|| ProgressView::new(session, cfg));
+    let mut view = ProgressView::new(&launcher.session, cfg, progress);
+    let mut kills: Vec<(usize, f64)> = cfg
+        .faults
+        .iter()
+        .filter_map(|f| match f {
+            FaultConfig::KillController { joint, at_s } => (1..=JOINTS)
+                .find(|j| joint.selects(j - 1))
+                .map(|j| (j, *at_s)),
+            _ => None,
+        })
+        .collect();
     let mut failure = None;
     let mut terminated = false;
     let mut terminate_at: Option<Instant> = None;
     loop {
         if let Some(status) = plant.poll() {
-            if let Some(v) = view.as_mut() {
-                v.finish();
-            }
+            view.finish();
             if !status.success() && failure.is_none() {
                 let tail = plant.log_tail(3);
                 failure = Some(format!(
@@ -192,17 +279,87 @@ fn watch(
             terminated = true;
             terminate_at = Some(Instant::now());
         }
-        for c in controllers.iter_mut() {
-            if let Some(status) = c.poll() {
-                // A controller exits cleanly only after the plant's last sample or a stop.
-                if !terminated && !status.success() && failure.is_none() {
+        let now_t = view.update();
+        // Fault injection: kill a joint's controller once the session reaches the time.
+        let mut i = 0;
+        while i < kills.len() {
+            let (joint, at_s) = kills[i];
+            if now_t < at_s || terminated {
+                i += 1;
+                continue;
+            }
+            kills.swap_remove(i);
+            if let Some(slot) = slots.iter_mut().find(|s| s.joints.contains(&joint)) {
+                let down_ns = monotonic_ns();
+                let old_pid = slot.process.pid();
+                slot.process.kill();
+                restarts.push(RestartRecord {
+                    joints: slot.joints.clone(),
+                    injected: true,
+                    at_s: now_t,
+                    down_ns,
+                    ended: "killed by signal 9 (kill_controller)".into(),
+                    old_pid,
+                    new_pid: None,
+                });
+            }
+        }
+        for slot in slots.iter_mut() {
+            let Some(status) = slot.process.poll() else {
+                continue;
+            };
+            // A controller exits cleanly only after the plant's last sample or a stop.
+            if terminated || status.success() {
+                continue;
+            }
+            let old_pid = slot.process.pid();
+            let record = match restarts
+                .iter_mut()
+                .rev()
+                .find(|r| r.old_pid == old_pid && r.new_pid.is_none())
+            {
+                Some(r) => r,
+                None => {
+                    restarts.push(RestartRecord {
+                        joints: slot.joints.clone(),
+                        injected: false,
+                        at_s: now_t,
+                        down_ns: monotonic_ns(),
+                        ended: describe(status),
+                        old_pid,
+                        new_pid: None,
+                    });
+                    restarts.last_mut().expect("just pushed")
+                }
+            };
+            if record.new_pid.is_some() {
+                continue;
+            }
+            if slot.restarts >= cfg.supervisor.max_restarts {
+                if failure.is_none() {
                     failure = Some(format!(
-                        "{} (pid {}) ended with {} before the session ended: {}",
-                        c.label,
-                        c.pid(),
+                        "{} (pid {old_pid}) ended with {} before the session ended, and {} restarts are used up: {}",
+                        slot.process.label,
                         describe(status),
-                        c.log_tail(2)
+                        cfg.supervisor.max_restarts,
+                        slot.process.log_tail(2)
                     ));
+                }
+                record.new_pid = Some(0);
+                plant.terminate();
+                terminated = true;
+                terminate_at = Some(Instant::now());
+                continue;
+            }
+            slot.restarts += 1;
+            match launcher.controller(&slot.joints, slot.restarts) {
+                Ok(p) => {
+                    record.new_pid = Some(p.pid());
+                    slot.process = p;
+                }
+                Err(e) => {
+                    failure.get_or_insert(format!("cannot restart {}: {e}", slot.process.label));
+                    record.new_pid = Some(0);
                     plant.terminate();
                     terminated = true;
                     terminate_at = Some(Instant::now());
@@ -212,10 +369,7 @@ fn watch(
         if terminate_at.is_some_and(|t| t.elapsed() > Duration::from_secs(10)) {
             plant.kill();
         }
-        if let Some(v) = view.as_mut() {
-            v.update();
-        }
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(2));
     }
 }
 
@@ -230,12 +384,14 @@ type ProgressPorts = (
     iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
 );
 
-/// A progress bar on a terminal, fed by the supervisor's own subscription to the samples.
+/// The supervisor's subscription to the samples: simulated time for fault injection, and a
+/// progress bar when stderr is a terminal.
 struct ProgressView {
     ports: Option<ProgressPorts>,
     session: String,
     duration_s: f64,
     rate_hz: f64,
+    draw: bool,
     last_t: f64,
     started: Instant,
     last_draw: Instant,
@@ -243,12 +399,13 @@ struct ProgressView {
 }
 
 impl ProgressView {
-    fn new(session: &str, cfg: &SessionConfig) -> Self {
+    fn new(session: &str, cfg: &SessionConfig, draw: bool) -> Self {
         Self {
             ports: None,
             session: session.to_string(),
             duration_s: cfg.duration_s,
             rate_hz: cfg.rate_hz,
+            draw,
             last_t: 0.0,
             started: Instant::now(),
             last_draw: Instant::now(),
@@ -273,15 +430,16 @@ impl ProgressView {
         }
     }
 
-    fn update(&mut self) {
+    /// Drains the samples; returns the newest simulated time (s).
+    fn update(&mut self) -> f64 {
         self.connect();
         if let Some((sub, _, _)) = &self.ports {
             while let Ok(Some(s)) = sub.receive() {
                 self.last_t = s.t_s;
             }
         }
-        if self.last_draw.elapsed() < Duration::from_millis(100) {
-            return;
+        if !self.draw || self.last_draw.elapsed() < Duration::from_millis(100) {
+            return self.last_t;
         }
         self.last_draw = Instant::now();
         let frac = (self.last_t / self.duration_s).clamp(0.0, 1.0);
@@ -297,10 +455,11 @@ impl ProgressView {
             cps
         );
         let _ = std::io::stderr().flush();
+        self.last_t
     }
 
     fn finish(&mut self) {
-        if self.ports.is_some() {
+        if self.ports.is_some() && self.draw {
             eprintln!();
         }
         self.ports = None;
@@ -317,7 +476,7 @@ fn summarise(
     session: &str,
     run_dir: &Path,
     plant: &Process,
-    controllers: &[Process],
+    restarts: &[RestartRecord],
     failure: Option<String>,
     interrupted_by_user: bool,
 ) -> Result<Summary, String> {
@@ -377,7 +536,7 @@ fn summarise(
         run_dir.join("controller_compute.hgrm"),
         latency::to_hgrm(&compute),
     );
-    let _ = controllers;
+    let faults = fault_reports(cfg, run_dir, &p, restarts);
     let error = p.error.clone().or(failure);
     Ok(Summary {
         session_id: session.to_string(),
@@ -410,5 +569,82 @@ fn summarise(
             plant: p.grants,
             controllers: results,
         },
+        faults,
     })
+}
+
+/// What the faults did: the configured ones, each controller restart with its recovery time
+/// (down to first accepted command of the new process) and the peak error around it, and
+/// each watchdog trip.
+fn fault_reports(
+    cfg: &SessionConfig,
+    run_dir: &Path,
+    p: &PlantResult,
+    restarts: &[RestartRecord],
+) -> Vec<FaultReport> {
+    let mut out: Vec<FaultReport> = cfg
+        .faults
+        .iter()
+        .map(|f| FaultReport::Configured { fault: f.clone() })
+        .collect();
+    let trace = if restarts.is_empty() {
+        None
+    } else {
+        Trace::read(&run_dir.join(plant_proc::output::TRACE_FILE)).ok()
+    };
+    for r in restarts {
+        let new_pid = r.new_pid.filter(|p| *p != 0);
+        let first = new_pid.and_then(|pid| {
+            p.events
+                .iter()
+                .find(|e| e.kind == PlantEventKind::ControllerChanged && e.pid == pid)
+        });
+        let resumed = new_pid.is_some_and(|pid| {
+            p.events
+                .iter()
+                .any(|e| e.kind == PlantEventKind::ResumeSent && e.pid == pid)
+        });
+        let peak_error_rad = first.and_then(|e| {
+            let t = trace.as_ref()?;
+            let time = t.column("t_s")?;
+            let mut peak: f64 = 0.0;
+            for j in &r.joints {
+                let err = t.column(&format!("e{j}_rad"))?;
+                for (ti, ei) in time.iter().zip(err) {
+                    if *ti >= r.at_s && *ti <= e.t_s + 0.5 {
+                        peak = peak.max(ei.abs());
+                    }
+                }
+            }
+            Some(peak)
+        });
+        out.push(FaultReport::ControllerRestart {
+            injected: r.injected,
+            joints: r.joints.clone(),
+            at_s: r.at_s,
+            ended: r.ended.clone(),
+            old_pid: r.old_pid,
+            new_pid,
+            resumed,
+            recovery_ms: first.map(|e| e.wall_ns.saturating_sub(r.down_ns) as f64 / 1e6),
+            recovered_at_s: first.map(|e| e.t_s),
+            peak_error_rad,
+        });
+    }
+    for e in p
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::WatchdogTripped)
+    {
+        let cleared = p.events.iter().find(|c| {
+            c.kind == PlantEventKind::WatchdogCleared && c.joint == e.joint && c.cycle > e.cycle
+        });
+        out.push(FaultReport::Watchdog {
+            joint: e.joint,
+            tripped_at_s: e.t_s,
+            cleared_at_s: cleared.map(|c| c.t_s),
+            safe_action: cfg.plant.safe_action,
+        });
+    }
+    out
 }

@@ -233,7 +233,14 @@ mod tests {
         let err = Trace::read(&p).unwrap_err();
         let msg = err.to_string();
         assert!(
-            matches!(err, TraceError::BadNumber { line: 3, column: 2, .. }),
+            matches!(
+                err,
+                TraceError::BadNumber {
+                    line: 3,
+                    column: 2,
+                    ..
+                }
+            ),
             "{msg}"
         );
         assert!(msg.contains("bad.csv:3") && msg.contains("e1_rad"), "{msg}");

@@ -1,0 +1,82 @@
+"""The `nafc-monitor` command line."""
+
+import argparse
+import sys
+from typing import Optional, Sequence
+
+from . import __version__
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="nafc-monitor",
+        description="Read-only live view of a nafc-stack session over iceoryx2 shared memory.",
+    )
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    a = sub.add_parser(
+        "attach",
+        help="follow a running session: q, qd, Ia per joint and the commands' v, F^, saturated",
+        description="Opens the session's existing state and command services (never creates "
+        "any), subscribes to both and shows the latest values per joint. Stops after --seconds, "
+        "when the session ends, or on Ctrl-C/SIGTERM, releasing every port.",
+    )
+    a.add_argument("session", metavar="SESSION_ID", help="the session id (`nafc-monitor sessions`)")
+    a.add_argument("--seconds", type=float, default=None, metavar="S",
+                   help="stop after S seconds attached (default: until the session ends)")
+    a.add_argument("--csv", default=None, metavar="FILE",
+                   help="save every received sample and voltage command to FILE")
+    a.add_argument("--refresh", type=float, default=4.0, metavar="HZ",
+                   help="view refresh rate (default 4)")
+    a.add_argument("--poll-ms", type=float, default=1.0, metavar="MS",
+                   help="sleep between drains of the queues (default 1; the state service "
+                   "buffers 4 samples, so keep it below 4 periods)")
+    a.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="how long to wait for the session's services to appear (default 10)")
+    a.add_argument("--nice", type=int, default=10, metavar="N",
+                   help="lower this process's CPU priority by N so it yields to the control "
+                   "loop (default 10; 0 keeps it)")
+    a.add_argument("--quiet", action="store_true", help="no live view, only the final summary")
+
+    sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
+    sub.add_parser("layout", help="print the wire mirrors' sizes and offsets as JSON")
+    return p
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "layout":
+        from .layout import as_json
+
+        print(as_json())
+        return 0
+    from .monitor import MonitorError, attach, sessions
+
+    try:
+        if args.command == "sessions":
+            return sessions()
+        if args.refresh <= 0 or args.poll_ms < 0 or (args.seconds is not None and args.seconds < 0):
+            print("nafc-monitor: --refresh must be > 0, --poll-ms and --seconds >= 0",
+                  file=sys.stderr)
+            return 2
+        return attach(
+            args.session,
+            seconds=args.seconds,
+            csv_path=args.csv,
+            refresh_hz=args.refresh,
+            poll_ms=args.poll_ms,
+            wait_s=args.wait,
+            nice=args.nice,
+            quiet=args.quiet,
+        )
+    except MonitorError as e:
+        print(f"nafc-monitor: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # noqa: BLE001 - an iceoryx2 error: say what, exit non-zero
+        print(f"nafc-monitor: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

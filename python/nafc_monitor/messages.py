@@ -1,0 +1,92 @@
+"""ctypes mirrors of the stack's wire contract (shared-types/src/messages.rs, services.rs).
+
+Field order, types and names follow the Rust `#[repr(C)]` structs exactly; iceoryx2 checks only
+the type name, size and alignment when a service is opened, never the fields, so
+tests/tests/python_monitor.rs compares every offset and size below with the Rust layout.
+Change both sides together.
+"""
+
+import ctypes
+
+#: Number of joints of the arm (shared_types::JOINTS).
+JOINTS = 3
+#: NAFC adaptive parameters per command (messages::ADAPTIVE_PARAMETERS).
+ADAPTIVE_PARAMETERS = 9
+
+#: PlantSample.flags: the final state at t_N; no command is wanted.
+SAMPLE_FINAL = 1
+#: PlantSample.flags: the session was interrupted.
+SAMPLE_INTERRUPTED = 2
+
+#: JointCommand.kind: a voltage for `cycle` (messages::CommandKind::Voltage).
+COMMAND_VOLTAGE = 0
+#: JointCommand.kind: the controller of `joint` is connected (CommandKind::Ready).
+COMMAND_READY = 1
+
+#: Prefix of every service name of the stack (services::SERVICE_PREFIX).
+SERVICE_PREFIX = "nafc_stack"
+
+
+class PlantSample(ctypes.Structure):
+    """The sampled plant state at t_k, published by plant-proc once per cycle."""
+
+    _fields_ = [
+        ("cycle", ctypes.c_uint64),  # cycle index k
+        ("t_s", ctypes.c_double),  # t_k = k / rate (s)
+        ("q_rad", ctypes.c_double * JOINTS),  # joint positions q (rad)
+        ("qd_rad_s", ctypes.c_double * JOINTS),  # joint velocities qd (rad/s)
+        ("ia_a", ctypes.c_double * JOINTS),  # armature currents Ia (A)
+        ("published_ns", ctypes.c_uint64),  # CLOCK_MONOTONIC at publish (ns)
+        ("flags", ctypes.c_uint32),  # SAMPLE_* bits
+        ("joints", ctypes.c_uint32),  # joints whose command the plant expects
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name, as Rust's #[type_name(..)] on the struct."""
+        return "nafc_stack::PlantSample"
+
+
+class JointCommand(ctypes.Structure):
+    """One joint's answer to a sample, published by controller-proc."""
+
+    _fields_ = [
+        ("cycle", ctypes.c_uint64),  # the cycle k of the sample this answers
+        ("joint", ctypes.c_uint32),  # 0-based joint index
+        ("kind", ctypes.c_uint32),  # COMMAND_* value
+        ("voltage_v", ctypes.c_double),  # applied voltage v = sat(u) (V)
+        ("f_hat_v", ctypes.c_double),  # uncertainty estimate F^ (V)
+        ("compute_ns", ctypes.c_uint64),  # controller compute time (ns)
+        ("saturated", ctypes.c_uint32),  # 1 if v saturated at +/-u_max
+        ("pid", ctypes.c_uint32),  # process id of the sender
+        ("adaptive_parameters", ctypes.c_double * ADAPTIVE_PARAMETERS),  # NAFC p^ (V)
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name, as Rust's #[type_name(..)] on the struct."""
+        return "nafc_stack::JointCommand"
+
+
+#: The mirrored wire types, by their Rust names.
+WIRE_TYPES = {"PlantSample": PlantSample, "JointCommand": JointCommand}
+
+
+def state_service(session: str) -> str:
+    """Pub/sub of PlantSample (ServiceNames::state)."""
+    return f"{SERVICE_PREFIX}/{session}/state"
+
+
+def command_service(session: str) -> str:
+    """Pub/sub of JointCommand (ServiceNames::command)."""
+    return f"{SERVICE_PREFIX}/{session}/command"
+
+
+def state_event_service(session: str) -> str:
+    """Event: a sample was published (ServiceNames::state_event)."""
+    return f"{SERVICE_PREFIX}/{session}/state_event"
+
+
+def command_event_service(session: str) -> str:
+    """Event: a command was published (ServiceNames::command_event)."""
+    return f"{SERVICE_PREFIX}/{session}/command_event"

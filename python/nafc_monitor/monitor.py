@@ -1,0 +1,478 @@
+"""Attach to a running session read-only, and list sessions.
+
+The monitor must never slow the control loop, so it
+
+- only *opens* the services the plant created, asking for nothing beyond what they offer (no
+  minimum buffer, history, publisher or subscriber counts), and never creates anything;
+- adds one subscriber to `state` and one to `command` and nothing else: no listener on the
+  event services, so the plant and controllers make no extra notify() system call for it;
+- polls `receive()` with a short sleep between drains (no spinning on the machine's cores),
+  copies each sample out and releases it at once (the service lends at most 2 per subscriber);
+- lowers its own CPU priority (nice) by default, so a busy monitor yields to plant and
+  controllers;
+- releases its ports, services and node explicitly at exit, on Ctrl-C, SIGTERM and SIGHUP too.
+
+With safe overflow on, a monitor that falls behind loses its own oldest samples; the plant
+never waits for it. A SIGKILLed monitor leaves a dead node that the next iceoryx2 node
+creation, or the supervisor at the session's end, removes.
+"""
+
+import gc
+import os
+import signal
+import sys
+import time
+from typing import Optional, TextIO
+
+from . import messages
+from .messages import COMMAND_VOLTAGE, JOINTS, SAMPLE_FINAL, SAMPLE_INTERRUPTED
+
+# Errors of `open()` that mean "the plant has not created it (yet)": retried until --wait.
+_RETRY_OPEN = ("DoesNotExist", "HangsInCreation", "ServiceInCorruptedState")
+
+
+class MonitorError(Exception):
+    """A failure to attach or to read, with a message for the user."""
+
+
+def _iox2():
+    try:
+        import iceoryx2
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise MonitorError(
+            "the iceoryx2 Python bindings are missing: pip install iceoryx2==0.10.0"
+        ) from e
+    iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
+    return iceoryx2
+
+
+class _Stop:
+    """Set by SIGINT, SIGTERM and SIGHUP; the loop checks it, so every port is released."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self) -> None:
+        self.signal: Optional[int] = None
+        self._previous = {}
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def _handle(self, signum, _frame) -> None:
+        self.signal = signum
+
+    def install(self) -> None:
+        for s in self.SIGNALS:
+            self._previous[s] = signal.signal(s, self._handle)
+
+    def restore(self) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous.clear()
+
+
+class _LagHistogram:
+    """Receive time minus publish time, by 10 us bins up to 1 s; O(1) per sample."""
+
+    BIN_NS = 10_000
+    BINS = 100_000
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.BINS + 1)
+        self.n = 0
+        self.max_ns = 0
+
+    def record(self, ns: int) -> None:
+        if ns < 0:
+            ns = 0
+        self.counts[min(ns // self.BIN_NS, self.BINS)] += 1
+        self.n += 1
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def quantile_ms(self, q: float) -> float:
+        if self.n == 0:
+            return float("nan")
+        want = q * self.n
+        seen = 0
+        for i, c in enumerate(self.counts):
+            seen += c
+            if seen >= want:
+                return (i + 1) * self.BIN_NS * 1e-6
+        return self.max_ns * 1e-6
+
+
+def _open(iox2, node, name: str, payload: type, deadline: float, stop: _Stop):
+    """Opens an existing pub/sub service with no requirements, retrying until `deadline`."""
+    sname = iox2.ServiceName.new(name)
+    while True:
+        try:
+            return node.service_builder(sname).publish_subscribe(payload).open()
+        except iox2.PublishSubscribeOpenError as e:
+            reason = str(e)
+            if reason == "IncompatibleTypes":
+                raise MonitorError(
+                    f"{name}: the service's payload is not this monitor's "
+                    f"{payload.type_name()} (type name, size {_sizeof(payload)} B or "
+                    "alignment differ): the wire contract changed, update "
+                    "python/nafc_monitor/messages.py"
+                ) from None
+            if reason not in _RETRY_OPEN:
+                raise MonitorError(f"open {name}: {reason}") from None
+            if time.monotonic() >= deadline or stop:
+                raise MonitorError(
+                    f"no service {name}: is session "
+                    f"{name.split('/')[1]!r} running? (`nafc-monitor sessions` lists them)"
+                ) from None
+            time.sleep(0.05)
+
+
+def _sizeof(t: type) -> int:
+    import ctypes
+
+    return ctypes.sizeof(t)
+
+
+def _monotonic_ns() -> int:
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+class _View:
+    """Latest values per joint, counters, and the rendering of the live view."""
+
+    def __init__(self, session: str) -> None:
+        self.session = session
+        self.samples = 0
+        self.first_cycle: Optional[int] = None
+        self.last_cycle: Optional[int] = None
+        self.lost = 0
+        self.out_of_order = 0
+        self.commands = 0
+        self.other_commands = 0
+        self.t_s = float("nan")
+        self.flags = 0
+        self.q = [float("nan")] * JOINTS
+        self.qd = [float("nan")] * JOINTS
+        self.ia = [float("nan")] * JOINTS
+        self.v = [float("nan")] * JOINTS
+        self.f_hat = [float("nan")] * JOINTS
+        self.saturated = [0] * JOINTS
+        self.cmd_cycle = [None] * JOINTS
+        self.lag = _LagHistogram()
+        self.window_lag_max_ns = 0
+        self.last_lag_ns = 0
+        self.drawn_lines = 0
+
+    def on_sample(self, s, recv_ns: int) -> None:
+        k = s.cycle
+        if self.last_cycle is None:
+            self.first_cycle = k
+        elif k <= self.last_cycle:
+            self.out_of_order += 1
+        elif k > self.last_cycle + 1:
+            self.lost += k - self.last_cycle - 1
+        if self.last_cycle is None or k > self.last_cycle:
+            self.last_cycle = k
+        self.samples += 1
+        self.t_s = s.t_s
+        self.flags = s.flags
+        self.q = list(s.q_rad)
+        self.qd = list(s.qd_rad_s)
+        self.ia = list(s.ia_a)
+        lag = recv_ns - s.published_ns
+        self.lag.record(lag)
+        self.last_lag_ns = lag
+        if lag > self.window_lag_max_ns:
+            self.window_lag_max_ns = lag
+
+    def on_command(self, c) -> None:
+        if c.kind != COMMAND_VOLTAGE or c.joint >= JOINTS:
+            self.other_commands += 1
+            return
+        self.commands += 1
+        j = c.joint
+        if self.cmd_cycle[j] is None or c.cycle >= self.cmd_cycle[j]:
+            self.cmd_cycle[j] = c.cycle
+            self.v[j] = c.voltage_v
+            self.f_hat[j] = c.f_hat_v
+            self.saturated[j] = c.saturated
+
+    def lines(self, publishers: int, subscribers: int) -> list:
+        state = "ended" if self.flags & SAMPLE_FINAL else (
+            "interrupted" if self.flags & SAMPLE_INTERRUPTED else "running"
+        )
+        cycle = "-" if self.last_cycle is None else str(self.last_cycle)
+        out = [
+            f"nafc-monitor  session {self.session}  {state}  "
+            f"(state service: {publishers} publisher, {subscribers} subscribers)",
+            f"t = {self.t_s:.3f} s  cycle {cycle}  samples {self.samples}  "
+            f"lost {self.lost}  commands {self.commands}  "
+            f"lag {self.last_lag_ns * 1e-6:.2f} ms (max {self.window_lag_max_ns * 1e-6:.2f})",
+            f"{'joint':>5} {'q rad':>12} {'qd rad/s':>12} {'Ia A':>12} "
+            f"{'v V':>10} {'F^ V':>10} {'sat':>4} {'cmd cycle':>10}",
+        ]
+        for j in range(JOINTS):
+            cc = "-" if self.cmd_cycle[j] is None else str(self.cmd_cycle[j])
+            out.append(
+                f"{j + 1:>5} {self.q[j]:>+12.6f} {self.qd[j]:>+12.6f} {self.ia[j]:>+12.6f} "
+                f"{self.v[j]:>+10.4f} {self.f_hat[j]:>+10.4f} {self.saturated[j]:>4} {cc:>10}"
+            )
+        self.window_lag_max_ns = 0
+        return out
+
+    def draw(self, out: TextIO, tty: bool, publishers: int, subscribers: int) -> None:
+        lines = self.lines(publishers, subscribers)
+        if tty:
+            # Back to the top of the previous view, then overwrite it line by line.
+            up = f"\x1b[{self.drawn_lines}F" if self.drawn_lines else ""
+            out.write(up + "".join(f"{line}\x1b[K\n" for line in lines))
+        else:
+            out.write("\n".join(lines) + "\n\n")
+        out.flush()
+        self.drawn_lines = len(lines)
+
+    def summary(self, seconds: float) -> str:
+        if self.samples == 0:
+            window = "no samples"
+        else:
+            span = self.last_cycle - self.first_cycle + 1
+            window = (
+                f"{self.samples} samples of cycles {self.first_cycle}..{self.last_cycle} "
+                f"({self.samples / span * 100:.1f} % of {span}; {self.lost} lost, "
+                f"{self.out_of_order} out of order)"
+            )
+        return (
+            f"attached {seconds:.2f} s to session {self.session}: {window}, "
+            f"{self.commands} voltage commands"
+            + (f" (+{self.other_commands} other)" if self.other_commands else "")
+            + f"; sample lag p50 {self.lag.quantile_ms(0.5):.2f} ms, "
+            f"p99 {self.lag.quantile_ms(0.99):.2f} ms, max {self.lag.max_ns * 1e-6:.2f} ms"
+        )
+
+
+class _Csv:
+    """Every received sample and command, one row each, floats in shortest round-trip form."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.file = open(path, "w", buffering=1 << 16)
+        cols = ["record", "cycle", "recv_ns", "t_s"]
+        for j in range(1, JOINTS + 1):
+            cols += [f"q{j}_rad", f"qd{j}_rad_s", f"ia{j}_a"]
+        cols += ["joint", "v_v", "f_hat_v", "saturated"]
+        self.file.write(",".join(cols) + "\n")
+        self.empty_sample_tail = ",,,,"
+        self.empty_command_head = "," * (1 + 3 * JOINTS)
+        self.rows = 0
+
+    def sample(self, s, recv_ns: int) -> None:
+        q, qd, ia = s.q_rad, s.qd_rad_s, s.ia_a
+        joints = ",".join(f"{q[j]!r},{qd[j]!r},{ia[j]!r}" for j in range(JOINTS))
+        self.file.write(f"sample,{s.cycle},{recv_ns},{s.t_s!r},{joints}{self.empty_sample_tail}\n")
+        self.rows += 1
+
+    def command(self, c, recv_ns: int) -> None:
+        self.file.write(
+            f"command,{c.cycle},{recv_ns}{self.empty_command_head},{c.joint + 1},"
+            f"{c.voltage_v!r},{c.f_hat_v!r},{c.saturated}\n"
+        )
+        self.rows += 1
+
+    def flush(self) -> None:
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def _lower_priority(nice: int) -> None:
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
+
+
+def attach(
+    session: str,
+    seconds: Optional[float] = None,
+    csv_path: Optional[str] = None,
+    refresh_hz: float = 4.0,
+    poll_ms: float = 1.0,
+    wait_s: float = 10.0,
+    nice: int = 10,
+    quiet: bool = False,
+    out: TextIO = sys.stdout,
+) -> int:
+    """Follows `session` until `seconds` pass, the session ends or a signal comes; returns 0."""
+    iox2 = _iox2()
+    _lower_priority(nice)
+    stop = _Stop()
+    stop.install()
+    view = _View(session)
+    csv = _Csv(csv_path) if csv_path else None
+    tty = out.isatty() and not quiet
+    node = state_svc = command_svc = state_sub = command_sub = None
+    started = time.monotonic()
+    attached_at = started
+    try:
+        node = (
+            iox2.NodeBuilder.new()
+            .name(iox2.NodeName.new(f"nafc-monitor-{os.getpid()}"))
+            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+            .create(iox2.ServiceType.Ipc)
+        )
+        deadline = time.monotonic() + wait_s
+        state_svc = _open(
+            iox2, node, messages.state_service(session), messages.PlantSample, deadline, stop
+        )
+        command_svc = _open(
+            iox2, node, messages.command_service(session), messages.JointCommand, deadline, stop
+        )
+        # The buffers the services offer, and no history (the plant keeps none).
+        state_sub = (
+            state_svc.subscriber_builder()
+            .buffer_size(state_svc.static_config.subscriber_max_buffer_size)
+            .create()
+        )
+        command_sub = (
+            command_svc.subscriber_builder()
+            .buffer_size(command_svc.static_config.subscriber_max_buffer_size)
+            .create()
+        )
+        attached_at = time.monotonic()
+        print(
+            f"attached to session {session} (pid {os.getpid()}; state buffer "
+            f"{state_sub.buffer_size}, command buffer {command_sub.buffer_size})",
+            file=sys.stderr,
+            flush=True,
+        )
+        _loop(iox2, state_svc, state_sub, command_sub, view, csv, stop, out, tty,
+              quiet, attached_at, seconds, refresh_hz, poll_ms)
+    finally:
+        # Ports first, then services, then the node: every reference goes, so iceoryx2's
+        # Drop runs now and removes this node's files, not at some later garbage collection.
+        for port in (command_sub, state_sub):
+            if port is not None:
+                try:
+                    port.delete()
+                except Exception:  # noqa: BLE001 - best effort at exit
+                    pass
+        state_sub = command_sub = None
+        state_svc = command_svc = None
+        node = None
+        gc.collect()
+        stop.restore()
+        if csv is not None:
+            csv.close()
+    ended = time.monotonic()
+    print(view.summary(ended - attached_at), file=out)
+    if csv is not None:
+        print(f"csv: {csv.path} ({csv.rows} rows)", file=out)
+    if stop:
+        print(f"stopped by signal {stop.signal}", file=out)
+    out.flush()
+    return 0
+
+
+def _loop(iox2, state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
+          attached_at, seconds, refresh_hz, poll_ms) -> None:
+    sample_t = messages.PlantSample
+    command_t = messages.JointCommand
+    import ctypes
+
+    memmove = ctypes.memmove
+    addressof = ctypes.addressof
+    sample_size = ctypes.sizeof(sample_t)
+    command_size = ctypes.sizeof(command_t)
+    poll_s = max(poll_ms, 0.0) * 1e-3
+    refresh_s = 1.0 / refresh_hz if refresh_hz > 0 else float("inf")
+    end = attached_at + seconds if seconds is not None else float("inf")
+    next_draw = attached_at
+    next_check = attached_at + 0.5
+    publishers = subscribers = 0
+    ended = False
+    while not stop:
+        # Drain both queues; copy each payload out and release the sample at once.
+        while True:
+            smp = state_sub.receive()
+            if smp is None:
+                break
+            s = sample_t()
+            memmove(addressof(s), smp.payload_ptr, sample_size)
+            smp.delete()
+            recv_ns = _monotonic_ns()
+            view.on_sample(s, recv_ns)
+            if csv is not None:
+                csv.sample(s, recv_ns)
+            if s.flags & (SAMPLE_FINAL | SAMPLE_INTERRUPTED):
+                ended = True
+        while True:
+            smp = command_sub.receive()
+            if smp is None:
+                break
+            c = command_t()
+            memmove(addressof(c), smp.payload_ptr, command_size)
+            smp.delete()
+            view.on_command(c)
+            if csv is not None and c.kind == COMMAND_VOLTAGE:
+                csv.command(c, _monotonic_ns())
+        now = time.monotonic()
+        if now >= next_check:
+            dyn = state_svc.dynamic_config
+            publishers, subscribers = dyn.number_of_publishers, dyn.number_of_subscribers
+            del dyn
+            next_check = now + 0.5
+            if publishers == 0 and view.samples > 0:
+                ended = True  # the plant is gone
+        if now >= next_draw or ended or now >= end:
+            if not quiet:
+                view.draw(out, tty, publishers, subscribers)
+            if csv is not None:
+                csv.flush()
+            next_draw = now + refresh_s
+        if ended or now >= end:
+            return
+        time.sleep(poll_s)
+
+
+def sessions(out: TextIO = sys.stdout) -> int:
+    """Lists the sessions whose services exist, from iceoryx2's service list; returns 0."""
+    iox2 = _iox2()
+    found = {}
+    for details in iox2.Service.list(iox2.config.global_config(), iox2.ServiceType.Ipc):
+        name = details.name().to_string()
+        parts = name.split("/")
+        if len(parts) != 3 or parts[0] != messages.SERVICE_PREFIX:
+            continue
+        entry = found.setdefault(parts[1], {"services": [], "nodes": {}})
+        entry["services"].append(parts[2])
+        try:
+            states = details.nodes()
+        except Exception:  # noqa: BLE001 - a service going away while listed
+            states = []
+        for st in states:
+            if isinstance(st, iox2.NodeState.Alive):
+                view, alive = st[0], True
+            elif isinstance(st, iox2.NodeState.Dead):
+                view, alive = st[0], False
+            else:
+                continue
+            key = str(view.id)
+            label = "?"
+            d = view.details
+            if d is not None:
+                label = f"{d.executable.to_string()}({d.process_id})"
+            entry["nodes"][key] = (label, alive)
+    if not found:
+        print("no nafc_stack sessions", file=out)
+        return 0
+    print(f"{'SESSION':<14} {'STATE':<6} {'SERVICES':<40} NODES", file=out)
+    for sid, entry in sorted(found.items()):
+        nodes = entry["nodes"].values()
+        alive = [label for label, a in nodes if a]
+        dead = [label for label, a in nodes if not a]
+        state = "live" if alive else "stale"
+        labels = " ".join(sorted(alive)) + ("" if not dead else f"  dead: {' '.join(sorted(dead))}")
+        print(f"{sid:<14} {state:<6} {' '.join(sorted(entry['services'])):<40} {labels}", file=out)
+    return 0

@@ -1,0 +1,382 @@
+//! The run plots on a real run directory: the workspace's `supervisor` binary runs a
+//! short lockstep session (it starts `plant-proc` and `controller-proc` from next to
+//! itself, so build the workspace first when testing this package alone), then every
+//! SVG is parsed as XML and checked for its title, axis labels and series.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use supervisor::plots::{self, decimate, parse_hgrm};
+use supervisor::trace::Trace;
+
+fn tmp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("supervisor-plots-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create temp dir");
+    dir
+}
+
+/// Runs a 0.5 s session into a fresh directory.
+fn real_run(name: &str) -> PathBuf {
+    let dir = tmp_dir(name);
+    let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
+        .args(["run", "--duration-s", "0.5", "--out"])
+        .arg(&dir)
+        .output()
+        .expect("start supervisor");
+    assert!(
+        out.status.success(),
+        "supervisor run failed ({}); are plant-proc and controller-proc built next to it?\n\
+         stdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(dir.join("trace.csv").is_file(), "no trace.csv in {dir:?}");
+    dir
+}
+
+/// What a plotted SVG holds.
+struct Svg {
+    texts: Vec<String>,
+    /// (stroke colour, number of points) of every polyline.
+    polylines: Vec<(String, usize)>,
+}
+
+fn parse_svg(path: &Path) -> Svg {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    let doc = roxmltree::Document::parse(&text).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+    let root = doc.root_element();
+    assert_eq!(root.tag_name().name(), "svg", "{path:?}: root element");
+    let texts = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("text"))
+        .map(|n| n.text().unwrap_or("").trim().to_string())
+        .collect();
+    let polylines = doc
+        .descendants()
+        .filter(|n| n.has_tag_name("polyline") || n.has_tag_name("path"))
+        .map(|n| {
+            let pts = n
+                .attribute("points")
+                .map(|p| p.split_whitespace().count())
+                .unwrap_or(0);
+            (n.attribute("stroke").unwrap_or("").to_string(), pts)
+        })
+        .collect();
+    Svg { texts, polylines }
+}
+
+impl Svg {
+    fn assert_texts(&self, path: &Path, wanted: &[&str]) {
+        for w in wanted {
+            assert!(
+                self.texts.iter().any(|t| t == w),
+                "{path:?}: no text `{w}` among {:?}",
+                self.texts
+            );
+        }
+    }
+
+    /// Polylines long enough to be data series (axes, grid and legend keys are short).
+    fn series(&self) -> Vec<&(String, usize)> {
+        self.polylines.iter().filter(|(_, n)| *n > 10).collect()
+    }
+
+    fn assert_series(&self, path: &Path, count: usize) {
+        let s = self.series();
+        assert_eq!(s.len(), count, "{path:?}: data series {s:?}");
+        let mut colours: Vec<&str> = s.iter().map(|(c, _)| c.as_str()).collect();
+        colours.sort_unstable();
+        colours.dedup();
+        assert_eq!(colours.len(), count, "{path:?}: series colours {colours:?}");
+        for (_, n) in s {
+            assert!(
+                *n <= 2 * plots::DECIMATION_BUCKETS + 2,
+                "{path:?}: {n} points"
+            );
+        }
+    }
+}
+
+fn non_empty_hgrm(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "hgrm"))
+        .filter(|p| !plots::read_hgrm(p).unwrap().is_empty())
+        .count()
+}
+
+#[test]
+fn run_plots_are_well_formed_svg() {
+    let dir = real_run("run");
+    let written = plots::write_run_plots(&dir).expect("write_run_plots");
+    let names: Vec<String> = written
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    for want in [
+        "tracking_error.svg",
+        "voltages.svg",
+        "uncertainty_joint2.svg",
+        "adaptive_parameters_joint2.svg",
+        "latency_percentiles.svg",
+    ] {
+        assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+    }
+    for p in &written {
+        assert!(p.starts_with(&dir) && p.is_file(), "{p:?}");
+    }
+
+    let p = dir.join("tracking_error.svg");
+    let svg = parse_svg(&p);
+    svg.assert_texts(
+        &p,
+        &[
+            "Tracking error e = q_d - q",
+            "time t (s)",
+            "tracking error e (rad)",
+            "e1 (joint 1)",
+            "e2 (joint 2)",
+            "e3 (joint 3)",
+        ],
+    );
+    svg.assert_series(&p, 3);
+
+    let p = dir.join("voltages.svg");
+    let svg = parse_svg(&p);
+    svg.assert_texts(
+        &p,
+        &[
+            "Motor voltages v",
+            "time t (s)",
+            "voltage v (V)",
+            "v1 (joint 1)",
+            "v2 (joint 2)",
+            "v3 (joint 3)",
+        ],
+    );
+    svg.assert_series(&p, 3);
+    // The default NAFC run stays well below 30 V: no limit lines.
+    assert!(!svg.texts.iter().any(|t| t.contains("limit")), "{p:?}");
+
+    let p = dir.join("uncertainty_joint2.svg");
+    let svg = parse_svg(&p);
+    svg.assert_texts(
+        &p,
+        &[
+            "Uncertainty estimation, joint 2",
+            "Uncertainty F and its estimate F^, joint 2",
+            "Estimation error F - F^, joint 2",
+            "time t (s)",
+            "voltage (V)",
+            "F - F^ (V)",
+            "F",
+            "F^ (estimate)",
+        ],
+    );
+    svg.assert_series(&p, 3);
+
+    let p = dir.join("adaptive_parameters_joint2.svg");
+    let svg = parse_svg(&p);
+    let mut want = vec![
+        "NAFC adaptive parameters p^, joint 2".to_string(),
+        "time t (s)".to_string(),
+        "parameter p^ (V)".to_string(),
+    ];
+    for l in 1..=9 {
+        let (a, b) = ((l - 1) / 3, (l - 1) % 3);
+        want.push(format!(
+            "p{l} (x1 {}, x2 {})",
+            plots::FUZZY_SETS[a],
+            plots::FUZZY_SETS[b]
+        ));
+    }
+    svg.assert_texts(&p, &want.iter().map(String::as_str).collect::<Vec<_>>());
+    svg.assert_texts(
+        &p,
+        &["p1 (x1 N, x2 N)", "p2 (x1 N, x2 Z)", "p9 (x1 P, x2 P)"],
+    );
+    svg.assert_series(&p, 9);
+
+    let p = dir.join("latency_percentiles.svg");
+    let svg = parse_svg(&p);
+    svg.assert_texts(
+        &p,
+        &[
+            "Latency by percentile",
+            "percentile",
+            "0%",
+            "90%",
+            "99%",
+            "99.9%",
+            "99.99%",
+            "99.999%",
+        ],
+    );
+    assert!(
+        svg.texts.iter().any(|t| t.starts_with("latency (us")),
+        "{p:?}: y label"
+    );
+    let n = non_empty_hgrm(&dir);
+    assert!(
+        n >= 2,
+        "round trip and compute histograms hold samples: {n}"
+    );
+    assert_eq!(
+        svg.series().len(),
+        n,
+        "{p:?}: one series per non-empty hgrm"
+    );
+    svg.assert_texts(&p, &["round trip", "controller compute"]);
+
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn compare_and_saturated_voltages() {
+    let dir = real_run("cmp");
+    let trace = Trace::read(&dir.join("trace.csv")).expect("read trace");
+    assert!(trace.len() > 400, "{} rows", trace.len());
+
+    // A second "run": the same trace with joint 2's error doubled and a voltage near
+    // the limit, to exercise the comparison and the +/-40 V lines.
+    let mut cols: Vec<(String, Vec<f64>)> = trace
+        .header
+        .iter()
+        .map(|h| (h.clone(), trace.column(h).unwrap().to_vec()))
+        .collect();
+    for (name, c) in cols.iter_mut() {
+        if name == "e2_rad" {
+            c.iter_mut().for_each(|v| *v *= 2.0);
+        }
+        if name == "v1_v" {
+            let n = c.len();
+            c[n / 2] = 39.0;
+        }
+    }
+    let other = Trace::from_columns(cols).expect("same lengths");
+
+    let p = dir.join("compare_e2.svg");
+    plots::compare_joint_error(("NAFC", &trace), ("RNC", &other), 2, &p).expect("compare");
+    let svg = parse_svg(&p);
+    svg.assert_texts(
+        &p,
+        &[
+            "Tracking error e2, joint 2: NAFC vs RNC",
+            "time t (s)",
+            "tracking error e2 (rad)",
+            "NAFC",
+            "RNC",
+        ],
+    );
+    svg.assert_series(&p, 2);
+
+    let out = dir.join("sat");
+    std::fs::create_dir_all(&out).unwrap();
+    let p = plots::voltages(&other, &out).expect("voltages");
+    let svg = parse_svg(&p);
+    svg.assert_texts(&p, &["+/-40 V limit", "v1 (joint 1)"]);
+    svg.assert_series(&p, 3);
+    // The two dashed limit lines: many short strokes in black.
+    let dashes = svg
+        .polylines
+        .iter()
+        .filter(|(c, n)| c == "#000000" && *n == 2)
+        .count();
+    assert!(dashes > 20, "dashed limit lines: {dashes} strokes");
+
+    assert!(plots::uncertainty(&trace, 7, &out).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn decimation_keeps_ends_and_bucket_extrema() {
+    let n = 100_000usize;
+    let x: Vec<f64> = (0..n).map(|i| i as f64 * 1e-4).collect();
+    let y: Vec<f64> = (0..n)
+        .map(|i| ((i as f64) * 0.0137).sin() + if i == 54_321 { 5.0 } else { 0.0 })
+        .collect();
+    let buckets = 500;
+    let d = decimate(&x, &y, buckets);
+    assert!(d.len() <= 2 * buckets + 2, "{}", d.len());
+    assert!(d.len() > buckets, "{}", d.len());
+    assert_eq!(d.first(), Some(&(x[0], y[0])));
+    assert_eq!(d.last(), Some(&(x[n - 1], y[n - 1])));
+    assert!(d.windows(2).all(|w| w[0].0 < w[1].0), "x order kept");
+    assert!(d.contains(&(x[54_321], y[54_321])), "spike kept");
+
+    // Every bucket's min and max are kept.
+    let span = x[n - 1] - x[0];
+    for b in 0..buckets {
+        let idx: Vec<usize> = (1..n - 1)
+            .filter(|&i| ((((x[i] - x[0]) / span) * buckets as f64) as usize).min(buckets - 1) == b)
+            .collect();
+        let lo = idx.iter().map(|&i| y[i]).fold(f64::INFINITY, f64::min);
+        let hi = idx.iter().map(|&i| y[i]).fold(f64::NEG_INFINITY, f64::max);
+        let in_bucket: Vec<f64> = d
+            .iter()
+            .filter(|p| idx.iter().any(|&i| x[i] == p.0))
+            .map(|p| p.1)
+            .collect();
+        assert!(in_bucket.contains(&lo), "bucket {b} min");
+        assert!(in_bucket.contains(&hi), "bucket {b} max");
+        assert!(in_bucket.len() <= 2, "bucket {b}: {}", in_bucket.len());
+    }
+
+    // Short series pass whole; non-finite points are dropped.
+    let short = decimate(&[0.0, 1.0, 2.0], &[1.0, f64::NAN, 3.0], 10);
+    assert_eq!(short, vec![(0.0, 1.0), (2.0, 3.0)]);
+}
+
+#[test]
+fn hgrm_parser_reads_rows_and_skips_footer() {
+    let text = "       Value     Percentile TotalCount 1/(1-Percentile)\n\
+                \n\
+                \x20     53.215 0.000000000000          1           1.00\n\
+                \x20     86.655 0.500000000000        501           2.00\n\
+                \x20    100.415 0.900000000000        901          10.00\n\
+                \x20   3209.215 0.999023437500       1000        1024.00\n\
+                \x20   3209.215 1.000000000000       1000\n\
+                #[Mean    =       92.441, StdDeviation   =      104.020]\n\
+                #[Max     =     3209.215, Total count    =         1000]\n\
+                #[Buckets =           26, SubBuckets     =        27648]\n";
+    let rows = parse_hgrm(text).expect("parse");
+    assert_eq!(
+        rows,
+        vec![
+            (53.215, 0.0),
+            (86.655, 0.5),
+            (100.415, 0.9),
+            (3209.215, 0.9990234375),
+            (3209.215, 1.0),
+        ]
+    );
+
+    let empty = "       Value     Percentile TotalCount 1/(1-Percentile)\n\n\
+                 #[Mean    =        0.000, StdDeviation   =        0.000]\n\
+                 #[Max     =        0.000, Total count    =            0]\n";
+    assert!(parse_hgrm(empty).expect("parse").is_empty());
+
+    let bad = "Value Percentile TotalCount 1/(1-Percentile)\n\n 1.0 x 3 4.0\n";
+    assert_eq!(parse_hgrm(bad).unwrap_err().0, 3);
+    assert!(parse_hgrm("1.0 1.5 3\n").is_err(), "percentile above 1");
+
+    // Through a file, and into a plot with one series.
+    let dir = tmp_dir("hgrm");
+    let f = dir.join("x.hgrm");
+    std::fs::write(&f, text).unwrap();
+    let e = dir.join("empty.hgrm");
+    std::fs::write(&e, empty).unwrap();
+    assert_eq!(plots::read_hgrm(&f).unwrap().len(), 5);
+    let out = dir.join("lat.svg");
+    plots::latency_percentiles(&[("x", f.as_path()), ("empty", e.as_path())], &out).expect("plot");
+    let svg = parse_svg(&out);
+    svg.assert_texts(&out, &["0%", "99.999%"]);
+    assert!(matches!(
+        plots::latency_percentiles(&[("empty", e.as_path())], &dir.join("none.svg")),
+        Err(plots::PlotError::NoData(_))
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+}
