@@ -109,58 +109,129 @@ fn interrupt_stops_children_and_writes_what_ran() {
     );
 }
 
-/// A controller killed mid-run ends the session as a runtime failure (exit 1) naming it; the
-/// supervisor cleans up what the dead process left in shared memory.
+/// A controller that dies mid-run (here SIGKILLed from outside) is restarted and the session
+/// completes; with no restarts allowed it is a runtime failure (exit 1) naming it. Either way
+/// the supervisor cleans up what the dead process left in shared memory.
 #[test]
-fn killed_controller_is_reported_and_cleaned_up() {
+fn dead_controller_is_restarted_or_reported_and_cleaned_up() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
-    let dir = scratch_dir("killed_controller");
+    for max_restarts in [1, 0] {
+        let dir = scratch_dir(&format!("dead_controller_{max_restarts}"));
+        let cfg = dir.join("session.toml");
+        std::fs::write(&cfg, format!("duration_s = 3.0\nrate_hz = 10000.0\n[supervisor]\nmax_restarts = {max_restarts}\n"))
+            .expect("write");
+        let child = Command::new(bin("supervisor"))
+            .args([
+                "run",
+                &cfg.display().to_string(),
+                "--out",
+                &dir.join("run").display().to_string(),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start");
+        let start = Instant::now();
+        let victim = loop {
+            assert!(
+                start.elapsed() < Duration::from_secs(20),
+                "controller never started"
+            );
+            if let Some(pid) = child_pids(child.id())
+                .into_iter()
+                .find(|p| cmdline(*p).contains("--joint\u{0}2"))
+            {
+                break pid;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        std::thread::sleep(Duration::from_millis(300));
+        // SAFETY: the victim is a grandchild of this test, found by its command line.
+        unsafe { libc::kill(victim as libc::pid_t, libc::SIGKILL) };
+        let out = child.wait_with_output().expect("wait");
+        let s = summary(&dir.join("run"));
+        if max_restarts == 0 {
+            assert_exit(&out, 1);
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("joint 2") && err.contains("signal 9"), "{err}");
+        } else {
+            assert_exit(&out, 0);
+            assert_eq!(s["cycles_run"], s["cycles"], "the session completed");
+            let restart = s["faults"]
+                .as_array()
+                .and_then(|f| f.iter().find(|e| e["event"] == "controller_restart"))
+                .expect("a restart is reported");
+            assert_eq!(restart["injected"], false);
+            assert_eq!(restart["old_pid"].as_u64(), Some(victim as u64));
+            assert_eq!(restart["resumed"], true);
+            assert!(restart["recovery_ms"].as_f64().is_some(), "{restart}");
+        }
+        for pid in controller_pids(&s) {
+            assert!(!pid_alive(pid), "controller {pid} survived");
+        }
+        assert!(!pid_alive(victim as u64));
+        assert_eq!(
+            iceoryx2_resources(),
+            before,
+            "iceoryx2 resources left behind"
+        );
+    }
+}
+
+/// After a supervisor is SIGKILLed, its children die with it and the next run cleans what
+/// they left in shared memory, then succeeds.
+#[test]
+fn next_run_cleans_up_after_a_killed_supervisor() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("killed_supervisor");
     let child = Command::new(bin("supervisor"))
         .args([
             "run",
             "--out",
-            &dir.display().to_string(),
+            &dir.join("a").display().to_string(),
             "--duration-s",
             "60",
             "--rate-hz",
             "10000",
         ])
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stderr(Stdio::null())
         .spawn()
         .expect("start");
     let start = Instant::now();
-    let victim = loop {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "controller never started"
-        );
-        if let Some(pid) = child_pids(child.id())
-            .into_iter()
-            .find(|p| cmdline(*p).contains("--joint\u{0}2"))
-        {
-            break pid;
-        }
+    while child_pids(child.id()).len() < 4 && start.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(20));
-    };
-    std::thread::sleep(Duration::from_millis(500));
-    // SAFETY: the victim is a grandchild of this test, found by its command line.
-    unsafe { libc::kill(victim as libc::pid_t, libc::SIGKILL) };
-    let out = child.wait_with_output().expect("wait");
-    assert_exit(&out, 1);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("joint") && err.contains("signal 9"), "{err}");
-    let s = summary(&dir);
-    for pid in controller_pids(&s) {
-        assert!(!pid_alive(pid), "controller {pid} survived");
     }
-    assert!(!pid_alive(victim as u64));
-    assert_eq!(
+    let children = child_pids(child.id());
+    assert_eq!(children.len(), 4, "plant and three controllers");
+    std::thread::sleep(Duration::from_millis(500));
+    let mut child = child;
+    child.kill().expect("SIGKILL supervisor");
+    let _ = child.wait();
+    let start = Instant::now();
+    while children.iter().any(|p| pid_alive(*p as u64)) && start.elapsed() < Duration::from_secs(10)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for p in &children {
+        assert!(!pid_alive(*p as u64), "child {p} outlived its supervisor");
+    }
+    assert_ne!(
         iceoryx2_resources(),
         before,
-        "iceoryx2 resources left behind"
+        "the killed processes left resources (nothing to test otherwise)"
     );
+    let out = supervisor(&[
+        "run",
+        "--out",
+        &dir.join("b").display().to_string(),
+        "--duration-s",
+        "0.2",
+    ]);
+    assert_exit(&out, 0);
+    assert_eq!(iceoryx2_resources(), before, "the next run cleaned up");
 }
 
 fn child_pids(parent: u32) -> Vec<u32> {

@@ -1,0 +1,267 @@
+//! Fault injection through real processes: disturbances, sensor noise, payload, a stalled and
+//! a killed controller, and the plant's defences.
+
+use serde_json::Value;
+use shared_types::messages::{CommandKind, JointCommand};
+use shared_types::services::{self, Role, ServiceNames};
+use shared_types::SessionConfig;
+use stack_tests::*;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use supervisor::inprocess::run_in_process;
+
+fn run_file(dir: &Path, toml: &str) -> Value {
+    std::fs::create_dir_all(dir).expect("create dir");
+    let cfg = dir.join("session.toml");
+    std::fs::write(&cfg, toml).expect("write session");
+    let out_dir = dir.join("run");
+    let out = supervisor(&[
+        "run",
+        &cfg.display().to_string(),
+        "--out",
+        &out_dir.display().to_string(),
+    ]);
+    assert_exit(&out, 0);
+    summary(&out_dir)
+}
+
+fn max_e(s: &Value, j: usize) -> f64 {
+    s["joints"][j]["max_abs_error_rad"]
+        .as_f64()
+        .expect("number")
+}
+
+fn events<'a>(s: &'a Value, kind: &str) -> Vec<&'a Value> {
+    s["faults"]
+        .as_array()
+        .map(|f| f.iter().filter(|e| e["event"] == kind).collect())
+        .unwrap_or_default()
+}
+
+/// Plant faults are deterministic: in lockstep the session equals the in-process loop with the
+/// same faults, and each fault changes what it should.
+#[test]
+fn plant_faults_match_the_in_process_loop_and_change_the_run() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("plant_faults");
+    let base = "duration_s = 3.0\n";
+    let clean = run_file(&dir.join("clean"), base);
+    for (name, fault, joint_affected) in [
+        ("step", "[[fault]]\nkind = \"step_disturbance\"\njoint = \"all\"\nat_s = 2.0\nvolts = 2.0\n", 1),
+        ("noise", "[[fault]]\nkind = \"sensor_noise\"\njoint = 2\nq_std_rad = 1e-5\nqd_std_rad_s = 1e-3\nia_std_a = 1e-2\nseed = 42\n", 1),
+        ("payload", "[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass_kg = 5.0\n", 1),
+    ] {
+        let text = format!("{base}{fault}");
+        let s = run_file(&dir.join(name), &text);
+        let cfg = SessionConfig::from_toml_str(&text, name).expect("valid");
+        let reference = run_in_process(&cfg).expect("in-process").figures();
+        for j in 0..3 {
+            let ours = max_e(&s, j);
+            assert!(
+                (ours - reference[j].max_abs_error_rad).abs() <= 1e-12 * ours,
+                "{name} joint {}: session {ours:e}, in-process {:e}",
+                j + 1,
+                reference[j].max_abs_error_rad
+            );
+        }
+        let (with, without) = (max_e(&s, joint_affected), max_e(&clean, joint_affected));
+        assert!(with != without, "{name} changed nothing on joint {}", joint_affected + 1);
+        eprintln!("{name}: joint {} max |e| {without:.3e} -> {with:.3e} rad", joint_affected + 1);
+        assert_eq!(events(&s, "configured").len(), 1);
+    }
+}
+
+/// A stalled controller in real time: its commands miss, the plant holds the last one, the
+/// watchdog trips, the event goes into summary.json, and the joint recovers when it answers again.
+#[test]
+fn stalled_controller_trips_the_watchdog_and_recovers() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("stall");
+    let s = run_file(
+        &dir,
+        "mode = \"realtime\"\nduration_s = 2.0\n[plant]\nwatchdog_periods = 5\nsafe_action = \"zero\"\n\
+         [[fault]]\nkind = \"controller_stall\"\njoint = 3\nat_s = 1.0\nduration_s = 0.05\n",
+    );
+    assert_eq!(s["cycles_run"].as_u64(), Some(2000));
+    assert!(
+        s["joints"][2]["deadline_misses"].as_u64() >= Some(40),
+        "a 50 ms stall at 1 kHz misses ~50 commands"
+    );
+    // This machine's own few-millisecond stalls can trip the watchdog elsewhere too; the
+    // injected stall's trip is the one that starts just after 1.0 s and lasts tens of periods.
+    let long = |e: &&Value| {
+        let (t, c) = (
+            e["tripped_at_s"].as_f64().unwrap_or(-1.0),
+            e["cleared_at_s"].as_f64().unwrap_or(9.0),
+        );
+        e["joint"] == 3 && (1.0..1.1).contains(&t) && c - t >= 0.03
+    };
+    let trips: Vec<_> = events(&s, "watchdog").into_iter().filter(long).collect();
+    assert_eq!(trips.len(), 1, "{}", s["faults"]);
+    let t = trips[0]["tripped_at_s"].as_f64().expect("time");
+    let cleared = trips[0]["cleared_at_s"].as_f64().expect("it recovered");
+    assert!(cleared > t && cleared < 1.5, "cleared at {cleared}");
+    assert_eq!(trips[0]["safe_action"], "zero");
+    assert_eq!(iceoryx2_resources(), before);
+}
+
+/// kill_controller at 1 kHz real time: the supervisor kills joint 2's controller, restarts it,
+/// the new process resumes from the plant's last accepted adaptive parameters, and the session
+/// completes; the summary gives the recovery time and the peak error around it.
+#[test]
+fn killed_controller_is_restarted_with_its_state() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("kill");
+    let s = run_file(
+        &dir,
+        "mode = \"realtime\"\nduration_s = 3.0\n[[fault]]\nkind = \"kill_controller\"\njoint = 2\nat_s = 1.0\n",
+    );
+    assert_eq!(s["cycles_run"].as_u64(), Some(3000));
+    let r = events(&s, "controller_restart");
+    assert_eq!(r.len(), 1, "{}", s["faults"]);
+    let r = r[0];
+    assert_eq!(r["injected"], true);
+    assert_eq!(r["joints"], serde_json::json!([2]));
+    assert_eq!(r["resumed"], true);
+    let recovery = r["recovery_ms"].as_f64().expect("recovered");
+    let peak = r["peak_error_rad"].as_f64().expect("peak");
+    eprintln!(
+        "kill_controller at 1 kHz: recovery {recovery:.2} ms, peak |e| {peak:.3e} rad, misses {}",
+        s["deadline_misses"]
+    );
+    assert!(recovery > 0.0 && recovery < 5_000.0);
+    // A gross bound only: how far the joint drifts while held depends on this machine's load.
+    assert!(peak.is_finite() && peak < 0.1, "peak |e| {peak}");
+    let controllers = s["grants"]["controllers"].as_array().expect("controllers");
+    let joint2 = controllers
+        .iter()
+        .find(|c| c["joints"] == serde_json::json!([2]))
+        .expect("joint 2");
+    assert_eq!(joint2["resumed_joints"], serde_json::json!([2]));
+    assert_eq!(iceoryx2_resources(), before);
+}
+
+/// The plant defends itself: commands with NaN or infinity, for an unknown joint or for a future
+/// cycle are rejected and counted, and the run is unaffected: in lockstep it gives exactly the
+/// in-process figures.
+#[test]
+fn plant_rejects_bad_commands_from_a_rogue_publisher() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("rogue");
+    let out_dir = dir.join("run");
+    let mut child = std::process::Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--out",
+            &out_dir.display().to_string(),
+            "--duration-s",
+            "10",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start");
+    // Find the session id on the plant's command line, then publish garbage into its command service.
+    let start = Instant::now();
+    let session = loop {
+        assert!(start.elapsed() < Duration::from_secs(20), "no plant");
+        let found = std::fs::read_dir("/proc")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .find_map(|e| {
+                let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+                let args: Vec<String> = cmd
+                    .split(|b| *b == 0)
+                    .map(|a| String::from_utf8_lossy(a).to_string())
+                    .collect();
+                let i = args.iter().position(|a| a == "--session")?;
+                let is_plant = args.first().is_some_and(|a| a.ends_with("plant-proc"));
+                let is_ours = args.iter().any(|a| a == &out_dir.display().to_string());
+                (is_plant && is_ours)
+                    .then(|| args.get(i + 1).cloned())
+                    .flatten()
+            });
+        if let Some(s) = found {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    let node = services::create_node("rogue-test").expect("node");
+    let names = ServiceNames::new(&session);
+    let svc =
+        services::command_service(&node, &names, Role::Open(Duration::from_secs(5))).expect("open");
+    let state =
+        services::state_service(&node, &names, Role::Open(Duration::from_secs(5))).expect("open");
+    let publisher = services::publisher(&svc).expect("publisher");
+    let sub = services::subscriber(&state).expect("subscriber");
+    let mut sent = 0;
+    let until = Instant::now() + Duration::from_millis(500);
+    while Instant::now() < until {
+        if let Ok(Some(sample)) = sub.receive() {
+            let k = sample.cycle;
+            for bad in [
+                JointCommand {
+                    cycle: k,
+                    joint: 1,
+                    voltage_v: f64::NAN,
+                    ..Default::default()
+                },
+                JointCommand {
+                    cycle: k,
+                    joint: 0,
+                    voltage_v: f64::INFINITY,
+                    ..Default::default()
+                },
+                JointCommand {
+                    cycle: k,
+                    joint: 7,
+                    voltage_v: 1.0,
+                    ..Default::default()
+                },
+                JointCommand {
+                    cycle: k + 1000,
+                    joint: 2,
+                    voltage_v: 1.0,
+                    kind: CommandKind::Voltage as u32,
+                    ..Default::default()
+                },
+            ] {
+                publisher.send_copy(bad).expect("send");
+                sent += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(sub);
+    drop(publisher);
+    drop(svc);
+    drop(state);
+    drop(node);
+    let status = child.wait().expect("wait");
+    assert!(status.success());
+    let s = summary(&out_dir);
+    assert!(sent > 0);
+    assert!(
+        s["rejected_commands"].as_u64() >= Some(sent as u64 / 2),
+        "rejected {} of {sent}",
+        s["rejected_commands"]
+    );
+    assert_eq!(s["cycles_run"].as_u64(), Some(10_000));
+    let cfg = SessionConfig {
+        duration_s: 10.0,
+        ..Default::default()
+    };
+    let reference = run_in_process(&cfg).expect("in-process").figures();
+    for (j, f) in reference.iter().enumerate() {
+        assert_eq!(
+            max_e(&s, j),
+            f.max_abs_error_rad,
+            "joint {} disturbed",
+            j + 1
+        );
+    }
+}
