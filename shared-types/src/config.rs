@@ -450,6 +450,45 @@ fn finite_array(key: &str, values: &[f64]) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// The parser's message on one line, prefixed with where it is: "line L, column C: ...".
+fn one_line_message(text: &str, e: &toml::de::Error) -> String {
+    let what = e.message().trim().replace('\n', "; ");
+    match e.span() {
+        Some(span) => {
+            let before = &text[..span.start.min(text.len())];
+            let line = before.matches('\n').count() + 1;
+            let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+            let column = before.len() - line_start + 1;
+            match key_at(text, line_start) {
+                Some(key) => format!("line {line}, column {column}: {key}: {what}"),
+                None => format!("line {line}, column {column}: {what}"),
+            }
+        }
+        None => what,
+    }
+}
+
+/// The dotted key assigned on the line starting at byte `line_start`, if it is an assignment:
+/// the nearest table header above it, then the name before `=`.
+fn key_at(text: &str, line_start: usize) -> Option<String> {
+    let line = text[line_start..].lines().next()?;
+    let (name, _) = line.split_once('=')?;
+    let name = name.trim();
+    if name.is_empty() || name.starts_with('[') {
+        return None;
+    }
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    Some(match table {
+        Some(t) if !t.is_empty() => format!("{t}.{name}"),
+        _ => name.to_string(),
+    })
+}
+
 /// Whether `x` is within a relative 1e-9 of a whole number (at least 1); that number.
 fn whole(x: f64) -> Option<u64> {
     let n = x.round();
@@ -461,7 +500,7 @@ impl SessionConfig {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let cfg: SessionConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             origin: origin.to_string(),
-            message: e.to_string().trim_end().to_string(),
+            message: one_line_message(text, &e),
         })?;
         cfg.validate()?;
         Ok(cfg)

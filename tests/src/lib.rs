@@ -112,3 +112,113 @@ pub fn assert_exit(out: &Output, code: i32) {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// One bad input the supervisor must refuse: the README's table is generated from these.
+#[derive(Debug, Clone)]
+pub struct BadInput {
+    /// What the user gave: flags, or the session file's text.
+    pub input: &'static str,
+    /// Whether `input` is a session file's text (else command-line flags, space-separated).
+    pub is_file: bool,
+    /// Words the message must contain (the key, the value, the rule).
+    pub needles: &'static [&'static str],
+}
+
+/// Every bad-input case of the tests, in the README's order.
+pub const BAD_INPUTS: &[BadInput] = &[
+    BadInput {
+        input: "ratehz = 1000.0",
+        is_file: true,
+        needles: &["ratehz", "line 1"],
+    },
+    BadInput {
+        input: "rate_hz = \"fast\"",
+        is_file: true,
+        needles: &["rate_hz", "line 1", "f64"],
+    },
+    BadInput {
+        input: "duration_s = = 5",
+        is_file: true,
+        needles: &["line 1", "column"],
+    },
+    BadInput {
+        input: "--rate-hz 0",
+        is_file: false,
+        needles: &["rate_hz", "0", "greater than 0"],
+    },
+    BadInput {
+        input: "--rate-hz -1000",
+        is_file: false,
+        needles: &["rate_hz", "-1000"],
+    },
+    BadInput {
+        input: "--rate-hz 25000",
+        is_file: false,
+        needles: &["rate_hz", "25000", "20000"],
+    },
+    BadInput {
+        input: "--duration-s 0",
+        is_file: false,
+        needles: &["duration_s", "0"],
+    },
+    BadInput {
+        input: "--duration-s -2",
+        is_file: false,
+        needles: &["duration_s", "-2"],
+    },
+    BadInput {
+        input: "rate_hz = nan",
+        is_file: true,
+        needles: &["rate_hz", "NaN", "finite"],
+    },
+    BadInput {
+        input: "[[fault]]\nkind = \"step_disturbance\"\njoint = 0\nat_s = 2.0\nvolts = 2.0",
+        is_file: true,
+        needles: &["fault[0].joint", "0", "1 to 3"],
+    },
+    BadInput {
+        input: "--step-disturbance 4:2.0@2.0",
+        is_file: false,
+        needles: &["joint", "4", "1 to 3"],
+    },
+    BadInput {
+        input: "--controller pid",
+        is_file: false,
+        needles: &["pid", "nafc"],
+    },
+    BadInput {
+        input: "[controller]\nkind = \"pid\"",
+        is_file: true,
+        needles: &["pid", "line 2"],
+    },
+    BadInput {
+        input: "[[fault]]\nkind = \"meteor\"",
+        is_file: true,
+        needles: &["meteor", "line 2", "fault.kind"],
+    },
+    BadInput {
+        input: "[controller.nafc]\nsigma = 0.0",
+        is_file: true,
+        needles: &["controller.nafc.sigma", "0"],
+    },
+    BadInput {
+        input: "[plant]\nintegration_step_s = 3e-5",
+        is_file: true,
+        needles: &["plant.integration_step_s", "divide"],
+    },
+    BadInput {
+        input: "/nonexistent/session.toml",
+        is_file: false,
+        needles: &["/nonexistent/session.toml", "No such file"],
+    },
+];
+
+/// The first line of a message, with the scratch directory replaced so the table is stable.
+pub fn message_line(stderr: &str, dir: &Path) -> String {
+    let text = stderr.replace(&dir.display().to_string(), "<dir>");
+    text.lines()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("")
+        .trim()
+        .to_string()
+}

@@ -4,63 +4,78 @@ use stack_tests::*;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Bad input is refused with exit code 2 and a message naming the key, before any process
-/// starts (no run directory, nothing in shared memory).
+/// Bad input is refused with exit code 2 and a message naming the key, the value and the
+/// rule, before any process starts (no run directory, nothing in shared memory). The README's
+/// table of these cases is generated here: `UPDATE_README=1 cargo test ...` rewrites it.
 #[test]
 fn bad_input_exits_2_before_any_process_starts() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
     let dir = scratch_dir("bad_input");
-    let unknown_key = dir.join("unknown.toml");
-    std::fs::write(&unknown_key, "duration_s = 1.0\nratehz = 5.0\n").expect("write");
-    let syntax = dir.join("syntax.toml");
-    std::fs::write(&syntax, "duration_s = = 1.0\n").expect("write");
-    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
-        (vec!["--rate-hz".into(), "0".into()], vec!["rate_hz", "0"]),
-        (
-            vec!["--rate-hz".into(), "25000".into()],
-            vec!["rate_hz", "25000", "20000"],
-        ),
-        (
-            vec!["--duration-s".into(), "-1".into()],
-            vec!["duration_s", "-1"],
-        ),
-        (
-            vec!["--step-disturbance".into(), "4:2@2".into()],
-            vec!["joint", "4"],
-        ),
-        (
-            vec![unknown_key.display().to_string()],
-            vec!["ratehz", "line 2"],
-        ),
-        (vec![syntax.display().to_string()], vec!["line 1"]),
-        (
-            vec!["/nonexistent/session.toml".into()],
-            vec!["/nonexistent/session.toml"],
-        ),
-        (vec!["--controller".into(), "pid".into()], vec!["pid"]),
-    ];
-    for (args, needles) in cases {
+    let mut table = String::from("| input | message | exit code |\n|---|---|---|\n");
+    for (i, case) in BAD_INPUTS.iter().enumerate() {
         let out_dir = dir.join("run");
-        let mut full = vec![
+        let mut args = vec![
             "run".to_string(),
             "--out".into(),
             out_dir.display().to_string(),
         ];
-        full.extend(args.iter().cloned());
-        let refs: Vec<&str> = full.iter().map(String::as_str).collect();
+        if case.is_file {
+            let path = dir.join(format!("case{i}.toml"));
+            std::fs::write(&path, case.input).expect("write");
+            args.push(path.display().to_string());
+        } else {
+            args.extend(case.input.split(' ').map(str::to_string));
+        }
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         let out = supervisor(&refs);
         assert_exit(&out, 2);
         let err = String::from_utf8_lossy(&out.stderr);
-        for n in needles {
+        for n in case.needles {
             assert!(
                 err.contains(n),
-                "{args:?}: message {err:?} does not mention {n:?}"
+                "{:?}: message {err:?} does not mention {n:?}",
+                case.input
             );
         }
-        assert!(!out_dir.exists(), "{args:?}: a run directory was created");
+        assert!(
+            !out_dir.exists(),
+            "{:?}: a run directory was created",
+            case.input
+        );
+        let shown = if case.is_file {
+            format!("file: `{}`", case.input.replace('\n', "` `"))
+        } else {
+            format!("`supervisor run {}`", case.input)
+        };
+        let msg = message_line(&err, &dir)
+            .replace(&format!("case{i}.toml"), "session.toml")
+            .replace('|', "\\|");
+        table.push_str(&format!(
+            "| {shown} | {msg} | {} |\n",
+            out.status.code().unwrap_or(-1)
+        ));
     }
     assert_eq!(iceoryx2_resources(), before);
+    let readme_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md");
+    let readme = std::fs::read_to_string(readme_path).expect("README.md");
+    let (begin, end) = (
+        "<!-- bad-input-table:begin -->\n",
+        "<!-- bad-input-table:end -->",
+    );
+    let (Some(b), Some(e)) = (readme.find(begin), readme.find(end)) else {
+        panic!("README.md has no {begin:?} ... {end:?} section")
+    };
+    let current = &readme[b + begin.len()..e];
+    if std::env::var_os("UPDATE_README").is_some() {
+        let updated = format!("{}{table}{}", &readme[..b + begin.len()], &readme[e..]);
+        std::fs::write(readme_path, updated).expect("write README.md");
+    } else {
+        assert_eq!(
+            current, table,
+            "README.md's bad-input table is stale: rerun with UPDATE_README=1"
+        );
+    }
 }
 
 /// SIGINT (Ctrl-C) stops every child, writes what ran with `interrupted`, and leaves nothing.
