@@ -426,14 +426,13 @@ pub fn run(
             let now = monotonic_ns();
             if realtime && now >= deadline {
                 report.deadline_misses += 1;
-                for j in 0..JOINTS {
+                for (j, w) in joints.iter_mut().enumerate() {
                     let missed = got & (1 << j) == 0;
                     report.joint_misses[j] += missed as u64;
                     command.held[j] = missed;
                     if !missed {
                         continue;
                     }
-                    let w = &mut joints[j];
                     w.silent += 1;
                     if w.silent >= watchdog.periods && !w.tripped {
                         w.tripped = true;

@@ -27,11 +27,13 @@ pub struct Cli {
 pub enum Command {
     /// Run a control session across plant and controller processes.
     Run(RunArgs),
-    /// Print a finished run's report again.
+    /// Print a finished run's report again (its report.md).
     Report {
-        /// Run directory (holds summary.json).
+        /// Run directory (holds summary.json and report.md).
         run_dir: PathBuf,
     },
+    /// Run the paper's three simulations and compare every figure it quotes with ours.
+    Compare(CompareArgs),
 }
 
 /// `supervisor run`.
@@ -70,6 +72,23 @@ pub struct RunArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Print summary.json instead of the report.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor compare`.
+#[derive(Args, Debug, Clone)]
+pub struct CompareArgs {
+    /// Control rate of every run (Hz).
+    #[arg(long, default_value_t = 10_000.0)]
+    pub rate_hz: f64,
+    /// Start pose: upright (SPEC's default) or literal (q0 = 0).
+    #[arg(long, value_enum, default_value_t = crate::compare::Start::Upright)]
+    pub start: crate::compare::Start,
+    /// Directory for the runs and the comparison (default runs/compare-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the comparison as JSON.
     #[arg(long)]
     pub json: bool,
 }

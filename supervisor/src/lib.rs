@@ -2,6 +2,7 @@
 //! processes, and reports what they did.
 
 pub mod cli;
+pub mod compare;
 pub mod inprocess;
 pub mod launch;
 pub mod plots;

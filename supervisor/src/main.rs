@@ -4,8 +4,9 @@ use clap::Parser;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use supervisor::cli::CompareArgs;
 use supervisor::cli::{Cli, Command, RunArgs};
-use supervisor::report::{render, Summary, SUMMARY_FILE};
+use supervisor::report::{render, REPORT_FILE};
 use supervisor::run::{run_session, stderr_is_terminal};
 
 fn main() -> ExitCode {
@@ -13,13 +14,10 @@ fn main() -> ExitCode {
     match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
         Command::Run(args) => run(&args),
         Command::Report { run_dir } => {
-            let path = run_dir.join(SUMMARY_FILE);
-            let summary: Result<Summary, String> = std::fs::read_to_string(&path)
-                .map_err(|e| e.to_string())
-                .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()));
-            match summary {
-                Ok(s) => {
-                    print!("{}", render(&s, &run_dir.display().to_string()));
+            let path = run_dir.join(REPORT_FILE);
+            match std::fs::read_to_string(&path) {
+                Ok(text) => {
+                    print!("{text}");
                     ExitCode::SUCCESS
                 }
                 Err(e) => {
@@ -28,6 +26,7 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Compare(args) => compare(&args),
     }
 }
 
@@ -72,7 +71,52 @@ fn run(args: &RunArgs) -> ExitCode {
         }
         Err(e) => {
             eprintln!("supervisor: {e}");
-            ExitCode::FAILURE
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn compare(args: &CompareArgs) -> ExitCode {
+    if !(args.rate_hz.is_finite()
+        && args.rate_hz > 0.0
+        && args.rate_hz <= shared_types::config::MAX_RATE_HZ)
+    {
+        eprintln!(
+            "supervisor: invalid --rate-hz = {}: must be greater than 0 and at most {} Hz",
+            args.rate_hz,
+            shared_types::config::MAX_RATE_HZ
+        );
+        return ExitCode::from(2);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+            eprintln!("supervisor: cannot handle signal {sig}: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    let dir = args.out.clone().unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        std::path::PathBuf::from("runs").join(format!("compare-{secs}"))
+    });
+    match supervisor::compare::run_compare(args.rate_hz, args.start, &dir, &stop) {
+        Ok(report) => {
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).unwrap_or_default()
+                );
+            } else {
+                print!("{}", supervisor::compare::render(&report));
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            ExitCode::from(e.exit_code())
         }
     }
 }

@@ -218,6 +218,8 @@ struct Series {
     label: String,
     points: Vec<(f64, f64)>,
     color: RGBColor,
+    /// Stroke width in pixels.
+    width: u32,
     dashed: bool,
 }
 
@@ -227,6 +229,7 @@ impl Series {
             label: label.into(),
             points: decimate(x, y, DECIMATION_BUCKETS),
             color,
+            width: 1,
             dashed: false,
         }
     }
@@ -280,9 +283,18 @@ fn padded(lo: f64, hi: f64, frac: f64) -> (f64, f64) {
     }
 }
 
+/// `s` without trailing zeros after a decimal point (and without a bare point).
+fn trim_zeros(s: String) -> String {
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// Tick labels readable at any scale: fixed decimals for ordinary magnitudes, and
-/// mantissa-exponent for very small or large ones, with as many digits as the tick
-/// step needs.
+/// mantissa-exponent with one exponent for the whole axis for very small or large
+/// ones; one digit more than the tick step needs, trailing zeros trimmed.
 fn number_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     let span = (hi - lo).abs().max(f64::MIN_POSITIVE);
     let step = span / 10.0;
@@ -294,29 +306,25 @@ fn number_formatter(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
         if v.abs() < step * 1e-6 {
             return "0".to_string();
         }
-        if max_abs < 1e-3 || max_abs >= 1e5 {
-            // One exponent for the whole axis, so the labels line up.
-            let digits = (exp - step_exp).clamp(0, 4) as usize;
+        if !(1e-3..1e5).contains(&max_abs) {
+            let digits = (exp - step_exp + 1).clamp(0, 5) as usize;
             let mantissa = v / 10f64.powi(exp);
-            format!("{mantissa:.digits$}e{exp}")
+            format!("{}e{exp}", trim_zeros(format!("{mantissa:.digits$}")))
         } else {
-            let digits = (-step_exp).clamp(0, 8) as usize;
-            format!("{v:.digits$}")
+            let digits = (1 - step_exp).clamp(0, 9) as usize;
+            trim_zeros(format!("{v:.digits$}"))
         }
     }
 }
 
+/// Label of a log10 axis value: 10^v to three significant digits, trimmed.
 fn log10_label(v: &f64) -> String {
     let x = 10f64.powf(*v);
-    if x >= 1e5 || x < 1e-2 {
-        format!("{x:.1e}")
-    } else if x >= 10.0 {
-        format!("{x:.0}")
-    } else if x >= 1.0 {
-        format!("{x:.1}")
-    } else {
-        format!("{x:.2}")
+    if !(1e-3..1e6).contains(&x) {
+        return format!("{x:.1e}");
     }
+    let digits = (2 - x.log10().floor() as i32).max(0) as usize;
+    trim_zeros(format!("{x:.digits$}"))
 }
 
 /// 0 -> "0%", 1 -> "90%", 2 -> "99%", 3 -> "99.9%", ...; "" off the decades.
@@ -341,11 +349,19 @@ fn formatter(axis: Axis, lo: f64, hi: f64) -> Box<dyn Fn(&f64) -> String> {
     }
 }
 
+fn light_lines(axis: Axis) -> usize {
+    match axis {
+        Axis::Linear => 5,
+        Axis::Log10 | Axis::PercentileLog => 0,
+    }
+}
+
 /// Draws one chart with its legend (a column at the right, when there are several
 /// series) into `area`.
 fn draw_panel(
     area: &DrawingArea<SVGBackend<'_>, Shift>,
     panel: &Panel,
+    reserve_legend: bool,
     path: &Path,
 ) -> Result<(), PlotError> {
     let err = draw_err(path);
@@ -372,7 +388,9 @@ fn draw_panel(
         .iter()
         .filter(|s| !s.label.is_empty())
         .collect();
-    let legend = labelled.len() > 1;
+    // A figure whose panels stack keeps the legend column in all of them, so that
+    // their time axes line up.
+    let legend = labelled.len() > 1 || (reserve_legend && !labelled.is_empty());
     let (chart_area, legend_area) = if legend {
         let (w, _) = area.dim_in_pixel();
         let (a, b) = area.split_horizontally(w.saturating_sub(LEGEND_WIDTH));
@@ -404,13 +422,16 @@ fn draw_panel(
         .y_labels(10)
         .x_label_formatter(&*x_fmt)
         .y_label_formatter(&*y_fmt)
+        // Linear minor lines would mislead on a log axis.
+        .x_max_light_lines(light_lines(panel.x_axis))
+        .y_max_light_lines(light_lines(panel.y_axis))
         .light_line_style(RGBColor(235, 235, 235))
         .bold_line_style(RGBColor(205, 205, 205))
         .draw()
         .map_err(|e| err(e.to_string()))?;
 
     for s in &panel.series {
-        let style = ShapeStyle::from(&s.color).stroke_width(if s.dashed { 2 } else { 1 });
+        let style = ShapeStyle::from(&s.color).stroke_width(s.width);
         if s.dashed {
             chart
                 .draw_series(DashedLineSeries::new(
@@ -433,7 +454,7 @@ fn draw_panel(
         let row = 24;
         for (i, s) in labelled.iter().enumerate() {
             let y = top + row * i as i32 + 8;
-            let style = ShapeStyle::from(&s.color).stroke_width(2);
+            let style = ShapeStyle::from(&s.color).stroke_width(s.width.max(2));
             if s.dashed {
                 for x0 in [6, 22] {
                     legend_area
@@ -475,8 +496,11 @@ fn write_svg(path: &Path, title: Option<&str>, panels: &[Panel]) -> Result<PathB
             None => root.clone(),
         };
         let areas = body.split_evenly((panels.len().max(1), 1));
+        let reserve_legend = panels
+            .iter()
+            .any(|p| p.series.iter().filter(|s| !s.label.is_empty()).count() > 1);
         for (area, panel) in areas.iter().zip(panels) {
-            draw_panel(area, panel, path)?;
+            draw_panel(area, panel, reserve_legend, path)?;
         }
         root.present().map_err(|e| err(e.to_string()))?;
     }
@@ -616,6 +640,7 @@ pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
                 },
                 points: vec![(t0, lim), (t1, lim)],
                 color: RGBColor(0, 0, 0),
+                width: 2,
                 dashed: true,
             });
         }
@@ -637,6 +662,7 @@ pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
 /// The nine adaptive parameters p^ of one joint's NAFC (Fig. 5):
 /// `out_dir/adaptive_parameters_joint{j}.svg`. Rule l = 3a + b + 1 (1-based) pairs the
 /// a-th set of x1 = k1 e with the b-th set of x2 = k2 edot, each in the order N, Z, P.
+/// Rules over x1's N, Z, P sets are drawn thick, medium and thin (see the legend).
 pub fn adaptive_parameters(
     trace: &Trace,
     joint: usize,
@@ -647,12 +673,17 @@ pub fn adaptive_parameters(
     for l in 1..=9usize {
         let p = col(trace, &format!("p{joint}_{l}_v"))?;
         let (a, b) = ((l - 1) / 3, (l - 1) % 3);
-        series.push(Series::line(
+        let mut s = Series::line(
             format!("p{l} (x1 {}, x2 {})", FUZZY_SETS[a], FUZZY_SETS[b]),
             t,
             p,
             PALETTE[l - 1],
-        ));
+        );
+        // While |x1| = |k1 e| is small, mu_N(x1) and mu_P(x1) are nearly equal and so
+        // are the parameters of rules (N, b) and (P, b): draw x1's sets N, Z, P thick
+        // to thin, so a curve lying on another still shows.
+        s.width = [5, 3, 1][a];
+        series.push(s);
     }
     let panel = Panel {
         caption: format!("NAFC adaptive parameters p^, joint {joint}"),
@@ -755,6 +786,7 @@ pub fn latency_percentiles(
                 pts
             },
             color: PALETTE[i % 9],
+            width: 1,
             dashed: false,
         })
         .collect();
@@ -872,10 +904,17 @@ mod tests {
         let f = number_formatter(-1.2e-4, 1.1e-4);
         assert_eq!(f(&0.0), "0");
         assert_eq!(f(&5e-5), "0.5e-4");
-        assert_eq!(f(&-1e-4), "-1.0e-4");
+        assert_eq!(f(&-1e-4), "-1e-4");
+        assert_eq!(f(&2.5e-5), "0.25e-4");
         let f = number_formatter(-2.0, 12.0);
         assert_eq!(f(&4.0), "4");
+        assert_eq!(f(&2.5), "2.5");
         let f = number_formatter(0.0, 0.35);
         assert_eq!(f(&0.05), "0.05");
+        assert_eq!(f(&0.1), "0.1");
+        assert_eq!(log10_label(&0.0), "1");
+        assert_eq!(log10_label(&-1.0), "0.1");
+        assert_eq!(log10_label(&4.0), "10000");
+        assert_eq!(log10_label(&0.5), "3.16");
     }
 }

@@ -10,6 +10,8 @@ use std::fmt::Write as _;
 
 /// File name of the summary in the run directory.
 pub const SUMMARY_FILE: &str = "summary.json";
+/// File name of the markdown report in the run directory.
+pub const REPORT_FILE: &str = "report.md";
 
 /// The three latencies every run measures (ns).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -255,7 +257,9 @@ fn fault_text(f: &FaultReport) -> String {
         None => "never".to_string(),
     };
     match f {
-        FaultReport::Configured { fault } => format!("{fault:?}"),
+        FaultReport::Configured { fault } => {
+            format!("configured: {}", serde_json::to_string(fault).unwrap_or_else(|_| format!("{fault:?}")))
+        }
         FaultReport::ControllerRestart {
             injected,
             joints,
@@ -287,4 +291,112 @@ fn fault_text(f: &FaultReport) -> String {
             opt(*cleared_at_s, "s", 4)
         ),
     }
+}
+
+/// The run's `report.md`: configuration, the error and latency tables, faults, what was
+/// granted, and the plots.
+pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "# Control session {}\n", s.session_id);
+    let _ = writeln!(
+        o,
+        "{:?} at {} Hz, {:?} controller, {:?} topology ({} controller processes), wait {:?}.\n",
+        s.mode,
+        s.rate_hz,
+        s.controller,
+        s.topology,
+        s.grants.controllers.len(),
+        s.wait
+    );
+    if s.interrupted {
+        let _ = writeln!(
+            o,
+            "**Interrupted** after {} of {} cycles.\n",
+            s.cycles_run, s.cycles
+        );
+    }
+    if let Some(e) = &s.error {
+        let _ = writeln!(o, "**Failed:** {e}\n");
+    }
+    let _ = writeln!(o, "## Tracking and estimation\n");
+    let _ = writeln!(
+        o,
+        "| joint | max abs e (rad) | mean abs e (rad) | max abs(F - F^) (V) | after 0.5 s (V) | max abs v (V) | saturated | deadline misses |\n|---|---|---|---|---|---|---|---|"
+    );
+    for j in &s.joints {
+        let _ = writeln!(
+            o,
+            "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |",
+            j.joint,
+            j.max_abs_error_rad,
+            j.mean_abs_error_rad,
+            j.max_abs_estimation_error_v,
+            j.max_abs_estimation_error_after_0p5_v,
+            j.max_abs_voltage_v,
+            j.saturated_samples,
+            j.deadline_misses
+        );
+    }
+    let _ = writeln!(
+        o,
+        "\n{} cycles in {:.3} s wall ({:.0} cycles/s); {} cycles with a deadline miss; {} commands rejected, {} late, {} clamped.\n",
+        s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, s.rejected_commands, s.late_commands, s.clamped_commands
+    );
+    let _ = writeln!(o, "## Latency (us)\n");
+    let _ = writeln!(
+        o,
+        "| | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|"
+    );
+    for (name, l) in [
+        ("controller compute", &s.latency_ns.controller_compute),
+        ("round trip", &s.latency_ns.round_trip),
+        ("wake-up lateness", &s.latency_ns.wake_jitter),
+    ] {
+        let _ = writeln!(
+            o,
+            "| {name} | {} | {} | {} | {} | {} | {} | {} |",
+            l.count,
+            us(l.p50),
+            us(l.p90),
+            us(l.p99),
+            us(l.p99_9),
+            us(l.p99_99),
+            us(l.max)
+        );
+    }
+    let events: Vec<&FaultReport> = s
+        .faults
+        .iter()
+        .filter(|f| !matches!(f, FaultReport::Configured { .. }))
+        .collect();
+    let configured: Vec<&FaultReport> = s
+        .faults
+        .iter()
+        .filter(|f| matches!(f, FaultReport::Configured { .. }))
+        .collect();
+    if !s.faults.is_empty() {
+        let _ = writeln!(o, "\n## Faults\n");
+        for f in configured.iter().chain(events.iter()) {
+            let _ = writeln!(o, "- {}", fault_text(f));
+        }
+    }
+    let _ = writeln!(o, "\n## Granted\n");
+    let _ = writeln!(o, "- plant: {}", grants_text(&s.grants.plant));
+    for c in &s.grants.controllers {
+        let _ = writeln!(
+            o,
+            "- controller of joints {:?} (pid {}): {}",
+            c.joints,
+            c.pid,
+            grants_text(&c.grants)
+        );
+    }
+    if !plots.is_empty() {
+        let _ = writeln!(o, "\n## Plots\n");
+        for p in plots {
+            let _ = writeln!(o, "![{p}]({p})\n");
+        }
+    }
+    let _ = writeln!(o, "## Configuration\n\n```toml\n{}```", session_toml);
+    o
 }

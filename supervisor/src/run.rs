@@ -35,6 +35,31 @@ pub enum RunError {
     /// A process failed; the summary, if any, says what ran.
     #[error("{0}")]
     Failed(String),
+    /// The user asked for something that cannot be done; nothing was started.
+    #[error("{0}")]
+    BadInput(String),
+}
+
+impl RunError {
+    /// The exit code of the supervisor for this error: 2 for bad input, else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            RunError::BadInput(_) => 2,
+            _ => 1,
+        }
+    }
+}
+
+/// Refuses a run directory that already holds files: a run never mixes with an older one.
+pub fn check_run_dir(dir: &Path) -> Result<(), RunError> {
+    let has_files = std::fs::read_dir(dir).is_ok_and(|mut entries| entries.next().is_some());
+    if has_files {
+        return Err(RunError::BadInput(format!(
+            "invalid --out = {}: the run directory must be new or empty, so runs never mix",
+            dir.display()
+        )));
+    }
+    Ok(())
 }
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
@@ -107,6 +132,7 @@ pub fn run_session(
             .unwrap_or(0);
         PathBuf::from("runs").join(format!("{secs}-{session}"))
     });
+    check_run_dir(&run_dir)?;
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
     let config_path = run_dir.join("session.toml");
     std::fs::write(&config_path, cfg.to_toml_string()).map_err(io_err(&config_path))?;
@@ -168,6 +194,7 @@ pub fn run_session(
             let json = serde_json::to_string_pretty(&summary)
                 .map_err(|e| RunError::Failed(e.to_string()))?;
             std::fs::write(&path, json).map_err(io_err(&path))?;
+            write_report(&run_dir, &summary)?;
             if let Some(f) = failure {
                 return Err(RunError::Failed(format!(
                     "{f} (what ran is in {})",
@@ -181,6 +208,28 @@ pub fn run_session(
             None => e,
         })),
     }
+}
+
+/// Draws the run's plots and writes `report.md`; a plot that cannot be drawn is said in the
+/// report, it does not fail the run.
+fn write_report(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
+    let (plots, note) = match crate::plots::write_run_plots(run_dir) {
+        Ok(paths) => (
+            paths
+                .iter()
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().to_string()))
+                .collect::<Vec<_>>(),
+            None,
+        ),
+        Err(e) => (Vec::new(), Some(format!("plots could not be drawn: {e}"))),
+    };
+    let toml = std::fs::read_to_string(run_dir.join("session.toml")).unwrap_or_default();
+    let mut md = crate::report::render_markdown(summary, &toml, &plots);
+    if let Some(n) = note {
+        md.push_str(&format!("\n{n}\n"));
+    }
+    let path = run_dir.join(crate::report::REPORT_FILE);
+    std::fs::write(&path, md).map_err(io_err(&path))
 }
 
 /// Starts the session's processes.

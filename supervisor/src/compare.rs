@@ -1,0 +1,378 @@
+//! `supervisor compare`: the paper's three simulations (SPEC §3) as real multi-process lockstep
+//! sessions, and one table of every figure the paper quotes (SPEC §5) beside ours. A run that
+//! saturates is called a limit cycle, never shown as a bare number as if it tracked.
+
+use crate::plots;
+use crate::report::Summary;
+use crate::run::{run_session, RunError};
+use crate::trace::Trace;
+use serde::{Deserialize, Serialize};
+use shared_types::config::{AllJoints, ControllerKind, FaultConfig, JointSelector, Mode};
+use shared_types::SessionConfig;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// The joint whose figures the paper quotes (1-based).
+pub const PAPER_JOINT: usize = 2;
+/// Share of saturated commands above which a run is a limit cycle, not tracking.
+pub const LIMIT_CYCLE_SHARE: f64 = 0.01;
+/// Time and size of sim3's step disturbance (eq. 80): 2 V on every motor from 2 s.
+pub const STEP_AT_S: f64 = 2.0;
+/// Volts of sim3's step.
+pub const STEP_VOLTS: f64 = 2.0;
+
+/// The start pose of the runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Start {
+    /// q0 = (0, pi/2, 0), SPEC's default.
+    Upright,
+    /// q0 = 0, the paper read literally.
+    Literal,
+}
+
+/// One of the paper's simulations.
+#[derive(Debug, Clone, Copy)]
+struct Scenario {
+    name: &'static str,
+    controller: ControllerKind,
+    step: bool,
+}
+
+const SCENARIOS: [Scenario; 4] = [
+    Scenario {
+        name: "sim1_nafc",
+        controller: ControllerKind::Nafc,
+        step: false,
+    },
+    Scenario {
+        name: "sim2_rnc",
+        controller: ControllerKind::Rnc,
+        step: false,
+    },
+    Scenario {
+        name: "sim3_nafc_step",
+        controller: ControllerKind::Nafc,
+        step: true,
+    },
+    Scenario {
+        name: "sim3_rnc_step",
+        controller: ControllerKind::Rnc,
+        step: true,
+    },
+];
+
+/// Whether a run tracked or limit-cycled.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "snake_case")]
+pub enum Verdict {
+    /// Saturated on at most 1 % of the samples.
+    Tracks,
+    /// Saturated on more than 1 % of the samples: at +/-u_max, not tracking.
+    LimitCycle {
+        /// Share of saturated commands of the paper's joint.
+        saturated_share: f64,
+        /// The supply limit it sits at (V).
+        u_max_v: f64,
+    },
+}
+
+impl Verdict {
+    fn text(&self) -> String {
+        match self {
+            Verdict::Tracks => "tracks".into(),
+            Verdict::LimitCycle {
+                saturated_share,
+                u_max_v,
+            } => format!(
+                "limit cycle at +/-{u_max_v:.0} V ({:.0} % of samples saturated)",
+                saturated_share * 100.0
+            ),
+        }
+    }
+}
+
+/// One figure the paper quotes, beside ours.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FigureRow {
+    /// What it is.
+    pub figure: String,
+    /// Unit of the values.
+    pub unit: String,
+    /// The paper's value.
+    pub paper: f64,
+    /// Ours, as measured.
+    pub ours: f64,
+    /// ours / paper.
+    pub ratio: f64,
+    /// Whether the run behind it tracked.
+    pub verdict: Verdict,
+    /// Run directory.
+    pub run: String,
+}
+
+/// The whole comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CompareReport {
+    /// Control rate (Hz).
+    pub rate_hz: f64,
+    /// Start pose.
+    pub start: Start,
+    /// One row per quoted figure.
+    pub rows: Vec<FigureRow>,
+    /// Where the runs and plots are.
+    pub dir: String,
+    /// Wall time of the whole comparison (s).
+    pub wall_s: f64,
+}
+
+/// The session of one scenario.
+fn scenario_config(s: &Scenario, rate_hz: f64, start: Start) -> SessionConfig {
+    let mut cfg = SessionConfig {
+        mode: Mode::Lockstep,
+        rate_hz,
+        duration_s: 5.0,
+        ..Default::default()
+    };
+    cfg.controller.kind = s.controller;
+    if start == Start::Literal {
+        cfg.plant.initial_q_rad = [0.0; 3];
+    }
+    if s.step {
+        cfg.faults.push(FaultConfig::StepDisturbance {
+            joint: JointSelector::All(AllJoints::All),
+            at_s: STEP_AT_S,
+            volts: STEP_VOLTS,
+        });
+    }
+    cfg
+}
+
+fn verdict(s: &Summary, u_max_v: f64) -> Verdict {
+    let j = &s.joints[PAPER_JOINT - 1];
+    let share = j.saturated_samples as f64 / s.cycles.max(1) as f64;
+    if share > LIMIT_CYCLE_SHARE {
+        Verdict::LimitCycle {
+            saturated_share: share,
+            u_max_v,
+        }
+    } else {
+        Verdict::Tracks
+    }
+}
+
+/// max |e| of a joint over t >= `from_s` in a run's trace (rad).
+fn max_error_from(run_dir: &Path, joint: usize, from_s: f64) -> Result<f64, RunError> {
+    let trace = Trace::read(&run_dir.join(plant_proc::output::TRACE_FILE))
+        .map_err(|e| RunError::Failed(e.to_string()))?;
+    let (Some(t), Some(e)) = (trace.column("t_s"), trace.column(&format!("e{joint}_rad"))) else {
+        return Err(RunError::Failed(format!(
+            "{}: trace has no t_s or e{joint}_rad",
+            run_dir.display()
+        )));
+    };
+    Ok(t.iter()
+        .zip(e)
+        .filter(|(ti, _)| **ti >= from_s)
+        .fold(0.0, |m, (_, ei)| m.max(ei.abs())))
+}
+
+/// Runs the four sessions into `dir` and compares them with the paper.
+pub fn run_compare(
+    rate_hz: f64,
+    start: Start,
+    dir: &Path,
+    stop: &AtomicBool,
+) -> Result<CompareReport, RunError> {
+    let began = std::time::Instant::now();
+    crate::run::check_run_dir(dir)?;
+    std::fs::create_dir_all(dir)
+        .map_err(|e| RunError::Failed(format!("{}: {e}", dir.display())))?;
+    let u_max_v = shared_types::PAPER_MOTOR.max_voltage_v;
+    let mut runs: Vec<(Scenario, Summary, PathBuf)> = Vec::new();
+    for s in SCENARIOS {
+        let cfg = scenario_config(&s, rate_hz, start);
+        cfg.validate()
+            .map_err(|e| RunError::Failed(e.to_string()))?;
+        let run_dir = dir.join(s.name);
+        eprintln!(
+            "compare: running {} ({:?}) at {rate_hz} Hz ...",
+            s.name, s.controller
+        );
+        let outcome = run_session(&cfg, Some(run_dir.clone()), false, stop)?;
+        runs.push((s, outcome.summary, run_dir));
+    }
+    let j = PAPER_JOINT - 1;
+    let find = |name: &str| {
+        runs.iter()
+            .find(|r| r.0.name == name)
+            .expect("every scenario ran")
+    };
+    let mut rows = Vec::new();
+    let mut row =
+        |figure: &str, unit: &str, paper: f64, ours: f64, run: &(Scenario, Summary, PathBuf)| {
+            rows.push(FigureRow {
+                figure: figure.into(),
+                unit: unit.into(),
+                paper,
+                ours,
+                ratio: ours / paper,
+                verdict: verdict(&run.1, u_max_v),
+                run: run.2.display().to_string(),
+            });
+        };
+    let sim1 = find("sim1_nafc");
+    let sim2 = find("sim2_rnc");
+    let sim3n = find("sim3_nafc_step");
+    let sim3r = find("sim3_rnc_step");
+    row(
+        "sim1 NAFC: max |e| joint 2",
+        "rad",
+        2.6e-5,
+        sim1.1.joints[j].max_abs_error_rad,
+        sim1,
+    );
+    row(
+        "sim1 NAFC: mean |e| joint 2",
+        "rad",
+        3.4e-6,
+        sim1.1.joints[j].mean_abs_error_rad,
+        sim1,
+    );
+    row(
+        "sim1 NAFC: max |F - F^| joint 2, at start",
+        "V",
+        0.1,
+        sim1.1.joints[j].max_abs_estimation_error_v,
+        sim1,
+    );
+    row(
+        "sim1 NAFC: max |F - F^| joint 2, after 0.5 s (paper: below)",
+        "V",
+        0.03,
+        sim1.1.joints[j].max_abs_estimation_error_after_0p5_v,
+        sim1,
+    );
+    row(
+        "sim2 RNC: max |e| joint 2",
+        "rad",
+        2.25e-5,
+        sim2.1.joints[j].max_abs_error_rad,
+        sim2,
+    );
+    row(
+        "sim2 RNC: mean |e| joint 2",
+        "rad",
+        1.6e-5,
+        sim2.1.joints[j].mean_abs_error_rad,
+        sim2,
+    );
+    let step_nafc = max_error_from(&sim3n.2, PAPER_JOINT, STEP_AT_S)?;
+    let step_rnc = max_error_from(&sim3r.2, PAPER_JOINT, STEP_AT_S)?;
+    row(
+        "sim3 NAFC: max |e| joint 2 under the 2 V step",
+        "rad",
+        6.5e-4,
+        step_nafc,
+        sim3n,
+    );
+    row(
+        "sim3 RNC: max |e| joint 2 under the 2 V step",
+        "rad",
+        1.2e-4,
+        step_rnc,
+        sim3r,
+    );
+    // Fig. 10: NAFC against RNC on joint 2 under the step.
+    let load = |p: &Path| {
+        Trace::read(&p.join(plant_proc::output::TRACE_FILE))
+            .map_err(|e| RunError::Failed(e.to_string()))
+    };
+    let (tn, tr) = (load(&sim3n.2)?, load(&sim3r.2)?);
+    if let Err(e) = plots::compare_joint_error(
+        ("NAFC", &tn),
+        ("RNC", &tr),
+        PAPER_JOINT,
+        &dir.join("fig10_nafc_vs_rnc_joint2_step.svg"),
+    ) {
+        eprintln!("compare: cannot draw Fig. 10: {e}");
+    }
+    let report = CompareReport {
+        rate_hz,
+        start,
+        rows,
+        dir: dir.display().to_string(),
+        wall_s: began.elapsed().as_secs_f64(),
+    };
+    let json =
+        serde_json::to_string_pretty(&report).map_err(|e| RunError::Failed(e.to_string()))?;
+    std::fs::write(dir.join("compare.json"), json).map_err(|e| RunError::Failed(e.to_string()))?;
+    std::fs::write(dir.join("compare.md"), render_markdown(&report))
+        .map_err(|e| RunError::Failed(e.to_string()))?;
+    Ok(report)
+}
+
+/// The table for a terminal.
+pub fn render(r: &CompareReport) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "The paper's figures (SPEC §5) against ours: lockstep, {} Hz, {:?} start, joint 2\n",
+        r.rate_hz, r.start
+    );
+    let _ = writeln!(
+        o,
+        "{:<58} {:>10} {:>10} {:>9}  run",
+        "figure", "paper", "ours", "ours/paper"
+    );
+    for row in &r.rows {
+        let _ = writeln!(
+            o,
+            "{:<58} {:>10.3e} {:>10.3e} {:>9.2}  {}",
+            format!("{} ({})", row.figure, row.unit),
+            row.paper,
+            row.ours,
+            row.ratio,
+            row.verdict.text()
+        );
+    }
+    let _ = writeln!(
+        o,
+        "\nruns, plots and compare.md in {} ({:.1} s)",
+        r.dir, r.wall_s
+    );
+    o
+}
+
+/// The table as markdown, with the plots.
+pub fn render_markdown(r: &CompareReport) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "# The paper's simulations against ours\n");
+    let _ = writeln!(
+        o,
+        "Lockstep, {} Hz, {:?} start; figures of joint 2 (SPEC §5).\n",
+        r.rate_hz, r.start
+    );
+    let _ = writeln!(
+        o,
+        "| figure | paper | ours | ours/paper | run |\n|---|---|---|---|---|"
+    );
+    for row in &r.rows {
+        let _ = writeln!(
+            o,
+            "| {} ({}) | {:.3e} | {:.3e} | {:.2} | {} |",
+            row.figure,
+            row.unit,
+            row.paper,
+            row.ours,
+            row.ratio,
+            row.verdict.text()
+        );
+    }
+    let _ = writeln!(o, "\n![Fig. 10: NAFC against RNC, joint 2, under the step](fig10_nafc_vs_rnc_joint2_step.svg)\n");
+    for s in SCENARIOS {
+        let _ = writeln!(o, "- [{}]({}/report.md)", s.name, s.name);
+    }
+    o
+}
