@@ -102,6 +102,7 @@ fn main() -> ExitCode {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
         spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3) as u64,
+        period_ns: (1e9 / cfg.rate_hz).round() as u64,
         resume: cli.resume,
         stall,
     };
@@ -122,6 +123,7 @@ fn main() -> ExitCode {
         skipped_samples: report.skipped_samples,
         resumed_joints: report.resumed_joints.clone(),
         stalled: report.stalled,
+        cpu_s: shared_types::os::cpu_time_s(),
         grants,
     };
     let base = cli

@@ -126,6 +126,10 @@ pub struct ControllerReport {
     pub resumed_joints: Vec<usize>,
     /// Whether the injected stall happened.
     pub stalled: bool,
+    /// The last cycle answered.
+    pub last_cycle: Option<u64>,
+    /// Repeated samples of cycles already answered, ignored.
+    pub repeated_samples: u64,
 }
 
 /// Options of the loop.
@@ -137,6 +141,8 @@ pub struct LoopOptions {
     pub wait: WaitStrategy,
     /// Hybrid spin budget (ns).
     pub spin_budget_ns: u64,
+    /// Control period (ns): when the next real-time sample is due.
+    pub period_ns: u64,
     /// A restarted controller: resume from the plant's record of the last accepted command.
     pub resume: bool,
     /// Fault injection: at this simulated time (s), stay silent for this wall time.
@@ -157,6 +163,8 @@ pub fn run(
         compute: new_histogram(),
         resumed_joints: Vec::new(),
         stalled: false,
+        last_cycle: None,
+        repeated_samples: 0,
     };
     let pid = std::process::id();
     // Handshake: Ready for every hosted joint, repeated until the first sample shows up (and,
@@ -199,6 +207,7 @@ pub fn run(
     let mut stall = opts.stall;
     let notify = opts.wait != WaitStrategy::Spin;
     let mut pending = first;
+    let mut last_published_ns = 0u64;
     loop {
         if stop.load(Ordering::Relaxed) {
             report.ending = Ending::Stopped;
@@ -224,13 +233,31 @@ pub fn run(
                 report.ending = end;
                 return Ok(report);
             }
+            last_published_ns = p.published_ns;
             continue;
         }
         match opts.wait {
             WaitStrategy::Event => ports.wait_for_sample(POLL_SLICE)?,
             WaitStrategy::Spin => std::hint::spin_loop(),
             WaitStrategy::Hybrid => {
-                let until = monotonic_ns() + opts.spin_budget_ns;
+                let now = monotonic_ns();
+                // In real time the next sample is due one period after the last: block until
+                // just before it, then spin through its arrival. In lockstep it follows the
+                // commands at once, so spin right away.
+                let (spin_from, until) = if opts.mode == Mode::Realtime && last_published_ns > 0 {
+                    let next = last_published_ns + opts.period_ns;
+                    (
+                        next.saturating_sub(opts.spin_budget_ns),
+                        next + opts.spin_budget_ns,
+                    )
+                } else {
+                    (now, now + opts.spin_budget_ns)
+                };
+                if now < spin_from {
+                    // A notification (the sample came early) ends this wait at once.
+                    ports.wait_for_sample(Duration::from_nanos(spin_from - now))?;
+                    continue;
+                }
                 let mut seen = false;
                 while monotonic_ns() < until {
                     if ports.subscriber.has_samples().unwrap_or(true) {
@@ -264,6 +291,12 @@ fn answer(
     if s.flags & SAMPLE_FINAL != 0 {
         return Ok(Some(Ending::Finished));
     }
+    if report.last_cycle.is_some_and(|c| s.cycle <= c) {
+        // The plant repeats a sample for a controller that joined late; answered already.
+        report.repeated_samples += 1;
+        return Ok(None);
+    }
+    report.last_cycle = Some(s.cycle);
     if let Some((at_s, silence)) = *stall {
         if s.t_s >= at_s {
             // The injected fault: this controller goes silent, then answers as if nothing happened.
@@ -319,6 +352,9 @@ pub struct ControllerResult {
     pub resumed_joints: Vec<usize>,
     /// Whether an injected stall happened.
     pub stalled: bool,
+    /// CPU time of the process, user plus system (s).
+    #[serde(default)]
+    pub cpu_s: f64,
     /// What the OS granted.
     pub grants: shared_types::os::Grants,
 }

@@ -43,6 +43,12 @@ enum Command {
         #[arg(long, default_value_t = 10.0)]
         command_timeout_s: f64,
     },
+    /// Measure the machine's own deadline misses: the plant's pacing with no work, no IPC.
+    TimerBaseline {
+        /// Session file (TOML); its rate, duration, deadline, wait strategy, pinning and RT apply.
+        #[arg(long)]
+        config: PathBuf,
+    },
     /// Evaluate the arm's dynamics at the states of a JSON file and print them as JSON.
     Dynamics {
         /// JSON with a `states` list of objects holding `q`, `qd`, `qdd` (rad, rad/s, rad/s^2).
@@ -72,6 +78,34 @@ fn main() -> ExitCode {
                     ExitCode::from(2)
                 }
             }
+        }
+        Command::TimerBaseline { config } => {
+            let cfg = match SessionConfig::from_file(&config) {
+                Ok(c) => c,
+                Err(e) => {
+                    eprintln!("plant-proc: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let grants = setup_realtime(
+                cfg.realtime.pin.then_some(0),
+                cfg.realtime.rt,
+                cfg.realtime.rt_priority,
+            );
+            let stop = Arc::new(AtomicBool::new(false));
+            let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
+            let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
+            let (misses, lateness) =
+                plant_proc::run_loop::timer_baseline(&pacing, cfg.cycles(), &stop);
+            let out = serde_json::json!({
+                "cycles": cfg.cycles(),
+                "deadline_misses": misses,
+                "wake_jitter": shared_types::latency::LatencySummary::of(&lateness),
+                "cpu_s": shared_types::os::cpu_time_s(),
+                "grants": grants,
+            });
+            println!("{out}");
+            ExitCode::SUCCESS
         }
         Command::Run {
             session,

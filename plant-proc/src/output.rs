@@ -82,6 +82,9 @@ pub struct PlantResult {
     pub late_commands: u64,
     /// Voltages clamped to +/-u_max on arrival.
     pub clamped_commands: u64,
+    /// Real time: samples not published because the plant woke after their deadline.
+    #[serde(default)]
+    pub skipped_samples: u64,
     /// Wall time of the loop (s).
     pub wall_s: f64,
     /// Per-joint figures.
@@ -96,6 +99,8 @@ pub struct PlantResult {
     pub grants: Grants,
     /// Watchdog trips and controller changes.
     pub events: Vec<PlantEvent>,
+    /// CPU time of the plant process, user plus system (s).
+    pub cpu_s: f64,
 }
 
 impl PlantResult {
@@ -117,6 +122,7 @@ impl PlantResult {
             rejected_commands: report.map_or(0, |r| r.rejected_commands),
             late_commands: report.map_or(0, |r| r.late_commands),
             clamped_commands: report.map_or(0, |r| r.clamped_commands),
+            skipped_samples: report.map_or(0, |r| r.skipped_samples),
             wall_s: report.map_or(0.0, |r| r.wall_s),
             joints: (0..JOINTS)
                 .map(|j| JointResult::new(j, &figures[j], misses[j]))
@@ -132,6 +138,7 @@ impl PlantResult {
                 .unwrap_or_default(),
             grants,
             events: report.map(|r| r.events.clone()).unwrap_or_default(),
+            cpu_s: shared_types::os::cpu_time_s(),
         }
     }
 }

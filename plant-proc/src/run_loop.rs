@@ -74,6 +74,8 @@ pub struct LoopReport {
     pub late_commands: u64,
     /// Voltages that arrived beyond +/-u_max and were clamped.
     pub clamped_commands: u64,
+    /// Real time: samples not published because the plant woke after their deadline.
+    pub skipped_samples: u64,
     /// Wall time of the cycles, from the first sample to the last integration (s).
     pub wall_s: f64,
     /// Sample published to last command received (ns), cycles where all commands came.
@@ -291,6 +293,7 @@ pub fn run(
         rejected_commands: 0,
         late_commands: 0,
         clamped_commands: 0,
+        skipped_samples: 0,
         wall_s: 0.0,
         round_trip: new_histogram(),
         wake_lateness: new_histogram(),
@@ -325,20 +328,39 @@ pub fn run(
                 .saturating_record(monotonic_ns().saturating_sub(period_start));
         }
         let s = session.measure();
+        if realtime && monotonic_ns() >= period_start + pacing.deadline_ns {
+            // Woken after this period's deadline (the host stalled us): no command can make it,
+            // so the period runs on held commands without a sample nobody could answer in time.
+            // Catching up this way costs no IPC, so the loop is back on schedule sooner.
+            let mut command = session.last_command();
+            command.held = [false; JOINTS];
+            mark_misses(
+                &mut report,
+                &mut joints,
+                &mut command,
+                0,
+                &watchdog,
+                &s,
+                monotonic_ns(),
+            );
+            report.skipped_samples += 1;
+            session.advance(&command)?;
+            report.cycles_run += 1;
+            continue;
+        }
         let published_ns = monotonic_ns();
-        ports.publish(
-            PlantSample {
-                cycle: s.cycle,
-                t_s: s.t_s,
-                q_rad: s.q_rad,
-                qd_rad_s: s.qd_rad_s,
-                ia_a: s.ia_a,
-                published_ns,
-                flags: 0,
-                joints: JOINTS as u32,
-            },
-            notify,
-        )?;
+        let wire = PlantSample {
+            cycle: s.cycle,
+            t_s: s.t_s,
+            q_rad: s.q_rad,
+            qd_rad_s: s.qd_rad_s,
+            ia_a: s.ia_a,
+            published_ns,
+            flags: 0,
+            joints: JOINTS as u32,
+        };
+        // The first sample is always notified: controllers wait for it blocking.
+        ports.publish(wire, notify || k == 0)?;
         let mut command: AppliedCommand = session.last_command();
         command.held = [false; JOINTS];
         let mut got = 0u32;
@@ -407,6 +429,10 @@ pub fn run(
                                 f_hat_v: last.f_hat_v[j],
                                 adaptive_parameters: last.adaptive_parameters[j],
                             })?;
+                            // A process that subscribed after this cycle's sample went out
+                            // would otherwise wait for it forever in lockstep; controllers
+                            // that answered it already ignore the repeat.
+                            ports.publish(wire, true)?;
                             record(
                                 &mut report,
                                 PlantEventKind::ResumeSent,
@@ -425,33 +451,15 @@ pub fn run(
             }
             let now = monotonic_ns();
             if realtime && now >= deadline {
-                report.deadline_misses += 1;
-                for (j, w) in joints.iter_mut().enumerate() {
-                    let missed = got & (1 << j) == 0;
-                    report.joint_misses[j] += missed as u64;
-                    command.held[j] = missed;
-                    if !missed {
-                        continue;
-                    }
-                    w.silent += 1;
-                    if w.silent >= watchdog.periods && !w.tripped {
-                        w.tripped = true;
-                        let pid = w.pid;
-                        record(
-                            &mut report,
-                            PlantEventKind::WatchdogTripped,
-                            j,
-                            &s,
-                            now,
-                            pid,
-                        );
-                    }
-                    if w.tripped && watchdog.action == SafeAction::Zero {
-                        command.voltage_v[j] = 0.0;
-                        command.f_hat_v[j] = 0.0;
-                        command.saturated[j] = false;
-                    }
-                }
+                mark_misses(
+                    &mut report,
+                    &mut joints,
+                    &mut command,
+                    got,
+                    &watchdog,
+                    &s,
+                    now,
+                );
                 break;
             }
             if !realtime {
@@ -533,6 +541,40 @@ struct JointWatch {
     accepted_any: bool,
 }
 
+/// Counts a deadline miss for every joint not in `got`: the command is held (or zeroed once the
+/// watchdog has tripped and the safe action says so).
+#[inline]
+fn mark_misses(
+    report: &mut LoopReport,
+    joints: &mut [JointWatch; JOINTS],
+    command: &mut AppliedCommand,
+    got: u32,
+    watchdog: &WatchdogSettings,
+    s: &crate::session::Sample,
+    now: u64,
+) {
+    report.deadline_misses += 1;
+    for (j, w) in joints.iter_mut().enumerate() {
+        let missed = got & (1 << j) == 0;
+        report.joint_misses[j] += missed as u64;
+        command.held[j] = missed;
+        if !missed {
+            continue;
+        }
+        w.silent += 1;
+        if w.silent >= watchdog.periods && !w.tripped {
+            w.tripped = true;
+            let pid = w.pid;
+            record(report, PlantEventKind::WatchdogTripped, j, s, now, pid);
+        }
+        if w.tripped && watchdog.action == SafeAction::Zero {
+            command.voltage_v[j] = 0.0;
+            command.f_hat_v[j] = 0.0;
+            command.saturated[j] = false;
+        }
+    }
+}
+
 /// Appends an event without ever growing the preallocated list.
 #[inline]
 fn record(
@@ -555,6 +597,26 @@ fn record(
     } else {
         report.events_dropped += 1;
     }
+}
+
+/// The machine's own misses: the plant's pacing with no work and no IPC. Each period waits
+/// for its absolute start as the plant does; a period whose wake-up comes after its deadline
+/// is a miss. Returns (misses, wake-up lateness in ns).
+pub fn timer_baseline(pacing: &Pacing, cycles: u64, stop: &AtomicBool) -> (u64, Histogram<u64>) {
+    let mut lateness = new_histogram();
+    let mut misses = 0;
+    let start_ns = monotonic_ns() + 2 * pacing.period_ns;
+    for k in 0..cycles {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        let period_start = start_ns + k * pacing.period_ns;
+        wait_until(period_start, pacing);
+        let now = monotonic_ns();
+        lateness.saturating_record(now.saturating_sub(period_start));
+        misses += (now >= period_start + pacing.deadline_ns) as u64;
+    }
+    (misses, lateness)
 }
 
 /// Sleeps, spins, or both, until the absolute time `t_ns`.

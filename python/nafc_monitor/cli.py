@@ -5,6 +5,7 @@ import sys
 from typing import Optional, Sequence
 
 from . import __version__
+from .monitor import PRIORITIES, MonitorError, attach, sessions
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,9 +35,11 @@ def _parser() -> argparse.ArgumentParser:
                    "buffers 4 samples, so keep it below 4 periods)")
     a.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="how long to wait for the session's services to appear (default 10)")
-    a.add_argument("--nice", type=int, default=10, metavar="N",
-                   help="lower this process's CPU priority by N so it yields to the control "
-                   "loop (default 10; 0 keeps it)")
+    a.add_argument("--priority", choices=PRIORITIES, default="batch",
+                   help="CPU priority: batch = SCHED_BATCH at nice 10, never preempts the "
+                   "control loop on wake-up yet keeps up on a busy machine (default); idle = "
+                   "SCHED_IDLE, only CPU time nobody else wants (may lose samples when the "
+                   "machine is busy); normal = unchanged")
     a.add_argument("--quiet", action="store_true", help="no live view, only the final summary")
 
     sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
@@ -51,8 +54,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         print(as_json())
         return 0
-    from .monitor import MonitorError, attach, sessions
-
     try:
         if args.command == "sessions":
             return sessions()
@@ -67,7 +68,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             refresh_hz=args.refresh,
             poll_ms=args.poll_ms,
             wait_s=args.wait,
-            nice=args.nice,
+            priority=args.priority,
             quiet=args.quiet,
         )
     except MonitorError as e:

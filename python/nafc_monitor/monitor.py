@@ -8,8 +8,8 @@ The monitor must never slow the control loop, so it
   event services, so the plant and controllers make no extra notify() system call for it;
 - polls `receive()` with a short sleep between drains (no spinning on the machine's cores),
   copies each sample out and releases it at once (the service lends at most 2 per subscriber);
-- lowers its own CPU priority (nice) by default, so a busy monitor yields to plant and
-  controllers;
+- runs under SCHED_BATCH at nice 10 by default (--priority), so its wake-ups never preempt
+  plant or controllers and it takes only a small share of a busy CPU;
 - releases its ports, services and node explicitly at exit, on Ctrl-C, SIGTERM and SIGHUP too.
 
 With safe overflow on, a monitor that falls behind loses its own oldest samples; the plant
@@ -17,6 +17,7 @@ never waits for it. A SIGKILLed monitor leaves a dead node that the next iceoryx
 creation, or the supervisor at the session's end, removes.
 """
 
+import ctypes
 import gc
 import os
 import signal
@@ -113,24 +114,20 @@ def _open(iox2, node, name: str, payload: type, deadline: float, stop: _Stop):
             if reason == "IncompatibleTypes":
                 raise MonitorError(
                     f"{name}: the service's payload is not this monitor's "
-                    f"{payload.type_name()} (type name, size {_sizeof(payload)} B or "
+                    f"{payload.type_name()} (type name, size {ctypes.sizeof(payload)} B or "
                     "alignment differ): the wire contract changed, update "
                     "python/nafc_monitor/messages.py"
                 ) from None
             if reason not in _RETRY_OPEN:
                 raise MonitorError(f"open {name}: {reason}") from None
-            if time.monotonic() >= deadline or stop:
+            if stop:
+                raise MonitorError(f"stopped by signal {stop.signal} while waiting for {name}") from None
+            if time.monotonic() >= deadline:
                 raise MonitorError(
                     f"no service {name}: is session "
                     f"{name.split('/')[1]!r} running? (`nafc-monitor sessions` lists them)"
                 ) from None
             time.sleep(0.05)
-
-
-def _sizeof(t: type) -> int:
-    import ctypes
-
-    return ctypes.sizeof(t)
 
 
 def _monotonic_ns() -> int:
@@ -285,12 +282,39 @@ class _Csv:
         self.file.close()
 
 
-def _lower_priority(nice: int) -> None:
-    if nice > 0:
+#: --priority choices.
+PRIORITIES = ("batch", "idle", "normal")
+
+
+def _lower_priority(priority: str) -> str:
+    """Makes this process yield to the control loop; returns what was granted.
+
+    batch: SCHED_BATCH at nice 10. The scheduler never lets its wake-ups preempt a running
+    plant or controller, yet on a busy machine it still gets a small share of a CPU, so its
+    4-sample state buffer rarely overflows. idle: SCHED_IDLE, only CPU time nobody else wants;
+    on a busy machine it may stall for tens of milliseconds and lose samples.
+    """
+    if priority == "normal":
+        return "normal priority"
+    policy, name = (
+        (getattr(os, "SCHED_IDLE", None), "SCHED_IDLE")
+        if priority == "idle"
+        else (getattr(os, "SCHED_BATCH", None), "SCHED_BATCH")
+    )
+    granted = []
+    if policy is not None:
         try:
-            os.nice(nice)
+            os.sched_setscheduler(0, policy, os.sched_param(0))
+            granted.append(name)
         except OSError:
             pass
+    if priority == "batch":
+        try:
+            os.nice(10)
+            granted.append("nice 10")
+        except OSError:
+            pass
+    return " ".join(granted) or "normal priority (could not lower it)"
 
 
 def attach(
@@ -300,21 +324,20 @@ def attach(
     refresh_hz: float = 4.0,
     poll_ms: float = 1.0,
     wait_s: float = 10.0,
-    nice: int = 10,
+    priority: str = "batch",
     quiet: bool = False,
     out: TextIO = sys.stdout,
 ) -> int:
     """Follows `session` until `seconds` pass, the session ends or a signal comes; returns 0."""
     iox2 = _iox2()
-    _lower_priority(nice)
+    csv = _Csv(csv_path) if csv_path else None
+    granted = _lower_priority(priority)
     stop = _Stop()
     stop.install()
     view = _View(session)
-    csv = _Csv(csv_path) if csv_path else None
     tty = out.isatty() and not quiet
     node = state_svc = command_svc = state_sub = command_sub = None
-    started = time.monotonic()
-    attached_at = started
+    attached_at = time.monotonic()
     try:
         node = (
             iox2.NodeBuilder.new()
@@ -342,13 +365,13 @@ def attach(
         )
         attached_at = time.monotonic()
         print(
-            f"attached to session {session} (pid {os.getpid()}; state buffer "
+            f"attached to session {session} (pid {os.getpid()}, {granted}; state buffer "
             f"{state_sub.buffer_size}, command buffer {command_sub.buffer_size})",
             file=sys.stderr,
             flush=True,
         )
-        _loop(iox2, state_svc, state_sub, command_sub, view, csv, stop, out, tty,
-              quiet, attached_at, seconds, refresh_hz, poll_ms)
+        _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
+              attached_at, seconds, refresh_hz, poll_ms)
     finally:
         # Ports first, then services, then the node: every reference goes, so iceoryx2's
         # Drop runs now and removes this node's files, not at some later garbage collection.
@@ -360,7 +383,7 @@ def attach(
                     pass
         state_sub = command_sub = None
         state_svc = command_svc = None
-        node = None
+        node = None  # noqa: F841 - dropping the last reference is the point
         gc.collect()
         stop.restore()
         if csv is not None:
@@ -375,12 +398,11 @@ def attach(
     return 0
 
 
-def _loop(iox2, state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
+def _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
           attached_at, seconds, refresh_hz, poll_ms) -> None:
+    """Drains both queues every `poll_ms` until the end; redraws and flushes the CSV."""
     sample_t = messages.PlantSample
     command_t = messages.JointCommand
-    import ctypes
-
     memmove = ctypes.memmove
     addressof = ctypes.addressof
     sample_size = ctypes.sizeof(sample_t)
@@ -389,7 +411,7 @@ def _loop(iox2, state_svc, state_sub, command_sub, view, csv, stop, out, tty, qu
     refresh_s = 1.0 / refresh_hz if refresh_hz > 0 else float("inf")
     end = attached_at + seconds if seconds is not None else float("inf")
     next_draw = attached_at
-    next_check = attached_at + 0.5
+    next_check = attached_at
     publishers = subscribers = 0
     ended = False
     while not stop:

@@ -219,7 +219,9 @@ pub struct RealtimeConfig {
     pub deadline_fraction: f64,
     /// Spin budget of the hybrid strategy before it blocks (us).
     pub spin_budget_us: f64,
-    /// Pin the plant and controllers to cores (core_affinity).
+    /// Pin the plant to core 0 and the controllers to core 1 (core_affinity). Off by default:
+    /// on a shared 2-core machine the scheduler's freedom to move a process to the idle core
+    /// beats pinning (measured in `supervisor bench`).
     pub pin: bool,
     /// Ask for SCHED_FIFO and mlockall (granted only where permitted).
     pub rt: bool,
@@ -421,7 +423,7 @@ impl Default for RealtimeConfig {
             wait: WaitStrategy::Event,
             deadline_fraction: 0.9,
             spin_budget_us: 50.0,
-            pin: true,
+            pin: false,
             rt: false,
             rt_priority: 80,
         }

@@ -34,6 +34,8 @@ pub enum Command {
     },
     /// Run the paper's three simulations and compare every figure it quotes with ours.
     Compare(CompareArgs),
+    /// Measure latency and throughput: a matrix of real-time runs, lockstep, and baselines.
+    Bench(BenchArgs),
 }
 
 /// `supervisor run`.
@@ -65,9 +67,9 @@ pub struct RunArgs {
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
-    /// Do not pin processes to cores.
+    /// Pin the plant to core 0 and the controllers to core 1.
     #[arg(long)]
-    pub no_pin: bool,
+    pub pin: bool,
     /// Run directory (default runs/<time>-<session id>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -91,6 +93,26 @@ pub struct CompareArgs {
     /// Print the comparison as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `supervisor bench`.
+#[derive(Args, Debug, Clone)]
+pub struct BenchArgs {
+    /// Real-time rates to measure (Hz), comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "1000,2000,5000,10000")]
+    pub rates_hz: Vec<f64>,
+    /// Seconds of each real-time run.
+    #[arg(long, default_value_t = 2.0)]
+    pub duration_s: f64,
+    /// Ask for SCHED_FIFO and mlockall.
+    #[arg(long)]
+    pub rt: bool,
+    /// Pin the plant to core 0 and the controllers to core 1.
+    #[arg(long)]
+    pub pin: bool,
+    /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// `--mode`.
@@ -200,8 +222,8 @@ impl RunArgs {
         if self.rt {
             cfg.realtime.rt = true;
         }
-        if self.no_pin {
-            cfg.realtime.pin = false;
+        if self.pin {
+            cfg.realtime.pin = true;
         }
         for s in &self.step_disturbance {
             cfg.faults.push(parse_step_disturbance(s)?);

@@ -1,6 +1,7 @@
 //! The supervisor: validates a session, launches and watches the plant and controller
 //! processes, and reports what they did.
 
+pub mod bench;
 pub mod cli;
 pub mod compare;
 pub mod inprocess;

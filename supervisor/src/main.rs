@@ -4,7 +4,7 @@ use clap::Parser;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use supervisor::cli::CompareArgs;
+use supervisor::cli::{BenchArgs, CompareArgs};
 use supervisor::cli::{Cli, Command, RunArgs};
 use supervisor::report::{render, REPORT_FILE};
 use supervisor::run::{run_session, stderr_is_terminal};
@@ -27,6 +27,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Compare(args) => compare(&args),
+        Command::Bench(args) => bench(&args),
     }
 }
 
@@ -39,13 +40,10 @@ fn run(args: &RunArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("supervisor: cannot handle signal {sig}: {e}");
-            return ExitCode::FAILURE;
-        }
-    }
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
     let progress = !args.json && stderr_is_terminal();
     match run_session(&cfg, args.out.clone(), progress, &stop) {
         Ok(outcome) => {
@@ -88,20 +86,11 @@ fn compare(args: &CompareArgs) -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("supervisor: cannot handle signal {sig}: {e}");
-            return ExitCode::FAILURE;
-        }
-    }
-    let dir = args.out.clone().unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        std::path::PathBuf::from("runs").join(format!("compare-{secs}"))
-    });
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let dir = args.out.clone().unwrap_or_else(|| default_dir("compare"));
     match supervisor::compare::run_compare(args.rate_hz, args.start, &dir, &stop) {
         Ok(report) => {
             if args.json {
@@ -112,6 +101,50 @@ fn compare(args: &CompareArgs) -> ExitCode {
             } else {
                 print!("{}", supervisor::compare::render(&report));
             }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("supervisor: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn stop_flag() -> Result<Arc<AtomicBool>, ExitCode> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
+            eprintln!("supervisor: cannot handle signal {sig}: {e}");
+            return Err(ExitCode::FAILURE);
+        }
+    }
+    Ok(stop)
+}
+
+fn default_dir(prefix: &str) -> std::path::PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    std::path::PathBuf::from("runs").join(format!("{prefix}-{secs}"))
+}
+
+fn bench(args: &BenchArgs) -> ExitCode {
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let plan = supervisor::bench::BenchPlan {
+        rates_hz: args.rates_hz.clone(),
+        duration_s: args.duration_s,
+        rt: args.rt,
+        pin: args.pin,
+        dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
+    };
+    match supervisor::bench::run_bench(&plan, &stop) {
+        Ok(report) => {
+            print!("{}", supervisor::bench::render_markdown(&report));
+            println!("\nbench.json and bench.md in {}", plan.dir.display());
             ExitCode::SUCCESS
         }
         Err(e) => {

@@ -76,6 +76,8 @@ pub struct Summary {
     pub grants: ProcessGrants,
     /// Configured faults and what happened: restarts, watchdog trips.
     pub faults: Vec<FaultReport>,
+    /// CPU time of the plant process (s); each controller's is in `grants.controllers`.
+    pub plant_cpu_s: f64,
 }
 
 /// One entry of summary.json's `faults`.

@@ -619,6 +619,7 @@ fn summarise(
             controllers: results,
         },
         faults,
+        plant_cpu_s: p.cpu_s,
     })
 }
 

@@ -55,13 +55,13 @@ fn plant_faults_match_the_in_process_loop_and_change_the_run() {
         let s = run_file(&dir.join(name), &text);
         let cfg = SessionConfig::from_toml_str(&text, name).expect("valid");
         let reference = run_in_process(&cfg).expect("in-process").figures();
-        for j in 0..3 {
+        for (j, f) in reference.iter().enumerate() {
             let ours = max_e(&s, j);
             assert!(
-                (ours - reference[j].max_abs_error_rad).abs() <= 1e-12 * ours,
+                (ours - f.max_abs_error_rad).abs() <= 1e-12 * ours,
                 "{name} joint {}: session {ours:e}, in-process {:e}",
                 j + 1,
-                reference[j].max_abs_error_rad
+                f.max_abs_error_rad
             );
         }
         let (with, without) = (max_e(&s, joint_affected), max_e(&clean, joint_affected));

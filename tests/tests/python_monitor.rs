@@ -1,0 +1,976 @@
+//! The Python monitor (python/nafc_monitor, see python/README.md): its ctypes mirrors have the
+//! Rust wire layout, attached to a live real-time session it receives what the plant traced, and
+//! killing it never disturbs the session or leaves anything in shared memory.
+//!
+//! The live tests run the monitor from the venv `target/py-venv`, made here if it is missing or
+//! stale (`python3 -m venv` and `pip install iceoryx2==0.10.0 -e python/`, as `.ci/run` does),
+//! so `cargo test --release --workspace` works on a fresh clone. Without the package registry
+//! they fail, saying so; they never skip.
+
+use serde_json::Value;
+use shared_types::messages::{
+    CommandKind, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+};
+use shared_types::services::{ServiceNames, SERVICE_PREFIX};
+use shared_types::JOINTS;
+use stack_tests::*;
+use std::collections::BTreeSet;
+use std::mem::{align_of, offset_of, size_of};
+use std::os::unix::io::AsRawFd;
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// The bindings the monitor needs: the services' shared-memory layout is iceoryx2's, versioned.
+const ICEORYX2_PIN: &str = "iceoryx2==0.10.0";
+/// Seconds the live sessions run.
+const SESSION_S: &str = "6";
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+fn python_dir() -> PathBuf {
+    workspace().join("python")
+}
+
+fn venv_dir() -> PathBuf {
+    workspace().join("target").join("py-venv")
+}
+
+/// The interpreter that makes the venv and checks the layout (`NAFC_PYTHON` overrides).
+fn system_python() -> String {
+    std::env::var("NAFC_PYTHON").unwrap_or_else(|_| "python3".to_string())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Layout guard
+
+/// One field of a wire struct: name, Rust type, offset and size.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Field {
+    name: String,
+    ty: String,
+    offset: usize,
+    size: usize,
+}
+
+fn field<T, F>(name: &str, offset: usize, _get: fn(&T) -> &F) -> Field {
+    Field {
+        name: name.to_string(),
+        ty: std::any::type_name::<F>().to_string(),
+        offset,
+        size: size_of::<F>(),
+    }
+}
+
+/// Every field of `$t` in declaration order; the destructuring fails to compile if a field is
+/// added to or removed from the struct without updating this list.
+macro_rules! fields {
+    ($t:ident { $($f:ident),* $(,)? }) => {{
+        let $t { $($f: _),* } = $t::default();
+        vec![$(field(stringify!($f), offset_of!($t, $f), |s: &$t| &s.$f)),*]
+    }};
+}
+
+/// The `#[type_name("..")]` of `pub struct name` in shared-types/src/messages.rs.
+fn declared_type_name(name: &str) -> String {
+    let source = include_str!("../../shared-types/src/messages.rs");
+    let mut last = None;
+    for line in source.lines().map(str::trim) {
+        if let Some(rest) = line.strip_prefix("#[type_name(\"") {
+            last = rest.split('"').next().map(str::to_string);
+        } else if line.starts_with(&format!("pub struct {name} "))
+            || line == format!("pub struct {name}")
+        {
+            return last.unwrap_or_else(|| panic!("{name} has no #[type_name] in messages.rs"));
+        } else if line.starts_with("pub struct ") || line.starts_with("pub enum ") {
+            last = None;
+        }
+    }
+    panic!("no `pub struct {name}` in messages.rs")
+}
+
+/// Runs `python3 -c` on the package's layout module (no iceoryx2 needed) and returns its JSON.
+fn python_layout(session: &str) -> Value {
+    let code = "import sys\nfrom nafc_monitor.layout import as_json\nprint(as_json(sys.argv[1]))";
+    let out = Command::new(system_python())
+        .args(["-c", code, session])
+        .env("PYTHONPATH", python_dir())
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "cannot run {}: {e} (the layout guard needs Python 3)",
+                system_python()
+            )
+        });
+    assert!(
+        out.status.success(),
+        "python layout dump failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("layout JSON")
+}
+
+fn check_struct(
+    problems: &mut Vec<String>,
+    py: &Value,
+    name: &str,
+    size: usize,
+    align: usize,
+    fields: &[Field],
+) {
+    let t = &py["types"][name];
+    if t.is_null() {
+        problems.push(format!("{name}: no Python mirror"));
+        return;
+    }
+    let want_name = declared_type_name(name);
+    if t["type_name"].as_str() != Some(want_name.as_str()) {
+        problems.push(format!(
+            "{name}: type name: Rust {want_name:?}, Python {}",
+            t["type_name"]
+        ));
+    }
+    for (what, rust) in [("size", size), ("align", align)] {
+        if t[what].as_u64() != Some(rust as u64) {
+            problems.push(format!("{name}: {what}: Rust {rust}, Python {}", t[what]));
+        }
+    }
+    let theirs: Vec<Field> = t["fields"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|f| Field {
+                    name: f["name"].as_str().unwrap_or("?").to_string(),
+                    ty: f["type"].as_str().unwrap_or("?").to_string(),
+                    offset: f["offset"].as_u64().unwrap_or(u64::MAX) as usize,
+                    size: f["size"].as_u64().unwrap_or(u64::MAX) as usize,
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    for i in 0..fields.len().max(theirs.len()) {
+        match (fields.get(i), theirs.get(i)) {
+            (Some(r), Some(p)) if r == p => {}
+            (r, p) => problems.push(format!(
+                "{name} field #{i}: Rust {}, Python {}",
+                r.map_or("none".to_string(), |f| format!(
+                    "{} {} @{} ({} B)",
+                    f.name, f.ty, f.offset, f.size
+                )),
+                p.map_or("none".to_string(), |f| format!(
+                    "{} {} @{} ({} B)",
+                    f.name, f.ty, f.offset, f.size
+                )),
+            )),
+        }
+    }
+}
+
+/// The ctypes mirrors have exactly the Rust structs' type names, sizes, alignments and fields
+/// (name, type, offset, size, order), and the constants and service names match. iceoryx2 checks
+/// only name, size and alignment on open, so this is what catches a reordered or retyped field.
+#[test]
+fn python_mirrors_match_the_rust_wire_layout() {
+    let session = "abc123def456";
+    let py = python_layout(session);
+    let mut problems = Vec::new();
+    check_struct(
+        &mut problems,
+        &py,
+        "PlantSample",
+        size_of::<PlantSample>(),
+        align_of::<PlantSample>(),
+        &fields!(PlantSample {
+            cycle,
+            t_s,
+            q_rad,
+            qd_rad_s,
+            ia_a,
+            published_ns,
+            flags,
+            joints
+        }),
+    );
+    check_struct(
+        &mut problems,
+        &py,
+        "JointCommand",
+        size_of::<JointCommand>(),
+        align_of::<JointCommand>(),
+        &fields!(JointCommand {
+            cycle,
+            joint,
+            kind,
+            voltage_v,
+            f_hat_v,
+            compute_ns,
+            saturated,
+            pid,
+            adaptive_parameters
+        }),
+    );
+    let c = &py["constants"];
+    for (name, rust) in [
+        ("JOINTS", JOINTS as u64),
+        ("ADAPTIVE_PARAMETERS", ADAPTIVE_PARAMETERS as u64),
+        ("SAMPLE_FINAL", SAMPLE_FINAL as u64),
+        ("SAMPLE_INTERRUPTED", SAMPLE_INTERRUPTED as u64),
+        ("COMMAND_VOLTAGE", CommandKind::Voltage as u64),
+        ("COMMAND_READY", CommandKind::Ready as u64),
+    ] {
+        if c[name].as_u64() != Some(rust) {
+            problems.push(format!("constant {name}: Rust {rust}, Python {}", c[name]));
+        }
+    }
+    if c["SERVICE_PREFIX"].as_str() != Some(SERVICE_PREFIX) {
+        problems.push(format!(
+            "SERVICE_PREFIX: Rust {SERVICE_PREFIX:?}, Python {}",
+            c["SERVICE_PREFIX"]
+        ));
+    }
+    let names = ServiceNames::new(session);
+    for (key, rust) in [
+        ("state", names.state()),
+        ("command", names.command()),
+        ("state_event", names.state_event()),
+        ("command_event", names.command_event()),
+    ] {
+        if py["services"][key].as_str() != Some(rust.as_str()) {
+            problems.push(format!(
+                "service {key}: Rust {rust:?}, Python {}",
+                py["services"][key]
+            ));
+        }
+    }
+    assert!(
+        problems.is_empty(),
+        "python/nafc_monitor/messages.py does not mirror shared-types/src/messages.rs:\n  {}\n\
+         (fix the ctypes classes; a wrong mirror opens the services fine and reads garbage)",
+        problems.join("\n  ")
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The venv
+
+static VENV: Mutex<()> = Mutex::new(());
+
+fn venv_python() -> PathBuf {
+    venv_dir().join("bin").join("python")
+}
+
+/// Whether the venv has the pinned bindings and this checkout's package (editable).
+fn venv_problem() -> Option<String> {
+    let py = venv_python();
+    if !py.is_file() {
+        return Some(format!("{} is missing", py.display()));
+    }
+    if !venv_dir().join("bin").join("nafc-monitor").is_file() {
+        return Some("the nafc-monitor entry point is missing".to_string());
+    }
+    let code = "import importlib.metadata as m, os, iceoryx2, nafc_monitor\n\
+                print(m.version('iceoryx2'))\n\
+                print(os.path.realpath(os.path.dirname(nafc_monitor.__file__)))";
+    let out = match Command::new(&py)
+        .args(["-c", code])
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .output()
+    {
+        Ok(o) => o,
+        Err(e) => return Some(format!("cannot run {}: {e}", py.display())),
+    };
+    if !out.status.success() {
+        return Some(format!(
+            "imports fail: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+    }
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let mut lines = text.lines();
+    let version = lines.next().unwrap_or("");
+    let pkg = lines.next().unwrap_or("");
+    let want_pkg = python_dir()
+        .join("nafc_monitor")
+        .canonicalize()
+        .expect("python/nafc_monitor");
+    if Some(version) != ICEORYX2_PIN.split("==").nth(1) {
+        return Some(format!(
+            "iceoryx2 {version} installed, {ICEORYX2_PIN} wanted"
+        ));
+    }
+    if Path::new(pkg) != want_pkg {
+        return Some(format!(
+            "nafc_monitor comes from {pkg}, not {}",
+            want_pkg.display()
+        ));
+    }
+    None
+}
+
+fn run_step(what: &str, cmd: &mut Command) {
+    let out = cmd
+        .current_dir(workspace())
+        .output()
+        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+    if !out.status.success() {
+        let err = String::from_utf8_lossy(&out.stderr);
+        let tail: Vec<&str> = err.lines().rev().take(15).collect();
+        panic!(
+            "{what} failed ({}). The Python monitor tests need the package registry (PyPI) \
+             for {ICEORYX2_PIN} and setuptools, or wheels in PIP_FIND_LINKS; they do not skip.\n\
+             output:\n{}\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .rev()
+                .take(5)
+                .collect::<Vec<_>>()
+                .into_iter()
+                .rev()
+                .collect::<Vec<_>>()
+                .join("\n"),
+            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+        );
+    }
+}
+
+/// The venv's python, after making or repairing `target/py-venv` if needed. Serialised within
+/// this binary by a mutex and across processes by an flock on `target/py-venv.lock`.
+fn ensure_venv() -> PathBuf {
+    let _g = VENV.lock().unwrap_or_else(|p| p.into_inner());
+    let target = workspace().join("target");
+    std::fs::create_dir_all(&target).expect("target dir");
+    let lock = std::fs::File::create(target.join("py-venv.lock")).expect("venv lock file");
+    // SAFETY: flock on a descriptor we own; released when `lock` is dropped.
+    assert_eq!(
+        unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) },
+        0,
+        "flock"
+    );
+    if let Some(why) = venv_problem() {
+        eprintln!("making {}: {why}", venv_dir().display());
+        let _ = std::fs::remove_dir_all(venv_dir());
+        run_step(
+            &format!("{} -m venv target/py-venv", system_python()),
+            Command::new(system_python()).args(["-m", "venv", "target/py-venv"]),
+        );
+        run_step(
+            &format!("target/py-venv/bin/pip install {ICEORYX2_PIN} -e python/"),
+            Command::new(venv_dir().join("bin").join("pip")).args([
+                "install",
+                ICEORYX2_PIN,
+                "-e",
+                "python/",
+            ]),
+        );
+        if let Some(why) = venv_problem() {
+            panic!(
+                "{} is still not usable after installing: {why}",
+                venv_dir().display()
+            );
+        }
+    }
+    drop(lock);
+    venv_python()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Processes
+
+fn child_pids(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        if ppid == Some(parent) {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|b| {
+            b.split(|c| *c == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).to_string())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// The session id of a running supervisor: the `--session` argument of its plant-proc child.
+fn session_of(supervisor: &mut Child) -> String {
+    let start = Instant::now();
+    loop {
+        for pid in child_pids(supervisor.id()) {
+            let args = cmdline(pid);
+            let is_plant = args
+                .first()
+                .and_then(|a| Path::new(a).file_name())
+                .is_some_and(|n| n == "plant-proc");
+            if is_plant {
+                if let Some(i) = args.iter().position(|a| a == "--session") {
+                    if let Some(id) = args.get(i + 1) {
+                        return id.clone();
+                    }
+                }
+            }
+        }
+        if let Ok(Some(status)) = supervisor.try_wait() {
+            panic!("the supervisor ended ({status}) before its plant-proc was seen");
+        }
+        if start.elapsed() > Duration::from_secs(30) {
+            let _ = supervisor.kill();
+            panic!("no plant-proc child of the supervisor within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A real-time session of SESSION_S seconds into `dir`, with its output in files beside it.
+fn start_session(dir: &Path) -> (Child, String) {
+    let parent = dir.parent().expect("run dir has a parent");
+    let out = std::fs::File::create(parent.join("supervisor.stdout")).expect("stdout file");
+    let err = std::fs::File::create(parent.join("supervisor.stderr")).expect("stderr file");
+    let mut child = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            SESSION_S,
+            "--out",
+            &dir.display().to_string(),
+        ])
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .expect("start supervisor");
+    let session = session_of(&mut child);
+    (child, session)
+}
+
+fn wait_for(child: &mut Child, what: &str, timeout: Duration) -> ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("try_wait") {
+            return status;
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not end within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_default()
+}
+
+fn assert_session_ok(status: ExitStatus, run: &Path) -> Value {
+    let parent = run.parent().expect("parent");
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "supervisor: {status}\nstdout:\n{}\nstderr:\n{}",
+        read(&parent.join("supervisor.stdout")),
+        read(&parent.join("supervisor.stderr"))
+    );
+    let s = summary(run);
+    assert_eq!(s["interrupted"], false, "{s}");
+    assert!(s["error"].is_null(), "session error: {}", s["error"]);
+    assert_eq!(
+        s["cycles_run"].as_u64(),
+        s["cycles"].as_u64(),
+        "the session did not run all its cycles"
+    );
+    s
+}
+
+/// The iceoryx2 node directories of process `pid` (their `iox2_node.details` name it).
+fn iceoryx2_nodes_of(pid: u32) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/tmp/iceoryx2/nodes")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let details = read(&e.path().join("iox2_node.details"));
+        if details
+            .lines()
+            .any(|l| l.replace(' ', "") == format!("process={pid}"))
+        {
+            out.push(e.path());
+        }
+    }
+    out
+}
+
+/// The session a resource of `iceoryx2_resources()` belongs to, where it says: a service file
+/// names its service, a node's details name the node (`plant-<session>`, ...) and its process.
+fn owner_of(resource: &str) -> Option<String> {
+    let path = Path::new(resource);
+    let name = path.file_name()?.to_string_lossy().to_string();
+    let text = if resource.starts_with("/tmp/iceoryx2/services/") {
+        read(path)
+    } else if resource.starts_with("/tmp/iceoryx2/nodes/") {
+        // `<node id>` (a directory) or `iox2_<node id>.node_monitor*`.
+        let id = name
+            .strip_prefix("iox2_")
+            .and_then(|n| n.split('.').next())
+            .unwrap_or(&name);
+        read(
+            &Path::new("/tmp/iceoryx2/nodes")
+                .join(id)
+                .join("iox2_node.details"),
+        )
+    } else {
+        return None;
+    };
+    text.lines().find_map(|l| {
+        let l = l.replace(' ', "");
+        l.strip_prefix("service_name=\"")
+            .or_else(|| l.strip_prefix("name=\""))
+            .map(|v| v.trim_end_matches('"').to_string())
+    })
+}
+
+/// Session ids of the stack's services that exist now.
+fn live_sessions() -> BTreeSet<String> {
+    let prefix = format!("{SERVICE_PREFIX}/");
+    iceoryx2_resources()
+        .iter()
+        .filter(|r| r.starts_with("/tmp/iceoryx2/services/"))
+        .filter_map(|r| owner_of(r))
+        .filter_map(|n| {
+            n.strip_prefix(&prefix)
+                .map(|rest| rest.split('/').next().unwrap_or("").to_string())
+        })
+        .collect()
+}
+
+/// Nothing is left in /dev/shm or /tmp/iceoryx2 that was not there before. Other people's
+/// sessions on this machine (sessions of other ids) may come and go meanwhile: then this waits
+/// up to 30 s for them to end, and in any case fails at once on anything of `ours` (our session
+/// ids, or `monitor-<pid>` for the monitors' nodes).
+fn assert_nothing_new_left(before: &BTreeSet<String>, ours: &[String]) {
+    let start = Instant::now();
+    loop {
+        let after = iceoryx2_resources();
+        let new: Vec<&String> = after.difference(before).collect();
+        if new.is_empty() {
+            return;
+        }
+        let mine: Vec<String> = new
+            .iter()
+            .filter_map(|r| owner_of(r).map(|o| (r, o)))
+            .filter(|(_, o)| ours.iter().any(|id| o.contains(id.as_str())))
+            .map(|(r, o)| format!("{r} ({o})"))
+            .collect();
+        assert!(mine.is_empty(), "iceoryx2 resources left behind: {mine:?}");
+        let foreign: Vec<String> = live_sessions()
+            .into_iter()
+            .filter(|s| !ours.contains(s))
+            .collect();
+        assert!(
+            !foreign.is_empty(),
+            "iceoryx2 resources left behind: {new:?}"
+        );
+        if start.elapsed() > Duration::from_secs(30) {
+            println!(
+                "note: {} new iceoryx2 resources belong to no session of this test while other \
+                 sessions run on this machine ({foreign:?}); not counted",
+                new.len()
+            );
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The monitor's CSV and the trace
+
+/// One `sample` row of the monitor's CSV: cycle, t_s, then q, qd, Ia per joint.
+struct MonitorSample {
+    cycle: u64,
+    values: Vec<(String, f64)>,
+}
+
+/// One `command` row: cycle, 1-based joint, v, F^, saturated.
+struct MonitorCommand {
+    cycle: u64,
+    joint: usize,
+    v: f64,
+    f_hat: f64,
+    saturated: String,
+}
+
+fn parse_f64(text: &str, what: &str) -> f64 {
+    text.parse()
+        .unwrap_or_else(|_| panic!("{what}: {text:?} is not a number"))
+}
+
+fn read_monitor_csv(path: &Path) -> (Vec<MonitorSample>, Vec<MonitorCommand>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("csv header").split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("monitor csv has no column {name}: {header:?}"))
+    };
+    let mut sample_cols = vec!["t_s".to_string()];
+    for j in 1..=JOINTS {
+        sample_cols.extend([
+            format!("q{j}_rad"),
+            format!("qd{j}_rad_s"),
+            format!("ia{j}_a"),
+        ]);
+    }
+    let sample_idx: Vec<(String, usize)> =
+        sample_cols.iter().map(|c| (c.clone(), col(c))).collect();
+    let (record, cycle) = (col("record"), col("cycle"));
+    let (joint, v, f_hat, sat) = (col("joint"), col("v_v"), col("f_hat_v"), col("saturated"));
+    let mut samples = Vec::new();
+    let mut commands = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(f.len(), header.len(), "monitor csv line {}: {line}", n + 2);
+        let k: u64 = f[cycle].parse().expect("cycle");
+        match f[record] {
+            "sample" => samples.push(MonitorSample {
+                cycle: k,
+                values: sample_idx
+                    .iter()
+                    .map(|(name, i)| (name.clone(), parse_f64(f[*i], name)))
+                    .collect(),
+            }),
+            "command" => commands.push(MonitorCommand {
+                cycle: k,
+                joint: f[joint].parse().expect("joint"),
+                v: parse_f64(f[v], "v_v"),
+                f_hat: parse_f64(f[f_hat], "f_hat_v"),
+                saturated: f[sat].to_string(),
+            }),
+            other => panic!("monitor csv line {}: record {other:?}", n + 2),
+        }
+    }
+    (samples, commands)
+}
+
+/// The monitor attached to a live real-time session for 2 s receives at least 95 % of the
+/// cycles of its window, in increasing order, with q, qd, Ia (and t) bit-equal to trace.csv's
+/// rows; its voltage commands equal the trace's where the plant applied them. It leaves nothing
+/// in shared memory.
+#[test]
+fn monitor_attached_to_a_realtime_session_receives_the_traced_samples() {
+    let _venv = ensure_venv();
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("python_monitor_attach");
+    let run = dir.join("run");
+    let csv = dir.join("monitor.csv");
+    let (mut sup, session) = start_session(&run);
+    let monitor_out = dir.join("monitor.stdout");
+    let monitor_err = dir.join("monitor.stderr");
+    let mut monitor = Command::new(venv_dir().join("bin").join("nafc-monitor"))
+        .args([
+            "attach",
+            &session,
+            "--seconds",
+            "2",
+            "--csv",
+            &csv.display().to_string(),
+            "--refresh",
+            "2",
+        ])
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(&monitor_out).expect("file"))
+        .stderr(std::fs::File::create(&monitor_err).expect("file"))
+        .spawn()
+        .expect("start nafc-monitor");
+    let monitor_pid = monitor.id();
+    let mstatus = wait_for(&mut monitor, "nafc-monitor", Duration::from_secs(60));
+    // It released its node itself: the session still runs, so nobody has cleaned up for it.
+    let session_running = sup.try_wait().expect("try_wait").is_none();
+    let leftover = iceoryx2_nodes_of(monitor_pid);
+    let sstatus = wait_for(&mut sup, "supervisor", Duration::from_secs(120));
+    let mout = read(&monitor_out);
+    println!("nafc-monitor output (last view and summary):");
+    for line in mout
+        .lines()
+        .rev()
+        .take(8)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+    {
+        println!("  {line}");
+    }
+    assert!(
+        mstatus.success(),
+        "nafc-monitor: {mstatus}\nstdout:\n{mout}\nstderr:\n{}",
+        read(&monitor_err)
+    );
+    assert!(
+        session_running,
+        "the session ended before the monitor: it cannot show that the monitor released its node"
+    );
+    assert!(
+        leftover.is_empty(),
+        "the exited monitor left its iceoryx2 node: {leftover:?}"
+    );
+    let s = assert_session_ok(sstatus, &run);
+    assert_eq!(s["session_id"].as_str(), Some(session.as_str()));
+    let rate_hz = s["rate_hz"].as_f64().expect("rate_hz");
+
+    let (samples, commands) = read_monitor_csv(&csv);
+    assert!(!samples.is_empty(), "the monitor received no sample");
+    let first = samples[0].cycle;
+    let last = samples[samples.len() - 1].cycle;
+    for w in samples.windows(2) {
+        assert!(
+            w[1].cycle > w[0].cycle,
+            "cycles out of order: {} after {}",
+            w[1].cycle,
+            w[0].cycle
+        );
+    }
+    let window = last - first + 1;
+    let ratio = samples.len() as f64 / window as f64;
+    println!(
+        "monitor: {} samples of the {window} cycles {first}..{last} ({:.2} %), {} commands; \
+         session: {} cycles, {} deadline misses with the monitor attached for 2 of {SESSION_S} s",
+        samples.len(),
+        ratio * 100.0,
+        commands.len(),
+        s["cycles_run"],
+        s["deadline_misses"]
+    );
+    assert!(
+        window as f64 >= 0.75 * 2.0 * rate_hz,
+        "the window of {window} cycles is far shorter than the 2 s attached"
+    );
+    assert!(
+        ratio >= 0.95,
+        "the monitor received {} of {window} cycles ({:.2} %), less than 95 %",
+        samples.len(),
+        ratio * 100.0
+    );
+
+    let (header, rows) = trace(&run);
+    let tcol = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("trace.csv has no column {name}"))
+    };
+    let mut mismatches = Vec::new();
+    for smp in &samples {
+        let Some(row) = rows.get(smp.cycle as usize) else {
+            mismatches.push(format!("cycle {} is not in trace.csv", smp.cycle));
+            continue;
+        };
+        for (name, ours) in &smp.values {
+            let theirs = parse_f64(&row[tcol(name)], name);
+            if theirs.to_bits() != ours.to_bits() {
+                mismatches.push(format!(
+                    "cycle {} {name}: monitor {ours:?}, trace {theirs:?}",
+                    smp.cycle
+                ));
+            }
+        }
+    }
+    assert!(
+        mismatches.is_empty(),
+        "{} sample values differ from trace.csv, e.g.:\n  {}",
+        mismatches.len(),
+        mismatches
+            .iter()
+            .take(10)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n  ")
+    );
+
+    // Commands: where the plant applied joint j's command k (not held), the trace row k has its
+    // F^, saturation and (nothing was clamped) its voltage.
+    let clamped = s["clamped_commands"].as_u64().unwrap_or(0);
+    let mut checked = 0usize;
+    let mut in_window = 0usize;
+    for c in &commands {
+        assert!((1..=JOINTS).contains(&c.joint), "command joint {}", c.joint);
+        if (first..=last).contains(&c.cycle) {
+            in_window += 1;
+        }
+        let Some(row) = rows.get(c.cycle as usize) else {
+            continue;
+        };
+        let j = c.joint;
+        if row[tcol(&format!("held{j}"))] != "0" {
+            continue;
+        }
+        checked += 1;
+        let f_hat = parse_f64(&row[tcol(&format!("f_hat{j}_v"))], "f_hat");
+        let v = parse_f64(&row[tcol(&format!("v{j}_v"))], "v");
+        let sat = &row[tcol(&format!("saturated{j}"))];
+        if f_hat.to_bits() != c.f_hat.to_bits()
+            || (clamped == 0 && v.to_bits() != c.v.to_bits())
+            || *sat != c.saturated
+        {
+            mismatches.push(format!(
+                "cycle {} joint {j}: monitor v {:?} F^ {:?} sat {}, trace v {v:?} F^ {f_hat:?} sat {sat}",
+                c.cycle, c.v, c.f_hat, c.saturated
+            ));
+        }
+    }
+    let command_ratio = in_window as f64 / (window as usize * JOINTS) as f64;
+    println!(
+        "monitor: {in_window} voltage commands in the window ({:.2} % of {} expected), \
+         {checked} compared with applied trace rows",
+        command_ratio * 100.0,
+        window as usize * JOINTS
+    );
+    assert!(
+        mismatches.is_empty(),
+        "{} commands differ from trace.csv, e.g.:\n  {}",
+        mismatches.len(),
+        mismatches
+            .iter()
+            .take(10)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n  ")
+    );
+    assert!(
+        command_ratio >= 0.95,
+        "the monitor received {in_window} of {} commands of its window",
+        window as usize * JOINTS
+    );
+    assert!(
+        mout.contains("attached") && mout.contains(&session),
+        "no summary in the monitor's output:\n{mout}"
+    );
+    assert_nothing_new_left(&before, &[session, format!("monitor-{monitor_pid}")]);
+}
+
+/// A monitor killed with SIGKILL mid-session cannot release anything: the session still ends
+/// with exit 0 after all its cycles, with deadline misses like a session without a monitor, and
+/// the supervisor's dead-node cleanup leaves nothing in /dev/shm or /tmp/iceoryx2.
+#[test]
+fn monitor_killed_mid_session_disturbs_nothing_and_leaves_nothing() {
+    let venv_py = ensure_venv();
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("python_monitor_kill");
+
+    // The same session without a monitor, for its deadline misses.
+    let base = dir.join("baseline");
+    let (mut sup, _) = start_session(&base);
+    let status = wait_for(&mut sup, "supervisor (baseline)", Duration::from_secs(120));
+    let b = assert_session_ok(status, &base);
+    let base_misses = b["deadline_misses"].as_u64().expect("misses");
+
+    let run = dir.join("run");
+    let csv = dir.join("monitor.csv");
+    let (mut sup, session) = start_session(&run);
+    let monitor_err = dir.join("monitor.stderr");
+    let mut monitor = Command::new(&venv_py)
+        .args([
+            "-m",
+            "nafc_monitor",
+            "attach",
+            &session,
+            "--csv",
+            &csv.display().to_string(),
+            "--quiet",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&monitor_err).expect("file"))
+        .spawn()
+        .expect("start python -m nafc_monitor");
+    // Kill it once it is receiving: its CSV, flushed a few times a second, has rows.
+    let start = Instant::now();
+    let rows_at_kill = loop {
+        let rows = read(&csv)
+            .lines()
+            .filter(|l| l.starts_with("sample,"))
+            .count();
+        if rows >= 500 {
+            break rows;
+        }
+        if let Some(st) = monitor.try_wait().expect("try_wait") {
+            let _ = sup.kill();
+            panic!(
+                "the monitor ended ({st}) before receiving:\n{}",
+                read(&monitor_err)
+            );
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the monitor received nothing within 20 s:\n{}",
+            read(&monitor_err)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let monitor_pid = monitor.id();
+    assert!(
+        !iceoryx2_nodes_of(monitor_pid).is_empty(),
+        "the receiving monitor has no iceoryx2 node"
+    );
+    // SAFETY: signalling our own child.
+    assert_eq!(
+        unsafe { libc::kill(monitor_pid as libc::pid_t, libc::SIGKILL) },
+        0
+    );
+    let mstatus = monitor.wait().expect("wait monitor");
+    assert_eq!(mstatus.signal(), Some(libc::SIGKILL), "monitor: {mstatus}");
+    assert!(
+        sup.try_wait().expect("try_wait").is_none(),
+        "the session ended before the monitor was killed: kill earlier"
+    );
+    let status = wait_for(&mut sup, "supervisor", Duration::from_secs(120));
+    let s = assert_session_ok(status, &run);
+    let misses = s["deadline_misses"].as_u64().expect("misses");
+    let cycles = s["cycles"].as_u64().expect("cycles");
+    println!(
+        "SIGKILLed monitor after {rows_at_kill} samples: session {} cycles of {cycles}, \
+         {misses} deadline misses; without a monitor {base_misses}",
+        s["cycles_run"]
+    );
+    // Misses on this 2-core VM come from host and machine load and vary from run to run (0.5 %
+    // on a quiet machine, up to 8 % while other builds run); a plant blocked on the dead
+    // subscriber or a loop the monitor disturbed shows as far more.
+    assert!(
+        misses <= base_misses + cycles / 10,
+        "{misses} deadline misses with a killed monitor, {base_misses} without"
+    );
+    let base_session = b["session_id"].as_str().unwrap_or("").to_string();
+    assert_nothing_new_left(
+        &before,
+        &[base_session, session, format!("monitor-{monitor_pid}")],
+    );
+}
