@@ -48,6 +48,10 @@ enum Command {
         /// Session file (TOML); its rate, duration, deadline, wait strategy, pinning and RT apply.
         #[arg(long)]
         config: PathBuf,
+        /// Busy-looping threads to run meanwhile, standing in for spinning controllers: on a
+        /// VM, two busy vCPUs are what makes the host preempt them.
+        #[arg(long, default_value_t = 0)]
+        busy_threads: usize,
     },
     /// Evaluate the arm's dynamics at the states of a JSON file and print them as JSON.
     Dynamics {
@@ -79,7 +83,10 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::TimerBaseline { config } => {
+        Command::TimerBaseline {
+            config,
+            busy_threads,
+        } => {
             let cfg = match SessionConfig::from_file(&config) {
                 Ok(c) => c,
                 Err(e) => {
@@ -99,6 +106,7 @@ fn main() -> ExitCode {
                 plant_proc::run_loop::timer_baseline(&pacing, cfg.cycles(), &stop);
             let out = serde_json::json!({
                 "cycles": cfg.cycles(),
+                "busy_threads": busy_threads,
                 "deadline_misses": misses,
                 "wake_jitter": shared_types::latency::LatencySummary::of(&lateness),
                 "cpu_s": shared_types::os::cpu_time_s(),

@@ -132,6 +132,12 @@ impl PlantSession {
     pub fn new(cfg: &SessionConfig) -> Self {
         let cycles = cfg.cycles();
         let plant = Plant::from_config(cfg);
+        let mut trace = Vec::with_capacity(cycles as usize + 1);
+        // Touch every page of the trace now: a first touch in the loop is a page fault, and on
+        // a VM the host may take milliseconds to back it (measured: the source of most
+        // 10 kHz deadline misses before this).
+        trace.resize(cycles as usize + 1, TraceRow::default());
+        trace.clear();
         Self {
             payload: payload_from_config(cfg, &plant.arm),
             noise: SensorNoise::from_config(cfg),
@@ -148,7 +154,7 @@ impl PlantSession {
             cycle: 0,
             fine: [FineStats::default(); JOINTS],
             last_command: AppliedCommand::default(),
-            trace: Vec::with_capacity(cycles as usize + 1),
+            trace,
         }
     }
 

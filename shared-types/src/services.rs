@@ -319,3 +319,46 @@ pub fn cleanup_dead_nodes() -> (usize, usize) {
     });
     (cleaned, failed)
 }
+
+/// A live session found on this machine.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveSession {
+    /// The session id.
+    pub session: String,
+    /// Nodes (processes) attached to its sample service, and how many of them are alive.
+    pub nodes: usize,
+    /// Of those, alive.
+    pub alive: usize,
+}
+
+/// The sessions whose sample service exists now, from iceoryx2's own service list.
+pub fn live_sessions() -> Result<Vec<LiveSession>, TransportError> {
+    quiet_log();
+    let mut out = Vec::new();
+    let prefix = format!("{SERVICE_PREFIX}/");
+    <ipc::Service as iceoryx2::service::Service>::list(Config::global_config(), |details| {
+        let name = details.static_details.name().to_string();
+        if let Some(rest) = name.strip_prefix(&prefix) {
+            if let Some(session) = rest.strip_suffix("/state") {
+                let (nodes, alive) = details.dynamic_details.as_ref().map_or((0, 0), |d| {
+                    (
+                        d.nodes.len(),
+                        d.nodes
+                            .iter()
+                            .filter(|n| matches!(n, NodeState::Alive(_)))
+                            .count(),
+                    )
+                });
+                out.push(LiveSession {
+                    session: session.to_string(),
+                    nodes,
+                    alive,
+                });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::new("list services", e))?;
+    out.sort_by(|a, b| a.session.cmp(&b.session));
+    Ok(out)
+}

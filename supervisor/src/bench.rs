@@ -45,6 +45,8 @@ pub struct RealtimeRow {
     pub miss_rate: f64,
     /// The bare timer loop's miss rate at the same rate and wait strategy.
     pub timer_miss_rate: f64,
+    /// The same with one busy thread beside it, the CPU demand of a spinning controller.
+    pub loaded_timer_miss_rate: f64,
     /// miss_rate / timer_miss_rate (infinite when the timer missed nothing and the stack did).
     pub miss_ratio_to_timer: f64,
     /// Round trip (ns).
@@ -87,6 +89,8 @@ pub struct TimerRow {
     pub rate_hz: f64,
     /// How it waited.
     pub wait: WaitStrategy,
+    /// Busy threads beside it.
+    pub busy_threads: usize,
     /// Periods whose wake-up came after the deadline / periods.
     pub miss_rate: f64,
     /// Wake-up lateness (ns).
@@ -155,13 +159,23 @@ fn machine() -> String {
     )
 }
 
-fn timer_baseline(cfg: &SessionConfig, dir: &Path) -> Result<TimerRow, RunError> {
+fn timer_baseline(
+    cfg: &SessionConfig,
+    dir: &Path,
+    busy_threads: usize,
+) -> Result<TimerRow, RunError> {
     std::fs::create_dir_all(dir).map_err(|e| RunError::Failed(e.to_string()))?;
     let path = dir.join("timer.toml");
     std::fs::write(&path, cfg.to_toml_string()).map_err(|e| RunError::Failed(e.to_string()))?;
     let exe = crate::launch::executable("plant-proc")?;
     let out = std::process::Command::new(exe)
-        .args(["timer-baseline", "--config", &path.display().to_string()])
+        .args([
+            "timer-baseline",
+            "--config",
+            &path.display().to_string(),
+            "--busy-threads",
+            &busy_threads.to_string(),
+        ])
         .output()
         .map_err(|e| RunError::Failed(format!("timer baseline: {e}")))?;
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
@@ -174,6 +188,7 @@ fn timer_baseline(cfg: &SessionConfig, dir: &Path) -> Result<TimerRow, RunError>
     Ok(TimerRow {
         rate_hz: cfg.rate_hz,
         wait: cfg.realtime.wait,
+        busy_threads,
         miss_rate: v["deadline_misses"].as_u64().unwrap_or(0) as f64 / cycles as f64,
         wake_jitter: serde_json::from_value(v["wake_jitter"].clone()).unwrap_or_default(),
     })
@@ -246,7 +261,8 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                 .map_err(|e| RunError::BadInput(e.to_string()))?;
             let label = format!("{}hz_{wait:?}", rate as u64).to_lowercase();
             eprintln!("bench: timer baseline {label} ...");
-            let t = timer_baseline(&base, &plan.dir.join(format!("timer_{label}")))?;
+            let t = timer_baseline(&base, &plan.dir.join(format!("timer_{label}")), 0)?;
+            let loaded = timer_baseline(&base, &plan.dir.join(format!("timer_{label}_loaded")), 1)?;
             for topology in TOPOLOGIES {
                 let mut cfg = base.clone();
                 cfg.topology = topology;
@@ -260,6 +276,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                         cycles: 0,
                         miss_rate: 0.0,
                         timer_miss_rate: t.miss_rate,
+                        loaded_timer_miss_rate: loaded.miss_rate,
                         miss_ratio_to_timer: 0.0,
                         round_trip: Default::default(),
                         wake_jitter: Default::default(),
@@ -283,6 +300,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     cycles: s.cycles_run,
                     miss_rate,
                     timer_miss_rate: t.miss_rate,
+                    loaded_timer_miss_rate: loaded.miss_rate,
                     miss_ratio_to_timer: if t.miss_rate > 0.0 {
                         miss_rate / t.miss_rate
                     } else if miss_rate > 0.0 {
@@ -305,6 +323,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                 });
             }
             timer.push(t);
+            timer.push(loaded);
         }
     }
     let report = BenchReport {
@@ -361,10 +380,10 @@ pub fn render_markdown(r: &BenchReport) -> String {
             us(l.round_trip.p99)
         );
     }
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline and wait strategy, no work, no IPC, run just before; ratio = stack / timer.\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline and wait strategy, no work, no IPC, run just before; ratio = stack / timer. Loaded timer: the same with one busy thread beside it (a spinning controller's CPU demand; with both vCPUs busy the host preempts them).\n");
     let _ = writeln!(
         o,
-        "| rate (Hz) | topology | wait | miss rate | timer miss rate | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| rate (Hz) | topology | wait | miss rate | timer miss rate | ratio | loaded timer | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for x in &r.realtime {
         if let Some(reason) = &x.skipped {
@@ -377,13 +396,14 @@ pub fn render_markdown(r: &BenchReport) -> String {
         }
         let _ = writeln!(
             o,
-            "| {} | {:?} | {:?} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
+            "| {} | {:?} | {:?} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
             x.rate_hz,
             x.topology,
             x.wait,
             pct(x.miss_rate),
             pct(x.timer_miss_rate),
             x.miss_ratio_to_timer,
+            pct(x.loaded_timer_miss_rate),
             us(x.round_trip.p50),
             us(x.round_trip.p99),
             us(x.round_trip.p99_9),

@@ -34,6 +34,8 @@ pub enum Command {
     },
     /// Run the paper's three simulations and compare every figure it quotes with ours.
     Compare(CompareArgs),
+    /// List the sessions running on this machine (to attach a monitor to).
+    Sessions,
     /// Measure latency and throughput: a matrix of real-time runs, lockstep, and baselines.
     Bench(BenchArgs),
 }

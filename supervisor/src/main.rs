@@ -28,6 +28,26 @@ fn main() -> ExitCode {
         }
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
+        Command::Sessions => {
+            match shared_types::services::live_sessions() {
+                Ok(list) if list.is_empty() => {
+                    println!("no live session");
+                    ExitCode::SUCCESS
+                }
+                Ok(list) => {
+                    println!("{:<14} {:>6} {:>6}", "session", "nodes", "alive");
+                    for s in list {
+                        println!("{:<14} {:>6} {:>6}", s.session, s.nodes, s.alive);
+                    }
+                    println!("\nattach: target/py-venv/bin/nafc-monitor attach SESSION (python/README.md)");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("supervisor: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
     }
 }
 

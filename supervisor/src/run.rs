@@ -89,6 +89,9 @@ pub struct RunOutcome {
     pub run_dir: PathBuf,
 }
 
+/// How often the supervisor looks at its children and the session's progress.
+const WATCH_PERIOD: Duration = Duration::from_millis(10);
+
 /// One controller process slot: the joints it hosts, its current process, its restarts.
 struct ControllerSlot {
     joints: Vec<usize>,
@@ -162,6 +165,9 @@ pub fn run_session(
         }
     }
 
+    eprintln!(
+        "session {session}: watch it live with `target/py-venv/bin/nafc-monitor attach {session}` (python/README.md)"
+    );
     let mut restarts = Vec::new();
     let failure = watch(
         cfg,
@@ -296,7 +302,11 @@ fn watch(
     progress: bool,
     stop: &AtomicBool,
 ) -> Option<String> {
-    let mut view = ProgressView::new(&launcher.session, cfg, progress);
+    let needs_time = cfg
+        .faults
+        .iter()
+        .any(|f| matches!(f, FaultConfig::KillController { .. }));
+    let mut view = ProgressView::new(&launcher.session, cfg, progress, progress || needs_time);
     let mut kills: Vec<(usize, f64)> = cfg
         .faults
         .iter()
@@ -418,7 +428,9 @@ fn watch(
         if terminate_at.is_some_and(|t| t.elapsed() > Duration::from_secs(10)) {
             plant.kill();
         }
-        std::thread::sleep(Duration::from_millis(2));
+        // Every wake-up of the supervisor can preempt a spinning plant or controller on this
+        // 2-core machine; 10 ms bounds the kill-fault timing error and costs them little.
+        std::thread::sleep(WATCH_PERIOD);
     }
 }
 
@@ -436,6 +448,7 @@ type ProgressPorts = (
 /// The supervisor's subscription to the samples: simulated time for fault injection, and a
 /// progress bar when stderr is a terminal.
 struct ProgressView {
+    subscribe: bool,
     ports: Option<ProgressPorts>,
     session: String,
     duration_s: f64,
@@ -448,8 +461,11 @@ struct ProgressView {
 }
 
 impl ProgressView {
-    fn new(session: &str, cfg: &SessionConfig, draw: bool) -> Self {
+    /// `subscribe`: whether to follow the samples at all (each subscriber costs the plant a
+    /// delivery per cycle).
+    fn new(session: &str, cfg: &SessionConfig, draw: bool, subscribe: bool) -> Self {
         Self {
+            subscribe,
             ports: None,
             session: session.to_string(),
             duration_s: cfg.duration_s,
@@ -463,7 +479,7 @@ impl ProgressView {
     }
 
     fn connect(&mut self) {
-        if self.ports.is_some() || Instant::now() > self.tried_until {
+        if !self.subscribe || self.ports.is_some() || Instant::now() > self.tried_until {
             return;
         }
         let names = ServiceNames::new(&self.session);

@@ -203,3 +203,53 @@ fn two_sessions_at_once_do_not_cross() {
     assert_nothing_left(&before, &sa);
     assert_nothing_left(&before, &sb);
 }
+
+/// `supervisor run` says its session id at once, and `supervisor sessions` lists it while it runs.
+#[test]
+fn running_session_is_announced_and_listed() {
+    use std::io::BufRead;
+    let _g = ipc_lock();
+    let dir = scratch_dir("sessions");
+    let mut child = std::process::Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--out",
+            &dir.display().to_string(),
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "3",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start");
+    let mut first = String::new();
+    let stderr = child.stderr.take().expect("stderr");
+    std::io::BufReader::new(stderr)
+        .read_line(&mut first)
+        .expect("read");
+    let id = first
+        .strip_prefix("session ")
+        .and_then(|r| r.split(':').next())
+        .unwrap_or_else(|| panic!("first line {first:?} does not announce the session"))
+        .to_string();
+    assert!(first.contains("nafc-monitor attach"), "{first}");
+    let start = std::time::Instant::now();
+    let mut listed = false;
+    while start.elapsed() < std::time::Duration::from_secs(3) && !listed {
+        let out = supervisor(&["sessions"]);
+        listed = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .any(|l| l.starts_with(&id));
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(listed, "session {id} was never listed");
+    assert!(child.wait().expect("wait").success());
+    assert_eq!(summary(&dir)["session_id"], id.as_str());
+    let after = supervisor(&["sessions"]);
+    assert!(
+        !String::from_utf8_lossy(&after.stdout).contains(&id),
+        "a finished session is still listed"
+    );
+}
