@@ -248,7 +248,7 @@ pub fn run_compare(
         sim1,
     );
     row(
-        "sim1 NAFC: max |F - F^| joint 2, after 0.5 s (paper: below)",
+        "sim1 NAFC: max |F - F^| joint 2 after 0.5 s (paper: below)",
         "V",
         0.03,
         sim1.1.joints[j].max_abs_estimation_error_after_0p5_v,
@@ -323,7 +323,7 @@ pub fn render(r: &CompareReport) -> String {
     );
     let _ = writeln!(
         o,
-        "{:<58} {:>10} {:>10} {:>9}  run",
+        "{:<58} {:>10} {:>10} {:>9}  behaviour",
         "figure", "paper", "ours", "ours/paper"
     );
     for row in &r.rows {
@@ -356,7 +356,7 @@ pub fn render_markdown(r: &CompareReport) -> String {
     );
     let _ = writeln!(
         o,
-        "| figure | paper | ours | ours/paper | run |\n|---|---|---|---|---|"
+        "| figure | paper | ours | ours/paper | behaviour |\n|---|---|---|---|---|"
     );
     for row in &r.rows {
         let _ = writeln!(
