@@ -125,6 +125,22 @@ pub enum FaultReport {
     },
 }
 
+/// Joints that saturated on more than 1 % of their commands: a limit cycle, not tracking.
+pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
+    s.joints
+        .iter()
+        .filter(|j| j.saturated_samples as f64 > 0.01 * s.cycles_run.max(1) as f64)
+        .map(|j| {
+            format!(
+                "joint {} saturated on {:.1} % of its commands: a limit cycle at +/-{:.0} V, not tracking",
+                j.joint,
+                100.0 * j.saturated_samples as f64 / s.cycles_run.max(1) as f64,
+                j.max_abs_voltage_v
+            )
+        })
+        .collect()
+}
+
 fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1e3)
 }
@@ -172,6 +188,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             j.saturated_samples,
             j.deadline_misses
         );
+    }
+    for w in limit_cycle_warnings(s) {
+        let _ = writeln!(o, "WARNING: {w}");
     }
     let miss_pct = if s.cycles_run > 0 {
         100.0 * s.deadline_misses as f64 / s.cycles_run as f64
@@ -338,6 +357,9 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
             j.saturated_samples,
             j.deadline_misses
         );
+    }
+    for w in limit_cycle_warnings(s) {
+        let _ = writeln!(o, "\n**Warning:** {w}.");
     }
     let _ = writeln!(
         o,
