@@ -21,43 +21,23 @@ pub const ROUND_TRIP_HIST: &str = "round_trip.hist";
 /// Serialized wake-up lateness histogram.
 pub const WAKE_JITTER_HIST: &str = "wake_jitter.hist";
 
-/// Per-joint figures as JSON.
+/// Per-joint figures as JSON: summary.json's `joints[i]`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct JointResult {
     /// 1-based joint.
     pub joint: usize,
-    /// max |e| over the samples k = 0..N (rad).
-    pub max_abs_error_rad: f64,
-    /// Trapezoidal mean |e| over the samples (rad).
-    pub mean_abs_error_rad: f64,
-    /// max |e| on the integration grid (rad).
-    pub max_abs_error_fine_rad: f64,
-    /// Mean |e| on the integration grid (rad).
-    pub mean_abs_error_fine_rad: f64,
-    /// max |F - F^| at every integration step (V).
-    pub max_abs_estimation_error_v: f64,
-    /// The same after 0.5 s (V).
-    pub max_abs_estimation_error_after_0p5_v: f64,
-    /// max |v| over commands k < N (V).
-    pub max_abs_voltage_v: f64,
-    /// Saturated commands k < N.
-    pub saturated_samples: u64,
+    /// The plant's figures, flattened into the object.
+    #[serde(flatten)]
+    pub figures: JointFigures,
     /// Commands that missed their deadline.
     pub deadline_misses: u64,
 }
 
 impl JointResult {
-    fn new(joint: usize, f: &JointFigures, misses: u64) -> Self {
+    fn new(joint: usize, figures: &JointFigures, misses: u64) -> Self {
         Self {
             joint: joint + 1,
-            max_abs_error_rad: f.max_abs_error_rad,
-            mean_abs_error_rad: f.mean_abs_error_rad,
-            max_abs_error_fine_rad: f.max_abs_error_fine_rad,
-            mean_abs_error_fine_rad: f.mean_abs_error_fine_rad,
-            max_abs_estimation_error_v: f.max_abs_estimation_error_v,
-            max_abs_estimation_error_after_0p5_v: f.max_abs_estimation_error_after_0p5_v,
-            max_abs_voltage_v: f.max_abs_voltage_v,
-            saturated_samples: f.saturated_samples,
+            figures: *figures,
             deadline_misses: misses,
         }
     }

@@ -60,7 +60,7 @@ struct FineStats {
 }
 
 /// Per-joint figures of a finished session.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct JointFigures {
     /// max |e| over the recorded samples k = 0..N (rad).
     pub max_abs_error_rad: f64,

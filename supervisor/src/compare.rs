@@ -151,7 +151,7 @@ fn scenario_config(s: &Scenario, rate_hz: f64, start: Start) -> SessionConfig {
 
 fn verdict(s: &Summary, u_max_v: f64) -> Verdict {
     let j = &s.joints[PAPER_JOINT - 1];
-    let share = j.saturated_samples as f64 / s.cycles.max(1) as f64;
+    let share = j.figures.saturated_samples as f64 / s.cycles.max(1) as f64;
     if share > LIMIT_CYCLE_SHARE {
         Verdict::LimitCycle {
             saturated_share: share,
@@ -230,42 +230,44 @@ pub fn run_compare(
         "sim1 NAFC: max |e| joint 2",
         "rad",
         2.6e-5,
-        sim1.1.joints[j].max_abs_error_rad,
+        sim1.1.joints[j].figures.max_abs_error_rad,
         sim1,
     );
     row(
         "sim1 NAFC: mean |e| joint 2",
         "rad",
         3.4e-6,
-        sim1.1.joints[j].mean_abs_error_rad,
+        sim1.1.joints[j].figures.mean_abs_error_rad,
         sim1,
     );
     row(
         "sim1 NAFC: max |F - F^| joint 2, at start",
         "V",
         0.1,
-        sim1.1.joints[j].max_abs_estimation_error_v,
+        sim1.1.joints[j].figures.max_abs_estimation_error_v,
         sim1,
     );
     row(
         "sim1 NAFC: max |F - F^| joint 2 after 0.5 s (paper: below)",
         "V",
         0.03,
-        sim1.1.joints[j].max_abs_estimation_error_after_0p5_v,
+        sim1.1.joints[j]
+            .figures
+            .max_abs_estimation_error_after_0p5_v,
         sim1,
     );
     row(
         "sim2 RNC: max |e| joint 2",
         "rad",
         2.25e-5,
-        sim2.1.joints[j].max_abs_error_rad,
+        sim2.1.joints[j].figures.max_abs_error_rad,
         sim2,
     );
     row(
         "sim2 RNC: mean |e| joint 2",
         "rad",
         1.6e-5,
-        sim2.1.joints[j].mean_abs_error_rad,
+        sim2.1.joints[j].figures.mean_abs_error_rad,
         sim2,
     );
     let step_nafc = max_error_from(&sim3n.2, PAPER_JOINT, STEP_AT_S)?;

@@ -129,16 +129,38 @@ pub enum FaultReport {
 pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
     s.joints
         .iter()
-        .filter(|j| j.saturated_samples as f64 > 0.01 * s.cycles_run.max(1) as f64)
+        .filter(|j| j.figures.saturated_samples as f64 > 0.01 * s.cycles_run.max(1) as f64)
         .map(|j| {
             format!(
                 "joint {} saturated on {:.1} % of its commands: a limit cycle at +/-{:.0} V, not tracking",
                 j.joint,
-                100.0 * j.saturated_samples as f64 / s.cycles_run.max(1) as f64,
-                j.max_abs_voltage_v
+                100.0 * j.figures.saturated_samples as f64 / s.cycles_run.max(1) as f64,
+                j.figures.max_abs_voltage_v
             )
         })
         .collect()
+}
+
+/// The three latencies of a run, named as the reports name them.
+fn latencies(s: &Summary) -> [(&'static str, &LatencySummary); 3] {
+    [
+        ("controller compute", &s.latency_ns.controller_compute),
+        ("round trip", &s.latency_ns.round_trip),
+        ("wake-up lateness", &s.latency_ns.wake_jitter),
+    ]
+}
+
+/// count, then p50 .. max in microseconds.
+fn latency_cells(l: &LatencySummary) -> [String; 7] {
+    [
+        l.count.to_string(),
+        us(l.p50),
+        us(l.p90),
+        us(l.p99),
+        us(l.p99_9),
+        us(l.p99_99),
+        us(l.max),
+    ]
 }
 
 fn us(ns: u64) -> String {
@@ -181,11 +203,11 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             o,
             "{:>5} {:>13.4e} {:>13.4e} {:>14.4e} {:>10.3} {:>10} {:>8}",
             j.joint,
-            j.max_abs_error_rad,
-            j.mean_abs_error_rad,
-            j.max_abs_estimation_error_v,
-            j.max_abs_voltage_v,
-            j.saturated_samples,
+            j.figures.max_abs_error_rad,
+            j.figures.mean_abs_error_rad,
+            j.figures.max_abs_estimation_error_v,
+            j.figures.max_abs_voltage_v,
+            j.figures.saturated_samples,
             j.deadline_misses
         );
     }
@@ -207,26 +229,13 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
         "\n{:<20} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
         "latency (us)", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max"
     );
-    for (name, l) in [
-        ("controller compute", &s.latency_ns.controller_compute),
-        ("round trip", &s.latency_ns.round_trip),
-        ("wake-up lateness", &s.latency_ns.wake_jitter),
-    ] {
+    for (name, l) in latencies(s) {
         if l.count == 0 {
             let _ = writeln!(o, "{name:<20} {:>9}", "-");
             continue;
         }
-        let _ = writeln!(
-            o,
-            "{name:<20} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-            l.count,
-            us(l.p50),
-            us(l.p90),
-            us(l.p99),
-            us(l.p99_9),
-            us(l.p99_99),
-            us(l.max)
-        );
+        let cells = latency_cells(l).map(|c| format!("{c:>9}")).join(" ");
+        let _ = writeln!(o, "{name:<20} {cells}");
     }
     let events: Vec<&FaultReport> = s
         .faults
@@ -349,12 +358,12 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
             o,
             "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |",
             j.joint,
-            j.max_abs_error_rad,
-            j.mean_abs_error_rad,
-            j.max_abs_estimation_error_v,
-            j.max_abs_estimation_error_after_0p5_v,
-            j.max_abs_voltage_v,
-            j.saturated_samples,
+            j.figures.max_abs_error_rad,
+            j.figures.mean_abs_error_rad,
+            j.figures.max_abs_estimation_error_v,
+            j.figures.max_abs_estimation_error_after_0p5_v,
+            j.figures.max_abs_voltage_v,
+            j.figures.saturated_samples,
             j.deadline_misses
         );
     }
@@ -371,22 +380,8 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         o,
         "| | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|"
     );
-    for (name, l) in [
-        ("controller compute", &s.latency_ns.controller_compute),
-        ("round trip", &s.latency_ns.round_trip),
-        ("wake-up lateness", &s.latency_ns.wake_jitter),
-    ] {
-        let _ = writeln!(
-            o,
-            "| {name} | {} | {} | {} | {} | {} | {} | {} |",
-            l.count,
-            us(l.p50),
-            us(l.p90),
-            us(l.p99),
-            us(l.p99_9),
-            us(l.p99_99),
-            us(l.max)
-        );
+    for (name, l) in latencies(s) {
+        let _ = writeln!(o, "| {name} | {} |", latency_cells(l).join(" | "));
     }
     let events: Vec<&FaultReport> = s
         .faults

@@ -167,23 +167,12 @@ fn plant_rejects_bad_commands_from_a_rogue_publisher() {
     let start = Instant::now();
     let session = loop {
         assert!(start.elapsed() < Duration::from_secs(20), "no plant");
-        let found = std::fs::read_dir("/proc")
-            .into_iter()
-            .flatten()
-            .flatten()
-            .find_map(|e| {
-                let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
-                let args: Vec<String> = cmd
-                    .split(|b| *b == 0)
-                    .map(|a| String::from_utf8_lossy(a).to_string())
-                    .collect();
-                let i = args.iter().position(|a| a == "--session")?;
-                let is_plant = args.first().is_some_and(|a| a.ends_with("plant-proc"));
-                let is_ours = args.iter().any(|a| a == &out_dir.display().to_string());
-                (is_plant && is_ours)
-                    .then(|| args.get(i + 1).cloned())
-                    .flatten()
-            });
+        let found = child_pids(child.id()).into_iter().find_map(|pid| {
+            let args = cmdline(pid);
+            let is_plant = args.first().is_some_and(|a| a.ends_with("plant-proc"));
+            let i = args.iter().position(|a| a == "--session")?;
+            is_plant.then(|| args.get(i + 1).cloned()).flatten()
+        });
         if let Some(s) = found {
             break s;
         }

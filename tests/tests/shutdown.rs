@@ -153,10 +153,11 @@ fn dead_controller_is_restarted_or_reported_and_cleaned_up() {
                 start.elapsed() < Duration::from_secs(20),
                 "controller never started"
             );
-            if let Some(pid) = child_pids(child.id())
-                .into_iter()
-                .find(|p| cmdline(*p).contains("--joint\u{0}2"))
-            {
+            if let Some(pid) = child_pids(child.id()).into_iter().find(|p| {
+                cmdline(*p)
+                    .windows(2)
+                    .any(|w| w[0] == "--joint" && w[1] == "2")
+            }) {
                 break pid;
             }
             std::thread::sleep(Duration::from_millis(20));
@@ -247,29 +248,4 @@ fn next_run_cleans_up_after_a_killed_supervisor() {
     ]);
     assert_exit(&out, 0);
     assert_eq!(iceoryx2_resources(), before, "the next run cleaned up");
-}
-
-fn child_pids(parent: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-        // Fields after the parenthesised name: state, ppid, ...
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(parent) {
-            out.push(pid);
-        }
-    }
-    out
-}
-
-fn cmdline(pid: u32) -> String {
-    std::fs::read(format!("/proc/{pid}/cmdline"))
-        .map(|b| String::from_utf8_lossy(&b).to_string())
-        .unwrap_or_default()
 }
