@@ -14,6 +14,7 @@ use shared_types::os::monotonic_ns;
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::{SessionConfig, JOINTS};
 use std::io::{IsTerminal, Write};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -38,13 +39,18 @@ pub enum RunError {
     /// The user asked for something that cannot be done; nothing was started.
     #[error("{0}")]
     BadInput(String),
+    /// Stopped by Ctrl-C or SIGTERM before anything ran.
+    #[error("{0}")]
+    Interrupted(String),
 }
 
 impl RunError {
-    /// The exit code of the supervisor for this error: 2 for bad input, else 1.
+    /// The exit code of the supervisor for this error: 2 for bad input, 130 for an
+    /// interruption, else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
             RunError::BadInput(_) => 2,
+            RunError::Interrupted(_) => 130,
             _ => 1,
         }
     }
@@ -178,8 +184,17 @@ pub fn run_session(
         progress,
         stop,
     );
+    // Controllers end by themselves on the plant's last sample; one still waiting for the
+    // plant's services (a run stopped during start-up) is asked, then made, to stop.
+    let grace = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < grace && slots.iter_mut().any(|s| s.process.poll().is_none()) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
     for s in slots.iter_mut() {
-        s.process.wait_or_kill(Duration::from_secs(5));
+        s.process.terminate();
+    }
+    for s in slots.iter_mut() {
+        s.process.wait_or_kill(Duration::from_secs(1));
     }
     plant.wait_or_kill(Duration::from_secs(5));
     // Whatever a killed process left in shared memory goes now, not at the next run.
@@ -208,6 +223,12 @@ pub fn run_session(
                 )));
             }
             Ok(RunOutcome { summary, run_dir })
+        }
+        Err(_) if failure.is_none() && stop.load(Ordering::Relaxed) => {
+            Err(RunError::Interrupted(format!(
+                "interrupted before the session started; nothing ran (logs in {})",
+                run_dir.display()
+            )))
         }
         Err(e) => Err(RunError::Failed(match failure {
             Some(f) => format!("{f}; {e}"),
@@ -323,7 +344,9 @@ fn watch(
     loop {
         if let Some(status) = plant.poll() {
             view.finish();
-            if !status.success() && failure.is_none() {
+            // Stopped before it could install its handler: an interruption, not a failure.
+            let stopped_early = terminated && status.signal() == Some(libc::SIGTERM);
+            if !status.success() && failure.is_none() && !stopped_early {
                 let tail = plant.log_tail(3);
                 failure = Some(format!(
                     "plant-proc ended with {}: {}",

@@ -98,12 +98,19 @@ fn interrupt_stops_children_and_writes_what_ran() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("start");
-    // Let it get going: the trace and logs appear once processes run.
+    // Let it get going: its plant and three controllers on the session's services, alive.
     let start = Instant::now();
-    while !dir.join("plant.log").exists() && start.elapsed() < Duration::from_secs(20) {
+    while start.elapsed() < Duration::from_secs(20) {
+        let running = shared_types::services::live_sessions()
+            .unwrap_or_default()
+            .iter()
+            .any(|s| s.alive >= 4);
+        if running {
+            break;
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(700));
+    std::thread::sleep(Duration::from_millis(300));
     // SAFETY: signalling our own child.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
     let out = child.wait_with_output().expect("wait");
