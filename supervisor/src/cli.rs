@@ -60,6 +60,19 @@ pub struct RunArgs {
     /// A step disturbance JOINT:VOLTS@SECONDS (joint 1-3 or "all"); repeatable.
     #[arg(long, value_name = "JOINT:VOLTS@SECONDS")]
     pub step_disturbance: Vec<String>,
+    /// Seeded Gaussian noise on the published measurements, JOINT:Q_STD,QD_STD,IA_STD[@SEED]
+    /// (rad, rad/s, A; joint 1-3 or "all"); repeatable.
+    #[arg(long, value_name = "JOINT:Q,QD,IA[@SEED]")]
+    pub sensor_noise: Vec<String>,
+    /// A point mass at the tool from a time on, KG@SECONDS; repeatable.
+    #[arg(long, value_name = "KG@SECONDS")]
+    pub payload: Vec<String>,
+    /// A joint's controller goes silent, JOINT@SECONDS+DURATION (s of wall time); repeatable.
+    #[arg(long, value_name = "JOINT@SECONDS+DURATION")]
+    pub controller_stall: Vec<String>,
+    /// SIGKILL a joint's controller at a simulated time, JOINT@SECONDS; repeatable.
+    #[arg(long, value_name = "JOINT@SECONDS")]
+    pub kill_controller: Vec<String>,
     /// One controller process per joint, or one for all.
     #[arg(long, value_enum)]
     pub topology: Option<TopologyArg>,
@@ -157,28 +170,122 @@ pub enum WaitArg {
     Spin,
 }
 
+/// Reads one fault flag: `flag` names it in errors, `form` shows what it takes.
+struct FlagParser<'a> {
+    flag: &'a str,
+    text: &'a str,
+    form: &'a str,
+}
+
+impl FlagParser<'_> {
+    fn bad(&self, rule: &str) -> ConfigError {
+        ConfigError::invalid(self.flag, self.text, rule)
+    }
+
+    /// `a<sep>b`, or the form's error.
+    fn split<'t>(&self, text: &'t str, sep: char) -> Result<(&'t str, &'t str), ConfigError> {
+        text.split_once(sep)
+            .ok_or_else(|| self.bad(&format!("must be {}", self.form)))
+    }
+
+    fn number(&self, text: &str, what: &str) -> Result<f64, ConfigError> {
+        text.trim()
+            .parse()
+            .map_err(|_| self.bad(&format!("{what} must be a number ({})", self.form)))
+    }
+
+    fn joint(&self, text: &str) -> Result<JointSelector, ConfigError> {
+        if text == "all" {
+            return Ok(JointSelector::All(shared_types::config::AllJoints::All));
+        }
+        text.parse()
+            .map(JointSelector::One)
+            .map_err(|_| self.bad("JOINT must be 1, 2, 3 or all"))
+    }
+}
+
 /// Parses `JOINT:VOLTS@SECONDS`.
 pub fn parse_step_disturbance(text: &str) -> Result<FaultConfig, ConfigError> {
-    let bad = |rule: &str| ConfigError::invalid("--step-disturbance", text, rule);
-    let (joint, rest) = text
-        .split_once(':')
-        .ok_or_else(|| bad("must be JOINT:VOLTS@SECONDS, e.g. 2:2.0@2.0"))?;
-    let (volts, at) = rest
-        .split_once('@')
-        .ok_or_else(|| bad("must be JOINT:VOLTS@SECONDS, e.g. 2:2.0@2.0"))?;
-    let joint = if joint == "all" {
-        JointSelector::All(shared_types::config::AllJoints::All)
-    } else {
-        JointSelector::One(
-            joint
-                .parse()
-                .map_err(|_| bad("JOINT must be 1, 2, 3 or all"))?,
-        )
+    let p = FlagParser {
+        flag: "--step-disturbance",
+        text,
+        form: "JOINT:VOLTS@SECONDS, e.g. 2:2.0@2.0",
     };
+    let (joint, rest) = p.split(text, ':')?;
+    let (volts, at) = p.split(rest, '@')?;
     Ok(FaultConfig::StepDisturbance {
-        joint,
-        volts: volts.parse().map_err(|_| bad("VOLTS must be a number"))?,
-        at_s: at.parse().map_err(|_| bad("SECONDS must be a number"))?,
+        joint: p.joint(joint)?,
+        volts: p.number(volts, "VOLTS")?,
+        at_s: p.number(at, "SECONDS")?,
+    })
+}
+
+/// Parses `JOINT:Q_STD,QD_STD,IA_STD[@SEED]`.
+pub fn parse_sensor_noise(text: &str) -> Result<FaultConfig, ConfigError> {
+    let p = FlagParser {
+        flag: "--sensor-noise",
+        text,
+        form: "JOINT:Q_STD,QD_STD,IA_STD[@SEED], e.g. 2:1e-5,1e-3,1e-2@7",
+    };
+    let (joint, rest) = p.split(text, ':')?;
+    let (stds, seed) = rest.split_once('@').unwrap_or((rest, "0"));
+    let v: Vec<&str> = stds.split(',').collect();
+    if v.len() != 3 {
+        return Err(p.bad(&format!("must be {}", p.form)));
+    }
+    Ok(FaultConfig::SensorNoise {
+        joint: p.joint(joint)?,
+        at_s: 0.0,
+        q_std_rad: p.number(v[0], "Q_STD")?,
+        qd_std_rad_s: p.number(v[1], "QD_STD")?,
+        ia_std_a: p.number(v[2], "IA_STD")?,
+        seed: seed
+            .parse()
+            .map_err(|_| p.bad("SEED must be a whole number"))?,
+    })
+}
+
+/// Parses `KG@SECONDS`.
+pub fn parse_payload(text: &str) -> Result<FaultConfig, ConfigError> {
+    let p = FlagParser {
+        flag: "--payload",
+        text,
+        form: "KG@SECONDS, e.g. 5.0@2.0",
+    };
+    let (kg, at) = p.split(text, '@')?;
+    Ok(FaultConfig::Payload {
+        mass_kg: p.number(kg, "KG")?,
+        at_s: p.number(at, "SECONDS")?,
+    })
+}
+
+/// Parses `JOINT@SECONDS+DURATION`.
+pub fn parse_controller_stall(text: &str) -> Result<FaultConfig, ConfigError> {
+    let p = FlagParser {
+        flag: "--controller-stall",
+        text,
+        form: "JOINT@SECONDS+DURATION, e.g. 3@1.0+0.05",
+    };
+    let (joint, rest) = p.split(text, '@')?;
+    let (at, duration) = p.split(rest, '+')?;
+    Ok(FaultConfig::ControllerStall {
+        joint: p.joint(joint)?,
+        at_s: p.number(at, "SECONDS")?,
+        duration_s: p.number(duration, "DURATION")?,
+    })
+}
+
+/// Parses `JOINT@SECONDS`.
+pub fn parse_kill_controller(text: &str) -> Result<FaultConfig, ConfigError> {
+    let p = FlagParser {
+        flag: "--kill-controller",
+        text,
+        form: "JOINT@SECONDS, e.g. 2@1.0",
+    };
+    let (joint, at) = p.split(text, '@')?;
+    Ok(FaultConfig::KillController {
+        joint: p.joint(joint)?,
+        at_s: p.number(at, "SECONDS")?,
     })
 }
 
@@ -227,8 +334,17 @@ impl RunArgs {
         if self.pin {
             cfg.realtime.pin = true;
         }
-        for s in &self.step_disturbance {
-            cfg.faults.push(parse_step_disturbance(s)?);
+        let flags: [(&Vec<String>, fn(&str) -> Result<FaultConfig, ConfigError>); 5] = [
+            (&self.step_disturbance, parse_step_disturbance),
+            (&self.sensor_noise, parse_sensor_noise),
+            (&self.payload, parse_payload),
+            (&self.controller_stall, parse_controller_stall),
+            (&self.kill_controller, parse_kill_controller),
+        ];
+        for (values, parse) in flags {
+            for v in values {
+                cfg.faults.push(parse(v)?);
+            }
         }
         // Flags name themselves in errors the same way the file's keys do.
         cfg.validate().map_err(|e| match e {
@@ -248,10 +364,48 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
     let flag = match key {
         "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
         "duration_s" if a.duration_s.is_some() => "--duration-s",
-        k if k.starts_with("fault[") && !a.step_disturbance.is_empty() => "--step-disturbance",
+        k if k.starts_with("fault[") => return fault_flag(k, a),
         _ => return None,
     };
     Some(format!("{flag} ({key})"))
+}
+
+/// The flag that added fault `key` (`fault[i]...`): flags append in a fixed order after the
+/// file's faults, so the index says which.
+fn fault_flag(key: &str, a: &RunArgs) -> Option<String> {
+    let index: usize = key
+        .strip_prefix("fault[")?
+        .split(']')
+        .next()?
+        .parse()
+        .ok()?;
+    let from_file = a.session_config_file_faults();
+    let mut i = from_file;
+    for (flag, n) in [
+        ("--step-disturbance", a.step_disturbance.len()),
+        ("--sensor-noise", a.sensor_noise.len()),
+        ("--payload", a.payload.len()),
+        ("--controller-stall", a.controller_stall.len()),
+        ("--kill-controller", a.kill_controller.len()),
+    ] {
+        if index < i + n {
+            return Some(format!("{flag} ({key})"));
+        }
+        i += n;
+    }
+    None
+}
+
+impl RunArgs {
+    /// How many faults the session file (or the embedded default) holds.
+    fn session_config_file_faults(&self) -> usize {
+        match &self.session {
+            Some(path) => SessionConfig::from_file(path)
+                .map(|c| c.faults.len())
+                .unwrap_or(0),
+            None => 0,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -286,6 +440,38 @@ mod tests {
                 ..Default::default()
             };
             assert!(a.session_config().is_err(), "{s}");
+        }
+        let a = RunArgs {
+            sensor_noise: vec!["all:1e-5,1e-3,1e-2@7".into()],
+            payload: vec!["5@2".into()],
+            controller_stall: vec!["3@1+0.05".into()],
+            kill_controller: vec!["2@1.5".into()],
+            ..Default::default()
+        };
+        let cfg = a.session_config().expect("valid");
+        assert_eq!(cfg.faults.len(), 4);
+        let bad = RunArgs {
+            payload: vec!["5@2".into()],
+            kill_controller: vec!["all@1".into()],
+            ..Default::default()
+        };
+        let msg = bad.session_config().unwrap_err().to_string();
+        assert!(msg.contains("--kill-controller (fault[1].joint)"), "{msg}");
+        for (field, v) in [
+            ("--sensor-noise", "2:1,2"),
+            ("--payload", "5"),
+            ("--controller-stall", "3@1"),
+            ("--kill-controller", "2"),
+        ] {
+            let mut a = RunArgs::default();
+            match field {
+                "--sensor-noise" => a.sensor_noise.push(v.into()),
+                "--payload" => a.payload.push(v.into()),
+                "--controller-stall" => a.controller_stall.push(v.into()),
+                _ => a.kill_controller.push(v.into()),
+            }
+            let msg = a.session_config().unwrap_err().to_string();
+            assert!(msg.contains(field), "{msg}");
         }
     }
 }
