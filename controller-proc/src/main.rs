@@ -13,6 +13,11 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// Counts allocations, so the result can say how many the loop made.
+#[global_allocator]
+static ALLOCATOR: shared_types::alloc_count::CountingAllocator =
+    shared_types::alloc_count::CountingAllocator;
+
 #[derive(Parser)]
 #[command(
     name = "controller-proc",
@@ -124,6 +129,8 @@ fn main() -> ExitCode {
         resumed_joints: report.resumed_joints.clone(),
         stalled: report.stalled,
         cpu_s: shared_types::os::cpu_time_s(),
+        loop_allocations: report.loop_allocations,
+        iceoryx2_loans: report.iceoryx2_loans,
         grants,
     };
     let base = cli

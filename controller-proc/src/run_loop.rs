@@ -9,7 +9,9 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use shared_types::alloc_count::allocations;
 use shared_types::config::{Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
@@ -17,6 +19,7 @@ use shared_types::messages::{
 };
 use shared_types::os::monotonic_ns;
 use shared_types::services::{self, Role, ServiceNames, TransportError};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -32,6 +35,7 @@ pub struct ControllerPorts {
     notifier: Notifier<ipc::Service>,
     listener: Listener<ipc::Service>,
     resume: Subscriber<ipc::Service, JointResume, ()>,
+    loans: Cell<u64>,
     _resume: services::ResumeService,
     _state: services::StateService,
     _command: services::CommandService,
@@ -53,6 +57,7 @@ impl ControllerPorts {
         let resume = services::resume_service(&node, &names, role)?;
         Ok(Self {
             resume: services::subscriber(&resume)?,
+            loans: Cell::new(0),
             _resume: resume,
             // Subscribe before saying Ready, so the plant's first sample finds us.
             subscriber: services::subscriber(&state)?,
@@ -68,6 +73,7 @@ impl ControllerPorts {
     }
 
     fn send(&self, msg: JointCommand) -> Result<(), TransportError> {
+        self.loans.set(self.loans.get() + 1);
         let loan = self
             .publisher
             .loan_uninit()
@@ -128,6 +134,10 @@ pub struct ControllerReport {
     pub stalled: bool,
     /// The last cycle answered.
     pub last_cycle: Option<u64>,
+    /// Heap allocations after the handshake (0 unless the counting allocator is installed).
+    pub loop_allocations: u64,
+    /// Commands loaned from iceoryx2 after the handshake (iceoryx2 0.10 allocates once per loan).
+    pub iceoryx2_loans: u64,
     /// Repeated samples of cycles already answered, ignored.
     pub repeated_samples: u64,
 }
@@ -165,6 +175,8 @@ pub fn run(
         stalled: false,
         last_cycle: None,
         repeated_samples: 0,
+        loop_allocations: 0,
+        iceoryx2_loans: 0,
     };
     let pid = std::process::id();
     // Handshake: Ready for every hosted joint, repeated until the first sample shows up (and,
@@ -205,33 +217,69 @@ pub fn run(
         }
     }
     let mut stall = opts.stall;
+    // Connect to the plant's subscriber and listener now: iceoryx2 would otherwise do it on
+    // the first send, opening shared memory inside the loop.
+    ports
+        .publisher
+        .update_connections()
+        .map_err(|e| TransportError::new("connect command publisher", e))?;
+    ports
+        .notifier
+        .update_connections()
+        .map_err(|e| TransportError::new("connect command notifier", e))?;
+    let allocations_before = allocations();
+    let loans_before = ports.loans.get();
+    let result = serve(
+        controllers,
+        ports,
+        opts,
+        stop,
+        &mut report,
+        first,
+        &mut stall,
+        pid,
+    );
+    report.loop_allocations = allocations() - allocations_before;
+    report.iceoryx2_loans = ports.loans.get() - loans_before;
+    result.map(|ending| {
+        report.ending = ending;
+        report
+    })
+}
+
+/// The loop after the handshake: answer samples until the session ends; returns how it ended.
+#[allow(clippy::too_many_arguments)]
+fn serve(
+    controllers: &mut [JointController],
+    ports: &ControllerPorts,
+    opts: &LoopOptions,
+    stop: &AtomicBool,
+    report: &mut ControllerReport,
+    first: Option<PlantSample>,
+    stall: &mut Option<(f64, Duration)>,
+    pid: u32,
+) -> Result<Ending, TransportError> {
     let notify = opts.wait != WaitStrategy::Spin;
     let mut pending = first;
     let mut last_published_ns = 0u64;
     loop {
         if stop.load(Ordering::Relaxed) {
-            report.ending = Ending::Stopped;
-            return Ok(report);
+            return Ok(Ending::Stopped);
         }
         // Take what has arrived; in real time only the newest matters.
         while let Some(s) = ports.receive()? {
             if pending.is_some() && opts.mode == Mode::Realtime {
                 report.skipped_samples += 1;
             } else if let Some(p) = pending {
-                if let Some(end) =
-                    answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)?
-                {
-                    report.ending = end;
-                    return Ok(report);
+                if let Some(end) = answer(controllers, ports, &p, report, pid, notify, stall)? {
+                    return Ok(end);
                 }
             }
             pending = Some(s);
         }
         if let Some(p) = pending.take() {
-            if let Some(end) = answer(controllers, ports, &p, &mut report, pid, notify, &mut stall)?
-            {
-                report.ending = end;
-                return Ok(report);
+            if let Some(end) = answer(controllers, ports, &p, report, pid, notify, stall)? {
+                return Ok(end);
             }
             last_published_ns = p.published_ns;
             continue;
@@ -355,6 +403,12 @@ pub struct ControllerResult {
     /// CPU time of the process, user plus system (s).
     #[serde(default)]
     pub cpu_s: f64,
+    /// Heap allocations after the handshake.
+    #[serde(default)]
+    pub loop_allocations: u64,
+    /// iceoryx2 loans after the handshake (one allocation each inside iceoryx2 0.10).
+    #[serde(default)]
+    pub iceoryx2_loans: u64,
     /// What the OS granted.
     pub grants: shared_types::os::Grants,
 }

@@ -12,6 +12,11 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
 
+/// Counts allocations, so plant.json can say how many the loop made.
+#[global_allocator]
+static ALLOCATOR: shared_types::alloc_count::CountingAllocator =
+    shared_types::alloc_count::CountingAllocator;
+
 #[derive(Parser)]
 #[command(
     name = "plant-proc",

@@ -81,6 +81,12 @@ pub struct PlantResult {
     pub events: Vec<PlantEvent>,
     /// CPU time of the plant process, user plus system (s).
     pub cpu_s: f64,
+    /// Heap allocations during the cycles.
+    #[serde(default)]
+    pub loop_allocations: u64,
+    /// iceoryx2 loans during the cycles (one allocation each inside iceoryx2 0.10).
+    #[serde(default)]
+    pub iceoryx2_loans: u64,
 }
 
 impl PlantResult {
@@ -119,6 +125,8 @@ impl PlantResult {
             grants,
             events: report.map(|r| r.events.clone()).unwrap_or_default(),
             cpu_s: shared_types::os::cpu_time_s(),
+            loop_allocations: report.map_or(0, |r| r.loop_allocations),
+            iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
         }
     }
 }

@@ -13,7 +13,9 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use shared_types::alloc_count::allocations;
 use shared_types::config::{Mode, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
@@ -22,6 +24,7 @@ use shared_types::messages::{
 use shared_types::os::{monotonic_ns, sleep_until_ns};
 use shared_types::services::{self, Role, ServiceNames, TransportError};
 use shared_types::{SessionConfig, JOINTS};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -88,6 +91,12 @@ pub struct LoopReport {
     pub events: Vec<PlantEvent>,
     /// Events that did not fit the preallocated list.
     pub events_dropped: u64,
+    /// Heap allocations of this process during the cycles (0 unless the counting allocator
+    /// is installed, as plant-proc's binary does).
+    pub loop_allocations: u64,
+    /// Samples loaned from iceoryx2 during the cycles: iceoryx2 0.10 allocates one small `Rc`
+    /// per loan, so a loop that allocates nothing itself shows as many allocations as loans.
+    pub iceoryx2_loans: u64,
 }
 
 /// Most events a run records; the list is allocated before the first cycle.
@@ -164,6 +173,7 @@ pub struct PlantPorts {
     notifier: Notifier<ipc::Service>,
     listener: Listener<ipc::Service>,
     resume: Publisher<ipc::Service, JointResume, ()>,
+    loans: Cell<u64>,
     _resume: services::ResumeService,
     _state: services::StateService,
     _command: services::CommandService,
@@ -173,6 +183,20 @@ pub struct PlantPorts {
 }
 
 impl PlantPorts {
+    /// Connects the ports to every subscriber and listener there is now: iceoryx2 otherwise
+    /// does it lazily on the first send, opening shared memory inside the loop.
+    fn connect_all(&self) -> Result<(), TransportError> {
+        self.publisher
+            .update_connections()
+            .map_err(|e| TransportError::new("connect sample publisher", e))?;
+        self.resume
+            .update_connections()
+            .map_err(|e| TransportError::new("connect resume publisher", e))?;
+        self.notifier
+            .update_connections()
+            .map_err(|e| TransportError::new("connect sample notifier", e))
+    }
+
     /// Creates the session's services and the plant's ports on them.
     pub fn create(session: &str) -> Result<Self, TransportError> {
         let names = ServiceNames::new(session);
@@ -184,6 +208,7 @@ impl PlantPorts {
         let resume = services::resume_service(&node, &names, Role::Create)?;
         Ok(Self {
             resume: services::publisher(&resume)?,
+            loans: Cell::new(0),
             _resume: resume,
             subscriber: services::subscriber(&command)?,
             listener: services::listener(&command_event)?,
@@ -198,6 +223,7 @@ impl PlantPorts {
     }
 
     fn publish(&self, sample: PlantSample, notify: bool) -> Result<(), TransportError> {
+        self.loans.set(self.loans.get() + 1);
         let loan = self
             .publisher
             .loan_uninit()
@@ -214,6 +240,7 @@ impl PlantPorts {
     }
 
     fn send_resume(&self, msg: JointResume) -> Result<(), TransportError> {
+        self.loans.set(self.loans.get() + 1);
         self.resume
             .send_copy(msg)
             .map(|_| ())
@@ -300,7 +327,12 @@ pub fn run(
         controller_compute: new_histogram(),
         events: Vec::with_capacity(MAX_EVENTS),
         events_dropped: 0,
+        loop_allocations: 0,
+        iceoryx2_loans: 0,
     };
+    ports.connect_all()?;
+    let allocations_before = allocations();
+    let loans_before = ports.loans.get();
     let watchdog = WatchdogSettings {
         periods: session.watchdog_periods,
         action: session.safe_action,
@@ -500,6 +532,8 @@ pub fn run(
         report.cycles_run += 1;
     }
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
+    report.loop_allocations = allocations() - allocations_before;
+    report.iceoryx2_loans = ports.loans.get() - loans_before;
     let s = session.sample();
     ports.publish(
         PlantSample {

@@ -3,6 +3,7 @@
 //! (SPEC §1-2), the wire messages and service names exchanged over iceoryx2, and the
 //! real-time process setup.
 
+pub mod alloc_count;
 pub mod config;
 pub mod latency;
 pub mod messages;

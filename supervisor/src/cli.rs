@@ -170,6 +170,9 @@ pub enum WaitArg {
     Spin,
 }
 
+/// Turns one fault flag's value into the fault.
+type FaultFlagParser = fn(&str) -> Result<FaultConfig, ConfigError>;
+
 /// Reads one fault flag: `flag` names it in errors, `form` shows what it takes.
 struct FlagParser<'a> {
     flag: &'a str,
@@ -334,7 +337,7 @@ impl RunArgs {
         if self.pin {
             cfg.realtime.pin = true;
         }
-        let flags: [(&Vec<String>, fn(&str) -> Result<FaultConfig, ConfigError>); 5] = [
+        let flags: [(&Vec<String>, FaultFlagParser); 5] = [
             (&self.step_disturbance, parse_step_disturbance),
             (&self.sensor_noise, parse_sensor_noise),
             (&self.payload, parse_payload),

@@ -24,6 +24,35 @@ fn assert_nothing_left(before: &std::collections::BTreeSet<String>, s: &Value) {
     }
 }
 
+/// The control loops allocate nothing of their own: every allocation a process counted during
+/// its cycles is the one iceoryx2 0.10 makes per loaned sample (an `Rc` in `loan_uninit`).
+fn assert_loops_allocate_only_iceoryx2_loans(dir: &std::path::Path) {
+    let mut files = vec![dir.join("plant.json")];
+    for e in std::fs::read_dir(dir).expect("run dir").flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with("compute-joint") && name.ends_with(".json") {
+            files.push(e.path());
+        }
+    }
+    assert!(
+        files.len() >= 2,
+        "no controller results in {}",
+        dir.display()
+    );
+    for f in files {
+        let v: Value =
+            serde_json::from_str(&std::fs::read_to_string(&f).expect("read")).expect("json");
+        let (allocations, loans) = (v["loop_allocations"].as_u64(), v["iceoryx2_loans"].as_u64());
+        assert!(loans > Some(0), "{}: no loans counted", f.display());
+        assert_eq!(
+            allocations,
+            loans,
+            "{}: allocations beyond iceoryx2's per-loan Rc",
+            f.display()
+        );
+    }
+}
+
 /// Compares the summary's per-joint figures with the in-process loop's to 1e-12 (relative).
 fn assert_same_figures(s: &Value, cfg: &SessionConfig) {
     let reference = run_in_process(cfg).expect("in-process run");
@@ -99,6 +128,7 @@ fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
         assert!(dir.join(name).is_file(), "{name} missing");
     }
     assert!(s["latency_ns"]["controller_compute"]["count"].as_u64() >= Some(15_000));
+    assert_loops_allocate_only_iceoryx2_loans(&dir);
     assert_eq!(s["latency_ns"]["round_trip"]["count"].as_u64(), Some(5000));
     assert_nothing_left(&before, &s);
 }
@@ -146,6 +176,7 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
             "the state at the first missed cycle is the lockstep state"
         );
     }
+    assert_loops_allocate_only_iceoryx2_loans(&rt_dir);
     eprintln!("real time 1 kHz: {misses} deadline misses; {identical} of {} rows bit-identical to lockstep", rt_rows.len());
     assert_nothing_left(&before, &s);
 }
