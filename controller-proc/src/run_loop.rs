@@ -92,10 +92,7 @@ impl ControllerPorts {
     }
 
     fn wait_for_sample(&self, timeout: Duration) -> Result<(), TransportError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| TransportError::new("wait for sample", e))
+        services::wait(&self.listener, timeout, "wait for sample")
     }
 
     fn receive(&self) -> Result<Option<PlantSample>, TransportError> {
@@ -211,8 +208,17 @@ pub fn run(
                 }
             }
         }
-        // Keep the newest sample; a resuming controller answers only after its resume.
+        // Keep the newest sample; a resuming controller answers only after its resume. A
+        // session that ends meanwhile ends this controller too.
         while let Some(s) = ports.receive()? {
+            if s.flags & (SAMPLE_FINAL | SAMPLE_INTERRUPTED) != 0 {
+                report.ending = if s.flags & SAMPLE_FINAL != 0 {
+                    Ending::Finished
+                } else {
+                    Ending::Interrupted
+                };
+                return Ok(report);
+            }
             first = Some(s);
         }
     }

@@ -167,13 +167,14 @@ fn run_plant(
         }
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
-    let outcome = handshake(&ports, Duration::from_secs_f64(hs_s), &stop)
-        .and_then(|_| run(&mut session, &ports, &pacing, &stop));
-    drop(ports);
-    let (report, error) = match outcome {
-        Ok(r) => (Some(r), None),
+    let (report, error) = match handshake(&ports, Duration::from_secs_f64(hs_s), &stop) {
+        Ok(_) => {
+            let (report, outcome) = run(&mut session, &ports, &pacing, &stop);
+            (Some(report), outcome.err().map(|e| e.to_string()))
+        }
         Err(e) => (None, Some(e.to_string())),
     };
+    drop(ports);
     let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
     if let Err(e) = write_run(out, &session, report.as_ref(), &result) {
         eprintln!("plant-proc: cannot write results to {}: {e}", out.display());

@@ -87,6 +87,9 @@ pub struct PlantResult {
     /// iceoryx2 loans during the cycles (one allocation each inside iceoryx2 0.10).
     #[serde(default)]
     pub iceoryx2_loans: u64,
+    /// CLOCK_MONOTONIC of cycle 0's period start (ns), to place wall-clock events in real time.
+    #[serde(default)]
+    pub cycle0_ns: u64,
 }
 
 impl PlantResult {
@@ -127,6 +130,7 @@ impl PlantResult {
             cpu_s: shared_types::os::cpu_time_s(),
             loop_allocations: report.map_or(0, |r| r.loop_allocations),
             iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
+            cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
         }
     }
 }

@@ -91,6 +91,8 @@ pub struct LoopReport {
     pub events: Vec<PlantEvent>,
     /// Events that did not fit the preallocated list.
     pub events_dropped: u64,
+    /// CLOCK_MONOTONIC of cycle 0's period start (ns): in real time, t_k = (start - this) / 1e9.
+    pub cycle0_ns: u64,
     /// Heap allocations of this process during the cycles (0 unless the counting allocator
     /// is installed, as plant-proc's binary does).
     pub loop_allocations: u64,
@@ -112,7 +114,7 @@ pub enum PlantEventKind {
     WatchdogCleared,
     /// A Ready came during the run (a restarted controller); the plant answered with its state.
     ResumeSent,
-    /// The first command accepted from a new controller process.
+    /// The first command accepted from a controller process (at the start, and after a restart).
     ControllerChanged,
 }
 
@@ -249,10 +251,7 @@ impl PlantPorts {
 
     /// Blocks until a command is notified or `timeout` passes; drains the notifications.
     fn wait_for_command(&self, timeout: Duration) -> Result<(), TransportError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| TransportError::new("wait for command", e))
+        services::wait(&self.listener, timeout, "wait for command")
     }
 
     fn drain_notifications(&self) {
@@ -306,12 +305,16 @@ pub fn handshake(
 }
 
 /// Runs the session's cycles over `ports` until done or `stop` is set.
+///
+/// The report comes back whatever happens, with the error that ended the run, if any; the
+/// last sample (final, or interrupted on a stop or an error) is always published, so the
+/// controllers end with the plant.
 pub fn run(
     session: &mut PlantSession,
     ports: &PlantPorts,
     pacing: &Pacing,
     stop: &AtomicBool,
-) -> Result<LoopReport, PlantLoopError> {
+) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
         cycles_run: 0,
         interrupted: false,
@@ -329,10 +332,45 @@ pub fn run(
         events_dropped: 0,
         loop_allocations: 0,
         iceoryx2_loans: 0,
+        cycle0_ns: 0,
     };
-    ports.connect_all()?;
+    let connected = ports.connect_all().map_err(PlantLoopError::from);
+    let wall_start = monotonic_ns();
     let allocations_before = allocations();
     let loans_before = ports.loans.get();
+    let outcome = connected.and_then(|_| cycles(session, ports, pacing, stop, &mut report));
+    report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
+    report.loop_allocations = allocations() - allocations_before;
+    report.iceoryx2_loans = ports.loans.get() - loans_before;
+    let s = session.sample();
+    let last = ports.publish(
+        PlantSample {
+            cycle: s.cycle,
+            t_s: s.t_s,
+            q_rad: s.q_rad,
+            qd_rad_s: s.qd_rad_s,
+            ia_a: s.ia_a,
+            published_ns: monotonic_ns(),
+            flags: if report.interrupted || outcome.is_err() || !session.is_done() {
+                SAMPLE_INTERRUPTED
+            } else {
+                SAMPLE_FINAL
+            },
+            joints: JOINTS as u32,
+        },
+        true,
+    );
+    (report, outcome.and(last.map_err(PlantLoopError::from)))
+}
+
+/// The cycles themselves.
+fn cycles(
+    session: &mut PlantSession,
+    ports: &PlantPorts,
+    pacing: &Pacing,
+    stop: &AtomicBool,
+    report: &mut LoopReport,
+) -> Result<(), PlantLoopError> {
     let watchdog = WatchdogSettings {
         periods: session.watchdog_periods,
         action: session.safe_action,
@@ -345,7 +383,7 @@ pub fn run(
     let u_max = session.nominal.max_voltage_v;
     // Real time starts a little ahead so the first period is not already late.
     let start_ns = monotonic_ns() + 2 * pacing.period_ns;
-    let wall_start = monotonic_ns();
+    report.cycle0_ns = start_ns;
     while !session.is_done() {
         if stop.load(Ordering::Relaxed) {
             report.interrupted = true;
@@ -366,12 +404,14 @@ pub fn run(
             // Catching up this way costs no IPC, so the loop is back on schedule sooner.
             let mut command = session.last_command();
             command.held = [false; JOINTS];
+            // The plant was late, not the controllers: counted as a miss, held, but no
+            // controller's watchdog moves for it.
             mark_misses(
-                &mut report,
+                report,
                 &mut joints,
                 &mut command,
                 0,
-                &watchdog,
+                None,
                 &s,
                 monotonic_ns(),
             );
@@ -414,9 +454,9 @@ pub fn run(
                         got |= 1 << joint;
                         let w = &mut joints[joint];
                         let now = monotonic_ns();
-                        if w.pid != 0 && w.pid != msg.pid {
+                        if w.pid != msg.pid {
                             record(
-                                &mut report,
+                                report,
                                 PlantEventKind::ControllerChanged,
                                 joint,
                                 &s,
@@ -426,7 +466,7 @@ pub fn run(
                         }
                         if w.tripped {
                             record(
-                                &mut report,
+                                report,
                                 PlantEventKind::WatchdogCleared,
                                 joint,
                                 &s,
@@ -466,7 +506,7 @@ pub fn run(
                             // that answered it already ignore the repeat.
                             ports.publish(wire, true)?;
                             record(
-                                &mut report,
+                                report,
                                 PlantEventKind::ResumeSent,
                                 j,
                                 &s,
@@ -484,11 +524,11 @@ pub fn run(
             let now = monotonic_ns();
             if realtime && now >= deadline {
                 mark_misses(
-                    &mut report,
+                    report,
                     &mut joints,
                     &mut command,
                     got,
-                    &watchdog,
+                    Some(&watchdog),
                     &s,
                     now,
                 );
@@ -531,28 +571,7 @@ pub fn run(
         session.advance(&command)?;
         report.cycles_run += 1;
     }
-    report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
-    report.loop_allocations = allocations() - allocations_before;
-    report.iceoryx2_loans = ports.loans.get() - loans_before;
-    let s = session.sample();
-    ports.publish(
-        PlantSample {
-            cycle: s.cycle,
-            t_s: s.t_s,
-            q_rad: s.q_rad,
-            qd_rad_s: s.qd_rad_s,
-            ia_a: s.ia_a,
-            published_ns: monotonic_ns(),
-            flags: if report.interrupted {
-                SAMPLE_INTERRUPTED
-            } else {
-                SAMPLE_FINAL
-            },
-            joints: JOINTS as u32,
-        },
-        true,
-    )?;
-    Ok(report)
+    Ok(())
 }
 
 /// The watchdog's settings.
@@ -576,14 +595,15 @@ struct JointWatch {
 }
 
 /// Counts a deadline miss for every joint not in `got`: the command is held (or zeroed once the
-/// watchdog has tripped and the safe action says so).
+/// watchdog has tripped and the safe action says so). `watchdog` is `None` when the plant
+/// itself was late, which says nothing about the controllers.
 #[inline]
 fn mark_misses(
     report: &mut LoopReport,
     joints: &mut [JointWatch; JOINTS],
     command: &mut AppliedCommand,
     got: u32,
-    watchdog: &WatchdogSettings,
+    watchdog: Option<&WatchdogSettings>,
     s: &crate::session::Sample,
     now: u64,
 ) {
@@ -592,9 +612,9 @@ fn mark_misses(
         let missed = got & (1 << j) == 0;
         report.joint_misses[j] += missed as u64;
         command.held[j] = missed;
-        if !missed {
+        let Some(watchdog) = watchdog.filter(|_| missed) else {
             continue;
-        }
+        };
         w.silent += 1;
         if w.silent >= watchdog.periods && !w.tripped {
             w.tripped = true;

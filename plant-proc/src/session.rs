@@ -262,6 +262,10 @@ impl PlantSession {
         for j in 0..JOINTS {
             let f = &mut self.fine[j];
             let e = (self.trajectory.desired(j, t).0 - q[j]).abs();
+            if !e.is_finite() {
+                // A diverged step: advance() reports it; the figures keep what was finite.
+                continue;
+            }
             f.max_abs_error = f.max_abs_error.max(e);
             let weight = if n == 0 || end { 0.5 } else { 1.0 };
             f.abs_error_integral += weight * e * h;

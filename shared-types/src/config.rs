@@ -9,7 +9,14 @@ use std::path::Path;
 /// Highest control rate a session accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// Most control cycles one session may run: the trace is preallocated, so this bounds its memory.
-pub const MAX_CYCLES: u64 = 2_000_000;
+pub const MAX_CYCLES: u64 = 1_000_000;
+/// Most RK4 steps per control period.
+pub const MAX_SUBSTEPS: u64 = 100_000;
+/// Shortest deadline a real-time period may have (s): below the wake-up latency of any
+/// machine, every command would miss.
+pub const MIN_DEADLINE_S: f64 = 5e-6;
+/// Longest injected controller stall (s): a lockstep plant gives up on a controller after 10 s.
+pub const MAX_STALL_S: f64 = 5.0;
 
 /// Why a session configuration was refused.
 #[derive(Debug, thiserror::Error)]
@@ -567,12 +574,12 @@ impl SessionConfig {
         finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;
         let h = self.plant.integration_step_s;
         positive("plant.integration_step_s", h)?;
-        if whole(self.period_s() / h).is_none() {
+        if whole(self.period_s() / h).is_none_or(|n| n > MAX_SUBSTEPS) {
             return Err(ConfigError::invalid(
                 "plant.integration_step_s",
                 h,
                 format!(
-                    "must divide the control period 1/rate_hz = {} s into whole steps",
+                    "must divide the control period 1/rate_hz = {} s into whole steps, at most {MAX_SUBSTEPS}",
                     self.period_s()
                 ),
             ));
@@ -604,7 +611,12 @@ impl SessionConfig {
             c.nafc.sigma >= 0.04,
             "must be at least 0.04 (exp(1/sigma^2) must stay representable)",
         )?;
-        positive("controller.rnc.delay_s", c.rnc.delay_s)?;
+        check(
+            "controller.rnc.delay_s",
+            c.rnc.delay_s,
+            c.rnc.delay_s > 0.0 && c.rnc.delay_s <= self.duration_s,
+            "must be greater than 0 and at most duration_s",
+        )?;
         let rt = &self.realtime;
         check(
             "realtime.deadline_fraction",
@@ -612,12 +624,30 @@ impl SessionConfig {
             rt.deadline_fraction > 0.0 && rt.deadline_fraction <= 1.0,
             "must be greater than 0 and at most 1 (the deadline lies inside the period)",
         )?;
+        if rt.deadline_fraction * self.period_s() < MIN_DEADLINE_S {
+            return Err(ConfigError::invalid(
+                "realtime.deadline_fraction",
+                rt.deadline_fraction,
+                format!(
+                    "gives a deadline of {} s at rate_hz = {}; at least {MIN_DEADLINE_S} s",
+                    rt.deadline_fraction * self.period_s(),
+                    self.rate_hz
+                ),
+            ));
+        }
         check(
             "realtime.spin_budget_us",
             rt.spin_budget_us,
-            rt.spin_budget_us >= 0.0,
-            "must be 0 or more",
+            (0.0..=1e6).contains(&rt.spin_budget_us),
+            "must be from 0 to 1e6 us",
         )?;
+        if rt.rt && rt.wait == WaitStrategy::Spin {
+            return Err(ConfigError::invalid(
+                "realtime.wait",
+                "\"spin\"",
+                "cannot be combined with realtime.rt = true: a busy-polling SCHED_FIFO process starves its core until RT throttling stalls it",
+            ));
+        }
         if !(1..=99).contains(&rt.rt_priority) {
             return Err(ConfigError::invalid(
                 "realtime.rt_priority",
@@ -633,7 +663,22 @@ impl SessionConfig {
             ));
         }
         for (i, fault) in self.faults.iter().enumerate() {
-            fault.validate(&format!("fault[{i}]"))?;
+            let key = format!("fault[{i}]");
+            fault.validate(&key)?;
+            let process_fault = matches!(
+                fault,
+                FaultConfig::ControllerStall { .. } | FaultConfig::KillController { .. }
+            );
+            if process_fault && fault.at_s() >= self.duration_s {
+                return Err(ConfigError::invalid(
+                    format!("{key}.at_s"),
+                    fault.at_s(),
+                    format!(
+                        "must be before the end of the session (duration_s = {})",
+                        self.duration_s
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -686,7 +731,12 @@ impl FaultConfig {
                 joint, duration_s, ..
             } => {
                 validate_single_joint(&format!("{key}.joint"), joint)?;
-                positive(&format!("{key}.duration_s"), *duration_s)
+                check(
+                    &format!("{key}.duration_s"),
+                    *duration_s,
+                    *duration_s > 0.0 && *duration_s <= MAX_STALL_S,
+                    &format!("must be greater than 0 and at most {MAX_STALL_S} s"),
+                )
             }
             FaultConfig::KillController { joint, .. } => {
                 validate_single_joint(&format!("{key}.joint"), joint)

@@ -295,6 +295,21 @@ pub fn notifier(svc: &EventService) -> Result<Notifier<ipc::Service>, TransportE
         .map_err(|e| TransportError::new("create notifier", e))
 }
 
+/// Blocks on `listener` until notified or `timeout` passes, draining its notifications. A
+/// signal that interrupts the wait is a wake-up like any other: the caller's loop then sees
+/// its stop flag (iceoryx2 reports it as an error, which would end the process without the
+/// results it still has to write).
+pub fn wait(
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+    what: &str,
+) -> Result<(), TransportError> {
+    match listener.timed_wait(|_| {}, timeout) {
+        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(TransportError::new(what, e)),
+    }
+}
+
 /// A listener on an event service.
 pub fn listener(svc: &EventService) -> Result<Listener<ipc::Service>, TransportError> {
     svc.listener_builder()

@@ -8,7 +8,7 @@ use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
 use plant_proc::run_loop::PlantEventKind;
-use shared_types::config::FaultConfig;
+use shared_types::config::{FaultConfig, Mode};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::os::monotonic_ns;
 use shared_types::services::{self, Role, ServiceNames};
@@ -624,7 +624,7 @@ fn summarise(
         run_dir.join("controller_compute.hgrm"),
         latency::to_hgrm(&compute),
     );
-    let faults = fault_reports(cfg, run_dir, &p, restarts);
+    let faults = fault_reports(cfg, run_dir, &p, restarts, &results);
     let error = p.error.clone().or(failure);
     Ok(Summary {
         session_id: session.to_string(),
@@ -670,6 +670,7 @@ fn fault_reports(
     run_dir: &Path,
     p: &PlantResult,
     restarts: &[RestartRecord],
+    controllers: &[ControllerResult],
 ) -> Vec<FaultReport> {
     let mut out: Vec<FaultReport> = cfg
         .faults
@@ -688,11 +689,22 @@ fn fault_reports(
                 .iter()
                 .find(|e| e.kind == PlantEventKind::ControllerChanged && e.pid == pid)
         });
+        // Resumed: the new process says it restored its parameters from the plant.
         let resumed = new_pid.is_some_and(|pid| {
-            p.events
+            controllers
                 .iter()
-                .any(|e| e.kind == PlantEventKind::ResumeSent && e.pid == pid)
+                .any(|c| c.pid == pid && !c.resumed_joints.is_empty())
         });
+        // When it went down in simulated time: the supervisor knows when it followed the
+        // samples (a kill fault); otherwise, in real time the wall clock maps to t, and in
+        // lockstep the session stood still until the replacement answered.
+        let at_s = if r.injected {
+            r.at_s
+        } else if cfg.mode == Mode::Realtime && p.cycle0_ns > 0 {
+            r.down_ns.saturating_sub(p.cycle0_ns) as f64 * 1e-9
+        } else {
+            first.map_or(r.at_s, |e| e.t_s)
+        };
         let peak_error_rad = first.and_then(|e| {
             let t = trace.as_ref()?;
             let time = t.column("t_s")?;
@@ -700,7 +712,7 @@ fn fault_reports(
             for j in &r.joints {
                 let err = t.column(&format!("e{j}_rad"))?;
                 for (ti, ei) in time.iter().zip(err) {
-                    if *ti >= r.at_s && *ti <= e.t_s + 0.5 {
+                    if *ti >= at_s && *ti <= e.t_s + 0.5 {
                         peak = peak.max(ei.abs());
                     }
                 }
@@ -710,7 +722,7 @@ fn fault_reports(
         out.push(FaultReport::ControllerRestart {
             injected: r.injected,
             joints: r.joints.clone(),
-            at_s: r.at_s,
+            at_s,
             ended: r.ended.clone(),
             old_pid: r.old_pid,
             new_pid,

@@ -89,13 +89,14 @@ fn stalled_controller_trips_the_watchdog_and_recovers() {
         "a 50 ms stall at 1 kHz misses ~50 commands"
     );
     // This machine's own few-millisecond stalls can trip the watchdog elsewhere too; the
-    // injected stall's trip is the one that starts just after 1.0 s and lasts tens of periods.
+    // injected stall's trip is the one that starts just after 1.0 s and lasts until its 50 ms
+    // of silence are nearly over.
     let long = |e: &&Value| {
         let (t, c) = (
             e["tripped_at_s"].as_f64().unwrap_or(-1.0),
             e["cleared_at_s"].as_f64().unwrap_or(9.0),
         );
-        e["joint"] == 3 && (1.0..1.1).contains(&t) && c - t >= 0.03
+        e["joint"] == 3 && (1.0..1.1).contains(&t) && c >= 1.04
     };
     let trips: Vec<_> = events(&s, "watchdog").into_iter().filter(long).collect();
     assert_eq!(trips.len(), 1, "{}", s["faults"]);

@@ -83,9 +83,12 @@ fn bad_input_exits_2_before_any_process_starts() {
 fn interrupt_stops_children_and_writes_what_ran() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
-    let dir = scratch_dir("interrupt");
-    let child = Command::new(bin("supervisor"))
-        .args([
+    // A signal to the supervisor alone (`kill`), and to its whole process group, as a
+    // terminal's Ctrl-C sends it to every child too.
+    for whole_group in [false, true] {
+        let dir = scratch_dir(&format!("interrupt_{whole_group}"));
+        let mut cmd = Command::new(bin("supervisor"));
+        cmd.args([
             "run",
             "--out",
             &dir.display().to_string(),
@@ -95,40 +98,53 @@ fn interrupt_stops_children_and_writes_what_ran() {
             "10000",
         ])
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start");
-    // Let it get going: its plant and three controllers on the session's services, alive.
-    let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(20) {
-        let running = shared_types::services::live_sessions()
-            .unwrap_or_default()
-            .iter()
-            .any(|s| s.alive >= 4);
-        if running {
-            break;
+        .stderr(Stdio::piped());
+        if whole_group {
+            std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         }
-        std::thread::sleep(Duration::from_millis(20));
+        let child = cmd.spawn().expect("start");
+        // Let it get going: its plant and three controllers on the session's services, alive.
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(20) {
+            let running = shared_types::services::live_sessions()
+                .unwrap_or_default()
+                .iter()
+                .any(|s| s.alive >= 4);
+            if running {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        let target = if whole_group {
+            -(child.id() as libc::pid_t)
+        } else {
+            child.id() as libc::pid_t
+        };
+        // SAFETY: signalling our own child (or its process group).
+        unsafe { libc::kill(target, libc::SIGINT) };
+        let out = child.wait_with_output().expect("wait");
+        assert_exit(&out, 130);
+        let s = summary(&dir);
+        assert_eq!(s["interrupted"], true);
+        let run = s["cycles_run"].as_u64().expect("count");
+        assert!(run > 0 && run < 600_000, "cycles_run {run}");
+        let (_, rows) = trace(&dir);
+        assert_eq!(rows.len() as u64, run, "the trace holds what ran");
+        assert_eq!(
+            controller_pids(&s).len(),
+            3,
+            "every controller wrote its results"
+        );
+        for pid in controller_pids(&s) {
+            assert!(!pid_alive(pid), "controller {pid} survived");
+        }
+        assert_eq!(
+            iceoryx2_resources(),
+            before,
+            "iceoryx2 resources left behind"
+        );
     }
-    std::thread::sleep(Duration::from_millis(300));
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) };
-    let out = child.wait_with_output().expect("wait");
-    assert_exit(&out, 130);
-    let s = summary(&dir);
-    assert_eq!(s["interrupted"], true);
-    let run = s["cycles_run"].as_u64().expect("count");
-    assert!(run > 0 && run < 600_000, "cycles_run {run}");
-    let (_, rows) = trace(&dir);
-    assert_eq!(rows.len() as u64, run, "the trace holds what ran");
-    for pid in controller_pids(&s) {
-        assert!(!pid_alive(pid), "controller {pid} survived");
-    }
-    assert_eq!(
-        iceoryx2_resources(),
-        before,
-        "iceoryx2 resources left behind"
-    );
 }
 
 /// A controller that dies mid-run (here SIGKILLed from outside) is restarted and the session
