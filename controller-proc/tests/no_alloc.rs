@@ -2,30 +2,12 @@
 //! allocation across thousands of updates of every controller kind.
 
 use controller_proc::{JointController, JointSample};
+use shared_types::alloc_count::{allocations, CountingAllocator};
 use shared_types::config::ControllerKind;
 use shared_types::SessionConfig;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn update_allocates_nothing() {
@@ -39,7 +21,7 @@ fn update_allocates_nothing() {
         let mut controllers: Vec<JointController> = (0..3)
             .map(|j| JointController::from_config(&cfg, j))
             .collect();
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let before = allocations();
         let mut sum = 0.0;
         for k in 0..10_000u32 {
             let t = k as f64 * 1e-3;
@@ -55,7 +37,7 @@ fn update_allocates_nothing() {
                 sum += out.voltage_v;
             }
         }
-        let after = ALLOCATIONS.load(Ordering::Relaxed);
+        let after = allocations();
         assert!(sum.is_finite());
         assert_eq!(
             after - before,

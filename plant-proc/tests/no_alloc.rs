@@ -2,29 +2,11 @@
 //! allocation across a whole session of `advance` and `measure`, faults included.
 
 use plant_proc::session::{AppliedCommand, PlantSession};
+use shared_types::alloc_count::{allocations, CountingAllocator};
 use shared_types::SessionConfig;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn a_whole_session_of_periods_allocates_nothing() {
@@ -41,13 +23,13 @@ fn a_whole_session_of_periods_allocates_nothing() {
         voltage_v: [1.0, 12.0, 3.0],
         ..Default::default()
     };
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     while !session.is_done() {
         let s = session.measure();
         assert!(s.t_s.is_finite());
         session.advance(&command).expect("finite");
     }
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    let after = allocations();
     assert_eq!(
         after - before,
         0,
