@@ -2,7 +2,7 @@
 //! allocation across thousands of updates of every controller kind.
 
 use controller_proc::{JointController, JointSample};
-use shared_types::alloc_count::{allocations, CountingAllocator};
+use shared_types::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use shared_types::config::ControllerKind;
 use shared_types::SessionConfig;
 

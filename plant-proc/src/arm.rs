@@ -397,7 +397,6 @@ pub fn paper_arm() -> DhChain<3> {
 mod tests {
     use super::*;
     use nalgebra::{Matrix4, Vector4};
-    use serde::Deserialize;
 
     /// Deterministic LCG (Knuth MMIX constants) so the property tests need no new dependency.
     struct Lcg(u64);
@@ -561,21 +560,8 @@ mod tests {
         assert!(max_abs(&(g - g_expected)) < 1e-6, "g(0) = {g}");
     }
 
-    #[derive(Deserialize)]
-    struct Reference {
-        states: Vec<ReferenceState>,
-    }
-
-    #[derive(Deserialize)]
-    struct ReferenceState {
-        q: [f64; 3],
-        qd: [f64; 3],
-        qdd: [f64; 3],
-        mass_matrix: [[f64; 3]; 3],
-        coriolis_times_qd: [f64; 3],
-        gravity: [f64; 3],
-        tau: [f64; 3],
-    }
+    // The reference file has the shape `dynamics --states` prints.
+    use crate::dynamics_cli::Output as Reference;
 
     #[test]
     fn paper_arm_matches_pinocchio_reference() {

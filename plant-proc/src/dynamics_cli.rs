@@ -2,7 +2,7 @@
 //! can be compared against external tools (e.g. `shared/reference/dynamics.json`) from outside Rust.
 
 use nalgebra::Vector3;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use crate::arm::paper_arm;
@@ -74,20 +74,22 @@ pub enum DynamicsInputError {
     },
 }
 
-#[derive(Serialize)]
-struct Output {
-    states: Vec<OutputState>,
+/// The JSON document: what `dynamics --states` prints, and the shape of the reference file.
+#[derive(Serialize, Deserialize)]
+pub(crate) struct Output {
+    pub(crate) states: Vec<OutputState>,
 }
 
-#[derive(Serialize)]
-struct OutputState {
-    q: [f64; 3],
-    qd: [f64; 3],
-    qdd: [f64; 3],
-    mass_matrix: [[f64; 3]; 3],
-    coriolis_times_qd: [f64; 3],
-    gravity: [f64; 3],
-    tau: [f64; 3],
+/// One state and the model's terms at it (rad, rad/s, rad/s^2; kg m^2; N m).
+#[derive(Serialize, Deserialize)]
+pub(crate) struct OutputState {
+    pub(crate) q: [f64; 3],
+    pub(crate) qd: [f64; 3],
+    pub(crate) qdd: [f64; 3],
+    pub(crate) mass_matrix: [[f64; 3]; 3],
+    pub(crate) coriolis_times_qd: [f64; 3],
+    pub(crate) gravity: [f64; 3],
+    pub(crate) tau: [f64; 3],
 }
 
 fn field3(

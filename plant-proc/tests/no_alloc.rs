@@ -2,7 +2,7 @@
 //! allocation across a whole session of `advance` and `measure`, faults included.
 
 use plant_proc::session::{AppliedCommand, PlantSession};
-use shared_types::alloc_count::{allocations, CountingAllocator};
+use shared_types::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use shared_types::SessionConfig;
 
 #[global_allocator]

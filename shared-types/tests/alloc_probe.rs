@@ -1,7 +1,7 @@
 //! Which iceoryx2 calls of the hot path allocate: measured with a counting allocator on a
 //! real (in-process) pair of ports of this stack's services.
 
-use shared_types::alloc_count::{allocations, CountingAllocator};
+use shared_types::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use shared_types::messages::{JointCommand, PlantSample};
 use shared_types::services::{self, Role, ServiceNames};
 use std::time::Duration;
