@@ -68,8 +68,7 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     }
-    // The plant has core 0; controllers share the next one.
-    let core = cfg.realtime.pin.then_some(1);
+    let core = cfg.realtime.cores.core(true);
     let grants = setup_realtime(core, cfg.realtime.rt, cfg.realtime.rt_priority);
     let mut controllers: Vec<JointController> = joints
         .iter()

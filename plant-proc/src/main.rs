@@ -8,7 +8,7 @@ use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -50,7 +50,7 @@ enum Command {
     },
     /// Measure the machine's own deadline misses: the plant's pacing with no work, no IPC.
     TimerBaseline {
-        /// Session file (TOML); its rate, duration, deadline, wait strategy, pinning and RT apply.
+        /// Session file (TOML); its rate, duration, deadline, pacing, cores and RT apply.
         #[arg(long)]
         config: PathBuf,
         /// Busy-looping threads to run meanwhile, standing in for spinning controllers: on a
@@ -99,16 +99,33 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            let grants = setup_realtime(
-                cfg.realtime.pin.then_some(0),
-                cfg.realtime.rt,
-                cfg.realtime.rt_priority,
-            );
             let stop = Arc::new(AtomicBool::new(false));
             let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
+            let core = cfg.realtime.cores.core(false);
+            let busy: Vec<_> = (0..busy_threads)
+                .map(|_| {
+                    let stop = Arc::clone(&stop);
+                    std::thread::spawn(move || {
+                        // Beside a pinned timer the load goes to the other cores, where the
+                        // session's other processes would be.
+                        if let Some(c) = core {
+                            shared_types::os::avoid_core(c);
+                        }
+                        while !stop.load(Ordering::Relaxed) {
+                            std::hint::spin_loop();
+                        }
+                    })
+                })
+                .collect();
+            let grants = setup_realtime(core, cfg.realtime.rt, cfg.realtime.rt_priority);
             let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
             let (misses, lateness) =
                 plant_proc::run_loop::timer_baseline(&pacing, cfg.cycles(), &stop);
+            stop.store(true, Ordering::Relaxed);
+            let busy_threads = busy.len();
+            for b in busy {
+                let _ = b.join();
+            }
             let out = serde_json::json!({
                 "cycles": cfg.cycles(),
                 "busy_threads": busy_threads,
@@ -154,7 +171,7 @@ fn run_plant(
         }
     }
     let grants = setup_realtime(
-        cfg.realtime.pin.then_some(0),
+        cfg.realtime.cores.core(false),
         cfg.realtime.rt,
         cfg.realtime.rt_priority,
     );

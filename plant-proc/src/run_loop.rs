@@ -16,7 +16,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use shared_types::alloc_count::allocations;
-use shared_types::config::{Mode, SafeAction, WaitStrategy};
+use shared_types::config::{Mode, PacingStrategy, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
@@ -140,8 +140,10 @@ pub struct PlantEvent {
 pub struct Pacing {
     /// Lockstep or real time.
     pub mode: Mode,
-    /// Event, hybrid or spin.
+    /// How commands are waited for: event, hybrid or spin.
     pub wait: WaitStrategy,
+    /// How each period's start is waited for: sleep, hybrid or spin.
+    pub pacing: PacingStrategy,
     /// Control period (ns).
     pub period_ns: u64,
     /// Deadline after the period start (ns).
@@ -159,6 +161,7 @@ impl Pacing {
         Self {
             mode: cfg.mode,
             wait: cfg.realtime.wait,
+            pacing: cfg.realtime.pacing(),
             period_ns,
             deadline_ns: (period_ns as f64 * cfg.realtime.deadline_fraction).round() as u64,
             spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3).round() as u64,
@@ -676,15 +679,15 @@ pub fn timer_baseline(pacing: &Pacing, cycles: u64, stop: &AtomicBool) -> (u64, 
 /// Sleeps, spins, or both, until the absolute time `t_ns`.
 #[inline]
 fn wait_until(t_ns: u64, pacing: &Pacing) {
-    match pacing.wait {
-        WaitStrategy::Event => sleep_until_ns(t_ns),
-        WaitStrategy::Hybrid => {
+    match pacing.pacing {
+        PacingStrategy::Sleep => sleep_until_ns(t_ns),
+        PacingStrategy::Hybrid => {
             sleep_until_ns(t_ns.saturating_sub(pacing.spin_budget_ns));
             while monotonic_ns() < t_ns {
                 std::hint::spin_loop();
             }
         }
-        WaitStrategy::Spin => {
+        PacingStrategy::Spin => {
             while monotonic_ns() < t_ns {
                 std::hint::spin_loop();
             }

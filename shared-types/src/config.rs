@@ -123,6 +123,46 @@ pub enum WaitStrategy {
     Spin,
 }
 
+/// How the plant waits for the start of each real-time period.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PacingStrategy {
+    /// clock_nanosleep to the absolute start: no CPU between periods, but an idle vCPU wakes
+    /// late (tens of us here).
+    Sleep,
+    /// Sleep to `spin_budget_us` before the start, then spin.
+    Hybrid,
+    /// Spin on the clock: the core never idles, so wake-ups on it are cheap.
+    Spin,
+}
+
+/// Which cores the session's processes run on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum CorePlacement {
+    /// Unpinned: the scheduler moves processes to whichever core is free.
+    #[default]
+    Any,
+    /// Plant on core 0, controllers on core 1.
+    Split,
+    /// Plant and every controller on the last core; the supervisor keeps off it. With the
+    /// plant pacing by spin, that core never idles, so a notification wakes its reader with a
+    /// context switch instead of a cross-core interrupt into an idle vCPU, and the other
+    /// cores are left to the rest of the machine.
+    Shared,
+}
+
+impl CorePlacement {
+    /// The core of one process: the plant's (`controller = false`) or a controller's.
+    pub fn core(self, controller: bool) -> Option<usize> {
+        match self {
+            CorePlacement::Any => None,
+            CorePlacement::Split => Some(controller as usize),
+            CorePlacement::Shared => Some(crate::os::online_cores() - 1),
+        }
+    }
+}
+
 /// The whole session (SPEC §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -226,10 +266,14 @@ pub struct RealtimeConfig {
     pub deadline_fraction: f64,
     /// Spin budget of the hybrid strategy before it blocks (us).
     pub spin_budget_us: f64,
-    /// Pin the plant to core 0 and the controllers to core 1 (core_affinity). Off by default:
-    /// on a shared 2-core machine the scheduler's freedom to move a process to the idle core
-    /// beats pinning (measured in `supervisor bench`).
-    pub pin: bool,
+    /// How the plant waits for each period's start; unset, spin when `cores = "shared"`
+    /// (that core must not idle) and otherwise as `wait` (event sleeps).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pacing: Option<PacingStrategy>,
+    /// Core placement (core_affinity). Unpinned by default: on a shared 2-core machine the
+    /// scheduler's freedom to move a process beats a fixed split (measured in `supervisor
+    /// bench`); `shared` is what meets 10 kHz here.
+    pub cores: CorePlacement,
     /// Ask for SCHED_FIFO and mlockall (granted only where permitted).
     pub rt: bool,
     /// SCHED_FIFO priority when `rt` is on (1-99).
@@ -424,13 +468,38 @@ impl Default for RncConfig {
     }
 }
 
+impl WaitStrategy {
+    /// The name the session file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitStrategy::Event => "event",
+            WaitStrategy::Hybrid => "hybrid",
+            WaitStrategy::Spin => "spin",
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// The plant's pacing, with the default resolved.
+    pub fn pacing(&self) -> PacingStrategy {
+        match (self.pacing, self.cores, self.wait) {
+            (Some(p), _, _) => p,
+            (None, CorePlacement::Shared, _) => PacingStrategy::Spin,
+            (None, _, WaitStrategy::Event) => PacingStrategy::Sleep,
+            (None, _, WaitStrategy::Hybrid) => PacingStrategy::Hybrid,
+            (None, _, WaitStrategy::Spin) => PacingStrategy::Spin,
+        }
+    }
+}
+
 impl Default for RealtimeConfig {
     fn default() -> Self {
         Self {
             wait: WaitStrategy::Event,
             deadline_fraction: 0.9,
             spin_budget_us: 50.0,
-            pin: false,
+            pacing: None,
+            cores: CorePlacement::Any,
             rt: false,
             rt_priority: 80,
         }
@@ -646,6 +715,20 @@ impl SessionConfig {
                 "realtime.wait",
                 "\"spin\"",
                 "cannot be combined with realtime.rt = true: a busy-polling SCHED_FIFO process starves its core until RT throttling stalls it",
+            ));
+        }
+        if rt.cores == CorePlacement::Shared && rt.wait != WaitStrategy::Event {
+            return Err(ConfigError::invalid(
+                "realtime.wait",
+                format!("\"{}\"", rt.wait.name()),
+                "cannot be combined with realtime.cores = \"shared\": every process is on one core, where a reader that spins holds the core its writer needs; use \"event\"",
+            ));
+        }
+        if rt.rt && rt.pacing() == PacingStrategy::Spin {
+            return Err(ConfigError::invalid(
+                "realtime.pacing",
+                "\"spin\"",
+                "cannot be combined with realtime.rt = true: a SCHED_FIFO plant spinning between periods starves its core until RT throttling stalls it (cores = \"shared\" paces by spin unless pacing says otherwise)",
             ));
         }
         if !(1..=99).contains(&rt.rt_priority) {
@@ -871,6 +954,70 @@ mod tests {
                 "[[fault]]\nkind = \"step_disturbance\"\njoint = 0\nat_s = 1.0\nvolts = 2.0"
             ),
             "fault[0].joint"
+        );
+    }
+
+    #[test]
+    fn pacing_follows_wait_unless_cores_are_shared_or_it_is_set() {
+        let pacing = |text: &str| parse(text).expect("valid").realtime.pacing();
+        assert_eq!(pacing(""), PacingStrategy::Sleep);
+        assert_eq!(
+            pacing("[realtime]\nwait = \"hybrid\""),
+            PacingStrategy::Hybrid
+        );
+        assert_eq!(pacing("[realtime]\nwait = \"spin\""), PacingStrategy::Spin);
+        assert_eq!(
+            pacing("[realtime]\ncores = \"shared\""),
+            PacingStrategy::Spin
+        );
+        assert_eq!(
+            pacing("[realtime]\ncores = \"shared\"\npacing = \"hybrid\""),
+            PacingStrategy::Hybrid
+        );
+        assert_eq!(
+            pacing("[realtime]\nwait = \"spin\"\npacing = \"sleep\""),
+            PacingStrategy::Sleep
+        );
+        let cfg = parse("[realtime]\ncores = \"split\"").expect("valid");
+        assert_eq!(cfg.realtime.cores.core(false), Some(0));
+        assert_eq!(cfg.realtime.cores.core(true), Some(1));
+        let last = crate::os::online_cores() - 1;
+        assert_eq!(CorePlacement::Shared.core(false), Some(last));
+        assert_eq!(CorePlacement::Shared.core(true), Some(last));
+        assert_eq!(CorePlacement::Any.core(true), None);
+        // What is written back reads the same.
+        let cfg = parse("[realtime]\ncores = \"shared\"\npacing = \"hybrid\"").expect("valid");
+        assert_eq!(parse(&cfg.to_toml_string()).expect("round trip"), cfg);
+    }
+
+    #[test]
+    fn shared_cores_need_event_waits_and_rt_refuses_spin_pacing() {
+        for wait in ["hybrid", "spin"] {
+            let text = format!("[realtime]\ncores = \"shared\"\nwait = \"{wait}\"");
+            let msg = parse(&text).unwrap_err().to_string();
+            assert!(
+                msg.contains("realtime.wait") && msg.contains(wait) && msg.contains("one core"),
+                "{msg}"
+            );
+        }
+        for text in [
+            "[realtime]\nrt = true\ncores = \"shared\"",
+            "[realtime]\nrt = true\npacing = \"spin\"",
+        ] {
+            let msg = parse(text).unwrap_err().to_string();
+            assert!(
+                msg.contains("realtime.pacing") && msg.contains("throttling"),
+                "{msg}"
+            );
+        }
+        parse("[realtime]\nrt = true\ncores = \"shared\"\npacing = \"hybrid\"")
+            .expect("SCHED_FIFO on a shared core that sleeps between periods");
+        let msg = parse("[realtime]\ncores = \"all\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("realtime.cores") && msg.contains("shared"),
+            "{msg}"
         );
     }
 

@@ -112,7 +112,96 @@ pub fn setup_realtime(core: Option<usize>, rt: bool, priority: i32) -> Grants {
     g
 }
 
+fn set_affinity(set: &libc::cpu_set_t) -> bool {
+    // SAFETY: sched_setaffinity reads the cpu_set_t we own; pid 0 is the calling thread.
+    unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) == 0 }
+}
+
+/// Keeps the calling thread off `core` (it may run on every other online core); false when
+/// there is no other core or the mask is refused. core_affinity pins to one core only.
+pub fn avoid_core(core: usize) -> bool {
+    let n = online_cores();
+    if n < 2 {
+        return false;
+    }
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes ids below CPU_SETSIZE into it.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    for id in (0..n.min(libc::CPU_SETSIZE as usize)).filter(|&id| id != core) {
+        unsafe { libc::CPU_SET(id, &mut set) };
+    }
+    set_affinity(&set)
+}
+
+/// Keeps the calling thread off one core until dropped, then gives back its old mask: the
+/// supervisor stays off the core a session's processes share, and later sessions it starts
+/// inherit the mask it had before.
+pub struct OffCore {
+    saved: Option<libc::cpu_set_t>,
+}
+
+impl OffCore {
+    /// Moves off `core`, if there is another core to go to.
+    pub fn new(core: usize) -> Self {
+        // SAFETY: sched_getaffinity fills the cpu_set_t we own.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        let read =
+            unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) }
+                == 0;
+        let saved = (read && avoid_core(core)).then_some(set);
+        Self { saved }
+    }
+
+    /// Whether the thread was moved.
+    pub fn moved(&self) -> bool {
+        self.saved.is_some()
+    }
+}
+
+impl Drop for OffCore {
+    fn drop(&mut self) {
+        if let Some(set) = &self.saved {
+            set_affinity(set);
+        }
+    }
+}
+
 fn core_affinity_set(id: usize) -> bool {
     // Built from the id, not from get_core_ids(), which lists only the cores of the current mask.
     core_affinity::set_for_current(core_affinity::CoreId { id })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mask() -> Vec<usize> {
+        // SAFETY: sched_getaffinity fills the cpu_set_t we own.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        assert_eq!(
+            unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) },
+            0
+        );
+        (0..online_cores())
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .collect()
+    }
+
+    #[test]
+    fn off_core_leaves_the_core_and_gives_the_mask_back() {
+        let before = mask();
+        let core = online_cores() - 1;
+        {
+            let guard = OffCore::new(core);
+            if online_cores() > 1 {
+                assert!(guard.moved());
+                assert!(
+                    !mask().contains(&core),
+                    "still allowed on core {core}: {:?}",
+                    mask()
+                );
+                assert!(!mask().is_empty());
+            }
+        }
+        assert_eq!(mask(), before);
+    }
 }

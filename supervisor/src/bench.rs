@@ -6,7 +6,7 @@
 use crate::inprocess::run_in_process;
 use crate::run::{run_session, RunError};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{Mode, Topology, WaitStrategy};
+use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
 use shared_types::SessionConfig;
 use std::fmt::Write as _;
@@ -22,8 +22,8 @@ pub struct BenchPlan {
     pub duration_s: f64,
     /// Ask for SCHED_FIFO and mlockall.
     pub rt: bool,
-    /// Pin processes to cores.
-    pub pin: bool,
+    /// Core placements to measure.
+    pub cores: Vec<CorePlacement>,
     /// Where the runs go.
     pub dir: PathBuf,
 }
@@ -37,18 +37,24 @@ pub struct RealtimeRow {
     pub topology: Topology,
     /// Wait strategy.
     pub wait: WaitStrategy,
+    /// Core placement.
+    pub cores: CorePlacement,
+    /// The plant's pacing.
+    pub pacing: PacingStrategy,
     /// Why it was not run, if it was not.
     pub skipped: Option<String>,
     /// Cycles run.
     pub cycles: u64,
     /// Cycles with a missed command / cycles.
     pub miss_rate: f64,
-    /// The bare timer loop's miss rate at the same rate and wait strategy.
+    /// The bare timer loop's miss rate at the same rate, pacing and core.
     pub timer_miss_rate: f64,
     /// The same with one busy thread beside it, the CPU demand of a spinning controller.
     pub loaded_timer_miss_rate: f64,
     /// miss_rate / timer_miss_rate (infinite when the timer missed nothing and the stack did).
     pub miss_ratio_to_timer: f64,
+    /// miss_rate / loaded_timer_miss_rate.
+    pub miss_ratio_to_loaded_timer: f64,
     /// Round trip (ns).
     pub round_trip: LatencySummary,
     /// Plant wake-up lateness (ns).
@@ -70,6 +76,8 @@ pub struct LockstepRow {
     pub topology: Topology,
     /// Wait strategy.
     pub wait: WaitStrategy,
+    /// Core placement.
+    pub cores: CorePlacement,
     /// Cycles.
     pub cycles: u64,
     /// Wall time of the loop (s).
@@ -87,9 +95,11 @@ pub struct LockstepRow {
 pub struct TimerRow {
     /// Rate (Hz).
     pub rate_hz: f64,
-    /// How it waited.
-    pub wait: WaitStrategy,
-    /// Busy threads beside it.
+    /// How it waited for each period.
+    pub pacing: PacingStrategy,
+    /// Where it ran: pinned to the plant's core, or not.
+    pub cores: CorePlacement,
+    /// Busy threads beside it (off its core when it is pinned).
     pub busy_threads: usize,
     /// Periods whose wake-up came after the deadline / periods.
     pub miss_rate: f64,
@@ -97,16 +107,16 @@ pub struct TimerRow {
     pub wake_jitter: LatencySummary,
 }
 
-/// Why a combination is not run, if it is not.
-fn skip_reason(topology: Topology, wait: WaitStrategy, rt: bool) -> Option<String> {
-    match (topology, wait) {
+/// Why a combination is not run, if it is not: validation refuses it, or it cannot work here.
+fn skip_reason(cfg: &SessionConfig) -> Option<String> {
+    if let Err(e) = cfg.validate() {
+        return Some(format!("refused by validation: {e}"));
+    }
+    match (cfg.topology, cfg.realtime.wait) {
         (Topology::PerJoint, WaitStrategy::Spin) => Some(
             "four busy-polling processes on two cores time-share them in scheduler slices of \
              milliseconds (measured here: 220 cycles/s in lockstep, 99.4 % misses at 1 kHz)"
                 .into(),
-        ),
-        (_, WaitStrategy::Spin) if rt => Some(
-            "busy-polling under SCHED_FIFO hits RT throttling (50 ms stalls every second)".into(),
         ),
         _ => None,
     }
@@ -119,8 +129,6 @@ pub struct BenchReport {
     pub machine: String,
     /// Whether SCHED_FIFO was asked for.
     pub rt: bool,
-    /// Whether processes were pinned.
-    pub pin: bool,
     /// Seconds per real-time run.
     pub duration_s: f64,
     /// In-process lockstep baseline: 5 s at 10 kHz, cycles per second.
@@ -185,9 +193,16 @@ fn timer_baseline(
         ))
     })?;
     let cycles = v["cycles"].as_u64().unwrap_or(1).max(1);
+    if !out.status.success() {
+        return Err(RunError::Failed(format!(
+            "timer baseline: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
     Ok(TimerRow {
         rate_hz: cfg.rate_hz,
-        wait: cfg.realtime.wait,
+        pacing: cfg.realtime.pacing(),
+        cores: cfg.realtime.cores,
         busy_threads,
         miss_rate: v["deadline_misses"].as_u64().unwrap_or(0) as f64 / cycles as f64,
         wake_jitter: serde_json::from_value(v["wake_jitter"].clone()).unwrap_or_default(),
@@ -197,15 +212,10 @@ fn timer_baseline(
 /// Runs the plan.
 pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, RunError> {
     crate::run::check_run_dir(&plan.dir)?;
-    // Every combination is validated before any process starts.
+    // Every rate is validated before any process starts.
     for &rate in &plan.rates_hz {
-        let cfg = SessionConfig {
-            mode: Mode::Realtime,
-            rate_hz: rate,
-            duration_s: plan.duration_s,
-            ..Default::default()
-        };
-        cfg.validate()
+        realtime_config(rate, plan.duration_s, plan.rt)
+            .validate()
             .map_err(|e| RunError::BadInput(e.to_string()))?;
     }
     std::fs::create_dir_all(&plan.dir).map_err(|e| RunError::Failed(e.to_string()))?;
@@ -221,115 +231,83 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     let in_wall = t0.elapsed().as_secs_f64();
     let in_cps = lock_cfg.cycles() as f64 / in_wall;
     let mut lockstep = Vec::new();
-    for topology in TOPOLOGIES {
-        for wait in WAITS {
-            if skip_reason(topology, wait, false).is_some() {
-                continue;
-            }
-            let mut cfg = lock_cfg.clone();
-            cfg.realtime.pin = plan.pin;
-            cfg.topology = topology;
-            cfg.realtime.wait = wait;
-            let name = format!("lockstep_{topology:?}_{wait:?}").to_lowercase();
-            eprintln!("bench: {name} ...");
-            let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
-            lockstep.push(LockstepRow {
-                topology,
-                wait,
-                cycles: o.summary.cycles_run,
-                wall_s: o.summary.wall_s,
-                cycles_per_s: o.summary.cycles_per_s,
-                ratio_to_in_process: o.summary.cycles_per_s / in_cps,
-                round_trip: o.summary.latency_ns.round_trip,
-            });
+    for cfg in combinations(&lock_cfg, &plan.cores) {
+        if skip_reason(&cfg).is_some() {
+            continue;
         }
+        let name = format!("lockstep_{}", label(&cfg));
+        eprintln!("bench: {name} ...");
+        let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
+        lockstep.push(LockstepRow {
+            topology: cfg.topology,
+            wait: cfg.realtime.wait,
+            cores: cfg.realtime.cores,
+            cycles: o.summary.cycles_run,
+            wall_s: o.summary.wall_s,
+            cycles_per_s: o.summary.cycles_per_s,
+            ratio_to_in_process: o.summary.cycles_per_s / in_cps,
+            round_trip: o.summary.latency_ns.round_trip,
+        });
     }
-    let mut timer = Vec::new();
+    let mut timer: Vec<TimerRow> = Vec::new();
     let mut realtime = Vec::new();
     for &rate in &plan.rates_hz {
-        for wait in WAITS {
-            let mut base = SessionConfig {
-                mode: Mode::Realtime,
-                rate_hz: rate,
-                duration_s: plan.duration_s,
-                ..Default::default()
+        let base = realtime_config(rate, plan.duration_s, plan.rt);
+        for cfg in combinations(&base, &plan.cores) {
+            let skipped = skip_reason(&cfg);
+            let (t, loaded) = if skipped.is_some() {
+                (None, None)
+            } else {
+                // Baseline 2, once per rate, pacing and placement: the bare timer loop.
+                (
+                    Some(timer_for(&mut timer, &cfg, &plan.dir, 0)?),
+                    Some(timer_for(&mut timer, &cfg, &plan.dir, 1)?),
+                )
             };
-            base.realtime.wait = wait;
-            base.realtime.rt = plan.rt;
-            base.realtime.pin = plan.pin;
-            base.validate()
-                .map_err(|e| RunError::BadInput(e.to_string()))?;
-            let label = format!("{}hz_{wait:?}", rate as u64).to_lowercase();
-            eprintln!("bench: timer baseline {label} ...");
-            let t = timer_baseline(&base, &plan.dir.join(format!("timer_{label}")), 0)?;
-            let loaded = timer_baseline(&base, &plan.dir.join(format!("timer_{label}_loaded")), 1)?;
-            for topology in TOPOLOGIES {
-                let mut cfg = base.clone();
-                cfg.topology = topology;
-                let name = format!("rt_{label}_{topology:?}").to_lowercase();
-                if let Some(reason) = skip_reason(topology, wait, plan.rt) {
-                    realtime.push(RealtimeRow {
-                        rate_hz: rate,
-                        topology,
-                        wait,
-                        skipped: Some(reason),
-                        cycles: 0,
-                        miss_rate: 0.0,
-                        timer_miss_rate: t.miss_rate,
-                        loaded_timer_miss_rate: loaded.miss_rate,
-                        miss_ratio_to_timer: 0.0,
-                        round_trip: Default::default(),
-                        wake_jitter: Default::default(),
-                        compute: Default::default(),
-                        plant_cpu_share: 0.0,
-                        controllers_cpu_share: 0.0,
-                        run: String::new(),
-                    });
-                    continue;
-                }
+            let mut row = RealtimeRow {
+                rate_hz: rate,
+                topology: cfg.topology,
+                wait: cfg.realtime.wait,
+                cores: cfg.realtime.cores,
+                pacing: cfg.realtime.pacing(),
+                skipped,
+                cycles: 0,
+                miss_rate: 0.0,
+                timer_miss_rate: t.unwrap_or(0.0),
+                loaded_timer_miss_rate: loaded.unwrap_or(0.0),
+                miss_ratio_to_timer: 0.0,
+                miss_ratio_to_loaded_timer: 0.0,
+                round_trip: Default::default(),
+                wake_jitter: Default::default(),
+                compute: Default::default(),
+                plant_cpu_share: 0.0,
+                controllers_cpu_share: 0.0,
+                run: String::new(),
+            };
+            if row.skipped.is_none() {
+                let name = format!("rt_{}hz_{}", rate as u64, label(&cfg));
                 eprintln!("bench: {name} ...");
                 let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
                 let s = &o.summary;
-                let miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
                 let wall = s.wall_s.max(1e-9);
-                realtime.push(RealtimeRow {
-                    rate_hz: rate,
-                    topology,
-                    wait,
-                    skipped: None,
-                    cycles: s.cycles_run,
-                    miss_rate,
-                    timer_miss_rate: t.miss_rate,
-                    loaded_timer_miss_rate: loaded.miss_rate,
-                    miss_ratio_to_timer: if t.miss_rate > 0.0 {
-                        miss_rate / t.miss_rate
-                    } else if miss_rate > 0.0 {
-                        f64::INFINITY
-                    } else {
-                        1.0
-                    },
-                    round_trip: s.latency_ns.round_trip,
-                    wake_jitter: s.latency_ns.wake_jitter,
-                    compute: s.latency_ns.controller_compute,
-                    plant_cpu_share: s.plant_cpu_s / wall,
-                    controllers_cpu_share: s
-                        .grants
-                        .controllers
-                        .iter()
-                        .map(|c| c.cpu_s)
-                        .sum::<f64>()
-                        / wall,
-                    run: o.run_dir.display().to_string(),
-                });
+                row.cycles = s.cycles_run;
+                row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
+                row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
+                row.miss_ratio_to_loaded_timer = ratio(row.miss_rate, row.loaded_timer_miss_rate);
+                row.round_trip = s.latency_ns.round_trip;
+                row.wake_jitter = s.latency_ns.wake_jitter;
+                row.compute = s.latency_ns.controller_compute;
+                row.plant_cpu_share = s.plant_cpu_s / wall;
+                row.controllers_cpu_share =
+                    s.grants.controllers.iter().map(|c| c.cpu_s).sum::<f64>() / wall;
+                row.run = o.run_dir.display().to_string();
             }
-            timer.push(t);
-            timer.push(loaded);
+            realtime.push(row);
         }
     }
     let report = BenchReport {
         machine: machine(),
         rt: plan.rt,
-        pin: plan.pin,
         duration_s: plan.duration_s,
         in_process_cycles_per_s: in_cps,
         in_process_wall_s: in_wall,
@@ -346,6 +324,84 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     Ok(report)
 }
 
+/// The bare timer loop's miss rate for `cfg`'s rate, pacing and placement, measured the first
+/// time it is asked for.
+fn timer_for(
+    timer: &mut Vec<TimerRow>,
+    cfg: &SessionConfig,
+    dir: &Path,
+    busy_threads: usize,
+) -> Result<f64, RunError> {
+    let pacing = cfg.realtime.pacing();
+    let cores = cfg.realtime.cores;
+    if let Some(t) = timer.iter().find(|t| {
+        t.rate_hz == cfg.rate_hz
+            && t.pacing == pacing
+            && t.cores == cores
+            && t.busy_threads == busy_threads
+    }) {
+        return Ok(t.miss_rate);
+    }
+    let name = format!(
+        "timer_{}hz_{pacing:?}_{cores:?}_busy{busy_threads}",
+        cfg.rate_hz as u64
+    )
+    .to_lowercase();
+    eprintln!("bench: {name} ...");
+    let row = timer_baseline(cfg, &dir.join(name), busy_threads)?;
+    let rate = row.miss_rate;
+    timer.push(row);
+    Ok(rate)
+}
+
+/// The default session in real time at `rate_hz`.
+fn realtime_config(rate_hz: f64, duration_s: f64, rt: bool) -> SessionConfig {
+    let mut cfg = SessionConfig {
+        mode: Mode::Realtime,
+        rate_hz,
+        duration_s,
+        ..Default::default()
+    };
+    cfg.realtime.rt = rt;
+    cfg
+}
+
+/// `base` for every placement, topology and wait strategy, in that order.
+fn combinations(base: &SessionConfig, cores: &[CorePlacement]) -> Vec<SessionConfig> {
+    let mut out = Vec::new();
+    for &placement in cores {
+        for topology in TOPOLOGIES {
+            for wait in WAITS {
+                let mut cfg = base.clone();
+                cfg.topology = topology;
+                cfg.realtime.wait = wait;
+                cfg.realtime.cores = placement;
+                out.push(cfg);
+            }
+        }
+    }
+    out
+}
+
+fn label(cfg: &SessionConfig) -> String {
+    format!(
+        "{:?}_{:?}_{:?}",
+        cfg.topology, cfg.realtime.wait, cfg.realtime.cores
+    )
+    .to_lowercase()
+}
+
+/// stack / baseline; infinite when the baseline missed nothing and the stack did.
+fn ratio(stack: f64, baseline: f64) -> f64 {
+    if baseline > 0.0 {
+        stack / baseline
+    } else if stack > 0.0 {
+        f64::INFINITY
+    } else {
+        1.0
+    }
+}
+
 fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1e3)
 }
@@ -357,22 +413,20 @@ fn pct(x: f64) -> String {
 /// The tables as markdown (also what the terminal shows).
 pub fn render_markdown(r: &BenchReport) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO asked: {}; pinned: {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.rt, r.pin, r.duration_s);
+    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO asked: {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.rt, r.duration_s);
     let _ = writeln!(
         o,
         "## Lockstep throughput (5 s at 10 kHz, 50,000 cycles)\n\nIn-process loop, no IPC (baseline): {:.3} s wall, {:.0} cycles/s.\n",
         r.in_process_wall_s, r.in_process_cycles_per_s
     );
-    let _ = writeln!(o, "| topology | wait | wall (s) | cycles/s | ratio to in-process | round trip p50 (us) | p99 (us) |\n|---|---|---|---|---|---|---|");
-    if let Some(reason) = skip_reason(Topology::PerJoint, WaitStrategy::Spin, false) {
-        let _ = writeln!(o, "| PerJoint | Spin | skipped: {reason} | | | | |");
-    }
+    let _ = writeln!(o, "| topology | wait | cores | wall (s) | cycles/s | ratio to in-process | round trip p50 (us) | p99 (us) |\n|---|---|---|---|---|---|---|---|");
     for l in &r.lockstep {
         let _ = writeln!(
             o,
-            "| {:?} | {:?} | {:.3} | {:.0} | {:.3} | {} | {} |",
+            "| {:?} | {:?} | {:?} | {:.3} | {:.0} | {:.3} | {} | {} |",
             l.topology,
             l.wait,
+            l.cores,
             l.wall_s,
             l.cycles_per_s,
             l.ratio_to_in_process,
@@ -380,30 +434,25 @@ pub fn render_markdown(r: &BenchReport) -> String {
             us(l.round_trip.p99)
         );
     }
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline and wait strategy, no work, no IPC, run just before; ratio = stack / timer. Loaded timer: the same with one busy thread beside it (a spinning controller's CPU demand; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, run just before; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (a spinning controller's CPU demand; with both vCPUs busy the host preempts them).\n");
     let _ = writeln!(
         o,
-        "| rate (Hz) | topology | wait | miss rate | timer miss rate | ratio | loaded timer | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| rate (Hz) | topology | wait | cores | pacing | miss rate | timer | ratio | loaded timer | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
-    for x in &r.realtime {
-        if let Some(reason) = &x.skipped {
-            let _ = writeln!(
-                o,
-                "| {} | {:?} | {:?} | skipped: {reason} | | | | | | | | | | | |",
-                x.rate_hz, x.topology, x.wait
-            );
-            continue;
-        }
+    for x in r.realtime.iter().filter(|x| x.skipped.is_none()) {
         let _ = writeln!(
             o,
-            "| {} | {:?} | {:?} | {} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
+            "| {} | {:?} | {:?} | {:?} | {:?} | {} | {} | {:.2} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
             x.rate_hz,
             x.topology,
             x.wait,
+            x.cores,
+            x.pacing,
             pct(x.miss_rate),
             pct(x.timer_miss_rate),
             x.miss_ratio_to_timer,
             pct(x.loaded_timer_miss_rate),
+            x.miss_ratio_to_loaded_timer,
             us(x.round_trip.p50),
             us(x.round_trip.p99),
             us(x.round_trip.p99_9),
@@ -414,6 +463,24 @@ pub fn render_markdown(r: &BenchReport) -> String {
             x.plant_cpu_share * 100.0,
             x.controllers_cpu_share * 100.0
         );
+    }
+    let mut skipped: Vec<String> = Vec::new();
+    for x in &r.realtime {
+        if let Some(reason) = &x.skipped {
+            let line = format!(
+                "- {:?} / {:?} / {:?}: {reason}",
+                x.topology, x.wait, x.cores
+            );
+            if !skipped.contains(&line) {
+                skipped.push(line);
+            }
+        }
+    }
+    if !skipped.is_empty() {
+        let _ = writeln!(o, "\nNot run, at any rate (and not in lockstep):\n");
+        for line in skipped {
+            let _ = writeln!(o, "{line}");
+        }
     }
     o
 }

@@ -2,7 +2,8 @@
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use shared_types::config::{
-    ControllerKind, FaultConfig, JointSelector, Mode, Topology, WaitStrategy,
+    ControllerKind, CorePlacement, FaultConfig, JointSelector, Mode, PacingStrategy, Topology,
+    WaitStrategy,
 };
 use shared_types::{ConfigError, SessionConfig};
 use std::path::PathBuf;
@@ -79,12 +80,16 @@ pub struct RunArgs {
     /// How processes wait in real time.
     #[arg(long, value_enum)]
     pub wait: Option<WaitArg>,
+    /// How the plant waits for each period's start (default: spin with --cores shared,
+    /// otherwise as --wait).
+    #[arg(long, value_enum)]
+    pub pacing: Option<PacingArg>,
+    /// Which cores the processes run on.
+    #[arg(long, value_enum)]
+    pub cores: Option<CoresArg>,
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
-    /// Pin the plant to core 0 and the controllers to core 1.
-    #[arg(long)]
-    pub pin: bool,
     /// Run directory (default runs/<time>-<session id>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -119,12 +124,12 @@ pub struct BenchArgs {
     /// Seconds of each real-time run.
     #[arg(long, default_value_t = 2.0)]
     pub duration_s: f64,
+    /// Core placements to measure, comma-separated.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "any,shared")]
+    pub cores: Vec<CoresArg>,
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
-    /// Pin the plant to core 0 and the controllers to core 1.
-    #[arg(long)]
-    pub pin: bool,
     /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -168,6 +173,48 @@ pub enum WaitArg {
     Hybrid,
     /// Busy-poll.
     Spin,
+}
+
+/// `--pacing`.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum PacingArg {
+    /// Sleep to each period's start.
+    Sleep,
+    /// Sleep, then spin the last spin budget.
+    Hybrid,
+    /// Spin on the clock.
+    Spin,
+}
+
+impl From<PacingArg> for PacingStrategy {
+    fn from(p: PacingArg) -> Self {
+        match p {
+            PacingArg::Sleep => PacingStrategy::Sleep,
+            PacingArg::Hybrid => PacingStrategy::Hybrid,
+            PacingArg::Spin => PacingStrategy::Spin,
+        }
+    }
+}
+
+/// `--cores`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum CoresArg {
+    /// Unpinned.
+    Any,
+    /// Plant on core 0, controllers on core 1.
+    Split,
+    /// Every process of the session on the last core, the supervisor off it.
+    Shared,
+}
+
+impl From<CoresArg> for CorePlacement {
+    fn from(c: CoresArg) -> Self {
+        match c {
+            CoresArg::Any => CorePlacement::Any,
+            CoresArg::Split => CorePlacement::Split,
+            CoresArg::Shared => CorePlacement::Shared,
+        }
+    }
 }
 
 /// Turns one fault flag's value into the fault.
@@ -334,8 +381,11 @@ impl RunArgs {
         if self.rt {
             cfg.realtime.rt = true;
         }
-        if self.pin {
-            cfg.realtime.pin = true;
+        if let Some(p) = self.pacing {
+            cfg.realtime.pacing = Some(p.into());
+        }
+        if let Some(c) = self.cores {
+            cfg.realtime.cores = c.into();
         }
         let flags: [(&Vec<String>, FaultFlagParser); 5] = [
             (&self.step_disturbance, parse_step_disturbance),

@@ -158,7 +158,7 @@ fn bench(args: &BenchArgs) -> ExitCode {
         rates_hz: args.rates_hz.clone(),
         duration_s: args.duration_s,
         rt: args.rt,
-        pin: args.pin,
+        cores: args.cores.iter().map(|&c| c.into()).collect(),
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
     };
     match supervisor::bench::run_bench(&plan, &stop) {

@@ -8,9 +8,9 @@ use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
 use plant_proc::run_loop::PlantEventKind;
-use shared_types::config::{FaultConfig, Mode};
+use shared_types::config::{CorePlacement, FaultConfig, Mode};
 use shared_types::latency::{self, LatencySummary};
-use shared_types::os::monotonic_ns;
+use shared_types::os::{monotonic_ns, OffCore};
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::{SessionConfig, JOINTS};
 use std::io::{IsTerminal, Write};
@@ -153,6 +153,11 @@ pub fn run_session(
         run_dir: run_dir.clone(),
     };
 
+    // The supervisor's own wake-ups stay off the core the session shares.
+    let _off_core = match cfg.realtime.cores {
+        CorePlacement::Shared => cfg.realtime.cores.core(false).map(OffCore::new),
+        _ => None,
+    };
     // Children first: the supervisor's own iceoryx2 node comes after, so nothing leaks into them.
     let mut plant = launcher.plant()?;
     let mut slots: Vec<ControllerSlot> = Vec::new();

@@ -207,6 +207,16 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["plant.integration_step_s", "divide"],
     },
     BadInput {
+        input: "--cores shared --wait spin",
+        is_file: false,
+        needles: &["realtime.wait", "spin", "one core"],
+    },
+    BadInput {
+        input: "[realtime]\nrt = true\npacing = \"spin\"",
+        is_file: true,
+        needles: &["realtime.pacing", "spin", "throttling"],
+    },
+    BadInput {
         input: "/nonexistent/session.toml",
         is_file: false,
         needles: &["/nonexistent/session.toml", "No such file"],

@@ -141,44 +141,66 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
     let before = iceoryx2_resources();
     let lock_dir = scratch_dir("rt_lockstep");
     run_ok(&lock_dir, &["--duration-s", "1"]);
-    let rt_dir = scratch_dir("rt_realtime");
-    let s = run_ok(&rt_dir, &["--duration-s", "1", "--mode", "realtime"]);
-    assert_eq!(s["mode"], "realtime");
-    assert_eq!(s["cycles_run"].as_u64(), Some(1000));
-    assert_eq!(s["latency_ns"]["wake_jitter"]["count"].as_u64(), Some(1000));
     let (header, lock_rows) = trace(&lock_dir);
-    let (_, rt_rows) = trace(&rt_dir);
-    assert_eq!(lock_rows.len(), rt_rows.len());
     let held: Vec<usize> = header
         .iter()
         .enumerate()
         .filter(|(_, h)| h.starts_with("held"))
         .map(|(i, _)| i)
         .collect();
-    let first_miss = rt_rows
-        .iter()
-        .position(|r| held.iter().any(|&i| r[i] == "1"));
-    let misses = s["deadline_misses"].as_u64().expect("count");
-    assert_eq!(
-        first_miss.is_none(),
-        misses == 0,
-        "held commands and counted misses agree"
-    );
-    // Rows before the first miss are bit-identical; the missed row still has the same state.
-    let identical = first_miss.unwrap_or(rt_rows.len());
-    for k in 0..identical {
-        assert_eq!(lock_rows[k], rt_rows[k], "row {k} differs before any miss");
-    }
-    if let Some(k) = first_miss {
+    // Unpinned and sleeping, then every process on one core with the plant pacing by spin.
+    for (name, extra) in [("any", &[][..]), ("shared", &["--cores", "shared"][..])] {
+        let rt_dir = scratch_dir(&format!("rt_realtime_{name}"));
+        let mut args = vec!["--duration-s", "1", "--mode", "realtime"];
+        args.extend_from_slice(extra);
+        let s = run_ok(&rt_dir, &args);
+        assert_eq!(s["mode"], "realtime");
+        assert_eq!(s["cycles_run"].as_u64(), Some(1000));
+        assert_eq!(s["latency_ns"]["wake_jitter"]["count"].as_u64(), Some(1000));
+        let (_, rt_rows) = trace(&rt_dir);
+        assert_eq!(lock_rows.len(), rt_rows.len());
+        let first_miss = rt_rows
+            .iter()
+            .position(|r| held.iter().any(|&i| r[i] == "1"));
+        let misses = s["deadline_misses"].as_u64().expect("count");
         assert_eq!(
-            lock_rows[k][..6],
-            rt_rows[k][..6],
-            "the state at the first missed cycle is the lockstep state"
+            first_miss.is_none(),
+            misses == 0,
+            "{name}: held commands and counted misses agree"
         );
+        // Rows before the first miss are bit-identical; the missed row still has the same state.
+        let identical = first_miss.unwrap_or(rt_rows.len());
+        for k in 0..identical {
+            assert_eq!(
+                lock_rows[k], rt_rows[k],
+                "{name}: row {k} differs before any miss"
+            );
+        }
+        if let Some(k) = first_miss {
+            assert_eq!(
+                lock_rows[k][..6],
+                rt_rows[k][..6],
+                "{name}: the state at the first missed cycle is the lockstep state"
+            );
+        }
+        let grants = &s["grants"];
+        let cores: Vec<Option<u64>> = std::iter::once(&grants["plant"])
+            .chain(grants["controllers"].as_array().expect("controllers"))
+            .map(|g| g["grants"].as_object().map_or(g, |_| &g["grants"])["pinned_core"].as_u64())
+            .collect();
+        assert_eq!(cores.len(), 4, "{name}: plant and three controllers");
+        let expected = match name {
+            "shared" => Some(shared_types::os::online_cores() as u64 - 1),
+            _ => None,
+        };
+        assert!(
+            cores.iter().all(|c| *c == expected),
+            "{name}: cores {cores:?}, expected all {expected:?}"
+        );
+        assert_loops_allocate_only_iceoryx2_loans(&rt_dir);
+        eprintln!("real time 1 kHz, cores {name}: {misses} deadline misses; {identical} of {} rows bit-identical to lockstep", rt_rows.len());
+        assert_nothing_left(&before, &s);
     }
-    assert_loops_allocate_only_iceoryx2_loans(&rt_dir);
-    eprintln!("real time 1 kHz: {misses} deadline misses; {identical} of {} rows bit-identical to lockstep", rt_rows.len());
-    assert_nothing_left(&before, &s);
 }
 
 /// The `single` topology runs one controller process for all joints, with the same numbers.
