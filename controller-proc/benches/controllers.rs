@@ -10,15 +10,17 @@ use controller_proc::voltage_law::VoltageLaw;
 use controller_proc::{JointController, JointOutput, JointSample};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use shared_types::config::ControllerKind;
-use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, PAPER_MOTOR};
+use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
 use std::time::Duration;
 
 /// Length of the cycled input sequence.
-const SAMPLES: usize = 1024;
+const SAMPLES: usize = shared_types::trajectory::REANCHOR_SAMPLES as usize;
 /// The joint benchmarked (0-based): joint 2, the gravity-loaded one of SPEC §5's table.
 const JOINT: usize = 1;
 
-/// 1024 consecutive samples at the session's rate from t = 1.5 s: the desired trajectory minus
+/// One anchor period of the sampled reference (256 consecutive samples at the session's
+/// rate) from the anchor nearest t = 1.5 s (mid-move), so that wrapping around costs what the
+/// run's periodic exact evaluation does and no more: the desired trajectory minus
 /// a tracking error e = 2e-5 sin(2 pi 7 t) rad (with its derivative as the velocity error),
 /// and a current of a few amperes. The unsaturated regime of a normal NAFC run.
 fn samples(cfg: &SessionConfig) -> Vec<JointSample> {
@@ -26,7 +28,8 @@ fn samples(cfg: &SessionConfig) -> Vec<JointSample> {
     let w = 2.0 * std::f64::consts::PI * 7.0;
     (0..SAMPLES)
         .map(|k| {
-            let t = 1.5 + k as f64 * cfg.period_s();
+            let first = (1.5 * cfg.rate_hz / SAMPLES as f64).round() as usize * SAMPLES;
+            let t = (first + k) as f64 / cfg.rate_hz;
             let (q_d, qd_d) = traj.desired(JOINT, t);
             let e = 2e-5 * (w * t).sin();
             let edot = 2e-5 * w * (w * t).cos();
@@ -65,11 +68,11 @@ fn literal_basis(k1: f64, k2: f64, sigma: f64, e: f64, edot: f64) -> [f64; RULES
 }
 
 /// The NAFC update of [`JointController::update`] with the basis of [`literal_basis`]: same
-/// trajectory, voltage law, saturation, implied estimate and adaptation
-/// (eqs. 16, 22, 41-43, 57-58).
+/// sampled reference, voltage law, saturation, implied estimate and adaptation
+/// (eqs. 16, 22, 41-43, 57-58), so the two differ only in how eq. (22) is evaluated.
 #[derive(Debug, Clone)]
 struct LiteralNafc {
-    trajectory: DesiredTrajectory,
+    reference: JointReference,
     law: VoltageLaw,
     k1: f64,
     k2: f64,
@@ -86,7 +89,11 @@ impl LiteralNafc {
         let kb_hat = c.estimate_ratio * PAPER_MOTOR.back_emf_v_s_per_rad;
         let alpha = c.nafc.gamma * c.kp * r_hat / kb_hat;
         Self {
-            trajectory: DesiredTrajectory::from_config(cfg),
+            reference: JointReference::new(
+                &DesiredTrajectory::from_config(cfg),
+                JOINT,
+                cfg.period_s(),
+            ),
             law: VoltageLaw {
                 nominal: NominalModel::new(&PAPER_MOTOR, c.estimate_ratio),
                 kp: c.kp,
@@ -101,7 +108,7 @@ impl LiteralNafc {
 
     #[inline]
     fn update(&mut self, s: &JointSample) -> JointOutput {
-        let (q_d, qd_d) = self.trajectory.desired(JOINT, s.t_s);
+        let (q_d, qd_d) = self.reference.at(s.t_s);
         let err = self.law.tracking_error(q_d, qd_d, s.q_rad, s.qd_rad_s);
         let zeta = literal_basis(self.k1, self.k2, self.sigma, err.e, err.edot);
         let mut f_hat = 0.0;
@@ -215,6 +222,33 @@ fn fuzzy_basis(c: &mut Criterion) {
     group.finish();
 }
 
+/// The desired trajectory at the samples: evaluated exactly (a `sin_cos` and two divisions)
+/// against the controller's sampled reference (a rotation per sample).
+fn reference(c: &mut Criterion) {
+    let cfg = SessionConfig::default();
+    let traj = DesiredTrajectory::from_config(&cfg);
+    let times: Vec<f64> = samples(&cfg).iter().map(|s| s.t_s).collect();
+    let mut group = c.benchmark_group("reference");
+    group.bench_function("exact", |b| {
+        let mut k = 0;
+        b.iter(|| {
+            let t = black_box(times[k % SAMPLES]);
+            k += 1;
+            black_box(traj.desired(JOINT, t))
+        })
+    });
+    group.bench_function("sampled", |b| {
+        let mut r = JointReference::new(&traj, JOINT, cfg.period_s());
+        let mut k = 0;
+        b.iter(|| {
+            let t = black_box(times[k % SAMPLES]);
+            k += 1;
+            black_box(r.at(t))
+        })
+    });
+    group.finish();
+}
+
 fn rnc_update(c: &mut Criterion) {
     let mut cfg = SessionConfig::default();
     cfg.controller.kind = ControllerKind::Rnc;
@@ -239,6 +273,6 @@ criterion_group! {
         .measurement_time(Duration::from_secs(3))
         .warm_up_time(Duration::from_secs(1))
         .sample_size(50);
-    targets = nafc_update, fuzzy_basis, rnc_update
+    targets = nafc_update, fuzzy_basis, reference, rnc_update
 }
 criterion_main!(benches);

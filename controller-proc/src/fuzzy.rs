@@ -33,27 +33,66 @@ impl FuzzyEstimator {
         }
     }
 
-    /// Normalised memberships (N, Z, P) of one input: mu_c(x) / sum_c mu_c(x).
+    /// Memberships (N, Z, P) of one input relative to the outer set on x's side, and their
+    /// sum: mu_Z/mu_outer = exp((1 - 2|x|)/sigma^2) and mu_far/mu_outer = exp(-4|x|/sigma^2),
+    /// both from one exp(-2|x|/sigma^2). Each lies in [0, 1], the sum in [1, 3].
     #[inline]
-    pub fn normalised_memberships(&self, x: f64) -> [f64; 3] {
-        // Relative to the outer set on x's side: mu_Z/mu_outer = exp((1 - 2|x|)/sigma^2) and
-        // mu_far/mu_outer = exp(-4|x|/sigma^2), both from one exp(-2|x|/sigma^2).
+    fn relative_memberships(&self, x: f64) -> ([f64; 3], f64) {
         let w = (-2.0 * x.abs() * self.inv_sigma2).exp();
         let zero = w * self.exp_inv_sigma2;
         let far = w * w;
-        let outer = 1.0 / (1.0 + zero + far);
+        let sum = 1.0 + zero + far;
         if x >= 0.0 {
-            [far * outer, zero * outer, outer]
+            ([far, zero, 1.0], sum)
         } else {
-            [outer, zero * outer, far * outer]
+            ([1.0, zero, far], sum)
+        }
+    }
+
+    /// Normalised memberships (N, Z, P) of one input: mu_c(x) / sum_c mu_c(x).
+    #[inline]
+    pub fn normalised_memberships(&self, x: f64) -> [f64; 3] {
+        let (m, sum) = self.relative_memberships(x);
+        let inv = 1.0 / sum;
+        m.map(|v| v * inv)
+    }
+
+    /// Both inputs' relative memberships and the one factor that normalises their products.
+    #[inline]
+    pub fn memberships(&self, e: f64, edot: f64) -> Memberships {
+        let (x1, sum1) = self.relative_memberships(self.k1 * e);
+        let (x2, sum2) = self.relative_memberships(self.k2 * edot);
+        Memberships {
+            x1,
+            x2,
+            scale: 1.0 / (sum1 * sum2),
         }
     }
 
     /// The fuzzy basis zeta(e, edot) of eq. (24); its entries are non-negative and sum to 1.
     #[inline]
     pub fn basis(&self, e: f64, edot: f64) -> [f64; RULES] {
-        let a = self.normalised_memberships(self.k1 * e);
-        let b = self.normalised_memberships(self.k2 * edot);
+        self.memberships(e, edot).basis()
+    }
+}
+
+/// The fuzzy basis in factorised form: zeta_ab = x1[a] x2[b] scale (eq. 24), `l = 3a + b`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Memberships {
+    /// x1's memberships (N, Z, P), relative to its outer set on x1's side.
+    pub x1: [f64; 3],
+    /// x2's, likewise.
+    pub x2: [f64; 3],
+    /// 1 / (sum of x1's * sum of x2's).
+    pub scale: f64,
+}
+
+impl Memberships {
+    /// The nine basis functions.
+    #[inline]
+    pub fn basis(&self) -> [f64; RULES] {
+        let a = self.x1.map(|v| v * self.scale);
+        let b = self.x2;
         [
             a[0] * b[0],
             a[0] * b[1],
@@ -65,6 +104,28 @@ impl FuzzyEstimator {
             a[2] * b[1],
             a[2] * b[2],
         ]
+    }
+
+    /// p . zeta (eq. 22) without forming zeta: sum_a x1[a] (sum_b p_ab x2[b]), scaled once,
+    /// so the sums run while the normalising division is still in flight.
+    #[inline]
+    pub fn weighted_sum(&self, p: &[f64; RULES]) -> f64 {
+        let b = &self.x2;
+        let row = |a: usize| p[3 * a] * b[0] + p[3 * a + 1] * b[1] + p[3 * a + 2] * b[2];
+        let a = &self.x1;
+        (a[0] * row(0) + a[1] * row(1) + a[2] * row(2)) * self.scale
+    }
+
+    /// p += g zeta, again without forming zeta.
+    #[inline]
+    pub fn add_scaled_basis(&self, g: f64, p: &mut [f64; RULES]) {
+        let gs = g * self.scale;
+        for a in 0..3 {
+            let ga = gs * self.x1[a];
+            for b in 0..3 {
+                p[3 * a + b] += ga * self.x2[b];
+            }
+        }
     }
 }
 
@@ -156,5 +217,29 @@ mod tests {
         assert!((z[2] + z[5] + z[8] - 1.0).abs() < 1e-15);
         let z = f.basis(-1000.0, 0.0);
         assert!((z[0] + z[1] + z[2] - 1.0).abs() < 1e-15);
+    }
+
+    #[test]
+    fn factorised_sums_equal_sums_over_the_basis() {
+        let f = FuzzyEstimator::new(1.0, 1000.0, 3.0);
+        let mut rng = Lcg(11);
+        for _ in 0..10_000 {
+            let (e, edot) = (
+                (2.0 * rng.uniform() - 1.0) * 1e-3,
+                (2.0 * rng.uniform() - 1.0) * 1e-2,
+            );
+            let p: [f64; RULES] = std::array::from_fn(|_| (2.0 * rng.uniform() - 1.0) * 5.0);
+            let m = f.memberships(e, edot);
+            let z = m.basis();
+            let direct: f64 = z.iter().zip(&p).map(|(z, p)| z * p).sum();
+            let scale = p.iter().map(|v| v.abs()).sum::<f64>();
+            assert!((m.weighted_sum(&p) - direct).abs() <= 1e-14 * scale);
+            let g = 2.0 * rng.uniform() - 1.0;
+            let mut q = p;
+            m.add_scaled_basis(g, &mut q);
+            for l in 0..RULES {
+                assert!((q[l] - (p[l] + g * z[l])).abs() <= 1e-15 * (p[l].abs() + 1.0));
+            }
+        }
     }
 }

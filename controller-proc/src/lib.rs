@@ -12,7 +12,7 @@ use fuzzy::{FuzzyEstimator, RULES};
 use nafc::Nafc;
 use rnc::Rnc;
 use shared_types::config::ControllerKind;
-use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, PAPER_MOTOR};
+use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
 use voltage_law::{TrackingError, VoltageLaw};
 
 /// The sampled state of one joint at t_k.
@@ -57,8 +57,8 @@ pub enum Estimator {
 pub struct JointController {
     /// 0-based joint index.
     pub joint: usize,
-    /// The desired trajectory of every joint (only `joint` is used).
-    pub trajectory: DesiredTrajectory,
+    /// This joint's desired trajectory at the samples.
+    pub reference: JointReference,
     /// Eq. (16).
     pub law: VoltageLaw,
     /// F^.
@@ -84,7 +84,11 @@ impl JointController {
         };
         Self {
             joint,
-            trajectory: DesiredTrajectory::from_config(cfg),
+            reference: JointReference::new(
+                &DesiredTrajectory::from_config(cfg),
+                joint,
+                cfg.period_s(),
+            ),
             law: VoltageLaw { nominal, kp: c.kp },
             estimator,
         }
@@ -93,10 +97,15 @@ impl JointController {
     /// Computes this sample's command and advances the estimator; allocates nothing.
     #[inline]
     pub fn update(&mut self, s: &JointSample) -> JointOutput {
-        let (q_d, qd_d) = self.trajectory.desired(self.joint, s.t_s);
+        let (q_d, qd_d) = self.reference.at(s.t_s);
         let err = self.law.tracking_error(q_d, qd_d, s.q_rad, s.qd_rad_s);
-        let f_hat = match &mut self.estimator {
-            Estimator::Nafc(n) => n.estimate(&err),
+        let mut zeta = None;
+        let f_hat = match &self.estimator {
+            Estimator::Nafc(n) => {
+                let (f, z) = n.estimate(&err);
+                zeta = Some(z);
+                f
+            }
             Estimator::Rnc(r) => r.estimate(),
             Estimator::None => 0.0,
         };
@@ -108,7 +117,11 @@ impl JointController {
             f_hat
         };
         match &mut self.estimator {
-            Estimator::Nafc(n) if !sat.saturated => n.adapt(&err),
+            Estimator::Nafc(n) if !sat.saturated => {
+                if let Some(z) = &zeta {
+                    n.adapt(z, &err);
+                }
+            }
             Estimator::Rnc(r) => r.record(
                 self.law
                     .nominal

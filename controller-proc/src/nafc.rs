@@ -1,7 +1,7 @@
 //! The nonlinear adaptive fuzzy controller (Sects. 3-4): F^ = p^ . zeta(e, edot), with p^
 //! adapted by eqs. (41)-(43) and frozen while the voltage saturates.
 
-use crate::fuzzy::{FuzzyEstimator, RULES};
+use crate::fuzzy::{FuzzyEstimator, Memberships, RULES};
 use crate::voltage_law::TrackingError;
 
 /// NAFC estimator state of one joint.
@@ -13,7 +13,6 @@ pub struct Nafc {
     pub params: [f64; RULES],
     /// Adaptation rate Ts * alpha, with alpha = gamma kp r^ / kb^ (eq. 43).
     step_gain: f64,
-    basis: [f64; RULES],
 }
 
 impl Nafc {
@@ -23,27 +22,21 @@ impl Nafc {
             fuzzy,
             params: [0.0; RULES],
             step_gain: period_s * alpha,
-            basis: [0.0; RULES],
         }
     }
 
-    /// F^ = p^ . zeta (eq. 22) at this sample's errors (V); remembers zeta for [`Nafc::adapt`].
+    /// F^ = p^ . zeta (eq. 22) at this sample's errors (V), with zeta (factorised) for
+    /// [`Nafc::adapt`]; handed back rather than kept, so it stays in registers.
     #[inline]
-    pub fn estimate(&mut self, err: &TrackingError) -> f64 {
-        self.basis = self.fuzzy.basis(err.e, err.edot);
-        let mut f = 0.0;
-        for l in 0..RULES {
-            f += self.params[l] * self.basis[l];
-        }
-        f
+    pub fn estimate(&self, err: &TrackingError) -> (f64, Memberships) {
+        let zeta = self.fuzzy.memberships(err.e, err.edot);
+        (zeta.weighted_sum(&self.params), zeta)
     }
 
-    /// p^ += Ts alpha zeta s (eq. 41, Euler), applied after v is computed, used from the next sample.
+    /// p^ += Ts alpha zeta s (eq. 41, Euler), applied after v is computed, used from the next
+    /// sample; `zeta` is this sample's, from [`Nafc::estimate`].
     #[inline]
-    pub fn adapt(&mut self, err: &TrackingError) {
-        let g = self.step_gain * err.s;
-        for l in 0..RULES {
-            self.params[l] += g * self.basis[l];
-        }
+    pub fn adapt(&mut self, zeta: &Memberships, err: &TrackingError) {
+        zeta.add_scaled_basis(self.step_gain * err.s, &mut self.params);
     }
 }

@@ -185,8 +185,8 @@ fn run_plant(
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
     let (report, error) = match handshake(&ports, Duration::from_secs_f64(hs_s), &stop) {
-        Ok(_) => {
-            let (report, outcome) = run(&mut session, &ports, &pacing, &stop);
+        Ok(ready_pids) => {
+            let (report, outcome) = run(&mut session, &ports, &pacing, ready_pids, &stop);
             (Some(report), outcome.err().map(|e| e.to_string()))
         }
         Err(e) => (None, Some(e.to_string())),

@@ -270,18 +270,20 @@ fn missing_joints(mask: u32, expected: u32) -> Vec<usize> {
 }
 
 /// Waits until every joint's controller has sent Ready (its subscriber exists by then, so no
-/// sample is lost); returns early on a stop request.
+/// sample is lost); returns the process id that said Ready for each joint (0 for a joint
+/// still missing when a stop request ends the wait early).
 pub fn handshake(
     ports: &PlantPorts,
     timeout: Duration,
     stop: &AtomicBool,
-) -> Result<bool, PlantLoopError> {
+) -> Result<[u32; JOINTS], PlantLoopError> {
     let all = (1u32 << JOINTS) - 1;
     let mut ready = 0u32;
+    let mut pids = [0u32; JOINTS];
     let start = monotonic_ns();
     while ready != all {
         if stop.load(Ordering::Relaxed) {
-            return Ok(false);
+            return Ok(pids);
         }
         while let Some(msg) = ports
             .subscriber
@@ -290,6 +292,7 @@ pub fn handshake(
         {
             if msg.kind() == Some(CommandKind::Ready) && (msg.joint as usize) < JOINTS {
                 ready |= 1 << msg.joint;
+                pids[msg.joint as usize] = msg.pid;
             }
         }
         if ready == all {
@@ -304,10 +307,11 @@ pub fn handshake(
         ports.wait_for_command(POLL_SLICE)?;
     }
     ports.drain_notifications();
-    Ok(true)
+    Ok(pids)
 }
 
-/// Runs the session's cycles over `ports` until done or `stop` is set.
+/// Runs the session's cycles over `ports` until done or `stop` is set; `ready_pids` are the
+/// processes [`handshake`] heard from.
 ///
 /// The report comes back whatever happens, with the error that ended the run, if any; the
 /// last sample (final, or interrupted on a stop or an error) is always published, so the
@@ -316,6 +320,7 @@ pub fn run(
     session: &mut PlantSession,
     ports: &PlantPorts,
     pacing: &Pacing,
+    ready_pids: [u32; JOINTS],
     stop: &AtomicBool,
 ) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
@@ -341,7 +346,8 @@ pub fn run(
     let wall_start = monotonic_ns();
     let allocations_before = allocations();
     let loans_before = ports.loans.get();
-    let outcome = connected.and_then(|_| cycles(session, ports, pacing, stop, &mut report));
+    let outcome =
+        connected.and_then(|_| cycles(session, ports, pacing, ready_pids, stop, &mut report));
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
     report.loop_allocations = allocations() - allocations_before;
     report.iceoryx2_loans = ports.loans.get() - loans_before;
@@ -371,6 +377,7 @@ fn cycles(
     session: &mut PlantSession,
     ports: &PlantPorts,
     pacing: &Pacing,
+    mut ready_pids: [u32; JOINTS],
     stop: &AtomicBool,
     report: &mut LoopReport,
 ) -> Result<(), PlantLoopError> {
@@ -494,7 +501,11 @@ fn cycles(
                     Verdict::Late => report.late_commands += 1,
                     Verdict::Handshake => {
                         let j = msg.joint as usize;
-                        if j < JOINTS {
+                        // A controller repeats Ready until its first sample arrives, so one
+                        // may still be queued from a process already answered: only a new
+                        // process (a restart) gets the resume and the repeated sample.
+                        if j < JOINTS && msg.pid != ready_pids[j] {
+                            ready_pids[j] = msg.pid;
                             let last = session.last_command();
                             ports.send_resume(JointResume {
                                 cycle: k.saturating_sub(1),

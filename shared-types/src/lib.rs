@@ -14,7 +14,7 @@ pub mod trajectory;
 
 pub use config::{ConfigError, SessionConfig};
 pub use motor::{MotorParams, NominalModel, PAPER_MOTOR};
-pub use trajectory::DesiredTrajectory;
+pub use trajectory::{DesiredTrajectory, JointReference};
 
 /// Number of joints of the paper's articulated arm.
 pub const JOINTS: usize = 3;

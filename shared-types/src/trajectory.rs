@@ -59,6 +59,141 @@ impl DesiredTrajectory {
     }
 }
 
+/// Samples between exact evaluations of a [`JointReference`]'s phase.
+pub const REANCHOR_SAMPLES: u64 = 256;
+
+/// One joint's desired trajectory sampled at t_k = k Ts, as a controller needs it: the same
+/// values as [`DesiredTrajectory::desired`] to a few ulps, without the cosine's per-sample
+/// `cos` and `sin` (the quintic is evaluated as there). The cosine's phase at sample k = k0 + j, with k0 a multiple of
+/// [`REANCHOR_SAMPLES`], is the exact phase at k0 (one `sin_cos` per anchor) plus the
+/// tabulated step j omega Ts, joined by the angle-addition formulas (4 multiplies). Nothing
+/// accumulates from sample to sample, and the values depend on k alone: a controller that
+/// skipped samples or was restarted mid-run computes exactly what one that saw every sample
+/// does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointReference {
+    shape: TrajectoryShape,
+    /// q0 (rad).
+    start_rad: f64,
+    /// q0 + travel (rad).
+    end_rad: f64,
+    /// travel (rad).
+    travel_rad: f64,
+    /// T (s).
+    time_s: f64,
+    /// travel / T (rad/s).
+    mean_velocity: f64,
+    /// Phase rate pi / T (rad/s).
+    omega: f64,
+    /// Velocity amplitude travel pi / (2 T) (rad/s).
+    velocity_amplitude: f64,
+    /// Ts (s).
+    period_s: f64,
+    /// (cos, sin) of j omega Ts for j < REANCHOR_SAMPLES.
+    steps: Box<[(f64, f64)]>,
+    /// Time of the last sample (s), NaN before the first.
+    last_t: f64,
+    /// Its sample index.
+    k: u64,
+    /// (cos, sin) of the phase at the anchor k - k mod REANCHOR_SAMPLES.
+    anchor: (f64, f64),
+}
+
+impl JointReference {
+    /// Joint `joint` (0-based) of `trajectory`, sampled every `period_s` seconds.
+    pub fn new(trajectory: &DesiredTrajectory, joint: usize, period_s: f64) -> Self {
+        let tt = trajectory.time_s;
+        let travel = trajectory.travel_rad[joint];
+        let omega = PI / tt;
+        let steps = (0..REANCHOR_SAMPLES)
+            .map(|j| {
+                let (s, c) = (omega * (j as f64 * period_s)).sin_cos();
+                (c, s)
+            })
+            .collect();
+        Self {
+            shape: trajectory.shape,
+            start_rad: trajectory.start_rad[joint],
+            end_rad: trajectory.start_rad[joint] + travel,
+            travel_rad: travel,
+            time_s: tt,
+            mean_velocity: travel / tt,
+            omega,
+            velocity_amplitude: travel * PI / (2.0 * tt),
+            period_s,
+            steps,
+            last_t: f64::NAN,
+            k: 0,
+            anchor: (1.0, 0.0),
+        }
+    }
+
+    /// Desired position (rad) and velocity (rad/s) at sample time `t` (s).
+    #[inline(always)]
+    pub fn at(&mut self, t: f64) -> (f64, f64) {
+        if t >= self.time_s {
+            return (self.end_rad, 0.0);
+        }
+        let t = t.max(0.0);
+        match self.shape {
+            TrajectoryShape::Cosine => {
+                if (t - self.last_t - self.period_s).abs() <= 1e-9 * self.period_s {
+                    self.k += 1;
+                    if self.k.is_multiple_of(REANCHOR_SAMPLES) {
+                        self.set_anchor();
+                    }
+                } else if !self.seek(t) {
+                    // Not a sample time: evaluated exactly, and the next call seeks again.
+                    let (sin, cos) = (self.omega * t).sin_cos();
+                    self.last_t = f64::NAN;
+                    return self.cosine(cos, sin);
+                }
+                self.last_t = t;
+                let (ca, sa) = self.anchor;
+                let (cj, sj) = self.steps[(self.k % REANCHOR_SAMPLES) as usize];
+                self.cosine(ca * cj - sa * sj, sa * cj + ca * sj)
+            }
+            TrajectoryShape::Quintic => {
+                // No trigonometry to save: the exact trajectory's own arithmetic.
+                let s = t / self.time_s;
+                let s2 = s * s;
+                let s3 = s2 * s;
+                (
+                    self.start_rad + self.travel_rad * (10.0 * s3 - 15.0 * s3 * s + 6.0 * s3 * s2),
+                    self.mean_velocity * (30.0 * s2 - 60.0 * s3 + 30.0 * s3 * s),
+                )
+            }
+        }
+    }
+
+    #[inline]
+    fn cosine(&self, cos: f64, sin: f64) -> (f64, f64) {
+        (
+            self.start_rad + 0.5 * self.travel_rad * (1.0 - cos),
+            self.velocity_amplitude * sin,
+        )
+    }
+
+    /// The exact phase at the anchor of sample `self.k`.
+    fn set_anchor(&mut self) {
+        let k0 = self.k - self.k % REANCHOR_SAMPLES;
+        let (s, c) = (self.omega * (k0 as f64 * self.period_s)).sin_cos();
+        self.anchor = (c, s);
+    }
+
+    /// Moves to the sample at `t`; false when `t` is no sample time.
+    #[cold]
+    fn seek(&mut self, t: f64) -> bool {
+        let k = (t / self.period_s).round();
+        if (t - k * self.period_s).abs() > 1e-9 * self.period_s {
+            return false;
+        }
+        self.k = k as u64;
+        self.set_anchor();
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,6 +235,52 @@ mod tests {
                 let (qm, _) = tr.desired(0, t - h);
                 let (_, qd) = tr.desired(0, t);
                 assert!(((qp - qm) / (2.0 * h) - qd).abs() < 1e-7, "{shape:?} t={t}");
+            }
+        }
+    }
+
+    /// The sampled reference equals the exact trajectory to a few ulps along a whole run and
+    /// at the end of the move; and its values depend on the sample alone: skipping samples or
+    /// starting afresh mid-run gives bit-identical values to seeing every sample.
+    #[test]
+    fn joint_reference_follows_the_exact_trajectory_and_depends_on_the_sample_alone() {
+        for shape in [TrajectoryShape::Cosine, TrajectoryShape::Quintic] {
+            let tr = traj(shape);
+            for rate_hz in [1000.0, 10_000.0] {
+                for j in 0..JOINTS {
+                    let mut every = JointReference::new(&tr, j, 1.0 / rate_hz);
+                    let mut gappy = JointReference::new(&tr, j, 1.0 / rate_hz);
+                    let cycles = (6.0 * rate_hz) as u64;
+                    let mut worst = (0.0f64, 0.0f64);
+                    for k in 0..cycles {
+                        let t = k as f64 / rate_hz;
+                        let (q, qd) = every.at(t);
+                        let (q_ex, qd_ex) = tr.desired(j, t);
+                        worst.0 = worst.0.max((q - q_ex).abs());
+                        worst.1 = worst.1.max((qd - qd_ex).abs());
+                        // Skip samples now and then, as a late controller does; restart once.
+                        if k % 7919 == 3 || k % 7919 == 4 {
+                            continue;
+                        }
+                        if k == cycles / 3 {
+                            gappy = JointReference::new(&tr, j, 1.0 / rate_hz);
+                        }
+                        assert_eq!(
+                            gappy.at(t),
+                            (q, qd),
+                            "{shape:?} {rate_hz} Hz joint {j} k {k}"
+                        );
+                    }
+                    assert!(
+                        worst.0 <= 2e-15 && worst.1 <= 2e-15,
+                        "{shape:?} {rate_hz} Hz joint {j}: worst errors {worst:?}"
+                    );
+                    // Between samples it is the exact trajectory.
+                    let t = 1.234_567_89;
+                    let (q, qd) = gappy.at(t);
+                    let (q_ex, qd_ex) = tr.desired(j, t);
+                    assert!((q - q_ex).abs() < 1e-14 && (qd - qd_ex).abs() < 1e-14);
+                }
             }
         }
     }

@@ -198,6 +198,19 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
             "{name}: cores {cores:?}, expected all {expected:?}"
         );
         assert_loops_allocate_only_iceoryx2_loans(&rt_dir);
+        // Nobody restarted, so the plant resumed nobody, however the controllers' repeated
+        // Ready messages interleaved with the first sample.
+        let plant: Value = serde_json::from_str(
+            &std::fs::read_to_string(rt_dir.join("plant.json")).expect("plant.json"),
+        )
+        .expect("json");
+        let resumes = plant["events"]
+            .as_array()
+            .expect("events")
+            .iter()
+            .filter(|e| e["kind"] == "resume_sent")
+            .count();
+        assert_eq!(resumes, 0, "{name}: resumes sent without a restart");
         eprintln!("real time 1 kHz, cores {name}: {misses} deadline misses; {identical} of {} rows bit-identical to lockstep", rt_rows.len());
         assert_nothing_left(&before, &s);
     }
