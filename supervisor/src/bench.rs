@@ -24,13 +24,17 @@ pub struct BenchPlan {
     pub rt: bool,
     /// Core placements to measure.
     pub cores: Vec<CorePlacement>,
+    /// Rounds of the real-time matrix, each with its own timer baselines (at least 1).
+    pub rounds: usize,
     /// Where the runs go.
     pub dir: PathBuf,
 }
 
-/// One real-time combination.
+/// One real-time combination in one round.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RealtimeRow {
+    /// Round of the matrix (0-based).
+    pub round: usize,
     /// Rate (Hz).
     pub rate_hz: f64,
     /// Topology.
@@ -99,6 +103,8 @@ pub struct TimerRow {
     pub pacing: PacingStrategy,
     /// Where it ran: pinned to the plant's core, or not.
     pub cores: CorePlacement,
+    /// Round of the matrix (0-based).
+    pub round: usize,
     /// Busy threads beside it (off its core when it is pinned).
     pub busy_threads: usize,
     /// Periods whose wake-up came after the deadline / periods.
@@ -203,6 +209,7 @@ fn timer_baseline(
         rate_hz: cfg.rate_hz,
         pacing: cfg.realtime.pacing(),
         cores: cfg.realtime.cores,
+        round: 0,
         busy_threads,
         miss_rate: v["deadline_misses"].as_u64().unwrap_or(0) as f64 / cycles as f64,
         wake_jitter: serde_json::from_value(v["wake_jitter"].clone()).unwrap_or_default(),
@@ -251,58 +258,62 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     }
     let mut timer: Vec<TimerRow> = Vec::new();
     let mut realtime = Vec::new();
-    for &rate in &plan.rates_hz {
-        let base = realtime_config(rate, plan.duration_s, plan.rt);
-        for cfg in combinations(&base, &plan.cores) {
-            let skipped = skip_reason(&cfg);
-            let (t, loaded) = if skipped.is_some() {
-                (None, None)
-            } else {
-                // Baseline 2, once per rate, pacing and placement: the bare timer loop.
-                (
-                    Some(timer_for(&mut timer, &cfg, &plan.dir, 0)?),
-                    Some(timer_for(&mut timer, &cfg, &plan.dir, 1)?),
-                )
-            };
-            let mut row = RealtimeRow {
-                rate_hz: rate,
-                topology: cfg.topology,
-                wait: cfg.realtime.wait,
-                cores: cfg.realtime.cores,
-                pacing: cfg.realtime.pacing(),
-                skipped,
-                cycles: 0,
-                miss_rate: 0.0,
-                timer_miss_rate: t.unwrap_or(0.0),
-                loaded_timer_miss_rate: loaded.unwrap_or(0.0),
-                miss_ratio_to_timer: 0.0,
-                miss_ratio_to_loaded_timer: 0.0,
-                round_trip: Default::default(),
-                wake_jitter: Default::default(),
-                compute: Default::default(),
-                plant_cpu_share: 0.0,
-                controllers_cpu_share: 0.0,
-                run: String::new(),
-            };
-            if row.skipped.is_none() {
-                let name = format!("rt_{}hz_{}", rate as u64, label(&cfg));
-                eprintln!("bench: {name} ...");
-                let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
-                let s = &o.summary;
-                let wall = s.wall_s.max(1e-9);
-                row.cycles = s.cycles_run;
-                row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
-                row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
-                row.miss_ratio_to_loaded_timer = ratio(row.miss_rate, row.loaded_timer_miss_rate);
-                row.round_trip = s.latency_ns.round_trip;
-                row.wake_jitter = s.latency_ns.wake_jitter;
-                row.compute = s.latency_ns.controller_compute;
-                row.plant_cpu_share = s.plant_cpu_s / wall;
-                row.controllers_cpu_share =
-                    s.grants.controllers.iter().map(|c| c.cpu_s).sum::<f64>() / wall;
-                row.run = o.run_dir.display().to_string();
+    for round in 0..plan.rounds.max(1) {
+        for &rate in &plan.rates_hz {
+            let base = realtime_config(rate, plan.duration_s, plan.rt);
+            for cfg in combinations(&base, &plan.cores) {
+                let skipped = skip_reason(&cfg);
+                let (t, loaded) = if skipped.is_some() {
+                    (None, None)
+                } else {
+                    // Baseline 2, once per round, rate, pacing and placement: the bare timer loop.
+                    (
+                        Some(timer_for(&mut timer, &cfg, &plan.dir, round, 0)?),
+                        Some(timer_for(&mut timer, &cfg, &plan.dir, round, 1)?),
+                    )
+                };
+                let mut row = RealtimeRow {
+                    round,
+                    rate_hz: rate,
+                    topology: cfg.topology,
+                    wait: cfg.realtime.wait,
+                    cores: cfg.realtime.cores,
+                    pacing: cfg.realtime.pacing(),
+                    skipped,
+                    cycles: 0,
+                    miss_rate: 0.0,
+                    timer_miss_rate: t.unwrap_or(0.0),
+                    loaded_timer_miss_rate: loaded.unwrap_or(0.0),
+                    miss_ratio_to_timer: 0.0,
+                    miss_ratio_to_loaded_timer: 0.0,
+                    round_trip: Default::default(),
+                    wake_jitter: Default::default(),
+                    compute: Default::default(),
+                    plant_cpu_share: 0.0,
+                    controllers_cpu_share: 0.0,
+                    run: String::new(),
+                };
+                if row.skipped.is_none() {
+                    let name = format!("rt_{}hz_{}_round{round}", rate as u64, label(&cfg));
+                    eprintln!("bench: {name} ...");
+                    let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
+                    let s = &o.summary;
+                    let wall = s.wall_s.max(1e-9);
+                    row.cycles = s.cycles_run;
+                    row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
+                    row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
+                    row.miss_ratio_to_loaded_timer =
+                        ratio(row.miss_rate, row.loaded_timer_miss_rate);
+                    row.round_trip = s.latency_ns.round_trip;
+                    row.wake_jitter = s.latency_ns.wake_jitter;
+                    row.compute = s.latency_ns.controller_compute;
+                    row.plant_cpu_share = s.plant_cpu_s / wall;
+                    row.controllers_cpu_share =
+                        s.grants.controllers.iter().map(|c| c.cpu_s).sum::<f64>() / wall;
+                    row.run = o.run_dir.display().to_string();
+                }
+                realtime.push(row);
             }
-            realtime.push(row);
         }
     }
     let report = BenchReport {
@@ -330,6 +341,7 @@ fn timer_for(
     timer: &mut Vec<TimerRow>,
     cfg: &SessionConfig,
     dir: &Path,
+    round: usize,
     busy_threads: usize,
 ) -> Result<f64, RunError> {
     let pacing = cfg.realtime.pacing();
@@ -338,17 +350,19 @@ fn timer_for(
         t.rate_hz == cfg.rate_hz
             && t.pacing == pacing
             && t.cores == cores
+            && t.round == round
             && t.busy_threads == busy_threads
     }) {
         return Ok(t.miss_rate);
     }
     let name = format!(
-        "timer_{}hz_{pacing:?}_{cores:?}_busy{busy_threads}",
+        "timer_{}hz_{pacing:?}_{cores:?}_busy{busy_threads}_round{round}",
         cfg.rate_hz as u64
     )
     .to_lowercase();
     eprintln!("bench: {name} ...");
-    let row = timer_baseline(cfg, &dir.join(name), busy_threads)?;
+    let mut row = timer_baseline(cfg, &dir.join(name), busy_threads)?;
+    row.round = round;
     let rate = row.miss_rate;
     timer.push(row);
     Ok(rate)
@@ -410,6 +424,55 @@ fn pct(x: f64) -> String {
     format!("{:.3} %", x * 100.0)
 }
 
+/// With more than one round: each combination's miss rates over the rounds, their median, and
+/// the median of the same rounds' timer baselines.
+fn render_rounds(o: &mut String, r: &BenchReport) {
+    let run: Vec<&RealtimeRow> = r.realtime.iter().filter(|x| x.skipped.is_none()).collect();
+    if !run.iter().any(|x| x.round > 0) {
+        return;
+    }
+    let _ = writeln!(o, "\n## Over the rounds\n\n| rate (Hz) | topology | wait | cores | miss rate per round | median | timer median | ratio | loaded timer median | ratio |\n|---|---|---|---|---|---|---|---|---|---|");
+    let mut seen: Vec<(u64, Topology, WaitStrategy, CorePlacement)> = Vec::new();
+    for x in &run {
+        let key = (x.rate_hz as u64, x.topology, x.wait, x.cores);
+        if seen.contains(&key) {
+            continue;
+        }
+        seen.push(key);
+        let same: Vec<&&RealtimeRow> = run
+            .iter()
+            .filter(|y| (y.rate_hz as u64, y.topology, y.wait, y.cores) == key)
+            .collect();
+        let per_round: Vec<String> = same.iter().map(|y| pct(y.miss_rate)).collect();
+        let miss = median(same.iter().map(|y| y.miss_rate).collect());
+        let timer = median(same.iter().map(|y| y.timer_miss_rate).collect());
+        let loaded = median(same.iter().map(|y| y.loaded_timer_miss_rate).collect());
+        let _ = writeln!(
+            o,
+            "| {} | {:?} | {:?} | {:?} | {} | {} | {} | {:.2} | {} | {:.2} |",
+            x.rate_hz,
+            x.topology,
+            x.wait,
+            x.cores,
+            per_round.join(", "),
+            pct(miss),
+            pct(timer),
+            ratio(miss, timer),
+            pct(loaded),
+            ratio(miss, loaded)
+        );
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => 0.0,
+        n if n % 2 == 1 => v[n / 2],
+        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
+    }
+}
+
 /// The tables as markdown (also what the terminal shows).
 pub fn render_markdown(r: &BenchReport) -> String {
     let mut o = String::new();
@@ -437,12 +500,13 @@ pub fn render_markdown(r: &BenchReport) -> String {
     let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, run just before; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (a spinning controller's CPU demand; with both vCPUs busy the host preempts them).\n");
     let _ = writeln!(
         o,
-        "| rate (Hz) | topology | wait | cores | pacing | miss rate | timer | ratio | loaded timer | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| round | rate (Hz) | topology | wait | cores | pacing | miss rate | timer | ratio | loaded timer | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for x in r.realtime.iter().filter(|x| x.skipped.is_none()) {
         let _ = writeln!(
             o,
-            "| {} | {:?} | {:?} | {:?} | {:?} | {} | {} | {:.2} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
+            "| {} | {} | {:?} | {:?} | {:?} | {:?} | {} | {} | {:.2} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
+            x.round + 1,
             x.rate_hz,
             x.topology,
             x.wait,
@@ -464,6 +528,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             x.controllers_cpu_share * 100.0
         );
     }
+    render_rounds(&mut o, r);
     let mut skipped: Vec<String> = Vec::new();
     for x in &r.realtime {
         if let Some(reason) = &x.skipped {

@@ -127,6 +127,10 @@ pub struct BenchArgs {
     /// Core placements to measure, comma-separated.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "any,shared")]
     pub cores: Vec<CoresArg>,
+    /// Rounds of the real-time matrix, each with its own timer baselines; more than one adds
+    /// a table of medians.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub rounds: u32,
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,

@@ -159,6 +159,7 @@ fn bench(args: &BenchArgs) -> ExitCode {
         duration_s: args.duration_s,
         rt: args.rt,
         cores: args.cores.iter().map(|&c| c.into()).collect(),
+        rounds: args.rounds as usize,
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
     };
     match supervisor::bench::run_bench(&plan, &stop) {

@@ -1,0 +1,83 @@
+//! `supervisor bench` end to end, shortened: real sessions and real timer baselines, checked
+//! for what the report must hold (never for how fast anything was).
+
+use serde_json::Value;
+use stack_tests::*;
+
+#[test]
+fn bench_measures_every_combination_against_its_own_baselines_per_round() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("bench").join("out");
+    let out_dir = dir.display().to_string();
+    let out = supervisor(&[
+        "bench",
+        "--rates-hz",
+        "1000",
+        "--duration-s",
+        "0.1",
+        "--cores",
+        "shared",
+        "--rounds",
+        "2",
+        "--out",
+        &out_dir,
+    ]);
+    assert_exit(&out, 0);
+    let r: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("bench.json")).expect("bench.json"),
+    )
+    .expect("json");
+    // Lockstep: the shared placement runs event waits only, both topologies, 50,000 cycles.
+    let lockstep = r["lockstep"].as_array().expect("lockstep");
+    assert_eq!(lockstep.len(), 2, "{lockstep:?}");
+    for l in lockstep {
+        assert_eq!(l["cycles"].as_u64(), Some(50_000));
+        assert_eq!(l["wait"], "event");
+        assert!(l["ratio_to_in_process"].as_f64().expect("ratio") > 0.0);
+    }
+    assert!(r["in_process_cycles_per_s"].as_f64().expect("in-process") > 0.0);
+    // Real time: 2 topologies x 3 waits, per round; spinning and hybrid waits on one core are
+    // refused by validation, with the reason.
+    let rt = r["realtime"].as_array().expect("realtime");
+    assert_eq!(rt.len(), 2 * 6);
+    for x in rt {
+        let wait = x["wait"].as_str().expect("wait");
+        match x["skipped"].as_str() {
+            Some(reason) => {
+                assert_ne!(wait, "event", "{x}");
+                assert!(reason.contains("realtime.wait"), "{reason}");
+            }
+            None => {
+                assert_eq!(wait, "event");
+                assert_eq!(x["cycles"].as_u64(), Some(100));
+                assert_eq!(x["pacing"], "spin");
+                let miss = x["miss_rate"].as_f64().expect("miss rate");
+                assert!((0.0..=1.0).contains(&miss));
+                assert_eq!(x["round_trip"]["count"].as_u64().map(|c| c <= 100), Some(true));
+            }
+        }
+    }
+    for round in [0, 1] {
+        assert_eq!(
+            rt.iter()
+                .filter(|x| x["round"] == round && x["skipped"].is_null())
+                .count(),
+            2
+        );
+    }
+    // The bare timer: once per round, idle and beside a busy thread, on the shared core.
+    let timer = r["timer"].as_array().expect("timer");
+    assert_eq!(timer.len(), 4, "{timer:?}");
+    for t in timer {
+        assert_eq!(t["cores"], "shared");
+        assert_eq!(t["pacing"], "spin");
+        assert_eq!(t["wake_jitter"]["count"].as_u64(), Some(100));
+    }
+    let md = std::fs::read_to_string(dir.join("bench.md")).expect("bench.md");
+    assert!(md.contains("## Over the rounds"), "{md}");
+    assert!(md.contains("Not run"), "{md}");
+    let after = iceoryx2_resources();
+    let new: Vec<_> = after.difference(&before).collect();
+    assert!(new.is_empty(), "iceoryx2 resources left behind: {new:?}");
+}
