@@ -3,11 +3,16 @@
 //!
 //! With three Gaussian sets at -1, 0, 1 per input and the full 3x3 rule grid, the fuzzy basis
 //! of eq. (24) factorises into per-input normalised memberships, `zeta_ab = mhat_a(x1) mhat_b(x2)`.
-//! Each input then needs one `exp`, taken relative to its largest membership, so nothing
-//! overflows or underflows to 0/0 however large |x| grows (SPEC §2).
+//! Each input then needs one `exp`, taken relative to the outer set on its side, so nothing
+//! underflows to 0/0 however large |x| grows (SPEC §2), and one division normalises both
+//! inputs at once (two for sets so narrow that the shared one could overflow).
 
 /// Number of fuzzy rules (3 sets on each of 2 inputs).
 pub const RULES: usize = 9;
+
+/// Largest exp(1/sigma^2) for which both inputs share one normalising division: unnormalised
+/// products stay below 9e200 times p^, far from overflow (sigma >= 0.066).
+const SHARED_SCALE_LIMIT: f64 = 1e100;
 
 /// Fuzzy basis zeta (eq. 24) of the NAFC's uncertainty estimator, indexed `l = 3a + b`
 /// with a over x1's sets and b over x2's, each in the order N, Z, P.
@@ -35,7 +40,8 @@ impl FuzzyEstimator {
 
     /// Memberships (N, Z, P) of one input relative to the outer set on x's side, and their
     /// sum: mu_Z/mu_outer = exp((1 - 2|x|)/sigma^2) and mu_far/mu_outer = exp(-4|x|/sigma^2),
-    /// both from one exp(-2|x|/sigma^2). Each lies in [0, 1], the sum in [1, 3].
+    /// both from one exp(-2|x|/sigma^2). The outer one is 1, the far one at most 1, the Z one
+    /// at most exp(1/sigma^2) (below 1 once |x| > 1/2).
     #[inline]
     fn relative_memberships(&self, x: f64) -> ([f64; 3], f64) {
         let w = (-2.0 * x.abs() * self.inv_sigma2).exp();
@@ -62,6 +68,16 @@ impl FuzzyEstimator {
     pub fn memberships(&self, e: f64, edot: f64) -> Memberships {
         let (x1, sum1) = self.relative_memberships(self.k1 * e);
         let (x2, sum2) = self.relative_memberships(self.k2 * edot);
+        if self.exp_inv_sigma2 > SHARED_SCALE_LIMIT {
+            // Narrow sets: products of unnormalised memberships could overflow, so each input
+            // is normalised on its own (one more division).
+            let (i1, i2) = (1.0 / sum1, 1.0 / sum2);
+            return Memberships {
+                x1: x1.map(|v| v * i1),
+                x2: x2.map(|v| v * i2),
+                scale: 1.0,
+            };
+        }
         Memberships {
             x1,
             x2,
@@ -79,11 +95,12 @@ impl FuzzyEstimator {
 /// The fuzzy basis in factorised form: zeta_ab = x1[a] x2[b] scale (eq. 24), `l = 3a + b`.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Memberships {
-    /// x1's memberships (N, Z, P), relative to its outer set on x1's side.
+    /// x1's memberships (N, Z, P), relative to its outer set on x1's side (normalised already
+    /// for very narrow sets).
     pub x1: [f64; 3],
     /// x2's, likewise.
     pub x2: [f64; 3],
-    /// 1 / (sum of x1's * sum of x2's).
+    /// What normalises x1[a] x2[b]: 1 / (sum of x1's * sum of x2's), or 1.
     pub scale: f64,
 }
 
@@ -239,6 +256,31 @@ mod tests {
             m.add_scaled_basis(g, &mut q);
             for l in 0..RULES {
                 assert!((q[l] - (p[l] + g * z[l])).abs() <= 1e-15 * (p[l].abs() + 1.0));
+            }
+        }
+    }
+
+    /// At the narrowest sets validation allows, the basis is still a partition of unity and
+    /// p . zeta finite where both errors are zero (unnormalised products would overflow).
+    #[test]
+    fn narrowest_sets_stay_finite_at_zero_error() {
+        for sigma in [0.04, 0.05, 0.066, 0.07, 0.1] {
+            let f = FuzzyEstimator::new(1.0, 1000.0, sigma);
+            let p: [f64; RULES] = std::array::from_fn(|l| 1.0 + l as f64);
+            for (e, edot) in [(0.0, 0.0), (1e-3, -2e-4), (0.3, 0.0), (-0.6, 1e-3)] {
+                let m = f.memberships(e, edot);
+                let z = m.basis();
+                assert!(
+                    z.iter().all(|v| v.is_finite() && *v >= 0.0),
+                    "{sigma} {z:?}"
+                );
+                assert!((z.iter().sum::<f64>() - 1.0).abs() < 1e-15, "{sigma} {z:?}");
+                let direct: f64 = z.iter().zip(&p).map(|(z, p)| z * p).sum();
+                let fhat = m.weighted_sum(&p);
+                assert!(
+                    (fhat - direct).abs() <= 1e-13,
+                    "{sigma}: {fhat} vs {direct}"
+                );
             }
         }
     }

@@ -68,8 +68,8 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     }
-    let core = cfg.realtime.cores.core(true);
-    let grants = setup_realtime(core, cfg.realtime.rt, cfg.realtime.rt_priority);
+    let core = cfg.realtime.core(true);
+    let grants = setup_realtime(core, &cfg.realtime);
     let mut controllers: Vec<JointController> = joints
         .iter()
         .map(|j| JointController::from_config(&cfg, j - 1))

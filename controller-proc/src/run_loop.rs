@@ -176,8 +176,11 @@ pub fn run(
         iceoryx2_loans: 0,
     };
     let pid = std::process::id();
-    // Handshake: Ready for every hosted joint, repeated until the first sample shows up (and,
-    // for a restarted controller, until the plant has said where each joint stood).
+    // With the pid, this tells the plant one process from another (pids can be reused).
+    let started_ns = monotonic_ns();
+    // Handshake: Ready (Rejoin when restarted) for every hosted joint, repeated until the first
+    // sample shows up (and, for a restarted controller, until the plant has said where each
+    // joint stood).
     let mut first: Option<PlantSample> = None;
     let mut to_resume: Vec<usize> = if opts.resume {
         controllers.iter().map(|c| c.joint).collect()
@@ -189,7 +192,11 @@ pub fn run(
             return Ok(report);
         }
         for c in controllers.iter() {
-            ports.send(JointCommand::ready(c.joint as u32, pid))?;
+            ports.send(if opts.resume {
+                JointCommand::rejoin(c.joint as u32, pid, started_ns)
+            } else {
+                JointCommand::ready(c.joint as u32, pid)
+            })?;
         }
         ports.notify()?;
         ports.wait_for_sample(READY_REPEAT)?;

@@ -53,10 +53,10 @@ enum Command {
         /// Session file (TOML); its rate, duration, deadline, pacing, cores and RT apply.
         #[arg(long)]
         config: PathBuf,
-        /// Busy-looping threads to run meanwhile, standing in for spinning controllers: on a
-        /// VM, two busy vCPUs are what makes the host preempt them.
-        #[arg(long, default_value_t = 0)]
-        busy_threads: usize,
+        /// Busy-looping threads to run meanwhile, standing in for spinning controllers or other
+        /// work: on a VM, two busy vCPUs are what makes the host preempt them.
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u16).range(0..=64))]
+        busy_threads: u16,
     },
     /// Evaluate the arm's dynamics at the states of a JSON file and print them as JSON.
     Dynamics {
@@ -101,23 +101,20 @@ fn main() -> ExitCode {
             };
             let stop = Arc::new(AtomicBool::new(false));
             let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
-            let core = cfg.realtime.cores.core(false);
+            let core = cfg.realtime.core(false);
             let busy: Vec<_> = (0..busy_threads)
                 .map(|_| {
                     let stop = Arc::clone(&stop);
                     std::thread::spawn(move || {
-                        // Beside a pinned timer the load goes to the other cores, where the
-                        // session's other processes would be.
-                        if let Some(c) = core {
-                            shared_types::os::avoid_core(c);
-                        }
+                        // Beside a pinned timer the load goes to the other cores.
+                        let _off = core.map(shared_types::os::OffCore::new);
                         while !stop.load(Ordering::Relaxed) {
                             std::hint::spin_loop();
                         }
                     })
                 })
                 .collect();
-            let grants = setup_realtime(core, cfg.realtime.rt, cfg.realtime.rt_priority);
+            let grants = setup_realtime(core, &cfg.realtime);
             let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
             let (misses, lateness) =
                 plant_proc::run_loop::timer_baseline(&pacing, cfg.cycles(), &stop);
@@ -170,11 +167,7 @@ fn run_plant(
             return ExitCode::FAILURE;
         }
     }
-    let grants = setup_realtime(
-        cfg.realtime.cores.core(false),
-        cfg.realtime.rt,
-        cfg.realtime.rt_priority,
-    );
+    let grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
     let mut session = PlantSession::new(cfg);
     let ports = match PlantPorts::create(session_id) {
         Ok(p) => p,
@@ -185,8 +178,8 @@ fn run_plant(
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
     let (report, error) = match handshake(&ports, Duration::from_secs_f64(hs_s), &stop) {
-        Ok(ready_pids) => {
-            let (report, outcome) = run(&mut session, &ports, &pacing, ready_pids, &stop);
+        Ok(_) => {
+            let (report, outcome) = run(&mut session, &ports, &pacing, &stop);
             (Some(report), outcome.err().map(|e| e.to_string()))
         }
         Err(e) => (None, Some(e.to_string())),

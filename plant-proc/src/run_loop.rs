@@ -269,30 +269,29 @@ fn missing_joints(mask: u32, expected: u32) -> Vec<usize> {
         .collect()
 }
 
-/// Waits until every joint's controller has sent Ready (its subscriber exists by then, so no
-/// sample is lost); returns the process id that said Ready for each joint (0 for a joint
-/// still missing when a stop request ends the wait early).
+/// Waits until every joint's controller has sent Ready or Rejoin (its subscriber exists by
+/// then, so no sample is lost); returns early, false, on a stop request. A Rejoin (a
+/// controller restarted before the first cycle) is answered in the cycles, where it repeats.
 pub fn handshake(
     ports: &PlantPorts,
     timeout: Duration,
     stop: &AtomicBool,
-) -> Result<[u32; JOINTS], PlantLoopError> {
+) -> Result<bool, PlantLoopError> {
     let all = (1u32 << JOINTS) - 1;
     let mut ready = 0u32;
-    let mut pids = [0u32; JOINTS];
     let start = monotonic_ns();
     while ready != all {
         if stop.load(Ordering::Relaxed) {
-            return Ok(pids);
+            return Ok(false);
         }
         while let Some(msg) = ports
             .subscriber
             .receive()
             .map_err(|e| TransportError::new("receive handshake", e))?
         {
-            if msg.kind() == Some(CommandKind::Ready) && (msg.joint as usize) < JOINTS {
+            let handshake = matches!(msg.kind(), Some(CommandKind::Ready | CommandKind::Rejoin));
+            if handshake && (msg.joint as usize) < JOINTS {
                 ready |= 1 << msg.joint;
-                pids[msg.joint as usize] = msg.pid;
             }
         }
         if ready == all {
@@ -307,11 +306,10 @@ pub fn handshake(
         ports.wait_for_command(POLL_SLICE)?;
     }
     ports.drain_notifications();
-    Ok(pids)
+    Ok(true)
 }
 
-/// Runs the session's cycles over `ports` until done or `stop` is set; `ready_pids` are the
-/// processes [`handshake`] heard from.
+/// Runs the session's cycles over `ports` until done or `stop` is set.
 ///
 /// The report comes back whatever happens, with the error that ended the run, if any; the
 /// last sample (final, or interrupted on a stop or an error) is always published, so the
@@ -320,7 +318,6 @@ pub fn run(
     session: &mut PlantSession,
     ports: &PlantPorts,
     pacing: &Pacing,
-    ready_pids: [u32; JOINTS],
     stop: &AtomicBool,
 ) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
@@ -346,8 +343,7 @@ pub fn run(
     let wall_start = monotonic_ns();
     let allocations_before = allocations();
     let loans_before = ports.loans.get();
-    let outcome =
-        connected.and_then(|_| cycles(session, ports, pacing, ready_pids, stop, &mut report));
+    let outcome = connected.and_then(|_| cycles(session, ports, pacing, stop, &mut report));
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
     report.loop_allocations = allocations() - allocations_before;
     report.iceoryx2_loans = ports.loans.get() - loans_before;
@@ -377,7 +373,6 @@ fn cycles(
     session: &mut PlantSession,
     ports: &PlantPorts,
     pacing: &Pacing,
-    mut ready_pids: [u32; JOINTS],
     stop: &AtomicBool,
     report: &mut LoopReport,
 ) -> Result<(), PlantLoopError> {
@@ -386,6 +381,8 @@ fn cycles(
         action: session.safe_action,
     };
     let mut joints = [JointWatch::default(); JOINTS];
+    // The (pid, start time) of the last process each joint's Rejoin was answered for.
+    let mut rejoined = [(0u32, 0u64); JOINTS];
     let realtime = pacing.mode == Mode::Realtime;
     // Spinning readers poll; only blocking ones need the notification's system call.
     let notify = pacing.wait != WaitStrategy::Spin;
@@ -499,13 +496,15 @@ fn cycles(
                         last_received = monotonic_ns();
                     }
                     Verdict::Late => report.late_commands += 1,
-                    Verdict::Handshake => {
+                    // A Ready still queued from the handshake: that process has its sample.
+                    Verdict::Handshake { rejoin: false } => {}
+                    Verdict::Handshake { rejoin: true } => {
                         let j = msg.joint as usize;
-                        // A controller repeats Ready until its first sample arrives, so one
-                        // may still be queued from a process already answered: only a new
-                        // process (a restart) gets the resume and the repeated sample.
-                        if j < JOINTS && msg.pid != ready_pids[j] {
-                            ready_pids[j] = msg.pid;
+                        // A restarted controller repeats Rejoin until it has its resume and a
+                        // sample: each process (pid, start time) is answered once.
+                        let process = (msg.pid, msg.cycle);
+                        if j < JOINTS && rejoined[j] != process {
+                            rejoined[j] = process;
                             let last = session.last_command();
                             ports.send_resume(JointResume {
                                 cycle: k.saturating_sub(1),
@@ -720,8 +719,11 @@ pub enum Verdict {
     },
     /// A valid command for an earlier cycle.
     Late,
-    /// A Ready message (a restarted controller's, once running).
-    Handshake,
+    /// A Ready message, or a restarted controller's Rejoin.
+    Handshake {
+        /// Whether it is a Rejoin, which asks for the joint's resume.
+        rejoin: bool,
+    },
     /// Non-finite values, an unknown joint or kind, or a future cycle.
     Reject,
 }
@@ -731,7 +733,8 @@ pub enum Verdict {
 #[inline]
 pub fn accept(msg: &JointCommand, cycle: u64, u_max: f64) -> Verdict {
     match msg.kind() {
-        Some(CommandKind::Ready) => return Verdict::Handshake,
+        Some(CommandKind::Ready) => return Verdict::Handshake { rejoin: false },
+        Some(CommandKind::Rejoin) => return Verdict::Handshake { rejoin: true },
         Some(CommandKind::Voltage) => {}
         None => return Verdict::Reject,
     }
@@ -804,7 +807,11 @@ mod tests {
         assert_eq!(accept(&unknown, 5, 40.0), Verdict::Reject);
         assert_eq!(
             accept(&JointCommand::ready(1, 1), 5, 40.0),
-            Verdict::Handshake
+            Verdict::Handshake { rejoin: false }
+        );
+        assert_eq!(
+            accept(&JointCommand::rejoin(1, 1, 99), 5, 40.0),
+            Verdict::Handshake { rejoin: true }
         );
     }
 }

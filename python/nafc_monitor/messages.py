@@ -22,6 +22,8 @@ SAMPLE_INTERRUPTED = 2
 COMMAND_VOLTAGE = 0
 #: JointCommand.kind: the controller of `joint` is connected (CommandKind::Ready).
 COMMAND_READY = 1
+#: JointCommand.kind: a restarted controller of `joint` asks to resume (CommandKind::Rejoin).
+COMMAND_REJOIN = 2
 
 #: Prefix of every service name of the stack (services::SERVICE_PREFIX).
 SERVICE_PREFIX = "nafc_stack"

@@ -145,22 +145,11 @@ pub enum CorePlacement {
     Any,
     /// Plant on core 0, controllers on core 1.
     Split,
-    /// Plant and every controller on the last core; the supervisor keeps off it. With the
+    /// Plant and every controller on one core (`shared_core`); the supervisor keeps off it. With the
     /// plant pacing by spin, that core never idles, so a notification wakes its reader with a
     /// context switch instead of a cross-core interrupt into an idle vCPU, and the other
     /// cores are left to the rest of the machine.
     Shared,
-}
-
-impl CorePlacement {
-    /// The core of one process: the plant's (`controller = false`) or a controller's.
-    pub fn core(self, controller: bool) -> Option<usize> {
-        match self {
-            CorePlacement::Any => None,
-            CorePlacement::Split => Some(controller as usize),
-            CorePlacement::Shared => Some(crate::os::online_cores() - 1),
-        }
-    }
 }
 
 /// The whole session (SPEC §6).
@@ -274,10 +263,18 @@ pub struct RealtimeConfig {
     /// scheduler's freedom to move a process beats a fixed split (measured in `supervisor
     /// bench`); `shared` is what meets 10 kHz here.
     pub cores: CorePlacement,
+    /// The core of `cores = "shared"`; unset, the highest core the supervisor may run on (it
+    /// writes the one it chose into the run's session.toml).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shared_core: Option<usize>,
     /// Ask for SCHED_FIFO and mlockall (granted only where permitted).
     pub rt: bool,
     /// SCHED_FIFO priority when `rt` is on (1-99).
     pub rt_priority: i32,
+    /// Nice value of the plant and controllers (-20 to 19; below 0 needs CAP_SYS_NICE or
+    /// RLIMIT_NICE). Under SCHED_OTHER a lower value gives them a larger share of a contended
+    /// core and makes the load balancer move other work away from it.
+    pub nice: i32,
 }
 
 /// Which joint a fault acts on: a 1-based index, as in the paper, or "all".
@@ -480,6 +477,19 @@ impl WaitStrategy {
 }
 
 impl RealtimeConfig {
+    /// The core of one process, the plant's (`controller = false`) or a controller's, if
+    /// it is pinned.
+    pub fn core(&self, controller: bool) -> Option<usize> {
+        match self.cores {
+            CorePlacement::Any => None,
+            CorePlacement::Split => Some(controller as usize),
+            CorePlacement::Shared => Some(
+                self.shared_core
+                    .unwrap_or_else(crate::os::highest_allowed_core),
+            ),
+        }
+    }
+
     /// The plant's pacing, with the default resolved.
     pub fn pacing(&self) -> PacingStrategy {
         match (self.pacing, self.cores, self.wait) {
@@ -500,8 +510,10 @@ impl Default for RealtimeConfig {
             spin_budget_us: 50.0,
             pacing: None,
             cores: CorePlacement::Any,
+            shared_core: None,
             rt: false,
             rt_priority: 80,
+            nice: 0,
         }
     }
 }
@@ -729,6 +741,23 @@ impl SessionConfig {
                 "realtime.pacing",
                 "\"spin\"",
                 "cannot be combined with realtime.rt = true: a SCHED_FIFO plant spinning between periods starves its core until RT throttling stalls it (cores = \"shared\" paces by spin unless pacing says otherwise)",
+            ));
+        }
+        if let Some(core) = rt.shared_core {
+            let online = crate::os::online_cores();
+            if core >= online {
+                return Err(ConfigError::invalid(
+                    "realtime.shared_core",
+                    core,
+                    format!("must be an online core, 0 to {}", online - 1),
+                ));
+            }
+        }
+        if !(-20..=19).contains(&rt.nice) {
+            return Err(ConfigError::invalid(
+                "realtime.nice",
+                rt.nice,
+                "must be a nice value from -20 to 19",
             ));
         }
         if !(1..=99).contains(&rt.rt_priority) {
@@ -978,13 +1007,22 @@ mod tests {
             pacing("[realtime]\nwait = \"spin\"\npacing = \"sleep\""),
             PacingStrategy::Sleep
         );
-        let cfg = parse("[realtime]\ncores = \"split\"").expect("valid");
-        assert_eq!(cfg.realtime.cores.core(false), Some(0));
-        assert_eq!(cfg.realtime.cores.core(true), Some(1));
-        let last = crate::os::online_cores() - 1;
-        assert_eq!(CorePlacement::Shared.core(false), Some(last));
-        assert_eq!(CorePlacement::Shared.core(true), Some(last));
-        assert_eq!(CorePlacement::Any.core(true), None);
+        let rt = |text: &str| parse(text).expect("valid").realtime;
+        let split = rt("[realtime]\ncores = \"split\"");
+        assert_eq!((split.core(false), split.core(true)), (Some(0), Some(1)));
+        let shared = rt("[realtime]\ncores = \"shared\"");
+        let highest = crate::os::highest_allowed_core();
+        assert_eq!(
+            (shared.core(false), shared.core(true)),
+            (Some(highest), Some(highest))
+        );
+        let chosen = rt("[realtime]\ncores = \"shared\"\nshared_core = 0");
+        assert_eq!((chosen.core(false), chosen.core(true)), (Some(0), Some(0)));
+        assert_eq!(rt("").core(true), None);
+        assert_eq!(
+            invalid_key("[realtime]\ncores = \"shared\"\nshared_core = 4096"),
+            "realtime.shared_core"
+        );
         // What is written back reads the same.
         let cfg = parse("[realtime]\ncores = \"shared\"\npacing = \"hybrid\"").expect("valid");
         assert_eq!(parse(&cfg.to_toml_string()).expect("round trip"), cfg);

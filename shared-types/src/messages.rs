@@ -44,6 +44,10 @@ pub enum CommandKind {
     Voltage = 0,
     /// The controller of `joint` is connected and subscribed; the plant may start.
     Ready = 1,
+    /// Ready from a restarted controller, which asks for the plant's record of the joint (a
+    /// [`JointResume`]); `cycle` carries the process's start time (CLOCK_MONOTONIC ns), so that
+    /// the plant answers each process once however often it repeats itself.
+    Rejoin = 2,
 }
 
 /// One joint's answer to a sample, published by controller-proc.
@@ -82,11 +86,23 @@ impl JointCommand {
         }
     }
 
+    /// The handshake message of a restarted controller of `joint`, started at `started_ns`.
+    pub fn rejoin(joint: u32, pid: u32, started_ns: u64) -> Self {
+        Self {
+            cycle: started_ns,
+            joint,
+            kind: CommandKind::Rejoin as u32,
+            pid,
+            ..Default::default()
+        }
+    }
+
     /// The message's kind, if it is a known one.
     pub fn kind(&self) -> Option<CommandKind> {
         match self.kind {
             0 => Some(CommandKind::Voltage),
             1 => Some(CommandKind::Ready),
+            2 => Some(CommandKind::Rejoin),
             _ => None,
         }
     }

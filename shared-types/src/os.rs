@@ -55,6 +55,9 @@ pub struct Grants {
     pub memory_locked: bool,
     /// Whether the timer slack was set to 1 ns.
     pub timer_slack_1ns: bool,
+    /// The nice value set, when one other than 0 was asked for and granted.
+    #[serde(default)]
+    pub nice: Option<i32>,
     /// Why something asked for was refused.
     pub refused: Vec<String>,
 }
@@ -70,9 +73,10 @@ pub fn online_cores() -> usize {
     }
 }
 
-/// Applies the real-time setup: timer slack always, pinning to `core % online` if asked,
-/// SCHED_FIFO at `priority` and mlockall if `rt`.
-pub fn setup_realtime(core: Option<usize>, rt: bool, priority: i32) -> Grants {
+/// Applies the real-time setup of `cfg`: timer slack always, pinning to `core % online` if
+/// given, the nice value, and SCHED_FIFO with mlockall if `cfg.rt`.
+pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) -> Grants {
+    let (rt, priority) = (cfg.rt, cfg.rt_priority);
     // SAFETY: prctl with PR_SET_TIMERSLACK takes an integer and touches no memory of ours.
     let slack_ok =
         unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0;
@@ -86,6 +90,18 @@ pub fn setup_realtime(core: Option<usize>, rt: bool, priority: i32) -> Grants {
             g.pinned_core = Some(id);
         } else {
             g.refused.push(format!("pinning to core {id}"));
+        }
+    }
+    if cfg.nice != 0 {
+        // SAFETY: setpriority takes plain integers; who = 0 is this process.
+        if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, cfg.nice) } == 0 {
+            g.nice = Some(cfg.nice);
+        } else {
+            g.refused.push(format!(
+                "nice {}: {}",
+                cfg.nice,
+                std::io::Error::last_os_error()
+            ));
         }
     }
     if rt {
@@ -117,19 +133,24 @@ fn set_affinity(set: &libc::cpu_set_t) -> bool {
     unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) == 0 }
 }
 
-/// Keeps the calling thread off `core` (it may run on every other online core); false when
-/// there is no other core or the mask is refused. core_affinity pins to one core only.
-pub fn avoid_core(core: usize) -> bool {
-    let n = online_cores();
-    if n < 2 {
-        return false;
-    }
-    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes ids below CPU_SETSIZE into it.
+fn affinity() -> Option<libc::cpu_set_t> {
+    // SAFETY: sched_getaffinity fills the cpu_set_t we own; pid 0 is the calling thread.
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    for id in (0..n.min(libc::CPU_SETSIZE as usize)).filter(|&id| id != core) {
-        unsafe { libc::CPU_SET(id, &mut set) };
-    }
-    set_affinity(&set)
+    let size = std::mem::size_of::<libc::cpu_set_t>();
+    (unsafe { libc::sched_getaffinity(0, size, &mut set) } == 0).then_some(set)
+}
+
+fn cores_in(set: &libc::cpu_set_t) -> impl Iterator<Item = usize> + '_ {
+    // SAFETY: CPU_ISSET reads the set we own, for ids below CPU_SETSIZE.
+    (0..libc::CPU_SETSIZE as usize).filter(move |&c| unsafe { libc::CPU_ISSET(c, set) })
+}
+
+/// The highest core the calling thread may run on (its affinity mask, a cpuset's say, not
+/// merely the online count).
+pub fn highest_allowed_core() -> usize {
+    affinity()
+        .and_then(|set| cores_in(&set).last())
+        .unwrap_or_else(|| online_cores() - 1)
 }
 
 /// Keeps the calling thread off one core until dropped, then gives back its old mask: the
@@ -140,14 +161,17 @@ pub struct OffCore {
 }
 
 impl OffCore {
-    /// Moves off `core`, if there is another core to go to.
+    /// Moves off `core`, within the cores the thread may use already; stays where it is when
+    /// that leaves none.
     pub fn new(core: usize) -> Self {
-        // SAFETY: sched_getaffinity fills the cpu_set_t we own.
-        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        let read =
-            unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) }
-                == 0;
-        let saved = (read && avoid_core(core)).then_some(set);
+        let saved = affinity().filter(|set| {
+            let mut rest = *set;
+            // SAFETY: CPU_CLR writes into our copy, for an id checked against CPU_SETSIZE.
+            if core < libc::CPU_SETSIZE as usize {
+                unsafe { libc::CPU_CLR(core, &mut rest) };
+            }
+            cores_in(&rest).next().is_some() && set_affinity(&rest)
+        });
         Self { saved }
     }
 
@@ -175,24 +199,17 @@ mod tests {
     use super::*;
 
     fn mask() -> Vec<usize> {
-        // SAFETY: sched_getaffinity fills the cpu_set_t we own.
-        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-        assert_eq!(
-            unsafe { libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) },
-            0
-        );
-        (0..online_cores())
-            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
-            .collect()
+        cores_in(&affinity().expect("affinity")).collect()
     }
 
     #[test]
     fn off_core_leaves_the_core_and_gives_the_mask_back() {
         let before = mask();
-        let core = online_cores() - 1;
+        let core = highest_allowed_core();
+        assert_eq!(mask().last(), Some(&core));
         {
             let guard = OffCore::new(core);
-            if online_cores() > 1 {
+            if before.len() > 1 {
                 assert!(guard.moved());
                 assert!(
                     !mask().contains(&core),

@@ -91,7 +91,7 @@ pub struct JointReference {
     period_s: f64,
     /// (cos, sin) of j omega Ts for j < REANCHOR_SAMPLES.
     steps: Box<[(f64, f64)]>,
-    /// Time of the last sample (s), NaN before the first.
+    /// Time of the last sample (s), -inf when there is none to follow.
     last_t: f64,
     /// Its sample index.
     k: u64,
@@ -122,7 +122,7 @@ impl JointReference {
             velocity_amplitude: travel * PI / (2.0 * tt),
             period_s,
             steps,
-            last_t: f64::NAN,
+            last_t: f64::NEG_INFINITY,
             k: 0,
             anchor: (1.0, 0.0),
         }
@@ -137,15 +137,18 @@ impl JointReference {
         let t = t.max(0.0);
         match self.shape {
             TrajectoryShape::Cosine => {
+                // t = k / rate carries an error of ulp(t) <= 2.2e-10 Ts for the at most
+                // MAX_CYCLES = 1e6 samples of a session, well inside this tolerance.
+                #[allow(clippy::manual_is_multiple_of)] // rust-version 1.85
                 if (t - self.last_t - self.period_s).abs() <= 1e-9 * self.period_s {
                     self.k += 1;
-                    if self.k.is_multiple_of(REANCHOR_SAMPLES) {
+                    if self.k % REANCHOR_SAMPLES == 0 {
                         self.set_anchor();
                     }
                 } else if !self.seek(t) {
                     // Not a sample time: evaluated exactly, and the next call seeks again.
                     let (sin, cos) = (self.omega * t).sin_cos();
-                    self.last_t = f64::NAN;
+                    self.last_t = f64::NEG_INFINITY;
                     return self.cosine(cos, sin);
                 }
                 self.last_t = t;

@@ -26,6 +26,8 @@ pub struct BenchPlan {
     pub cores: Vec<CorePlacement>,
     /// Rounds of the real-time matrix, each with its own timer baselines (at least 1).
     pub rounds: usize,
+    /// Nice value of every process measured.
+    pub nice: i32,
     /// Where the runs go.
     pub dir: PathBuf,
 }
@@ -135,6 +137,9 @@ pub struct BenchReport {
     pub machine: String,
     /// Whether SCHED_FIFO was asked for.
     pub rt: bool,
+    /// Nice value asked for.
+    #[serde(default)]
+    pub nice: i32,
     /// Seconds per real-time run.
     pub duration_s: f64,
     /// In-process lockstep baseline: 5 s at 10 kHz, cycles per second.
@@ -221,17 +226,18 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     crate::run::check_run_dir(&plan.dir)?;
     // Every rate is validated before any process starts.
     for &rate in &plan.rates_hz {
-        realtime_config(rate, plan.duration_s, plan.rt)
+        realtime_config(rate, plan)
             .validate()
             .map_err(|e| RunError::BadInput(e.to_string()))?;
     }
     std::fs::create_dir_all(&plan.dir).map_err(|e| RunError::Failed(e.to_string()))?;
     // Baseline 1: the in-process loop, 5 s at 10 kHz.
-    let lock_cfg = SessionConfig {
+    let mut lock_cfg = SessionConfig {
         rate_hz: 10_000.0,
         duration_s: 5.0,
         ..Default::default()
     };
+    lock_cfg.realtime.nice = plan.nice;
     eprintln!("bench: in-process lockstep baseline ...");
     let t0 = std::time::Instant::now();
     run_in_process(&lock_cfg).map_err(|e| RunError::Failed(e.to_string()))?;
@@ -260,7 +266,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     let mut realtime = Vec::new();
     for round in 0..plan.rounds.max(1) {
         for &rate in &plan.rates_hz {
-            let base = realtime_config(rate, plan.duration_s, plan.rt);
+            let base = realtime_config(rate, plan);
             for cfg in combinations(&base, &plan.cores) {
                 let skipped = skip_reason(&cfg);
                 let (t, loaded) = if skipped.is_some() {
@@ -319,6 +325,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     let report = BenchReport {
         machine: machine(),
         rt: plan.rt,
+        nice: plan.nice,
         duration_s: plan.duration_s,
         in_process_cycles_per_s: in_cps,
         in_process_wall_s: in_wall,
@@ -368,15 +375,16 @@ fn timer_for(
     Ok(rate)
 }
 
-/// The default session in real time at `rate_hz`.
-fn realtime_config(rate_hz: f64, duration_s: f64, rt: bool) -> SessionConfig {
+/// The default session in real time at `rate_hz`, with the plan's OS settings.
+fn realtime_config(rate_hz: f64, plan: &BenchPlan) -> SessionConfig {
     let mut cfg = SessionConfig {
         mode: Mode::Realtime,
         rate_hz,
-        duration_s,
+        duration_s: plan.duration_s,
         ..Default::default()
     };
-    cfg.realtime.rt = rt;
+    cfg.realtime.rt = plan.rt;
+    cfg.realtime.nice = plan.nice;
     cfg
 }
 
@@ -476,7 +484,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// The tables as markdown (also what the terminal shows).
 pub fn render_markdown(r: &BenchReport) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO asked: {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.rt, r.duration_s);
+    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO asked: {}; nice {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.rt, r.nice, r.duration_s);
     let _ = writeln!(
         o,
         "## Lockstep throughput (5 s at 10 kHz, 50,000 cycles)\n\nIn-process loop, no IPC (baseline): {:.3} s wall, {:.0} cycles/s.\n",
@@ -497,7 +505,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             us(l.round_trip.p99)
         );
     }
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, run just before; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (a spinning controller's CPU demand; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
     let _ = writeln!(
         o,
         "| round | rate (Hz) | topology | wait | cores | pacing | miss rate | timer | ratio | loaded timer | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
@@ -542,7 +550,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         }
     }
     if !skipped.is_empty() {
-        let _ = writeln!(o, "\nNot run, at any rate (and not in lockstep):\n");
+        let _ = writeln!(o, "\nNot run in real time, at any rate:\n");
         for line in skipped {
             let _ = writeln!(o, "{line}");
         }

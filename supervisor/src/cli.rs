@@ -90,6 +90,9 @@ pub struct RunArgs {
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
+    /// Nice value of the plant and controllers (-20 to 19).
+    #[arg(long, allow_negative_numbers = true)]
+    pub nice: Option<i32>,
     /// Run directory (default runs/<time>-<session id>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -134,6 +137,9 @@ pub struct BenchArgs {
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
+    /// Nice value of the plant and controllers, and of the timer baselines (-20 to 19).
+    #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
+    pub nice: i32,
     /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -390,6 +396,9 @@ impl RunArgs {
         }
         if let Some(c) = self.cores {
             cfg.realtime.cores = c.into();
+        }
+        if let Some(n) = self.nice {
+            cfg.realtime.nice = n;
         }
         let flags: [(&Vec<String>, FaultFlagParser); 5] = [
             (&self.step_disturbance, parse_step_disturbance),

@@ -154,12 +154,26 @@ fn bench(args: &BenchArgs) -> ExitCode {
         Ok(s) => s,
         Err(code) => return code,
     };
+    // A rate or placement given twice would name the same run directories twice.
+    let mut rates_hz: Vec<f64> = Vec::new();
+    for &r in &args.rates_hz {
+        if !rates_hz.contains(&r) {
+            rates_hz.push(r);
+        }
+    }
+    let mut cores: Vec<shared_types::config::CorePlacement> = Vec::new();
+    for &c in &args.cores {
+        if !cores.contains(&c.into()) {
+            cores.push(c.into());
+        }
+    }
     let plan = supervisor::bench::BenchPlan {
-        rates_hz: args.rates_hz.clone(),
+        rates_hz,
         duration_s: args.duration_s,
         rt: args.rt,
-        cores: args.cores.iter().map(|&c| c.into()).collect(),
+        cores,
         rounds: args.rounds as usize,
+        nice: args.nice,
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
     };
     match supervisor::bench::run_bench(&plan, &stop) {

@@ -275,6 +275,9 @@ fn grants_text(g: &Grants) -> String {
     if g.memory_locked {
         parts.push("mlockall".into());
     }
+    if let Some(n) = g.nice {
+        parts.push(format!("nice {n}"));
+    }
     for r in &g.refused {
         parts.push(format!("refused: {r}"));
     }

@@ -133,6 +133,13 @@ pub fn run_session(
 ) -> Result<RunOutcome, RunError> {
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
+    // The shared core is chosen here, from the supervisor's own mask, and written down: the
+    // children inherit the supervisor's mask without that core.
+    let mut cfg = cfg.clone();
+    if cfg.realtime.cores == CorePlacement::Shared && cfg.realtime.shared_core.is_none() {
+        cfg.realtime.shared_core = Some(shared_types::os::highest_allowed_core());
+    }
+    let cfg = &cfg;
     let session = new_session_id();
     let run_dir = out.unwrap_or_else(|| {
         let secs = std::time::SystemTime::now()
@@ -155,7 +162,7 @@ pub fn run_session(
 
     // The supervisor's own wake-ups stay off the core the session shares.
     let _off_core = match cfg.realtime.cores {
-        CorePlacement::Shared => cfg.realtime.cores.core(false).map(OffCore::new),
+        CorePlacement::Shared => cfg.realtime.core(false).map(OffCore::new),
         _ => None,
     };
     // Children first: the supervisor's own iceoryx2 node comes after, so nothing leaks into them.
@@ -366,12 +373,16 @@ fn watch(
             terminated = true;
             terminate_at = Some(Instant::now());
         }
-        let now_t = view.update();
-        // Fault injection: kill a joint's controller once the session reaches the time.
+        let seen_t = view.update();
+        let now_t = seen_t.unwrap_or(0.0);
+        // Fault injection: kill a joint's controller once the session reaches the time. Not
+        // before the first sample: simulated time starts there, and a process killed while
+        // it is still creating its iceoryx2 node leaves a half-made node behind that iceoryx2
+        // cannot identify as dead, so no cleanup removes it.
         let mut i = 0;
         while i < kills.len() {
             let (joint, at_s) = kills[i];
-            if now_t < at_s || terminated {
+            if seen_t.is_none_or(|t| t < at_s) || terminated {
                 i += 1;
                 continue;
             }
@@ -482,7 +493,7 @@ struct ProgressView {
     duration_s: f64,
     rate_hz: f64,
     draw: bool,
-    last_t: f64,
+    last_t: Option<f64>,
     started: Instant,
     last_draw: Instant,
     tried_until: Instant,
@@ -499,7 +510,7 @@ impl ProgressView {
             duration_s: cfg.duration_s,
             rate_hz: cfg.rate_hz,
             draw,
-            last_t: 0.0,
+            last_t: None,
             started: Instant::now(),
             last_draw: Instant::now(),
             tried_until: Instant::now() + Duration::from_secs(30),
@@ -523,27 +534,28 @@ impl ProgressView {
         }
     }
 
-    /// Drains the samples; returns the newest simulated time (s).
-    fn update(&mut self) -> f64 {
+    /// Drains the samples; returns the newest simulated time (s), once there is one.
+    fn update(&mut self) -> Option<f64> {
         self.connect();
         if let Some((sub, _, _)) = &self.ports {
             while let Ok(Some(s)) = sub.receive() {
-                self.last_t = s.t_s;
+                self.last_t = Some(s.t_s);
             }
         }
         if !self.draw || self.last_draw.elapsed() < Duration::from_millis(100) {
             return self.last_t;
         }
         self.last_draw = Instant::now();
-        let frac = (self.last_t / self.duration_s).clamp(0.0, 1.0);
+        let t = self.last_t.unwrap_or(0.0);
+        let frac = (t / self.duration_s).clamp(0.0, 1.0);
         let width = 30;
         let filled = (frac * width as f64).round() as usize;
-        let cps = self.last_t * self.rate_hz / self.started.elapsed().as_secs_f64().max(1e-9);
+        let cps = t * self.rate_hz / self.started.elapsed().as_secs_f64().max(1e-9);
         eprint!(
             "\r[{}{}] t = {:.3} / {:.3} s  {:>8.0} cycles/s ",
             "#".repeat(filled),
             " ".repeat(width - filled),
-            self.last_t,
+            t,
             self.duration_s,
             cps
         );

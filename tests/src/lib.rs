@@ -207,6 +207,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["plant.integration_step_s", "divide"],
     },
     BadInput {
+        input: "--nice -30",
+        is_file: false,
+        needles: &["realtime.nice", "-30", "-20 to 19"],
+    },
+    BadInput {
         input: "--cores shared --wait spin",
         is_file: false,
         needles: &["realtime.wait", "spin", "one core"],

@@ -24,10 +24,9 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
         &out_dir,
     ]);
     assert_exit(&out, 0);
-    let r: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("bench.json")).expect("bench.json"),
-    )
-    .expect("json");
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("bench.json")).expect("bench.json"))
+            .expect("json");
     // Lockstep: the shared placement runs event waits only, both topologies, 50,000 cycles.
     let lockstep = r["lockstep"].as_array().expect("lockstep");
     assert_eq!(lockstep.len(), 2, "{lockstep:?}");
@@ -54,7 +53,10 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
                 assert_eq!(x["pacing"], "spin");
                 let miss = x["miss_rate"].as_f64().expect("miss rate");
                 assert!((0.0..=1.0).contains(&miss));
-                assert_eq!(x["round_trip"]["count"].as_u64().map(|c| c <= 100), Some(true));
+                assert_eq!(
+                    x["round_trip"]["count"].as_u64().map(|c| c <= 100),
+                    Some(true)
+                );
             }
         }
     }

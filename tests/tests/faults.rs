@@ -144,6 +144,34 @@ fn killed_controller_is_restarted_with_its_state() {
     assert_eq!(iceoryx2_resources(), before);
 }
 
+/// A controller killed at t = 0 in lockstep dies as the first samples go out; its replacement
+/// asks to rejoin and is answered, and because a resumed NAFC and the sampled reference
+/// continue exactly, the session still gives the in-process loop's figures. Nothing is left
+/// in iceoryx2's directories.
+#[test]
+fn controller_killed_at_the_start_rejoins_and_lockstep_is_unchanged() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("kill_at_start");
+    let text = "duration_s = 0.5\n[[fault]]\nkind = \"kill_controller\"\njoint = 2\nat_s = 0.0\n";
+    let s = run_file(&dir, text);
+    assert_eq!(s["cycles_run"].as_u64(), Some(500));
+    let r = events(&s, "controller_restart");
+    assert_eq!(r.len(), 1, "{}", s["faults"]);
+    let cfg = SessionConfig::from_toml_str(text, "kill_at_start").expect("valid");
+    let reference = run_in_process(&cfg).expect("in-process").figures();
+    for (j, f) in reference.iter().enumerate() {
+        let ours = max_e(&s, j);
+        assert!(
+            (ours - f.max_abs_error_rad).abs() <= 1e-12 * ours,
+            "joint {}: session {ours:e}, in-process {:e}",
+            j + 1,
+            f.max_abs_error_rad
+        );
+    }
+    assert_eq!(iceoryx2_resources(), before);
+}
+
 /// The plant defends itself: commands with NaN or infinity, for an unknown joint or for a future
 /// cycle are rejected and counted, and the run is unaffected: in lockstep it gives exactly the
 /// in-process figures.

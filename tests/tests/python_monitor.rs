@@ -226,6 +226,7 @@ fn python_mirrors_match_the_rust_wire_layout() {
         ("SAMPLE_INTERRUPTED", SAMPLE_INTERRUPTED as u64),
         ("COMMAND_VOLTAGE", CommandKind::Voltage as u64),
         ("COMMAND_READY", CommandKind::Ready as u64),
+        ("COMMAND_REJOIN", CommandKind::Rejoin as u64),
     ] {
         if c[name].as_u64() != Some(rust) {
             problems.push(format!("constant {name}: Rust {rust}, Python {}", c[name]));

@@ -149,7 +149,11 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
         .map(|(i, _)| i)
         .collect();
     // Unpinned and sleeping, then every process on one core with the plant pacing by spin.
-    for (name, extra) in [("any", &[][..]), ("shared", &["--cores", "shared"][..])] {
+    // (A positive nice is always granted, so the grant can be checked anywhere.)
+    for (name, extra) in [
+        ("any", &[][..]),
+        ("shared", &["--cores", "shared", "--nice", "5"][..]),
+    ] {
         let rt_dir = scratch_dir(&format!("rt_realtime_{name}"));
         let mut args = vec!["--duration-s", "1", "--mode", "realtime"];
         args.extend_from_slice(extra);
@@ -189,6 +193,15 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
             .map(|g| g["grants"].as_object().map_or(g, |_| &g["grants"])["pinned_core"].as_u64())
             .collect();
         assert_eq!(cores.len(), 4, "{name}: plant and three controllers");
+        let nice: Vec<Option<i64>> = std::iter::once(&grants["plant"])
+            .chain(grants["controllers"].as_array().expect("controllers"))
+            .map(|g| g["grants"].as_object().map_or(g, |_| &g["grants"])["nice"].as_i64())
+            .collect();
+        let expected_nice = (name == "shared").then_some(5);
+        assert!(
+            nice.iter().all(|n| *n == expected_nice),
+            "{name}: nice {nice:?}"
+        );
         let expected = match name {
             "shared" => Some(shared_types::os::online_cores() as u64 - 1),
             _ => None,
