@@ -46,17 +46,22 @@ impl DesiredTrajectory {
                     travel * PI / (2.0 * tt) * w.sin(),
                 )
             }
-            TrajectoryShape::Quintic => {
-                let s = t / tt;
-                let s2 = s * s;
-                let s3 = s2 * s;
-                (
-                    q0 + travel * (10.0 * s3 - 15.0 * s3 * s + 6.0 * s3 * s2),
-                    travel / tt * (30.0 * s2 - 60.0 * s3 + 30.0 * s3 * s),
-                )
-            }
+            TrajectoryShape::Quintic => quintic(q0, travel, tt, t),
         }
     }
+}
+
+/// The quintic move from `q0` by `travel` in `tt` at `t` in [0, tt): position (rad), velocity
+/// (rad/s).
+#[inline]
+fn quintic(q0: f64, travel: f64, tt: f64, t: f64) -> (f64, f64) {
+    let s = t / tt;
+    let s2 = s * s;
+    let s3 = s2 * s;
+    (
+        q0 + travel * (10.0 * s3 - 15.0 * s3 * s + 6.0 * s3 * s2),
+        travel / tt * (30.0 * s2 - 60.0 * s3 + 30.0 * s3 * s),
+    )
 }
 
 /// Samples between exact evaluations of a [`JointReference`]'s phase.
@@ -81,8 +86,6 @@ pub struct JointReference {
     travel_rad: f64,
     /// T (s).
     time_s: f64,
-    /// travel / T (rad/s).
-    mean_velocity: f64,
     /// Phase rate pi / T (rad/s).
     omega: f64,
     /// Velocity amplitude travel pi / (2 T) (rad/s).
@@ -117,7 +120,6 @@ impl JointReference {
             end_rad: trajectory.start_rad[joint] + travel,
             travel_rad: travel,
             time_s: tt,
-            mean_velocity: travel / tt,
             omega,
             velocity_amplitude: travel * PI / (2.0 * tt),
             period_s,
@@ -156,16 +158,8 @@ impl JointReference {
                 let (cj, sj) = self.steps[(self.k % REANCHOR_SAMPLES) as usize];
                 self.cosine(ca * cj - sa * sj, sa * cj + ca * sj)
             }
-            TrajectoryShape::Quintic => {
-                // No trigonometry to save: the exact trajectory's own arithmetic.
-                let s = t / self.time_s;
-                let s2 = s * s;
-                let s3 = s2 * s;
-                (
-                    self.start_rad + self.travel_rad * (10.0 * s3 - 15.0 * s3 * s + 6.0 * s3 * s2),
-                    self.mean_velocity * (30.0 * s2 - 60.0 * s3 + 30.0 * s3 * s),
-                )
-            }
+            // No trigonometry to save: the exact trajectory's own arithmetic.
+            TrajectoryShape::Quintic => quintic(self.start_rad, self.travel_rad, self.time_s, t),
         }
     }
 
