@@ -99,15 +99,13 @@ impl JointController {
     pub fn update(&mut self, s: &JointSample) -> JointOutput {
         let (q_d, qd_d) = self.reference.at(s.t_s);
         let err = self.law.tracking_error(q_d, qd_d, s.q_rad, s.qd_rad_s);
-        let mut zeta = None;
-        let f_hat = match &self.estimator {
+        let (f_hat, zeta) = match &self.estimator {
             Estimator::Nafc(n) => {
                 let (f, z) = n.estimate(&err);
-                zeta = Some(z);
-                f
+                (f, Some(z))
             }
-            Estimator::Rnc(r) => r.estimate(),
-            Estimator::None => 0.0,
+            Estimator::Rnc(r) => (r.estimate(), None),
+            Estimator::None => (0.0, None),
         };
         let u = self.law.command(s.ia_a, qd_d, err.e, f_hat);
         let sat = self.law.saturate(u);
@@ -116,13 +114,9 @@ impl JointController {
         } else {
             f_hat
         };
-        match &mut self.estimator {
-            Estimator::Nafc(n) if !sat.saturated => {
-                if let Some(z) = &zeta {
-                    n.adapt(z, &err);
-                }
-            }
-            Estimator::Rnc(r) => r.record(
+        match (&mut self.estimator, zeta) {
+            (Estimator::Nafc(n), Some(z)) if !sat.saturated => n.adapt(&z, &err),
+            (Estimator::Rnc(r), _) => r.record(
                 self.law
                     .nominal
                     .measured_uncertainty(sat.v, s.ia_a, s.qd_rad_s),

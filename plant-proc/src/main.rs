@@ -92,12 +92,9 @@ fn main() -> ExitCode {
             config,
             busy_threads,
         } => {
-            let cfg = match SessionConfig::from_file(&config) {
+            let cfg = match load_config(&config) {
                 Ok(c) => c,
-                Err(e) => {
-                    eprintln!("plant-proc: {e}");
-                    return ExitCode::from(2);
-                }
+                Err(code) => return code,
             };
             let stop = Arc::new(AtomicBool::new(false));
             let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
@@ -141,16 +138,21 @@ fn main() -> ExitCode {
             handshake_timeout_s,
             command_timeout_s,
         } => {
-            let cfg = match SessionConfig::from_file(&config) {
+            let cfg = match load_config(&config) {
                 Ok(c) => c,
-                Err(e) => {
-                    eprintln!("plant-proc: {e}");
-                    return ExitCode::from(2);
-                }
+                Err(code) => return code,
             };
             run_plant(&cfg, &session, &out, handshake_timeout_s, command_timeout_s)
         }
     }
+}
+
+/// The session file, or the exit code of a refusal (2), said once on stderr.
+fn load_config(path: &std::path::Path) -> Result<SessionConfig, ExitCode> {
+    SessionConfig::from_file(path).map_err(|e| {
+        eprintln!("plant-proc: {e}");
+        ExitCode::from(2)
+    })
 }
 
 fn run_plant(

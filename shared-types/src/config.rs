@@ -145,8 +145,8 @@ pub enum CorePlacement {
     Any,
     /// Plant on core 0, controllers on core 1.
     Split,
-    /// Plant and every controller on one core (`shared_core`); the supervisor keeps off it. With the
-    /// plant pacing by spin, that core never idles, so a notification wakes its reader with a
+    /// Plant and every controller on one core (`shared_core`); the supervisor keeps off it.
+    /// With the plant pacing by spin, that core never idles, so a notification wakes its reader with a
     /// context switch instead of a cross-core interrupt into an idle vCPU, and the other
     /// cores are left to the rest of the machine.
     Shared,

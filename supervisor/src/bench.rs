@@ -4,6 +4,7 @@
 //! machine itself causes). The stack is reported against both as ratios.
 
 use crate::inprocess::run_in_process;
+use crate::report::us;
 use crate::run::{run_session, RunError};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
@@ -181,6 +182,7 @@ fn machine() -> String {
 fn timer_baseline(
     cfg: &SessionConfig,
     dir: &Path,
+    round: usize,
     busy_threads: usize,
 ) -> Result<TimerRow, RunError> {
     std::fs::create_dir_all(dir).map_err(|e| RunError::Failed(e.to_string()))?;
@@ -197,24 +199,20 @@ fn timer_baseline(
         ])
         .output()
         .map_err(|e| RunError::Failed(format!("timer baseline: {e}")))?;
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
-        RunError::Failed(format!(
-            "timer baseline output: {e}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ))
-    })?;
-    let cycles = v["cycles"].as_u64().unwrap_or(1).max(1);
     if !out.status.success() {
         return Err(RunError::Failed(format!(
             "timer baseline: {}",
             String::from_utf8_lossy(&out.stderr).trim()
         )));
     }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .map_err(|e| RunError::Failed(format!("timer baseline output: {e}")))?;
+    let cycles = v["cycles"].as_u64().unwrap_or(1).max(1);
     Ok(TimerRow {
         rate_hz: cfg.rate_hz,
         pacing: cfg.realtime.pacing(),
         cores: cfg.realtime.cores,
-        round: 0,
+        round,
         busy_threads,
         miss_rate: v["deadline_misses"].as_u64().unwrap_or(0) as f64 / cycles as f64,
         wake_jitter: serde_json::from_value(v["wake_jitter"].clone()).unwrap_or_default(),
@@ -368,8 +366,7 @@ fn timer_for(
     )
     .to_lowercase();
     eprintln!("bench: {name} ...");
-    let mut row = timer_baseline(cfg, &dir.join(name), busy_threads)?;
-    row.round = round;
+    let row = timer_baseline(cfg, &dir.join(name), round, busy_threads)?;
     let rate = row.miss_rate;
     timer.push(row);
     Ok(rate)
@@ -422,10 +419,6 @@ fn ratio(stack: f64, baseline: f64) -> f64 {
     } else {
         1.0
     }
-}
-
-fn us(ns: u64) -> String {
-    format!("{:.1}", ns as f64 / 1e3)
 }
 
 fn pct(x: f64) -> String {

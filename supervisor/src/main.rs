@@ -155,23 +155,20 @@ fn bench(args: &BenchArgs) -> ExitCode {
         Err(code) => return code,
     };
     // A rate or placement given twice would name the same run directories twice.
-    let mut rates_hz: Vec<f64> = Vec::new();
-    for &r in &args.rates_hz {
-        if !rates_hz.contains(&r) {
-            rates_hz.push(r);
+    fn first_of_each<T: PartialEq + Copy>(items: impl IntoIterator<Item = T>) -> Vec<T> {
+        let mut out = Vec::new();
+        for x in items {
+            if !out.contains(&x) {
+                out.push(x);
+            }
         }
-    }
-    let mut cores: Vec<shared_types::config::CorePlacement> = Vec::new();
-    for &c in &args.cores {
-        if !cores.contains(&c.into()) {
-            cores.push(c.into());
-        }
+        out
     }
     let plan = supervisor::bench::BenchPlan {
-        rates_hz,
+        rates_hz: first_of_each(args.rates_hz.iter().copied()),
         duration_s: args.duration_s,
         rt: args.rt,
-        cores,
+        cores: first_of_each(args.cores.iter().map(|&c| c.into())),
         rounds: args.rounds as usize,
         nice: args.nice,
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),

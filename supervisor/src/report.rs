@@ -163,7 +163,8 @@ fn latency_cells(l: &LatencySummary) -> [String; 7] {
     ]
 }
 
-fn us(ns: u64) -> String {
+/// ns as us with one decimal, as every latency table prints it.
+pub(crate) fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1e3)
 }
 

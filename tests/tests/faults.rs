@@ -31,6 +31,21 @@ fn max_e(s: &Value, j: usize) -> f64 {
         .expect("number")
 }
 
+/// Every joint's max |e| equals the in-process loop's for the same session file, to 1e-12.
+fn assert_max_e_is_in_process(s: &Value, toml: &str, name: &str) {
+    let cfg = SessionConfig::from_toml_str(toml, name).expect("valid");
+    let reference = run_in_process(&cfg).expect("in-process").figures();
+    for (j, f) in reference.iter().enumerate() {
+        let ours = max_e(s, j);
+        assert!(
+            (ours - f.max_abs_error_rad).abs() <= 1e-12 * ours,
+            "{name} joint {}: session {ours:e}, in-process {:e}",
+            j + 1,
+            f.max_abs_error_rad
+        );
+    }
+}
+
 fn events<'a>(s: &'a Value, kind: &str) -> Vec<&'a Value> {
     s["faults"]
         .as_array()
@@ -53,17 +68,7 @@ fn plant_faults_match_the_in_process_loop_and_change_the_run() {
     ] {
         let text = format!("{base}{fault}");
         let s = run_file(&dir.join(name), &text);
-        let cfg = SessionConfig::from_toml_str(&text, name).expect("valid");
-        let reference = run_in_process(&cfg).expect("in-process").figures();
-        for (j, f) in reference.iter().enumerate() {
-            let ours = max_e(&s, j);
-            assert!(
-                (ours - f.max_abs_error_rad).abs() <= 1e-12 * ours,
-                "{name} joint {}: session {ours:e}, in-process {:e}",
-                j + 1,
-                f.max_abs_error_rad
-            );
-        }
+        assert_max_e_is_in_process(&s, &text, name);
         let (with, without) = (max_e(&s, joint_affected), max_e(&clean, joint_affected));
         assert!(with != without, "{name} changed nothing on joint {}", joint_affected + 1);
         eprintln!("{name}: joint {} max |e| {without:.3e} -> {with:.3e} rad", joint_affected + 1);
@@ -158,17 +163,7 @@ fn controller_killed_at_the_start_rejoins_and_lockstep_is_unchanged() {
     assert_eq!(s["cycles_run"].as_u64(), Some(500));
     let r = events(&s, "controller_restart");
     assert_eq!(r.len(), 1, "{}", s["faults"]);
-    let cfg = SessionConfig::from_toml_str(text, "kill_at_start").expect("valid");
-    let reference = run_in_process(&cfg).expect("in-process").figures();
-    for (j, f) in reference.iter().enumerate() {
-        let ours = max_e(&s, j);
-        assert!(
-            (ours - f.max_abs_error_rad).abs() <= 1e-12 * ours,
-            "joint {}: session {ours:e}, in-process {:e}",
-            j + 1,
-            f.max_abs_error_rad
-        );
-    }
+    assert_max_e_is_in_process(&s, text, "kill_at_start");
     assert_eq!(iceoryx2_resources(), before);
 }
 
