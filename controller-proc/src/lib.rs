@@ -53,6 +53,52 @@ pub enum Estimator {
 }
 
 /// One joint's decentralised controller: desired trajectory, voltage law and estimator.
+/// A recovery reference after an outage: the joint re-enters the desired trajectory from
+/// where it is, instead of being thrown at it.
+///
+/// When a controller comes back from an outage (stalled, stopped, restarted), its joint has
+/// drifted from q_d under the held or zeroed voltage. Asked to close that error at once, the
+/// voltage law saturates, and at 1 kHz the saturated NAFC falls into its +/-40 V limit cycle
+/// and never comes out. So the reference becomes q_d - delta, where delta starts at the
+/// measured offset (position and velocity) and goes to zero, with its first and second
+/// derivatives, over `duration_s` (a quintic, the same family as the paper's move): the
+/// tracking error starts at zero, and the removal of the offset is a smooth, bounded demand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reentry {
+    /// Sample time it started (s).
+    pub t0_s: f64,
+    /// delta(0) = q_d - q at the start (rad).
+    pub offset_rad: f64,
+    /// delta'(0) = qd_d - qd at the start (rad/s).
+    pub offset_rate_rad_s: f64,
+    /// Time over which delta goes to zero (s).
+    pub duration_s: f64,
+}
+
+impl Reentry {
+    /// delta and its rate at sample time `t` (s); zero once the re-entry is over.
+    #[inline]
+    pub fn offset(&self, t: f64) -> (f64, f64) {
+        let tt = self.duration_s;
+        let s = ((t - self.t0_s) / tt).clamp(0.0, 1.0);
+        let (s2, s3) = (s * s, s * s * s);
+        // h1 carries delta(0), h2 delta'(0); both vanish with two derivatives at s = 1.
+        let h1 = 1.0 - 10.0 * s3 + 15.0 * s3 * s - 6.0 * s3 * s2;
+        let h1d = -30.0 * s2 + 60.0 * s3 - 30.0 * s3 * s;
+        let h2 = s - 6.0 * s3 + 8.0 * s3 * s - 3.0 * s3 * s2;
+        let h2d = 1.0 - 18.0 * s2 + 32.0 * s3 - 15.0 * s3 * s;
+        let a = self.offset_rad;
+        let b = self.offset_rate_rad_s * tt;
+        (a * h1 + b * h2, (a * h1d + b * h2d) / tt)
+    }
+
+    /// Whether it is over at sample time `t` (s).
+    #[inline]
+    pub fn is_over(&self, t: f64) -> bool {
+        t >= self.t0_s + self.duration_s
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointController {
     /// 0-based joint index.
@@ -63,7 +109,27 @@ pub struct JointController {
     pub law: VoltageLaw,
     /// F^.
     pub estimator: Estimator,
+    /// The recovery reference in force after an outage, if any.
+    pub reentry: Option<Reentry>,
+    /// Re-entry time (s) when sustained saturation (a limit cycle) starts a re-entry too;
+    /// `None` runs the paper's law alone.
+    pub limit_cycle_reentry_s: Option<f64>,
+    /// Saturation of the last 64 commands, newest in bit 0.
+    pub recent_saturation: u64,
+    /// Re-entries started by sustained saturation.
+    pub limit_cycle_reentries: u64,
+    /// Adaptive parameters at the last two 64-sample marks with no saturation in the 64
+    /// commands before them (older, newer): what a limit-cycle re-entry restores. The older
+    /// one, because the adaptation is already pumping the parameters apart in the samples
+    /// before the first saturation.
+    pub tracking_parameters: ([f64; RULES], [f64; RULES]),
+    /// Updates since the start, for the 64-sample marks.
+    pub updates: u64,
 }
+
+/// Saturated commands among the last 64 that mark a limit cycle: a tracking NAFC saturates
+/// on none (the clean runs here: 0 of 5000), the +/-40 V limit cycle on about half.
+pub const LIMIT_CYCLE_SATURATED: u32 = 16;
 
 impl JointController {
     /// The controller the session configures for `joint` (0-based).
@@ -91,13 +157,20 @@ impl JointController {
             ),
             law: VoltageLaw { nominal, kp: c.kp },
             estimator,
+            reentry: None,
+            limit_cycle_reentry_s: (c.limit_cycle_reentry && c.reentry_s > 0.0)
+                .then_some(c.reentry_s),
+            recent_saturation: 0,
+            limit_cycle_reentries: 0,
+            tracking_parameters: ([0.0; RULES], [0.0; RULES]),
+            updates: 0,
         }
     }
 
     /// Computes this sample's command and advances the estimator; allocates nothing.
     #[inline]
     pub fn update(&mut self, s: &JointSample) -> JointOutput {
-        let (q_d, qd_d) = self.reference.at(s.t_s);
+        let (q_d, qd_d) = self.desired(s.t_s);
         let err = self.law.tracking_error(q_d, qd_d, s.q_rad, s.qd_rad_s);
         let (f_hat, zeta) = match &self.estimator {
             Estimator::Nafc(n) => {
@@ -115,13 +188,37 @@ impl JointController {
             f_hat
         };
         match (&mut self.estimator, zeta) {
-            (Estimator::Nafc(n), Some(z)) if !sat.saturated => n.adapt(&z, &err),
+            // Frozen during a re-entry: the parameters that tracked before the outage keep F^
+            // smooth while the joint is brought back, instead of learning the transient.
+            (Estimator::Nafc(n), Some(z)) if !sat.saturated && self.reentry.is_none() => {
+                n.adapt(&z, &err)
+            }
             (Estimator::Rnc(r), _) => r.record(
                 self.law
                     .nominal
                     .measured_uncertainty(sat.v, s.ia_a, s.qd_rad_s),
             ),
             _ => {}
+        }
+        self.recent_saturation = (self.recent_saturation << 1) | u64::from(sat.saturated);
+        self.updates += 1;
+        if let Some(d) = self.limit_cycle_reentry_s {
+            if self.updates % 64 == 0 && self.recent_saturation == 0 {
+                self.tracking_parameters = (self.tracking_parameters.1, self.adaptive_parameters());
+            }
+            if self.recent_saturation.count_ones() >= LIMIT_CYCLE_SATURATED {
+                // Caught in the limit cycle: the parameters it pumped apart go back to the
+                // last ones that tracked, and the joint starts again from where it is, in
+                // the small-error regime where the law tracks.
+                // Every rule gets the mean of the last parameters that tracked: F^ then no
+                // longer switches with the sign of edot, which is what drives the cycle.
+                let good = self.tracking_parameters.0;
+                let mean = good.iter().sum::<f64>() / RULES as f64;
+                self.restore_adaptive_parameters(&[mean; RULES]);
+                self.begin_reentry(s, d);
+                self.recent_saturation = 0;
+                self.limit_cycle_reentries += 1;
+            }
         }
         JointOutput {
             voltage_v: sat.v,
@@ -133,6 +230,40 @@ impl JointController {
 
     /// The NAFC's adaptive parameters p^ (V), zeros for other controllers; sent with every
     /// command so a restarted controller can resume.
+    /// The reference the law tracks at sample time `t`: q_d, or q_d - delta during a
+    /// re-entry.
+    #[inline]
+    fn desired(&mut self, t: f64) -> (f64, f64) {
+        let (q_d, qd_d) = self.reference.at(t);
+        match self.reentry {
+            Some(r) if r.is_over(t) => {
+                self.reentry = None;
+                (q_d, qd_d)
+            }
+            Some(r) => {
+                let (d, dd) = r.offset(t);
+                (q_d - d, qd_d - dd)
+            }
+            None => (q_d, qd_d),
+        }
+    }
+
+    /// Starts a re-entry at sample `s` lasting `duration_s`: the reference starts at the
+    /// measured state (see [`Reentry`]). A non-finite sample starts none.
+    pub fn begin_reentry(&mut self, s: &JointSample, duration_s: f64) {
+        if !(s.q_rad.is_finite() && s.qd_rad_s.is_finite()) || duration_s <= 0.0 {
+            return;
+        }
+        self.reentry = None;
+        let (q_d, qd_d) = self.reference.at(s.t_s);
+        self.reentry = Some(Reentry {
+            t0_s: s.t_s,
+            offset_rad: q_d - s.q_rad,
+            offset_rate_rad_s: qd_d - s.qd_rad_s,
+            duration_s,
+        });
+    }
+
     pub fn adaptive_parameters(&self) -> [f64; RULES] {
         match &self.estimator {
             Estimator::Nafc(n) => n.params,
@@ -141,10 +272,16 @@ impl JointController {
     }
 
     /// Resumes a NAFC from parameters published by a predecessor; ignored by other controllers.
-    pub fn restore_adaptive_parameters(&mut self, params: &[f64; RULES]) {
+    /// Takes over the parameters a predecessor learned; returns false, keeping its own, when
+    /// any is non-finite (a record the plant should never have kept).
+    pub fn restore_adaptive_parameters(&mut self, params: &[f64; RULES]) -> bool {
+        if !params.iter().all(|p| p.is_finite()) {
+            return false;
+        }
         if let Estimator::Nafc(n) = &mut self.estimator {
             n.params = *params;
         }
+        true
     }
 }
 
@@ -200,6 +337,55 @@ mod tests {
         b.restore_adaptive_parameters(&a.adaptive_parameters());
         let s = sample(0.05, 3e-4);
         assert_eq!(a.update(&s), b.update(&s));
+    }
+
+    #[test]
+    fn non_finite_parameters_are_not_restored() {
+        let cfg = SessionConfig::default();
+        let mut c = JointController::from_config(&cfg, 1);
+        let mut bad = [0.5; RULES];
+        bad[3] = f64::NAN;
+        assert!(!c.restore_adaptive_parameters(&bad));
+        assert_eq!(c.adaptive_parameters(), [0.0; RULES]);
+        assert!(c.restore_adaptive_parameters(&[0.5; RULES]));
+        assert_eq!(c.adaptive_parameters(), [0.5; RULES]);
+    }
+
+    #[test]
+    fn reentry_starts_at_the_measured_state_and_ends_on_the_trajectory() {
+        let cfg = SessionConfig::default();
+        let mut c = JointController::from_config(&cfg, 1);
+        let mut exact = JointController::from_config(&cfg, 1);
+        let t0 = 1.0;
+        let (q_d, qd_d) = exact.reference.at(t0);
+        let s = JointSample {
+            t_s: t0,
+            q_rad: q_d - 0.05,
+            qd_rad_s: qd_d + 0.3,
+            ia_a: 0.0,
+        };
+        c.begin_reentry(&s, 0.2);
+        // At the start the reference is where the joint is: no error to throw it at.
+        let (r, rd) = c.desired(t0);
+        assert!((r - s.q_rad).abs() < 1e-12 && (rd - s.qd_rad_s).abs() < 1e-12);
+        // Halfway it is between; after the duration it is q_d again, and the re-entry ends.
+        let (mid, _) = c.desired(t0 + 0.1);
+        let (q_mid, _) = exact.reference.at(t0 + 0.1);
+        assert!(mid < q_mid && mid > q_mid - 0.05);
+        assert_eq!(c.desired(t0 + 0.2), exact.reference.at(t0 + 0.2));
+        assert!(c.reentry.is_none());
+        // The offset's rate is the derivative of the offset.
+        let r = Reentry {
+            t0_s: 0.0,
+            offset_rad: 0.05,
+            offset_rate_rad_s: -0.3,
+            duration_s: 0.2,
+        };
+        for t in [0.01, 0.05, 0.1, 0.15, 0.19] {
+            let h = 1e-6;
+            let numeric = (r.offset(t + h).0 - r.offset(t - h).0) / (2.0 * h);
+            assert!((numeric - r.offset(t).1).abs() < 1e-6, "t = {t}");
+        }
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! controller-proc: one or more joints' voltage controllers as a process of a control session.
 
 use clap::Parser;
-use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, LoopOptions};
+use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, Ending, LoopOptions};
 use controller_proc::JointController;
 use shared_types::config::FaultConfig;
 use shared_types::latency;
@@ -105,10 +105,12 @@ fn main() -> ExitCode {
     let opts = LoopOptions {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
-        spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3) as u64,
-        period_ns: (1e9 / cfg.rate_hz).round() as u64,
+        spin_budget_ns: cfg.realtime.spin_budget_ns(),
+        period_ns: cfg.period_ns(),
         resume: cli.resume,
         stall,
+        outage_cycles: u64::from(cfg.plant.watchdog_periods),
+        reentry_s: cfg.controller.reentry_s,
     };
     let outcome = run(&mut controllers, &ports, &opts, &stop);
     drop(ports);
@@ -127,6 +129,8 @@ fn main() -> ExitCode {
         skipped_samples: report.skipped_samples,
         resumed_joints: report.resumed_joints.clone(),
         stalled: report.stalled,
+        reentries: report.reentries,
+        limit_cycle_reentries: controllers.iter().map(|c| c.limit_cycle_reentries).sum(),
         cpu_s: shared_types::os::cpu_time_s(),
         loop_allocations: report.loop_allocations,
         iceoryx2_loans: report.iceoryx2_loans,
@@ -149,6 +153,12 @@ fn main() -> ExitCode {
     if let Err(e) = written {
         eprintln!("controller-proc: cannot write {}: {e}", base.display());
         return ExitCode::FAILURE;
+    }
+    if report.ending == Ending::Stopped {
+        // Asked to stop before the plant ended the session: the supervisor must know this
+        // from a normal end, to restart the joint unless it stopped the session itself.
+        eprintln!("controller-proc: stopped by a signal before the session ended");
+        return ExitCode::from(shared_types::STOPPED_BEFORE_END);
     }
     ExitCode::SUCCESS
 }

@@ -5,7 +5,6 @@
 
 use crate::{JointController, JointSample};
 use hdrhistogram::Histogram;
-use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -17,8 +16,8 @@ use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
 };
-use shared_types::os::monotonic_ns;
-use shared_types::services::{self, Role, ServiceNames, TransportError};
+use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
+use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -33,7 +32,7 @@ pub struct ControllerPorts {
     publisher: Publisher<ipc::Service, JointCommand, ()>,
     subscriber: Subscriber<ipc::Service, PlantSample, ()>,
     notifier: Notifier<ipc::Service>,
-    listener: Listener<ipc::Service>,
+    samples: EventWait,
     resume: Subscriber<ipc::Service, JointResume, ()>,
     loans: Cell<u64>,
     _resume: services::ResumeService,
@@ -61,7 +60,7 @@ impl ControllerPorts {
             _resume: resume,
             // Subscribe before saying Ready, so the plant's first sample finds us.
             subscriber: services::subscriber(&state)?,
-            listener: services::listener(&state_event)?,
+            samples: EventWait::new(&state_event)?,
             publisher: services::publisher(&command)?,
             notifier: services::notifier(&command_event)?,
             _state: state,
@@ -91,8 +90,10 @@ impl ControllerPorts {
             .map_err(|e| TransportError::new("notify command", e))
     }
 
-    fn wait_for_sample(&self, timeout: Duration) -> Result<(), TransportError> {
-        services::wait(&self.listener, timeout, "wait for sample")
+    /// Blocks until a sample is notified or CLOCK_MONOTONIC reaches `deadline_ns`; true
+    /// when notified.
+    fn wait_for_sample(&self, deadline_ns: u64) -> Result<bool, TransportError> {
+        Ok(self.samples.wait_until(deadline_ns, "wait for sample")? == Woken::Ready)
     }
 
     fn receive(&self) -> Result<Option<PlantSample>, TransportError> {
@@ -137,6 +138,8 @@ pub struct ControllerReport {
     pub iceoryx2_loans: u64,
     /// Repeated samples of cycles already answered, ignored.
     pub repeated_samples: u64,
+    /// Outages after which the joints re-entered the trajectory.
+    pub reentries: u64,
 }
 
 /// Options of the loop.
@@ -154,6 +157,12 @@ pub struct LoopOptions {
     pub resume: bool,
     /// Fault injection: at this simulated time (s), stay silent for this wall time.
     pub stall: Option<(f64, Duration)>,
+    /// A gap of more than this many cycles between two answered samples (or since the
+    /// plant's last accepted command, for a restarted controller) is an outage, after which
+    /// the joints re-enter the trajectory (see [`crate::Reentry`]).
+    pub outage_cycles: u64,
+    /// How long a re-entry lasts (s).
+    pub reentry_s: f64,
 }
 
 /// Runs the hosted joints' controllers until the plant ends the session or `stop` is set.
@@ -172,6 +181,7 @@ pub fn run(
         stalled: false,
         last_cycle: None,
         repeated_samples: 0,
+        reentries: 0,
         loop_allocations: 0,
         iceoryx2_loans: 0,
     };
@@ -182,6 +192,7 @@ pub fn run(
     // sample shows up (and, for a restarted controller, until the plant has said where each
     // joint stood).
     let mut first: Option<PlantSample> = None;
+    let mut resumed_after: Option<u64> = None;
     let mut to_resume: Vec<usize> = if opts.resume {
         controllers.iter().map(|c| c.joint).collect()
     } else {
@@ -199,7 +210,7 @@ pub fn run(
             })?;
         }
         ports.notify()?;
-        ports.wait_for_sample(READY_REPEAT)?;
+        ports.wait_for_sample(monotonic_ns() + READY_REPEAT.as_nanos() as u64)?;
         while let Some(r) = ports
             .resume
             .receive()
@@ -208,9 +219,12 @@ pub fn run(
             if let Some(pos) = to_resume.iter().position(|j| *j == r.joint as usize) {
                 to_resume.swap_remove(pos);
                 if let Some(c) = controllers.iter_mut().find(|c| c.joint == r.joint as usize) {
-                    if r.valid != 0 {
-                        c.restore_adaptive_parameters(&r.adaptive_parameters);
+                    if r.valid != 0 && c.restore_adaptive_parameters(&r.adaptive_parameters) {
                         report.resumed_joints.push(c.joint + 1);
+                    }
+                    if r.valid != 0 {
+                        // The predecessor's last accepted command: the outage runs from there.
+                        resumed_after = Some(resumed_after.map_or(r.cycle, |c: u64| c.min(r.cycle)));
                     }
                 }
             }
@@ -229,7 +243,6 @@ pub fn run(
             first = Some(s);
         }
     }
-    let mut stall = opts.stall;
     // Connect to the plant's subscriber and listener now: iceoryx2 would otherwise do it on
     // the first send, opening shared memory inside the loop.
     ports
@@ -242,16 +255,17 @@ pub fn run(
         .map_err(|e| TransportError::new("connect command notifier", e))?;
     let allocations_before = allocations();
     let loans_before = ports.loans.get();
-    let result = serve(
+    let mut server = Server {
         controllers,
         ports,
         opts,
-        stop,
-        &mut report,
-        first,
-        &mut stall,
+        report: &mut report,
+        stall: opts.stall,
         pid,
-    );
+        notify: opts.wait != WaitStrategy::Spin,
+        answered: resumed_after,
+    };
+    let result = server.serve(stop, first);
     report.loop_allocations = allocations() - allocations_before;
     report.iceoryx2_loans = ports.loans.get() - loans_before;
     result.map(|ending| {
@@ -260,48 +274,91 @@ pub fn run(
     })
 }
 
-/// The loop after the handshake: answer samples until the session ends; returns how it ended.
-#[allow(clippy::too_many_arguments)]
-fn serve(
-    controllers: &mut [JointController],
-    ports: &ControllerPorts,
-    opts: &LoopOptions,
-    stop: &AtomicBool,
-    report: &mut ControllerReport,
-    first: Option<PlantSample>,
-    stall: &mut Option<(f64, Duration)>,
+/// Wake-ups without a new sample tolerated before the controller stops listening and polls
+/// on the clock: a notification flood then costs a bounded number of wake-ups per period.
+const SPURIOUS_LIMIT: u32 = 16;
+/// Polling step under a flood: this share of the period in real time, or fixed in lockstep.
+const FLOOD_STEPS_PER_PERIOD: u64 = 16;
+const FLOOD_STEP_LOCKSTEP_NS: u64 = 20_000;
+
+/// The loop after the handshake: the controller's side of the protocol.
+struct Server<'a> {
+    controllers: &'a mut [JointController],
+    ports: &'a ControllerPorts,
+    opts: &'a LoopOptions,
+    report: &'a mut ControllerReport,
+    stall: Option<(f64, Duration)>,
     pid: u32,
-) -> Result<Ending, TransportError> {
-    let notify = opts.wait != WaitStrategy::Spin;
-    let mut pending = first;
-    let mut last_published_ns = 0u64;
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(Ending::Stopped);
-        }
-        // Take what has arrived; in real time only the newest matters.
-        while let Some(s) = ports.receive()? {
-            if pending.is_some() && opts.mode == Mode::Realtime {
-                report.skipped_samples += 1;
-            } else if let Some(p) = pending {
-                if let Some(end) = answer(controllers, ports, &p, report, pid, notify, stall)? {
+    /// Blocking waits need the plant notified; spinning ones poll.
+    notify: bool,
+    /// The last cycle answered, by this process or (restarted) by its predecessor.
+    answered: Option<u64>,
+}
+
+impl Server<'_> {
+    /// Answers samples until the session ends; returns how it ended.
+    fn serve(
+        &mut self,
+        stop: &AtomicBool,
+        first: Option<PlantSample>,
+    ) -> Result<Ending, TransportError> {
+        let mut pending = first;
+        let mut last_published_ns = 0u64;
+        // Wake-ups since the last sample that brought none.
+        let mut spurious = 0u32;
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(Ending::Stopped);
+            }
+            // Take what has arrived; in real time only the newest matters.
+            while let Some(s) = self.ports.receive()? {
+                if pending.is_some() && self.opts.mode == Mode::Realtime {
+                    self.report.skipped_samples += 1;
+                } else if let Some(p) = pending {
+                    if let Some(end) = self.answer(&p)? {
+                        return Ok(end);
+                    }
+                }
+                pending = Some(s);
+            }
+            if let Some(p) = pending.take() {
+                if let Some(end) = self.answer(&p)? {
                     return Ok(end);
                 }
+                last_published_ns = p.published_ns;
+                spurious = 0;
+                continue;
             }
-            pending = Some(s);
+            if self.wait(last_published_ns, spurious)? {
+                spurious += 1;
+            }
         }
-        if let Some(p) = pending.take() {
-            if let Some(end) = answer(controllers, ports, &p, report, pid, notify, stall)? {
-                return Ok(end);
-            }
-            last_published_ns = p.published_ns;
-            continue;
+    }
+
+    /// Waits for the next sample as the strategy says; true when a notification came (the
+    /// caller counts it as spurious if no sample follows). No wait is unbounded.
+    fn wait(&self, last_published_ns: u64, spurious: u32) -> Result<bool, TransportError> {
+        let opts = self.opts;
+        let now = monotonic_ns();
+        if spurious > SPURIOUS_LIMIT && opts.wait != WaitStrategy::Spin {
+            let step = if opts.mode == Mode::Realtime {
+                (opts.period_ns / FLOOD_STEPS_PER_PERIOD).max(1)
+            } else {
+                FLOOD_STEP_LOCKSTEP_NS
+            };
+            sleep_until_ns(now + step);
+            self.ports.samples.drain();
+            return Ok(false);
         }
         match opts.wait {
-            WaitStrategy::Event => ports.wait_for_sample(POLL_SLICE)?,
-            WaitStrategy::Spin => std::hint::spin_loop(),
+            WaitStrategy::Event => self
+                .ports
+                .wait_for_sample(now + POLL_SLICE.as_nanos() as u64),
+            WaitStrategy::Spin => {
+                std::hint::spin_loop();
+                Ok(false)
+            }
             WaitStrategy::Hybrid => {
-                let now = monotonic_ns();
                 // In real time the next sample is due one period after the last: block until
                 // just before it, then spin through its arrival. In lockstep it follows the
                 // commands at once, so spin right away.
@@ -316,84 +373,83 @@ fn serve(
                 };
                 if now < spin_from {
                     // A notification (the sample came early) ends this wait at once.
-                    ports.wait_for_sample(Duration::from_nanos(spin_from - now))?;
-                    continue;
+                    return self.ports.wait_for_sample(spin_from);
                 }
-                let mut seen = false;
                 while monotonic_ns() < until {
-                    if ports.subscriber.has_samples().unwrap_or(true) {
-                        seen = true;
-                        break;
+                    if self.ports.subscriber.has_samples().unwrap_or(true) {
+                        return Ok(false);
                     }
                     std::hint::spin_loop();
                 }
-                if !seen {
-                    ports.wait_for_sample(POLL_SLICE)?;
-                }
+                self.ports
+                    .wait_for_sample(monotonic_ns() + POLL_SLICE.as_nanos() as u64)
             }
         }
     }
-}
 
-/// Computes and publishes the commands for one sample; `Some` when the sample ends the session.
-#[inline]
-fn answer(
-    controllers: &mut [JointController],
-    ports: &ControllerPorts,
-    s: &PlantSample,
-    report: &mut ControllerReport,
-    pid: u32,
-    notify: bool,
-    stall: &mut Option<(f64, Duration)>,
-) -> Result<Option<Ending>, TransportError> {
-    if s.flags & SAMPLE_INTERRUPTED != 0 {
-        return Ok(Some(Ending::Interrupted));
-    }
-    if s.flags & SAMPLE_FINAL != 0 {
-        return Ok(Some(Ending::Finished));
-    }
-    if report.last_cycle.is_some_and(|c| s.cycle <= c) {
-        // The plant repeats a sample for a controller that joined late; answered already.
-        report.repeated_samples += 1;
-        return Ok(None);
-    }
-    report.last_cycle = Some(s.cycle);
-    if let Some((at_s, silence)) = *stall {
-        if s.t_s >= at_s {
-            // The injected fault: this controller goes silent, then answers as if nothing happened.
-            std::thread::sleep(silence);
-            *stall = None;
-            report.stalled = true;
+    /// Computes and publishes the commands for one sample; `Some` when the sample ends the
+    /// session.
+    #[inline]
+    fn answer(&mut self, s: &PlantSample) -> Result<Option<Ending>, TransportError> {
+        if s.flags & SAMPLE_INTERRUPTED != 0 {
+            return Ok(Some(Ending::Interrupted));
         }
+        if s.flags & SAMPLE_FINAL != 0 {
+            return Ok(Some(Ending::Finished));
+        }
+        if self.report.last_cycle.is_some_and(|c| s.cycle <= c) {
+            // The plant repeats a sample for a controller that joined late; answered already.
+            self.report.repeated_samples += 1;
+            return Ok(None);
+        }
+        self.report.last_cycle = Some(s.cycle);
+        if let Some((at_s, silence)) = self.stall {
+            if s.t_s >= at_s {
+                // The injected fault: this controller goes silent, then answers the sample it
+                // had, and then the newest, as a controller that froze would.
+                std::thread::sleep(silence);
+                self.stall = None;
+                self.report.stalled = true;
+            }
+        }
+        let outage = self
+            .answered
+            .is_some_and(|c| s.cycle > c + self.opts.outage_cycles);
+        self.answered = Some(s.cycle);
+        for c in self.controllers.iter_mut() {
+            let j = c.joint;
+            let sample = JointSample {
+                t_s: s.t_s,
+                q_rad: s.q_rad[j],
+                qd_rad_s: s.qd_rad_s[j],
+                ia_a: s.ia_a[j],
+            };
+            if outage {
+                c.begin_reentry(&sample, self.opts.reentry_s);
+            }
+            let t0 = monotonic_ns();
+            let out = c.update(&sample);
+            let compute_ns = monotonic_ns() - t0;
+            self.report.compute.saturating_record(compute_ns);
+            self.ports.send(JointCommand {
+                cycle: s.cycle,
+                joint: j as u32,
+                kind: CommandKind::Voltage as u32,
+                voltage_v: out.voltage_v,
+                f_hat_v: out.f_hat_v,
+                compute_ns,
+                saturated: out.saturated as u32,
+                pid: self.pid,
+                adaptive_parameters: c.adaptive_parameters(),
+            })?;
+            self.report.updates += 1;
+        }
+        self.report.reentries += outage as u64;
+        if self.notify {
+            self.ports.notify()?;
+        }
+        Ok(None)
     }
-    for c in controllers.iter_mut() {
-        let j = c.joint;
-        let t0 = monotonic_ns();
-        let out = c.update(&JointSample {
-            t_s: s.t_s,
-            q_rad: s.q_rad[j],
-            qd_rad_s: s.qd_rad_s[j],
-            ia_a: s.ia_a[j],
-        });
-        let compute_ns = monotonic_ns() - t0;
-        report.compute.saturating_record(compute_ns);
-        ports.send(JointCommand {
-            cycle: s.cycle,
-            joint: j as u32,
-            kind: CommandKind::Voltage as u32,
-            voltage_v: out.voltage_v,
-            f_hat_v: out.f_hat_v,
-            compute_ns,
-            saturated: out.saturated as u32,
-            pid,
-            adaptive_parameters: c.adaptive_parameters(),
-        })?;
-        report.updates += 1;
-    }
-    if notify {
-        ports.notify()?;
-    }
-    Ok(None)
 }
 
 /// What a controller process leaves in the run directory (`compute-joint*.json`).
@@ -413,6 +469,12 @@ pub struct ControllerResult {
     pub resumed_joints: Vec<usize>,
     /// Whether an injected stall happened.
     pub stalled: bool,
+    /// Outages after which the joints re-entered the trajectory.
+    #[serde(default)]
+    pub reentries: u64,
+    /// Re-entries out of sustained saturation (a limit cycle), all hosted joints.
+    #[serde(default)]
+    pub limit_cycle_reentries: u64,
     /// CPU time of the process, user plus system (s).
     #[serde(default)]
     pub cpu_s: f64,

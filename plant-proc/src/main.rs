@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use plant_proc::output::{write_run, PlantResult};
-use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts};
+use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
 use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
@@ -179,9 +179,13 @@ fn run_plant(
         }
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
-    let (report, error) = match handshake(&ports, Duration::from_secs_f64(hs_s), &stop) {
+    let mut responder = Responder::new();
+    let mut refused = 0;
+    let hs = Duration::from_secs_f64(hs_s);
+    let (report, error) = match handshake(&ports, &mut responder, hs, &stop, &mut refused) {
         Ok(_) => {
-            let (report, outcome) = run(&mut session, &ports, &pacing, &stop);
+            let (report, outcome) =
+                run(&mut session, &ports, &mut responder, &pacing, &stop, refused);
             (Some(report), outcome.err().map(|e| e.to_string()))
         }
         Err(e) => (None, Some(e.to_string())),

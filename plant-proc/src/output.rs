@@ -58,6 +58,21 @@ pub struct PlantResult {
     pub deadline_misses: u64,
     /// Commands refused (non-finite, wrong joint, wrong kind, future cycle).
     pub rejected_commands: u64,
+    /// Messages refused because their publisher is not the one bound to the joint.
+    #[serde(default)]
+    pub refused_commands: u64,
+    /// Handshakes refused: not from a controller the supervisor started.
+    #[serde(default)]
+    pub refused_handshakes: u64,
+    /// Wake-ups for commands that brought none (a notification flood shows here).
+    #[serde(default)]
+    pub spurious_wakeups: u64,
+    /// Periods the real-time schedule slipped because the plant itself stood still.
+    #[serde(default)]
+    pub slipped_periods: u64,
+    /// Events that did not fit the preallocated list.
+    #[serde(default)]
+    pub events_dropped: u64,
     /// Commands for an earlier cycle.
     pub late_commands: u64,
     /// Voltages clamped to +/-u_max on arrival.
@@ -109,6 +124,11 @@ impl PlantResult {
             error,
             deadline_misses: report.map_or(0, |r| r.deadline_misses),
             rejected_commands: report.map_or(0, |r| r.rejected_commands),
+            refused_commands: report.map_or(0, |r| r.refused_commands),
+            refused_handshakes: report.map_or(0, |r| r.refused_handshakes),
+            spurious_wakeups: report.map_or(0, |r| r.spurious_wakeups),
+            slipped_periods: report.map_or(0, |r| r.slipped_periods),
+            events_dropped: report.map_or(0, |r| r.events_dropped),
             late_commands: report.map_or(0, |r| r.late_commands),
             clamped_commands: report.map_or(0, |r| r.clamped_commands),
             skipped_samples: report.map_or(0, |r| r.skipped_samples),

@@ -7,9 +7,9 @@
 //! Nothing on the loop allocates, locks or does I/O: the ports, the histograms and the trace
 //! are created before the first cycle, and the results are written after the last.
 
-use crate::session::{AppliedCommand, PlantSession, SessionError};
+use crate::session::{AppliedCommand, PlantSession, Sample, SessionError};
 use hdrhistogram::Histogram;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -21,8 +21,8 @@ use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
 };
-use shared_types::os::{monotonic_ns, sleep_until_ns};
-use shared_types::services::{self, Role, ServiceNames, TransportError};
+use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
+use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use shared_types::{SessionConfig, JOINTS};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -73,12 +73,23 @@ pub struct LoopReport {
     pub joint_misses: [u64; JOINTS],
     /// Commands refused: non-finite values, unknown joint or kind.
     pub rejected_commands: u64,
+    /// Messages refused because their publisher is not the one bound to the joint by a
+    /// handshake (a rogue or stale process).
+    pub refused_commands: u64,
+    /// Ready or Rejoin messages refused: the publisher's process is not a sibling controller
+    /// started by the supervisor, or it does not own the publisher it sent from.
+    pub refused_handshakes: u64,
     /// Commands that came for an earlier cycle, after their deadline.
     pub late_commands: u64,
     /// Voltages that arrived beyond +/-u_max and were clamped.
     pub clamped_commands: u64,
     /// Real time: samples not published because the plant woke after their deadline.
     pub skipped_samples: u64,
+    /// Real time: periods the schedule slipped because the plant itself stood still for at
+    /// least `watchdog_periods` periods (simulated time paused with it).
+    pub slipped_periods: u64,
+    /// Wake-ups that brought no message (a notification flood costs this, bounded per cycle).
+    pub spurious_wakeups: u64,
     /// Wall time of the cycles, from the first sample to the last integration (s).
     pub wall_s: f64,
     /// Sample published to last command received (ns), cycles where all commands came.
@@ -91,7 +102,8 @@ pub struct LoopReport {
     pub events: Vec<PlantEvent>,
     /// Events that did not fit the preallocated list.
     pub events_dropped: u64,
-    /// CLOCK_MONOTONIC of cycle 0's period start (ns): in real time, t_k = (start - this) / 1e9.
+    /// CLOCK_MONOTONIC of cycle 0's period start (ns): in real time, t_k = (start - this) / 1e9
+    /// until the first `PlantStalled` event, which shifts the schedule by its periods.
     pub cycle0_ns: u64,
     /// Heap allocations of this process during the cycles (0 unless the counting allocator
     /// is installed, as plant-proc's binary does).
@@ -110,12 +122,16 @@ pub const MAX_EVENTS: usize = 1024;
 pub enum PlantEventKind {
     /// No valid command for `watchdog_periods` periods: the safe action applies.
     WatchdogTripped,
-    /// Valid commands are back.
+    /// Valid commands are back (the controller answers again; whether the joint tracks again
+    /// is the supervisor's recovery figure).
     WatchdogCleared,
-    /// A Ready came during the run (a restarted controller); the plant answered with its state.
+    /// A restarted controller's Rejoin was answered with the joint's record.
     ResumeSent,
     /// The first command accepted from a controller process (at the start, and after a restart).
     ControllerChanged,
+    /// The plant itself stood still (stopped or descheduled) for `periods` periods; the
+    /// schedule slipped by them instead of integrating them open loop (joint 0: every joint).
+    PlantStalled,
 }
 
 /// One event of a run.
@@ -123,7 +139,7 @@ pub enum PlantEventKind {
 pub struct PlantEvent {
     /// What happened.
     pub kind: PlantEventKind,
-    /// 1-based joint.
+    /// 1-based joint (0 for the plant itself).
     pub joint: usize,
     /// Cycle k it happened in.
     pub cycle: u64,
@@ -133,6 +149,9 @@ pub struct PlantEvent {
     pub wall_ns: u64,
     /// Process id of the controller concerned (0 if unknown).
     pub pid: u32,
+    /// `PlantStalled`: the periods the schedule slipped.
+    #[serde(default)]
+    pub periods: u64,
 }
 
 /// How the loop waits, derived from the session.
@@ -157,14 +176,14 @@ pub struct Pacing {
 impl Pacing {
     /// The pacing a session asks for.
     pub fn from_config(cfg: &SessionConfig, command_timeout: Duration) -> Self {
-        let period_ns = (1e9 / cfg.rate_hz).round() as u64;
+        let period_ns = cfg.period_ns();
         Self {
             mode: cfg.mode,
             wait: cfg.realtime.wait,
             pacing: cfg.realtime.pacing(),
             period_ns,
             deadline_ns: (period_ns as f64 * cfg.realtime.deadline_fraction).round() as u64,
-            spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3).round() as u64,
+            spin_budget_ns: cfg.realtime.spin_budget_ns(),
             command_timeout,
         }
     }
@@ -176,12 +195,12 @@ pub struct PlantPorts {
     publisher: Publisher<ipc::Service, PlantSample, ()>,
     subscriber: Subscriber<ipc::Service, JointCommand, ()>,
     notifier: Notifier<ipc::Service>,
-    listener: Listener<ipc::Service>,
+    commands: EventWait,
     resume: Publisher<ipc::Service, JointResume, ()>,
     loans: Cell<u64>,
     _resume: services::ResumeService,
     _state: services::StateService,
-    _command: services::CommandService,
+    command: services::CommandService,
     _state_event: services::EventService,
     _command_event: services::EventService,
     _node: Node<ipc::Service>,
@@ -216,11 +235,11 @@ impl PlantPorts {
             loans: Cell::new(0),
             _resume: resume,
             subscriber: services::subscriber(&command)?,
-            listener: services::listener(&command_event)?,
+            commands: EventWait::new(&command_event)?,
             publisher: services::publisher(&state)?,
             notifier: services::notifier(&state_event)?,
             _state: state,
-            _command: command,
+            command,
             _state_event: state_event,
             _command_event: command_event,
             _node: node,
@@ -252,13 +271,97 @@ impl PlantPorts {
             .map_err(|e| TransportError::new("send resume", e))
     }
 
-    /// Blocks until a command is notified or `timeout` passes; drains the notifications.
-    fn wait_for_command(&self, timeout: Duration) -> Result<(), TransportError> {
-        services::wait(&self.listener, timeout, "wait for command")
+    /// The process id of the node that owns command publisher `id`, from iceoryx2's own
+    /// registry of the service (not from what the message says about itself).
+    fn publisher_pid(&self, id: UniquePublisherId) -> Option<u32> {
+        let mut pid = None;
+        self.command.dynamic_config().list_publishers(|p| {
+            if p.publisher_id == id {
+                pid = p
+                    .node_id
+                    .pid::<ipc::Service>()
+                    .ok()
+                    .map(|p| p.value() as u32);
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        pid
+    }
+}
+
+/// The most messages taken per drain before the loop looks at the clock again: every queue
+/// full (publishers times buffer), so a flood cannot keep the plant draining past a deadline.
+const DRAIN_LIMIT: usize = services::MAX_COMMAND_PUBLISHERS * services::COMMAND_BUFFER;
+/// Wake-ups without a message tolerated per cycle before the plant stops listening and polls
+/// the queue on the clock instead: a notification flood then costs a bounded number of
+/// wake-ups per period, not one per notification.
+const SPURIOUS_LIMIT: u32 = 16;
+/// Polling step under a notification flood, as a share of the deadline (real time), or
+/// fixed (lockstep).
+const FLOOD_STEPS_PER_DEADLINE: u64 = 16;
+const FLOOD_STEP_LOCKSTEP_NS: u64 = 20_000;
+
+/// Whether process `pid` is a sibling of this one (a child of the same supervisor), read
+/// from `/proc`; only done for a publisher the plant has not judged yet.
+fn is_sibling(pid: u32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // "pid (comm) state ppid ...": comm may hold spaces and parentheses, so split after the
+    // last ')'.
+    let ppid = stat
+        .rsplit_once(')')
+        .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+        .and_then(|p| p.parse::<u32>().ok());
+    // SAFETY: getppid has no preconditions.
+    ppid.is_some_and(|p| p == unsafe { libc::getppid() } as u32 && p > 1)
+}
+
+/// Publishers the plant has judged, by iceoryx2 port id: a fixed table, so judging a flood
+/// of messages costs a lookup each, and only a publisher never seen before costs a look at
+/// iceoryx2's registry and `/proc`.
+struct Senders {
+    ids: [u128; SENDERS],
+    trusted: [bool; SENDERS],
+    len: usize,
+    next_evict: usize,
+}
+
+/// Entries of [`Senders`]: the service holds at most `MAX_COMMAND_PUBLISHERS` at once; the
+/// rest is room for publishers that came and went.
+const SENDERS: usize = 4 * services::MAX_COMMAND_PUBLISHERS;
+
+impl Senders {
+    fn new() -> Self {
+        Self {
+            ids: [0; SENDERS],
+            trusted: [false; SENDERS],
+            len: 0,
+            next_evict: 0,
+        }
     }
 
-    fn drain_notifications(&self) {
-        let _ = self.listener.try_wait(|_| {});
+    /// Whether `id`, which sent a handshake claiming process `pid`, is a controller started
+    /// by the supervisor that owns that publisher.
+    fn judge(&mut self, ports: &PlantPorts, id: UniquePublisherId, pid: u32) -> bool {
+        let key = id.value();
+        if let Some(i) = self.ids[..self.len].iter().position(|k| *k == key) {
+            return self.trusted[i];
+        }
+        let trusted = ports.publisher_pid(id) == Some(pid) && is_sibling(pid);
+        let i = if self.len < SENDERS {
+            self.len += 1;
+            self.len - 1
+        } else {
+            // Full (publishers came and went): forget the oldest judgement.
+            self.next_evict = (self.next_evict + 1) % SENDERS;
+            self.next_evict
+        };
+        self.ids[i] = key;
+        self.trusted[i] = trusted;
+        trusted
     }
 }
 
@@ -269,13 +372,88 @@ fn missing_joints(mask: u32, expected: u32) -> Vec<usize> {
         .collect()
 }
 
+/// What the plant knows of one joint's command stream.
+#[derive(Debug, Clone, Copy, Default)]
+struct JointLink {
+    /// The publisher whose handshake was accepted: only its commands are applied.
+    publisher: Option<u128>,
+    /// Process id of the last accepted command's sender.
+    pid: u32,
+    /// Consecutive periods without a valid command.
+    silent: u32,
+    /// Whether the safe action applies.
+    tripped: bool,
+    /// Whether any command was accepted yet.
+    accepted_any: bool,
+    /// The cycle of the last accepted command.
+    accepted_cycle: u64,
+}
+
+/// The plant's side of the protocol with the controllers: who is bound to which joint, and
+/// what each message does. It outlives the handshake, so the cycles know who said Ready.
+pub struct Responder {
+    senders: Senders,
+    joints: [JointLink; JOINTS],
+}
+
+impl Default for Responder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Responder {
+    /// Nobody bound yet.
+    pub fn new() -> Self {
+        Self {
+            senders: Senders::new(),
+            joints: [JointLink::default(); JOINTS],
+        }
+    }
+
+    /// A Ready or Rejoin from publisher `id`: binds the joint to it when it is a trusted
+    /// controller; returns whether it did (false: refused, or already bound to it).
+    fn bind(&mut self, ports: &PlantPorts, id: UniquePublisherId, msg: &JointCommand) -> Bind {
+        let j = msg.joint as usize;
+        if j >= JOINTS || !self.senders.judge(ports, id, msg.pid) {
+            return Bind::Refused;
+        }
+        let link = &mut self.joints[j];
+        if link.publisher == Some(id.value()) {
+            return Bind::Known;
+        }
+        link.publisher = Some(id.value());
+        Bind::New(j)
+    }
+
+    /// Whether joint `j` takes commands from publisher `id`.
+    fn bound(&self, j: usize, id: UniquePublisherId) -> bool {
+        self.joints[j].publisher == Some(id.value())
+    }
+}
+
+/// What a handshake did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Bind {
+    /// The joint (0-based) is now bound to this publisher.
+    New(usize),
+    /// It already was: a repeat.
+    Known,
+    /// Not a trusted controller.
+    Refused,
+}
+
 /// Waits until every joint's controller has sent Ready or Rejoin (its subscriber exists by
-/// then, so no sample is lost); returns early, false, on a stop request. A Rejoin (a
-/// controller restarted before the first cycle) is answered in the cycles, where it repeats.
+/// then, so no sample is lost); returns early, false, on a stop request. Only a trusted
+/// controller's handshake counts, so a spoofed Ready cannot start the plant before the real
+/// controllers subscribe. A Rejoin (a controller restarted before the first cycle) is
+/// answered in the cycles, where it repeats.
 pub fn handshake(
     ports: &PlantPorts,
+    responder: &mut Responder,
     timeout: Duration,
     stop: &AtomicBool,
+    refused: &mut u64,
 ) -> Result<bool, PlantLoopError> {
     let all = (1u32 << JOINTS) - 1;
     let mut ready = 0u32;
@@ -284,14 +462,21 @@ pub fn handshake(
         if stop.load(Ordering::Relaxed) {
             return Ok(false);
         }
-        while let Some(msg) = ports
-            .subscriber
-            .receive()
-            .map_err(|e| TransportError::new("receive handshake", e))?
-        {
-            let handshake = matches!(msg.kind(), Some(CommandKind::Ready | CommandKind::Rejoin));
-            if handshake && (msg.joint as usize) < JOINTS {
-                ready |= 1 << msg.joint;
+        for _ in 0..DRAIN_LIMIT {
+            let Some(msg) = ports
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::new("receive handshake", e))?
+            else {
+                break;
+            };
+            if !matches!(msg.kind(), Some(CommandKind::Ready | CommandKind::Rejoin)) {
+                continue;
+            }
+            match responder.bind(ports, msg.header().publisher_id(), &msg) {
+                Bind::New(j) => ready |= 1 << j,
+                Bind::Known => {}
+                Bind::Refused => *refused += 1,
             }
         }
         if ready == all {
@@ -303,9 +488,9 @@ pub fn handshake(
                 timeout_s: timeout.as_secs_f64(),
             });
         }
-        ports.wait_for_command(POLL_SLICE)?;
+        ports.commands.wait_for(POLL_SLICE, "wait for handshake")?;
     }
-    ports.drain_notifications();
+    ports.commands.drain();
     Ok(true)
 }
 
@@ -317,8 +502,10 @@ pub fn handshake(
 pub fn run(
     session: &mut PlantSession,
     ports: &PlantPorts,
+    responder: &mut Responder,
     pacing: &Pacing,
     stop: &AtomicBool,
+    refused_handshakes: u64,
 ) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
         cycles_run: 0,
@@ -326,9 +513,13 @@ pub fn run(
         deadline_misses: 0,
         joint_misses: [0; JOINTS],
         rejected_commands: 0,
+        refused_commands: 0,
+        refused_handshakes,
         late_commands: 0,
         clamped_commands: 0,
         skipped_samples: 0,
+        slipped_periods: 0,
+        spurious_wakeups: 0,
         wall_s: 0.0,
         round_trip: new_histogram(),
         wake_lateness: new_histogram(),
@@ -343,248 +534,35 @@ pub fn run(
     let wall_start = monotonic_ns();
     let allocations_before = allocations();
     let loans_before = ports.loans.get();
-    let outcome = connected.and_then(|_| cycles(session, ports, pacing, stop, &mut report));
+    let outcome = connected.and_then(|_| {
+        let mut cycles = Cycles::new(session, ports, responder, pacing, stop, &mut report);
+        cycles.run()
+    });
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
     report.loop_allocations = allocations() - allocations_before;
     report.iceoryx2_loans = ports.loans.get() - loans_before;
-    let s = session.sample();
-    let last = ports.publish(
-        PlantSample {
-            cycle: s.cycle,
-            t_s: s.t_s,
-            q_rad: s.q_rad,
-            qd_rad_s: s.qd_rad_s,
-            ia_a: s.ia_a,
-            published_ns: monotonic_ns(),
-            flags: if report.interrupted || outcome.is_err() || !session.is_done() {
-                SAMPLE_INTERRUPTED
-            } else {
-                SAMPLE_FINAL
-            },
-            joints: JOINTS as u32,
-        },
-        true,
-    );
+    let flags = if report.interrupted || outcome.is_err() || !session.is_done() {
+        SAMPLE_INTERRUPTED
+    } else {
+        SAMPLE_FINAL
+    };
+    let last = ports.publish(wire(&session.sample(), monotonic_ns(), flags), true);
     (report, outcome.and(last.map_err(PlantLoopError::from)))
 }
 
-/// The cycles themselves.
-fn cycles(
-    session: &mut PlantSession,
-    ports: &PlantPorts,
-    pacing: &Pacing,
-    stop: &AtomicBool,
-    report: &mut LoopReport,
-) -> Result<(), PlantLoopError> {
-    let watchdog = WatchdogSettings {
-        periods: session.watchdog_periods,
-        action: session.safe_action,
-    };
-    let mut joints = [JointWatch::default(); JOINTS];
-    // The (pid, start time) of the last process each joint's Rejoin was answered for.
-    let mut rejoined = [(0u32, 0u64); JOINTS];
-    let realtime = pacing.mode == Mode::Realtime;
-    // Spinning readers poll; only blocking ones need the notification's system call.
-    let notify = pacing.wait != WaitStrategy::Spin;
-    let all = (1u32 << JOINTS) - 1;
-    let u_max = session.nominal.max_voltage_v;
-    // Real time starts a little ahead so the first period is not already late.
-    let start_ns = monotonic_ns() + 2 * pacing.period_ns;
-    report.cycle0_ns = start_ns;
-    while !session.is_done() {
-        if stop.load(Ordering::Relaxed) {
-            report.interrupted = true;
-            break;
-        }
-        let k = session.cycle();
-        let period_start = start_ns + k * pacing.period_ns;
-        if realtime {
-            wait_until(period_start, pacing);
-            report
-                .wake_lateness
-                .saturating_record(monotonic_ns().saturating_sub(period_start));
-        }
-        let s = session.measure();
-        if realtime && monotonic_ns() >= period_start + pacing.deadline_ns {
-            // Woken after this period's deadline (the host stalled us): no command can make it,
-            // so the period runs on held commands without a sample nobody could answer in time.
-            // Catching up this way costs no IPC, so the loop is back on schedule sooner.
-            let mut command = session.last_command();
-            command.held = [false; JOINTS];
-            // The plant was late, not the controllers: counted as a miss, held, but no
-            // controller's watchdog moves for it.
-            mark_misses(
-                report,
-                &mut joints,
-                &mut command,
-                0,
-                None,
-                &s,
-                monotonic_ns(),
-            );
-            report.skipped_samples += 1;
-            session.advance(&command)?;
-            report.cycles_run += 1;
-            continue;
-        }
-        let published_ns = monotonic_ns();
-        let wire = PlantSample {
-            cycle: s.cycle,
-            t_s: s.t_s,
-            q_rad: s.q_rad,
-            qd_rad_s: s.qd_rad_s,
-            ia_a: s.ia_a,
-            published_ns,
-            flags: 0,
-            joints: JOINTS as u32,
-        };
-        // The first sample is always notified: controllers wait for it blocking.
-        ports.publish(wire, notify || k == 0)?;
-        let mut command: AppliedCommand = session.last_command();
-        command.held = [false; JOINTS];
-        let mut got = 0u32;
-        let deadline = period_start + pacing.deadline_ns;
-        let wait_start = monotonic_ns();
-        let mut last_received = published_ns;
-        loop {
-            while let Some(msg) = ports
-                .subscriber
-                .receive()
-                .map_err(|e| TransportError::new("receive command", e))?
-            {
-                match accept(&msg, k, u_max) {
-                    Verdict::Accept {
-                        joint,
-                        voltage,
-                        clamped,
-                    } => {
-                        got |= 1 << joint;
-                        let w = &mut joints[joint];
-                        let now = monotonic_ns();
-                        if w.pid != msg.pid {
-                            record(
-                                report,
-                                PlantEventKind::ControllerChanged,
-                                joint,
-                                &s,
-                                now,
-                                msg.pid,
-                            );
-                        }
-                        if w.tripped {
-                            record(
-                                report,
-                                PlantEventKind::WatchdogCleared,
-                                joint,
-                                &s,
-                                now,
-                                msg.pid,
-                            );
-                        }
-                        *w = JointWatch {
-                            pid: msg.pid,
-                            silent: 0,
-                            tripped: false,
-                            accepted_any: true,
-                        };
-                        command.voltage_v[joint] = voltage;
-                        command.f_hat_v[joint] = msg.f_hat_v;
-                        command.saturated[joint] = msg.saturated != 0;
-                        command.adaptive_parameters[joint] = msg.adaptive_parameters;
-                        report.clamped_commands += clamped as u64;
-                        report.controller_compute.saturating_record(msg.compute_ns);
-                        last_received = monotonic_ns();
-                    }
-                    Verdict::Late => report.late_commands += 1,
-                    // A Ready still queued from the handshake: that process has its sample.
-                    Verdict::Handshake { rejoin: false } => {}
-                    Verdict::Handshake { rejoin: true } => {
-                        let j = msg.joint as usize;
-                        // A restarted controller repeats Rejoin until it has its resume and a
-                        // sample: each process (pid, start time) is answered once.
-                        let process = (msg.pid, msg.cycle);
-                        if j < JOINTS && rejoined[j] != process {
-                            rejoined[j] = process;
-                            let last = session.last_command();
-                            ports.send_resume(JointResume {
-                                cycle: k.saturating_sub(1),
-                                joint: msg.joint,
-                                valid: joints[j].accepted_any as u32,
-                                voltage_v: last.voltage_v[j],
-                                f_hat_v: last.f_hat_v[j],
-                                adaptive_parameters: last.adaptive_parameters[j],
-                            })?;
-                            // A process that subscribed after this cycle's sample went out
-                            // would otherwise wait for it forever in lockstep; controllers
-                            // that answered it already ignore the repeat.
-                            ports.publish(wire, true)?;
-                            record(
-                                report,
-                                PlantEventKind::ResumeSent,
-                                j,
-                                &s,
-                                monotonic_ns(),
-                                msg.pid,
-                            );
-                        }
-                    }
-                    Verdict::Reject => report.rejected_commands += 1,
-                }
-            }
-            if got == all {
-                break;
-            }
-            let now = monotonic_ns();
-            if realtime && now >= deadline {
-                mark_misses(
-                    report,
-                    &mut joints,
-                    &mut command,
-                    got,
-                    Some(&watchdog),
-                    &s,
-                    now,
-                );
-                break;
-            }
-            if !realtime {
-                if stop.load(Ordering::Relaxed) {
-                    report.interrupted = true;
-                    break;
-                }
-                if now - published_ns > pacing.command_timeout.as_nanos() as u64 {
-                    return Err(PlantLoopError::CommandTimeout {
-                        missing: missing_joints(got, all),
-                        cycle: k,
-                        timeout_s: pacing.command_timeout.as_secs_f64(),
-                    });
-                }
-            }
-            let remaining = if realtime {
-                Duration::from_nanos(deadline - now).min(POLL_SLICE)
-            } else {
-                POLL_SLICE
-            };
-            match pacing.wait {
-                WaitStrategy::Spin => std::hint::spin_loop(),
-                WaitStrategy::Hybrid if now - wait_start < pacing.spin_budget_ns => {
-                    std::hint::spin_loop()
-                }
-                _ => ports.wait_for_command(remaining)?,
-            }
-        }
-        if report.interrupted {
-            break;
-        }
-        if got == all {
-            report
-                .round_trip
-                .saturating_record(last_received - published_ns);
-        }
-        session.advance(&command)?;
-        report.cycles_run += 1;
+/// The sample as it goes on the wire.
+#[inline]
+fn wire(s: &Sample, published_ns: u64, flags: u32) -> PlantSample {
+    PlantSample {
+        cycle: s.cycle,
+        t_s: s.t_s,
+        q_rad: s.q_rad,
+        qd_rad_s: s.qd_rad_s,
+        ia_a: s.ia_a,
+        published_ns,
+        flags,
+        joints: JOINTS as u32,
     }
-    Ok(())
 }
 
 /// The watchdog's settings.
@@ -594,75 +572,389 @@ struct WatchdogSettings {
     action: SafeAction,
 }
 
-/// What the plant tracks of one joint's command stream.
-#[derive(Debug, Clone, Copy, Default)]
-struct JointWatch {
-    /// Process id of the last accepted command's sender.
-    pid: u32,
-    /// Consecutive periods without a valid command.
-    silent: u32,
-    /// Whether the safe action applies.
-    tripped: bool,
-    /// Whether any command was accepted yet.
-    accepted_any: bool,
+/// The cycles of one run: the protocol's state between cycles.
+struct Cycles<'a> {
+    session: &'a mut PlantSession,
+    ports: &'a PlantPorts,
+    responder: &'a mut Responder,
+    pacing: &'a Pacing,
+    stop: &'a AtomicBool,
+    report: &'a mut LoopReport,
+    watchdog: WatchdogSettings,
+    realtime: bool,
+    /// Spinning readers poll; only blocking ones need the notification's system call.
+    notify: bool,
+    u_max: f64,
+    /// CLOCK_MONOTONIC of cycle 0's period start, moved on by plant stalls (ns).
+    start_ns: u64,
 }
 
-/// Counts a deadline miss for every joint not in `got`: the command is held (or zeroed once the
-/// watchdog has tripped and the safe action says so). `watchdog` is `None` when the plant
-/// itself was late, which says nothing about the controllers.
-#[inline]
-fn mark_misses(
-    report: &mut LoopReport,
-    joints: &mut [JointWatch; JOINTS],
-    command: &mut AppliedCommand,
+/// One cycle's state: the sample it answers and what has come for it.
+struct Cycle {
+    k: u64,
+    sample: Sample,
+    wire: PlantSample,
+    command: AppliedCommand,
+    /// Joints whose command k has been accepted (bit j).
     got: u32,
-    watchdog: Option<&WatchdogSettings>,
-    s: &crate::session::Sample,
-    now: u64,
-) {
-    report.deadline_misses += 1;
-    for (j, w) in joints.iter_mut().enumerate() {
-        let missed = got & (1 << j) == 0;
-        report.joint_misses[j] += missed as u64;
-        command.held[j] = missed;
-        let Some(watchdog) = watchdog.filter(|_| missed) else {
-            continue;
+    published_ns: u64,
+    last_received_ns: u64,
+    /// Wake-ups this cycle that brought nothing.
+    spurious: u32,
+}
+
+const ALL: u32 = (1 << JOINTS) - 1;
+
+impl<'a> Cycles<'a> {
+    fn new(
+        session: &'a mut PlantSession,
+        ports: &'a PlantPorts,
+        responder: &'a mut Responder,
+        pacing: &'a Pacing,
+        stop: &'a AtomicBool,
+        report: &'a mut LoopReport,
+    ) -> Self {
+        let watchdog = WatchdogSettings {
+            periods: session.watchdog_periods,
+            action: session.safe_action,
         };
-        w.silent += 1;
-        if w.silent >= watchdog.periods && !w.tripped {
-            w.tripped = true;
-            let pid = w.pid;
-            record(report, PlantEventKind::WatchdogTripped, j, s, now, pid);
-        }
-        if w.tripped && watchdog.action == SafeAction::Zero {
-            command.voltage_v[j] = 0.0;
-            command.f_hat_v[j] = 0.0;
-            command.saturated[j] = false;
+        let u_max = session.nominal.max_voltage_v;
+        // Real time starts a little ahead so the first period is not already late.
+        let start_ns = monotonic_ns() + 2 * pacing.period_ns;
+        report.cycle0_ns = start_ns;
+        Self {
+            session,
+            ports,
+            responder,
+            pacing,
+            stop,
+            report,
+            watchdog,
+            realtime: pacing.mode == Mode::Realtime,
+            notify: pacing.wait != WaitStrategy::Spin,
+            u_max,
+            start_ns,
         }
     }
-}
 
-/// Appends an event without ever growing the preallocated list.
-#[inline]
-fn record(
-    report: &mut LoopReport,
-    kind: PlantEventKind,
-    joint: usize,
-    s: &crate::session::Sample,
-    wall_ns: u64,
-    pid: u32,
-) {
-    if report.events.len() < report.events.capacity() {
-        report.events.push(PlantEvent {
-            kind,
-            joint: joint + 1,
-            cycle: s.cycle,
-            t_s: s.t_s,
-            wall_ns,
-            pid,
-        });
-    } else {
-        report.events_dropped += 1;
+    fn run(&mut self) -> Result<(), PlantLoopError> {
+        while !self.session.is_done() {
+            if self.stop.load(Ordering::Relaxed) {
+                self.report.interrupted = true;
+                break;
+            }
+            let k = self.session.cycle();
+            let mut period_start = self.start_ns + k * self.pacing.period_ns;
+            if self.realtime {
+                period_start = self.start_period(k, period_start);
+            }
+            let sample = self.session.measure();
+            let deadline = period_start + self.pacing.deadline_ns;
+            if self.realtime && monotonic_ns() >= deadline {
+                self.catch_up(&sample)?;
+                continue;
+            }
+            let published_ns = monotonic_ns();
+            let wire = wire(&sample, published_ns, 0);
+            // The first sample is always notified: controllers wait for it blocking.
+            self.ports.publish(wire, self.notify || k == 0)?;
+            let mut command = self.session.last_command();
+            command.held = [false; JOINTS];
+            let mut cycle = Cycle {
+                k,
+                sample,
+                wire,
+                command,
+                got: 0,
+                published_ns,
+                last_received_ns: published_ns,
+                spurious: 0,
+            };
+            if !self.collect(&mut cycle, deadline)? {
+                self.report.interrupted = true;
+                break;
+            }
+            if cycle.got == ALL {
+                self.report
+                    .round_trip
+                    .saturating_record(cycle.last_received_ns - cycle.published_ns);
+            }
+            self.session.advance(&cycle.command)?;
+            self.report.cycles_run += 1;
+        }
+        Ok(())
+    }
+
+    /// Waits for period k's start; returns it. A plant that stood still for at least
+    /// `watchdog_periods` periods (stopped, or its core taken away) slips its schedule
+    /// instead of integrating those periods open loop: the simulated arm stood still with
+    /// its simulator, and no controller was at fault.
+    fn start_period(&mut self, k: u64, period_start: u64) -> u64 {
+        let period = self.pacing.period_ns;
+        let now = monotonic_ns();
+        let behind = now.saturating_sub(period_start) / period;
+        let period_start = if behind >= u64::from(self.watchdog.periods) {
+            let slip = behind + 1;
+            self.start_ns += slip * period;
+            self.report.slipped_periods += slip;
+            let sample = self.session.sample();
+            self.record(PlantEventKind::PlantStalled, None, &sample, now, 0, slip);
+            self.start_ns + k * period
+        } else {
+            period_start
+        };
+        wait_until(period_start, self.pacing);
+        self.report
+            .wake_lateness
+            .saturating_record(monotonic_ns().saturating_sub(period_start));
+        period_start
+    }
+
+    /// Woken after this period's deadline (the host stalled us briefly): no command can make
+    /// it, so the period runs on held commands without a sample nobody could answer in time.
+    /// Catching up this way costs no IPC, so the loop is back on schedule sooner.
+    fn catch_up(&mut self, sample: &Sample) -> Result<(), PlantLoopError> {
+        let mut command = self.session.last_command();
+        command.held = [false; JOINTS];
+        // The plant was late, not the controllers: counted as a miss, held, but no
+        // controller's watchdog moves for it.
+        self.mark_misses(&mut command, 0, false, sample);
+        self.report.skipped_samples += 1;
+        self.session.advance(&command)?;
+        self.report.cycles_run += 1;
+        Ok(())
+    }
+
+    /// Collects cycle k's commands until every joint has answered or (real time) the
+    /// deadline passes; false on a stop request in lockstep.
+    fn collect(&mut self, cycle: &mut Cycle, deadline: u64) -> Result<bool, PlantLoopError> {
+        let wait_start = monotonic_ns();
+        let mut notified = false;
+        loop {
+            let took = self.drain(cycle)?;
+            if notified && took == 0 {
+                cycle.spurious += 1;
+                self.report.spurious_wakeups += 1;
+            }
+            notified = false;
+            if cycle.got == ALL {
+                return Ok(true);
+            }
+            let now = monotonic_ns();
+            if self.realtime && now >= deadline {
+                let got = cycle.got;
+                self.mark_misses(&mut cycle.command, got, true, &cycle.sample);
+                return Ok(true);
+            }
+            if !self.realtime {
+                if self.stop.load(Ordering::Relaxed) {
+                    return Ok(false);
+                }
+                if now - cycle.published_ns > self.pacing.command_timeout.as_nanos() as u64 {
+                    return Err(PlantLoopError::CommandTimeout {
+                        missing: missing_joints(cycle.got, ALL),
+                        cycle: cycle.k,
+                        timeout_s: self.pacing.command_timeout.as_secs_f64(),
+                    });
+                }
+            }
+            let wake_by = if self.realtime {
+                deadline.min(now + POLL_SLICE.as_nanos() as u64)
+            } else {
+                now + POLL_SLICE.as_nanos() as u64
+            };
+            match self.pacing.wait {
+                WaitStrategy::Spin => std::hint::spin_loop(),
+                WaitStrategy::Hybrid if now - wait_start < self.pacing.spin_budget_ns => {
+                    std::hint::spin_loop()
+                }
+                _ if cycle.spurious > SPURIOUS_LIMIT => {
+                    let step = if self.realtime {
+                        (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1)
+                    } else {
+                        FLOOD_STEP_LOCKSTEP_NS
+                    };
+                    sleep_until_ns(wake_by.min(now + step));
+                    self.ports.commands.drain();
+                }
+                _ => {
+                    notified = self.ports.commands.wait_until(wake_by, "wait for command")?
+                        == Woken::Ready;
+                }
+            }
+        }
+    }
+
+    /// Takes what has arrived, at most [`DRAIN_LIMIT`] messages; returns how many.
+    fn drain(&mut self, cycle: &mut Cycle) -> Result<usize, PlantLoopError> {
+        let mut took = 0;
+        while took < DRAIN_LIMIT {
+            let Some(msg) = self
+                .ports
+                .subscriber
+                .receive()
+                .map_err(|e| TransportError::new("receive command", e))?
+            else {
+                break;
+            };
+            took += 1;
+            let from = msg.header().publisher_id();
+            match accept(&msg, cycle.k, self.u_max) {
+                Verdict::Accept {
+                    joint,
+                    voltage,
+                    clamped,
+                } if self.responder.bound(joint, from) => {
+                    self.apply(cycle, &msg, joint, voltage, clamped)
+                }
+                Verdict::Accept { .. } => self.report.refused_commands += 1,
+                Verdict::Late => self.report.late_commands += 1,
+                Verdict::Handshake { rejoin } => self.handshake(cycle, &msg, from, rejoin)?,
+                Verdict::Reject => self.report.rejected_commands += 1,
+            }
+        }
+        Ok(took)
+    }
+
+    /// Applies joint `joint`'s command for this cycle.
+    fn apply(
+        &mut self,
+        cycle: &mut Cycle,
+        msg: &JointCommand,
+        joint: usize,
+        voltage: f64,
+        clamped: bool,
+    ) {
+        cycle.got |= 1 << joint;
+        let now = monotonic_ns();
+        let link = self.responder.joints[joint];
+        if link.pid != msg.pid {
+            let kind = PlantEventKind::ControllerChanged;
+            self.record(kind, Some(joint), &cycle.sample, now, msg.pid, 0);
+        }
+        if link.tripped {
+            let kind = PlantEventKind::WatchdogCleared;
+            self.record(kind, Some(joint), &cycle.sample, now, msg.pid, 0);
+        }
+        self.responder.joints[joint] = JointLink {
+            pid: msg.pid,
+            silent: 0,
+            tripped: false,
+            accepted_any: true,
+            accepted_cycle: cycle.k,
+            ..link
+        };
+        let c = &mut cycle.command;
+        c.voltage_v[joint] = voltage;
+        c.f_hat_v[joint] = msg.f_hat_v;
+        c.saturated[joint] = msg.saturated != 0;
+        c.adaptive_parameters[joint] = msg.adaptive_parameters;
+        self.report.clamped_commands += clamped as u64;
+        self.report
+            .controller_compute
+            .saturating_record(msg.compute_ns);
+        cycle.last_received_ns = monotonic_ns();
+    }
+
+    /// A Ready or Rejoin during the cycles. A restarted controller's Rejoin (or a Ready from a
+    /// controller whose first sample went out before it subscribed) is answered once per
+    /// publisher: the joint's record, and this cycle's sample again, which it would otherwise
+    /// wait for forever in lockstep. Refused handshakes are only counted.
+    fn handshake(
+        &mut self,
+        cycle: &Cycle,
+        msg: &JointCommand,
+        from: UniquePublisherId,
+        rejoin: bool,
+    ) -> Result<(), PlantLoopError> {
+        let j = match self.responder.bind(self.ports, from, msg) {
+            Bind::New(j) => j,
+            Bind::Known => return Ok(()),
+            Bind::Refused => {
+                self.report.refused_handshakes += 1;
+                return Ok(());
+            }
+        };
+        if rejoin {
+            let last = self.session.last_command();
+            self.ports.send_resume(JointResume {
+                cycle: self.responder.joints[j].accepted_cycle,
+                joint: msg.joint,
+                valid: self.responder.joints[j].accepted_any as u32,
+                voltage_v: last.voltage_v[j],
+                f_hat_v: last.f_hat_v[j],
+                adaptive_parameters: last.adaptive_parameters[j],
+            })?;
+        }
+        // Controllers that answered this sample already ignore the repeat.
+        self.ports.publish(cycle.wire, true)?;
+        if rejoin {
+            let kind = PlantEventKind::ResumeSent;
+            self.record(kind, Some(j), &cycle.sample, monotonic_ns(), msg.pid, 0);
+        }
+        Ok(())
+    }
+
+    /// Counts a deadline miss for every joint not in `got`: the command is held (or zeroed
+    /// once the watchdog has tripped and the safe action says so). `controllers_late` is false
+    /// when the plant itself was late, which says nothing about the controllers.
+    #[inline]
+    fn mark_misses(
+        &mut self,
+        command: &mut AppliedCommand,
+        got: u32,
+        controllers_late: bool,
+        s: &Sample,
+    ) {
+        self.report.deadline_misses += 1;
+        let now = monotonic_ns();
+        for j in 0..JOINTS {
+            let missed = got & (1 << j) == 0;
+            self.report.joint_misses[j] += missed as u64;
+            command.held[j] = missed;
+            if !(missed && controllers_late) {
+                continue;
+            }
+            let link = &mut self.responder.joints[j];
+            link.silent += 1;
+            if link.silent >= self.watchdog.periods && !link.tripped {
+                link.tripped = true;
+                let pid = link.pid;
+                self.record(PlantEventKind::WatchdogTripped, Some(j), s, now, pid, 0);
+            }
+            if self.responder.joints[j].tripped && self.watchdog.action == SafeAction::Zero {
+                command.voltage_v[j] = 0.0;
+                command.f_hat_v[j] = 0.0;
+                command.saturated[j] = false;
+            }
+        }
+    }
+
+    /// Appends an event without ever growing the preallocated list.
+    #[inline]
+    fn record(
+        &mut self,
+        kind: PlantEventKind,
+        joint: Option<usize>,
+        s: &Sample,
+        wall_ns: u64,
+        pid: u32,
+        periods: u64,
+    ) {
+        let events = &mut self.report.events;
+        if events.len() < events.capacity() {
+            events.push(PlantEvent {
+                kind,
+                joint: joint.map_or(0, |j| j + 1),
+                cycle: s.cycle,
+                t_s: s.t_s,
+                wall_ns,
+                pid,
+                periods,
+            });
+        } else {
+            self.report.events_dropped += 1;
+        }
     }
 }
 
@@ -738,7 +1030,11 @@ pub fn accept(msg: &JointCommand, cycle: u64, u_max: f64) -> Verdict {
         Some(CommandKind::Voltage) => {}
         None => return Verdict::Reject,
     }
-    if msg.joint as usize >= JOINTS || !msg.voltage_v.is_finite() || !msg.f_hat_v.is_finite() {
+    // Non-finite adaptive parameters would be stored, and resumed by a restarted controller.
+    let finite = msg.voltage_v.is_finite()
+        && msg.f_hat_v.is_finite()
+        && msg.adaptive_parameters.iter().all(|p| p.is_finite());
+    if msg.joint as usize >= JOINTS || !finite {
         return Verdict::Reject;
     }
     if msg.cycle < cycle {
@@ -802,6 +1098,12 @@ mod tests {
         let mut bad_f = cmd(5, 1, 1.0);
         bad_f.f_hat_v = f64::NAN;
         assert_eq!(accept(&bad_f, 5, 40.0), Verdict::Reject);
+        // A valid voltage with a NaN adaptive parameter: stored, it would be resumed.
+        let mut bad_p = cmd(5, 1, 1.0);
+        bad_p.adaptive_parameters[4] = f64::NAN;
+        assert_eq!(accept(&bad_p, 5, 40.0), Verdict::Reject);
+        bad_p.adaptive_parameters[4] = f64::INFINITY;
+        assert_eq!(accept(&bad_p, 5, 40.0), Verdict::Reject);
         let mut unknown = cmd(5, 1, 1.0);
         unknown.kind = 7;
         assert_eq!(accept(&unknown, 5, 40.0), Verdict::Reject);

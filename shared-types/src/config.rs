@@ -217,6 +217,13 @@ pub struct ControllerConfig {
     pub kp: f64,
     /// Ratio of nominal to true motor parameters (R^ = ratio R, ...).
     pub estimate_ratio: f64,
+    /// After an outage (a gap of more than `plant.watchdog_periods` cycles in what a
+    /// controller answered), the time over which its joints re-enter the desired trajectory
+    /// from where they are (s); 0 turns re-entry off.
+    pub reentry_s: f64,
+    /// Whether sustained saturation (16 of the last 64 commands at +/-u_max: a limit cycle)
+    /// also starts a re-entry; off, the paper's law runs alone (as `compare` does).
+    pub limit_cycle_reentry: bool,
     /// `[controller.nafc]`.
     pub nafc: NafcConfig,
     /// `[controller.rnc]`.
@@ -442,6 +449,8 @@ impl Default for ControllerConfig {
             kind: ControllerKind::Nafc,
             kp: 100.0,
             estimate_ratio: 0.8,
+            reentry_s: 0.2,
+            limit_cycle_reentry: true,
             nafc: NafcConfig::default(),
             rnc: RncConfig::default(),
         }
@@ -477,6 +486,11 @@ impl WaitStrategy {
 }
 
 impl RealtimeConfig {
+    /// The hybrid spin budget (ns), rounded: plant and controllers use this one value.
+    pub fn spin_budget_ns(&self) -> u64 {
+        (self.spin_budget_us * 1e3).round() as u64
+    }
+
     /// The core of one process, the plant's (`controller = false`) or a controller's, if
     /// it is pinned.
     pub fn core(&self, controller: bool) -> Option<usize> {
@@ -615,6 +629,11 @@ impl SessionConfig {
         1.0 / self.rate_hz
     }
 
+    /// Control period (ns), rounded: every process's real-time schedule uses this one value.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+
     /// Number of control cycles N = D x rate.
     pub fn cycles(&self) -> u64 {
         (self.duration_s * self.rate_hz).round() as u64
@@ -678,6 +697,12 @@ impl SessionConfig {
         let c = &self.controller;
         positive("controller.kp", c.kp)?;
         positive("controller.estimate_ratio", c.estimate_ratio)?;
+        check(
+            "controller.reentry_s",
+            c.reentry_s,
+            (0.0..=60.0).contains(&c.reentry_s),
+            "must be from 0 (off) to 60 s",
+        )?;
         check(
             "controller.nafc.gamma",
             c.nafc.gamma,

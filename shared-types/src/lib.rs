@@ -18,3 +18,8 @@ pub use trajectory::{DesiredTrajectory, JointReference};
 
 /// Number of joints of the paper's articulated arm.
 pub const JOINTS: usize = 3;
+
+/// Exit code of a session process (a controller) that was stopped by a signal before the
+/// plant ended the session: an early end, which the supervisor treats as a fault of that
+/// process, unlike exit 0 after the plant's last sample.
+pub const STOPPED_BEFORE_END: u8 = 3;

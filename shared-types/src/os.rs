@@ -33,6 +33,115 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// How a [`DeadlineWait`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Woken {
+    /// The watched descriptor became readable.
+    Ready,
+    /// The absolute deadline passed.
+    Deadline,
+    /// A signal interrupted the wait; the caller re-checks its stop flag.
+    Signal,
+}
+
+/// Waits for a descriptor to become readable or for an absolute CLOCK_MONOTONIC deadline,
+/// whichever comes first, with the clock's precision.
+///
+/// iceoryx2's `Listener::timed_wait` hands its timeout to `SO_RCVTIMEO`, which rounds up to
+/// the kernel tick (4 ms at HZ = 250) and reads a timeout under 1 us as "wait forever". Here
+/// the deadline is an absolute `timerfd` (an hrtimer) in the same epoll set as the
+/// descriptor, so a wait can neither overshoot by ticks nor become unbounded.
+#[derive(Debug)]
+pub struct DeadlineWait {
+    epoll: std::os::fd::OwnedFd,
+    timer: std::os::fd::OwnedFd,
+}
+
+const WATCHED: u64 = 1;
+const TIMER: u64 = 2;
+
+impl DeadlineWait {
+    /// Watches `fd` (borrowed: the caller keeps it open for the life of this waiter).
+    pub fn new(fd: std::os::fd::RawFd) -> std::io::Result<Self> {
+        use std::os::fd::FromRawFd;
+        let check = |r: libc::c_int| {
+            if r < 0 {
+                Err(std::io::Error::last_os_error())
+            } else {
+                Ok(r)
+            }
+        };
+        // SAFETY: plain syscalls; each returned descriptor is new and owned from here on.
+        let epoll = unsafe {
+            std::os::fd::OwnedFd::from_raw_fd(check(libc::epoll_create1(libc::EPOLL_CLOEXEC))?)
+        };
+        let timer = unsafe {
+            std::os::fd::OwnedFd::from_raw_fd(check(libc::timerfd_create(
+                libc::CLOCK_MONOTONIC,
+                libc::TFD_CLOEXEC | libc::TFD_NONBLOCK,
+            ))?)
+        };
+        use std::os::fd::AsRawFd;
+        for (watched, token) in [(fd, WATCHED), (timer.as_raw_fd(), TIMER)] {
+            let mut ev = libc::epoll_event {
+                events: libc::EPOLLIN as u32,
+                u64: token,
+            };
+            // SAFETY: epoll_ctl reads the event we own; both descriptors are open.
+            check(unsafe {
+                libc::epoll_ctl(epoll.as_raw_fd(), libc::EPOLL_CTL_ADD, watched, &mut ev)
+            })?;
+        }
+        Ok(Self { epoll, timer })
+    }
+
+    /// Blocks until the descriptor is readable, `deadline_ns` (CLOCK_MONOTONIC, absolute)
+    /// passes, or a signal arrives. A deadline already past returns at once.
+    pub fn wait_until(&self, deadline_ns: u64) -> std::io::Result<Woken> {
+        use std::os::fd::AsRawFd;
+        if monotonic_ns() >= deadline_ns {
+            return Ok(Woken::Deadline);
+        }
+        let spec = libc::itimerspec {
+            it_interval: libc::timespec {
+                tv_sec: 0,
+                tv_nsec: 0,
+            },
+            it_value: libc::timespec {
+                tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+                tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+            },
+        };
+        // SAFETY: timerfd_settime reads the spec we own. Re-arming also clears an expiry
+        // left from an earlier wait, so the timer never reports a stale deadline.
+        let armed = unsafe {
+            libc::timerfd_settime(
+                self.timer.as_raw_fd(),
+                libc::TFD_TIMER_ABSTIME,
+                &spec,
+                std::ptr::null_mut(),
+            )
+        };
+        if armed < 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let mut events = [libc::epoll_event { events: 0, u64: 0 }; 2];
+        // SAFETY: epoll_wait writes at most 2 events into the array we own. The armed timer
+        // bounds the wait, so an infinite timeout is never an unbounded wait.
+        let n = unsafe { libc::epoll_wait(self.epoll.as_raw_fd(), events.as_mut_ptr(), 2, -1) };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            return if e.kind() == std::io::ErrorKind::Interrupted {
+                Ok(Woken::Signal)
+            } else {
+                Err(e)
+            };
+        }
+        let ready = events[..n as usize].iter().any(|e| e.u64 == WATCHED);
+        Ok(if ready { Woken::Ready } else { Woken::Deadline })
+    }
+}
+
 /// CPU time this process has used, user plus system (s).
 pub fn cpu_time_s() -> f64 {
     // SAFETY: getrusage fills the struct we own.
@@ -197,6 +306,70 @@ fn core_affinity_set(id: usize) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A pipe whose read end the waiter watches.
+    fn pipe() -> (std::fs::File, std::fs::File) {
+        use std::os::fd::FromRawFd;
+        let mut fds = [0; 2];
+        // SAFETY: pipe2 writes two new descriptors into the array we own.
+        assert_eq!(unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) }, 0);
+        // SAFETY: both descriptors are new and owned by the files from here on.
+        unsafe {
+            (
+                std::fs::File::from_raw_fd(fds[0]),
+                std::fs::File::from_raw_fd(fds[1]),
+            )
+        }
+    }
+
+    #[test]
+    fn deadline_wait_is_bounded_even_below_a_microsecond() {
+        use std::os::fd::AsRawFd;
+        let (read, _write) = pipe();
+        let wait = DeadlineWait::new(read.as_raw_fd()).expect("waiter");
+        // SO_RCVTIMEO read these as "no timeout" and blocked forever.
+        for remaining_ns in [1, 10, 500, 999] {
+            let deadline = monotonic_ns() + remaining_ns;
+            assert_eq!(wait.wait_until(deadline).expect("wait"), Woken::Deadline);
+            assert!(monotonic_ns() >= deadline);
+        }
+        assert_eq!(wait.wait_until(0).expect("past"), Woken::Deadline);
+    }
+
+    #[test]
+    fn deadline_wait_keeps_the_clock_not_the_tick() {
+        use std::os::fd::AsRawFd;
+        let (read, _write) = pipe();
+        let wait = DeadlineWait::new(read.as_raw_fd()).expect("waiter");
+        // SO_RCVTIMEO overshot an 850 us timeout by 7 ms (the 4 ms tick) here. A busy machine
+        // can be late too, so the median of many waits is what tells the mechanism.
+        let mut overshoot: Vec<u64> = (0..50)
+            .map(|_| {
+                let deadline = monotonic_ns() + 850_000;
+                assert_eq!(wait.wait_until(deadline).expect("wait"), Woken::Deadline);
+                monotonic_ns() - deadline
+            })
+            .collect();
+        overshoot.sort_unstable();
+        assert!(
+            overshoot[25] < 1_000_000,
+            "median overshoot {} ns: the wait rounds to the tick",
+            overshoot[25]
+        );
+    }
+
+    #[test]
+    fn deadline_wait_wakes_on_the_descriptor() {
+        use std::io::Write;
+        use std::os::fd::AsRawFd;
+        let (read, mut write) = pipe();
+        let wait = DeadlineWait::new(read.as_raw_fd()).expect("waiter");
+        write.write_all(b"x").expect("write");
+        let start = monotonic_ns();
+        let woken = wait.wait_until(start + 5_000_000_000).expect("wait");
+        assert_eq!(woken, Woken::Ready);
+        assert!(monotonic_ns() - start < 1_000_000_000);
+    }
 
     fn mask() -> Vec<usize> {
         cores_in(&affinity().expect("affinity")).collect()

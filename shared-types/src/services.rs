@@ -12,6 +12,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use crate::os::{monotonic_ns, DeadlineWait, Woken};
 use std::time::{Duration, Instant};
 
 /// Prefix of every service name of the stack.
@@ -295,18 +296,48 @@ pub fn notifier(svc: &EventService) -> Result<Notifier<ipc::Service>, TransportE
         .map_err(|e| TransportError::new("create notifier", e))
 }
 
-/// Blocks on `listener` until notified or `timeout` passes, draining its notifications. A
-/// signal that interrupts the wait is a wake-up like any other: the caller's loop then sees
-/// its stop flag (iceoryx2 reports it as an error, which would end the process without the
-/// results it still has to write).
-pub fn wait(
-    listener: &Listener<ipc::Service>,
-    timeout: Duration,
-    what: &str,
-) -> Result<(), TransportError> {
-    match listener.timed_wait(|_| {}, timeout) {
-        Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
-        Err(e) => Err(TransportError::new(what, e)),
+/// A listener the loops block on: notifications or an absolute deadline, whichever comes
+/// first, with the clock's precision and never unbounded (see [`DeadlineWait`] for why not
+/// `Listener::timed_wait`).
+pub struct EventWait {
+    // The waiter borrows the listener's descriptor, so it goes first.
+    deadline: DeadlineWait,
+    listener: Listener<ipc::Service>,
+}
+
+impl EventWait {
+    /// A listener on `svc` and its waiter.
+    pub fn new(svc: &EventService) -> Result<Self, TransportError> {
+        let listener = listener(svc)?;
+        // SAFETY: the descriptor stays open as long as the listener, which this struct owns
+        // and drops after the waiter.
+        let fd = unsafe { listener.file_descriptor().native_handle() };
+        let deadline = DeadlineWait::new(fd).map_err(|e| TransportError::new("event waiter", e))?;
+        Ok(Self { deadline, listener })
+    }
+
+    /// Blocks until notified or until CLOCK_MONOTONIC reaches `deadline_ns`, then drains the
+    /// notifications. A signal is a wake-up like any other: the caller's loop then sees its
+    /// stop flag.
+    pub fn wait_until(&self, deadline_ns: u64, what: &str) -> Result<Woken, TransportError> {
+        let woken = self
+            .deadline
+            .wait_until(deadline_ns)
+            .map_err(|e| TransportError::new(what, e))?;
+        self.drain();
+        Ok(woken)
+    }
+
+    /// [`Self::wait_until`] `timeout` from now.
+    pub fn wait_for(&self, timeout: Duration, what: &str) -> Result<Woken, TransportError> {
+        self.wait_until(monotonic_ns() + timeout.as_nanos() as u64, what)
+    }
+
+    /// Consumes the notifications that have arrived, without blocking.
+    pub fn drain(&self) {
+        // Its only failures are an interrupt (a wake-up) and an internal error that the next
+        // wait reports.
+        let _ = self.listener.try_wait(|_| {});
     }
 }
 

@@ -136,6 +136,8 @@ fn scenario_config(s: &Scenario, rate_hz: f64, start: Start) -> SessionConfig {
         ..Default::default()
     };
     cfg.controller.kind = s.controller;
+    // The paper's law alone: no re-entry out of a limit cycle, which would hide it.
+    cfg.controller.limit_cycle_reentry = false;
     if start == Start::Literal {
         cfg.plant.initial_q_rad = [0.0; 3];
     }

@@ -100,6 +100,9 @@ impl Process {
 /// Says how a process ended, in words.
 pub fn describe(status: ExitStatus) -> String {
     match (status.code(), status.signal()) {
+        (Some(c), _) if c == i32::from(shared_types::STOPPED_BEFORE_END) => {
+            format!("exit code {c} (stopped by a signal before the session ended)")
+        }
         (Some(c), _) => format!("exit code {c}"),
         (None, Some(s)) => format!("killed by signal {s}"),
         _ => "ended".to_string(),

@@ -7,6 +7,7 @@ pub mod compare;
 pub mod inprocess;
 pub mod launch;
 pub mod plots;
+pub mod recovery;
 pub mod report;
 pub mod run;
 pub mod trace;

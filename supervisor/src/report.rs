@@ -68,6 +68,9 @@ pub struct Summary {
     pub late_commands: u64,
     /// Voltages clamped on arrival.
     pub clamped_commands: u64,
+    /// What the plant refused from processes it does not trust, and what a flood cost.
+    #[serde(default)]
+    pub refused: Refused,
     /// Per-joint figures.
     pub joints: Vec<JointResult>,
     /// Latency percentiles (ns).
@@ -78,6 +81,28 @@ pub struct Summary {
     pub faults: Vec<FaultReport>,
     /// CPU time of the plant process (s); each controller's is in `grants.controllers`.
     pub plant_cpu_s: f64,
+}
+
+/// What the plant kept out: messages from publishers no handshake bound, handshakes from
+/// processes that are not the supervisor's controllers, wake-ups that brought nothing, and
+/// events beyond the preallocated list (the rest of the run's record).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Refused {
+    /// Commands from publishers not bound to their joint.
+    pub commands: u64,
+    /// Ready or Rejoin messages from untrusted processes.
+    pub handshakes: u64,
+    /// Plant wake-ups for commands that brought none.
+    pub spurious_wakeups: u64,
+    /// Events the plant could not record.
+    pub events_dropped: u64,
+}
+
+impl Refused {
+    /// Whether anything was refused or lost.
+    pub fn any(&self) -> bool {
+        self.commands + self.handshakes + self.events_dropped > 0
+    }
 }
 
 /// One entry of summary.json's `faults`.
@@ -111,6 +136,9 @@ pub enum FaultReport {
         recovered_at_s: Option<f64>,
         /// Peak |e| of its joints from going down to 0.5 s after recovery (rad).
         peak_error_rad: Option<f64>,
+        /// When every joint tracked again (see `recovery`), if it did before the end (s).
+        #[serde(default)]
+        tracking_at_s: Option<f64>,
     },
     /// A joint had no valid command for `watchdog_periods` periods.
     Watchdog {
@@ -120,8 +148,24 @@ pub enum FaultReport {
         tripped_at_s: f64,
         /// When valid commands came back (s).
         cleared_at_s: Option<f64>,
+        /// When every joint tracked again (see `recovery`), if it did before the end: what
+        /// "recovered" means (s).
+        #[serde(default)]
+        tracking_at_s: Option<f64>,
         /// What the joint got meanwhile.
         safe_action: SafeAction,
+    },
+    /// The plant itself stood still (stopped, or its core taken) for `periods` periods; the
+    /// real-time schedule slipped by them, and simulated time paused with it.
+    PlantStall {
+        /// Simulated time it happened (s).
+        at_s: f64,
+        /// Periods slipped.
+        periods: u64,
+        /// Wall time it stood still (ms).
+        duration_ms: f64,
+        /// When every joint tracked again, if it did before the end (s).
+        tracking_at_s: Option<f64>,
     },
 }
 
@@ -225,6 +269,14 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
         "\n{} cycles in {:.3} s wall: {:.0} cycles/s; deadline misses {} ({:.3} %); rejected {}, late {}, clamped {}",
         s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, miss_pct, s.rejected_commands, s.late_commands, s.clamped_commands
     );
+    if s.refused.any() {
+        let r = &s.refused;
+        let _ = writeln!(
+            o,
+            "refused: {} commands from unbound publishers, {} handshakes from untrusted processes; {} spurious wake-ups; {} events not recorded",
+            r.commands, r.handshakes, r.spurious_wakeups, r.events_dropped
+        );
+    }
     let _ = writeln!(
         o,
         "\n{:<20} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
@@ -285,6 +337,18 @@ fn grants_text(g: &Grants) -> String {
     parts.join(", ")
 }
 
+/// "recovered: tracking again at ..." or why not.
+fn tracking_text(tracking_at_s: Option<f64>, since_s: Option<f64>) -> String {
+    match (tracking_at_s, since_s) {
+        (Some(t), Some(s)) => format!(
+            "recovered: every joint tracking again at {t:.4} s ({:.0} ms later)",
+            (t - s) * 1e3
+        ),
+        (Some(t), None) => format!("recovered: every joint tracking again at {t:.4} s"),
+        (None, _) => "NOT recovered: the joints did not track again before the run ended".into(),
+    }
+}
+
 fn fault_text(f: &FaultReport) -> String {
     let opt = |v: Option<f64>, unit: &str, digits: usize| match v {
         Some(x) => format!("{x:.digits$} {unit}"),
@@ -304,9 +368,10 @@ fn fault_text(f: &FaultReport) -> String {
             resumed,
             recovery_ms,
             peak_error_rad,
+            tracking_at_s,
             ..
         } => format!(
-            "{} joints {joints:?} at t = {at_s:.4} s: pid {old_pid} {ended}; {}; recovery {}, peak |e| {}",
+            "{} joints {joints:?} at t = {at_s:.4} s: pid {old_pid} {ended}; {}; commands back after {}, peak |e| {}; {}",
             if *injected { "kill_controller" } else { "controller died" },
             match new_pid {
                 Some(p) => format!("restarted as pid {p}{}", if *resumed { " from the last accepted state" } else { "" }),
@@ -314,15 +379,27 @@ fn fault_text(f: &FaultReport) -> String {
             },
             opt(*recovery_ms, "ms", 2),
             peak_error_rad.map_or("-".into(), |e| format!("{e:.3e} rad")),
+            tracking_text(*tracking_at_s, Some(*at_s)),
         ),
         FaultReport::Watchdog {
             joint,
             tripped_at_s,
             cleared_at_s,
+            tracking_at_s,
             safe_action,
         } => format!(
-            "watchdog joint {joint}: tripped at t = {tripped_at_s:.4} s ({safe_action:?}), cleared at {}",
-            opt(*cleared_at_s, "s", 4)
+            "watchdog joint {joint}: tripped at t = {tripped_at_s:.4} s ({safe_action:?}), commands back at {}; {}",
+            opt(*cleared_at_s, "s", 4),
+            tracking_text(*tracking_at_s, *cleared_at_s)
+        ),
+        FaultReport::PlantStall {
+            at_s,
+            periods,
+            duration_ms,
+            tracking_at_s,
+        } => format!(
+            "plant stood still at t = {at_s:.4} s for {duration_ms:.1} ms: the schedule slipped {periods} periods; {}",
+            tracking_text(*tracking_at_s, Some(*at_s))
         ),
     }
 }

@@ -3,7 +3,8 @@
 
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
 use crate::report::FaultReport;
-use crate::report::{Latencies, ProcessGrants, Summary, SUMMARY_FILE};
+use crate::report::{Latencies, ProcessGrants, Refused, Summary, SUMMARY_FILE};
+use crate::recovery::Tracking;
 use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
@@ -664,6 +665,12 @@ fn summarise(
         rejected_commands: p.rejected_commands,
         late_commands: p.late_commands,
         clamped_commands: p.clamped_commands,
+        refused: Refused {
+            commands: p.refused_commands,
+            handshakes: p.refused_handshakes,
+            spurious_wakeups: p.spurious_wakeups,
+            events_dropped: p.events_dropped,
+        },
         joints: p.joints,
         latency_ns: Latencies {
             controller_compute: LatencySummary::of(&compute),
@@ -694,11 +701,20 @@ fn fault_reports(
         .iter()
         .map(|f| FaultReport::Configured { fault: f.clone() })
         .collect();
-    let trace = if restarts.is_empty() {
-        None
-    } else {
+    let outages = !restarts.is_empty()
+        || p.events.iter().any(|e| {
+            matches!(
+                e.kind,
+                PlantEventKind::WatchdogTripped | PlantEventKind::PlantStalled
+            )
+        });
+    let trace = if outages {
         Trace::read(&run_dir.join(plant_proc::output::TRACE_FILE)).ok()
+    } else {
+        None
     };
+    let tracking = trace.as_ref().and_then(Tracking::new);
+    let period_s = cfg.period_s();
     for r in restarts {
         let new_pid = r.new_pid.filter(|p| *p != 0);
         let first = new_pid.and_then(|pid| {
@@ -747,6 +763,7 @@ fn fault_reports(
             recovery_ms: first.map(|e| e.wall_ns.saturating_sub(r.down_ns) as f64 / 1e6),
             recovered_at_s: first.map(|e| e.t_s),
             peak_error_rad,
+            tracking_at_s: first.and_then(|e| tracking.as_ref()?.recovered_at(at_s, e.t_s)),
         });
     }
     for e in p
@@ -757,11 +774,26 @@ fn fault_reports(
         let cleared = p.events.iter().find(|c| {
             c.kind == PlantEventKind::WatchdogCleared && c.joint == e.joint && c.cycle > e.cycle
         });
+        // The outage began when the joint went silent, watchdog_periods before the trip.
+        let silent_s = e.t_s - f64::from(cfg.plant.watchdog_periods) * period_s;
         out.push(FaultReport::Watchdog {
             joint: e.joint,
             tripped_at_s: e.t_s,
             cleared_at_s: cleared.map(|c| c.t_s),
+            tracking_at_s: cleared.and_then(|c| tracking.as_ref()?.recovered_at(silent_s, c.t_s)),
             safe_action: cfg.plant.safe_action,
+        });
+    }
+    for e in p
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::PlantStalled)
+    {
+        out.push(FaultReport::PlantStall {
+            at_s: e.t_s,
+            periods: e.periods,
+            duration_ms: e.periods as f64 * period_s * 1e3,
+            tracking_at_s: tracking.as_ref().and_then(|t| t.recovered_at(e.t_s, e.t_s)),
         });
     }
     out
