@@ -21,7 +21,7 @@ use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
 };
-use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
+use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use shared_types::{SessionConfig, JOINTS};
 use std::cell::Cell;
@@ -303,20 +303,12 @@ const SPURIOUS_LIMIT: u32 = 16;
 const FLOOD_STEPS_PER_DEADLINE: u64 = 16;
 const FLOOD_STEP_LOCKSTEP_NS: u64 = 20_000;
 
-/// Whether process `pid` is a sibling of this one (a child of the same supervisor), read
-/// from `/proc`; only done for a publisher the plant has not judged yet.
+/// Whether process `pid` is a sibling of this one (a child of the same supervisor); only
+/// asked for a publisher the plant has not judged yet.
 fn is_sibling(pid: u32) -> bool {
-    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-        return false;
-    };
-    // "pid (comm) state ppid ...": comm may hold spaces and parentheses, so split after the
-    // last ')'.
-    let ppid = stat
-        .rsplit_once(')')
-        .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-        .and_then(|p| p.parse::<u32>().ok());
     // SAFETY: getppid has no preconditions.
-    ppid.is_some_and(|p| p == unsafe { libc::getppid() } as u32 && p > 1)
+    let parent = unsafe { libc::getppid() } as u32;
+    parent > 1 && parent_pid(pid) == Some(parent)
 }
 
 /// Publishers the plant has judged, by iceoryx2 port id: a fixed table, so judging a flood

@@ -142,6 +142,16 @@ impl DeadlineWait {
     }
 }
 
+/// The parent of process `pid`, read from `/proc/PID/stat` (`None` once it is gone).
+pub fn parent_pid(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // "pid (comm) state ppid ...": comm may hold spaces and parentheses, so split after the
+    // last ')'.
+    stat.rsplit_once(')')
+        .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+        .and_then(|p| p.parse::<u32>().ok())
+}
+
 /// CPU time this process has used, user plus system (s).
 pub fn cpu_time_s() -> f64 {
     // SAFETY: getrusage fills the struct we own.

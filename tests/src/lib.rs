@@ -76,6 +76,13 @@ pub fn summary(dir: &Path) -> Value {
     serde_json::from_str(&text).expect("summary.json is JSON")
 }
 
+/// Joint `j`'s (0-based) max |e| in a summary (rad).
+pub fn max_e(s: &Value, j: usize) -> f64 {
+    s["joints"][j]["max_abs_error_rad"]
+        .as_f64()
+        .expect("max_abs_error_rad")
+}
+
 /// trace.csv of a run directory: the header and the rows.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let path = dir.join("trace.csv");
@@ -240,21 +247,57 @@ pub fn message_line(stderr: &str, dir: &Path) -> String {
 
 /// Process ids whose parent is `parent`, from /proc.
 pub fn child_pids(parent: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(parent) {
-            out.push(pid);
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().parse::<u32>().ok())
+        .filter(|pid| shared_types::os::parent_pid(*pid) == Some(parent))
+        .collect()
+}
+
+/// The session id of a running supervisor: the `--session` argument of its plant-proc
+/// child, waited for up to 30 s.
+pub fn session_of(supervisor: &mut std::process::Child) -> String {
+    let start = std::time::Instant::now();
+    loop {
+        for pid in child_pids(supervisor.id()) {
+            let args = cmdline(pid);
+            let is_plant = args
+                .first()
+                .and_then(|a| Path::new(a).file_name())
+                .is_some_and(|n| n == "plant-proc");
+            if is_plant {
+                if let Some(i) = args.iter().position(|a| a == "--session") {
+                    if let Some(id) = args.get(i + 1) {
+                        return id.clone();
+                    }
+                }
+            }
         }
+        if let Ok(Some(status)) = supervisor.try_wait() {
+            panic!("the supervisor ended ({status}) before its plant-proc was seen");
+        }
+        if start.elapsed() > std::time::Duration::from_secs(30) {
+            let _ = supervisor.kill();
+            panic!("no plant-proc child of the supervisor within 30 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    out
+}
+
+/// The pid of the supervisor's controller-proc child hosting `joint` (1-based), if running.
+pub fn controller_of(supervisor: &std::process::Child, joint: usize) -> Option<u32> {
+    child_pids(supervisor.id()).into_iter().find(|pid| {
+        let args = cmdline(*pid);
+        let is_controller = args.first().is_some_and(|a| a.ends_with("controller-proc"));
+        let joints = args
+            .iter()
+            .position(|a| a == "--joint")
+            .and_then(|i| args.get(i + 1));
+        is_controller
+            && joints.is_some_and(|j| j.split(',').any(|x| x.parse() == Ok(joint)))
+    })
 }
 
 /// A process's command line, one argument per entry (empty once it is gone).

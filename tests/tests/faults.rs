@@ -25,12 +25,6 @@ fn run_file(dir: &Path, toml: &str) -> Value {
     summary(&out_dir)
 }
 
-fn max_e(s: &Value, j: usize) -> f64 {
-    s["joints"][j]["max_abs_error_rad"]
-        .as_f64()
-        .expect("number")
-}
-
 /// Every joint's max |e| equals the in-process loop's for the same session file, to 1e-12.
 fn assert_max_e_is_in_process(s: &Value, toml: &str, name: &str) {
     let cfg = SessionConfig::from_toml_str(toml, name).expect("valid");
@@ -188,20 +182,7 @@ fn plant_rejects_bad_commands_from_a_rogue_publisher() {
         .spawn()
         .expect("start");
     // Find the session id on the plant's command line, then publish garbage into its command service.
-    let start = Instant::now();
-    let session = loop {
-        assert!(start.elapsed() < Duration::from_secs(20), "no plant");
-        let found = child_pids(child.id()).into_iter().find_map(|pid| {
-            let args = cmdline(pid);
-            let is_plant = args.first().is_some_and(|a| a.ends_with("plant-proc"));
-            let i = args.iter().position(|a| a == "--session")?;
-            is_plant.then(|| args.get(i + 1).cloned()).flatten()
-        });
-        if let Some(s) = found {
-            break s;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let session = session_of(&mut child);
     std::thread::sleep(Duration::from_millis(500));
     let node = services::create_node("rogue-test").expect("node");
     let names = ServiceNames::new(&session);

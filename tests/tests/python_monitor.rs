@@ -387,35 +387,6 @@ fn ensure_venv() -> PathBuf {
 // ---------------------------------------------------------------------------------------------
 // Processes
 
-/// The session id of a running supervisor: the `--session` argument of its plant-proc child.
-fn session_of(supervisor: &mut Child) -> String {
-    let start = Instant::now();
-    loop {
-        for pid in child_pids(supervisor.id()) {
-            let args = cmdline(pid);
-            let is_plant = args
-                .first()
-                .and_then(|a| Path::new(a).file_name())
-                .is_some_and(|n| n == "plant-proc");
-            if is_plant {
-                if let Some(i) = args.iter().position(|a| a == "--session") {
-                    if let Some(id) = args.get(i + 1) {
-                        return id.clone();
-                    }
-                }
-            }
-        }
-        if let Ok(Some(status)) = supervisor.try_wait() {
-            panic!("the supervisor ended ({status}) before its plant-proc was seen");
-        }
-        if start.elapsed() > Duration::from_secs(30) {
-            let _ = supervisor.kill();
-            panic!("no plant-proc child of the supervisor within 30 s");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 /// A real-time session of SESSION_S seconds into `dir`, with its output in files beside it.
 fn start_session(dir: &Path) -> (Child, String) {
     let parent = dir.parent().expect("run dir has a parent");

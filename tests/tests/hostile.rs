@@ -1,0 +1,335 @@
+//! Real time that cannot hang and comes back, and a plant that keeps rogue clients out: the
+//! reliability defects, each through real processes over real iceoryx2 services.
+
+use serde_json::Value;
+use shared_types::messages::{CommandKind, JointCommand};
+use shared_types::services::{self, Role, ServiceNames};
+use shared_types::SessionConfig;
+use stack_tests::*;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use supervisor::inprocess::run_in_process;
+
+/// Starts `supervisor run` with `args` into `out`, its output discarded.
+fn start(out: &Path, args: &[&str]) -> Child {
+    Command::new(bin("supervisor"))
+        .args(["run", "--out", &out.display().to_string()])
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start supervisor")
+}
+
+/// Waits for `child` at most `limit`; a run that takes longer hangs, and is killed.
+fn finish(child: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            return status;
+        }
+        if start.elapsed() > limit {
+            // SAFETY: kill(2) on the supervisor's process group, which its children share.
+            unsafe { libc::kill(child.id() as i32, libc::SIGKILL) };
+            let _ = child.wait();
+            panic!("the run did not end within {limit:?}: it hung");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Sleeps until `s` seconds after `since` (a real-time session runs at wall speed).
+fn wait_wall(since: Instant, s: f64) {
+    let left = Duration::from_secs_f64(s).saturating_sub(since.elapsed());
+    std::thread::sleep(left);
+}
+
+fn faults_of(s: &Value, event: &str) -> Vec<Value> {
+    s["faults"]
+        .as_array()
+        .map(|a| a.iter().filter(|f| f["event"] == event).cloned().collect())
+        .unwrap_or_default()
+}
+
+/// F1, F2: a controller that SIGTERM stops before the session ends is a fault, restarted
+/// from the plant's record, and the plant, which waited for its command with a deadline that
+/// iceoryx2 turned into "no timeout" when under 1 us, never blocks: the run ends on time.
+#[test]
+fn a_controller_stopped_by_sigterm_is_restarted_and_the_run_ends() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("sigterm-controller");
+    let out = dir.join("run");
+    let mut child = start(&out, &["--mode", "realtime", "--duration-s", "3"]);
+    let _ = session_of(&mut child);
+    let since = Instant::now();
+    wait_wall(since, 1.5);
+    let pid = controller_of(&child, 2).expect("joint 2's controller");
+    // SAFETY: kill(2) with a pid we just read.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGTERM) }, 0);
+    let status = finish(&mut child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    let s = summary(&out);
+    assert_eq!(s["cycles_run"].as_u64(), Some(3000));
+    let restarts = faults_of(&s, "controller_restart");
+    let r = restarts
+        .iter()
+        .find(|r| r["old_pid"].as_u64() == Some(u64::from(pid)))
+        .unwrap_or_else(|| panic!("no restart of pid {pid}: {restarts:?}"));
+    assert!(
+        r["ended"]
+            .as_str()
+            .is_some_and(|e| e.contains("stopped by a signal before the session ended")),
+        "{r}"
+    );
+    assert!(r["new_pid"].as_u64().is_some(), "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// F3: one joint's missing command costs only that joint. The plant waits for it to the
+/// deadline by the clock; `SO_RCVTIMEO` woke it a tick (4 ms) late, so the healthy joints were
+/// held on 437 of the 500 stalled periods, and the watchdog took 61-72 ms, not 10 periods.
+#[test]
+fn one_stalled_joint_costs_only_that_joint() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("stall-one");
+    let out = dir.join("run");
+    let mut child = start(
+        &out,
+        &[
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "2",
+            "--controller-stall",
+            "3@1.0+0.5",
+        ],
+    );
+    let status = finish(&mut child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    let (header, rows) = trace(&out);
+    let col = |name: &str| header.iter().position(|h| h == name).expect(name);
+    let (t, held1, held2, held3) = (col("t_s"), col("held1"), col("held2"), col("held3"));
+    let stalled: Vec<&Vec<String>> = rows
+        .iter()
+        .filter(|r| {
+            let t: f64 = r[t].parse().expect("t_s");
+            (1.05..1.45).contains(&t)
+        })
+        .collect();
+    let held = |c: usize| stalled.iter().filter(|r| r[c] == "1").count();
+    // The stalled joint is held throughout; the healthy ones only where the machine itself
+    // made the plant late (a clean run here holds about 1 in 1000; the budget is 10 %).
+    assert!(held(held3) as f64 > 0.95 * stalled.len() as f64);
+    for (j, c) in [(1, held1), (2, held2)] {
+        assert!(
+            held(c) * 10 <= stalled.len(),
+            "joint {j} held on {} of {} periods while joint 3 stalled",
+            held(c),
+            stalled.len()
+        );
+    }
+    let s = summary(&out);
+    let trip = faults_of(&s, "watchdog")
+        .into_iter()
+        .find(|w| w["joint"].as_u64() == Some(3))
+        .expect("joint 3's watchdog tripped");
+    // 10 periods of silence at 1 kHz trip it at 1.010 s; the budget allows 20 ms of lateness.
+    let tripped = trip["tripped_at_s"].as_f64().expect("tripped_at_s");
+    assert!(
+        (1.0..1.03).contains(&tripped),
+        "watchdog tripped at {tripped} s"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A rogue client of a session: it opens the session's services and sends what it is told,
+/// until stopped. Its notifiers and publishers are real iceoryx2 ports of another process
+/// (a thread of this test, not a child of the supervisor).
+struct Rogue {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+impl Rogue {
+    fn start(
+        session: &str,
+        what: impl FnMut(&Rogues, Option<u64>) + Send + 'static,
+        notify_flood: bool,
+    ) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let session = session.to_string();
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let mut what = what;
+            let node = services::create_node("rogue-hostile").expect("node");
+            let names = ServiceNames::new(&session);
+            let open = Role::Open(Duration::from_secs(20));
+            let command = services::command_service(&node, &names, open).expect("command");
+            let state = services::state_service(&node, &names, open).expect("state");
+            let state_event =
+                services::event_service(&node, &names.state_event(), open).expect("event");
+            let command_event =
+                services::event_service(&node, &names.command_event(), open).expect("event");
+            let ports = Rogues {
+                publisher: services::publisher(&command).expect("publisher"),
+                subscriber: services::subscriber(&state).expect("subscriber"),
+                state_notifier: services::notifier(&state_event).expect("notifier"),
+                command_notifier: services::notifier(&command_event).expect("notifier"),
+            };
+            let mut sent = 0u64;
+            while !flag.load(Ordering::Relaxed) {
+                let mut newest = None;
+                while let Ok(Some(s)) = ports.subscriber.receive() {
+                    newest = Some(s.cycle);
+                }
+                what(&ports, newest);
+                sent += 1;
+                if notify_flood {
+                    for _ in 0..200 {
+                        let _ = ports.state_notifier.notify();
+                        let _ = ports.command_notifier.notify();
+                    }
+                } else {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+            }
+            sent
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn stop(mut self) -> u64 {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().map_or(0, |t| t.join().expect("rogue"))
+    }
+}
+
+/// The rogue's ports.
+struct Rogues {
+    publisher: iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, JointCommand, ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<
+        iceoryx2::prelude::ipc::Service,
+        shared_types::messages::PlantSample,
+        (),
+    >,
+    state_notifier: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+    command_notifier: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+}
+
+/// F9: a spoofed Ready during the handshake cannot start the plant before the real
+/// controllers subscribe (that deadlocked lockstep in 1 of 4 tries): only a controller the
+/// supervisor started, sending from its own publisher, counts.
+#[test]
+fn a_spoofed_ready_cannot_start_the_plant() {
+    let _g = ipc_lock();
+    for attempt in 0..3 {
+        let dir = scratch_dir(&format!("spoofed-ready-{attempt}"));
+        let out = dir.join("run");
+        let mut child = start(&out, &["--duration-s", "1"]);
+        let session = session_of(&mut child);
+        // The rogue says Ready for every joint, as fast as it can, from the moment the
+        // command service exists, with the pid of the supervisor's first child.
+        let rogue = Rogue::start(
+            &session,
+            |p, _| {
+                for j in 0..3 {
+                    let _ = p.publisher.send_copy(JointCommand::ready(j, 1));
+                }
+                let _ = p.command_notifier.notify();
+            },
+            false,
+        );
+        let status = finish(&mut child, Duration::from_secs(60));
+        rogue.stop();
+        assert!(status.success(), "attempt {attempt}: {status}");
+        let s = summary(&out);
+        assert_eq!(s["cycles_run"].as_u64(), Some(1000), "attempt {attempt}");
+        assert!(
+            s["refused"]["handshakes"].as_u64() > Some(0),
+            "attempt {attempt}: {}",
+            s["refused"]
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+/// F6, F8, F10: a rogue publisher floods the session with current-cycle commands of +/-1e308
+/// V, commands with a valid voltage and NaN adaptive parameters, fake Rejoins with fresh
+/// (pid, start time), and a notifier floods both event services; meanwhile joint 2's
+/// controller is killed and restarted. The plant applies only the commands of the
+/// publishers its handshakes bound, answers only real Rejoins, records every real event, and
+/// the flood costs a bounded number of wake-ups: lockstep gives exactly the in-process
+/// figures, and the restart resumes finite parameters.
+#[test]
+fn a_rogue_flood_is_refused_and_changes_nothing() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("rogue-flood");
+    let out = dir.join("run");
+    let mut child = start(
+        &out,
+        &["--duration-s", "3", "--kill-controller", "2@1.0"],
+    );
+    let session = session_of(&mut child);
+    let mut fake_start = 1u64;
+    let rogue = Rogue::start(
+        &session,
+        move |p, newest| {
+            let Some(k) = newest else { return };
+            for j in 0..3 {
+                for volts in [1e308, -1e308] {
+                    let _ = p.publisher.send_copy(JointCommand {
+                        cycle: k,
+                        joint: j,
+                        kind: CommandKind::Voltage as u32,
+                        voltage_v: volts,
+                        ..Default::default()
+                    });
+                }
+                let _ = p.publisher.send_copy(JointCommand {
+                    cycle: k,
+                    joint: j,
+                    kind: CommandKind::Voltage as u32,
+                    voltage_v: 1.0,
+                    adaptive_parameters: [f64::NAN; 9],
+                    ..Default::default()
+                });
+                fake_start += 1;
+                let _ = p.publisher.send_copy(JointCommand::rejoin(j, 4242, fake_start));
+            }
+        },
+        true,
+    );
+    let status = finish(&mut child, Duration::from_secs(120));
+    let sent = rogue.stop();
+    assert!(status.success(), "{status}");
+    assert!(sent > 0);
+    let s = summary(&out);
+    assert_eq!(s["cycles_run"].as_u64(), Some(3000));
+    let refused = &s["refused"];
+    assert!(refused["commands"].as_u64() > Some(0), "{refused}");
+    assert!(refused["handshakes"].as_u64() > Some(0), "{refused}");
+    assert_eq!(refused["events_dropped"].as_u64(), Some(0), "{refused}");
+    // A flood of notifications costs at most a few wake-ups per cycle, not one each.
+    let spurious = refused["spurious_wakeups"].as_u64().expect("spurious_wakeups");
+    assert!(spurious <= 20 * 3000, "{spurious} spurious wake-ups");
+    // The real restart is there, resumed from finite parameters.
+    let restart = faults_of(&s, "controller_restart");
+    assert_eq!(restart.len(), 1, "{restart:?}");
+    assert_eq!(restart[0]["resumed"], true, "{}", restart[0]);
+    let reference = run_in_process(&SessionConfig {
+        duration_s: 3.0,
+        ..Default::default()
+    })
+    .expect("in-process")
+    .figures();
+    for (j, f) in reference.iter().enumerate() {
+        assert_eq!(max_e(&s, j), f.max_abs_error_rad, "joint {} disturbed", j + 1);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
