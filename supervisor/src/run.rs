@@ -722,11 +722,16 @@ fn fault_reports(
                 .iter()
                 .find(|e| e.kind == PlantEventKind::ControllerChanged && e.pid == pid)
         });
-        // Resumed: the new process says it restored its parameters from the plant.
+        // Resumed: the plant answered the new process's Rejoin with the joint's record, or the
+        // process says it restored its parameters (the plant's record outlives a replacement
+        // that is itself killed and never writes its result).
         let resumed = new_pid.is_some_and(|pid| {
-            controllers
+            p.events
                 .iter()
-                .any(|c| c.pid == pid && !c.resumed_joints.is_empty())
+                .any(|e| e.kind == PlantEventKind::ResumeSent && e.pid == pid)
+                || controllers
+                    .iter()
+                    .any(|c| c.pid == pid && !c.resumed_joints.is_empty())
         });
         // When it went down in simulated time: the supervisor knows when it followed the
         // samples (a kill fault); otherwise, in real time the wall clock maps to t, and in

@@ -333,3 +333,65 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The plant itself stopped (SIGSTOP) for 0.3 s: a plant that stood still slips its schedule,
+/// and simulated time pauses with it, instead of integrating 300 periods open loop; the
+/// outage is in the summary's faults (it was in none).
+#[test]
+fn a_stopped_plant_slips_its_schedule_and_says_so() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("sigstop-plant");
+    let out = dir.join("run");
+    let mut child = start(&out, &["--mode", "realtime", "--duration-s", "2"]);
+    let _ = session_of(&mut child);
+    let since = Instant::now();
+    wait_wall(since, 0.8);
+    let plant = child_pids(child.id())
+        .into_iter()
+        .find(|p| cmdline(*p).first().is_some_and(|a| a.ends_with("plant-proc")))
+        .expect("plant-proc");
+    // SAFETY: kill(2) with a pid we just read.
+    unsafe {
+        libc::kill(plant as i32, libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(300));
+        libc::kill(plant as i32, libc::SIGCONT);
+    }
+    let status = finish(&mut child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    let s = summary(&out);
+    assert_eq!(s["cycles_run"].as_u64(), Some(2000));
+    let stalls = faults_of(&s, "plant_stall");
+    let slipped: u64 = stalls.iter().filter_map(|f| f["periods"].as_u64()).sum();
+    assert!(slipped >= 250, "slipped {slipped} periods: {stalls:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A replacement controller that is itself killed still counts as resumed: the plant's record
+/// of answering its Rejoin says so (it read "resumed: false", since the killed replacement
+/// never wrote its result).
+#[test]
+fn a_killed_replacement_still_shows_that_it_resumed() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("kill-twice");
+    let out = dir.join("run");
+    let mut child = start(
+        &out,
+        &[
+            "--duration-s",
+            "3",
+            "--kill-controller",
+            "2@1.0",
+            "--kill-controller",
+            "2@2.0",
+        ],
+    );
+    let status = finish(&mut child, Duration::from_secs(120));
+    assert!(status.success(), "{status}");
+    let s = summary(&out);
+    let restarts = faults_of(&s, "controller_restart");
+    assert_eq!(restarts.len(), 2, "{restarts:?}");
+    for r in &restarts {
+        assert_eq!(r["resumed"], true, "{r}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
