@@ -140,8 +140,12 @@ pub enum PacingStrategy {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum CorePlacement {
-    /// Unpinned: the scheduler moves processes to whichever core is free.
+    /// Chosen at launch by the supervisor from the mode, the rate, the topology, the wait,
+    /// the cores it may use and the cores other live sessions hold; the run's session file
+    /// and summary say what it chose and why. The default.
     #[default]
+    Auto,
+    /// Unpinned: the scheduler moves processes to whichever core is free.
     Any,
     /// Plant on core 0, controllers on core 1.
     Split,
@@ -151,6 +155,9 @@ pub enum CorePlacement {
     /// cores are left to the rest of the machine.
     Shared,
 }
+
+/// Core numbers a session file may name (Linux's CPU_SETSIZE).
+pub const MAX_CORES: usize = 1024;
 
 /// The whole session (SPEC §6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -493,14 +500,13 @@ impl RealtimeConfig {
 
     /// The core of one process, the plant's (`controller = false`) or a controller's, if
     /// it is pinned.
+    /// `Auto` is resolved by the supervisor before any process starts (and `Shared` given its
+    /// core), so what the processes read is always a placement they can apply.
     pub fn core(&self, controller: bool) -> Option<usize> {
         match self.cores {
-            CorePlacement::Any => None,
+            CorePlacement::Auto | CorePlacement::Any => None,
             CorePlacement::Split => Some(controller as usize),
-            CorePlacement::Shared => Some(
-                self.shared_core
-                    .unwrap_or_else(crate::os::highest_allowed_core),
-            ),
+            CorePlacement::Shared => self.shared_core,
         }
     }
 
@@ -523,7 +529,7 @@ impl Default for RealtimeConfig {
             deadline_fraction: 0.9,
             spin_budget_us: 50.0,
             pacing: None,
-            cores: CorePlacement::Any,
+            cores: CorePlacement::Auto,
             shared_core: None,
             rt: false,
             rt_priority: 80,
@@ -768,13 +774,14 @@ impl SessionConfig {
                 "cannot be combined with realtime.rt = true: a SCHED_FIFO plant spinning between periods starves its core until RT throttling stalls it (cores = \"shared\" paces by spin unless pacing says otherwise)",
             ));
         }
+        // Whether shared_core exists on this machine is checked at launch, not here: a session
+        // file is valid or not whatever machine reads it.
         if let Some(core) = rt.shared_core {
-            let online = crate::os::online_cores();
-            if core >= online {
+            if core >= MAX_CORES {
                 return Err(ConfigError::invalid(
                     "realtime.shared_core",
                     core,
-                    format!("must be an online core, 0 to {}", online - 1),
+                    format!("must be a core number below {MAX_CORES}"),
                 ));
             }
         }
@@ -1035,12 +1042,11 @@ mod tests {
         let rt = |text: &str| parse(text).expect("valid").realtime;
         let split = rt("[realtime]\ncores = \"split\"");
         assert_eq!((split.core(false), split.core(true)), (Some(0), Some(1)));
+        // Unresolved (the supervisor fills it in at launch): nobody is pinned.
         let shared = rt("[realtime]\ncores = \"shared\"");
-        let highest = crate::os::highest_allowed_core();
-        assert_eq!(
-            (shared.core(false), shared.core(true)),
-            (Some(highest), Some(highest))
-        );
+        assert_eq!((shared.core(false), shared.core(true)), (None, None));
+        assert_eq!(rt("").cores, CorePlacement::Auto);
+        assert_eq!(rt("[realtime]\nshared_core = 7").shared_core, Some(7));
         let chosen = rt("[realtime]\ncores = \"shared\"\nshared_core = 0");
         assert_eq!((chosen.core(false), chosen.core(true)), (Some(0), Some(0)));
         assert_eq!(rt("").core(true), None);

@@ -264,6 +264,13 @@ fn cores_in(set: &libc::cpu_set_t) -> impl Iterator<Item = usize> + '_ {
     (0..libc::CPU_SETSIZE as usize).filter(move |&c| unsafe { libc::CPU_ISSET(c, set) })
 }
 
+/// The cores the calling thread may run on, ascending (its affinity mask: a cpuset's say).
+pub fn allowed_cores() -> Vec<usize> {
+    affinity()
+        .map(|set| cores_in(&set).collect())
+        .unwrap_or_else(|| (0..online_cores()).collect())
+}
+
 /// The highest core the calling thread may run on (its affinity mask, a cpuset's say, not
 /// merely the online count).
 pub fn highest_allowed_core() -> usize {

@@ -209,6 +209,8 @@ impl From<PacingArg> for PacingStrategy {
 /// `--cores`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum CoresArg {
+    /// Chosen at launch: shared on a free core where that works, else any (the default).
+    Auto,
     /// Unpinned.
     Any,
     /// Plant on core 0, controllers on core 1.
@@ -220,6 +222,7 @@ pub enum CoresArg {
 impl From<CoresArg> for CorePlacement {
     fn from(c: CoresArg) -> Self {
         match c {
+            CoresArg::Auto => CorePlacement::Auto,
             CoresArg::Any => CorePlacement::Any,
             CoresArg::Split => CorePlacement::Split,
             CoresArg::Shared => CorePlacement::Shared,

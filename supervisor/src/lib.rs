@@ -6,6 +6,7 @@ pub mod cli;
 pub mod compare;
 pub mod inprocess;
 pub mod launch;
+pub mod placement;
 pub mod plots;
 pub mod recovery;
 pub mod report;

@@ -81,6 +81,9 @@ pub struct Summary {
     pub faults: Vec<FaultReport>,
     /// CPU time of the plant process (s); each controller's is in `grants.controllers`.
     pub plant_cpu_s: f64,
+    /// Where the processes ran, and why (what `cores = "auto"` chose, or the named placement).
+    #[serde(default)]
+    pub placement: Option<crate::placement::Placement>,
 }
 
 /// What the plant kept out: messages from publishers no handshake bound, handshakes from
@@ -212,6 +215,21 @@ pub(crate) fn us(ns: u64) -> String {
     format!("{:.1}", ns as f64 / 1e3)
 }
 
+/// Where the processes ran and why, and a warning when another session shares the core.
+fn placement_lines(s: &Summary) -> Vec<String> {
+    let Some(p) = &s.placement else {
+        return Vec::new();
+    };
+    let mut lines = vec![format!("placement: {}", p.reason)];
+    if p.shares_core_with_another_session {
+        lines.push(format!(
+            "WARNING: core {} is shared with another live session; both may miss deadlines",
+            p.shared_core.map_or("-".into(), |c| c.to_string())
+        ));
+    }
+    lines
+}
+
 /// The report a user reads at the end of a run.
 pub fn render(s: &Summary, run_dir: &str) -> String {
     let mut o = String::new();
@@ -228,6 +246,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
         if procs == 1 { "" } else { "es" },
         s.wait
     );
+    for line in placement_lines(s) {
+        let _ = writeln!(o, "{line}");
+    }
     if s.interrupted {
         let _ = writeln!(
             o,
@@ -419,6 +440,9 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         s.grants.controllers.len(),
         s.wait
     );
+    for line in placement_lines(s) {
+        let _ = writeln!(o, "{line}\n");
+    }
     if s.interrupted {
         let _ = writeln!(
             o,

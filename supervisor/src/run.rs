@@ -4,6 +4,7 @@
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
 use crate::report::FaultReport;
 use crate::report::{Latencies, ProcessGrants, Refused, Summary, SUMMARY_FILE};
+use crate::placement;
 use crate::recovery::Tracking;
 use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
@@ -134,12 +135,22 @@ pub fn run_session(
 ) -> Result<RunOutcome, RunError> {
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
-    // The shared core is chosen here, from the supervisor's own mask, and written down: the
-    // children inherit the supervisor's mask without that core.
+    // The placement is chosen here, from the supervisor's own mask and the cores other
+    // sessions hold, and written down: the children read it from the session file, and
+    // inherit the supervisor's mask without the shared core.
     let mut cfg = cfg.clone();
-    if cfg.realtime.cores == CorePlacement::Shared && cfg.realtime.shared_core.is_none() {
-        cfg.realtime.shared_core = Some(shared_types::os::highest_allowed_core());
+    let allowed = shared_types::os::allowed_cores();
+    if let Some(core) = cfg.realtime.shared_core {
+        if !allowed.contains(&core) {
+            return Err(RunError::BadInput(format!(
+                "invalid realtime.shared_core = {core}: not a core this supervisor may use on this machine (allowed: {allowed:?})"
+            )));
+        }
     }
+    let (placement, _claim) = placement::choose(&cfg.realtime, &allowed, placement::claim);
+    cfg.realtime.cores = placement.cores;
+    cfg.realtime.shared_core = placement.shared_core;
+    cfg.realtime.pacing = Some(placement.pacing);
     let cfg = &cfg;
     let session = new_session_id();
     let run_dir = out.unwrap_or_else(|| {
@@ -223,7 +234,8 @@ pub fn run_session(
         stop.load(Ordering::Relaxed),
     );
     match summary {
-        Ok(summary) => {
+        Ok(mut summary) => {
+            summary.placement = Some(placement);
             let path = run_dir.join(SUMMARY_FILE);
             let json = serde_json::to_string_pretty(&summary)
                 .map_err(|e| RunError::Failed(e.to_string()))?;
@@ -683,6 +695,7 @@ fn summarise(
         },
         faults,
         plant_cpu_s: p.cpu_s,
+        placement: None,
     })
 }
 

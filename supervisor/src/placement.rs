@@ -1,0 +1,254 @@
+//! Where a session's processes run: `cores = "auto"` resolved at launch, and a claim on the
+//! chosen core that other sessions on the machine see.
+//!
+//! Measured on this project's 2-vCPU machine (README, `docs/bench`): every session process
+//! on one core with the plant spinning to each period (`shared`) is the best placement at
+//! every rate and topology, in lockstep and in real time: the core never idles, so a
+//! notification wakes its reader with a context switch instead of a 20-50 us interrupt into
+//! an idle vCPU, and the other cores are left to the rest of the machine. Auto therefore
+//! picks `shared` wherever it can apply, on a core no other live session holds, and says why
+//! when it cannot.
+
+use shared_types::config::{CorePlacement, PacingStrategy, RealtimeConfig, WaitStrategy};
+use std::fs::File;
+use std::os::fd::AsRawFd;
+use std::path::PathBuf;
+
+/// Where the per-core claims live: one lock file per core, held (flock) by the supervisor
+/// of the session on it for as long as it runs; the kernel drops a dead supervisor's lock.
+pub const CLAIM_DIR: &str = "/tmp/nafc_stack/cores";
+
+/// What was chosen, and why.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Placement {
+    /// The placement the session runs with (never `auto`).
+    pub cores: CorePlacement,
+    /// The shared core, for `shared`.
+    pub shared_core: Option<usize>,
+    /// How the plant paces its periods.
+    pub pacing: PacingStrategy,
+    /// Whether the user named the placement (it is then applied exactly as named).
+    pub named: bool,
+    /// Another live session holds the same core.
+    pub shares_core_with_another_session: bool,
+    /// Why, in words.
+    pub reason: String,
+}
+
+/// A held claim on a core; dropping it releases the core.
+#[derive(Debug)]
+pub struct CoreClaim {
+    _file: File,
+}
+
+/// Tries to claim `core` for this session without waiting.
+pub fn claim(core: usize) -> Option<CoreClaim> {
+    let dir = PathBuf::from(CLAIM_DIR);
+    std::fs::create_dir_all(&dir).ok()?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(dir.join(format!("cpu{core}.lock")))
+        .ok()?;
+    // SAFETY: flock on a descriptor we own; LOCK_NB never blocks.
+    let locked = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
+    locked.then_some(CoreClaim { _file: file })
+}
+
+/// Resolves the placement of a session with real-time settings `rt` on a machine where the
+/// supervisor may use `allowed` (ascending), claiming its core with `claim`. A named
+/// placement is kept as named (a `shared` one gets the highest allowed core unless it names
+/// one); `auto` picks `shared` on the highest core that no other session holds, leaving the
+/// lowest allowed core to the rest of the machine.
+pub fn choose(
+    rt: &RealtimeConfig,
+    allowed: &[usize],
+    mut claim: impl FnMut(usize) -> Option<CoreClaim>,
+) -> (Placement, Option<CoreClaim>) {
+    let highest = allowed.last().copied().unwrap_or(0);
+    let placement = |cores, shared_core, pacing, named, shares, reason: String| Placement {
+        cores,
+        shared_core,
+        pacing,
+        named,
+        shares_core_with_another_session: shares,
+        reason,
+    };
+    let resolved_pacing = |cores| {
+        RealtimeConfig {
+            cores,
+            ..rt.clone()
+        }
+        .pacing()
+    };
+    match rt.cores {
+        CorePlacement::Auto => {}
+        CorePlacement::Shared => {
+            let core = rt.shared_core.unwrap_or(highest);
+            let held = claim(core);
+            let shares = held.is_none();
+            let reason = if shares {
+                format!("named by the session: shared, on core {core}, which another live session holds as well")
+            } else {
+                format!("named by the session: shared, on core {core}")
+            };
+            let pacing = resolved_pacing(CorePlacement::Shared);
+            return (
+                placement(CorePlacement::Shared, Some(core), pacing, true, shares, reason),
+                held,
+            );
+        }
+        named => {
+            let pacing = resolved_pacing(named);
+            let reason = format!("named by the session: {}", name(named));
+            return (placement(named, None, pacing, true, false, reason), None);
+        }
+    }
+    let any = |reason: String| {
+        let pacing = resolved_pacing(CorePlacement::Any);
+        (placement(CorePlacement::Any, None, pacing, false, false, reason), None)
+    };
+    if allowed.len() < 2 {
+        return any(format!(
+            "auto: any, since the supervisor may use {} core(s): one shared core needs another for the rest of the machine",
+            allowed.len()
+        ));
+    }
+    if rt.wait != WaitStrategy::Event {
+        return any(format!(
+            "auto: any, since wait = \"{}\": on a shared core a reader that spins holds the core its writer needs",
+            rt.wait.name()
+        ));
+    }
+    // A SCHED_FIFO plant that spins is throttled by the kernel, so rt paces by hybrid.
+    let pacing = match (rt.pacing, rt.rt) {
+        (Some(p), _) => p,
+        (None, true) => PacingStrategy::Hybrid,
+        (None, false) => PacingStrategy::Spin,
+    };
+    // Highest first, leaving the lowest allowed core to the supervisor and the rest.
+    let candidates = &allowed[1..];
+    for &core in candidates.iter().rev() {
+        if let Some(held) = claim(core) {
+            let reason = format!(
+                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}); the plant paces by {}, the supervisor keeps off it",
+                pacing_name(pacing)
+            );
+            return (
+                placement(CorePlacement::Shared, Some(core), pacing, false, false, reason),
+                Some(held),
+            );
+        }
+    }
+    let reason = format!(
+        "auto: shared on core {highest}, which another live session holds: every allowed core but one ({allowed:?}) is taken, so the sessions share it and each may miss more deadlines"
+    );
+    (
+        placement(CorePlacement::Shared, Some(highest), pacing, false, true, reason),
+        None,
+    )
+}
+
+/// The session file's name of a placement.
+pub fn name(c: CorePlacement) -> &'static str {
+    match c {
+        CorePlacement::Auto => "auto",
+        CorePlacement::Any => "any",
+        CorePlacement::Split => "split",
+        CorePlacement::Shared => "shared",
+    }
+}
+
+fn pacing_name(p: PacingStrategy) -> &'static str {
+    match p {
+        PacingStrategy::Sleep => "sleep",
+        PacingStrategy::Hybrid => "hybrid",
+        PacingStrategy::Spin => "spin",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::SessionConfig;
+
+    fn rt(text: &str) -> RealtimeConfig {
+        SessionConfig::from_toml_str(text, "test")
+            .expect("valid")
+            .realtime
+    }
+
+    /// A machine where the cores in `taken` are held by other sessions.
+    fn machine(taken: &[usize]) -> impl FnMut(usize) -> Option<CoreClaim> + '_ {
+        move |core| {
+            (!taken.contains(&core)).then(|| CoreClaim {
+                _file: File::open("/dev/null").expect("/dev/null"),
+            })
+        }
+    }
+
+    #[test]
+    fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
+        let (p, held) = choose(&rt(""), &[0, 1], machine(&[]));
+        assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
+        assert_eq!(p.pacing, PacingStrategy::Spin);
+        assert!(!p.named && !p.shares_core_with_another_session && held.is_some());
+        // Four cores, the top one taken: the next one down.
+        let (p, _) = choose(&rt(""), &[0, 1, 2, 3], machine(&[3]));
+        assert_eq!(p.shared_core, Some(2));
+        // A cpuset of cores 4-7: the highest allowed, not "online - 1".
+        let (p, _) = choose(&rt(""), &[4, 5, 6, 7], machine(&[]));
+        assert_eq!(p.shared_core, Some(7));
+    }
+
+    #[test]
+    fn auto_says_when_sessions_must_share() {
+        // Two cores, and another session on core 1: core 0 stays for the machine.
+        let (p, held) = choose(&rt(""), &[0, 1], machine(&[1]));
+        assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
+        assert!(p.shares_core_with_another_session && held.is_none());
+        assert!(p.reason.contains("share"), "{}", p.reason);
+    }
+
+    #[test]
+    fn auto_falls_back_to_any_where_sharing_cannot_work() {
+        let (p, _) = choose(&rt(""), &[0], machine(&[]));
+        assert_eq!(p.cores, CorePlacement::Any);
+        assert!(p.reason.contains("1 core"), "{}", p.reason);
+        let (p, _) = choose(&rt("[realtime]\nwait = \"spin\""), &[0, 1], machine(&[]));
+        assert_eq!((p.cores, p.pacing), (CorePlacement::Any, PacingStrategy::Spin));
+        // SCHED_FIFO: shared, paced by hybrid (a spinning FIFO plant is throttled).
+        let (p, _) = choose(&rt("[realtime]\nrt = true"), &[0, 1], machine(&[]));
+        assert_eq!((p.cores, p.pacing), (CorePlacement::Shared, PacingStrategy::Hybrid));
+    }
+
+    #[test]
+    fn a_named_placement_is_kept_exactly() {
+        for (text, cores) in [
+            ("[realtime]\ncores = \"any\"", CorePlacement::Any),
+            ("[realtime]\ncores = \"split\"", CorePlacement::Split),
+        ] {
+            let (p, held) = choose(&rt(text), &[0, 1], machine(&[]));
+            assert_eq!((p.cores, p.shared_core, p.named), (cores, None, true));
+            assert!(held.is_none());
+        }
+        let (p, _) = choose(
+            &rt("[realtime]\ncores = \"shared\"\nshared_core = 0"),
+            &[0, 1],
+            machine(&[0]),
+        );
+        assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(0)));
+        assert!(p.named && p.shares_core_with_another_session);
+    }
+
+    #[test]
+    fn a_claim_is_exclusive_while_held() {
+        // A core number no real session of this machine uses.
+        let core = 1000 + std::process::id() as usize % 20;
+        let first = claim(core).expect("a free core can be claimed");
+        assert!(claim(core).is_none(), "claimed twice");
+        drop(first);
+        assert!(claim(core).is_some(), "not released");
+    }
+}

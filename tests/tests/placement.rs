@@ -1,0 +1,93 @@
+//! `cores = "auto"`: what the supervisor chooses, that it says so, that a named placement is
+//! kept, and what two sessions started together get. Real sessions over real processes.
+
+use serde_json::Value;
+use stack_tests::*;
+use std::process::{Command, Stdio};
+
+fn placement(s: &Value) -> &Value {
+    &s["placement"]
+}
+
+#[test]
+fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("placement-auto");
+    let allowed = shared_types::os::allowed_cores();
+    let auto = dir.join("auto");
+    let out = supervisor(&["run", "--duration-s", "0.2", "--out", &auto.display().to_string()]);
+    assert_exit(&out, 0);
+    let s = summary(&auto);
+    let p = placement(&s);
+    assert_eq!(p["named"], false, "{p}");
+    assert!(p["reason"].as_str().is_some_and(|r| r.starts_with("auto:")), "{p}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("placement: auto:"), "{stdout}");
+    if allowed.len() >= 2 {
+        assert_eq!(p["cores"], "shared", "{p}");
+        let core = p["shared_core"].as_u64().expect("shared_core") as usize;
+        assert_eq!(Some(&core), allowed.last(), "{p}");
+        // The children read the resolved placement from the run's session file.
+        let toml = std::fs::read_to_string(auto.join("session.toml")).expect("session.toml");
+        assert!(toml.contains("cores = \"shared\""), "{toml}");
+        assert!(toml.contains(&format!("shared_core = {core}")), "{toml}");
+    } else {
+        assert_eq!(p["cores"], "any", "{p}");
+    }
+    for named in ["any", "split"] {
+        let run = dir.join(named);
+        let out = supervisor(&[
+            "run",
+            "--duration-s",
+            "0.2",
+            "--cores",
+            named,
+            "--out",
+            &run.display().to_string(),
+        ]);
+        assert_exit(&out, 0);
+        let s = summary(&run);
+        assert_eq!(placement(&s)["cores"], named);
+        assert_eq!(placement(&s)["named"], true);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("placement-two");
+    let allowed = shared_types::os::allowed_cores();
+    let runs: Vec<_> = (0..2).map(|i| dir.join(format!("s{i}"))).collect();
+    let mut children: Vec<_> = runs
+        .iter()
+        .map(|r| {
+            Command::new(bin("supervisor"))
+                .args(["run", "--mode", "realtime", "--duration-s", "1.5", "--out"])
+                .arg(r)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("start")
+        })
+        .collect();
+    for c in children.iter_mut() {
+        assert!(c.wait().expect("wait").success());
+    }
+    let p: Vec<Value> = runs.iter().map(|r| placement(&summary(r)).clone()).collect();
+    let cores: Vec<Option<u64>> = p.iter().map(|p| p["shared_core"].as_u64()).collect();
+    let shares: Vec<bool> = p
+        .iter()
+        .map(|p| p["shares_core_with_another_session"] == true)
+        .collect();
+    if allowed.len() >= 3 {
+        // Enough cores: one each, and one left for the rest of the machine.
+        assert_ne!(cores[0], cores[1], "{p:?}");
+        assert_eq!(shares, [false, false], "{p:?}");
+    } else if allowed.len() == 2 {
+        // One core to share and one for the machine: the second session is told it shares.
+        assert_eq!(cores[0], cores[1], "{p:?}");
+        assert_eq!(shares.iter().filter(|s| **s).count(), 1, "{p:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
