@@ -59,7 +59,7 @@ impl ControllerPorts {
             loans: Cell::new(0),
             _resume: resume,
             // Subscribe before saying Ready, so the plant's first sample finds us.
-            subscriber: services::subscriber(&state)?,
+            subscriber: services::subscriber_with_buffer(&state, services::STATE_BUFFER)?,
             samples: EventWait::new(&state_event)?,
             publisher: services::publisher(&command)?,
             notifier: services::notifier(&command_event)?,

@@ -171,7 +171,7 @@ fn run_plant(
     }
     let grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
     let mut session = PlantSession::new(cfg);
-    let ports = match PlantPorts::create(session_id) {
+    let ports = match PlantPorts::create(session_id, cfg.rate_hz) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("plant-proc: {e}");

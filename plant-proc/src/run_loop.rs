@@ -221,11 +221,13 @@ impl PlantPorts {
             .map_err(|e| TransportError::new("connect sample notifier", e))
     }
 
-    /// Creates the session's services and the plant's ports on them.
-    pub fn create(session: &str) -> Result<Self, TransportError> {
+    /// Creates the session's services and the plant's ports on them; sample readers may
+    /// queue [`services::state_buffer`] samples at `rate_hz`.
+    pub fn create(session: &str, rate_hz: f64) -> Result<Self, TransportError> {
         let names = ServiceNames::new(session);
         let node = services::create_node(&format!("plant-{session}"))?;
-        let state = services::state_service(&node, &names, Role::Create)?;
+        let buffer = services::state_buffer(rate_hz);
+        let state = services::state_service_with_buffer(&node, &names, Role::Create, buffer)?;
         let command = services::command_service(&node, &names, Role::Create)?;
         let state_event = services::event_service(&node, &names.state_event(), Role::Create)?;
         let command_event = services::event_service(&node, &names.command_event(), Role::Create)?;

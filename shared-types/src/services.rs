@@ -26,10 +26,19 @@ pub const MAX_STATE_SUBSCRIBERS: usize = 16;
 /// Commands the plant can have queued: three per cycle, plus handshakes and late ones; the
 /// plant drains its queue every cycle, so this bounds nothing in steady state.
 pub const COMMAND_BUFFER: usize = 32;
-/// Samples a subscriber can have queued. In lockstep only one is ever outstanding; in real
-/// time a late reader only needs the newest, and safe overflow drops the oldest, so a stalled
-/// reader never blocks the plant.
+/// Samples the session's own readers (controllers, the supervisor's view) queue: in lockstep
+/// only one is ever outstanding, and in real time a late controller only needs the newest.
 pub const STATE_BUFFER: usize = 4;
+/// Wall time of samples a subscriber may have queued (s): a monitor or `iox2 service record`
+/// that polls every few milliseconds loses nothing, and safe overflow drops the oldest, so a
+/// stalled reader never blocks the plant.
+pub const READER_WINDOW_S: f64 = 0.05;
+
+/// The sample service's deepest subscriber buffer for a session at `rate_hz`:
+/// [`READER_WINDOW_S`] of samples, at least [`STATE_BUFFER`].
+pub fn state_buffer(rate_hz: f64) -> usize {
+    ((rate_hz * READER_WINDOW_S).ceil() as usize).max(STATE_BUFFER)
+}
 /// Nodes that may share a service (processes, restarts, monitors).
 pub const MAX_NODES: usize = 32;
 
@@ -153,11 +162,23 @@ pub type CommandService = publish_subscribe::PortFactory<ipc::Service, JointComm
 /// An event service.
 pub type EventService = event::PortFactory<ipc::Service>;
 
-/// The sample service of a session.
+/// The sample service of a session, created with the deepest subscriber buffer
+/// [`STATE_BUFFER`]; see [`state_service_with_buffer`].
 pub fn state_service(
     node: &Node<ipc::Service>,
     names: &ServiceNames,
     role: Role,
+) -> Result<StateService, TransportError> {
+    state_service_with_buffer(node, names, role, STATE_BUFFER)
+}
+
+/// The sample service of a session, whose subscribers may queue up to `buffer` samples (the
+/// plant creates it with [`state_buffer`]; an opener asks for at least `buffer`).
+pub fn state_service_with_buffer(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    role: Role,
+    buffer: usize,
 ) -> Result<StateService, TransportError> {
     let name = service_name(&names.state())?;
     with_retry(
@@ -170,7 +191,7 @@ pub fn state_service(
                 .max_publishers(1)
                 .max_subscribers(MAX_STATE_SUBSCRIBERS)
                 .max_nodes(MAX_NODES)
-                .subscriber_max_buffer_size(STATE_BUFFER)
+                .subscriber_max_buffer_size(buffer)
                 .history_size(0)
                 .enable_safe_overflow(true);
             match role {
@@ -278,6 +299,17 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend>(
         .backpressure_strategy(BackpressureStrategy::DiscardData)
         .create()
         .map_err(|e| TransportError::new("create publisher", e))
+}
+
+/// A subscriber that queues at most `buffer` samples (the session's own readers need few).
+pub fn subscriber_with_buffer<T: std::fmt::Debug + ZeroCopySend>(
+    svc: &publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    buffer: usize,
+) -> Result<Subscriber<ipc::Service, T, ()>, TransportError> {
+    svc.subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|e| TransportError::new("create subscriber", e))
 }
 
 /// A subscriber with the service's full buffer.

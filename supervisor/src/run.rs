@@ -541,7 +541,7 @@ impl ProgressView {
         let Ok(svc) = services::state_service(&node, &names, Role::Open(Duration::ZERO)) else {
             return;
         };
-        if let Ok(sub) = services::subscriber(&svc) {
+        if let Ok(sub) = services::subscriber_with_buffer(&svc, services::STATE_BUFFER) {
             self.ports = Some((sub, svc, node));
             self.started = Instant::now();
         }
