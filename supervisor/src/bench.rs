@@ -121,6 +121,12 @@ fn skip_reason(cfg: &SessionConfig) -> Option<String> {
     if let Err(e) = cfg.validate() {
         return Some(format!("refused by validation: {e}"));
     }
+    if cfg.realtime.cores == CorePlacement::Auto && cfg.realtime.wait != WaitStrategy::Event {
+        return Some(format!(
+            "with wait = \"{}\" auto chooses any: see the rows of any",
+            cfg.realtime.wait.name()
+        ));
+    }
     match (cfg.topology, cfg.realtime.wait) {
         (Topology::PerJoint, WaitStrategy::Spin) => Some(
             "four busy-polling processes on two cores time-share them in scheduler slices of \
@@ -282,7 +288,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     topology: cfg.topology,
                     wait: cfg.realtime.wait,
                     cores: cfg.realtime.cores,
-                    pacing: cfg.realtime.pacing(),
+                    pacing: resolved(&cfg).realtime.pacing(),
                     skipped,
                     cycles: 0,
                     miss_rate: 0.0,
@@ -349,6 +355,8 @@ fn timer_for(
     round: usize,
     busy_threads: usize,
 ) -> Result<f64, RunError> {
+    // The default's timer is that of what auto chooses here.
+    let cfg = &resolved(cfg);
     let pacing = cfg.realtime.pacing();
     let cores = cfg.realtime.cores;
     if let Some(t) = timer.iter().find(|t| {
@@ -370,6 +378,19 @@ fn timer_for(
     let rate = row.miss_rate;
     timer.push(row);
     Ok(rate)
+}
+
+/// `cfg` with `cores = "auto"` replaced by what auto chooses on this machine (the session
+/// itself is run with auto, so its report says what it chose).
+fn resolved(cfg: &SessionConfig) -> SessionConfig {
+    let mut cfg = cfg.clone();
+    if cfg.realtime.cores == CorePlacement::Auto {
+        let p = crate::placement::resolve_unclaimed(&cfg.realtime);
+        cfg.realtime.cores = p.cores;
+        cfg.realtime.shared_core = p.shared_core;
+        cfg.realtime.pacing = Some(p.pacing);
+    }
+    cfg
 }
 
 /// The default session in real time at `rate_hz`, with the plan's OS settings.

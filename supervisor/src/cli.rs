@@ -127,8 +127,8 @@ pub struct BenchArgs {
     /// Seconds of each real-time run.
     #[arg(long, default_value_t = 2.0)]
     pub duration_s: f64,
-    /// Core placements to measure, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "any,shared")]
+    /// Core placements to measure, comma-separated; `auto`, the default a user gets, first.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "auto,any,shared")]
     pub cores: Vec<CoresArg>,
     /// Rounds of the real-time matrix, each with its own timer baselines; more than one adds
     /// a table of medians.

@@ -38,7 +38,14 @@ pub struct Placement {
 /// A held claim on a core; dropping it releases the core.
 #[derive(Debug)]
 pub struct CoreClaim {
-    _file: File,
+    _file: Option<File>,
+}
+
+/// What auto chooses on a machine where no other session holds a core, without claiming
+/// one (the bench measures each choice's bare timer before its session runs).
+pub fn resolve_unclaimed(rt: &RealtimeConfig) -> Placement {
+    let allowed = shared_types::os::allowed_cores();
+    choose(rt, &allowed, |_| Some(CoreClaim { _file: None })).0
 }
 
 /// Tries to claim `core` for this session without waiting.
@@ -53,7 +60,7 @@ pub fn claim(core: usize) -> Option<CoreClaim> {
         .ok()?;
     // SAFETY: flock on a descriptor we own; LOCK_NB never blocks.
     let locked = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
-    locked.then_some(CoreClaim { _file: file })
+    locked.then_some(CoreClaim { _file: Some(file) })
 }
 
 /// Resolves the placement of a session with real-time settings `rt` on a machine where the
@@ -182,9 +189,7 @@ mod tests {
     /// A machine where the cores in `taken` are held by other sessions.
     fn machine(taken: &[usize]) -> impl FnMut(usize) -> Option<CoreClaim> + '_ {
         move |core| {
-            (!taken.contains(&core)).then(|| CoreClaim {
-                _file: File::open("/dev/null").expect("/dev/null"),
-            })
+            (!taken.contains(&core)).then_some(CoreClaim { _file: None })
         }
     }
 
