@@ -567,7 +567,7 @@ mod tests {
     fn paper_arm_matches_pinocchio_reference() {
         let path = concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/reference/dynamics.json"
+            "/../tests/fixtures/dynamics.json"
         );
         let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
         let reference: Reference = serde_json::from_str(&text).expect("dynamics.json schema");

@@ -1,5 +1,5 @@
 //! Batch evaluation of the paper arm's rigid-body terms on states given as JSON, so the dynamics
-//! can be compared against external tools (e.g. `shared/reference/dynamics.json`) from outside Rust.
+//! can be compared against external tools (e.g. `tests/fixtures/dynamics.json`) from outside Rust.
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};

@@ -1,11 +1,12 @@
-//! `plant-proc dynamics` against Pinocchio's values for all 20 states of reference/dynamics.json.
+//! `plant-proc dynamics` against Pinocchio's values for all 20 states of
+//! tests/fixtures/dynamics.json.
 
 use serde_json::Value;
 use std::process::Command;
 
 const REFERENCE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/reference/dynamics.json"
+    "/../tests/fixtures/dynamics.json"
 );
 
 #[test]

@@ -1,5 +1,5 @@
 //! The in-process closed loop against the independent reference runs of
-//! `shared/reference/closed_loop.json` (SPEC §5).
+//! `tests/fixtures/closed_loop.json` (docs/model.md, §5).
 
 use serde_json::Value;
 use shared_types::config::{ControllerKind, FaultConfig, JointSelector, TrajectoryShape};
@@ -9,7 +9,7 @@ use supervisor::inprocess::run_in_process;
 fn reference() -> Value {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/reference/closed_loop.json"
+        "/../tests/fixtures/closed_loop.json"
     );
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("cannot read {path}: {e}"));
     serde_json::from_str(&text).expect("closed_loop.json is JSON")

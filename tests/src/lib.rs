@@ -31,6 +31,21 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// The reference data the tests hold the stack to: a file of `tests/fixtures/`, copied byte for
+/// byte from the independent reference runs (docs/model.md, §5), so a plain clone has them.
+pub fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+/// A JSON file of `tests/fixtures/`.
+pub fn fixture_json(name: &str) -> Value {
+    let path = fixture(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// A fresh, empty directory for one test.
 pub fn scratch_dir(test: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("nafc-stack-tests-{}-{test}", std::process::id()));

@@ -3,14 +3,6 @@
 use serde_json::Value;
 use stack_tests::*;
 
-fn reference() -> Value {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../shared/reference/closed_loop.json"
-    );
-    serde_json::from_str(&std::fs::read_to_string(path).expect("reference")).expect("json")
-}
-
 fn row<'a>(report: &'a Value, prefix: &str) -> &'a Value {
     report["rows"]
         .as_array()
@@ -22,7 +14,7 @@ fn row<'a>(report: &'a Value, prefix: &str) -> &'a Value {
 }
 
 /// SPEC §5's table at 10 kHz (joint 2: max |e| 8.02e-5, mean 6.36e-6): sim1's NAFC figures equal
-/// reference/closed_loop.json's nafc_default_upright_10kHz within 1 %; the RNC runs are called
+/// tests/fixtures/closed_loop.json's nafc_default_upright_10kHz within 1 %; the RNC runs are called
 /// limit cycles, not shown as if they tracked; every run directory has its report and plots.
 #[test]
 fn compare_at_10khz_matches_the_reference_and_calls_limit_cycles_so() {
@@ -38,7 +30,7 @@ fn compare_at_10khz_matches_the_reference_and_calls_limit_cycles_so() {
         started.elapsed().as_secs_f64()
     );
     let report: Value = serde_json::from_slice(&result.stdout).expect("JSON on stdout");
-    let r = &reference()["nafc_default_upright_10kHz"]["summary"];
+    let r = &fixture_json("closed_loop.json")["nafc_default_upright_10kHz"]["summary"];
     for (prefix, key) in [
         ("sim1 NAFC: max |e|", "max_e"),
         ("sim1 NAFC: mean |e|", "mean_e"),

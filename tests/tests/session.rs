@@ -80,7 +80,7 @@ fn assert_same_figures(s: &Value, cfg: &SessionConfig) {
 }
 
 /// SPEC §5 table, joint 2 at 1 kHz, through real processes: the lockstep session gives the
-/// in-process loop's figures and matches reference/closed_loop.json's nafc_default_upright_1kHz.
+/// in-process loop's figures and matches tests/fixtures/closed_loop.json's nafc_default_upright_1kHz.
 #[test]
 fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
     let _g = ipc_lock();
@@ -97,14 +97,7 @@ fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
         "per-joint topology runs three controller processes"
     );
     assert_same_figures(&s, &SessionConfig::default());
-    let refs: Value = serde_json::from_str(
-        &std::fs::read_to_string(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../shared/reference/closed_loop.json"
-        ))
-        .expect("reference"),
-    )
-    .expect("json");
+    let refs = fixture_json("closed_loop.json");
     let r = &refs["nafc_default_upright_1kHz"]["summary"];
     for j in 0..3 {
         for (key, theirs) in [
