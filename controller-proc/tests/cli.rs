@@ -4,8 +4,8 @@ use std::process::Command;
 
 #[test]
 fn bad_arguments_exit_2() {
-    let dir = std::env::temp_dir().join(format!("controller-proc-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let scratch = tempfile::tempdir().expect("scratch dir");
+    let dir = scratch.path();
     let cfg = dir.join("session.toml");
     std::fs::write(&cfg, "duration_s = 1.0\n").expect("write");
     let bad_cfg = dir.join("bad.toml");

@@ -55,9 +55,8 @@ fn dynamics_command_agrees_with_pinocchio_to_1e_9() {
 
 #[test]
 fn dynamics_command_refuses_bad_input_with_exit_2() {
-    let dir = std::env::temp_dir().join(format!("plant-proc-dyn-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let bad = dir.join("bad.json");
+    let dir = tempfile::tempdir().expect("scratch dir");
+    let bad = dir.path().join("bad.json");
     std::fs::write(
         &bad,
         r#"{"states": [{"q": [0, 0], "qd": [0, 0, 0], "qdd": [0, 0, 0]}]}"#,

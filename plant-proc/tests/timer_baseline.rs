@@ -5,11 +5,8 @@ use serde_json::Value;
 use std::process::Command;
 
 fn baseline(session: &str, busy_threads: usize) -> Value {
-    static RUNS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let run = RUNS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("timer-baseline-{}-{run}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    let path = dir.join("session.toml");
+    let dir = tempfile::tempdir().expect("scratch dir");
+    let path = dir.path().join("session.toml");
     std::fs::write(&path, session).expect("session file");
     let out = Command::new(env!("CARGO_BIN_EXE_plant-proc"))
         .args(["timer-baseline", "--config"])
@@ -17,7 +14,6 @@ fn baseline(session: &str, busy_threads: usize) -> Value {
         .args(["--busy-threads", &busy_threads.to_string()])
         .output()
         .expect("run plant-proc");
-    let _ = std::fs::remove_dir_all(&dir);
     assert!(
         out.status.success(),
         "{}",

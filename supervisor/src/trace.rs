@@ -200,12 +200,22 @@ impl Trace {
 mod tests {
     use super::*;
 
-    fn write(name: &str, text: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("trace-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let p = dir.join(name);
+    /// A file named `name` in a directory of its own, both removed when dropped.
+    struct TempFile(tempfile::TempDir, PathBuf);
+
+    impl std::ops::Deref for TempFile {
+        type Target = Path;
+
+        fn deref(&self) -> &Path {
+            &self.1
+        }
+    }
+
+    fn write(name: &str, text: &str) -> TempFile {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(name);
         std::fs::write(&p, text).unwrap();
-        p
+        TempFile(dir, p)
     }
 
     #[test]

@@ -8,19 +8,19 @@ use std::process::Command;
 use supervisor::plots::{self, decimate, parse_hgrm};
 use supervisor::trace::Trace;
 
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("supervisor-plots-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
+fn tmp_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("supervisor-plots-{name}-"))
+        .tempdir()
+        .expect("create temp dir")
 }
 
-/// Runs a 0.5 s session into a fresh directory.
-fn real_run(name: &str) -> PathBuf {
+/// Runs a 0.5 s session into a fresh directory, removed when the result is dropped.
+fn real_run(name: &str) -> tempfile::TempDir {
     let dir = tmp_dir(name);
     let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
         .args(["run", "--duration-s", "0.5", "--out"])
-        .arg(&dir)
+        .arg(dir.path())
         .output()
         .expect("start supervisor");
     assert!(
@@ -31,7 +31,10 @@ fn real_run(name: &str) -> PathBuf {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(dir.join("trace.csv").is_file(), "no trace.csv in {dir:?}");
+    assert!(
+        dir.path().join("trace.csv").is_file(),
+        "no trace.csv in {dir:?}"
+    );
     dir
 }
 
@@ -110,7 +113,8 @@ fn non_empty_hgrm(dir: &Path) -> usize {
 
 #[test]
 fn run_plots_are_well_formed_svg() {
-    let dir = real_run("run");
+    let run = real_run("run");
+    let dir = run.path();
     let written = plots::write_run_plots(&dir).expect("write_run_plots");
     let names: Vec<String> = written
         .iter()
@@ -236,7 +240,8 @@ fn run_plots_are_well_formed_svg() {
 
 #[test]
 fn compare_and_saturated_voltages() {
-    let dir = real_run("cmp");
+    let run = real_run("cmp");
+    let dir = run.path();
     let trace = Trace::read(&dir.join("trace.csv")).expect("read trace");
     assert!(trace.len() > 400, "{} rows", trace.len());
 
@@ -364,7 +369,8 @@ fn hgrm_parser_reads_rows_and_skips_footer() {
     assert!(parse_hgrm("1.0 1.5 3\n").is_err(), "percentile above 1");
 
     // Through a file, and into a plot with one series.
-    let dir = tmp_dir("hgrm");
+    let tmp = tmp_dir("hgrm");
+    let dir = tmp.path();
     let f = dir.join("x.hgrm");
     std::fs::write(&f, text).unwrap();
     let e = dir.join("empty.hgrm");

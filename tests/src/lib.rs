@@ -46,12 +46,33 @@ pub fn fixture_json(name: &str) -> Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// A fresh, empty directory for one test.
-pub fn scratch_dir(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nafc-stack-tests-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create scratch dir");
-    dir
+/// A test's scratch directory, removed with everything in it when dropped (at the end of the
+/// test, or as a failed test unwinds); it derefs to its path.
+#[derive(Debug)]
+pub struct ScratchDir(tempfile::TempDir);
+
+impl std::ops::Deref for ScratchDir {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+impl AsRef<Path> for ScratchDir {
+    fn as_ref(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+/// A fresh, empty directory for one test, named after it; keep it alive for as long as the
+/// test uses it.
+pub fn scratch_dir(test: &str) -> ScratchDir {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("nafc-stack-tests-{test}-"))
+        .tempdir()
+        .expect("create scratch dir");
+    ScratchDir(dir)
 }
 
 /// Runs `supervisor` with `args` to its end.
@@ -282,4 +303,25 @@ pub fn cmdline(pid: u32) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A test leaves nothing in the temporary directory: its scratch directory goes with
+    /// everything a run wrote into it, and two tests of one name never share one.
+    #[test]
+    fn scratch_dir_is_fresh_and_removed_after_the_test() {
+        let dir = scratch_dir("scratch_probe");
+        let other = scratch_dir("scratch_probe");
+        assert_ne!(dir.to_path_buf(), other.to_path_buf());
+        assert_eq!(std::fs::read_dir(&*dir).expect("exists").count(), 0);
+        let run = dir.join("run");
+        std::fs::create_dir_all(&run).expect("create");
+        std::fs::write(run.join("summary.json"), "{}").expect("write");
+        let path = dir.to_path_buf();
+        drop(dir);
+        assert!(!path.exists(), "{} is left behind", path.display());
+    }
 }

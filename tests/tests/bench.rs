@@ -8,7 +8,8 @@ use stack_tests::*;
 fn bench_measures_every_combination_against_its_own_baselines_per_round() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
-    let dir = scratch_dir("bench").join("out");
+    let scratch = scratch_dir("bench");
+    let dir = scratch.join("out");
     let out_dir = dir.display().to_string();
     let out = supervisor(&[
         "bench",
