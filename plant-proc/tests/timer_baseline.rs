@@ -47,17 +47,18 @@ fn loaded_baseline_really_runs_a_busy_thread() {
     );
 }
 
-/// Pinned to the shared core, the timer is granted that core and paces by spinning.
+/// Pinned to the shared core (by default the highest core the process may use: in a
+/// cpuset-restricted container not the online count - 1), the timer is granted that core and
+/// paces by spinning.
 #[test]
 fn shared_core_baseline_is_pinned_and_spins() {
     let v = baseline(
         "mode = \"realtime\"\nrate_hz = 1000.0\nduration_s = 0.2\n[realtime]\ncores = \"shared\"\n",
         0,
     );
-    let cores = shared_types::os::online_cores();
     assert_eq!(
         v["grants"]["pinned_core"].as_u64(),
-        Some(cores as u64 - 1),
+        Some(shared_types::os::highest_allowed_core() as u64),
         "{v}"
     );
     // Spinning through 0.2 s of periods costs most of that in CPU.

@@ -196,7 +196,9 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
             "{name}: nice {nice:?}"
         );
         let expected = match name {
-            "shared" => Some(shared_types::os::online_cores() as u64 - 1),
+            // The highest core this process may use, which the supervisor and its children
+            // inherit: in a cpuset-restricted container that is not the online count - 1.
+            "shared" => Some(shared_types::os::highest_allowed_core() as u64),
             _ => None,
         };
         assert!(
