@@ -22,6 +22,42 @@ fn baseline(session: &str, busy_threads: usize) -> Value {
     serde_json::from_slice(&out.stdout).expect("JSON on stdout")
 }
 
+/// The misses counted agree with the wake-up lateness recorded for every period: a period is a
+/// miss when its wake-up comes at or after the deadline, so the lateness percentiles bound the
+/// count from both sides. (No bound on the count itself: on this shared 2-core machine, under
+/// other builds, 0.4 s at 1 kHz missed 8 to 159 of 400 periods in 24 runs.)
+fn assert_misses_agree_with_lateness(v: &Value, deadline_ns: f64) {
+    let cycles = v["cycles"].as_u64().expect("cycles");
+    let misses = v["deadline_misses"].as_u64().expect("misses");
+    // HdrHistogram keeps 3 significant digits: a value within 1 % of the deadline says nothing.
+    let (below, above) = (0.99 * deadline_ns, 1.01 * deadline_ns);
+    let quantiles = [
+        ("p50", 0.5),
+        ("p90", 0.9),
+        ("p99", 0.99),
+        ("p99_9", 0.999),
+        ("max", 1.0),
+    ];
+    for (key, quantile) in quantiles {
+        let late = v["wake_jitter"][key].as_f64().expect("percentile");
+        // HdrHistogram's quantile q is the k-th smallest lateness, k = ceil(q cycles) (at least
+        // 1): at least k periods woke that late or earlier, and at most k - 1 earlier.
+        let k = ((quantile * cycles as f64).ceil() as u64).max(1);
+        if late < below {
+            assert!(
+                misses <= cycles - k,
+                "{key} {late} ns before the deadline, yet {misses} misses: {v}"
+            );
+        }
+        if late > above {
+            assert!(
+                misses > cycles - k,
+                "{key} {late} ns past the deadline, yet {misses} misses: {v}"
+            );
+        }
+    }
+}
+
 /// A sleeping timer uses almost no CPU; the loaded baseline's busy thread really spins beside
 /// it for the whole run (the CPU time of the process says so), and every period is measured.
 #[test]
@@ -32,7 +68,8 @@ fn loaded_baseline_really_runs_a_busy_thread() {
     for v in [&idle, &loaded] {
         assert_eq!(v["cycles"].as_u64(), Some(400));
         assert_eq!(v["wake_jitter"]["count"].as_u64(), Some(400));
-        assert!(v["deadline_misses"].as_u64().expect("misses") <= 400);
+        // 1 kHz with the default deadline_fraction of 0.9.
+        assert_misses_agree_with_lateness(v, 900_000.0);
     }
     assert_eq!(loaded["busy_threads"].as_u64(), Some(1));
     let (idle_cpu, loaded_cpu) = (
