@@ -1,5 +1,7 @@
 //! Which iceoryx2 calls of the hot path allocate: measured with a counting allocator on a
-//! real (in-process) pair of ports of this stack's services.
+//! real (in-process) pair of ports of this stack's services. The loops' allocation checks rest
+//! on these figures (a run's `loop_allocations` must equal its `iceoryx2_loans`), so a change
+//! in iceoryx2 that makes another call allocate, or stops the one known allocation, fails here.
 
 use shared_types::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use shared_types::messages::{JointCommand, PlantSample};
@@ -9,12 +11,16 @@ use std::time::Duration;
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
-fn per_call(n: u64, mut f: impl FnMut()) -> f64 {
+/// Allocations of `n` calls of `f` in steady state, and `n`. One call is made before counting:
+/// on it iceoryx2 opens the connection to a new peer (19 allocations more for a first send, 87
+/// for a first notification, measured here), which the loops do before their first cycle.
+fn per_call(n: u64, mut f: impl FnMut()) -> (u64, u64) {
+    f();
     let before = allocations();
     for _ in 0..n {
         f();
     }
-    (allocations() - before) as f64 / n as f64
+    (allocations() - before, n)
 }
 
 #[test]
@@ -42,14 +48,15 @@ fn hot_path_calls_allocation_count() {
         cmd_pub.send_copy(JointCommand::default()).expect("send");
         let _ = cmd_sub.receive().expect("receive");
     });
+    // Within the command buffer (32), so every receive below finds a sample.
     let send_only = per_call(4, || {
         cmd_pub.send_copy(JointCommand::default()).expect("send");
     });
     let receive_only = per_call(4, || {
-        let _ = cmd_sub.receive().expect("receive");
+        assert!(cmd_sub.receive().expect("receive").is_some());
     });
     let receive_empty = per_call(n, || {
-        let _ = subscriber.receive().expect("receive");
+        assert!(subscriber.receive().expect("receive").is_none());
     });
     let notify_wait = per_call(n, || {
         notifier.notify().expect("notify");
@@ -60,7 +67,24 @@ fn hot_path_calls_allocation_count() {
     let try_wait = per_call(n, || {
         listener.try_wait(|_| {}).expect("wait");
     });
-    eprintln!(
-        "allocations per call: loan+send+receive {loan_send}, send_copy+receive {send_copy}, send {send_only}, receive {receive_only}, empty receive {receive_empty}, notify+timed_wait {notify_wait}, try_wait {try_wait}"
-    );
+    let measured = [
+        // `Publisher::loan_uninit` creates one `Rc` per loaned sample (iceoryx2 0.10,
+        // sample_mut_uninit.rs); `send_copy` loans too.
+        ("loan+send+receive", loan_send, 1),
+        ("send_copy+receive", send_copy, 1),
+        ("send_copy", send_only, 1),
+        // Receiving, and the event listener the loops wait on, allocate nothing.
+        ("receive", receive_only, 0),
+        ("empty receive", receive_empty, 0),
+        ("notify+timed_wait", notify_wait, 0),
+        ("try_wait", try_wait, 0),
+    ];
+    let report: Vec<String> = measured
+        .iter()
+        .map(|(name, (allocs, calls), _)| format!("{name} {allocs} in {calls}"))
+        .collect();
+    eprintln!("allocations: {}", report.join(", "));
+    for (name, (allocs, calls), per) in measured {
+        assert_eq!(allocs, per * calls, "{name}: {}", report.join(", "));
+    }
 }
