@@ -83,6 +83,25 @@ pub fn supervisor(args: &[&str]) -> Output {
         .expect("start supervisor")
 }
 
+/// Runs `supervisor` with `args` to its end at nice value `nice`, which its children inherit:
+/// a session whose every process, the supervisor's watching included, must keep up on a
+/// machine busy with other work. Where the value is refused (it needs CAP_SYS_NICE below 0),
+/// it runs at the test's own.
+pub fn supervisor_at_nice(args: &[&str], nice: i32) -> Output {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(bin("supervisor"));
+    cmd.args(args);
+    // SAFETY: the closure runs between fork and exec and only makes the setpriority system
+    // call, which is async-signal-safe; its result is deliberately ignored (see above).
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+            Ok(())
+        });
+    }
+    cmd.output().expect("start supervisor")
+}
+
 /// The iceoryx2 shared-memory objects and node files present now.
 pub fn iceoryx2_resources() -> BTreeSet<String> {
     let mut out = BTreeSet::new();

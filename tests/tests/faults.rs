@@ -11,16 +11,26 @@ use std::time::{Duration, Instant};
 use supervisor::inprocess::run_in_process;
 
 fn run_file(dir: &Path, toml: &str) -> Value {
+    run_file_at_nice(dir, toml, None)
+}
+
+/// Runs the session file `toml` in `dir`, with the supervisor, and so every process of the
+/// session, at nice value `nice` if given.
+fn run_file_at_nice(dir: &Path, toml: &str, nice: Option<i32>) -> Value {
     std::fs::create_dir_all(dir).expect("create dir");
     let cfg = dir.join("session.toml");
     std::fs::write(&cfg, toml).expect("write session");
     let out_dir = dir.join("run");
-    let out = supervisor(&[
+    let args = [
         "run",
         &cfg.display().to_string(),
         "--out",
         &out_dir.display().to_string(),
-    ]);
+    ];
+    let out = match nice {
+        Some(n) => supervisor_at_nice(&args, n),
+        None => supervisor(&args),
+    };
     assert_exit(&out, 0);
     summary(&out_dir)
 }
@@ -112,17 +122,36 @@ fn stalled_controller_trips_the_watchdog_and_recovers() {
     assert_eq!(iceoryx2_resources(), before);
 }
 
+/// Budget of a restart's recovery (kill to the replacement's first accepted command), ms: 10
+/// times the worst seen. Measured on this 2-core machine in the session below, with two other
+/// engineers' builds running (load average 6-8): 54-174 ms over 16 runs. (Quiet and unpinned,
+/// 13-19 ms, README.)
+const RECOVERY_BUDGET_MS: f64 = 1_750.0;
+/// Budget of the peak |e| of joint 2 from the kill to 0.5 s after recovery, rad: 10 times the
+/// worst seen. The joint is held at its last voltage while it is down, and the transient after
+/// resuming may saturate: over the same 16 runs 7.9e-5 to 3.0e-2 rad. (Quiet, 1.4e-5 to
+/// 1.9e-5 rad.)
+const PEAK_ERROR_BUDGET_RAD: f64 = 0.3;
+
 /// kill_controller at 1 kHz real time: the supervisor kills joint 2's controller, restarts it,
 /// the new process resumes from the plant's last accepted adaptive parameters, and the session
-/// completes; the summary gives the recovery time and the peak error around it.
+/// completes; the summary gives the recovery time and the peak error around it, within their
+/// budgets. The session runs on one core, and the supervisor and so every process it starts at
+/// nice -20 (root may; refused, it runs at the test's nice), so that what is measured is the
+/// restart, not the machine's load. Measured under that load, without them: the unpinned
+/// session's own misses drove the peak to 3.7e-3 to 0.53 rad (8 of 13 runs over the former
+/// 0.1 rad bound); on the shared core at nice 0, the supervisor, kept off that core, fell so
+/// far behind that it killed at 1.03-2.68 s of simulated time, and 6 of 23 times not at all.
 #[test]
 fn killed_controller_is_restarted_with_its_state() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
     let dir = scratch_dir("kill");
-    let s = run_file(
+    let s = run_file_at_nice(
         &dir,
-        "mode = \"realtime\"\nduration_s = 3.0\n[[fault]]\nkind = \"kill_controller\"\njoint = 2\nat_s = 1.0\n",
+        "mode = \"realtime\"\nduration_s = 3.0\n[realtime]\ncores = \"shared\"\nnice = -20\n\
+         [[fault]]\nkind = \"kill_controller\"\njoint = 2\nat_s = 1.0\n",
+        Some(-20),
     );
     assert_eq!(s["cycles_run"].as_u64(), Some(3000));
     let r = events(&s, "controller_restart");
@@ -137,9 +166,14 @@ fn killed_controller_is_restarted_with_its_state() {
         "kill_controller at 1 kHz: recovery {recovery:.2} ms, peak |e| {peak:.3e} rad, misses {}",
         s["deadline_misses"]
     );
-    assert!(recovery > 0.0 && recovery < 5_000.0);
-    // A gross bound only: how far the joint drifts while held depends on this machine's load.
-    assert!(peak.is_finite() && peak < 0.1, "peak |e| {peak}");
+    assert!(
+        recovery > 0.0 && recovery < RECOVERY_BUDGET_MS,
+        "recovery {recovery} ms, budget {RECOVERY_BUDGET_MS} ms"
+    );
+    assert!(
+        peak.is_finite() && peak < PEAK_ERROR_BUDGET_RAD,
+        "peak |e| {peak} rad, budget {PEAK_ERROR_BUDGET_RAD} rad"
+    );
     let controllers = s["grants"]["controllers"].as_array().expect("controllers");
     let joint2 = controllers
         .iter()
