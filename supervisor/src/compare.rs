@@ -378,3 +378,27 @@ pub fn render_markdown(r: &CompareReport) -> String {
     }
     o
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `examples/` holds the paper's simulations as session files: each is exactly the session
+    /// `compare` runs by that name at 10 kHz from the upright start, so running one by hand
+    /// gives that row's figures.
+    #[test]
+    fn example_files_are_the_scenarios_compare_runs() {
+        let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+        for s in SCENARIOS {
+            let path = examples.join(format!("{}.toml", s.name));
+            let file = SessionConfig::from_file(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert_eq!(
+                file,
+                scenario_config(&s, 10_000.0, Start::Upright),
+                "{}",
+                path.display()
+            );
+        }
+    }
+}
