@@ -201,13 +201,16 @@ mod tests {
     use super::*;
 
     /// A file named `name` in a directory of its own, both removed when dropped.
-    struct TempFile(tempfile::TempDir, PathBuf);
+    struct TempFile {
+        _dir: tempfile::TempDir,
+        path: PathBuf,
+    }
 
     impl std::ops::Deref for TempFile {
         type Target = Path;
 
         fn deref(&self) -> &Path {
-            &self.1
+            &self.path
         }
     }
 
@@ -215,7 +218,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join(name);
         std::fs::write(&p, text).unwrap();
-        TempFile(dir, p)
+        TempFile { _dir: dir, path: p }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! itself, so build the workspace first when testing this package alone), then every
 //! SVG is parsed as XML and checked for its title, axis labels and series.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use supervisor::plots::{self, decimate, parse_hgrm};
 use supervisor::trace::Trace;
@@ -115,7 +115,7 @@ fn non_empty_hgrm(dir: &Path) -> usize {
 fn run_plots_are_well_formed_svg() {
     let run = real_run("run");
     let dir = run.path();
-    let written = plots::write_run_plots(&dir).expect("write_run_plots");
+    let written = plots::write_run_plots(dir).expect("write_run_plots");
     let names: Vec<String> = written
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
@@ -130,7 +130,7 @@ fn run_plots_are_well_formed_svg() {
         assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
     }
     for p in &written {
-        assert!(p.starts_with(&dir) && p.is_file(), "{p:?}");
+        assert!(p.starts_with(dir) && p.is_file(), "{p:?}");
     }
 
     let p = dir.join("tracking_error.svg");
@@ -223,7 +223,7 @@ fn run_plots_are_well_formed_svg() {
         svg.texts.iter().any(|t| t.starts_with("latency (us")),
         "{p:?}: y label"
     );
-    let n = non_empty_hgrm(&dir);
+    let n = non_empty_hgrm(dir);
     assert!(
         n >= 2,
         "round trip and compute histograms hold samples: {n}"
@@ -234,8 +234,6 @@ fn run_plots_are_well_formed_svg() {
         "{p:?}: one series per non-empty hgrm"
     );
     svg.assert_texts(&p, &["round trip", "controller compute"]);
-
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -293,7 +291,6 @@ fn compare_and_saturated_voltages() {
     assert!(dashes > 20, "dashed limit lines: {dashes} strokes");
 
     assert!(plots::uncertainty(&trace, 7, &out).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -384,5 +381,4 @@ fn hgrm_parser_reads_rows_and_skips_footer() {
         plots::latency_percentiles(&[("empty", e.as_path())], &dir.join("none.svg")),
         Err(plots::PlotError::NoData(_))
     ));
-    let _ = std::fs::remove_dir_all(&dir);
 }
