@@ -32,7 +32,7 @@ fn files(dir: &Path, out: &mut Vec<PathBuf>) {
 
 /// Paths that climb out of the repository: a `shared` folder beside it, or two levels up from
 /// a crate, where a clone has nothing. Spelled in pieces so this file does not match itself.
-const OUTSIDE: [&str; 2] = [concat!("..", "/shared/"), concat!("\"/..", "/../")];
+const OUTSIDE: [&str; 2] = [concat!("..", "/shared", "/"), concat!("\"/..", "/../")];
 
 #[test]
 fn no_file_reaches_outside_the_repository() {
