@@ -1,11 +1,12 @@
-//! `plant-proc dynamics` against Pinocchio's values for all 20 states of reference/dynamics.json.
+//! `plant-proc dynamics` against Pinocchio's values for all 20 states of
+//! tests/fixtures/dynamics.json.
 
 use serde_json::Value;
 use std::process::Command;
 
 const REFERENCE: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../shared/reference/dynamics.json"
+    "/../tests/fixtures/dynamics.json"
 );
 
 #[test]
@@ -54,9 +55,8 @@ fn dynamics_command_agrees_with_pinocchio_to_1e_9() {
 
 #[test]
 fn dynamics_command_refuses_bad_input_with_exit_2() {
-    let dir = std::env::temp_dir().join(format!("plant-proc-dyn-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
-    let bad = dir.join("bad.json");
+    let dir = tempfile::tempdir().expect("scratch dir");
+    let bad = dir.path().join("bad.json");
     std::fs::write(
         &bad,
         r#"{"states": [{"q": [0, 0], "qd": [0, 0, 0], "qdd": [0, 0, 0]}]}"#,

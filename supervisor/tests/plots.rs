@@ -3,24 +3,24 @@
 //! itself, so build the workspace first when testing this package alone), then every
 //! SVG is parsed as XML and checked for its title, axis labels and series.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use supervisor::plots::{self, decimate, parse_hgrm};
 use supervisor::trace::Trace;
 
-fn tmp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("supervisor-plots-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create temp dir");
-    dir
+fn tmp_dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("supervisor-plots-{name}-"))
+        .tempdir()
+        .expect("create temp dir")
 }
 
-/// Runs a 0.5 s session into a fresh directory.
-fn real_run(name: &str) -> PathBuf {
+/// Runs a 0.5 s session into a fresh directory, removed when the result is dropped.
+fn real_run(name: &str) -> tempfile::TempDir {
     let dir = tmp_dir(name);
     let out = Command::new(env!("CARGO_BIN_EXE_supervisor"))
         .args(["run", "--duration-s", "0.5", "--out"])
-        .arg(&dir)
+        .arg(dir.path())
         .output()
         .expect("start supervisor");
     assert!(
@@ -31,7 +31,10 @@ fn real_run(name: &str) -> PathBuf {
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(dir.join("trace.csv").is_file(), "no trace.csv in {dir:?}");
+    assert!(
+        dir.path().join("trace.csv").is_file(),
+        "no trace.csv in {dir:?}"
+    );
     dir
 }
 
@@ -110,8 +113,9 @@ fn non_empty_hgrm(dir: &Path) -> usize {
 
 #[test]
 fn run_plots_are_well_formed_svg() {
-    let dir = real_run("run");
-    let written = plots::write_run_plots(&dir).expect("write_run_plots");
+    let run = real_run("run");
+    let dir = run.path();
+    let written = plots::write_run_plots(dir).expect("write_run_plots");
     let names: Vec<String> = written
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
@@ -126,7 +130,7 @@ fn run_plots_are_well_formed_svg() {
         assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
     }
     for p in &written {
-        assert!(p.starts_with(&dir) && p.is_file(), "{p:?}");
+        assert!(p.starts_with(dir) && p.is_file(), "{p:?}");
     }
 
     let p = dir.join("tracking_error.svg");
@@ -219,7 +223,7 @@ fn run_plots_are_well_formed_svg() {
         svg.texts.iter().any(|t| t.starts_with("latency (us")),
         "{p:?}: y label"
     );
-    let n = non_empty_hgrm(&dir);
+    let n = non_empty_hgrm(dir);
     assert!(
         n >= 2,
         "round trip and compute histograms hold samples: {n}"
@@ -230,13 +234,12 @@ fn run_plots_are_well_formed_svg() {
         "{p:?}: one series per non-empty hgrm"
     );
     svg.assert_texts(&p, &["round trip", "controller compute"]);
-
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn compare_and_saturated_voltages() {
-    let dir = real_run("cmp");
+    let run = real_run("cmp");
+    let dir = run.path();
     let trace = Trace::read(&dir.join("trace.csv")).expect("read trace");
     assert!(trace.len() > 400, "{} rows", trace.len());
 
@@ -288,7 +291,6 @@ fn compare_and_saturated_voltages() {
     assert!(dashes > 20, "dashed limit lines: {dashes} strokes");
 
     assert!(plots::uncertainty(&trace, 7, &out).is_err());
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -364,7 +366,8 @@ fn hgrm_parser_reads_rows_and_skips_footer() {
     assert!(parse_hgrm("1.0 1.5 3\n").is_err(), "percentile above 1");
 
     // Through a file, and into a plot with one series.
-    let dir = tmp_dir("hgrm");
+    let tmp = tmp_dir("hgrm");
+    let dir = tmp.path();
     let f = dir.join("x.hgrm");
     std::fs::write(&f, text).unwrap();
     let e = dir.join("empty.hgrm");
@@ -378,5 +381,4 @@ fn hgrm_parser_reads_rows_and_skips_footer() {
         plots::latency_percentiles(&[("empty", e.as_path())], &dir.join("none.svg")),
         Err(plots::PlotError::NoData(_))
     ));
-    let _ = std::fs::remove_dir_all(&dir);
 }

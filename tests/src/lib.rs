@@ -31,12 +31,48 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// A fresh, empty directory for one test.
-pub fn scratch_dir(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nafc-stack-tests-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("create scratch dir");
-    dir
+/// The reference data the tests hold the stack to: a file of `tests/fixtures/`, copied byte for
+/// byte from the independent reference runs (docs/model.md, §5), so a plain clone has them.
+pub fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures")
+        .join(name)
+}
+
+/// A JSON file of `tests/fixtures/`.
+pub fn fixture_json(name: &str) -> Value {
+    let path = fixture(name);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A test's scratch directory, removed with everything in it when dropped (at the end of the
+/// test, or as a failed test unwinds); it derefs to its path.
+#[derive(Debug)]
+pub struct ScratchDir(tempfile::TempDir);
+
+impl std::ops::Deref for ScratchDir {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+impl AsRef<Path> for ScratchDir {
+    fn as_ref(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+/// A fresh, empty directory for one test, named after it; keep it alive for as long as the
+/// test uses it.
+pub fn scratch_dir(test: &str) -> ScratchDir {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("nafc-stack-tests-{test}-"))
+        .tempdir()
+        .expect("create scratch dir");
+    ScratchDir(dir)
 }
 
 /// Runs `supervisor` with `args` to its end.
@@ -45,6 +81,25 @@ pub fn supervisor(args: &[&str]) -> Output {
         .args(args)
         .output()
         .expect("start supervisor")
+}
+
+/// Runs `supervisor` with `args` to its end at nice value `nice`, which its children inherit:
+/// a session whose every process, the supervisor's watching included, must keep up on a
+/// machine busy with other work. Where the value is refused (it needs CAP_SYS_NICE below 0),
+/// it runs at the test's own.
+pub fn supervisor_at_nice(args: &[&str], nice: i32) -> Output {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = Command::new(bin("supervisor"));
+    cmd.args(args);
+    // SAFETY: the closure runs between fork and exec and only makes the setpriority system
+    // call, which is async-signal-safe; its result is deliberately ignored (see above).
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+            Ok(())
+        });
+    }
+    cmd.output().expect("start supervisor")
 }
 
 /// The iceoryx2 shared-memory objects and node files present now.
@@ -310,4 +365,25 @@ pub fn cmdline(pid: u32) -> Vec<String> {
                 .collect()
         })
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A test leaves nothing in the temporary directory: its scratch directory goes with
+    /// everything a run wrote into it, and two tests of one name never share one.
+    #[test]
+    fn scratch_dir_is_fresh_and_removed_after_the_test() {
+        let dir = scratch_dir("scratch_probe");
+        let other = scratch_dir("scratch_probe");
+        assert_ne!(dir.to_path_buf(), other.to_path_buf());
+        assert_eq!(std::fs::read_dir(&*dir).expect("exists").count(), 0);
+        let run = dir.join("run");
+        std::fs::create_dir_all(&run).expect("create");
+        std::fs::write(run.join("summary.json"), "{}").expect("write");
+        let path = dir.to_path_buf();
+        drop(dir);
+        assert!(!path.exists(), "{} is left behind", path.display());
+    }
 }
