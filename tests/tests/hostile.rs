@@ -85,7 +85,6 @@ fn a_controller_stopped_by_sigterm_is_restarted_and_the_run_ends() {
         "{r}"
     );
     assert!(r["new_pid"].as_u64().is_some(), "{r}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// F3: one joint's missing command costs only that joint. The plant waits for it to the
@@ -142,7 +141,6 @@ fn one_stalled_joint_costs_only_that_joint() {
         (1.0..1.03).contains(&tripped),
         "watchdog tripped at {tripped} s"
     );
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A rogue client of a session: it opens the session's services and sends what it is told,
@@ -255,7 +253,6 @@ fn a_spoofed_ready_cannot_start_the_plant() {
             "attempt {attempt}: {}",
             s["refused"]
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
 
@@ -331,7 +328,6 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     for (j, f) in reference.iter().enumerate() {
         assert_eq!(max_e(&s, j), f.max_abs_error_rad, "joint {} disturbed", j + 1);
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The plant itself stopped (SIGSTOP) for 0.3 s: a plant that stood still slips its schedule,
@@ -363,7 +359,6 @@ fn a_stopped_plant_slips_its_schedule_and_says_so() {
     let stalls = faults_of(&s, "plant_stall");
     let slipped: u64 = stalls.iter().filter_map(|f| f["periods"].as_u64()).sum();
     assert!(slipped >= 250, "slipped {slipped} periods: {stalls:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A replacement controller that is itself killed still counts as resumed: the plant's record
@@ -393,5 +388,4 @@ fn a_killed_replacement_still_shows_that_it_resumed() {
     for r in &restarts {
         assert_eq!(r["resumed"], true, "{r}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }

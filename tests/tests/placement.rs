@@ -50,7 +50,6 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
         assert_eq!(placement(&s)["cores"], named);
         assert_eq!(placement(&s)["named"], true);
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -89,5 +88,4 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
         assert_eq!(cores[0], cores[1], "{p:?}");
         assert_eq!(shares.iter().filter(|s| **s).count(), 1, "{p:?}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
