@@ -91,24 +91,29 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    // Fault injection: the first stall configured for a hosted joint.
-    let stall = cfg.faults.iter().find_map(|f| match f {
-        FaultConfig::ControllerStall {
-            joint,
-            at_s,
-            duration_s,
-        } if joints.iter().any(|j| joint.selects(j - 1)) => {
-            Some((*at_s, Duration::from_secs_f64(*duration_s)))
-        }
-        _ => None,
-    });
+    // Fault injection: every stall configured for a hosted joint, in order of time.
+    let mut stalls: Vec<(f64, Duration)> = cfg
+        .faults
+        .iter()
+        .filter_map(|f| match f {
+            FaultConfig::ControllerStall {
+                joint,
+                at_s,
+                duration_s,
+            } if joints.iter().any(|j| joint.selects(j - 1)) => {
+                Some((*at_s, Duration::from_secs_f64(*duration_s)))
+            }
+            _ => None,
+        })
+        .collect();
+    stalls.sort_by(|a, b| a.0.total_cmp(&b.0));
     let opts = LoopOptions {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
         spin_budget_ns: (cfg.realtime.spin_budget_us * 1e3) as u64,
         period_ns: (1e9 / cfg.rate_hz).round() as u64,
         resume: cli.resume,
-        stall,
+        stalls,
     };
     let outcome = run(&mut controllers, &ports, &opts, &stop);
     drop(ports);
@@ -127,6 +132,7 @@ fn main() -> ExitCode {
         skipped_samples: report.skipped_samples,
         resumed_joints: report.resumed_joints.clone(),
         stalled: report.stalled,
+        stalls: report.stalls,
         cpu_s: shared_types::os::cpu_time_s(),
         loop_allocations: report.loop_allocations,
         iceoryx2_loans: report.iceoryx2_loans,

@@ -129,6 +129,8 @@ pub struct ControllerReport {
     pub resumed_joints: Vec<usize>,
     /// Whether the injected stall happened.
     pub stalled: bool,
+    /// Injected stalls that happened.
+    pub stalls: u32,
     /// The last cycle answered.
     pub last_cycle: Option<u64>,
     /// Heap allocations after the handshake (0 unless the counting allocator is installed).
@@ -140,7 +142,7 @@ pub struct ControllerReport {
 }
 
 /// Options of the loop.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct LoopOptions {
     /// Lockstep or real time.
     pub mode: Mode,
@@ -152,8 +154,9 @@ pub struct LoopOptions {
     pub period_ns: u64,
     /// A restarted controller: resume from the plant's record of the last accepted command.
     pub resume: bool,
-    /// Fault injection: at this simulated time (s), stay silent for this wall time.
-    pub stall: Option<(f64, Duration)>,
+    /// Fault injection, in order of time: at each simulated time (s), stay silent for that
+    /// wall time.
+    pub stalls: Vec<(f64, Duration)>,
 }
 
 /// Runs the hosted joints' controllers until the plant ends the session or `stop` is set.
@@ -170,6 +173,7 @@ pub fn run(
         compute: new_histogram(),
         resumed_joints: Vec::new(),
         stalled: false,
+        stalls: 0,
         last_cycle: None,
         repeated_samples: 0,
         loop_allocations: 0,
@@ -229,7 +233,12 @@ pub fn run(
             first = Some(s);
         }
     }
-    let mut stall = opts.stall;
+    let mut stall: &[(f64, Duration)] = &opts.stalls;
+    // A restarted controller joins mid-run: the stalls before its first sample were its
+    // predecessor's, and replaying them would stall the session again.
+    if let Some(f) = &first {
+        stall = &stall[stall.partition_point(|(at_s, _)| *at_s < f.t_s)..];
+    }
     // Connect to the plant's subscriber and listener now: iceoryx2 would otherwise do it on
     // the first send, opening shared memory inside the loop.
     ports
@@ -269,7 +278,7 @@ fn serve(
     stop: &AtomicBool,
     report: &mut ControllerReport,
     first: Option<PlantSample>,
-    stall: &mut Option<(f64, Duration)>,
+    stall: &mut &[(f64, Duration)],
     pid: u32,
 ) -> Result<Ending, TransportError> {
     let notify = opts.wait != WaitStrategy::Spin;
@@ -344,7 +353,7 @@ fn answer(
     report: &mut ControllerReport,
     pid: u32,
     notify: bool,
-    stall: &mut Option<(f64, Duration)>,
+    stall: &mut &[(f64, Duration)],
 ) -> Result<Option<Ending>, TransportError> {
     if s.flags & SAMPLE_INTERRUPTED != 0 {
         return Ok(Some(Ending::Interrupted));
@@ -358,12 +367,14 @@ fn answer(
         return Ok(None);
     }
     report.last_cycle = Some(s.cycle);
-    if let Some((at_s, silence)) = *stall {
-        if s.t_s >= at_s {
+    let stalls: &[(f64, Duration)] = stall;
+    if let Some(((at_s, silence), later)) = stalls.split_first() {
+        if s.t_s >= *at_s {
             // The injected fault: this controller goes silent, then answers as if nothing happened.
-            std::thread::sleep(silence);
-            *stall = None;
+            std::thread::sleep(*silence);
+            *stall = later;
             report.stalled = true;
+            report.stalls += 1;
         }
     }
     for c in controllers.iter_mut() {
@@ -413,6 +424,9 @@ pub struct ControllerResult {
     pub resumed_joints: Vec<usize>,
     /// Whether an injected stall happened.
     pub stalled: bool,
+    /// Injected stalls that happened.
+    #[serde(default)]
+    pub stalls: u32,
     /// CPU time of the process, user plus system (s).
     #[serde(default)]
     pub cpu_s: f64,

@@ -112,6 +112,57 @@ fn stalled_controller_trips_the_watchdog_and_recovers() {
     assert_eq!(iceoryx2_resources(), before);
 }
 
+/// A controller stalls as often as it is told to, in order of time whatever the order of
+/// the file (lockstep, so the count does not depend on this machine's timing).
+#[test]
+fn a_controller_stalls_as_often_as_configured() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("stalls");
+    let s = run_file(
+        &dir,
+        "duration_s = 0.6\n\
+         [[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 0.4\nduration_s = 0.02\n\
+         [[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 0.2\nduration_s = 0.02\n",
+    );
+    assert_eq!(s["cycles_run"].as_u64(), Some(600));
+    for c in s["grants"]["controllers"].as_array().expect("controllers") {
+        let stalls = if c["joints"] == serde_json::json!([2]) {
+            2
+        } else {
+            0
+        };
+        assert_eq!(c["stalls"].as_u64(), Some(stalls), "{c}");
+    }
+    assert_eq!(iceoryx2_resources(), before);
+}
+
+/// A controller restarted after its joint's stall does not stall again: the stalls before
+/// it joined were its predecessor's.
+#[test]
+fn restarted_controller_does_not_repeat_past_stalls() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("stall_then_kill");
+    let s = run_file(
+        &dir,
+        "duration_s = 1.0\n\
+         [[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 0.2\nduration_s = 0.05\n\
+         [[fault]]\nkind = \"kill_controller\"\njoint = 2\nat_s = 0.6\n",
+    );
+    assert_eq!(s["cycles_run"].as_u64(), Some(1000));
+    let r = events(&s, "controller_restart");
+    assert_eq!(r.len(), 1, "{}", s["faults"]);
+    let new_pid = r[0]["new_pid"].as_u64().expect("restarted");
+    let controllers = s["grants"]["controllers"].as_array().expect("controllers");
+    let replacement = controllers
+        .iter()
+        .find(|c| c["pid"].as_u64() == Some(new_pid))
+        .expect("the replacement wrote its result");
+    assert_eq!(replacement["stalled"], false, "{replacement}");
+    assert_eq!(iceoryx2_resources(), before);
+}
+
 /// kill_controller at 1 kHz real time: the supervisor kills joint 2's controller, restarts it,
 /// the new process resumes from the plant's last accepted adaptive parameters, and the session
 /// completes; the summary gives the recovery time and the peak error around it.
