@@ -547,6 +547,17 @@ mod tests {
     }
 
     #[test]
+    fn tool_reach_of_the_session_rules_is_the_arms() {
+        let arm = paper_arm();
+        let reach = arm.links[1].a_m + arm.links[2].a_m;
+        assert!((reach - shared_types::config::TOOL_REACH_M).abs() < 1e-12);
+        assert_eq!(
+            arm.gravity_m_s2,
+            Vector3::new(0.0, 0.0, -shared_types::config::GRAVITY_M_S2)
+        );
+    }
+
+    #[test]
     fn paper_arm_sanity_at_zero() {
         let arm = paper_arm();
         let q = SVector::<f64, 3>::zeros();

@@ -7,6 +7,13 @@ use serde_json::Value;
 
 use crate::arm::paper_arm;
 
+/// A `--states` file: the reference's 20 states take 17 KB, so 16 MiB holds some 20 000,
+/// more than any comparison needs, while a wrong path cannot exhaust memory.
+pub const STATES_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "states file",
+    max_bytes: 16 << 20,
+};
+
 /// What is wrong with a `states` document, located by JSON path (e.g. `states[3].q`).
 #[derive(Debug, thiserror::Error)]
 pub enum DynamicsInputError {
@@ -118,7 +125,7 @@ fn field3(
                 index,
                 field,
                 element,
-                found: item.to_string(),
+                found: shared_types::input::elide(&item.to_string()),
             })?;
     }
     Ok(out)

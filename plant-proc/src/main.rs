@@ -70,10 +70,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Dynamics { states } => {
-            let text = match std::fs::read_to_string(&states) {
+            let text = match shared_types::input::read_text(
+                &states,
+                plant_proc::dynamics_cli::STATES_FILE,
+            ) {
                 Ok(t) => t,
                 Err(e) => {
-                    eprintln!("plant-proc: cannot read {}: {e}", states.display());
+                    eprintln!("plant-proc: {e}");
                     return ExitCode::from(2);
                 }
             };

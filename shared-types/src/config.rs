@@ -1,6 +1,7 @@
 //! The session file of SPEC §6 (TOML). Every key is optional with SPEC's default; unknown keys
 //! are refused, and [`SessionConfig::validate`] names the key, the value and the rule it breaks.
 
+use crate::input::{elide, read_text, ReadError, SESSION_FILE};
 use crate::JOINTS;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -18,17 +19,53 @@ pub const MIN_DEADLINE_S: f64 = 5e-6;
 /// Longest injected controller stall (s): a lockstep plant gives up on a controller after 10 s.
 pub const MAX_STALL_S: f64 = 5.0;
 
+/// Most the nominal model may be off the nameplate, as a factor either way (eq. 11): an
+/// estimate more than an order of magnitude from the motor it describes is not a model of
+/// it, and far enough out (5e-324) R^, kb^ and r^ underflow to 0 and kb^/r^ is NaN.
+pub const MAX_ESTIMATE_FACTOR: f64 = 10.0;
+/// Real-axis stability limit of classical RK4: a decay of rate lambda is integrated stably
+/// only while h lambda is at most this.
+pub const RK4_STABILITY_LIMIT: f64 = 2.785;
+/// Reach of the tool from joint 2's axis, a2 + a3 of SPEC Table 2 (m); plant-proc's arm
+/// tests check it against the DH chain.
+pub const TOOL_REACH_M: f64 = 0.76 + 0.93;
+/// Standard gravity (m/s^2), as the arm model uses it.
+pub const GRAVITY_M_S2: f64 = 9.81;
+
+/// Fastest joint speed the motors reach at u_max with no load, u_max r / Kb (rad/s): the
+/// back-emf then cancels the supply.
+pub fn no_load_speed_rad_s() -> f64 {
+    let m = &crate::PAPER_MOTOR;
+    m.max_voltage_v * m.gear_ratio / m.back_emf_v_s_per_rad
+}
+
+/// Joint torque a motor gives at stall with u_max applied, Km (u_max / R) / r (N m).
+pub fn stall_torque_n_m() -> f64 {
+    let m = &crate::PAPER_MOTOR;
+    m.torque_constant_n_m_per_a * (m.max_voltage_v / m.resistance_ohm) / m.gear_ratio
+}
+
+/// Heaviest payload the motors could hold at the tool even if the arm weighed nothing: its
+/// gravity torque on joint 2 at full reach equals the stall torque (kg).
+pub fn max_payload_kg() -> f64 {
+    stall_torque_n_m() / (GRAVITY_M_S2 * TOOL_REACH_M)
+}
+
+/// Highest viscous joint friction RK4 integrates stably at step `h` (N m s/rad). The friction
+/// decays the joint speed at r^2 fv / (J + r^2 D) (SPEC §1's state equation), at most
+/// r^2 fv / J with J the rotor inertia, so h r^2 fv / J <= [`RK4_STABILITY_LIMIT`] keeps it
+/// stable whatever the pose; a stiffer friction makes the integration diverge.
+pub fn max_viscous_friction_n_m_s(h: f64) -> f64 {
+    let m = &crate::PAPER_MOTOR;
+    RK4_STABILITY_LIMIT * m.rotor_inertia_kg_m2 / (h * m.gear_ratio * m.gear_ratio)
+}
+
 /// Why a session configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    /// The session file could not be read.
-    #[error("cannot read session file {path}: {source}")]
-    Read {
-        /// The file named by the user.
-        path: String,
-        /// What the operating system said.
-        source: std::io::Error,
-    },
+    /// The session file could not be read (missing, not a regular file, too large...).
+    #[error(transparent)]
+    Read(#[from] ReadError),
     /// The file is not valid TOML or does not fit the schema (unknown key, wrong type...).
     #[error("session file {origin}: {message}")]
     Parse {
@@ -50,7 +87,8 @@ pub enum ConfigError {
 }
 
 impl ConfigError {
-    /// A rule violation of `key` holding `value`.
+    /// A rule violation of `key` holding `value` (elided if long, so the message stays one
+    /// readable line).
     pub fn invalid(
         key: impl Into<String>,
         value: impl fmt::Display,
@@ -58,7 +96,7 @@ impl ConfigError {
     ) -> Self {
         Self::Invalid {
             key: key.into(),
-            value: value.to_string(),
+            value: elide(&value.to_string()),
             rule: rule.into(),
         }
     }
@@ -175,7 +213,7 @@ pub struct SessionConfig {
     /// Supervision of the processes.
     pub supervisor: SupervisorConfig,
     /// Faults to inject, `[[fault]]` in the file.
-    #[serde(rename = "fault")]
+    #[serde(rename = "fault", deserialize_with = "faults")]
     pub faults: Vec<FaultConfig>,
 }
 
@@ -184,10 +222,12 @@ pub struct SessionConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct PlantConfig {
     /// Start pose q(0) = q0 (rad); also the trajectory's start. Default upright (0, pi/2, 0).
+    #[serde(deserialize_with = "per_joint")]
     pub initial_q_rad: [f64; JOINTS],
     /// Fixed RK4 step h (s); must divide the control period.
     pub integration_step_s: f64,
     /// Viscous joint friction fv, tau_f = fv qd (N m s/rad).
+    #[serde(deserialize_with = "per_joint")]
     pub viscous_friction_n_m_s: [f64; JOINTS],
     /// Real time: periods without a valid command after which a joint gets the safe action.
     pub watchdog_periods: u32,
@@ -202,6 +242,7 @@ pub struct TrajectoryConfig {
     /// Shape of the move.
     pub shape: TrajectoryShape,
     /// Distance each joint travels (rad).
+    #[serde(deserialize_with = "per_joint")]
     pub travel_rad: [f64; JOINTS],
     /// Duration of the move T (s).
     pub time_s: f64,
@@ -278,7 +319,7 @@ pub struct RealtimeConfig {
 }
 
 /// Which joint a fault acts on: a 1-based index, as in the paper, or "all".
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(untagged)]
 pub enum JointSelector {
     /// One joint, 1-based.
@@ -305,6 +346,35 @@ impl JointSelector {
     }
 }
 
+/// A joint is a whole number or "all"; anything else is refused saying so (an untagged
+/// enum's derived error only says that no variant matched).
+impl<'de> Deserialize<'de> for JointSelector {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = JointSelector;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                write!(f, "a joint number from 1 to {JOINTS}, or \"all\"")
+            }
+            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<Self::Value, E> {
+                Ok(JointSelector::One(n))
+            }
+            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<Self::Value, E> {
+                i64::try_from(n)
+                    .map(JointSelector::One)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(n), &self))
+            }
+            fn visit_str<E: serde::de::Error>(self, s: &str) -> Result<Self::Value, E> {
+                match s {
+                    "all" => Ok(JointSelector::All(AllJoints::All)),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(s), &self)),
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 impl fmt::Display for JointSelector {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
@@ -314,9 +384,14 @@ impl fmt::Display for JointSelector {
     }
 }
 
-/// One `[[fault]]` entry.
+/// One `[[fault]]` entry. It is read through [`RawFault`], so an error names the key it is in.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(
+    tag = "kind",
+    rename_all = "snake_case",
+    deny_unknown_fields,
+    try_from = "RawFault"
+)]
 pub enum FaultConfig {
     /// A constant disturbance voltage phi on the motor from `at_s` on (eq. 80).
     StepDisturbance {
@@ -372,6 +447,148 @@ pub enum FaultConfig {
     },
 }
 
+/// `kind` of a `[[fault]]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum FaultKind {
+    StepDisturbance,
+    SensorNoise,
+    Payload,
+    ControllerStall,
+    KillController,
+}
+
+impl FaultKind {
+    /// The name the session file uses, the keys this kind needs and those it may have.
+    fn keys(
+        self,
+    ) -> (
+        &'static str,
+        &'static [&'static str],
+        &'static [&'static str],
+    ) {
+        match self {
+            FaultKind::StepDisturbance => ("step_disturbance", &["joint", "at_s", "volts"], &[]),
+            FaultKind::SensorNoise => (
+                "sensor_noise",
+                &["joint"],
+                &["at_s", "q_std_rad", "qd_std_rad_s", "ia_std_a", "seed"],
+            ),
+            FaultKind::Payload => ("payload", &["at_s", "mass_kg"], &[]),
+            FaultKind::ControllerStall => {
+                ("controller_stall", &["joint", "at_s", "duration_s"], &[])
+            }
+            FaultKind::KillController => ("kill_controller", &["joint", "at_s"], &[]),
+        }
+    }
+}
+
+/// A `[[fault]]` table as written, every key of every kind read in place: an internally tagged
+/// enum buffers the table before reading it, which loses where a bad value is, so a float
+/// `seed` would be reported at the `[[fault]]` line. [`RawFault::into_fault`] then checks the
+/// keys against the kind.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFault {
+    kind: FaultKind,
+    joint: Option<JointSelector>,
+    at_s: Option<f64>,
+    volts: Option<f64>,
+    q_std_rad: Option<f64>,
+    qd_std_rad_s: Option<f64>,
+    ia_std_a: Option<f64>,
+    seed: Option<u64>,
+    mass_kg: Option<f64>,
+    duration_s: Option<f64>,
+}
+
+impl RawFault {
+    /// The fault, or why not, naming `key.name` (`key` is e.g. `fault[0]`).
+    fn into_fault(self, key: &str) -> Result<FaultConfig, String> {
+        let (kind, needs, may) = self.kind.keys();
+        let given = [
+            ("joint", self.joint.is_some()),
+            ("at_s", self.at_s.is_some()),
+            ("volts", self.volts.is_some()),
+            ("q_std_rad", self.q_std_rad.is_some()),
+            ("qd_std_rad_s", self.qd_std_rad_s.is_some()),
+            ("ia_std_a", self.ia_std_a.is_some()),
+            ("seed", self.seed.is_some()),
+            ("mass_kg", self.mass_kg.is_some()),
+            ("duration_s", self.duration_s.is_some()),
+        ];
+        let takes = || {
+            let all: Vec<&str> = needs.iter().chain(may).copied().collect();
+            all.join(", ")
+        };
+        if let Some((name, _)) = given
+            .iter()
+            .find(|(name, set)| *set && !needs.contains(name) && !may.contains(name))
+        {
+            return Err(format!(
+                "{key}.{name}: not a key of a {kind} fault, which takes {}",
+                takes()
+            ));
+        }
+        let missing = |name: &str| {
+            format!(
+                "{key}.{name}: missing: a {kind} fault needs {}",
+                needs.join(", ")
+            )
+        };
+        let joint = || self.joint.ok_or_else(|| missing("joint"));
+        let at_s = || self.at_s.ok_or_else(|| missing("at_s"));
+        Ok(match self.kind {
+            FaultKind::StepDisturbance => FaultConfig::StepDisturbance {
+                joint: joint()?,
+                at_s: at_s()?,
+                volts: self.volts.ok_or_else(|| missing("volts"))?,
+            },
+            FaultKind::SensorNoise => FaultConfig::SensorNoise {
+                joint: joint()?,
+                at_s: self.at_s.unwrap_or(0.0),
+                q_std_rad: self.q_std_rad.unwrap_or(0.0),
+                qd_std_rad_s: self.qd_std_rad_s.unwrap_or(0.0),
+                ia_std_a: self.ia_std_a.unwrap_or(0.0),
+                seed: self.seed.unwrap_or(0),
+            },
+            FaultKind::Payload => FaultConfig::Payload {
+                at_s: at_s()?,
+                mass_kg: self.mass_kg.ok_or_else(|| missing("mass_kg"))?,
+            },
+            FaultKind::ControllerStall => FaultConfig::ControllerStall {
+                joint: joint()?,
+                at_s: at_s()?,
+                duration_s: self.duration_s.ok_or_else(|| missing("duration_s"))?,
+            },
+            FaultKind::KillController => FaultConfig::KillController {
+                joint: joint()?,
+                at_s: at_s()?,
+            },
+        })
+    }
+}
+
+impl TryFrom<RawFault> for FaultConfig {
+    type Error = String;
+
+    fn try_from(raw: RawFault) -> Result<Self, String> {
+        raw.into_fault("fault")
+    }
+}
+
+/// `[[fault]]`: each table read as a [`RawFault`], so errors name `fault[i]`.
+fn faults<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<FaultConfig>, D::Error> {
+    Vec::<RawFault>::deserialize(d)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, raw)| {
+            raw.into_fault(&format!("fault[{i}]"))
+                .map_err(serde::de::Error::custom)
+        })
+        .collect()
+}
+
 /// What the plant applies to a joint whose controller has been silent too long.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -394,6 +611,16 @@ pub struct SupervisorConfig {
 impl Default for SupervisorConfig {
     fn default() -> Self {
         Self { max_restarts: 3 }
+    }
+}
+
+impl TrajectoryShape {
+    /// Peak |qd_d| of a move of 1 rad in 1 s: pi/2 for the cosine, 15/8 for the quintic.
+    pub fn peak_speed_factor(self) -> f64 {
+        match self {
+            TrajectoryShape::Cosine => std::f64::consts::FRAC_PI_2,
+            TrajectoryShape::Quintic => 15.0 / 8.0,
+        }
     }
 }
 
@@ -518,6 +745,50 @@ impl Default for RealtimeConfig {
     }
 }
 
+/// One number per joint: exactly [`JOINTS`] of them, so a longer array is refused instead of
+/// cut short (serde's fixed-size arrays stop reading after the last element they need).
+fn per_joint<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; JOINTS], D::Error> {
+    struct V;
+    impl<'de> serde::de::Visitor<'de> for V {
+        type Value = [f64; JOINTS];
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "an array of exactly {JOINTS} numbers, one per joint")
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(
+            self,
+            mut seq: A,
+        ) -> Result<Self::Value, A::Error> {
+            use serde::de::Error;
+            let mut out = [0.0; JOINTS];
+            for (i, v) in out.iter_mut().enumerate() {
+                *v = seq
+                    .next_element()?
+                    .ok_or_else(|| A::Error::invalid_length(i, &self))?;
+            }
+            let mut n = JOINTS;
+            while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                n += 1;
+            }
+            if n > JOINTS {
+                return Err(A::Error::invalid_length(n, &self));
+            }
+            Ok(out)
+        }
+    }
+    d.deserialize_seq(V)
+}
+
+/// `value` as a message shows it: plainly (`2`, `0.001`), or in exponent form where that is
+/// long (`5e-324`, `1.7e308`, not 300 digits).
+fn number(value: f64) -> String {
+    let plain = value.to_string();
+    if plain.len() <= 20 {
+        plain
+    } else {
+        format!("{value:e}")
+    }
+}
+
 /// A numeric rule: the predicate and how to say it.
 fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<(), ConfigError> {
     if value.is_finite() && ok {
@@ -525,7 +796,7 @@ fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<(), ConfigError>
     } else if !value.is_finite() {
         Err(ConfigError::invalid(key, value, "must be a finite number"))
     } else {
-        Err(ConfigError::invalid(key, value, rule))
+        Err(ConfigError::invalid(key, number(value), rule))
     }
 }
 
@@ -540,17 +811,25 @@ fn finite_array(key: &str, values: &[f64]) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// The parser's message on one line, prefixed with where it is: "line L, column C: ...".
+/// The parser's message on one line, prefixed with where it is and the key it is about:
+/// "line L, column C: KEY: ...". Long values it echoes are elided.
 fn one_line_message(text: &str, e: &toml::de::Error) -> String {
-    let what = e.message().trim().replace('\n', "; ");
+    let mut what = elide_quoted(&e.message().trim().replace('\n', "; "));
+    if what == "duplicate key" {
+        what.push_str(": each key and table may be given once");
+    }
     match e.span() {
         Some(span) => {
             let before = &text[..span.start.min(text.len())];
             let line = before.matches('\n').count() + 1;
             let line_start = before.rfind('\n').map_or(0, |i| i + 1);
-            let column = before.len() - line_start + 1;
+            let column = before.chars().count() - before[..line_start].chars().count() + 1;
             match key_at(text, line_start) {
-                Some(key) => format!("line {line}, column {column}: {key}: {what}"),
+                // A message that names its key already (`fault[1].volts: missing...`).
+                Some(key) if what.starts_with(key.split(['[', '.']).next().unwrap_or("")) => {
+                    format!("line {line}, column {column}: {what}")
+                }
+                Some(key) => format!("line {line}, column {column}: {}: {what}", elide(&key)),
                 None => format!("line {line}, column {column}: {what}"),
             }
         }
@@ -558,24 +837,90 @@ fn one_line_message(text: &str, e: &toml::de::Error) -> String {
     }
 }
 
-/// The dotted key assigned on the line starting at byte `line_start`, if it is an assignment:
-/// the nearest table header above it, then the name before `=`.
-fn key_at(text: &str, line_start: usize) -> Option<String> {
-    let line = text[line_start..].lines().next()?;
+/// `message` with every `...` or "..." segment longer than
+/// [`ECHO_MAX_CHARS`](crate::input::ECHO_MAX_CHARS) elided.
+fn elide_quoted(message: &str) -> String {
+    let chars: Vec<char> = message.chars().collect();
+    let mut out = String::new();
+    let mut i = 0;
+    while i < chars.len() {
+        let c = chars[i];
+        out.push(c);
+        i += 1;
+        if c != '`' && c != '"' {
+            continue;
+        }
+        // The segment up to the matching delimiter, skipping escaped characters.
+        let start = i;
+        while i < chars.len() && chars[i] != c {
+            i += if chars[i] == '\\' { 2 } else { 1 };
+        }
+        let end = i.min(chars.len());
+        let segment: String = chars[start..end].iter().collect();
+        out.push_str(&elide(&segment));
+        if i < chars.len() {
+            out.push(c);
+            i += 1;
+        }
+    }
+    out
+}
+
+/// `[name]` or `[[name]]` (with `true`), if `line` is a table header.
+fn table_header(line: &str) -> Option<(&str, bool)> {
+    let line = line.trim();
+    if let Some(rest) = line.strip_prefix("[[") {
+        return Some((rest.split("]]").next()?.trim(), true));
+    }
+    let rest = line.strip_prefix('[')?;
+    Some((rest.split(']').next()?.trim(), false))
+}
+
+/// The key of `line` if it assigns one (`name = ...`, name a bare, dotted or quoted key).
+fn assigned_key(line: &str) -> Option<&str> {
     let (name, _) = line.split_once('=')?;
     let name = name.trim();
-    if name.is_empty() || name.starts_with('[') {
-        return None;
+    let bare = |c: char| c.is_alphanumeric() || "_-.\"' ".contains(c);
+    (!name.is_empty() && name.chars().all(bare)).then_some(name)
+}
+
+/// The dotted key the line starting at byte `line_start` is about: an assignment's key under
+/// the nearest table header above it (`fault[1].seed` under the second `[[fault]]`), a
+/// header's own table (`realtime`, `fault[1]`), or for a line that continues a value (a
+/// multi-line array) the assignment it continues.
+fn key_at(text: &str, line_start: usize) -> Option<String> {
+    let above: Vec<&str> = text[..line_start].lines().collect();
+    let line = text[line_start..].lines().next()?;
+    // The header's name as a key: `name`, or `name[i]` for the i-th `[[name]]` so far.
+    let table = |upto: usize, name: &str, array: bool| {
+        if !array {
+            return name.to_string();
+        }
+        let earlier = above[..upto]
+            .iter()
+            .filter(|l| table_header(l) == Some((name, true)))
+            .count();
+        format!("{name}[{earlier}]")
+    };
+    if let Some((name, array)) = table_header(line) {
+        return Some(table(above.len(), name, array));
     }
-    let table = text[..line_start]
-        .lines()
+    // This line's assignment, or the one it continues.
+    let (mut at, mut key) = (above.len(), assigned_key(line));
+    while key.is_none() && at > 0 {
+        at -= 1;
+        if table_header(above[at]).is_some() {
+            return None;
+        }
+        key = assigned_key(above[at]);
+    }
+    let key = key?;
+    let header = (0..at)
         .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('['))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
-    Some(match table {
-        Some(t) if !t.is_empty() => format!("{t}.{name}"),
-        _ => name.to_string(),
+        .find_map(|i| table_header(above[i]).map(|(name, array)| table(i, name, array)));
+    Some(match header {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key.to_string(),
     })
 }
 
@@ -598,11 +943,8 @@ impl SessionConfig {
 
     /// Reads and parses a session file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let text = read_text(path, SESSION_FILE)?;
+        Self::from_toml_str(&text, &elide(&path.display().to_string()))
     }
 
     /// The session as TOML, every key spelled out.
@@ -638,7 +980,7 @@ impl SessionConfig {
         let Some(n) = whole(cycles) else {
             return Err(ConfigError::invalid(
                 "duration_s",
-                self.duration_s,
+                number(self.duration_s),
                 format!(
                     "must be a whole number of control periods at rate_hz = {} (gives {cycles} cycles)",
                     self.rate_hz
@@ -648,7 +990,7 @@ impl SessionConfig {
         if n > MAX_CYCLES {
             return Err(ConfigError::invalid(
                 "duration_s",
-                self.duration_s,
+                number(self.duration_s),
                 format!("gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES} (the trace is preallocated)", self.rate_hz),
             ));
         }
@@ -658,26 +1000,49 @@ impl SessionConfig {
         if whole(self.period_s() / h).is_none_or(|n| n > MAX_SUBSTEPS) {
             return Err(ConfigError::invalid(
                 "plant.integration_step_s",
-                h,
+                number(h),
                 format!(
                     "must divide the control period 1/rate_hz = {} s into whole steps, at most {MAX_SUBSTEPS}",
                     self.period_s()
                 ),
             ));
         }
+        let fv_max = max_viscous_friction_n_m_s(h);
         for (i, fv) in self.plant.viscous_friction_n_m_s.iter().enumerate() {
             check(
                 &format!("plant.viscous_friction_n_m_s[{i}]"),
                 *fv,
-                *fv >= 0.0,
-                "must be 0 or more",
+                (0.0..=fv_max).contains(fv),
+                &format!("must be from 0 to {fv_max:.0} N m s/rad at integration_step_s = {h}: a stiffer friction decays the joint speed faster than RK4 at that step can follow (h r^2 fv / J_rotor <= {RK4_STABILITY_LIMIT}), and the simulation diverges"),
             )?;
         }
         finite_array("trajectory.travel_rad", &self.trajectory.travel_rad)?;
         positive("trajectory.time_s", self.trajectory.time_s)?;
+        let t = &self.trajectory;
+        let speed_max = no_load_speed_rad_s();
+        for (i, travel) in t.travel_rad.iter().enumerate() {
+            let peak = travel.abs() / t.time_s * t.shape.peak_speed_factor();
+            if peak > speed_max {
+                let peak = if peak < 1e6 {
+                    format!("{peak:.4}")
+                } else {
+                    format!("{peak:.3e}")
+                };
+                return Err(ConfigError::invalid(
+                    format!("trajectory.travel_rad[{i}]"),
+                    number(*travel),
+                    format!("asks for a peak speed of {peak} rad/s in trajectory.time_s = {} s; the motors reach at most {speed_max:.4} rad/s with no load (u_max r / Kb), so the arm could not follow", t.time_s),
+                ));
+            }
+        }
         let c = &self.controller;
         positive("controller.kp", c.kp)?;
-        positive("controller.estimate_ratio", c.estimate_ratio)?;
+        check(
+            "controller.estimate_ratio",
+            c.estimate_ratio,
+            (1.0 / MAX_ESTIMATE_FACTOR..=MAX_ESTIMATE_FACTOR).contains(&c.estimate_ratio),
+            &format!("must be from {} to {MAX_ESTIMATE_FACTOR}: the nominal model estimates the nameplate (R^ = ratio R, eq. 11), and one more than an order of magnitude off is not a model of this motor", 1.0 / MAX_ESTIMATE_FACTOR),
+        )?;
         check(
             "controller.nafc.gamma",
             c.nafc.gamma,
@@ -708,7 +1073,7 @@ impl SessionConfig {
         if rt.deadline_fraction * self.period_s() < MIN_DEADLINE_S {
             return Err(ConfigError::invalid(
                 "realtime.deadline_fraction",
-                rt.deadline_fraction,
+                number(rt.deadline_fraction),
                 format!(
                     "gives a deadline of {} s at rate_hz = {}; at least {MIN_DEADLINE_S} s",
                     rt.deadline_fraction * self.period_s(),
@@ -784,11 +1149,44 @@ impl SessionConfig {
             if process_fault && fault.at_s() >= self.duration_s {
                 return Err(ConfigError::invalid(
                     format!("{key}.at_s"),
-                    fault.at_s(),
+                    number(fault.at_s()),
                     format!(
                         "must be before the end of the session (duration_s = {})",
                         self.duration_s
                     ),
+                ));
+            }
+        }
+        self.validate_kills()
+    }
+
+    /// Each `kill_controller` uses up one restart of the process it hits (one per joint, or
+    /// the single process of `topology = "single"`): more than `supervisor.max_restarts` would
+    /// fail the session when they run out, so they are refused before it starts.
+    fn validate_kills(&self) -> Result<(), ConfigError> {
+        let max = self.supervisor.max_restarts;
+        let mut kills = [0u32; JOINTS];
+        for (i, fault) in self.faults.iter().enumerate() {
+            let FaultConfig::KillController {
+                joint: JointSelector::One(n),
+                ..
+            } = fault
+            else {
+                continue;
+            };
+            let (process, which) = match self.topology {
+                Topology::PerJoint => ((*n - 1) as usize, format!("joint {n}'s controller")),
+                Topology::Single => (
+                    0,
+                    "the single controller process (topology = \"single\")".to_string(),
+                ),
+            };
+            kills[process] += 1;
+            if kills[process] > max {
+                return Err(ConfigError::invalid(
+                    format!("fault[{i}].joint"),
+                    n,
+                    format!("is kill number {} of {which}, but supervisor.max_restarts = {max} restarts it at most {max} times, so the session would fail", kills[process]),
                 ));
             }
         }
@@ -814,7 +1212,13 @@ impl FaultConfig {
         match self {
             FaultConfig::StepDisturbance { joint, volts, .. } => {
                 validate_joint(&format!("{key}.joint"), joint)?;
-                check(&format!("{key}.volts"), *volts, true, "")
+                let u_max = crate::PAPER_MOTOR.max_voltage_v;
+                check(
+                    &format!("{key}.volts"),
+                    *volts,
+                    volts.abs() <= u_max,
+                    &format!("must be from -{u_max} to {u_max} V: a disturbance beyond the supply u_max is not one a controller limited to +/-u_max can act against (eq. 80's is 2 V)"),
+                )
             }
             FaultConfig::SensorNoise {
                 joint,
@@ -833,12 +1237,15 @@ impl FaultConfig {
                 }
                 Ok(())
             }
-            FaultConfig::Payload { mass_kg, .. } => check(
-                &format!("{key}.mass_kg"),
-                *mass_kg,
-                *mass_kg > 0.0,
-                "must be greater than 0",
-            ),
+            FaultConfig::Payload { mass_kg, .. } => {
+                let max = max_payload_kg();
+                check(
+                    &format!("{key}.mass_kg"),
+                    *mass_kg,
+                    *mass_kg > 0.0 && *mass_kg <= max,
+                    &format!("must be greater than 0 and at most {max:.2} kg: a heavier mass at the tool needs more torque at full reach ({TOOL_REACH_M} m) than joint 2's motor gives at stall ({:.0} N m), even on a weightless arm", stall_torque_n_m()),
+                )
+            }
             FaultConfig::ControllerStall {
                 joint, duration_s, ..
             } => {
@@ -1118,8 +1525,173 @@ mod tests {
     }
 
     #[test]
+    fn values_that_cannot_run_are_refused_with_physical_bounds() {
+        for (text, key) in [
+            (
+                "[controller]\nestimate_ratio = 5e-324",
+                "controller.estimate_ratio",
+            ),
+            (
+                "[controller]\nestimate_ratio = 11.0",
+                "controller.estimate_ratio",
+            ),
+            (
+                "[trajectory]\ntravel_rad = [2.0, 1.7e308, 2.0]",
+                "trajectory.travel_rad[1]",
+            ),
+            (
+                "[trajectory]\ntravel_rad = [-1.7e308, 2.0, 2.0]",
+                "trajectory.travel_rad[0]",
+            ),
+            // 2 rad in 1 s peaks at pi rad/s, above the no-load 3.08 rad/s.
+            (
+                "[trajectory]\ntravel_rad = [2.0, 2.0, 2.0]\ntime_s = 1.0",
+                "trajectory.travel_rad[0]",
+            ),
+            (
+                "[plant]\nviscous_friction_n_m_s = [0.0, 1e9, 0.0]",
+                "plant.viscous_friction_n_m_s[1]",
+            ),
+            (
+                "[[fault]]\nkind = \"step_disturbance\"\njoint = 2\nat_s = 1.0\nvolts = 1e308",
+                "fault[0].volts",
+            ),
+            (
+                "[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass_kg = 1e308",
+                "fault[0].mass_kg",
+            ),
+            (
+                "[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass_kg = 20.0",
+                "fault[0].mass_kg",
+            ),
+        ] {
+            assert_eq!(invalid_key(text), key, "{text}");
+        }
+        // The bounds themselves: the motor's no-load speed, the payload it can hold, the
+        // friction RK4 follows at h = 1e-5 s.
+        assert!((no_load_speed_rad_s() - 40.0 * 0.02 / 0.26).abs() < 1e-12);
+        assert!((stall_torque_n_m() - 325.0).abs() < 1e-9);
+        assert!((max_payload_kg() - 325.0 / (9.81 * 1.69)).abs() < 1e-9);
+        assert!((max_viscous_friction_n_m_s(1e-5) - 139_250.0).abs() < 1e-6);
+        // What is physically possible still runs: the edges, the paper's and the tests' values.
+        for text in [
+            "[controller]\nestimate_ratio = 0.1",
+            "[controller]\nestimate_ratio = 10.0",
+            "[trajectory]\ntravel_rad = [9.0, -9.0, 0.0]",
+            "[trajectory]\nshape = \"quintic\"\ntravel_rad = [8.0, 2.0, 2.0]",
+            "[plant]\nviscous_friction_n_m_s = [139000.0, 1.0, 0.0]",
+            "[[fault]]\nkind = \"step_disturbance\"\njoint = \"all\"\nat_s = 2.0\nvolts = -40.0",
+            "[[fault]]\nkind = \"payload\"\nat_s = 2.0\nmass_kg = 19.0",
+        ] {
+            parse(text).unwrap_or_else(|e| panic!("{text}: {e}"));
+        }
+    }
+
+    #[test]
+    fn per_joint_arrays_need_exactly_three_numbers() {
+        for text in [
+            "[plant]\ninitial_q_rad = [0.0, 1.5, 0.0, \"junk\", {a=1}]",
+            "[plant]\ninitial_q_rad = [0.0, 1.5, 0.0, 0.0]",
+            "[plant]\ninitial_q_rad = [0.0, 1.5]",
+            "[plant]\ninitial_q_rad = [0.0, \"junk\", 0.0]",
+            "[plant]\ninitial_q_rad = [\n  0.0,\n  1.5,\n  0.0,\n  4.0,\n]",
+        ] {
+            let msg = parse(text).unwrap_err().to_string();
+            assert!(msg.contains("plant.initial_q_rad"), "{text}: {msg}");
+        }
+        let msg = parse("[trajectory]\ntravel_rad = [1.0, 1.0, 1.0, 1.0, 1.0]")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("trajectory.travel_rad")
+                && msg.contains("length 5")
+                && msg.contains("exactly 3"),
+            "{msg}"
+        );
+        let cfg = parse("[plant]\ninitial_q_rad = [0, 1, 0]").expect("whole numbers are numbers");
+        assert_eq!(cfg.plant.initial_q_rad, [0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn every_parse_error_names_its_key() {
+        for (text, key) in [
+            ("[[fault]]\nkind = \"step_disturbance\"\njoint = \"2\"\nat_s = 1.0\nvolts = 2.0", "fault[0].joint"),
+            ("[realtime]\nrt = false\n[realtime]\nnice = 0", "realtime: duplicate key"),
+            ("rate_hz = 1000.0\nrate_hz = 500.0", "rate_hz: duplicate key"),
+            ("[[fault]]\nkind = \"sensor_noise\"\njoint = 2\nseed = 1.5", "fault[0].seed"),
+            (
+                "[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass_kg = 1.0\n[[fault]]\nkind = \"sensor_noise\"\njoint = 2\nseed = -1",
+                "fault[1].seed",
+            ),
+            ("[[fault]]\nkind = \"step_disturbance\"\njoint = 2\nat_s = 1.0", "fault[0].volts: missing"),
+            (
+                "[[fault]]\nkind = \"step_disturbance\"\njoint = 2\nat_s = 1.0\nvolts = 1.0\nmass_kg = 3.0",
+                "fault[0].mass_kg: not a key",
+            ),
+            ("[[fault]]\nkind = \"payload\"\nat_s = 1.0\nmass = 1.0", "fault[0].mass"),
+            ("[[fault]]\njoint = 2", "fault[0]"),
+            ("[[fault]]\nkind = \"kill_controller\"\njoint = 1.5\nat_s = 1.0", "fault[0].joint"),
+            ("[supervisor]\nmax_restarts = -1", "supervisor.max_restarts"),
+        ] {
+            let msg = parse(text).unwrap_err().to_string();
+            assert!(msg.contains(key), "{text:?}: {msg}");
+        }
+        let msg =
+            parse("[[fault]]\nkind = \"step_disturbance\"\njoint = \"2\"\nat_s = 1.0\nvolts = 2.0")
+                .unwrap_err()
+                .to_string();
+        assert!(msg.contains("\"2\"") && msg.contains("1 to 3"), "{msg}");
+    }
+
+    #[test]
+    fn echoed_values_are_elided() {
+        let huge = "x".repeat(1_000_000);
+        for text in [
+            format!("rate_hz = \"{huge}\""),
+            format!("{huge} = 1.0"),
+            format!("[controller]\nkind = \"{huge}\""),
+            format!("[[fault]]\nkind = \"step_disturbance\"\njoint = \"{huge}\"\nat_s = 1.0\nvolts = 2.0"),
+        ] {
+            let msg = parse(&text).unwrap_err().to_string();
+            assert!(msg.len() < 600 && msg.contains("(1000000 chars)"), "{}", &msg[..msg.len().min(600)]);
+        }
+        let e = ConfigError::invalid("k", huge, "rule").to_string();
+        assert!(e.len() < 200, "{e}");
+    }
+
+    #[test]
+    fn kills_beyond_the_restarts_and_repeated_stalls() {
+        let kill = |j: u32, t: f64| {
+            format!("[[fault]]\nkind = \"kill_controller\"\njoint = {j}\nat_s = {t}\n")
+        };
+        let three = format!("{}{}{}", kill(2, 1.0), kill(2, 2.0), kill(2, 3.0));
+        parse(&three).expect("three kills, three restarts");
+        let four = format!("{three}{}", kill(2, 4.0));
+        let msg = parse(&four).unwrap_err().to_string();
+        assert!(
+            msg.contains("fault[3].joint") && msg.contains("max_restarts = 3"),
+            "{msg}"
+        );
+        // Kills of different joints' controllers count apart, of the one process together.
+        parse(&format!("{three}{}", kill(1, 4.0))).expect("joint 1 has its own restarts");
+        assert_eq!(
+            invalid_key(&format!("topology = \"single\"\n{three}{}", kill(1, 4.0))),
+            "fault[3].joint"
+        );
+        assert_eq!(
+            invalid_key(&format!("[supervisor]\nmax_restarts = 0\n{}", kill(1, 1.0))),
+            "fault[0].joint"
+        );
+        let stall = |t: f64| {
+            format!("[[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = {t}\nduration_s = 0.05\n")
+        };
+        let cfg = parse(&format!("{}{}", stall(2.0), stall(1.0))).expect("two stalls of one joint");
+        assert_eq!(cfg.faults.len(), 2);
+    }
+
+    #[test]
     fn unreadable_file_is_a_read_error() {
         let e = SessionConfig::from_file(Path::new("/nonexistent/session.toml")).unwrap_err();
-        assert!(matches!(e, ConfigError::Read { .. }), "{e}");
+        assert!(matches!(e, ConfigError::Read(_)), "{e}");
     }
 }

@@ -5,6 +5,7 @@
 
 pub mod alloc_count;
 pub mod config;
+pub mod input;
 pub mod latency;
 pub mod messages;
 pub mod motor;

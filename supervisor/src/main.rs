@@ -6,22 +6,32 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use supervisor::cli::{BenchArgs, CompareArgs};
 use supervisor::cli::{Cli, Command, RunArgs};
-use supervisor::report::{render, REPORT_FILE};
+use supervisor::report::{render, REPORT_FILE, RUN_FILE};
 use supervisor::run::{run_session, stderr_is_terminal};
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        // clap echoes a bad value whole; a huge one would make a huge message.
+        Err(e) if e.use_stderr() => {
+            let text = e.render().to_string();
+            let words: Vec<String> = text.split(' ').map(shared_types::input::elide).collect();
+            eprint!("{}", words.join(" "));
+            return ExitCode::from(e.exit_code().clamp(0, 255) as u8);
+        }
+        Err(e) => e.exit(),
+    };
     match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
         Command::Run(args) => run(&args),
         Command::Report { run_dir } => {
             let path = run_dir.join(REPORT_FILE);
-            match std::fs::read_to_string(&path) {
+            match shared_types::input::read_text(&path, RUN_FILE) {
                 Ok(text) => {
                     print!("{text}");
                     ExitCode::SUCCESS
                 }
                 Err(e) => {
-                    eprintln!("supervisor: cannot read {}: {e}", path.display());
+                    eprintln!("supervisor: {e}");
                     ExitCode::from(2)
                 }
             }

@@ -57,6 +57,9 @@ pub enum PlotError {
         /// What the OS said.
         source: std::io::Error,
     },
+    /// A file of the run could not be read (not regular, too large...).
+    #[error(transparent)]
+    Read(#[from] shared_types::input::ReadError),
     /// The trace lacks a column the plot needs.
     #[error("trace has no column `{0}`")]
     MissingColumn(String),
@@ -154,10 +157,7 @@ pub fn decimate(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> {
 /// rows after a header, `#[...` footer lines) into `(value in the file's unit, here
 /// microseconds, percentile in 0..=1)`. An empty histogram gives an empty list.
 pub fn read_hgrm(path: &Path) -> Result<Vec<(f64, f64)>, PlotError> {
-    let text = std::fs::read_to_string(path).map_err(|source| PlotError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = shared_types::input::read_text(path, crate::report::RUN_FILE)?;
     parse_hgrm(&text).map_err(|(line, message)| PlotError::Hgrm {
         path: path.to_path_buf(),
         line,

@@ -13,6 +13,14 @@ pub const SUMMARY_FILE: &str = "summary.json";
 /// File name of the markdown report in the run directory.
 pub const REPORT_FILE: &str = "report.md";
 
+/// What the supervisor reads back from a run directory (results, histograms, report.md).
+/// The largest a valid session writes is plant.json with an event per watchdog trip, at most
+/// one per cycle and joint: 3 x 1e6 events of under 80 bytes, within this cap.
+pub const RUN_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "run file",
+    max_bytes: 256 << 20,
+};
+
 /// The three latencies every run measures (ns).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Latencies {

@@ -3,7 +3,7 @@
 
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
 use crate::report::FaultReport;
-use crate::report::{Latencies, ProcessGrants, Summary, SUMMARY_FILE};
+use crate::report::{Latencies, ProcessGrants, Summary, RUN_FILE, SUMMARY_FILE};
 use crate::trace::Trace;
 use controller_proc::run_loop::ControllerResult;
 use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
@@ -56,8 +56,30 @@ impl RunError {
     }
 }
 
-/// Refuses a run directory that already holds files: a run never mixes with an older one.
+/// Refuses a run directory that already holds files (a run never mixes with an older one), or
+/// that names, or lies under, something other than a directory.
 pub fn check_run_dir(dir: &Path) -> Result<(), RunError> {
+    // The nearest part of the path that exists must be a directory.
+    if let Some((existing, meta)) = dir
+        .ancestors()
+        .filter(|a| !a.as_os_str().is_empty())
+        .find_map(|a| std::fs::metadata(a).ok().map(|m| (a, m)))
+    {
+        if !meta.is_dir() {
+            let what = if existing == dir {
+                "it names an existing file, not a directory".to_string()
+            } else {
+                format!(
+                    "{} is a file, not a directory",
+                    shared_types::input::elide(&existing.display().to_string())
+                )
+            };
+            return Err(RunError::BadInput(format!(
+                "invalid --out = {}: {what}; give a new or empty directory",
+                shared_types::input::elide(&dir.display().to_string())
+            )));
+        }
+    }
     let has_files = std::fs::read_dir(dir).is_ok_and(|mut entries| entries.next().is_some());
     if has_files {
         return Err(RunError::BadInput(format!(
@@ -262,7 +284,11 @@ fn write_report(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
         ),
         Err(e) => (Vec::new(), Some(format!("plots could not be drawn: {e}"))),
     };
-    let toml = std::fs::read_to_string(run_dir.join("session.toml")).unwrap_or_default();
+    let toml = shared_types::input::read_text(
+        &run_dir.join("session.toml"),
+        shared_types::input::SESSION_FILE,
+    )
+    .unwrap_or_default();
     let mut md = crate::report::render_markdown(summary, &toml, &plots);
     if let Some(n) = note {
         md.push_str(&format!("\n{n}\n"));
@@ -586,17 +612,16 @@ fn summarise(
     interrupted_by_user: bool,
 ) -> Result<Summary, String> {
     let plant_path = run_dir.join(PLANT_RESULT_FILE);
-    let text = std::fs::read_to_string(&plant_path).map_err(|e| {
+    let text = shared_types::input::read_text(&plant_path, RUN_FILE).map_err(|e| {
         format!(
-            "the plant left no result ({}: {e}); its log: {}",
-            plant_path.display(),
+            "the plant left no result ({e}); its log: {}",
             plant.log_tail(3)
         )
     })?;
     let p: PlantResult =
         serde_json::from_str(&text).map_err(|e| format!("{}: {e}", plant_path.display()))?;
     let read_hist = |name: &str| -> LatencySummary {
-        std::fs::read(run_dir.join(name))
+        shared_types::input::read_bytes(&run_dir.join(name), RUN_FILE)
             .ok()
             .and_then(|b| latency::deserialize(&b).ok())
             .map(|h| {
@@ -621,14 +646,14 @@ fn summarise(
             continue;
         }
         if name.ends_with(".hist") {
-            if let Some(h) = std::fs::read(&path)
+            if let Some(h) = shared_types::input::read_bytes(&path, RUN_FILE)
                 .ok()
                 .and_then(|b| latency::deserialize(&b).ok())
             {
                 let _ = compute.add(&h);
             }
         } else if name.ends_with(".json") {
-            if let Some(r) = std::fs::read_to_string(&path)
+            if let Some(r) = shared_types::input::read_text(&path, RUN_FILE)
                 .ok()
                 .and_then(|t| serde_json::from_str(&t).ok())
             {

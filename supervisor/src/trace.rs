@@ -5,9 +5,20 @@
 //! line by line through a [`BufReader`]; every malformed line is reported with the
 //! file, the 1-based line number and the column, never with a panic.
 
-use std::fs::File;
+use shared_types::config::MAX_CYCLES;
+use shared_types::input::{open_regular, FileCap, ReadError};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
+
+/// Most bytes of one trace row: t_s and 19 numbers per joint (58), each at most 25
+/// characters in shortest exact form with its comma, is under 1.5 KiB.
+const MAX_ROW_BYTES: u64 = 2048;
+
+/// A trace: the header and the MAX_CYCLES + 1 samples of the longest session.
+pub const TRACE_FILE_CAP: FileCap = FileCap {
+    what: "trace",
+    max_bytes: (MAX_CYCLES + 2) * MAX_ROW_BYTES,
+};
 
 /// Why a trace could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -20,6 +31,9 @@ pub enum TraceError {
         /// What the OS said.
         source: std::io::Error,
     },
+    /// The file is not a regular file, or larger than a trace can be.
+    #[error(transparent)]
+    Open(#[from] ReadError),
     /// The file has no header row.
     #[error("{}: no header row", path.display())]
     NoHeader {
@@ -88,7 +102,7 @@ impl Trace {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::open(path).map_err(io_err)?;
+        let file = open_regular(path, TRACE_FILE_CAP)?;
         let mut reader = BufReader::new(file);
         let mut buf = String::new();
         let mut line_no = 0usize;
@@ -272,7 +286,7 @@ mod tests {
     #[test]
     fn missing_file_and_no_header() {
         let p = std::env::temp_dir().join("definitely-not-here-trace.csv");
-        assert!(matches!(Trace::read(&p), Err(TraceError::Io { .. })));
+        assert!(matches!(Trace::read(&p), Err(TraceError::Open(_))));
         let p = write("blank.csv", "\n\n");
         assert!(matches!(Trace::read(&p), Err(TraceError::NoHeader { .. })));
     }

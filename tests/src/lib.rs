@@ -101,6 +101,31 @@ pub fn controller_pids(s: &Value) -> Vec<u64> {
         .unwrap_or_default()
 }
 
+/// Runs `cmd` to its end, or kills it and panics once `budget` has passed: for inputs that
+/// could block a process forever. The budget only tells "ends" from "never ends", so it is
+/// far above what the command needs.
+pub fn output_within(cmd: &mut Command, budget: std::time::Duration) -> Output {
+    let child = cmd
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start");
+    let pid = child.id();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let _ = tx.send(child.wait_with_output());
+    });
+    match rx.recv_timeout(budget) {
+        Ok(out) => out.expect("wait for the child"),
+        Err(_) => {
+            // SAFETY: killing our own child, which has not been reaped (its waiter is blocked).
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
+            panic!("{cmd:?} still running after {budget:?}");
+        }
+    }
+}
+
 /// Asserts the run exited with `code`, showing its output otherwise.
 pub fn assert_exit(out: &Output, code: i32) {
     assert_eq!(
@@ -194,7 +219,7 @@ pub const BAD_INPUTS: &[BadInput] = &[
     BadInput {
         input: "[[fault]]\nkind = \"meteor\"",
         is_file: true,
-        needles: &["meteor", "line 2", "fault.kind"],
+        needles: &["meteor", "line 2", "fault[0].kind"],
     },
     BadInput {
         input: "[controller.nafc]\nsigma = 0.0",
@@ -225,6 +250,76 @@ pub const BAD_INPUTS: &[BadInput] = &[
         input: "/nonexistent/session.toml",
         is_file: false,
         needles: &["/nonexistent/session.toml", "No such file"],
+    },
+    BadInput {
+        input: "/dev/zero",
+        is_file: false,
+        needles: &["/dev/zero", "character device", "not a regular file"],
+    },
+    BadInput {
+        input: "[controller]\nestimate_ratio = 5e-324",
+        is_file: true,
+        needles: &["controller.estimate_ratio", "5e-324", "0.1 to 10"],
+    },
+    BadInput {
+        input: "[trajectory]\ntravel_rad = [2.0, 1.7e308, 2.0]",
+        is_file: true,
+        needles: &["trajectory.travel_rad[1]", "1.7e308", "no load"],
+    },
+    BadInput {
+        input: "[trajectory]\ntravel_rad = [-1.7e308, 2.0, 2.0]",
+        is_file: true,
+        needles: &["trajectory.travel_rad[0]", "-1.7e308", "no load"],
+    },
+    BadInput {
+        input: "[plant]\nviscous_friction_n_m_s = [0.0, 1e9, 0.0]",
+        is_file: true,
+        needles: &["plant.viscous_friction_n_m_s[1]", "1000000000", "RK4"],
+    },
+    BadInput {
+        input: "--step-disturbance 2:1e308@1",
+        is_file: false,
+        needles: &["fault[0].volts", "1e308", "40 V"],
+    },
+    BadInput {
+        input: "--payload 1e308@1",
+        is_file: false,
+        needles: &["fault[0].mass_kg", "1e308", "19.60 kg"],
+    },
+    BadInput {
+        input: "[plant]\ninitial_q_rad = [0.0, 1.5, 0.0, \"junk\", {a=1}]",
+        is_file: true,
+        needles: &["plant.initial_q_rad", "length 5", "exactly 3"],
+    },
+    BadInput {
+        input: "[plant]\ninitial_q_rad = [0.0, 1.5]",
+        is_file: true,
+        needles: &["plant.initial_q_rad", "length 2", "exactly 3"],
+    },
+    BadInput {
+        input: "[[fault]]\nkind = \"step_disturbance\"\njoint = \"2\"\nat_s = 2.0\nvolts = 2.0",
+        is_file: true,
+        needles: &["fault[0].joint", "\"2\"", "1 to 3"],
+    },
+    BadInput {
+        input: "[realtime]\nrt = false\n[realtime]\nnice = 0",
+        is_file: true,
+        needles: &["line 3", "realtime", "duplicate key"],
+    },
+    BadInput {
+        input: "[[fault]]\nkind = \"sensor_noise\"\njoint = 2\nseed = 1.5",
+        is_file: true,
+        needles: &["fault[0].seed", "1.5", "u64"],
+    },
+    BadInput {
+        input: "[[fault]]\nkind = \"step_disturbance\"\njoint = 2\nat_s = 2.0",
+        is_file: true,
+        needles: &["fault[0].volts", "missing", "needs joint, at_s, volts"],
+    },
+    BadInput {
+        input: "--kill-controller 2@1 --kill-controller 2@2 --kill-controller 2@3 --kill-controller 2@4",
+        is_file: false,
+        needles: &["fault[3].joint", "kill number 4", "max_restarts = 3"],
     },
 ];
 

@@ -78,6 +78,116 @@ fn bad_input_exits_2_before_any_process_starts() {
     }
 }
 
+/// Input that is not a regular file (a FIFO blocks a read forever, /dev/zero never ends),
+/// larger than its cap, or holding a value too long to echo, and an `--out` that names a
+/// file: each refused with exit code 2 and a short message naming the file, and nothing
+/// started.
+#[test]
+fn special_oversized_and_huge_inputs_are_refused() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("special_inputs");
+    let out_dir = dir.join("run");
+    let fifo = |path: &std::path::Path| {
+        let c = std::ffi::CString::new(path.display().to_string()).expect("path");
+        // SAFETY: mkfifo on a path in our scratch directory.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+        path.display().to_string()
+    };
+    // Far above the milliseconds these take; only "never ends" exceeds it.
+    let budget = Duration::from_secs(30);
+    let refused = |exe: &str, args: &[&str], needles: &[&str]| {
+        let out = output_within(Command::new(bin(exe)).args(args), budget);
+        assert_exit(&out, 2);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.len() < 2000,
+            "{exe} {:?}: a {}-byte message",
+            &args[..1],
+            err.len()
+        );
+        for n in needles {
+            assert!(
+                err.contains(n),
+                "{exe} {:?}: {err:?} lacks {n:?}",
+                &args[..1]
+            );
+        }
+    };
+    let out = out_dir.display().to_string();
+    let session_fifo = fifo(&dir.join("session.toml"));
+    refused(
+        "supervisor",
+        &["run", &session_fifo, "--out", &out],
+        &[&session_fifo, "named pipe"],
+    );
+    let report_dir = dir.join("report");
+    std::fs::create_dir_all(&report_dir).expect("mkdir");
+    let report_fifo = fifo(&report_dir.join("report.md"));
+    refused(
+        "supervisor",
+        &["report", &report_dir.display().to_string()],
+        &[&report_fifo, "named pipe"],
+    );
+    let states_fifo = fifo(&dir.join("states.json"));
+    refused(
+        "plant-proc",
+        &["dynamics", "--states", &states_fifo],
+        &[&states_fifo, "named pipe"],
+    );
+    let big = dir.join("big.toml");
+    std::fs::write(&big, format!("#{}\n", "x".repeat(1 << 20))).expect("write");
+    let big = big.display().to_string();
+    refused(
+        "supervisor",
+        &["run", &big, "--out", &out],
+        &[&big, "more than 1048576 bytes"],
+    );
+    let states = dir.join("states.json");
+    let _ = std::fs::remove_file(&states);
+    std::fs::write(&states, " ".repeat(17 << 20)).expect("write");
+    refused(
+        "plant-proc",
+        &["dynamics", "--states", &states.display().to_string()],
+        &["states file", "more than 16777216 bytes"],
+    );
+    // A million-character value in the file, and 100 000 characters in flags.
+    let huge = dir.join("huge.toml");
+    std::fs::write(&huge, format!("rate_hz = \"{}\"\n", "x".repeat(1_000_000))).expect("write");
+    refused(
+        "supervisor",
+        &["run", &huge.display().to_string(), "--out", &out],
+        &["rate_hz", "(1000000 chars)"],
+    );
+    let long = "x".repeat(100_000);
+    refused(
+        "supervisor",
+        &[
+            "run",
+            "--step-disturbance",
+            &format!("2:{long}@1"),
+            "--out",
+            &out,
+        ],
+        &["--step-disturbance", "chars)"],
+    );
+    refused(
+        "supervisor",
+        &["run", "--rate-hz", &long, "--out", &out],
+        &["--rate-hz", "chars)"],
+    );
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").expect("write");
+    let file = file.display().to_string();
+    refused(
+        "supervisor",
+        &["run", "--out", &file],
+        &["--out", &file, "existing file"],
+    );
+    assert!(!out_dir.exists(), "a run directory was created");
+    assert_eq!(iceoryx2_resources(), before);
+}
+
 /// SIGINT (Ctrl-C) stops every child, writes what ran with `interrupted`, and leaves nothing.
 #[test]
 fn interrupt_stops_children_and_writes_what_ran() {
