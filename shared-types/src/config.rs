@@ -866,14 +866,16 @@ fn elide_quoted(message: &str) -> String {
     out
 }
 
-/// `[name]` or `[[name]]` (with `true`), if `line` is a table header.
-fn table_header(line: &str) -> Option<(&str, bool)> {
+/// `[name]` or `[[name]]` (with `true`), if `line` is a table header; `name` dotted without
+/// spaces (`[ controller . nafc ]` is `controller.nafc`).
+fn table_header(line: &str) -> Option<(String, bool)> {
     let line = line.trim();
-    if let Some(rest) = line.strip_prefix("[[") {
-        return Some((rest.split("]]").next()?.trim(), true));
-    }
-    let rest = line.strip_prefix('[')?;
-    Some((rest.split(']').next()?.trim(), false))
+    let (name, array) = match line.strip_prefix("[[") {
+        Some(rest) => (rest.split("]]").next()?, true),
+        None => (line.strip_prefix('[')?.split(']').next()?, false),
+    };
+    let name: Vec<&str> = name.split('.').map(str::trim).collect();
+    Some((name.join("."), array))
 }
 
 /// The key of `line` if it assigns one (`name = ...`, name a bare, dotted or quoted key).
@@ -898,12 +900,12 @@ fn key_at(text: &str, line_start: usize) -> Option<String> {
         }
         let earlier = above[..upto]
             .iter()
-            .filter(|l| table_header(l) == Some((name, true)))
+            .filter(|l| table_header(l).is_some_and(|(n, a)| a && n == name))
             .count();
         format!("{name}[{earlier}]")
     };
     if let Some((name, array)) = table_header(line) {
-        return Some(table(above.len(), name, array));
+        return Some(table(above.len(), &name, array));
     }
     // This line's assignment, or the one it continues.
     let (mut at, mut key) = (above.len(), assigned_key(line));
@@ -917,7 +919,7 @@ fn key_at(text: &str, line_start: usize) -> Option<String> {
     let key = key?;
     let header = (0..at)
         .rev()
-        .find_map(|i| table_header(above[i]).map(|(name, array)| table(i, name, array)));
+        .find_map(|i| table_header(above[i]).map(|(name, array)| table(i, &name, array)));
     Some(match header {
         Some(t) if !t.is_empty() => format!("{t}.{key}"),
         _ => key.to_string(),
@@ -1632,6 +1634,8 @@ mod tests {
             ("[[fault]]\njoint = 2", "fault[0]"),
             ("[[fault]]\nkind = \"kill_controller\"\njoint = 1.5\nat_s = 1.0", "fault[0].joint"),
             ("[supervisor]\nmax_restarts = -1", "supervisor.max_restarts"),
+            ("[ controller . nafc ]\nsigma = \"x\"", "controller.nafc.sigma"),
+            ("[plant]\ninitial_q_rad = [\n  0.0,\n  \"a\",\n  0.0]", "plant.initial_q_rad"),
         ] {
             let msg = parse(text).unwrap_err().to_string();
             assert!(msg.contains(key), "{text:?}: {msg}");

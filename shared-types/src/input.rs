@@ -13,11 +13,16 @@ pub const ECHO_MAX_CHARS: usize = 80;
 /// `text` as a message may echo it: at most [`ECHO_MAX_CHARS`] characters, then an ellipsis
 /// and the original length, so a huge value still gives a one-line message.
 pub fn elide(text: &str) -> String {
+    elide_to(text, ECHO_MAX_CHARS)
+}
+
+/// `text` cut to `max_chars` characters, then an ellipsis and the original length.
+pub fn elide_to(text: &str, max_chars: usize) -> String {
     let chars = text.chars().count();
-    if chars <= ECHO_MAX_CHARS {
+    if chars <= max_chars {
         return text.to_string();
     }
-    let kept: String = text.chars().take(ECHO_MAX_CHARS).collect();
+    let kept: String = text.chars().take(max_chars).collect();
     format!("{kept}... ({chars} chars)")
 }
 

@@ -89,12 +89,35 @@ impl Process {
         self.status
     }
 
-    /// The last lines of its stderr, for an error message.
+    /// The last lines of its stderr, for an error message: read from the last
+    /// [`LOG_TAIL_BYTES`] only and each line cut to [`LOG_LINE_CHARS`], as a process that wrote without end
+    /// must not make the message (or the supervisor) as large.
     pub fn log_tail(&self, lines: usize) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let text = read_tail(&self.log, LOG_TAIL_BYTES).unwrap_or_default();
         let all: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-        all[all.len().saturating_sub(lines)..].join("\n")
+        all[all.len().saturating_sub(lines)..]
+            .iter()
+            .map(|l| shared_types::input::elide_to(l, LOG_LINE_CHARS))
+            .collect::<Vec<_>>()
+            .join("\n")
     }
+}
+
+/// How much of a process's log an error message looks at (bytes).
+pub const LOG_TAIL_BYTES: u64 = 64 << 10;
+/// Characters of one log line an error message keeps: the processes' own messages are
+/// one line of a few hundred at most.
+pub const LOG_LINE_CHARS: usize = 500;
+
+/// The last `max_bytes` of the file at `path`, as text (invalid UTF-8 replaced).
+fn read_tail(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = std::fs::File::open(path)?;
+    let len = file.metadata()?.len();
+    file.seek(SeekFrom::Start(len.saturating_sub(max_bytes)))?;
+    let mut bytes = Vec::new();
+    file.take(max_bytes).read_to_end(&mut bytes)?;
+    Ok(String::from_utf8_lossy(&bytes).into_owned())
 }
 
 /// Says how a process ended, in words.
@@ -183,4 +206,27 @@ pub fn controller_args(session: &str, config: &Path, out: &Path, joints: &[usize
         "--out".into(),
         out.display().to_string(),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn log_tail_reads_the_end_of_a_huge_log_only() {
+        let dir = std::env::temp_dir().join(format!("supervisor-log-tail-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let log = dir.join("plant.log");
+        // A process that wrote 8 MiB without a newline, then its last word.
+        let mut text = "x".repeat(8 << 20);
+        text.push_str("\nplant-proc: the last word\n");
+        std::fs::write(&log, text).expect("write");
+        let mut p =
+            spawn("true", Path::new("/bin/true"), &[], &dir.join("true.log")).expect("spawn");
+        p.log = log;
+        let tail = p.log_tail(2);
+        assert!(tail.len() < 1000, "a {}-byte tail", tail.len());
+        assert!(tail.ends_with("plant-proc: the last word"), "{tail}");
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
 }
