@@ -1159,7 +1159,21 @@ impl SessionConfig {
                 ));
             }
         }
-        self.validate_kills()
+        self.validate_kills()?;
+        // The processes read the session back as written into the run directory, within the
+        // session file's cap; written out in full it is longer than a compact file.
+        let written = self.to_toml_string().len() as u64;
+        if written > SESSION_FILE.max_bytes {
+            return Err(ConfigError::invalid(
+                "fault",
+                format!("{} faults", self.faults.len()),
+                format!(
+                    "make the session {written} bytes as written for the processes; at most {} bytes",
+                    SESSION_FILE.max_bytes
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Each `kill_controller` uses up one restart of the process it hits (one per joint, or
@@ -1691,6 +1705,15 @@ mod tests {
         };
         let cfg = parse(&format!("{}{}", stall(2.0), stall(1.0))).expect("two stalls of one joint");
         assert_eq!(cfg.faults.len(), 2);
+    }
+
+    #[test]
+    fn a_session_too_long_to_write_back_is_refused() {
+        let fault = "[[fault]]\nkind=\"payload\"\nat_s=1\nmass_kg=1\n";
+        let text = fault.repeat(((SESSION_FILE.max_bytes - 1000) / fault.len() as u64) as usize);
+        assert!(text.len() as u64 <= SESSION_FILE.max_bytes);
+        assert_eq!(invalid_key(&text), "fault");
+        parse(&fault.repeat(100)).expect("a hundred faults");
     }
 
     #[test]
