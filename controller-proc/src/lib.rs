@@ -203,7 +203,7 @@ impl JointController {
         self.recent_saturation = (self.recent_saturation << 1) | u64::from(sat.saturated);
         self.updates += 1;
         if let Some(d) = self.limit_cycle_reentry_s {
-            if self.updates % 64 == 0 && self.recent_saturation == 0 {
+            if self.updates.is_multiple_of(64) && self.recent_saturation == 0 {
                 self.tracking_parameters = (self.tracking_parameters.1, self.adaptive_parameters());
             }
             if self.recent_saturation.count_ones() >= LIMIT_CYCLE_SATURATED {

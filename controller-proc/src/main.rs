@@ -91,24 +91,29 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
-    // Fault injection: the first stall configured for a hosted joint.
-    let stall = cfg.faults.iter().find_map(|f| match f {
-        FaultConfig::ControllerStall {
-            joint,
-            at_s,
-            duration_s,
-        } if joints.iter().any(|j| joint.selects(j - 1)) => {
-            Some((*at_s, Duration::from_secs_f64(*duration_s)))
-        }
-        _ => None,
-    });
+    // Fault injection: every stall configured for a hosted joint, in order of time.
+    let mut stalls: Vec<(f64, Duration)> = cfg
+        .faults
+        .iter()
+        .filter_map(|f| match f {
+            FaultConfig::ControllerStall {
+                joint,
+                at_s,
+                duration_s,
+            } if joints.iter().any(|j| joint.selects(j - 1)) => {
+                Some((*at_s, Duration::from_secs_f64(*duration_s)))
+            }
+            _ => None,
+        })
+        .collect();
+    stalls.sort_by(|a, b| a.0.total_cmp(&b.0));
     let opts = LoopOptions {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
         spin_budget_ns: cfg.realtime.spin_budget_ns(),
         period_ns: cfg.period_ns(),
         resume: cli.resume,
-        stall,
+        stalls,
         outage_cycles: u64::from(cfg.plant.watchdog_periods),
         reentry_s: cfg.controller.reentry_s,
     };
@@ -129,6 +134,7 @@ fn main() -> ExitCode {
         skipped_samples: report.skipped_samples,
         resumed_joints: report.resumed_joints.clone(),
         stalled: report.stalled,
+        stalls: report.stalls,
         reentries: report.reentries,
         limit_cycle_reentries: controllers.iter().map(|c| c.limit_cycle_reentries).sum(),
         cpu_s: shared_types::os::cpu_time_s(),

@@ -130,6 +130,8 @@ pub struct ControllerReport {
     pub resumed_joints: Vec<usize>,
     /// Whether the injected stall happened.
     pub stalled: bool,
+    /// Injected stalls that happened.
+    pub stalls: u32,
     /// The last cycle answered.
     pub last_cycle: Option<u64>,
     /// Heap allocations after the handshake (0 unless the counting allocator is installed).
@@ -143,7 +145,7 @@ pub struct ControllerReport {
 }
 
 /// Options of the loop.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct LoopOptions {
     /// Lockstep or real time.
     pub mode: Mode,
@@ -155,8 +157,9 @@ pub struct LoopOptions {
     pub period_ns: u64,
     /// A restarted controller: resume from the plant's record of the last accepted command.
     pub resume: bool,
-    /// Fault injection: at this simulated time (s), stay silent for this wall time.
-    pub stall: Option<(f64, Duration)>,
+    /// Fault injection, in order of time: at each simulated time (s), stay silent for that
+    /// wall time.
+    pub stalls: Vec<(f64, Duration)>,
     /// A gap of more than this many cycles between two answered samples (or since the
     /// plant's last accepted command, for a restarted controller) is an outage, after which
     /// the joints re-enter the trajectory (see [`crate::Reentry`]).
@@ -179,6 +182,7 @@ pub fn run(
         compute: new_histogram(),
         resumed_joints: Vec::new(),
         stalled: false,
+        stalls: 0,
         last_cycle: None,
         repeated_samples: 0,
         reentries: 0,
@@ -224,7 +228,8 @@ pub fn run(
                     }
                     if r.valid != 0 {
                         // The predecessor's last accepted command: the outage runs from there.
-                        resumed_after = Some(resumed_after.map_or(r.cycle, |c: u64| c.min(r.cycle)));
+                        resumed_after =
+                            Some(resumed_after.map_or(r.cycle, |c: u64| c.min(r.cycle)));
                     }
                 }
             }
@@ -243,6 +248,12 @@ pub fn run(
             first = Some(s);
         }
     }
+    let mut stalls: &[(f64, Duration)] = &opts.stalls;
+    // A restarted controller joins mid-run: the stalls before its first sample were its
+    // predecessor's, and replaying them would stall the session again.
+    if let Some(f) = &first {
+        stalls = &stalls[stalls.partition_point(|(at_s, _)| *at_s < f.t_s)..];
+    }
     // Connect to the plant's subscriber and listener now: iceoryx2 would otherwise do it on
     // the first send, opening shared memory inside the loop.
     ports
@@ -260,7 +271,7 @@ pub fn run(
         ports,
         opts,
         report: &mut report,
-        stall: opts.stall,
+        stalls,
         pid,
         notify: opts.wait != WaitStrategy::Spin,
         answered: resumed_after,
@@ -287,7 +298,8 @@ struct Server<'a> {
     ports: &'a ControllerPorts,
     opts: &'a LoopOptions,
     report: &'a mut ControllerReport,
-    stall: Option<(f64, Duration)>,
+    /// The injected stalls still to come, in order of time.
+    stalls: &'a [(f64, Duration)],
     pid: u32,
     /// Blocking waits need the plant notified; spinning ones poll.
     notify: bool,
@@ -403,13 +415,14 @@ impl Server<'_> {
             return Ok(None);
         }
         self.report.last_cycle = Some(s.cycle);
-        if let Some((at_s, silence)) = self.stall {
-            if s.t_s >= at_s {
+        if let Some(((at_s, silence), later)) = self.stalls.split_first() {
+            if s.t_s >= *at_s {
                 // The injected fault: this controller goes silent, then answers the sample it
                 // had, and then the newest, as a controller that froze would.
-                std::thread::sleep(silence);
-                self.stall = None;
+                std::thread::sleep(*silence);
+                self.stalls = later;
                 self.report.stalled = true;
+                self.report.stalls += 1;
             }
         }
         let outage = self
@@ -475,6 +488,9 @@ pub struct ControllerResult {
     /// Re-entries out of sustained saturation (a limit cycle), all hosted joints.
     #[serde(default)]
     pub limit_cycle_reentries: u64,
+    /// Injected stalls that happened.
+    #[serde(default)]
+    pub stalls: u32,
     /// CPU time of the process, user plus system (s).
     #[serde(default)]
     pub cpu_s: f64,

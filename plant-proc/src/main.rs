@@ -70,10 +70,13 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Dynamics { states } => {
-            let text = match std::fs::read_to_string(&states) {
+            let text = match shared_types::input::read_text(
+                &states,
+                plant_proc::dynamics_cli::STATES_FILE,
+            ) {
                 Ok(t) => t,
                 Err(e) => {
-                    eprintln!("plant-proc: cannot read {}: {e}", states.display());
+                    eprintln!("plant-proc: {e}");
                     return ExitCode::from(2);
                 }
             };
@@ -184,8 +187,14 @@ fn run_plant(
     let hs = Duration::from_secs_f64(hs_s);
     let (report, error) = match handshake(&ports, &mut responder, hs, &stop, &mut refused) {
         Ok(_) => {
-            let (report, outcome) =
-                run(&mut session, &ports, &mut responder, &pacing, &stop, refused);
+            let (report, outcome) = run(
+                &mut session,
+                &ports,
+                &mut responder,
+                &pacing,
+                &stop,
+                refused,
+            );
             (Some(report), outcome.err().map(|e| e.to_string()))
         }
         Err(e) => (None, Some(e.to_string())),

@@ -308,8 +308,7 @@ const FLOOD_STEP_LOCKSTEP_NS: u64 = 20_000;
 /// Whether process `pid` is a sibling of this one (a child of the same supervisor); only
 /// asked for a publisher the plant has not judged yet.
 fn is_sibling(pid: u32) -> bool {
-    // SAFETY: getppid has no preconditions.
-    let parent = unsafe { libc::getppid() } as u32;
+    let parent = std::os::unix::process::parent_id();
     parent > 1 && parent_pid(pid) == Some(parent)
 }
 
@@ -772,7 +771,10 @@ impl<'a> Cycles<'a> {
                     self.ports.commands.drain();
                 }
                 _ => {
-                    notified = self.ports.commands.wait_until(wake_by, "wait for command")?
+                    notified = self
+                        .ports
+                        .commands
+                        .wait_until(wake_by, "wait for command")?
                         == Woken::Ready;
                 }
             }

@@ -6,13 +6,13 @@
 //! monitoring process must be able to join; the limits below say why each is what it is.
 
 use crate::messages::{JointCommand, JointResume, PlantSample};
+use crate::os::{monotonic_ns, DeadlineWait, Woken};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
-use crate::os::{monotonic_ns, DeadlineWait, Woken};
 use std::time::{Duration, Instant};
 
 /// Prefix of every service name of the stack.

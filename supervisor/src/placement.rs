@@ -102,7 +102,14 @@ pub fn choose(
             };
             let pacing = resolved_pacing(CorePlacement::Shared);
             return (
-                placement(CorePlacement::Shared, Some(core), pacing, true, shares, reason),
+                placement(
+                    CorePlacement::Shared,
+                    Some(core),
+                    pacing,
+                    true,
+                    shares,
+                    reason,
+                ),
                 held,
             );
         }
@@ -114,7 +121,10 @@ pub fn choose(
     }
     let any = |reason: String| {
         let pacing = resolved_pacing(CorePlacement::Any);
-        (placement(CorePlacement::Any, None, pacing, false, false, reason), None)
+        (
+            placement(CorePlacement::Any, None, pacing, false, false, reason),
+            None,
+        )
     };
     if allowed.len() < 2 {
         return any(format!(
@@ -143,7 +153,14 @@ pub fn choose(
                 pacing_name(pacing)
             );
             return (
-                placement(CorePlacement::Shared, Some(core), pacing, false, false, reason),
+                placement(
+                    CorePlacement::Shared,
+                    Some(core),
+                    pacing,
+                    false,
+                    false,
+                    reason,
+                ),
                 Some(held),
             );
         }
@@ -152,7 +169,14 @@ pub fn choose(
         "auto: shared on core {highest}, which another live session holds: every allowed core but one ({allowed:?}) is taken, so the sessions share it and each may miss more deadlines"
     );
     (
-        placement(CorePlacement::Shared, Some(highest), pacing, false, true, reason),
+        placement(
+            CorePlacement::Shared,
+            Some(highest),
+            pacing,
+            false,
+            true,
+            reason,
+        ),
         None,
     )
 }
@@ -188,9 +212,7 @@ mod tests {
 
     /// A machine where the cores in `taken` are held by other sessions.
     fn machine(taken: &[usize]) -> impl FnMut(usize) -> Option<CoreClaim> + '_ {
-        move |core| {
-            (!taken.contains(&core)).then_some(CoreClaim { _file: None })
-        }
+        move |core| (!taken.contains(&core)).then_some(CoreClaim { _file: None })
     }
 
     #[test]
@@ -222,10 +244,16 @@ mod tests {
         assert_eq!(p.cores, CorePlacement::Any);
         assert!(p.reason.contains("1 core"), "{}", p.reason);
         let (p, _) = choose(&rt("[realtime]\nwait = \"spin\""), &[0, 1], machine(&[]));
-        assert_eq!((p.cores, p.pacing), (CorePlacement::Any, PacingStrategy::Spin));
+        assert_eq!(
+            (p.cores, p.pacing),
+            (CorePlacement::Any, PacingStrategy::Spin)
+        );
         // SCHED_FIFO: shared, paced by hybrid (a spinning FIFO plant is throttled).
         let (p, _) = choose(&rt("[realtime]\nrt = true"), &[0, 1], machine(&[]));
-        assert_eq!((p.cores, p.pacing), (CorePlacement::Shared, PacingStrategy::Hybrid));
+        assert_eq!(
+            (p.cores, p.pacing),
+            (CorePlacement::Shared, PacingStrategy::Hybrid)
+        );
     }
 
     #[test]

@@ -71,9 +71,8 @@ impl<'a> Tracking<'a> {
             if *t < from_s {
                 continue;
             }
-            let tracks = (0..JOINTS).all(|j| {
-                self.saturated[j][i] == 0.0 && self.error_rad[j][i].abs() <= bands[j]
-            });
+            let tracks = (0..JOINTS)
+                .all(|j| self.saturated[j][i] == 0.0 && self.error_rad[j][i].abs() <= bands[j]);
             match (tracks, candidate) {
                 (false, _) => candidate = None,
                 (true, None) => candidate = Some(*t),
@@ -137,6 +136,9 @@ mod tests {
         assert!((back - 1.5).abs() < 1e-9, "{back}");
         // A run that ends in the limit cycle never recovers, whatever commands did.
         let tr = trace(&rows[..1400]);
-        assert_eq!(Tracking::new(&tr).expect("columns").recovered_at(1.0, 1.2), None);
+        assert_eq!(
+            Tracking::new(&tr).expect("columns").recovered_at(1.0, 1.2),
+            None
+        );
     }
 }

@@ -210,7 +210,8 @@ impl Rogue {
 
 /// The rogue's ports.
 struct Rogues {
-    publisher: iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, JointCommand, ()>,
+    publisher:
+        iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, JointCommand, ()>,
     subscriber: iceoryx2::port::subscriber::Subscriber<
         iceoryx2::prelude::ipc::Service,
         shared_types::messages::PlantSample,
@@ -268,10 +269,7 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     let _g = ipc_lock();
     let dir = scratch_dir("rogue-flood");
     let out = dir.join("run");
-    let mut child = start(
-        &out,
-        &["--duration-s", "3", "--kill-controller", "2@1.0"],
-    );
+    let mut child = start(&out, &["--duration-s", "3", "--kill-controller", "2@1.0"]);
     let session = session_of(&mut child);
     let mut fake_start = 1u64;
     let rogue = Rogue::start(
@@ -297,7 +295,9 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
                     ..Default::default()
                 });
                 fake_start += 1;
-                let _ = p.publisher.send_copy(JointCommand::rejoin(j, 4242, fake_start));
+                let _ = p
+                    .publisher
+                    .send_copy(JointCommand::rejoin(j, 4242, fake_start));
             }
         },
         true,
@@ -313,7 +313,9 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     assert!(refused["handshakes"].as_u64() > Some(0), "{refused}");
     assert_eq!(refused["events_dropped"].as_u64(), Some(0), "{refused}");
     // A flood of notifications costs at most a few wake-ups per cycle, not one each.
-    let spurious = refused["spurious_wakeups"].as_u64().expect("spurious_wakeups");
+    let spurious = refused["spurious_wakeups"]
+        .as_u64()
+        .expect("spurious_wakeups");
     assert!(spurious <= 20 * 3000, "{spurious} spurious wake-ups");
     // The real restart is there, resumed from finite parameters.
     let restart = faults_of(&s, "controller_restart");
@@ -326,7 +328,12 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     .expect("in-process")
     .figures();
     for (j, f) in reference.iter().enumerate() {
-        assert_eq!(max_e(&s, j), f.max_abs_error_rad, "joint {} disturbed", j + 1);
+        assert_eq!(
+            max_e(&s, j),
+            f.max_abs_error_rad,
+            "joint {} disturbed",
+            j + 1
+        );
     }
 }
 
@@ -344,7 +351,11 @@ fn a_stopped_plant_slips_its_schedule_and_says_so() {
     wait_wall(since, 0.8);
     let plant = child_pids(child.id())
         .into_iter()
-        .find(|p| cmdline(*p).first().is_some_and(|a| a.ends_with("plant-proc")))
+        .find(|p| {
+            cmdline(*p)
+                .first()
+                .is_some_and(|a| a.ends_with("plant-proc"))
+        })
         .expect("plant-proc");
     // SAFETY: kill(2) with a pid we just read.
     unsafe {

@@ -15,12 +15,21 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
     let dir = scratch_dir("placement-auto");
     let allowed = shared_types::os::allowed_cores();
     let auto = dir.join("auto");
-    let out = supervisor(&["run", "--duration-s", "0.2", "--out", &auto.display().to_string()]);
+    let out = supervisor(&[
+        "run",
+        "--duration-s",
+        "0.2",
+        "--out",
+        &auto.display().to_string(),
+    ]);
     assert_exit(&out, 0);
     let s = summary(&auto);
     let p = placement(&s);
     assert_eq!(p["named"], false, "{p}");
-    assert!(p["reason"].as_str().is_some_and(|r| r.starts_with("auto:")), "{p}");
+    assert!(
+        p["reason"].as_str().is_some_and(|r| r.starts_with("auto:")),
+        "{p}"
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("placement: auto:"), "{stdout}");
     if allowed.len() >= 2 {
@@ -73,7 +82,10 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
     for c in children.iter_mut() {
         assert!(c.wait().expect("wait").success());
     }
-    let p: Vec<Value> = runs.iter().map(|r| placement(&summary(r)).clone()).collect();
+    let p: Vec<Value> = runs
+        .iter()
+        .map(|r| placement(&summary(r)).clone())
+        .collect();
     let cores: Vec<Option<u64>> = p.iter().map(|p| p["shared_core"].as_u64()).collect();
     let shares: Vec<bool> = p
         .iter()
