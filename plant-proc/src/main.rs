@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use plant_proc::output::{write_run, PlantResult};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
+use shared_types::config::CorePlacement;
 use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
@@ -101,7 +102,12 @@ fn main() -> ExitCode {
             };
             let stop = Arc::new(AtomicBool::new(false));
             let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
-            let core = cfg.realtime.core(false);
+            // Run on its own, the baseline resolves a shared core as the supervisor does.
+            let mut rt = cfg.realtime.clone();
+            if rt.cores == CorePlacement::Shared && rt.shared_core.is_none() {
+                rt.shared_core = Some(shared_types::os::highest_allowed_core());
+            }
+            let core = rt.core(false);
             let busy: Vec<_> = (0..busy_threads)
                 .map(|_| {
                     let stop = Arc::clone(&stop);

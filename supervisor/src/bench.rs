@@ -380,16 +380,15 @@ fn timer_for(
     Ok(rate)
 }
 
-/// `cfg` with `cores = "auto"` replaced by what auto chooses on this machine (the session
-/// itself is run with auto, so its report says what it chose).
+/// `cfg` with its placement resolved as the supervisor resolves it on this machine (`auto`
+/// chosen, `shared` given its core); the session itself is run unresolved, so its report
+/// says what it chose.
 fn resolved(cfg: &SessionConfig) -> SessionConfig {
     let mut cfg = cfg.clone();
-    if cfg.realtime.cores == CorePlacement::Auto {
-        let p = crate::placement::resolve_unclaimed(&cfg.realtime);
-        cfg.realtime.cores = p.cores;
-        cfg.realtime.shared_core = p.shared_core;
-        cfg.realtime.pacing = Some(p.pacing);
-    }
+    let p = crate::placement::resolve_unclaimed(&cfg.realtime);
+    cfg.realtime.cores = p.cores;
+    cfg.realtime.shared_core = p.shared_core;
+    cfg.realtime.pacing = Some(p.pacing);
     cfg
 }
 

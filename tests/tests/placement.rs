@@ -101,3 +101,27 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
         assert_eq!(shares.iter().filter(|s| **s).count(), 1, "{p:?}");
     }
 }
+
+/// A shared core this machine does not let the supervisor use is bad input at launch, exit 2
+/// before anything starts (the same file is valid on a machine that has that core).
+#[test]
+fn a_shared_core_the_machine_lacks_is_refused_at_launch() {
+    let dir = scratch_dir("placement-missing-core");
+    let file = dir.join("session.toml");
+    std::fs::write(
+        &file,
+        "[realtime]\ncores = \"shared\"\nshared_core = 1000\n",
+    )
+    .expect("write");
+    let run = dir.join("run");
+    let out = supervisor(&[
+        "run",
+        &file.display().to_string(),
+        "--out",
+        &run.display().to_string(),
+    ]);
+    assert_exit(&out, 2);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("realtime.shared_core = 1000"), "{stderr}");
+    assert!(!run.exists(), "a run directory was made");
+}

@@ -144,7 +144,7 @@ fn realtime_1khz_equals_lockstep_until_a_deadline_miss() {
     // Unpinned and sleeping, then every process on one core with the plant pacing by spin.
     // (A positive nice is always granted, so the grant can be checked anywhere.)
     for (name, extra) in [
-        ("any", &[][..]),
+        ("any", &["--cores", "any"][..]),
         ("shared", &["--cores", "shared", "--nice", "5"][..]),
     ] {
         let rt_dir = scratch_dir(&format!("rt_realtime_{name}"));
