@@ -273,14 +273,44 @@ fn data_range(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
     })
 }
 
-fn padded(lo: f64, hi: f64, frac: f64) -> (f64, f64) {
-    let span = hi - lo;
-    if span > 0.0 {
-        (lo - frac * span, hi + frac * span)
+/// Largest magnitude an axis reaches. plotters' tick search loops forever on an infinite
+/// span, so the extent is clamped here, which keeps the span (at most 2 x this), its
+/// padding and the tick arithmetic finite; points beyond are drawn at the edge.
+pub const AXIS_LIMIT: f64 = f64::MAX / 8.0;
+/// Narrowest span of an axis relative to its magnitude: on a narrower one plotters' tick
+/// steps approach the spacing of f64 values near it, where its tick search need not end.
+pub const MIN_RELATIVE_SPAN: f64 = 1e-9;
+
+/// The range an axis shows for `values`: the extent of the finite ones (NaN and infinities
+/// are not drawn), clamped to +/-[`AXIS_LIMIT`], widened to at least [`MIN_RELATIVE_SPAN`]
+/// of its magnitude (all-equal values get +/-10 % of their value, or +/-1 around zero),
+/// then padded by `pad` (a fraction of the span, 0 to 1) on each side. `None` when no
+/// value is finite. The result is always finite with `lo < hi`.
+pub fn axis_range(values: impl IntoIterator<Item = f64>, pad: f64) -> Option<(f64, f64)> {
+    let (lo, hi) = data_range(values.into_iter().filter(|v| v.is_finite()))?;
+    let (lo, hi) = (
+        lo.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+        hi.clamp(-AXIS_LIMIT, AXIS_LIMIT),
+    );
+    let magnitude = lo.abs().max(hi.abs());
+    let (lo, hi) = if hi == lo {
+        let half = if lo != 0.0 { 0.1 * magnitude } else { 1.0 };
+        (lo - half, hi + half)
     } else {
-        let pad = if lo != 0.0 { 0.1 * lo.abs() } else { 1.0 };
-        (lo - pad, hi + pad)
-    }
+        (lo, hi)
+    };
+    // Subnormal values have no 10 % to widen by: the floor is then the smallest normal.
+    let min_span = (MIN_RELATIVE_SPAN * magnitude).max(f64::MIN_POSITIVE);
+    let (lo, hi) = if hi - lo < min_span {
+        // Halves, so that the midpoint of two large values cannot overflow.
+        let mid = lo / 2.0 + hi / 2.0;
+        (mid - min_span / 2.0, mid + min_span / 2.0)
+    } else {
+        (lo, hi)
+    };
+    // hi - lo <= 2 AXIS_LIMIT, so the padded range stays within 5/8 of f64::MAX.
+    let pad = pad.clamp(0.0, 1.0) * (hi - lo);
+    Some((lo - pad, hi + pad))
 }
 
 /// `s` without trailing zeros after a decimal point (and without a bare point).
@@ -366,21 +396,24 @@ fn draw_panel(
 ) -> Result<(), PlotError> {
     let err = draw_err(path);
     let all = || panel.series.iter().flat_map(|s| s.points.iter());
-    let (x_lo, x_hi) = match panel.x_range {
-        Some(r) => r,
-        None => {
-            let (lo, hi) = data_range(all().map(|p| p.0))
-                .ok_or_else(|| PlotError::NoData(panel.caption.clone()))?;
-            if hi > lo {
-                (lo, hi)
-            } else {
-                padded(lo, hi, 0.0)
-            }
-        }
+    // A panel without one finite point is drawn empty and says so, so that one hostile
+    // column does not cost the run its other plots.
+    let x_range = match panel.x_range {
+        Some((lo, hi)) => axis_range([lo, hi], 0.0),
+        None => axis_range(all().map(|p| p.0), 0.0),
     };
-    let (y_lo, y_hi) = data_range(all().map(|p| p.1).chain(panel.y_include.iter().copied()))
-        .ok_or_else(|| PlotError::NoData(panel.caption.clone()))?;
-    let (y_lo, y_hi) = padded(y_lo, y_hi, 0.05);
+    let y_range = axis_range(
+        all().map(|p| p.1).chain(panel.y_include.iter().copied()),
+        0.05,
+    );
+    let has_data = all().next().is_some();
+    let caption = if has_data {
+        panel.caption.clone()
+    } else {
+        format!("{} (no finite values)", panel.caption)
+    };
+    let (x_lo, x_hi) = x_range.unwrap_or((0.0, 1.0));
+    let (y_lo, y_hi) = y_range.unwrap_or((-1.0, 1.0));
 
     // Series with an empty label (e.g. the second limit line) share the entry before.
     let labelled: Vec<&Series> = panel
@@ -400,7 +433,7 @@ fn draw_panel(
     };
 
     let mut chart = ChartBuilder::on(&chart_area)
-        .caption(&panel.caption, (FONT, 24))
+        .caption(&caption, (FONT, 24))
         .margin(12)
         .x_label_area_size(52)
         .y_label_area_size(96)
@@ -628,9 +661,8 @@ pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
         ));
     }
     let mut y_include = vec![];
-    if v_max > U_LIMIT_DRAW_THRESHOLD_V {
-        let (t0, t1) = data_range(t.iter().copied().filter(|x| x.is_finite()))
-            .ok_or_else(|| PlotError::NoData("voltages".into()))?;
+    let t_extent = data_range(t.iter().copied().filter(|x| x.is_finite()));
+    if let Some((t0, t1)) = t_extent.filter(|_| v_max > U_LIMIT_DRAW_THRESHOLD_V) {
         for (k, lim) in [U_MAX_V, -U_MAX_V].into_iter().enumerate() {
             series.push(Series {
                 label: if k == 0 {
@@ -897,6 +929,64 @@ mod tests {
         let l: Vec<String> = (0..6).map(|d| percentile_label(&(d as f64))).collect();
         assert_eq!(l, ["0%", "90%", "99%", "99.9%", "99.99%", "99.999%"]);
         assert_eq!(percentile_label(&0.5), "");
+    }
+
+    /// Finite, ordered, and wide enough for plotters' tick search at its magnitude.
+    fn assert_drawable(r: (f64, f64)) {
+        let (lo, hi) = r;
+        assert!(lo.is_finite() && hi.is_finite() && lo < hi, "{r:?}");
+        assert!((hi - lo).is_finite(), "span of {r:?}");
+        assert!(
+            hi - lo >= MIN_RELATIVE_SPAN * lo.abs().max(hi.abs()),
+            "{r:?} too narrow"
+        );
+    }
+
+    #[test]
+    fn axis_range_is_finite_on_hostile_values() {
+        let big = 1.7e308;
+        for values in [
+            vec![-big, big],
+            vec![big, big],
+            vec![f64::MAX, f64::MIN, 0.0],
+            vec![f64::NAN, 1.0, f64::INFINITY, f64::NEG_INFINITY, 2.0],
+            vec![1e10, 1e10 + 2e-6],
+            vec![1.0, 1.0 + f64::EPSILON],
+            vec![5e-324, 5e-324],
+            vec![-3.0, -3.0],
+        ] {
+            let r = axis_range(values.iter().copied(), 0.05)
+                .unwrap_or_else(|| panic!("{values:?}: no range"));
+            assert_drawable(r);
+            assert!(
+                r.0.abs() <= f64::MAX / 2.0 && r.1.abs() <= f64::MAX / 2.0,
+                "{r:?}"
+            );
+        }
+        assert_eq!(axis_range([], 0.05), None);
+        assert_eq!(
+            axis_range([f64::NAN, f64::INFINITY, f64::NEG_INFINITY], 0.05),
+            None
+        );
+    }
+
+    #[test]
+    fn axis_range_pads_and_widens_as_documented() {
+        assert_eq!(axis_range([0.0, 10.0], 0.05), Some((-0.5, 10.5)));
+        assert_eq!(axis_range([0.0, 10.0, f64::NAN], 0.0), Some((0.0, 10.0)));
+        assert_eq!(axis_range([0.0, 0.0], 0.05), Some((-1.1, 1.1)));
+        let (lo, hi) = axis_range([2.0], 0.0).unwrap();
+        assert!(
+            (lo - 1.8).abs() < 1e-12 && (hi - 2.2).abs() < 1e-12,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = axis_range([-1.7e308, 1.7e308], 0.0).unwrap();
+        assert_eq!((lo, hi), (-AXIS_LIMIT, AXIS_LIMIT));
+        let (lo, hi) = axis_range([1e10, 1e10 + 2e-6], 0.0).unwrap();
+        assert!(
+            lo < 1e10 && hi > 1e10 + 2e-6 && hi - lo >= 9.99,
+            "{lo} {hi}"
+        );
     }
 
     #[test]

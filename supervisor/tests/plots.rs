@@ -380,3 +380,73 @@ fn hgrm_parser_reads_rows_and_skips_footer() {
     ));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Every run plot drawn from a trace of hostile but parseable numbers returns, within a
+/// budget far above the milliseconds a plot takes (60 s on this shared 2-core machine): an
+/// extreme F^ once made plotters spin forever on an infinite axis span.
+#[test]
+fn run_plots_end_on_hostile_data() {
+    let cases: [(&str, [&str; 3]); 9] = [
+        ("extreme", ["1.7e308", "-1.7e308", "0"]),
+        (
+            "max",
+            ["1.7976931348623157e308", "-1.7976931348623157e308", "1e308"],
+        ),
+        ("nan", ["NaN", "NaN", "NaN"]),
+        ("inf", ["inf", "-inf", "1"]),
+        ("equal", ["3", "3", "3"]),
+        ("zero", ["0", "0", "0"]),
+        ("ulp", ["1e10", "1.0000000000000002e10", "1e10"]),
+        ("subnormal", ["5e-324", "5e-324", "0"]),
+        ("huge_t", ["1e308", "-1e308", "2"]),
+    ];
+    let columns: Vec<String> = [
+        "t_s", "e1_rad", "v1_v", "e2_rad", "v2_v", "f2_v", "f_hat2_v",
+    ]
+    .into_iter()
+    .map(str::to_string)
+    .chain((1..=9).map(|l| format!("p2_{l}_v")))
+    .collect();
+    let dir = tmp_dir("hostile");
+    for (name, values) in cases {
+        let run_dir = dir.join(name);
+        std::fs::create_dir_all(&run_dir).unwrap();
+        let mut csv = columns.join(",") + "\n";
+        for (k, v) in values.iter().enumerate() {
+            // t_s is ordinary except in the case that makes it hostile too.
+            let t = if name == "huge_t" {
+                v.to_string()
+            } else {
+                format!("{}", k as f64 * 1e-3)
+            };
+            let row: Vec<String> = std::iter::once(t)
+                .chain((1..columns.len()).map(|c| {
+                    // F stays ordinary, so F - F^ meets F^'s extremes.
+                    if columns[c] == "f2_v" {
+                        "1".to_string()
+                    } else {
+                        v.to_string()
+                    }
+                }))
+                .collect();
+            csv += &(row.join(",") + "\n");
+        }
+        std::fs::write(run_dir.join("trace.csv"), csv).unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let d = run_dir.clone();
+        std::thread::spawn(move || {
+            let _ = tx.send(plots::write_run_plots(&d).map_err(|e| e.to_string()));
+        });
+        let result = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .unwrap_or_else(|_| panic!("{name}: plotting did not end within 60 s"));
+        let written = result.unwrap_or_else(|e| panic!("{name}: {e}"));
+        // All-zero parameters mean no NAFC ran, so no parameter plot.
+        let expected = if name == "zero" { 3 } else { 4 };
+        assert_eq!(written.len(), expected, "{name}: {written:?}");
+        for p in &written {
+            parse_svg(p);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
