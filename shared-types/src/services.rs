@@ -12,6 +12,10 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2_bb_posix::unique_system_id::UniqueSystemId;
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 /// Prefix of every service name of the stack.
@@ -102,6 +106,15 @@ pub enum Role {
     Open(Duration),
 }
 
+/// iceoryx2's configuration for every process of the stack: its defaults, built in code.
+/// iceoryx2 would otherwise read `./config/iceoryx2.toml` of the working directory (or the
+/// user's or the system's file), so a stray file could move a session's root path and prefix
+/// away from its peers and from the cleanup.
+pub fn iceoryx2_config() -> &'static Config {
+    static CONFIG: OnceLock<Config> = OnceLock::new();
+    CONFIG.get_or_init(Config::default)
+}
+
 /// A node of this stack; iceoryx2's own signal handling is off, the processes handle signals.
 pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
     quiet_log();
@@ -110,6 +123,7 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
         .map_err(|e| TransportError::new(format!("node name {name:?}"), e))?;
     NodeBuilder::new()
         .name(&node_name)
+        .config(iceoryx2_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| TransportError::new("create node", e))
@@ -318,21 +332,142 @@ pub fn listener(svc: &EventService) -> Result<Listener<ipc::Service>, TransportE
 }
 
 /// Removes what dead nodes of any session left in shared memory; returns (cleaned, failed).
+/// iceoryx2 cleans the nodes it sees as dead; what a process killed while iceoryx2 created
+/// its node leaves (a node directory without a monitor, or a monitor still in its initial
+/// state) iceoryx2 never reports, so those go by [`remove_orphaned_nodes`].
 pub fn cleanup_dead_nodes() -> (usize, usize) {
     quiet_log();
-    let cfg = Config::global_config();
+    let cfg = iceoryx2_config();
     let mut cleaned = 0;
-    let mut failed = 0;
+    let mut failed = HashSet::new();
+    let mut alive = HashSet::new();
     let _ = Node::<ipc::Service>::list(cfg, |state| {
-        if let NodeState::Dead(view) = state {
-            match view.try_remove_stale_resources() {
+        let id = state.node_id().value();
+        match state {
+            NodeState::Dead(view) => match view.try_remove_stale_resources() {
                 Ok(_) => cleaned += 1,
-                Err(_) => failed += 1,
+                Err(_) => {
+                    failed.insert(id);
+                }
+            },
+            NodeState::Alive(_) => {
+                alive.insert(id);
             }
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => {}
         }
         CallbackProgression::Continue
     });
-    (cleaned, failed)
+    let (removed, not_removed) = remove_orphaned_nodes(cfg, &alive);
+    let failed = failed.difference(&removed).count() + not_removed;
+    (cleaned + removed.len(), failed)
+}
+
+/// The process id and the creation time (seconds of CLOCK_MONOTONIC) that an iceoryx2 node
+/// id carries: iceoryx2 makes node ids from them (`UniqueSystemId`), so the creator of a
+/// half-made node, which has no monitor to ask, can still be found.
+pub fn node_creator(node_id: u128) -> (u32, u64) {
+    let id = UniqueSystemId::from(node_id);
+    (id.pid().value() as u32, id.creation_time().seconds())
+}
+
+/// Whether the process that created node `node_id` still runs: its pid exists and started
+/// no later than the node (else the pid was reused).
+fn node_creator_alive(node_id: u128) -> bool {
+    let (pid, created_s) = node_creator(node_id);
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: signal 0 only checks for existence.
+    let exists = unsafe { libc::kill(pid, 0) } == 0
+        || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+    if !exists {
+        return false;
+    }
+    // Field 22 of /proc/PID/stat, the start in clock ticks since boot; unreadable, it counts
+    // as the node's creator.
+    let started_s = std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            let (_, rest) = stat.rsplit_once(')')?;
+            rest.split_whitespace().nth(19)?.parse::<u64>().ok()
+        })
+        .map(|ticks| {
+            // SAFETY: sysconf has no preconditions.
+            let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+            ticks / hz
+        });
+    // Two seconds of slack for the two clocks' rounding.
+    started_s.is_none_or(|s| s <= created_s + 2)
+}
+
+/// Whether this process sees other pids than the host's (a pid namespace): iceoryx2 puts
+/// host pids into node ids, which it then could not check.
+fn in_pid_namespace() -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("NSpid:"))
+                .map(|l| l.split_whitespace().count() > 2)
+        })
+        .unwrap_or(true)
+}
+
+/// Removes the files of every node in iceoryx2's node directory that is not alive and
+/// whose creating process is gone: half-made nodes (a directory with only its details, or
+/// nothing, or monitor files in their initial state) and dead nodes whose cleanup failed
+/// (one killed while it was being cleaned up). A node whose process runs is never touched,
+/// so a node being created right now stays. Returns the removed node ids and how many could
+/// not be removed.
+pub fn remove_orphaned_nodes(cfg: &Config, alive: &HashSet<u128>) -> (HashSet<u128>, usize) {
+    let mut removed = HashSet::new();
+    if in_pid_namespace() {
+        return (removed, 0);
+    }
+    let dir =
+        Path::new(&cfg.global.root_path().to_string()).join(cfg.global.node.directory.to_string());
+    let prefix = cfg.global.prefix.to_string();
+    let monitor_suffix = cfg.global.node.monitor_suffix.to_string();
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return (removed, 0);
+    };
+    // Node id -> its directory and its monitor files.
+    let mut nodes: BTreeMap<u128, Vec<PathBuf>> = BTreeMap::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let id = match name.parse::<u128>() {
+            Ok(id) => Some(id),
+            Err(_) => name
+                .strip_prefix(&prefix)
+                .and_then(|rest| rest.split_once('.'))
+                .filter(|(_, suffix)| format!(".{suffix}").starts_with(&monitor_suffix))
+                .and_then(|(id, _)| id.parse::<u128>().ok()),
+        };
+        if let Some(id) = id {
+            nodes.entry(id).or_default().push(e.path());
+        }
+    }
+    let mut failed = 0;
+    for (id, paths) in nodes {
+        if alive.contains(&id) || node_creator_alive(id) {
+            continue;
+        }
+        let mut ok = true;
+        for p in paths {
+            let r = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            ok &= r.is_ok() || !p.exists();
+        }
+        if ok {
+            removed.insert(id);
+        } else {
+            failed += 1;
+        }
+    }
+    (removed, failed)
 }
 
 /// A live session found on this machine.
@@ -351,7 +486,7 @@ pub fn live_sessions() -> Result<Vec<LiveSession>, TransportError> {
     quiet_log();
     let mut out = Vec::new();
     let prefix = format!("{SERVICE_PREFIX}/");
-    <ipc::Service as iceoryx2::service::Service>::list(Config::global_config(), |details| {
+    <ipc::Service as iceoryx2::service::Service>::list(iceoryx2_config(), |details| {
         let name = details.static_details.name().to_string();
         if let Some(rest) = name.strip_prefix(&prefix) {
             if let Some(session) = rest.strip_suffix("/state") {

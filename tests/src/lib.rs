@@ -268,3 +268,29 @@ pub fn cmdline(pid: u32) -> Vec<String> {
         })
         .unwrap_or_default()
 }
+
+/// Entries of iceoryx2's node directory (`/tmp/iceoryx2/nodes`: a node's directory
+/// `<node id>` and its `iox2_<node id>.node_monitor*` files) whose node was created by one of
+/// `pids`: iceoryx2 puts the creator's pid into the node id.
+pub fn iceoryx2_node_entries_of(pids: &[u32]) -> Vec<String> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/tmp/iceoryx2/nodes")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().to_string();
+        let id = name
+            .strip_prefix("iox2_")
+            .and_then(|n| n.split('.').next())
+            .unwrap_or(&name);
+        if let Ok(id) = id.parse::<u128>() {
+            let (pid, _) = shared_types::services::node_creator(id);
+            if pids.contains(&pid) {
+                out.push(e.path().display().to_string());
+            }
+        }
+    }
+    out.sort();
+    out
+}
