@@ -4,6 +4,7 @@ use clap::Parser;
 use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, LoopOptions};
 use controller_proc::JointController;
 use shared_types::config::FaultConfig;
+use shared_types::files::{self, WriteError};
 use shared_types::latency;
 use shared_types::os::setup_realtime;
 use shared_types::{SessionConfig, JOINTS};
@@ -50,7 +51,7 @@ fn main() -> ExitCode {
     let cfg = match SessionConfig::from_file(&cli.config) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("controller-proc: {e}");
+            shared_types::errln!("controller-proc: {e}");
             return ExitCode::from(2);
         }
     };
@@ -58,13 +59,15 @@ fn main() -> ExitCode {
     joints.sort_unstable();
     joints.dedup();
     if let Some(bad) = joints.iter().find(|j| !(1..=JOINTS).contains(*j)) {
-        eprintln!("controller-proc: invalid --joint = {bad}: must be a joint from 1 to {JOINTS}");
+        shared_types::errln!(
+            "controller-proc: invalid --joint = {bad}: must be a joint from 1 to {JOINTS}"
+        );
         return ExitCode::from(2);
     }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("controller-proc: cannot handle signal {sig}: {e}");
+            shared_types::errln!("controller-proc: cannot handle signal {sig}: {e}");
             return ExitCode::FAILURE;
         }
     }
@@ -87,7 +90,7 @@ fn main() -> ExitCode {
     ) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("controller-proc: {e}");
+            shared_types::errln!("controller-proc: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -115,7 +118,7 @@ fn main() -> ExitCode {
     let report = match outcome {
         Ok(r) => r,
         Err(e) => {
-            eprintln!("controller-proc: {e}");
+            shared_types::errln!("controller-proc: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -135,19 +138,18 @@ fn main() -> ExitCode {
     let base = cli
         .out
         .join(format!("compute-joint{label}-{}", std::process::id()));
+    let hist = base.with_extension("hist");
+    let json_path = base.with_extension("json");
     let written = std::fs::create_dir_all(&cli.out)
+        .map_err(WriteError::at(&cli.out))
+        .and_then(|_| files::write(&hist, latency::serialize(&report.compute)))
         .and_then(|_| {
-            std::fs::write(
-                base.with_extension("hist"),
-                latency::serialize(&report.compute),
-            )
-        })
-        .and_then(|_| {
-            let json = serde_json::to_string_pretty(&result).map_err(std::io::Error::other)?;
-            std::fs::write(base.with_extension("json"), json)
+            let json = serde_json::to_string_pretty(&result)
+                .map_err(|e| WriteError::at(&json_path)(std::io::Error::other(e)))?;
+            files::write(&json_path, json)
         });
     if let Err(e) = written {
-        eprintln!("controller-proc: cannot write {}: {e}", base.display());
+        shared_types::errln!("controller-proc: {e}");
         return ExitCode::FAILURE;
     }
     ExitCode::SUCCESS

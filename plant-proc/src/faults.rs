@@ -166,7 +166,7 @@ pub fn payload_from_config(cfg: &SessionConfig, arm: &DhChain<3>) -> Option<Payl
     let total: f64 = loads.iter().map(|l| l.1).sum();
     if loads.len() > 1 {
         // Several payloads: the stack models the common case of one; they are merged at the first time.
-        eprintln!(
+        shared_types::errln!(
             "plant-proc: {} payload faults merged into one of {total} kg at {} s",
             loads.len(),
             loads[0].0

@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use plant_proc::output::{write_run, PlantResult};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts};
 use plant_proc::session::PlantSession;
+use shared_types::console::print_then;
 use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
@@ -73,17 +74,14 @@ fn main() -> ExitCode {
             let text = match std::fs::read_to_string(&states) {
                 Ok(t) => t,
                 Err(e) => {
-                    eprintln!("plant-proc: cannot read {}: {e}", states.display());
+                    shared_types::errln!("plant-proc: cannot read {}: {e}", states.display());
                     return ExitCode::from(2);
                 }
             };
             match plant_proc::dynamics_cli::evaluate_states_json(&text) {
-                Ok(json) => {
-                    println!("{json}");
-                    ExitCode::SUCCESS
-                }
+                Ok(json) => print_then("plant-proc", &format!("{json}\n"), ExitCode::SUCCESS),
                 Err(e) => {
-                    eprintln!("plant-proc: {}: {e}", states.display());
+                    shared_types::errln!("plant-proc: {}: {e}", states.display());
                     ExitCode::from(2)
                 }
             }
@@ -128,8 +126,7 @@ fn main() -> ExitCode {
                 "cpu_s": shared_types::os::cpu_time_s(),
                 "grants": grants,
             });
-            println!("{out}");
-            ExitCode::SUCCESS
+            print_then("plant-proc", &format!("{out}\n"), ExitCode::SUCCESS)
         }
         Command::Run {
             session,
@@ -150,7 +147,7 @@ fn main() -> ExitCode {
 /// The session file, or the exit code of a refusal (2), said once on stderr.
 fn load_config(path: &std::path::Path) -> Result<SessionConfig, ExitCode> {
     SessionConfig::from_file(path).map_err(|e| {
-        eprintln!("plant-proc: {e}");
+        shared_types::errln!("plant-proc: {e}");
         ExitCode::from(2)
     })
 }
@@ -165,7 +162,7 @@ fn run_plant(
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("plant-proc: cannot handle signal {sig}: {e}");
+            shared_types::errln!("plant-proc: cannot handle signal {sig}: {e}");
             return ExitCode::FAILURE;
         }
     }
@@ -174,7 +171,7 @@ fn run_plant(
     let ports = match PlantPorts::create(session_id) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("plant-proc: {e}");
+            shared_types::errln!("plant-proc: {e}");
             return ExitCode::FAILURE;
         }
     };
@@ -189,12 +186,12 @@ fn run_plant(
     drop(ports);
     let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
     if let Err(e) = write_run(out, &session, report.as_ref(), &result) {
-        eprintln!("plant-proc: cannot write results to {}: {e}", out.display());
+        shared_types::errln!("plant-proc: {e}");
         return ExitCode::FAILURE;
     }
     match error {
         Some(e) => {
-            eprintln!("plant-proc: {e}");
+            shared_types::errln!("plant-proc: {e}");
             ExitCode::FAILURE
         }
         None => ExitCode::SUCCESS,

@@ -5,6 +5,7 @@
 use crate::run_loop::{LoopReport, PlantEvent};
 use crate::session::{JointFigures, PlantSession};
 use serde::{Deserialize, Serialize};
+use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
@@ -139,7 +140,11 @@ impl PlantResult {
 /// v, F, F^, saturated, held (the command missed its deadline and the last one was held) and
 /// the nine NAFC adaptive parameters p^, every number in its shortest exact form, so that runs
 /// compare bit for bit.
-pub fn write_trace(session: &PlantSession, path: &Path) -> std::io::Result<()> {
+pub fn write_trace(session: &PlantSession, path: &Path) -> Result<(), WriteError> {
+    write_trace_rows(session, path).map_err(WriteError::at(path))
+}
+
+fn write_trace_rows(session: &PlantSession, path: &Path) -> std::io::Result<()> {
     let mut w = BufWriter::new(std::fs::File::create(path)?);
     write!(w, "t_s")?;
     for j in 1..=JOINTS {
@@ -189,16 +194,21 @@ pub fn write_run(
     session: &PlantSession,
     report: Option<&LoopReport>,
     result: &PlantResult,
-) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
+) -> Result<(), WriteError> {
+    std::fs::create_dir_all(dir).map_err(WriteError::at(dir))?;
     write_trace(session, &dir.join(TRACE_FILE))?;
     if let Some(r) = report {
-        std::fs::write(dir.join(ROUND_TRIP_HIST), latency::serialize(&r.round_trip))?;
-        std::fs::write(
-            dir.join(WAKE_JITTER_HIST),
+        files::write(
+            &dir.join(ROUND_TRIP_HIST),
+            latency::serialize(&r.round_trip),
+        )?;
+        files::write(
+            &dir.join(WAKE_JITTER_HIST),
             latency::serialize(&r.wake_lateness),
         )?;
     }
-    let json = serde_json::to_string_pretty(result).map_err(std::io::Error::other)?;
-    std::fs::write(dir.join(PLANT_RESULT_FILE), json)
+    let path = dir.join(PLANT_RESULT_FILE);
+    let json = serde_json::to_string_pretty(result)
+        .map_err(|e| WriteError::at(&path)(std::io::Error::other(e)))?;
+    files::write(&path, json)
 }

@@ -5,6 +5,8 @@
 
 pub mod alloc_count;
 pub mod config;
+pub mod console;
+pub mod files;
 pub mod latency;
 pub mod messages;
 pub mod motor;

@@ -5,7 +5,7 @@
 
 use crate::inprocess::run_in_process;
 use crate::report::us;
-use crate::run::{run_session, RunError};
+use crate::run::{io_err, run_session, RunError};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
@@ -185,9 +185,9 @@ fn timer_baseline(
     round: usize,
     busy_threads: usize,
 ) -> Result<TimerRow, RunError> {
-    std::fs::create_dir_all(dir).map_err(|e| RunError::Failed(e.to_string()))?;
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let path = dir.join("timer.toml");
-    std::fs::write(&path, cfg.to_toml_string()).map_err(|e| RunError::Failed(e.to_string()))?;
+    std::fs::write(&path, cfg.to_toml_string()).map_err(io_err(&path))?;
     let exe = crate::launch::executable("plant-proc")?;
     let out = std::process::Command::new(exe)
         .args([
@@ -228,7 +228,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             .validate()
             .map_err(|e| RunError::BadInput(e.to_string()))?;
     }
-    std::fs::create_dir_all(&plan.dir).map_err(|e| RunError::Failed(e.to_string()))?;
+    std::fs::create_dir_all(&plan.dir).map_err(io_err(&plan.dir))?;
     // Baseline 1: the in-process loop, 5 s at 10 kHz.
     let mut lock_cfg = SessionConfig {
         rate_hz: 10_000.0,
@@ -236,7 +236,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         ..Default::default()
     };
     lock_cfg.realtime.nice = plan.nice;
-    eprintln!("bench: in-process lockstep baseline ...");
+    shared_types::errln!("bench: in-process lockstep baseline ...");
     let t0 = std::time::Instant::now();
     run_in_process(&lock_cfg).map_err(|e| RunError::Failed(e.to_string()))?;
     let in_wall = t0.elapsed().as_secs_f64();
@@ -247,7 +247,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             continue;
         }
         let name = format!("lockstep_{}", label(&cfg));
-        eprintln!("bench: {name} ...");
+        shared_types::errln!("bench: {name} ...");
         let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
         lockstep.push(LockstepRow {
             topology: cfg.topology,
@@ -299,7 +299,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                 };
                 if row.skipped.is_none() {
                     let name = format!("rt_{}hz_{}_round{round}", rate as u64, label(&cfg));
-                    eprintln!("bench: {name} ...");
+                    shared_types::errln!("bench: {name} ...");
                     let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
                     let s = &o.summary;
                     let wall = s.wall_s.max(1e-9);
@@ -333,10 +333,10 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     };
     let json =
         serde_json::to_string_pretty(&report).map_err(|e| RunError::Failed(e.to_string()))?;
-    std::fs::write(plan.dir.join("bench.json"), json)
-        .map_err(|e| RunError::Failed(e.to_string()))?;
-    std::fs::write(plan.dir.join("bench.md"), render_markdown(&report))
-        .map_err(|e| RunError::Failed(e.to_string()))?;
+    let json_path = plan.dir.join("bench.json");
+    std::fs::write(&json_path, json).map_err(io_err(&json_path))?;
+    let md_path = plan.dir.join("bench.md");
+    std::fs::write(&md_path, render_markdown(&report)).map_err(io_err(&md_path))?;
     Ok(report)
 }
 
@@ -365,7 +365,7 @@ fn timer_for(
         cfg.rate_hz as u64
     )
     .to_lowercase();
-    eprintln!("bench: {name} ...");
+    shared_types::errln!("bench: {name} ...");
     let row = timer_baseline(cfg, &dir.join(name), round, busy_threads)?;
     let rate = row.miss_rate;
     timer.push(row);

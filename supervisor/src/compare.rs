@@ -4,7 +4,7 @@
 
 use crate::plots;
 use crate::report::Summary;
-use crate::run::{run_session, RunError};
+use crate::run::{io_err, run_session, RunError};
 use crate::trace::Trace;
 use serde::{Deserialize, Serialize};
 use shared_types::config::{AllJoints, ControllerKind, FaultConfig, JointSelector, Mode};
@@ -196,9 +196,10 @@ pub fn run_compare(
         cfg.validate()
             .map_err(|e| RunError::Failed(e.to_string()))?;
         let run_dir = dir.join(s.name);
-        eprintln!(
+        shared_types::errln!(
             "compare: running {} ({:?}) at {rate_hz} Hz ...",
-            s.name, s.controller
+            s.name,
+            s.controller
         );
         let outcome = run_session(&cfg, Some(run_dir.clone()), false, stop)?;
         runs.push((s, outcome.summary, run_dir));
@@ -298,7 +299,7 @@ pub fn run_compare(
         PAPER_JOINT,
         &dir.join("fig10_nafc_vs_rnc_joint2_step.svg"),
     ) {
-        eprintln!("compare: cannot draw Fig. 10: {e}");
+        shared_types::errln!("compare: cannot draw Fig. 10: {e}");
     }
     let report = CompareReport {
         rate_hz,
@@ -309,9 +310,10 @@ pub fn run_compare(
     };
     let json =
         serde_json::to_string_pretty(&report).map_err(|e| RunError::Failed(e.to_string()))?;
-    std::fs::write(dir.join("compare.json"), json).map_err(|e| RunError::Failed(e.to_string()))?;
-    std::fs::write(dir.join("compare.md"), render_markdown(&report))
-        .map_err(|e| RunError::Failed(e.to_string()))?;
+    let json_path = dir.join("compare.json");
+    std::fs::write(&json_path, json).map_err(io_err(&json_path))?;
+    let md_path = dir.join("compare.md");
+    std::fs::write(&md_path, render_markdown(&report)).map_err(io_err(&md_path))?;
     Ok(report)
 }
 

@@ -5,9 +5,12 @@
 use shared_types::config::Topology;
 use shared_types::SessionConfig;
 use std::fs::File;
+use std::io::{Read, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Why a process could not be started.
@@ -31,6 +34,10 @@ pub enum LaunchError {
     },
 }
 
+/// Bytes of a child's stderr kept in memory besides its log, for the error message when the
+/// log cannot be written (a full disk) or read.
+pub const STDERR_TAIL_BYTES: usize = 4096;
+
 /// One child process of the session.
 #[derive(Debug)]
 pub struct Process {
@@ -40,6 +47,9 @@ pub struct Process {
     pub log: PathBuf,
     child: Child,
     status: Option<ExitStatus>,
+    /// The end of its stderr, filled by `copier`.
+    tail: Arc<Mutex<Vec<u8>>>,
+    copier: Option<JoinHandle<()>>,
 }
 
 impl Process {
@@ -89,9 +99,16 @@ impl Process {
         self.status
     }
 
-    /// The last lines of its stderr, for an error message.
+    /// The last lines of its stderr, for an error message: from memory, so that they survive
+    /// a log that could not be written. It is asked once the process has ended, so this first
+    /// waits (up to 0.5 s) for the process's last words to come through the pipe.
     pub fn log_tail(&self, lines: usize) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let until = Instant::now() + Duration::from_millis(500);
+        while self.copier.as_ref().is_some_and(|c| !c.is_finished()) && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let bytes = self.tail.lock().map(|t| t.clone()).unwrap_or_default();
+        let text = String::from_utf8_lossy(&bytes);
         let all: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
         all[all.len().saturating_sub(lines)..].join("\n")
     }
@@ -129,12 +146,12 @@ pub fn spawn(label: &str, exe: &Path, args: &[String], log: &Path) -> Result<Pro
         name: label.to_string(),
         source,
     };
-    let stderr = File::create(log).map_err(err)?;
+    let log_file = File::create(log).map_err(err)?;
     let mut cmd = Command::new(exe);
     cmd.args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .stderr(stderr);
+        .stderr(Stdio::piped());
     // SAFETY: only async-signal-safe calls between fork and exec.
     unsafe {
         cmd.pre_exec(|| {
@@ -149,13 +166,47 @@ pub fn spawn(label: &str, exe: &Path, args: &[String], log: &Path) -> Result<Pro
             Ok(())
         });
     }
-    let child = cmd.spawn().map_err(err)?;
+    let mut child = cmd.spawn().map_err(err)?;
+    let tail = Arc::new(Mutex::new(Vec::new()));
+    let copier = child.stderr.take().map(|pipe| {
+        let tail = Arc::clone(&tail);
+        std::thread::spawn(move || copy_stderr(pipe, log_file, &tail))
+    });
     Ok(Process {
         label: label.to_string(),
         log: log.to_path_buf(),
         child,
         status: None,
+        tail,
+        copier,
     })
+}
+
+/// Copies a child's stderr into its log until the child closes it, keeping the last
+/// [`STDERR_TAIL_BYTES`] in `tail`. A log that cannot be written any more (a full disk) is
+/// given up; the copy to memory goes on, so that the child never blocks on a full pipe.
+fn copy_stderr(mut pipe: ChildStderr, log: File, tail: &Mutex<Vec<u8>>) {
+    let mut log = Some(log);
+    let mut buf = [0u8; 4096];
+    loop {
+        let n = match pipe.read(&mut buf) {
+            Ok(0) => return,
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(_) => return,
+        };
+        if log
+            .as_mut()
+            .is_some_and(|f| f.write_all(&buf[..n]).is_err())
+        {
+            log = None;
+        }
+        if let Ok(mut t) = tail.lock() {
+            t.extend_from_slice(&buf[..n]);
+            let excess = t.len().saturating_sub(STDERR_TAIL_BYTES);
+            t.drain(..excess);
+        }
+    }
 }
 
 /// The controller processes a session needs: the joints each hosts, 1-based.

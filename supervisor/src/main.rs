@@ -1,6 +1,7 @@
 //! supervisor: the command a user runs.
 
 use clap::Parser;
+use shared_types::console::print_then;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -16,38 +17,33 @@ fn main() -> ExitCode {
         Command::Report { run_dir } => {
             let path = run_dir.join(REPORT_FILE);
             match std::fs::read_to_string(&path) {
-                Ok(text) => {
-                    print!("{text}");
-                    ExitCode::SUCCESS
-                }
+                Ok(text) => print_then("supervisor", &text, ExitCode::SUCCESS),
                 Err(e) => {
-                    eprintln!("supervisor: cannot read {}: {e}", path.display());
+                    shared_types::errln!("supervisor: cannot read {}: {e}", path.display());
                     ExitCode::from(2)
                 }
             }
         }
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
-        Command::Sessions => {
-            match shared_types::services::live_sessions() {
-                Ok(list) if list.is_empty() => {
-                    println!("no live session");
-                    ExitCode::SUCCESS
-                }
-                Ok(list) => {
-                    println!("{:<14} {:>6} {:>6}", "session", "nodes", "alive");
-                    for s in list {
-                        println!("{:<14} {:>6} {:>6}", s.session, s.nodes, s.alive);
-                    }
-                    println!("\nattach: target/py-venv/bin/nafc-monitor attach SESSION (python/README.md)");
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("supervisor: {e}");
-                    ExitCode::FAILURE
-                }
+        Command::Sessions => match shared_types::services::live_sessions() {
+            Ok(list) if list.is_empty() => {
+                print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
             }
-        }
+            Ok(list) => {
+                let mut text = format!("{:<14} {:>6} {:>6}\n", "session", "nodes", "alive");
+                for s in list {
+                    text += &format!("{:<14} {:>6} {:>6}\n", s.session, s.nodes, s.alive);
+                }
+                text +=
+                    "\nattach: target/py-venv/bin/nafc-monitor attach SESSION (python/README.md)\n";
+                print_then("supervisor", &text, ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                shared_types::errln!("supervisor: {e}");
+                ExitCode::FAILURE
+            }
+        },
     }
 }
 
@@ -56,7 +52,7 @@ fn run(args: &RunArgs) -> ExitCode {
     let cfg = match args.session_config() {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("supervisor: {e}");
+            shared_types::errln!("supervisor: {e}");
             return ExitCode::from(2);
         }
     };
@@ -67,28 +63,27 @@ fn run(args: &RunArgs) -> ExitCode {
     let progress = !args.json && stderr_is_terminal();
     match run_session(&cfg, args.out.clone(), progress, &stop) {
         Ok(outcome) => {
-            if args.json {
-                println!(
-                    "{}",
+            let text = if args.json {
+                format!(
+                    "{}\n",
                     serde_json::to_string_pretty(&outcome.summary).unwrap_or_default()
-                );
+                )
             } else {
-                print!(
-                    "{}",
-                    render(&outcome.summary, &outcome.run_dir.display().to_string())
-                );
-            }
-            if outcome.summary.interrupted {
-                eprintln!(
+                render(&outcome.summary, &outcome.run_dir.display().to_string())
+            };
+            let code = if outcome.summary.interrupted {
+                shared_types::errln!(
                     "supervisor: interrupted; what ran is in {}",
                     outcome.run_dir.display()
                 );
-                return ExitCode::from(130);
-            }
-            ExitCode::SUCCESS
+                ExitCode::from(130)
+            } else {
+                ExitCode::SUCCESS
+            };
+            print_then("supervisor", &text, code)
         }
         Err(e) => {
-            eprintln!("supervisor: {e}");
+            shared_types::errln!("supervisor: {e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -99,7 +94,7 @@ fn compare(args: &CompareArgs) -> ExitCode {
         && args.rate_hz > 0.0
         && args.rate_hz <= shared_types::config::MAX_RATE_HZ)
     {
-        eprintln!(
+        shared_types::errln!(
             "supervisor: invalid --rate-hz = {}: must be greater than 0 and at most {} Hz",
             args.rate_hz,
             shared_types::config::MAX_RATE_HZ
@@ -113,18 +108,18 @@ fn compare(args: &CompareArgs) -> ExitCode {
     let dir = args.out.clone().unwrap_or_else(|| default_dir("compare"));
     match supervisor::compare::run_compare(args.rate_hz, args.start, &dir, &stop) {
         Ok(report) => {
-            if args.json {
-                println!(
-                    "{}",
+            let text = if args.json {
+                format!(
+                    "{}\n",
                     serde_json::to_string_pretty(&report).unwrap_or_default()
-                );
+                )
             } else {
-                print!("{}", supervisor::compare::render(&report));
-            }
-            ExitCode::SUCCESS
+                supervisor::compare::render(&report)
+            };
+            print_then("supervisor", &text, ExitCode::SUCCESS)
         }
         Err(e) => {
-            eprintln!("supervisor: {e}");
+            shared_types::errln!("supervisor: {e}");
             ExitCode::from(e.exit_code())
         }
     }
@@ -134,7 +129,7 @@ fn stop_flag() -> Result<Arc<AtomicBool>, ExitCode> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("supervisor: cannot handle signal {sig}: {e}");
+            shared_types::errln!("supervisor: cannot handle signal {sig}: {e}");
             return Err(ExitCode::FAILURE);
         }
     }
@@ -175,12 +170,15 @@ fn bench(args: &BenchArgs) -> ExitCode {
     };
     match supervisor::bench::run_bench(&plan, &stop) {
         Ok(report) => {
-            print!("{}", supervisor::bench::render_markdown(&report));
-            println!("\nbench.json and bench.md in {}", plan.dir.display());
-            ExitCode::SUCCESS
+            let text = format!(
+                "{}\nbench.json and bench.md in {}\n",
+                supervisor::bench::render_markdown(&report),
+                plan.dir.display()
+            );
+            print_then("supervisor", &text, ExitCode::SUCCESS)
         }
         Err(e) => {
-            eprintln!("supervisor: {e}");
+            shared_types::errln!("supervisor: {e}");
             ExitCode::from(e.exit_code())
         }
     }

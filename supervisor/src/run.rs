@@ -68,7 +68,8 @@ pub fn check_run_dir(dir: &Path) -> Result<(), RunError> {
     Ok(())
 }
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
+/// The error of reading or writing `path`, as a `map_err` closure.
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '_ {
     move |source| RunError::Io {
         path: path.display().to_string(),
         source,
@@ -183,7 +184,7 @@ pub fn run_session(
         }
     }
 
-    eprintln!(
+    shared_types::errln!(
         "session {session}: watch it live with `target/py-venv/bin/nafc-monitor attach {session}` (python/README.md)"
     );
     let mut restarts = Vec::new();
@@ -551,7 +552,7 @@ impl ProgressView {
         let width = 30;
         let filled = (frac * width as f64).round() as usize;
         let cps = t * self.rate_hz / self.started.elapsed().as_secs_f64().max(1e-9);
-        eprint!(
+        shared_types::err!(
             "\r[{}{}] t = {:.3} / {:.3} s  {:>8.0} cycles/s ",
             "#".repeat(filled),
             " ".repeat(width - filled),
@@ -565,7 +566,7 @@ impl ProgressView {
 
     fn finish(&mut self) {
         if self.ports.is_some() && self.draw {
-            eprintln!();
+            shared_types::err!("\n");
         }
         self.ports = None;
     }

@@ -167,3 +167,212 @@ fn a_stray_iceoryx2_config_in_the_working_directory_changes_nothing() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Runs `exe args` with stdout and stderr as given, to its end: (exit code, stderr text if
+/// stderr was piped).
+fn run_with(exe: &str, args: &[&str], stdout: Stdio, stderr: Stdio) -> (Option<i32>, String) {
+    let out = Command::new(bin(exe))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(stdout)
+        .stderr(stderr)
+        .output()
+        .expect("start");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+/// A pipe whose reader has already gone (`| head -c 0`): writing to it is EPIPE.
+fn closed_pipe() -> Stdio {
+    let (reader, writer) = std::io::pipe().expect("pipe");
+    drop(reader);
+    writer.into()
+}
+
+fn dev_full() -> Stdio {
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .expect("open /dev/full")
+        .into()
+}
+
+/// A closed stdout ends a command quietly with its own exit code, a full one (`>/dev/full`)
+/// is an error naming stdout and the OS error, and a closed or full stderr is ignored: no
+/// binary panics (exit code 101), and a session run with its stderr on /dev/full or a closed
+/// pipe still runs, cleans up and leaves nothing in iceoryx2's shared memory.
+#[test]
+fn closed_or_full_stdout_and_stderr_never_panic() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("closed_streams");
+    for (name, stderr) in [("full", dev_full()), ("closed", closed_pipe())] {
+        let run = dir.join(format!("run-stderr-{name}"));
+        let mut child = Command::new(bin("supervisor"))
+            .args(["run", "--duration-s", "0.3", "--out"])
+            .arg(&run)
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .expect("start supervisor");
+        let pid = child.id();
+        let status = child.wait().expect("wait");
+        assert_eq!(status.code(), Some(0), "run with stderr {name}: {status}");
+        let s = summary(&run);
+        let session = s["session_id"].as_str().unwrap_or_default().to_string();
+        let mut pids = controller_pids(&s)
+            .into_iter()
+            .map(|p| p as u32)
+            .collect::<Vec<_>>();
+        pids.push(pid);
+        assert_eq!(
+            iceoryx2_node_entries_of(&pids),
+            Vec::<String>::new(),
+            "stderr {name}: nodes left"
+        );
+        let live = shared_types::services::live_sessions().unwrap_or_default();
+        assert!(
+            live.iter().all(|l| l.session != session),
+            "stderr {name}: session {session} still has services"
+        );
+    }
+    let run = dir.join("run-stderr-full").display().to_string();
+    let states = dir.join("states.json");
+    std::fs::write(
+        &states,
+        r#"{"states": [{"q": [0, 0.1, 0.2], "qd": [0, 0, 0], "qdd": [0, 0, 0]}]}"#,
+    )
+    .expect("write states");
+    let states = states.display().to_string();
+    let printing: [(&str, Vec<&str>); 4] = [
+        ("supervisor", vec!["report", &run]),
+        ("supervisor", vec!["sessions"]),
+        ("supervisor", vec!["run", "--help"]),
+        ("plant-proc", vec!["dynamics", "--states", &states]),
+    ];
+    for (exe, args) in &printing {
+        let (code, err) = run_with(exe, args, closed_pipe(), Stdio::piped());
+        assert_eq!(code, Some(0), "{exe} {args:?} | head -c 0: {err}");
+        assert!(!err.contains("panicked"), "{exe} {args:?}: {err}");
+    }
+    for (exe, args) in &printing[..2] {
+        let (code, err) = run_with(exe, args, dev_full(), Stdio::piped());
+        assert_eq!(code, Some(1), "{exe} {args:?} >/dev/full: {err}");
+        assert!(
+            err.contains("stdout") && err.contains("No space left on device"),
+            "{exe} {args:?} >/dev/full: {err}"
+        );
+    }
+    // Refusals whose message cannot be written still exit 2.
+    let refusals: [(&str, Vec<&str>); 3] = [
+        ("supervisor", vec!["run", "--rate-hz", "0"]),
+        (
+            "plant-proc",
+            vec!["dynamics", "--states", "/nonexistent.json"],
+        ),
+        (
+            "controller-proc",
+            vec![
+                "--session",
+                "x",
+                "--config",
+                &states,
+                "--joint",
+                "9",
+                "--out",
+                "/tmp",
+            ],
+        ),
+    ];
+    for (exe, args) in &refusals {
+        for stderr in [dev_full(), closed_pipe()] {
+            let (code, _) = run_with(exe, args, Stdio::null(), stderr);
+            assert_eq!(code, Some(2), "{exe} {args:?} 2>/dev/full");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A full disk is named: the plant's trace on a file that refuses every byte (/dev/full)
+/// makes plant-proc fail with a message naming the file and ENOSPC instead of panicking.
+#[test]
+fn plant_names_the_file_and_enospc_when_its_trace_cannot_be_written() {
+    let dir = scratch_dir("plant_enospc");
+    let cfg = dir.join("session.toml");
+    std::fs::write(&cfg, "duration_s = 0.1\n").expect("write session file");
+    let out = dir.join("out");
+    std::fs::create_dir_all(&out).expect("out dir");
+    std::os::unix::fs::symlink("/dev/full", out.join("trace.csv")).expect("symlink");
+    let session = format!("enospc{}", std::process::id());
+    let (code, err) = run_with(
+        "plant-proc",
+        &[
+            "run",
+            "--session",
+            &session,
+            "--config",
+            &cfg.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--handshake-timeout-s",
+            "0.2",
+        ],
+        Stdio::null(),
+        Stdio::piped(),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("trace.csv") && err.contains("No space left on device"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A session whose run directory fills up (a 64 KiB tmpfs: the trace alone needs more) fails
+/// with exit code 1 and a message naming the file and ENOSPC, though the plant's log on that
+/// disk could not keep it. Needs `mount` (root); skipped with the reason otherwise.
+#[test]
+fn a_full_disk_under_the_run_directory_is_named() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("full_disk");
+    let mnt = dir.join("mnt");
+    std::fs::create_dir_all(&mnt).expect("mount point");
+    let mount = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=64k", "tmpfs"])
+        .arg(&mnt)
+        .output();
+    match mount {
+        Ok(o) if o.status.success() => {}
+        Ok(o) => {
+            println!(
+                "skipped: cannot mount a tmpfs ({}): {}",
+                o.status,
+                String::from_utf8_lossy(&o.stderr).trim()
+            );
+            return;
+        }
+        Err(e) => {
+            println!("skipped: cannot run mount: {e}");
+            return;
+        }
+    }
+    let run = mnt.join("run");
+    let out = supervisor(&[
+        "run",
+        "--duration-s",
+        "1",
+        "--out",
+        &run.display().to_string(),
+    ]);
+    let _ = Command::new("umount").arg(&mnt).status();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_exit(&out, 1);
+    assert!(err.contains("No space left on device"), "{err}");
+    assert!(!err.contains("exit code 101"), "{err}");
+    assert!(
+        err.contains(&run.display().to_string()),
+        "names no file: {err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
