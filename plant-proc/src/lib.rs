@@ -6,3 +6,4 @@ pub mod output;
 pub mod plant;
 pub mod run_loop;
 pub mod session;
+pub mod trace_rows;

@@ -1,10 +1,11 @@
 //! plant-proc: the simulated arm as a process of a control session, and a model checker.
 
 use clap::{Parser, Subcommand};
-use plant_proc::output::{write_run, PlantResult};
+use plant_proc::output::{write_run, PlantResult, TraceWriter, TRACE_FILE};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts};
 use plant_proc::session::PlantSession;
 use shared_types::console::print_then;
+use shared_types::files::WriteError;
 use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
@@ -176,6 +177,18 @@ fn run_plant(
         }
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
+    let trace = std::fs::create_dir_all(out)
+        .map_err(WriteError::at(out))
+        .and_then(|_| {
+            TraceWriter::start(&session, &out.join(TRACE_FILE), cfg.realtime.core(false))
+        });
+    let trace = match trace {
+        Ok(t) => t,
+        Err(e) => {
+            shared_types::errln!("plant-proc: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let (report, error) = match handshake(&ports, Duration::from_secs_f64(hs_s), &stop) {
         Ok(_) => {
             let (report, outcome) = run(&mut session, &ports, &pacing, &stop);
@@ -185,7 +198,10 @@ fn run_plant(
     };
     drop(ports);
     let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
-    if let Err(e) = write_run(out, &session, report.as_ref(), &result) {
+    let written = trace
+        .finish()
+        .and_then(|_| write_run(out, report.as_ref(), &result));
+    if let Err(e) = written {
         shared_types::errln!("plant-proc: {e}");
         return ExitCode::FAILURE;
     }

@@ -3,15 +3,21 @@
 //! histograms for the supervisor to merge and report.
 
 use crate::run_loop::{LoopReport, PlantEvent};
+use crate::session::TraceRow;
 use crate::session::{JointFigures, PlantSession};
+use crate::trace_rows::TraceReader;
 use serde::{Deserialize, Serialize};
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
+use shared_types::NominalModel;
 use shared_types::JOINTS;
-use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 /// File name of the plant's result in the run directory.
 pub const PLANT_RESULT_FILE: &str = "plant.json";
@@ -136,67 +142,140 @@ impl PlantResult {
     }
 }
 
-/// Writes the trace: one row per sample k = 0..N with t and, per joint, q, qd, q_d, e, Ia,
-/// v, F, F^, saturated, held (the command missed its deadline and the last one was held) and
-/// the nine NAFC adaptive parameters p^, every number in its shortest exact form, so that runs
-/// compare bit for bit.
-pub fn write_trace(session: &PlantSession, path: &Path) -> Result<(), WriteError> {
-    write_trace_rows(session, path).map_err(WriteError::at(path))
-}
+/// How often the trace writer appends the rows recorded since its last pass: what a plant
+/// that dies loses at most of its trace.
+pub const TRACE_FLUSH_PERIOD: std::time::Duration = std::time::Duration::from_millis(100);
 
-fn write_trace_rows(session: &PlantSession, path: &Path) -> std::io::Result<()> {
-    let mut w = BufWriter::new(std::fs::File::create(path)?);
-    write!(w, "t_s")?;
+/// The trace's header row.
+fn trace_header() -> String {
+    let mut h = String::from("t_s");
     for j in 1..=JOINTS {
-        write!(
-            w,
+        let _ = write!(
+            h,
             ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j},held{j}"
-        )?;
+        );
         for l in 1..=ADAPTIVE_PARAMETERS {
-            write!(w, ",p{j}_{l}_v")?;
+            let _ = write!(h, ",p{j}_{l}_v");
         }
     }
-    writeln!(w)?;
-    for r in session.trace() {
-        let s = &r.sample;
-        write!(w, "{}", s.t_s)?;
-        for j in 0..JOINTS {
-            let v = r.command.voltage_v[j];
-            let f = session
-                .nominal
-                .measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
-            write!(
-                w,
-                ",{},{},{},{},{},{},{},{},{},{}",
-                s.q_rad[j],
-                s.qd_rad_s[j],
-                r.q_desired_rad[j],
-                r.q_desired_rad[j] - s.q_rad[j],
-                s.ia_a[j],
-                v,
-                f,
-                r.command.f_hat_v[j],
-                r.command.saturated[j] as u8,
-                r.command.held[j] as u8
-            )?;
-            for p in &r.command.adaptive_parameters[j] {
-                write!(w, ",{p}")?;
-            }
-        }
-        writeln!(w)?;
-    }
-    w.flush()
+    h.push('\n');
+    h
 }
 
-/// Writes result, trace and histograms into `dir`.
+/// Appends one trace row to `out`.
+fn trace_row(out: &mut String, nominal: &NominalModel, r: &TraceRow) {
+    let s = &r.sample;
+    let _ = write!(out, "{}", s.t_s);
+    for j in 0..JOINTS {
+        let v = r.command.voltage_v[j];
+        let f = nominal.measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
+        let _ = write!(
+            out,
+            ",{},{},{},{},{},{},{},{},{},{}",
+            s.q_rad[j],
+            s.qd_rad_s[j],
+            r.q_desired_rad[j],
+            r.q_desired_rad[j] - s.q_rad[j],
+            s.ia_a[j],
+            v,
+            f,
+            r.command.f_hat_v[j],
+            r.command.saturated[j] as u8,
+            r.command.held[j] as u8
+        );
+        for p in &r.command.adaptive_parameters[j] {
+            let _ = write!(out, ",{p}");
+        }
+    }
+    out.push('\n');
+}
+
+/// Writes the trace while the session runs: one row per sample k = 0..N with t and, per
+/// joint, q, qd, q_d, e, Ia, v, F, F^, saturated, held (the command missed its deadline and
+/// the last one was held) and the nine NAFC adaptive parameters p^, every number in its
+/// shortest exact form, so that runs compare bit for bit. A thread appends the rows the loop
+/// has published every [`TRACE_FLUSH_PERIOD`], whole rows in one write each time, so a plant
+/// that dies leaves its trace up to then; the loop itself does no I/O.
+pub struct TraceWriter {
+    stop: Arc<AtomicBool>,
+    thread: std::thread::JoinHandle<Result<usize, WriteError>>,
+}
+
+impl TraceWriter {
+    /// Creates `path` with the header and starts the thread; `core` is the loop's, which
+    /// the thread keeps off (it runs at the lowest priority).
+    pub fn start(
+        session: &PlantSession,
+        path: &Path,
+        core: Option<usize>,
+    ) -> Result<Self, WriteError> {
+        let err = WriteError::at(path);
+        let mut file = std::fs::File::create(path).map_err(&err)?;
+        file.write_all(trace_header().as_bytes()).map_err(&err)?;
+        let reader = session.trace_reader();
+        let nominal = session.nominal;
+        let stop = Arc::new(AtomicBool::new(false));
+        let path = path.to_path_buf();
+        let thread = {
+            let stop = Arc::clone(&stop);
+            std::thread::Builder::new()
+                .name("trace-writer".into())
+                .spawn(move || {
+                    let _off = shared_types::os::background_thread(core);
+                    append_rows(&mut file, &reader, &nominal, &stop).map_err(WriteError::at(&path))
+                })
+                .map_err(&err)?
+        };
+        Ok(Self { stop, thread })
+    }
+
+    /// Writes the rows still unwritten (call it once the loop has ended) and gives the
+    /// number of rows in the file.
+    pub fn finish(self) -> Result<usize, WriteError> {
+        self.stop.store(true, Ordering::Release);
+        match self.thread.join() {
+            Ok(r) => r,
+            Err(_) => Err(WriteError {
+                path: PathBuf::from(TRACE_FILE),
+                source: std::io::Error::other("the trace writer panicked"),
+            }),
+        }
+    }
+}
+
+fn append_rows(
+    file: &mut std::fs::File,
+    reader: &TraceReader,
+    nominal: &NominalModel,
+    stop: &AtomicBool,
+) -> std::io::Result<usize> {
+    let mut written = 0;
+    let mut text = String::new();
+    loop {
+        // Read the stop flag before the rows: once it is set, every row is published.
+        let last = stop.load(Ordering::Acquire);
+        let rows = reader.rows();
+        text.clear();
+        for r in &rows[written..] {
+            trace_row(&mut text, nominal, r);
+        }
+        file.write_all(text.as_bytes())?;
+        written = rows.len();
+        if last {
+            file.sync_data()?;
+            return Ok(written);
+        }
+        std::thread::sleep(TRACE_FLUSH_PERIOD);
+    }
+}
+
+/// Writes result and histograms into `dir` (the trace is [`TraceWriter`]'s).
 pub fn write_run(
     dir: &Path,
-    session: &PlantSession,
     report: Option<&LoopReport>,
     result: &PlantResult,
 ) -> Result<(), WriteError> {
     std::fs::create_dir_all(dir).map_err(WriteError::at(dir))?;
-    write_trace(session, &dir.join(TRACE_FILE))?;
     if let Some(r) = report {
         files::write(
             &dir.join(ROUND_TRIP_HIST),

@@ -4,6 +4,7 @@
 
 use crate::faults::{payload_from_config, DisturbanceSchedule, PayloadChange, SensorNoise};
 use crate::plant::{split, Plant, State};
+use crate::trace_rows::{TraceReader, TraceRows};
 use nalgebra::Vector3;
 use shared_types::config::SafeAction;
 use shared_types::messages::ADAPTIVE_PARAMETERS;
@@ -124,7 +125,7 @@ pub struct PlantSession {
     cycle: u64,
     fine: [FineStats; JOINTS],
     last_command: AppliedCommand,
-    trace: Vec<TraceRow>,
+    trace: TraceRows,
 }
 
 impl PlantSession {
@@ -132,12 +133,10 @@ impl PlantSession {
     pub fn new(cfg: &SessionConfig) -> Self {
         let cycles = cfg.cycles();
         let plant = Plant::from_config(cfg);
-        let mut trace = Vec::with_capacity(cycles as usize + 1);
-        // Touch every page of the trace now: a first touch in the loop is a page fault, and on
-        // a VM the host may take milliseconds to back it (measured: the source of most
+        // Every page of the trace is touched now: a first touch in the loop is a page fault,
+        // and on a VM the host may take milliseconds to back it (measured: the source of most
         // 10 kHz deadline misses before this).
-        trace.resize(cycles as usize + 1, TraceRow::default());
-        trace.clear();
+        let trace = TraceRows::with_capacity(cycles as usize + 1);
         Self {
             payload: payload_from_config(cfg, &plant.arm),
             noise: SensorNoise::from_config(cfg),
@@ -244,13 +243,11 @@ impl PlantSession {
     fn record_row(&mut self, command: &AppliedCommand) {
         let sample = self.sample();
         let q_desired_rad = std::array::from_fn(|j| self.trajectory.desired(j, sample.t_s).0);
-        if self.trace.len() < self.trace.capacity() {
-            self.trace.push(TraceRow {
-                sample,
-                q_desired_rad,
-                command: *command,
-            });
-        }
+        self.trace.push(TraceRow {
+            sample,
+            q_desired_rad,
+            command: *command,
+        });
     }
 
     #[inline]
@@ -286,7 +283,12 @@ impl PlantSession {
 
     /// The recorded rows, k = 0..N once done.
     pub fn trace(&self) -> &[TraceRow] {
-        &self.trace
+        self.trace.as_slice()
+    }
+
+    /// The trace as another thread may read it while the session runs.
+    pub fn trace_reader(&self) -> TraceReader {
+        self.trace.reader()
     }
 
     /// Per-joint figures over what has run.
@@ -302,7 +304,7 @@ impl PlantSession {
                     .max_abs_estimation_error_after_0p5,
                 ..Default::default()
             };
-            let rows = &self.trace;
+            let rows = self.trace.as_slice();
             let mut integral = 0.0;
             for (i, r) in rows.iter().enumerate() {
                 let e = (r.q_desired_rad[j] - r.sample.q_rad[j]).abs();

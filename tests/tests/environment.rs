@@ -376,3 +376,62 @@ fn a_full_disk_under_the_run_directory_is_named() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A plant that dies mid-run (SIGKILL: no handler, nothing written at the end) leaves its
+/// trace up to shortly before: the rows are appended while the session runs, whole rows
+/// each time. Waits (up to 60 s) for 300 rows on disk, kills the plant, and reads them back.
+#[test]
+fn a_plant_killed_mid_run_leaves_its_trace_up_to_the_kill() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("plant_killed_trace");
+    let run = dir.join("run");
+    let mut sup = Command::new(bin("supervisor"))
+        .args(["run", "--mode", "realtime", "--duration-s", "60", "--out"])
+        .arg(&run)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start supervisor");
+    let trace_path = run.join("trace.csv");
+    let rows_on_disk = || {
+        std::fs::read_to_string(&trace_path)
+            .map(|t| t.lines().count().saturating_sub(1))
+            .unwrap_or(0)
+    };
+    let start = std::time::Instant::now();
+    let mut plant = None;
+    while rows_on_disk() < 300 && start.elapsed() < Duration::from_secs(60) {
+        plant = plant.or_else(|| {
+            child_pids(sup.id()).into_iter().find(|&p| {
+                cmdline(p)
+                    .first()
+                    .is_some_and(|c| c.ends_with("plant-proc"))
+            })
+        });
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let before_kill = rows_on_disk();
+    if let Some(p) = plant {
+        // SAFETY: kill on a child of our child, found just now.
+        unsafe { libc::kill(p as libc::pid_t, libc::SIGKILL) };
+    }
+    let _ = sup.wait();
+    assert!(plant.is_some(), "no plant-proc child found");
+    assert!(
+        before_kill >= 300,
+        "only {before_kill} trace rows on disk after {:?} of a real-time session",
+        start.elapsed()
+    );
+    let (header, rows) = trace(&run);
+    assert!(
+        rows.len() >= before_kill,
+        "{} rows after the kill",
+        rows.len()
+    );
+    for (k, r) in rows.iter().enumerate() {
+        assert_eq!(r.len(), header.len(), "row {k} is not whole");
+        let t: f64 = r[0].parse().expect("t_s");
+        assert_eq!(t, k as f64 / 1000.0, "row {k}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
