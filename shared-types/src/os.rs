@@ -194,6 +194,19 @@ fn core_affinity_set(id: usize) -> bool {
     core_affinity::set_for_current(core_affinity::CoreId { id })
 }
 
+/// Makes the calling thread a background one beside a real-time loop: SCHED_OTHER at nice 19
+/// (it may have inherited SCHED_FIFO and a negative nice value from the process), and off the
+/// loop's `core` while the returned guard lives, when the loop is pinned.
+pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: both take plain values or a param we own; 0 is the calling thread on Linux.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+    }
+    core.map(OffCore::new)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -221,17 +234,4 @@ mod tests {
         }
         assert_eq!(mask(), before);
     }
-}
-
-/// Makes the calling thread a background one beside a real-time loop: SCHED_OTHER at nice 19
-/// (it may have inherited SCHED_FIFO and a negative nice value from the process), and off the
-/// loop's `core` while the returned guard lives, when the loop is pinned.
-pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: both take plain values or a param we own; 0 is the calling thread on Linux.
-    unsafe {
-        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
-        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
-    }
-    core.map(OffCore::new)
 }
