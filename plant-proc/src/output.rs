@@ -216,16 +216,23 @@ impl TraceWriter {
         let nominal = session.nominal;
         let stop = Arc::new(AtomicBool::new(false));
         let path = path.to_path_buf();
+        let text = String::with_capacity(TRACE_CHUNK_BYTES + TRACE_ROW_MAX_BYTES);
+        // The thread says when it is set up, so that whatever its start allocates is done
+        // before the loop's allocations are counted.
+        let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
         let thread = {
             let stop = Arc::clone(&stop);
             std::thread::Builder::new()
                 .name("trace-writer".into())
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
-                    append_rows(&mut file, &reader, &nominal, &stop).map_err(WriteError::at(&path))
+                    let _ = ready_tx.send(());
+                    append_rows(&mut file, &reader, &nominal, &stop, text)
+                        .map_err(WriteError::at(&path))
                 })
                 .map_err(&err)?
         };
+        let _ = ready_rx.recv();
         Ok(Self { stop, thread })
     }
 
@@ -243,23 +250,34 @@ impl TraceWriter {
     }
 }
 
+/// Bytes of rows the writer formats before it writes them out; with room for one more row
+/// (at most 58 numbers of 24 characters and their commas) its buffer never grows, so the
+/// writer allocates nothing while the loop runs (the process's allocation count covers
+/// every thread).
+const TRACE_CHUNK_BYTES: usize = 64 * 1024;
+const TRACE_ROW_MAX_BYTES: usize = 2048;
+
 fn append_rows(
     file: &mut std::fs::File,
     reader: &TraceReader,
     nominal: &NominalModel,
     stop: &AtomicBool,
+    mut text: String,
 ) -> std::io::Result<usize> {
     let mut written = 0;
-    let mut text = String::new();
     loop {
         // Read the stop flag before the rows: once it is set, every row is published.
         let last = stop.load(Ordering::Acquire);
         let rows = reader.rows();
-        text.clear();
         for r in &rows[written..] {
             trace_row(&mut text, nominal, r);
+            if text.len() >= TRACE_CHUNK_BYTES {
+                file.write_all(text.as_bytes())?;
+                text.clear();
+            }
         }
         file.write_all(text.as_bytes())?;
+        text.clear();
         written = rows.len();
         if last {
             file.sync_data()?;
