@@ -1,10 +1,12 @@
 //! plant-proc: the simulated arm as a process of a control session, and a model checker.
 
 use clap::{Parser, Subcommand};
-use plant_proc::output::{write_run, PlantResult};
+use plant_proc::output::{write_run, PlantResult, TraceWriter, TRACE_FILE};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
 use shared_types::config::CorePlacement;
+use shared_types::console::print_then;
+use shared_types::files::WriteError;
 use shared_types::os::setup_realtime;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
@@ -77,17 +79,14 @@ fn main() -> ExitCode {
             ) {
                 Ok(t) => t,
                 Err(e) => {
-                    eprintln!("plant-proc: {e}");
+                    shared_types::errln!("plant-proc: {e}");
                     return ExitCode::from(2);
                 }
             };
             match plant_proc::dynamics_cli::evaluate_states_json(&text) {
-                Ok(json) => {
-                    println!("{json}");
-                    ExitCode::SUCCESS
-                }
+                Ok(json) => print_then("plant-proc", &format!("{json}\n"), ExitCode::SUCCESS),
                 Err(e) => {
-                    eprintln!("plant-proc: {}: {e}", states.display());
+                    shared_types::errln!("plant-proc: {}: {e}", states.display());
                     ExitCode::from(2)
                 }
             }
@@ -137,8 +136,7 @@ fn main() -> ExitCode {
                 "cpu_s": shared_types::os::cpu_time_s(),
                 "grants": grants,
             });
-            println!("{out}");
-            ExitCode::SUCCESS
+            print_then("plant-proc", &format!("{out}\n"), ExitCode::SUCCESS)
         }
         Command::Run {
             session,
@@ -159,7 +157,7 @@ fn main() -> ExitCode {
 /// The session file, or the exit code of a refusal (2), said once on stderr.
 fn load_config(path: &std::path::Path) -> Result<SessionConfig, ExitCode> {
     SessionConfig::from_file(path).map_err(|e| {
-        eprintln!("plant-proc: {e}");
+        shared_types::errln!("plant-proc: {e}");
         ExitCode::from(2)
     })
 }
@@ -174,7 +172,7 @@ fn run_plant(
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
         if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            eprintln!("plant-proc: cannot handle signal {sig}: {e}");
+            shared_types::errln!("plant-proc: cannot handle signal {sig}: {e}");
             return ExitCode::FAILURE;
         }
     }
@@ -183,11 +181,23 @@ fn run_plant(
     let ports = match PlantPorts::create(session_id, cfg.rate_hz) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("plant-proc: {e}");
+            shared_types::errln!("plant-proc: {e}");
             return ExitCode::FAILURE;
         }
     };
     let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
+    let trace = std::fs::create_dir_all(out)
+        .map_err(WriteError::at(out))
+        .and_then(|_| {
+            TraceWriter::start(&session, &out.join(TRACE_FILE), cfg.realtime.core(false))
+        });
+    let trace = match trace {
+        Ok(t) => t,
+        Err(e) => {
+            shared_types::errln!("plant-proc: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
     let mut responder = Responder::new();
     let mut refused = 0;
     let hs = Duration::from_secs_f64(hs_s);
@@ -207,13 +217,16 @@ fn run_plant(
     };
     drop(ports);
     let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
-    if let Err(e) = write_run(out, &session, report.as_ref(), &result) {
-        eprintln!("plant-proc: cannot write results to {}: {e}", out.display());
+    let written = trace
+        .finish()
+        .and_then(|_| write_run(out, report.as_ref(), &result));
+    if let Err(e) = written {
+        shared_types::errln!("plant-proc: {e}");
         return ExitCode::FAILURE;
     }
     match error {
         Some(e) => {
-            eprintln!("plant-proc: {e}");
+            shared_types::errln!("plant-proc: {e}");
             ExitCode::FAILURE
         }
         None => ExitCode::SUCCESS,

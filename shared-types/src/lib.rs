@@ -5,6 +5,8 @@
 
 pub mod alloc_count;
 pub mod config;
+pub mod console;
+pub mod files;
 pub mod input;
 pub mod latency;
 pub mod messages;
