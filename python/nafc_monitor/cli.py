@@ -32,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="view refresh rate (default 4)")
     a.add_argument("--poll-ms", type=float, default=1.0, metavar="MS",
                    help="sleep between drains of the queues (default 1; the state service "
-                   "buffers 4 samples, so keep it below 4 periods)")
+                   "buffers 50 ms of samples, so keep it well below 50 ms)")
     a.add_argument("--wait", type=float, default=10.0, metavar="S",
                    help="how long to wait for the session's services to appear (default 10)")
     a.add_argument("--priority", choices=PRIORITIES, default="batch",

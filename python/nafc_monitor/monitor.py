@@ -291,7 +291,7 @@ def _lower_priority(priority: str) -> str:
 
     batch: SCHED_BATCH at nice 10. The scheduler never lets its wake-ups preempt a running
     plant or controller, yet on a busy machine it still gets a small share of a CPU, so its
-    4-sample state buffer rarely overflows. idle: SCHED_IDLE, only CPU time nobody else wants;
+    50 ms state buffer rarely overflows. idle: SCHED_IDLE, only CPU time nobody else wants;
     on a busy machine it may stall for tens of milliseconds and lose samples.
     """
     if priority == "normal":
