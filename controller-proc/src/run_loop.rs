@@ -15,6 +15,7 @@ use shared_types::config::{Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+    SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
@@ -408,6 +409,11 @@ impl Server<'_> {
         }
         if s.flags & SAMPLE_FINAL != 0 {
             return Ok(Some(Ending::Finished));
+        }
+        if s.flags & SAMPLE_LATE != 0 {
+            // Past its deadline already: the plant applies no command for it.
+            self.report.skipped_samples += 1;
+            return Ok(None);
         }
         if self.report.last_cycle.is_some_and(|c| s.cycle <= c) {
             // The plant repeats a sample for a controller that joined late; answered already.

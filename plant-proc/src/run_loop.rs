@@ -20,6 +20,7 @@ use shared_types::config::{Mode, PacingStrategy, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
+    SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
@@ -704,9 +705,12 @@ impl<'a> Cycles<'a> {
     }
 
     /// Woken after this period's deadline (the host stalled us briefly): no command can make
-    /// it, so the period runs on held commands without a sample nobody could answer in time.
-    /// Catching up this way costs no IPC, so the loop is back on schedule sooner.
+    /// it, so the period runs on held commands. The sample still goes out, flagged late and
+    /// not notified, so that a monitor or a recorder sees every state, while the controllers,
+    /// which are not woken for it and do not answer it, cost the catch-up nothing.
     fn catch_up(&mut self, sample: &Sample) -> Result<(), PlantLoopError> {
+        self.ports
+            .publish(wire(sample, monotonic_ns(), SAMPLE_LATE), false)?;
         let mut command = self.session.last_command();
         command.held = [false; JOINTS];
         // The plant was late, not the controllers: counted as a miss, held, but no

@@ -17,6 +17,8 @@ ADAPTIVE_PARAMETERS = 9
 SAMPLE_FINAL = 1
 #: PlantSample.flags: the session was interrupted.
 SAMPLE_INTERRUPTED = 2
+#: PlantSample.flags: published after its deadline; no command is wanted for it.
+SAMPLE_LATE = 4
 
 #: JointCommand.kind: a voltage for `cycle` (messages::CommandKind::Voltage).
 COMMAND_VOLTAGE = 0

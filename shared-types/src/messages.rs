@@ -12,6 +12,9 @@ pub const ADAPTIVE_PARAMETERS: usize = 9;
 pub const SAMPLE_FINAL: u32 = 1;
 /// [`PlantSample::flags`]: the session was interrupted; controllers stop.
 pub const SAMPLE_INTERRUPTED: u32 = 2;
+/// [`PlantSample::flags`]: published after its deadline (the plant woke too late for any
+/// command to make it): for readers that want every state; controllers do not answer it.
+pub const SAMPLE_LATE: u32 = 4;
 
 /// The sampled plant state at t_k, published by plant-proc once per cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

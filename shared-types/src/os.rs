@@ -55,6 +55,11 @@ pub enum Woken {
 pub struct DeadlineWait {
     epoll: std::os::fd::OwnedFd,
     timer: std::os::fd::OwnedFd,
+    /// The deadline the timer is armed for (ns; 0: none). A wait whose deadline is no earlier
+    /// keeps it, which saves the `timerfd_settime` of most waits (the same deadline waited
+    /// for again within a period, or a 50 ms bound renewed): waking earlier than asked is
+    /// harmless, every caller re-checks its clock.
+    armed_ns: std::cell::Cell<u64>,
 }
 
 const WATCHED: u64 = 1;
@@ -92,15 +97,27 @@ impl DeadlineWait {
                 libc::epoll_ctl(epoll.as_raw_fd(), libc::EPOLL_CTL_ADD, watched, &mut ev)
             })?;
         }
-        Ok(Self { epoll, timer })
+        Ok(Self {
+            epoll,
+            timer,
+            armed_ns: std::cell::Cell::new(0),
+        })
     }
 
     /// Blocks until the descriptor is readable, `deadline_ns` (CLOCK_MONOTONIC, absolute)
-    /// passes, or a signal arrives. A deadline already past returns at once.
+    /// passes, or a signal arrives; `Deadline` may come early, at an earlier deadline still
+    /// armed, so callers re-check their clock. A deadline already past returns at once.
     pub fn wait_until(&self, deadline_ns: u64) -> std::io::Result<Woken> {
         use std::os::fd::AsRawFd;
-        if monotonic_ns() >= deadline_ns {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
             return Ok(Woken::Deadline);
+        }
+        let armed = self.armed_ns.get();
+        // Re-armed when the armed deadline has passed (its expiry would keep the timer
+        // readable) or is later than this one.
+        if now < armed && armed <= deadline_ns {
+            return self.epoll_wait();
         }
         let spec = libc::itimerspec {
             it_interval: libc::timespec {
@@ -125,6 +142,13 @@ impl DeadlineWait {
         if armed < 0 {
             return Err(std::io::Error::last_os_error());
         }
+        self.armed_ns.set(deadline_ns);
+        self.epoll_wait()
+    }
+
+    /// Blocks until the descriptor or the armed timer is ready, or a signal comes.
+    fn epoll_wait(&self) -> std::io::Result<Woken> {
+        use std::os::fd::AsRawFd;
         let mut events = [libc::epoll_event { events: 0, u64: 0 }; 2];
         // SAFETY: epoll_wait writes at most 2 events into the array we own. The armed timer
         // bounds the wait, so an infinite timeout is never an unbounded wait.
