@@ -12,6 +12,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2_bb_posix::unique_system_id::UniqueSystemId;
 use std::collections::{BTreeMap, HashSet};
@@ -150,11 +152,45 @@ fn service_name(name: &str) -> Result<ServiceName, TransportError> {
         .map_err(|e| TransportError::new(format!("service name {name:?}"), e))
 }
 
-/// Retries `attempt` until it succeeds or the role's timeout passes (opening waits for the creator).
-fn with_retry<T, E: std::fmt::Debug>(
+/// One failed attempt to create or open a service: whether waiting can heal it (the creator
+/// has not made the service yet, or is making it now), and what iceoryx2 said.
+struct Attempt {
+    heals: bool,
+    detail: String,
+}
+
+impl Attempt {
+    fn pub_sub(e: PublishSubscribeOpenError) -> Self {
+        use PublishSubscribeOpenError as E;
+        Self {
+            heals: matches!(e, E::DoesNotExist | E::HangsInCreation | E::Interrupt),
+            detail: format!("{e:?}"),
+        }
+    }
+
+    fn event(e: EventOpenError) -> Self {
+        use EventOpenError as E;
+        Self {
+            heals: matches!(e, E::DoesNotExist | E::HangsInCreation | E::Interrupt),
+            detail: format!("{e:?}"),
+        }
+    }
+
+    fn fails(e: impl std::fmt::Debug) -> Self {
+        Self {
+            heals: false,
+            detail: format!("{e:?}"),
+        }
+    }
+}
+
+/// Retries `attempt` while what failed can heal and the role's timeout allows (opening
+/// waits for the creator); a service that exists but does not match (another payload type,
+/// fewer ports or a smaller buffer than asked for) fails at once, saying what mismatched.
+fn with_retry<T>(
     role: Role,
     what: &str,
-    mut attempt: impl FnMut() -> Result<T, E>,
+    mut attempt: impl FnMut() -> Result<T, Attempt>,
 ) -> Result<T, TransportError> {
     let deadline = match role {
         Role::Create => Instant::now(),
@@ -163,8 +199,10 @@ fn with_retry<T, E: std::fmt::Debug>(
     loop {
         match attempt() {
             Ok(v) => return Ok(v),
-            Err(e) if Instant::now() >= deadline => return Err(TransportError::new(what, e)),
-            Err(_) => std::thread::sleep(Duration::from_millis(5)),
+            Err(e) if e.heals && Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(5))
+            }
+            Err(e) => return Err(TransportError::new(what, e.detail)),
         }
     }
 }
@@ -209,8 +247,8 @@ pub fn state_service_with_buffer(
                 .history_size(0)
                 .enable_safe_overflow(true);
             match role {
-                Role::Create => b.create().map_err(|e| format!("{e:?}")),
-                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+                Role::Create => b.create().map_err(Attempt::fails),
+                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
             }
         },
     )
@@ -238,8 +276,8 @@ pub fn command_service(
                 // A dead plant must never block a controller's send.
                 .enable_safe_overflow(true);
             match role {
-                Role::Create => b.create().map_err(|e| format!("{e:?}")),
-                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+                Role::Create => b.create().map_err(Attempt::fails),
+                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
             }
         },
     )
@@ -269,8 +307,8 @@ pub fn resume_service(
                 .history_size(0)
                 .enable_safe_overflow(true);
             match role {
-                Role::Create => b.create().map_err(|e| format!("{e:?}")),
-                Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+                Role::Create => b.create().map_err(Attempt::fails),
+                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
             }
         },
     )
@@ -291,8 +329,8 @@ pub fn event_service(
             .max_listeners(MAX_STATE_SUBSCRIBERS)
             .max_nodes(MAX_NODES);
         match role {
-            Role::Create => b.create().map_err(|e| format!("{e:?}")),
-            Role::Open(_) => b.open().map_err(|e| format!("{e:?}")),
+            Role::Create => b.create().map_err(Attempt::fails),
+            Role::Open(_) => b.open().map_err(Attempt::event),
         }
     })
 }
