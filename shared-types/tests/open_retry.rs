@@ -19,8 +19,7 @@ fn a_mismatched_service_fails_at_once_and_a_missing_one_is_waited_for() {
         .expect("create the mismatched service");
     let start = Instant::now();
     let err = services::state_service(&node, &names, Role::Open(Duration::from_secs(20)))
-        .err()
-        .expect("a mismatched service must not open");
+        .expect_err("a mismatched service must not open");
     assert!(
         start.elapsed() < Duration::from_secs(2),
         "took {:?}: retried what cannot heal",
