@@ -23,8 +23,6 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// Longest a blocking wait lasts before the loop re-checks for a stop request.
-const POLL_SLICE: Duration = Duration::from_millis(50);
 /// How often an unanswered Ready is sent again while waiting for the first sample.
 const READY_REPEAT: Duration = Duration::from_millis(100);
 
@@ -366,7 +364,7 @@ impl Server<'_> {
         match opts.wait {
             WaitStrategy::Event => self
                 .ports
-                .wait_for_sample(now + POLL_SLICE.as_nanos() as u64),
+                .wait_for_sample(now + services::WAIT_SLICE.as_nanos() as u64),
             WaitStrategy::Spin => {
                 std::hint::spin_loop();
                 Ok(false)
@@ -395,7 +393,7 @@ impl Server<'_> {
                     std::hint::spin_loop();
                 }
                 self.ports
-                    .wait_for_sample(monotonic_ns() + POLL_SLICE.as_nanos() as u64)
+                    .wait_for_sample(monotonic_ns() + services::WAIT_SLICE.as_nanos() as u64)
             }
         }
     }

@@ -29,9 +29,6 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-/// Longest a blocking wait lasts before the loop re-checks for a stop request.
-const POLL_SLICE: Duration = Duration::from_millis(50);
-
 /// Why the plant loop failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PlantLoopError {
@@ -406,7 +403,7 @@ impl Responder {
     }
 
     /// A Ready or Rejoin from publisher `id`: binds the joint to it when it is a trusted
-    /// controller; returns whether it did (false: refused, or already bound to it).
+    /// controller; says whether it did, or it was bound already, or the sender is refused.
     fn bind(&mut self, ports: &PlantPorts, id: UniquePublisherId, msg: &JointCommand) -> Bind {
         let j = msg.joint as usize;
         if j >= JOINTS || !self.senders.judge(ports, id, msg.pid) {
@@ -482,7 +479,9 @@ pub fn handshake(
                 timeout_s: timeout.as_secs_f64(),
             });
         }
-        ports.commands.wait_for(POLL_SLICE, "wait for handshake")?;
+        ports
+            .commands
+            .wait_for(services::WAIT_SLICE, "wait for handshake")?;
     }
     ports.commands.drain();
     Ok(true)
@@ -756,9 +755,9 @@ impl<'a> Cycles<'a> {
                 }
             }
             let wake_by = if self.realtime {
-                deadline.min(now + POLL_SLICE.as_nanos() as u64)
+                deadline.min(now + services::WAIT_SLICE.as_nanos() as u64)
             } else {
-                now + POLL_SLICE.as_nanos() as u64
+                now + services::WAIT_SLICE.as_nanos() as u64
             };
             match self.pacing.wait {
                 WaitStrategy::Spin => std::hint::spin_loop(),

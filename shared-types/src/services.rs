@@ -45,6 +45,8 @@ pub const READER_WINDOW_S: f64 = 0.05;
 pub fn state_buffer(rate_hz: f64) -> usize {
     ((rate_hz * READER_WINDOW_S).ceil() as usize).max(STATE_BUFFER)
 }
+/// Longest a blocking wait of a loop lasts before it re-checks its stop flag and clock.
+pub const WAIT_SLICE: Duration = Duration::from_millis(50);
 /// Nodes that may share a service (processes, restarts, monitors).
 pub const MAX_NODES: usize = 32;
 
