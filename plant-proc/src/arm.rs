@@ -7,6 +7,8 @@
 //! because the plant calls this four times per RK4 step.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use shared_types::arm::{GRAVITY_M_S2, PAPER_LINKS};
+use shared_types::config::LinksConfig;
 
 /// One revolute link, standard DH: `T_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`; lengths in m,
 /// angle in rad, mass in kg, COM in frame i (m), inertia about the COM in frame-i axes (kg m^2).
@@ -360,36 +362,26 @@ impl<const N: usize> DhChain<N> {
     }
 }
 
-/// The 3-DOF articulated arm of SPEC.md Tables 2 and 3 (SI units), gravity 9.81 m/s^2 along -z0.
+/// The 3-DOF articulated arm of SPEC.md Tables 2 and 3 (SI units), gravity along -z0.
 pub fn paper_arm() -> DhChain<3> {
+    configured_arm(&LinksConfig::default())
+}
+
+/// The paper's DH geometry with the session's mass properties (`[plant.links]`).
+pub fn configured_arm(links: &LinksConfig) -> DhChain<3> {
     DhChain {
-        links: [
+        links: std::array::from_fn(|i| {
+            let l = &PAPER_LINKS[i];
             DhLink {
-                d_m: 0.28,
-                a_m: 0.0,
-                alpha_rad: std::f64::consts::FRAC_PI_2,
-                mass_kg: 19.0,
-                com_m: Vector3::new(0.0, -0.22, 0.0),
-                inertia_kg_m2: Matrix3::from_diagonal(&Vector3::new(0.34, 0.36, 0.31)),
-            },
-            DhLink {
-                d_m: 0.0,
-                a_m: 0.76,
-                alpha_rad: 0.0,
-                mass_kg: 18.18,
-                com_m: Vector3::new(-0.51, 0.0, 0.0),
-                inertia_kg_m2: Matrix3::from_diagonal(&Vector3::new(0.18, 1.32, 1.31)),
-            },
-            DhLink {
-                d_m: 0.0,
-                a_m: 0.93,
-                alpha_rad: 0.0,
-                mass_kg: 10.99,
-                com_m: Vector3::new(-0.67, 0.0, 0.0),
-                inertia_kg_m2: Matrix3::from_diagonal(&Vector3::new(0.07, 0.92, 0.93)),
-            },
-        ],
-        gravity_m_s2: Vector3::new(0.0, 0.0, -9.81),
+                d_m: l.d_m,
+                a_m: l.a_m,
+                alpha_rad: l.alpha_rad,
+                mass_kg: links.mass_kg(i),
+                com_m: Vector3::from(links.com_m(i)),
+                inertia_kg_m2: Matrix3::from_diagonal(&Vector3::from(links.inertia_kg_m2(i))),
+            }
+        }),
+        gravity_m_s2: Vector3::new(0.0, 0.0, -GRAVITY_M_S2),
     }
 }
 

@@ -11,11 +11,6 @@ pub struct MotorBank {
 }
 
 impl MotorBank {
-    /// Three copies of one motor.
-    pub fn identical(m: MotorParams) -> Self {
-        Self { motors: [m; 3] }
-    }
-
     /// Rotor inertia reflected to the joint, diag(J/r) (kg m^2 per unit gear ratio, eq. 6).
     pub fn reflected_inertia(&self) -> Matrix3<f64> {
         Matrix3::from_diagonal(&Vector3::from_fn(|j, _| {

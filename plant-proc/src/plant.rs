@@ -1,10 +1,10 @@
 //! The electrically driven arm of SPEC §1: the 9-state derivative of eqs. (2)-(8), corrected,
 //! integrated by classical RK4 at a fixed step with the voltage and disturbance held.
 
-use crate::arm::{paper_arm, DhChain};
+use crate::arm::{configured_arm, DhChain};
 use crate::motor::MotorBank;
 use nalgebra::{Matrix3, SVector, Vector3};
-use shared_types::{SessionConfig, PAPER_MOTOR};
+use shared_types::SessionConfig;
 
 /// Plant state z = [q (rad), qd (rad/s), Ia (A)].
 pub type State = SVector<f64, 9>;
@@ -45,11 +45,13 @@ pub fn join(q: &Vector3<f64>, qd: &Vector3<f64>, ia: &Vector3<f64>) -> State {
 }
 
 impl Plant {
-    /// The paper's arm and motors with the session's step and friction.
+    /// The session's arm, motors, step and friction (`[plant]`).
     pub fn from_config(cfg: &SessionConfig) -> Self {
         Self::new(
-            paper_arm(),
-            MotorBank::identical(PAPER_MOTOR),
+            configured_arm(&cfg.plant.links),
+            MotorBank {
+                motors: std::array::from_fn(|j| cfg.plant.motors.motor(j)),
+            },
             Vector3::from(cfg.plant.viscous_friction_n_m_s),
             cfg.plant.integration_step_s,
         )

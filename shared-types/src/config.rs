@@ -1,8 +1,9 @@
 //! The session file of SPEC §6 (TOML). Every key is optional with SPEC's default; unknown keys
 //! are refused, and [`SessionConfig::validate`] names the key, the value and the rule it breaks.
 
+use crate::arm::PAPER_LINKS;
 use crate::input::{elide, read_text, ReadError, SESSION_FILE};
-use crate::JOINTS;
+use crate::{MotorParams, JOINTS, PAPER_MOTOR};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::Path;
@@ -28,35 +29,31 @@ pub const MAX_ESTIMATE_FACTOR: f64 = 10.0;
 pub const RK4_STABILITY_LIMIT: f64 = 2.785;
 /// Reach of the tool from joint 2's axis, a2 + a3 of SPEC Table 2 (m); plant-proc's arm
 /// tests check it against the DH chain.
-pub const TOOL_REACH_M: f64 = 0.76 + 0.93;
-/// Standard gravity (m/s^2), as the arm model uses it.
-pub const GRAVITY_M_S2: f64 = 9.81;
+pub const TOOL_REACH_M: f64 = PAPER_LINKS[1].a_m + PAPER_LINKS[2].a_m;
+pub use crate::arm::GRAVITY_M_S2;
 
-/// Fastest joint speed the motors reach at u_max with no load, u_max r / Kb (rad/s): the
+/// Fastest joint speed motor `m` reaches at u_max with no load, u_max r / Kb (rad/s): the
 /// back-emf then cancels the supply.
-pub fn no_load_speed_rad_s() -> f64 {
-    let m = &crate::PAPER_MOTOR;
+pub fn no_load_speed_rad_s(m: &MotorParams) -> f64 {
     m.max_voltage_v * m.gear_ratio / m.back_emf_v_s_per_rad
 }
 
-/// Joint torque a motor gives at stall with u_max applied, Km (u_max / R) / r (N m).
-pub fn stall_torque_n_m() -> f64 {
-    let m = &crate::PAPER_MOTOR;
+/// Joint torque motor `m` gives at stall with u_max applied, Km (u_max / R) / r (N m).
+pub fn stall_torque_n_m(m: &MotorParams) -> f64 {
     m.torque_constant_n_m_per_a * (m.max_voltage_v / m.resistance_ohm) / m.gear_ratio
 }
 
-/// Heaviest payload the motors could hold at the tool even if the arm weighed nothing: its
-/// gravity torque on joint 2 at full reach equals the stall torque (kg).
-pub fn max_payload_kg() -> f64 {
-    stall_torque_n_m() / (GRAVITY_M_S2 * TOOL_REACH_M)
+/// Heaviest payload joint 2's motor `m` could hold at the tool even if the arm weighed
+/// nothing: its gravity torque on joint 2 at full reach equals the stall torque (kg).
+pub fn max_payload_kg(m: &MotorParams) -> f64 {
+    stall_torque_n_m(m) / (GRAVITY_M_S2 * TOOL_REACH_M)
 }
 
-/// Highest viscous joint friction RK4 integrates stably at step `h` (N m s/rad). The friction
-/// decays the joint speed at r^2 fv / (J + r^2 D) (SPEC §1's state equation), at most
-/// r^2 fv / J with J the rotor inertia, so h r^2 fv / J <= [`RK4_STABILITY_LIMIT`] keeps it
-/// stable whatever the pose; a stiffer friction makes the integration diverge.
-pub fn max_viscous_friction_n_m_s(h: f64) -> f64 {
-    let m = &crate::PAPER_MOTOR;
+/// Highest viscous joint friction RK4 integrates stably at step `h` (N m s/rad) on motor `m`.
+/// The friction decays the joint speed at r^2 fv / (J + r^2 D) (SPEC §1's state equation), at
+/// most r^2 fv / J with J the rotor inertia, so h r^2 fv / J <= [`RK4_STABILITY_LIMIT`] keeps
+/// it stable whatever the pose; a stiffer friction makes the integration diverge.
+pub fn max_viscous_friction_n_m_s(h: f64, m: &MotorParams) -> f64 {
     RK4_STABILITY_LIMIT * m.rotor_inertia_kg_m2 / (h * m.gear_ratio * m.gear_ratio)
 }
 
@@ -240,6 +237,95 @@ pub struct PlantConfig {
     pub watchdog_periods: u32,
     /// What a joint gets once its watchdog trips.
     pub safe_action: SafeAction,
+    /// `[plant.links]`: the arm's mass properties.
+    pub links: LinksConfig,
+    /// `[plant.motors]`: the motors the plant simulates.
+    pub motors: MotorsConfig,
+}
+
+/// `[plant.links]`: each link's mass properties, the value (Tables 2-3 by default) times a
+/// scale (1 by default), so that a campaign can set either. The DH geometry stays the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinksConfig {
+    /// Link masses (kg).
+    #[serde(deserialize_with = "per_joint")]
+    pub mass_kg: [f64; JOINTS],
+    /// Factors on `mass_kg`.
+    #[serde(deserialize_with = "per_joint")]
+    pub mass_scale: [f64; JOINTS],
+    /// Centres of mass, each in its link's frame (m).
+    pub com_m: [[f64; 3]; JOINTS],
+    /// Factors on each `com_m`.
+    #[serde(deserialize_with = "per_joint")]
+    pub com_scale: [f64; JOINTS],
+    /// Principal moments of inertia about each COM, along its link frame's axes (kg m^2).
+    pub inertia_kg_m2: [[f64; 3]; JOINTS],
+    /// Factors on each `inertia_kg_m2`.
+    #[serde(deserialize_with = "per_joint")]
+    pub inertia_scale: [f64; JOINTS],
+}
+
+impl LinksConfig {
+    /// Link `i`'s mass (kg).
+    pub fn mass_kg(&self, i: usize) -> f64 {
+        self.mass_kg[i] * self.mass_scale[i]
+    }
+
+    /// Link `i`'s centre of mass in its frame (m).
+    pub fn com_m(&self, i: usize) -> [f64; 3] {
+        self.com_m[i].map(|c| c * self.com_scale[i])
+    }
+
+    /// Link `i`'s principal moments of inertia about its COM (kg m^2).
+    pub fn inertia_kg_m2(&self, i: usize) -> [f64; 3] {
+        self.inertia_kg_m2[i].map(|m| m * self.inertia_scale[i])
+    }
+}
+
+/// `[plant.motors]`: the constants of each joint's motor as the plant simulates it (Table 4
+/// by default). The controllers' nominal model stays `controller.estimate_ratio` times the
+/// nameplate (eq. 11), so changing these is a real mismatch between plant and model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorsConfig {
+    /// Armature resistance R (Ohm).
+    #[serde(deserialize_with = "per_joint")]
+    pub resistance_ohm: [f64; JOINTS],
+    /// Armature inductance L (H).
+    #[serde(deserialize_with = "per_joint")]
+    pub inductance_h: [f64; JOINTS],
+    /// Torque constant Km (N m/A).
+    #[serde(deserialize_with = "per_joint")]
+    pub torque_constant_n_m_per_a: [f64; JOINTS],
+    /// Back-emf constant Kb (V s/rad).
+    #[serde(deserialize_with = "per_joint")]
+    pub back_emf_v_s_per_rad: [f64; JOINTS],
+    /// Rotor inertia J (kg m^2).
+    #[serde(deserialize_with = "per_joint")]
+    pub rotor_inertia_kg_m2: [f64; JOINTS],
+    /// Rotor viscous damping B (N m s/rad).
+    #[serde(deserialize_with = "per_joint")]
+    pub damping_n_m_s_per_rad: [f64; JOINTS],
+    /// Gear reduction r (joint rad per motor rad).
+    #[serde(deserialize_with = "per_joint")]
+    pub gear_ratio: [f64; JOINTS],
+}
+
+impl MotorsConfig {
+    /// Joint `j`'s motor; the supply limit u_max stays the nameplate's.
+    pub fn motor(&self, j: usize) -> MotorParams {
+        MotorParams {
+            resistance_ohm: self.resistance_ohm[j],
+            back_emf_v_s_per_rad: self.back_emf_v_s_per_rad[j],
+            torque_constant_n_m_per_a: self.torque_constant_n_m_per_a[j],
+            inductance_h: self.inductance_h[j],
+            rotor_inertia_kg_m2: self.rotor_inertia_kg_m2[j],
+            damping_n_m_s_per_rad: self.damping_n_m_s_per_rad[j],
+            gear_ratio: self.gear_ratio[j],
+            max_voltage_v: PAPER_MOTOR.max_voltage_v,
+        }
+    }
 }
 
 /// `[trajectory]`.
@@ -663,6 +749,36 @@ impl Default for PlantConfig {
             viscous_friction_n_m_s: [0.0; JOINTS],
             watchdog_periods: 10,
             safe_action: SafeAction::Hold,
+            links: LinksConfig::default(),
+            motors: MotorsConfig::default(),
+        }
+    }
+}
+
+impl Default for LinksConfig {
+    fn default() -> Self {
+        Self {
+            mass_kg: PAPER_LINKS.map(|l| l.mass_kg),
+            mass_scale: [1.0; JOINTS],
+            com_m: PAPER_LINKS.map(|l| l.com_m),
+            com_scale: [1.0; JOINTS],
+            inertia_kg_m2: PAPER_LINKS.map(|l| l.inertia_kg_m2),
+            inertia_scale: [1.0; JOINTS],
+        }
+    }
+}
+
+impl Default for MotorsConfig {
+    fn default() -> Self {
+        let m = PAPER_MOTOR;
+        Self {
+            resistance_ohm: [m.resistance_ohm; JOINTS],
+            inductance_h: [m.inductance_h; JOINTS],
+            torque_constant_n_m_per_a: [m.torque_constant_n_m_per_a; JOINTS],
+            back_emf_v_s_per_rad: [m.back_emf_v_s_per_rad; JOINTS],
+            rotor_inertia_kg_m2: [m.rotor_inertia_kg_m2; JOINTS],
+            damping_n_m_s_per_rad: [m.damping_n_m_s_per_rad; JOINTS],
+            gear_ratio: [m.gear_ratio; JOINTS],
         }
     }
 }
@@ -1034,8 +1150,10 @@ impl SessionConfig {
                 ),
             ));
         }
-        let fv_max = max_viscous_friction_n_m_s(h);
+        self.plant.links.validate()?;
+        self.plant.motors.validate(h)?;
         for (i, fv) in self.plant.viscous_friction_n_m_s.iter().enumerate() {
+            let fv_max = max_viscous_friction_n_m_s(h, &self.plant.motors.motor(i));
             check(
                 &format!("plant.viscous_friction_n_m_s[{i}]"),
                 *fv,
@@ -1046,8 +1164,8 @@ impl SessionConfig {
         finite_array("trajectory.travel_rad", &self.trajectory.travel_rad)?;
         positive("trajectory.time_s", self.trajectory.time_s)?;
         let t = &self.trajectory;
-        let speed_max = no_load_speed_rad_s();
         for (i, travel) in t.travel_rad.iter().enumerate() {
+            let speed_max = no_load_speed_rad_s(&self.plant.motors.motor(i));
             let peak = travel.abs() / t.time_s * t.shape.peak_speed_factor();
             if peak > speed_max {
                 let peak = if peak < 1e6 {
@@ -1058,7 +1176,7 @@ impl SessionConfig {
                 return Err(ConfigError::invalid(
                     format!("trajectory.travel_rad[{i}]"),
                     number(*travel),
-                    format!("asks for a peak speed of {peak} rad/s in trajectory.time_s = {} s; the motors reach at most {speed_max:.4} rad/s with no load (u_max r / Kb), so the arm could not follow", t.time_s),
+                    format!("asks for a peak speed of {peak} rad/s in trajectory.time_s = {} s; joint {}'s motor reaches at most {speed_max:.4} rad/s with no load (u_max r / Kb), so the arm could not follow", t.time_s, i + 1),
                 ));
             }
         }
@@ -1175,7 +1293,7 @@ impl SessionConfig {
         }
         for (i, fault) in self.faults.iter().enumerate() {
             let key = format!("fault[{i}]");
-            fault.validate(&key)?;
+            fault.validate(&key, &self.plant.motors.motor(1))?;
             let process_fault = matches!(
                 fault,
                 FaultConfig::ControllerStall { .. } | FaultConfig::KillController { .. }
@@ -1242,6 +1360,76 @@ impl SessionConfig {
     }
 }
 
+impl LinksConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        for i in 0..JOINTS {
+            let key = |name: &str| format!("plant.links.{name}[{i}]");
+            positive(&key("mass_kg"), self.mass_kg[i])?;
+            positive(&key("mass_scale"), self.mass_scale[i])?;
+            positive(&key("com_scale"), self.com_scale[i])?;
+            positive(&key("inertia_scale"), self.inertia_scale[i])?;
+            finite_array(&key("com_m"), &self.com_m[i])?;
+            for (a, moment) in self.inertia_kg_m2[i].iter().enumerate() {
+                positive(&format!("{}[{a}]", key("inertia_kg_m2")), *moment)?;
+            }
+            // Principal moments of a real body obey the triangle inequality; a tensor that
+            // breaks it has a negative mass somewhere and the mass matrix can lose definiteness.
+            let [x, y, z] = self.inertia_kg_m2(i);
+            if x + y < z || y + z < x || z + x < y {
+                return Err(ConfigError::invalid(
+                    key("inertia_kg_m2"),
+                    format!("[{x}, {y}, {z}] (scaled)"),
+                    "breaks the triangle inequality of principal moments (each at most the sum of the other two): no rigid body has that inertia",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl MotorsConfig {
+    /// Every constant positive (B may be 0), and the electrical and rotor time constants
+    /// within what RK4 at step `h` (s) integrates stably.
+    fn validate(&self, h: f64) -> Result<(), ConfigError> {
+        for j in 0..JOINTS {
+            let key = |name: &str| format!("plant.motors.{name}[{j}]");
+            positive(&key("resistance_ohm"), self.resistance_ohm[j])?;
+            positive(&key("inductance_h"), self.inductance_h[j])?;
+            positive(
+                &key("torque_constant_n_m_per_a"),
+                self.torque_constant_n_m_per_a[j],
+            )?;
+            positive(&key("back_emf_v_s_per_rad"), self.back_emf_v_s_per_rad[j])?;
+            positive(&key("rotor_inertia_kg_m2"), self.rotor_inertia_kg_m2[j])?;
+            positive(&key("gear_ratio"), self.gear_ratio[j])?;
+            let b = self.damping_n_m_s_per_rad[j];
+            check(
+                &key("damping_n_m_s_per_rad"),
+                b,
+                b >= 0.0,
+                "must be 0 or more",
+            )?;
+            let (r, l) = (self.resistance_ohm[j], self.inductance_h[j]);
+            if h * r / l > RK4_STABILITY_LIMIT {
+                return Err(ConfigError::invalid(
+                    key("inductance_h"),
+                    number(l),
+                    format!("must be at least {} H with resistance_ohm = {r} at integration_step_s = {h}: the current's time constant L/R must stay within what RK4 at that step follows (h R / L <= {RK4_STABILITY_LIMIT}), or the simulation diverges", h * r / RK4_STABILITY_LIMIT),
+                ));
+            }
+            let rotor = self.rotor_inertia_kg_m2[j];
+            if h * b / rotor > RK4_STABILITY_LIMIT {
+                return Err(ConfigError::invalid(
+                    key("damping_n_m_s_per_rad"),
+                    number(b),
+                    format!("must be at most {} N m s/rad with rotor_inertia_kg_m2 = {rotor} at integration_step_s = {h} (h B / J <= {RK4_STABILITY_LIMIT}), or the simulation diverges", RK4_STABILITY_LIMIT * rotor / h),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl FaultConfig {
     /// The simulated time the fault starts (s).
     pub fn at_s(&self) -> f64 {
@@ -1254,7 +1442,8 @@ impl FaultConfig {
         }
     }
 
-    fn validate(&self, key: &str) -> Result<(), ConfigError> {
+    /// `joint2_motor` bounds the payload: joint 2 carries it at full reach.
+    fn validate(&self, key: &str, joint2_motor: &MotorParams) -> Result<(), ConfigError> {
         let at = self.at_s();
         check(&format!("{key}.at_s"), at, at >= 0.0, "must be 0 or more")?;
         match self {
@@ -1286,12 +1475,12 @@ impl FaultConfig {
                 Ok(())
             }
             FaultConfig::Payload { mass_kg, .. } => {
-                let max = max_payload_kg();
+                let max = max_payload_kg(joint2_motor);
                 check(
                     &format!("{key}.mass_kg"),
                     *mass_kg,
                     *mass_kg > 0.0 && *mass_kg <= max,
-                    &format!("must be greater than 0 and at most {max:.2} kg: a heavier mass at the tool needs more torque at full reach ({TOOL_REACH_M} m) than joint 2's motor gives at stall ({:.0} N m), even on a weightless arm", stall_torque_n_m()),
+                    &format!("must be greater than 0 and at most {max:.2} kg: a heavier mass at the tool needs more torque at full reach ({TOOL_REACH_M} m) than joint 2's motor gives at stall ({:.0} N m), even on a weightless arm", stall_torque_n_m(joint2_motor)),
                 )
             }
             FaultConfig::ControllerStall {
@@ -1405,6 +1594,36 @@ mod tests {
             Err(ConfigError::Invalid { key, .. }) => key,
             other => panic!("expected a rule violation for {text:?}, got {other:?}"),
         }
+    }
+
+    #[test]
+    fn plant_parameters_are_validated_by_key() {
+        for (text, key) in [
+            ("[plant.links]\nmass_kg = [19.0, 0.0, 10.99]", "plant.links.mass_kg[1]"),
+            ("[plant.links]\nmass_scale = [1.0, 1.0, -1.0]", "plant.links.mass_scale[2]"),
+            ("[plant.links]\ncom_m = [[0, nan, 0], [-0.51, 0, 0], [-0.67, 0, 0]]", "plant.links.com_m[0][1]"),
+            ("[plant.links]\ninertia_kg_m2 = [[0.34, 0.36, 0.31], [0.1, 1.32, 0.1], [0.07, 0.92, 0.93]]", "plant.links.inertia_kg_m2[1]"),
+            ("[plant.motors]\nresistance_ohm = [1.6, 1.6, 0.0]", "plant.motors.resistance_ohm[2]"),
+            ("[plant.motors]\ninductance_h = [1e-6, 0.001, 0.001]", "plant.motors.inductance_h[0]"),
+            ("[plant.motors]\ndamping_n_m_s_per_rad = [0.001, -1, 0.001]", "plant.motors.damping_n_m_s_per_rad[1]"),
+            ("[plant.motors]\ngear_ratio = [0.02, 0.02, inf]", "plant.motors.gear_ratio[2]"),
+        ] {
+            assert_eq!(invalid_key(text), key, "{text}");
+        }
+        let msg = parse("[plant.motors]\ninductance_h = [1e-6, 0.001, 0.001]")
+            .and_then(|c| c.validate().map(|_| c))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("h R / L"), "{msg}");
+        let cfg = parse("[plant.links]\nmass_scale = [1.0, 1.3, 1.0]\n[plant.motors]\nresistance_ohm = [1.6, 1.92, 1.6]")
+            .expect("valid");
+        cfg.validate()
+            .expect("a perturbed plant is a valid session");
+        assert_eq!(cfg.plant.links.mass_kg(1), 18.18 * 1.3);
+        assert_eq!(cfg.plant.motors.motor(1).resistance_ohm, 1.92);
+        assert_eq!(cfg.plant.motors.motor(0), PAPER_MOTOR);
+        let text = cfg.to_toml_string();
+        assert_eq!(parse(&text).expect("round trip"), cfg, "{text}");
     }
 
     #[test]
@@ -1616,10 +1835,11 @@ mod tests {
         }
         // The bounds themselves: the motor's no-load speed, the payload it can hold, the
         // friction RK4 follows at h = 1e-5 s.
-        assert!((no_load_speed_rad_s() - 40.0 * 0.02 / 0.26).abs() < 1e-12);
-        assert!((stall_torque_n_m() - 325.0).abs() < 1e-9);
-        assert!((max_payload_kg() - 325.0 / (9.81 * 1.69)).abs() < 1e-9);
-        assert!((max_viscous_friction_n_m_s(1e-5) - 139_250.0).abs() < 1e-6);
+        let m = &PAPER_MOTOR;
+        assert!((no_load_speed_rad_s(m) - 40.0 * 0.02 / 0.26).abs() < 1e-12);
+        assert!((stall_torque_n_m(m) - 325.0).abs() < 1e-9);
+        assert!((max_payload_kg(m) - 325.0 / (9.81 * 1.69)).abs() < 1e-9);
+        assert!((max_viscous_friction_n_m_s(1e-5, &PAPER_MOTOR) - 139_250.0).abs() < 1e-6);
         // What is physically possible still runs: the edges, the paper's and the tests' values.
         for text in [
             "[controller]\nestimate_ratio = 0.1",

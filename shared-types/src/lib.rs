@@ -4,6 +4,7 @@
 //! real-time process setup.
 
 pub mod alloc_count;
+pub mod arm;
 pub mod config;
 pub mod console;
 pub mod files;
