@@ -39,6 +39,55 @@ pub enum Command {
     Sessions,
     /// Measure latency and throughput: a matrix of real-time runs, lockstep, and baselines.
     Bench(BenchArgs),
+    /// Run a robustness campaign: one base session over many perturbed plants and gains.
+    Campaign(CampaignArgs),
+}
+
+/// `supervisor campaign`.
+#[derive(Args, Debug, Clone)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct CampaignArgs {
+    /// `merge`, or nothing to run a campaign file.
+    #[command(subcommand)]
+    pub action: Option<CampaignAction>,
+    /// Campaign file (TOML): `[campaign]`, `[base]`, `[[vary]]`, `[[grid]]`.
+    pub file: Option<PathBuf>,
+    /// Output directory (default runs/campaign-<time>); the same one again resumes.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Worker threads (default: one per core the supervisor may run on).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Runs in all (overrides campaign.runs).
+    #[arg(long)]
+    pub runs: Option<u64>,
+    /// Simulated seconds of every run (overrides campaign.duration_s).
+    #[arg(long, allow_negative_numbers = true)]
+    pub duration_s: Option<f64>,
+    /// This machine's part, I/N (0-based); `/N` takes I from SLURM_ARRAY_TASK_ID or
+    /// JOB_COMPLETION_INDEX.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
+    /// Every run also through the real processes, checked bit-identical.
+    #[arg(long)]
+    pub processes: bool,
+    /// Print campaign.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor campaign merge`.
+#[derive(Subcommand, Debug, Clone)]
+pub enum CampaignAction {
+    /// Merge shard directories into the campaign one machine would have written.
+    Merge {
+        /// Shard directories.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 /// `supervisor run`.

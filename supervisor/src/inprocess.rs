@@ -8,15 +8,24 @@ use shared_types::{SessionConfig, JOINTS};
 
 /// Runs a whole session in lockstep in this process and returns the plant's records.
 pub fn run_in_process(cfg: &SessionConfig) -> Result<PlantSession, SessionError> {
+    let (session, end) = run_to_end(cfg);
+    end.map(|()| session)
+}
+
+/// Runs a session in lockstep in this process until its end or until the plant diverges; the
+/// session keeps what ran either way (a campaign's figures of a diverged run).
+pub fn run_to_end(cfg: &SessionConfig) -> (PlantSession, Result<(), SessionError>) {
     let mut session = PlantSession::new(cfg);
     let mut controllers: [JointController; JOINTS] =
         std::array::from_fn(|j| JointController::from_config(cfg, j));
     while !session.is_done() {
         let sample = session.measure();
         let command = compute_commands(&mut controllers, &sample);
-        session.advance(&command)?;
+        if let Err(e) = session.advance(&command) {
+            return (session, Err(e));
+        }
     }
-    Ok(session)
+    (session, Ok(()))
 }
 
 /// Every joint's controller on its own joint's part of the sample.

@@ -2,6 +2,7 @@
 //! processes, and reports what they did.
 
 pub mod bench;
+pub mod campaign;
 pub mod cli;
 pub mod compare;
 pub mod inprocess;

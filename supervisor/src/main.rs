@@ -5,7 +5,7 @@ use shared_types::console::print_then;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
-use supervisor::cli::{BenchArgs, CompareArgs};
+use supervisor::cli::{BenchArgs, CampaignAction, CampaignArgs, CompareArgs};
 use supervisor::cli::{Cli, Command, RunArgs};
 use supervisor::report::{render, REPORT_FILE, RUN_FILE};
 use supervisor::run::{run_session, stderr_is_terminal};
@@ -36,6 +36,7 @@ fn main() -> ExitCode {
         }
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
+        Command::Campaign(args) => campaign(&args),
         Command::Sessions => match shared_types::services::live_sessions() {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
@@ -191,5 +192,79 @@ fn bench(args: &BenchArgs) -> ExitCode {
             shared_types::errln!("supervisor: {e}");
             ExitCode::from(e.exit_code())
         }
+    }
+}
+
+fn campaign(args: &CampaignArgs) -> ExitCode {
+    use supervisor::campaign::{self, spec::Campaign, spec::Overrides, Options, Shard};
+    let fail = |e: campaign::CampaignError| {
+        shared_types::errln!("supervisor: {e}");
+        ExitCode::from(e.exit_code())
+    };
+    let show = |outcome: campaign::Outcome| {
+        let text = if args.json {
+            format!(
+                "{}\n",
+                serde_json::to_string_pretty(&outcome.results).unwrap_or_default()
+            )
+        } else {
+            let md = outcome.dir.join(campaign::analysis::CAMPAIGN_MD);
+            format!(
+                "{}\n{} in {}\n",
+                std::fs::read_to_string(&md).unwrap_or_default(),
+                outcome.results.files.join(", "),
+                outcome.dir.display()
+            )
+        };
+        print_then("supervisor", &text, ExitCode::SUCCESS)
+    };
+    if let Some(CampaignAction::Merge { dirs, out }) = &args.action {
+        return match campaign::merge(dirs, out) {
+            Ok(o) => show(o),
+            Err(e) => fail(e),
+        };
+    }
+    let Some(file) = &args.file else {
+        shared_types::errln!("supervisor: campaign: give a campaign file (examples/campaigns/robustness.toml), or `merge DIR... --out DIR`");
+        return ExitCode::from(2);
+    };
+    let shard = match Shard::parse(args.shard.as_deref(), |k| std::env::var(k).ok()) {
+        Ok(s) => s,
+        Err(e) => {
+            shared_types::errln!("supervisor: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let overrides = Overrides {
+        runs: args.runs,
+        duration_s: args.duration_s,
+    };
+    let c = match Campaign::from_file(file, overrides) {
+        Ok(c) => c,
+        Err(e) => return fail(e.into()),
+    };
+    if shard.count > c.runs {
+        shared_types::errln!(
+            "supervisor: invalid --shard = {}/{}: more shards than the campaign's {} runs",
+            shard.index,
+            shard.count,
+            c.runs
+        );
+        return ExitCode::from(2);
+    }
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let opts = Options {
+        out: args.out.clone().unwrap_or_else(|| default_dir("campaign")),
+        jobs: args.jobs,
+        shard,
+        processes: args.processes,
+        progress: !args.json && stderr_is_terminal(),
+    };
+    match campaign::run_campaign(&c, &opts, &stop) {
+        Ok(o) => show(o),
+        Err(e) => fail(e),
     }
 }

@@ -1,0 +1,695 @@
+//! `supervisor campaign`: the paper's robustness claim tested over many perturbed plants and
+//! gains. Every run is a lockstep session, in this process by default (that loop is
+//! bit-identical to the multi-process one), and a share of them also through the real
+//! processes, checked equal. Runs go in parallel on the cores the supervisor may use, are
+//! journalled as each ends (a killed campaign resumes), and shard across machines by index.
+
+pub mod analysis;
+pub mod record;
+pub mod spec;
+
+use crate::run::{check_run_dir, run_session, RunError};
+use record::{read_rows, write_rows, Journal, RowsError, RunRecord, CAMPAIGN_CSV, JOURNAL_CSV};
+use serde::{Deserialize, Serialize};
+use spec::{Campaign, Overrides, SpecError};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// The campaign's identity and shard, written before the first run (what a resume and a
+/// merge check).
+pub const MANIFEST_JSON: &str = "manifest.json";
+/// What a finished campaign (or shard) measured: speed, checks, verdicts.
+pub const CAMPAIGN_JSON: &str = "campaign.json";
+/// Run directories of the multi-process checks that disagreed (kept to look at).
+pub const PROCESSES_DIR: &str = "processes";
+/// Runs done alone before the pool starts, whose median wall time is the single-run speed
+/// (the first run of a process also pays its page faults, hence more than one).
+pub const CALIBRATION_RUNS: usize = 3;
+/// Format of the files a campaign writes; another value is another version's campaign.
+pub const FORMAT: u32 = 1;
+
+/// Why a campaign stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum CampaignError {
+    /// The campaign file is wrong; nothing ran.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    /// A flag or directory is wrong; nothing ran.
+    #[error("{0}")]
+    BadInput(String),
+    /// The rows of a run directory cannot be used.
+    #[error(transparent)]
+    Rows(#[from] RowsError),
+    /// A file could not be written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A multi-process check could not run.
+    #[error("run {run} through the processes: {source}")]
+    Processes {
+        /// The run.
+        run: u64,
+        /// The session's error.
+        #[source]
+        source: RunError,
+    },
+    /// A run through the processes gave other figures than in this process.
+    #[error("run {run}: the processes gave other figures than the in-process loop ({detail}); the run directory is {}", dir.display())]
+    Mismatch {
+        /// The run.
+        run: u64,
+        /// The first figure that differs.
+        detail: String,
+        /// Its multi-process run directory.
+        dir: PathBuf,
+    },
+    /// Ctrl-C or SIGTERM: what finished is journalled.
+    #[error("interrupted after {done} of {total} runs; rerun the same command to continue")]
+    Interrupted {
+        /// Runs done.
+        done: u64,
+        /// Runs of this shard.
+        total: u64,
+    },
+}
+
+impl CampaignError {
+    /// 2 for bad input (nothing ran), 130 for an interruption, else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            CampaignError::Spec(_) | CampaignError::BadInput(_) | CampaignError::Rows(_) => 2,
+            CampaignError::Interrupted { .. } => 130,
+            _ => 1,
+        }
+    }
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> CampaignError + '_ {
+    move |source| CampaignError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Which part of the runs a machine does: run r when r % count == index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 0-based.
+    pub index: u64,
+    /// Shards in all.
+    pub count: u64,
+}
+
+impl Shard {
+    /// Every run.
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// Whether run r is this shard's.
+    pub fn holds(&self, run: u64) -> bool {
+        run % self.count == self.index
+    }
+
+    /// `I/N` (0-based I), or with `I` left out (`/N`, or nothing at all), the index a cluster
+    /// scheduler gives: Slurm's `SLURM_ARRAY_TASK_ID` (less `SLURM_ARRAY_TASK_MIN`, with
+    /// `SLURM_ARRAY_TASK_COUNT` as N) or a Kubernetes Indexed Job's `JOB_COMPLETION_INDEX`.
+    pub fn parse(
+        text: Option<&str>,
+        env: impl Fn(&str) -> Option<String>,
+    ) -> Result<Shard, String> {
+        let bad = |why: String| format!("invalid --shard = {}: {why}", text.unwrap_or(""));
+        let (index, count) = match text {
+            Some(t) => match t.split_once('/') {
+                Some((i, n)) => (Some(i).filter(|i| !i.is_empty()), Some(n)),
+                None => {
+                    return Err(bad(
+                        "must be I/N, e.g. 0/4 (or /N to take I from the scheduler)".into(),
+                    ))
+                }
+            },
+            None => (None, None),
+        };
+        let number = |s: &str, what: &str| {
+            s.trim()
+                .parse::<u64>()
+                .map_err(|_| bad(format!("{what} {s:?} is not a whole number")))
+        };
+        let env_index = || -> Result<Option<(u64, Option<u64>)>, String> {
+            if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
+                let id = number(&id, "SLURM_ARRAY_TASK_ID")?;
+                let min = env("SLURM_ARRAY_TASK_MIN")
+                    .map(|m| number(&m, "SLURM_ARRAY_TASK_MIN"))
+                    .transpose()?
+                    .unwrap_or(0);
+                let n = env("SLURM_ARRAY_TASK_COUNT")
+                    .map(|n| number(&n, "SLURM_ARRAY_TASK_COUNT"))
+                    .transpose()?;
+                return Ok(Some((id.saturating_sub(min), n)));
+            }
+            if let Some(id) = env("JOB_COMPLETION_INDEX") {
+                return Ok(Some((number(&id, "JOB_COMPLETION_INDEX")?, None)));
+            }
+            Ok(None)
+        };
+        let (index, count) = match (index, count) {
+            (Some(i), Some(n)) => (number(i, "I")?, number(n, "N")?),
+            (None, n) => match (env_index()?, n) {
+                (Some((i, _)), Some(n)) => (i, number(n, "N")?),
+                (Some((i, Some(n))), None) => (i, n),
+                (Some(_), None) => return Err("JOB_COMPLETION_INDEX is set: give --shard /N with N the Job's completions".into()),
+                (None, Some(_)) => return Err(bad("no shard index: give I, or run under Slurm (SLURM_ARRAY_TASK_ID) or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX)".into())),
+                (None, None) => return Ok(Shard::WHOLE),
+            },
+            (Some(_), None) => unreachable!("an index comes with a count"),
+        };
+        if count == 0 || index >= count {
+            return Err(bad(format!("needs 0 <= I < N (I = {index}, N = {count})")));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+/// What identifies a campaign's runs: equal manifests (but for the shard) draw equal runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// [`FORMAT`].
+    pub format: u32,
+    /// The stack's version.
+    pub version: String,
+    /// The campaign file's text.
+    pub campaign_text: String,
+    /// Its `base_file`'s text, if it has one.
+    pub base_file_text: Option<String>,
+    /// Runs in all.
+    pub runs: u64,
+    /// `--duration-s`, if given.
+    pub duration_s: Option<f64>,
+    /// This directory's part of the runs.
+    pub shard: Shard,
+}
+
+impl Manifest {
+    fn same_campaign(&self, other: &Manifest) -> bool {
+        Manifest {
+            shard: Shard::WHOLE,
+            ..self.clone()
+        } == Manifest {
+            shard: Shard::WHOLE,
+            ..other.clone()
+        }
+    }
+
+    fn read(dir: &Path) -> Result<Option<Manifest>, CampaignError> {
+        let path = dir.join(MANIFEST_JSON);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+        serde_json::from_str(&text).map(Some).map_err(|e| {
+            CampaignError::BadInput(format!(
+                "{}: not a campaign manifest of this version: {e}",
+                path.display()
+            ))
+        })
+    }
+
+    fn write(&self, dir: &Path) -> Result<(), CampaignError> {
+        let path = dir.join(MANIFEST_JSON);
+        let text = serde_json::to_string_pretty(self).unwrap_or_default();
+        std::fs::write(&path, text).map_err(io_err(&path))
+    }
+
+    /// The campaign it names.
+    pub fn campaign(&self, origin: &str) -> Result<Campaign, CampaignError> {
+        Ok(Campaign::resolve(
+            origin,
+            &self.campaign_text,
+            self.base_file_text.as_deref(),
+            Overrides {
+                runs: Some(self.runs),
+                duration_s: self.duration_s,
+            },
+        )?)
+    }
+}
+
+/// How to run a campaign.
+#[derive(Debug, Clone)]
+pub struct Options {
+    /// Output directory.
+    pub out: PathBuf,
+    /// Worker threads; unset, every core the supervisor may run on.
+    pub jobs: Option<usize>,
+    /// This machine's part.
+    pub shard: Shard,
+    /// Every run also through the real processes.
+    pub processes: bool,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// How fast the in-process runs went, against one run alone on one core.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Speed {
+    /// Worker threads.
+    pub jobs: usize,
+    /// Why that many.
+    pub jobs_reason: String,
+    /// Wall time of the first runs, each alone before the pool started (s).
+    pub single_run_s: Vec<f64>,
+    /// Runs the pool did.
+    pub pool_runs: u64,
+    /// The pool's wall time (s).
+    pub pool_wall_s: f64,
+    /// pool_runs / pool_wall_s.
+    pub runs_per_s: f64,
+    /// jobs / median(single_run_s): the rate of perfect scaling.
+    pub ideal_runs_per_s: f64,
+    /// runs_per_s / ideal_runs_per_s.
+    pub efficiency: f64,
+}
+
+/// What `campaign.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    /// The manifest of the runs.
+    pub manifest: Manifest,
+    /// Runs in the directory (all of them once complete).
+    pub runs_done: u64,
+    /// Runs of this shard.
+    pub runs_planned: u64,
+    /// Speed of this invocation, if it ran anything in the pool.
+    pub speed: Option<Speed>,
+    /// Runs also run through the real processes, each found bit-identical.
+    pub processes_checked: Vec<u64>,
+    /// Per cell and metric: the statistics of `campaign.md`.
+    pub cells: Vec<analysis::CellStats>,
+    /// Files written.
+    pub files: Vec<String>,
+}
+
+/// A finished campaign (or shard).
+pub struct Outcome {
+    /// What `campaign.json` says.
+    pub results: Results,
+    /// The output directory.
+    pub dir: PathBuf,
+}
+
+/// Checks and prepares `dir` for `manifest`: a new or empty directory, or one holding the same
+/// campaign's shard (a resume).
+fn prepare_dir(dir: &Path, manifest: &Manifest) -> Result<(), CampaignError> {
+    match Manifest::read(dir)? {
+        Some(found) if found == *manifest => Ok(()),
+        Some(found) if found.same_campaign(manifest) => Err(CampaignError::BadInput(format!(
+            "invalid --out = {}: it holds shard {}/{} of this campaign, not {}/{}",
+            dir.display(),
+            found.shard.index,
+            found.shard.count,
+            manifest.shard.index,
+            manifest.shard.count
+        ))),
+        Some(_) => Err(CampaignError::BadInput(format!(
+            "invalid --out = {}: it holds another campaign (its file, run count, duration or stack version differ); give a new directory",
+            dir.display()
+        ))),
+        None => {
+            check_run_dir(dir).map_err(|e| CampaignError::BadInput(e.to_string()))?;
+            std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+            manifest.write(dir)
+        }
+    }
+}
+
+/// Why that many workers: the cores the supervisor may run on.
+fn jobs(requested: Option<usize>) -> (usize, String) {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match requested {
+        Some(n) => (n, format!("--jobs {n} ({cores} cores available)")),
+        None => (
+            cores,
+            format!("one per core this process may run on ({cores})"),
+        ),
+    }
+}
+
+/// Runs a campaign (or its shard) into `opts.out`, continuing what a previous invocation
+/// journalled there.
+pub fn run_campaign(
+    c: &Campaign,
+    opts: &Options,
+    stop: &AtomicBool,
+) -> Result<Outcome, CampaignError> {
+    let mine: Vec<u64> = (0..c.runs).filter(|&r| opts.shard.holds(r)).collect();
+    // Every run's session is checked before any runs: a bad draw is bad input.
+    for &r in &mine {
+        c.session(&c.plan(r))?;
+    }
+    if opts.jobs == Some(0) {
+        return Err(CampaignError::BadInput(
+            "invalid --jobs = 0: must be at least 1".into(),
+        ));
+    }
+    let manifest = Manifest {
+        format: FORMAT,
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        campaign_text: c.text.clone(),
+        base_file_text: c.base_file_text.clone(),
+        runs: c.runs,
+        duration_s: c.overrides.duration_s,
+        shard: opts.shard,
+    };
+    prepare_dir(&opts.out, &manifest)?;
+    let (mut journal, done) = Journal::open(c, &opts.out)?;
+    let mut records: BTreeMap<u64, RunRecord> = BTreeMap::new();
+    for r in done {
+        if !opts.shard.holds(r.plan.run) || records.insert(r.plan.run, r.clone()).is_some() {
+            return Err(CampaignError::BadInput(format!(
+                "{}: run {} is not this shard's or appears twice",
+                opts.out.join(JOURNAL_CSV).display(),
+                r.plan.run
+            )));
+        }
+    }
+    let pending: Vec<u64> = mine
+        .iter()
+        .copied()
+        .filter(|r| !records.contains_key(r))
+        .collect();
+    let (jobs, jobs_reason) = jobs(opts.jobs);
+    if !records.is_empty() {
+        shared_types::errln!(
+            "campaign: resuming in {}: {} of {} runs done",
+            opts.out.display(),
+            records.len(),
+            mine.len()
+        );
+    }
+    let bar = progress_bar(opts.progress, mine.len() as u64, records.len() as u64);
+    let mut append =
+        |rec: RunRecord, records: &mut BTreeMap<u64, RunRecord>| -> Result<(), CampaignError> {
+            journal.append(c, &rec)?;
+            records.insert(rec.plan.run, rec);
+            bar.inc(1);
+            Ok(())
+        };
+    // The first runs alone: the single-run speed the pool is measured against.
+    let calibration = CALIBRATION_RUNS.min(pending.len().saturating_sub(jobs));
+    let mut single_run_s = Vec::new();
+    for &r in &pending[..calibration] {
+        let began = Instant::now();
+        let rec = simulate(c, r)?;
+        single_run_s.push(began.elapsed().as_secs_f64());
+        append(rec, &mut records)?;
+    }
+    let pool = &pending[calibration..];
+    let next = AtomicUsize::new(0);
+    let began = Instant::now();
+    let mut failure = None;
+    std::thread::scope(|s| {
+        let (tx, rx) = std::sync::mpsc::channel::<Result<RunRecord, CampaignError>>();
+        for _ in 0..jobs.min(pool.len()) {
+            let tx = tx.clone();
+            let next = &next;
+            s.spawn(move || loop {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&r) = pool.get(i) else { break };
+                if tx.send(simulate(c, r)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        for result in rx {
+            match result.and_then(|rec| append(rec, &mut records)) {
+                Ok(()) => {}
+                Err(e) => {
+                    // The workers stop at their next run; what finished stays journalled.
+                    next.store(pool.len(), Ordering::Relaxed);
+                    failure.get_or_insert(e);
+                }
+            }
+        }
+    });
+    let pool_wall_s = began.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    if records.len() < mine.len() {
+        return Err(CampaignError::Interrupted {
+            done: records.len() as u64,
+            total: mine.len() as u64,
+        });
+    }
+    let speed = (!pool.is_empty() && !single_run_s.is_empty()).then(|| {
+        let single = analysis::median(&single_run_s);
+        let runs_per_s = pool.len() as f64 / pool_wall_s;
+        let ideal = jobs.min(pool.len()) as f64 / single;
+        Speed {
+            jobs,
+            jobs_reason,
+            single_run_s,
+            pool_runs: pool.len() as u64,
+            pool_wall_s,
+            runs_per_s,
+            ideal_runs_per_s: ideal,
+            efficiency: runs_per_s / ideal,
+        }
+    });
+    let checked = check_processes(c, opts, &mine, &records, stop)?;
+    finish(
+        c,
+        &opts.out,
+        manifest,
+        records,
+        mine.len() as u64,
+        speed,
+        checked,
+    )
+}
+
+fn progress_bar(show: bool, total: u64, done: u64) -> indicatif::ProgressBar {
+    if !show {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "campaign [{bar:40}] {pos}/{len} runs, {per_sec}, ETA {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    bar.set_position(done);
+    bar.reset_eta();
+    bar
+}
+
+/// Run r in this process.
+fn simulate(c: &Campaign, run: u64) -> Result<RunRecord, CampaignError> {
+    let plan = c.plan(run);
+    let cfg = c.session(&plan)?;
+    let (session, end) = crate::inprocess::run_to_end(&cfg);
+    Ok(RunRecord::new(
+        plan,
+        &session.figures(),
+        session.cycles(),
+        session.cycle(),
+        end.is_err(),
+        c.settings.tracks_max_error_rad,
+    ))
+}
+
+/// The runs of this shard that also go through the real processes, each checked equal to its
+/// in-process figures; a diverged run has no multi-process figures to compare and is skipped.
+fn check_processes(
+    c: &Campaign,
+    opts: &Options,
+    mine: &[u64],
+    records: &BTreeMap<u64, RunRecord>,
+    stop: &AtomicBool,
+) -> Result<Vec<u64>, CampaignError> {
+    let every = c.settings.check_processes_every;
+    let chosen: Vec<u64> = mine
+        .iter()
+        .copied()
+        .filter(|&r| opts.processes || (every > 0 && r % every == 0))
+        .filter(|r| {
+            records
+                .get(r)
+                .is_some_and(|rec| rec.verdict != record::Verdict::Diverged)
+        })
+        .collect();
+    let mut checked = Vec::new();
+    for (i, &r) in chosen.iter().enumerate() {
+        if stop.load(Ordering::Relaxed) {
+            return Err(CampaignError::Interrupted {
+                done: mine.len() as u64,
+                total: mine.len() as u64,
+            });
+        }
+        if opts.progress {
+            shared_types::errln!(
+                "campaign: checking run {r} through the processes ({} of {})",
+                i + 1,
+                chosen.len()
+            );
+        }
+        let plan = c.plan(r);
+        let cfg = c.session(&plan)?;
+        let dir = opts.out.join(PROCESSES_DIR).join(format!("run-{r:07}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let outcome = run_session(&cfg, Some(dir.clone()), false, stop)
+            .map_err(|source| CampaignError::Processes { run: r, source })?;
+        let (session, _) = crate::inprocess::run_to_end(&cfg);
+        let ours = session.figures();
+        for (j, joint) in outcome.summary.joints.iter().enumerate() {
+            if joint.figures != ours[j] {
+                return Err(CampaignError::Mismatch {
+                    run: r,
+                    detail: format!(
+                        "joint {}: processes {:?}, in-process {:?}",
+                        j + 1,
+                        joint.figures,
+                        ours[j]
+                    ),
+                    dir,
+                });
+            }
+        }
+        std::fs::remove_dir_all(&dir).map_err(io_err(&dir))?;
+        checked.push(r);
+    }
+    let parent = opts.out.join(PROCESSES_DIR);
+    let _ = std::fs::remove_dir(&parent);
+    Ok(checked)
+}
+
+/// Writes `campaign.csv`, the analysis and `campaign.json` for the records of `dir`.
+fn finish(
+    c: &Campaign,
+    dir: &Path,
+    manifest: Manifest,
+    records: BTreeMap<u64, RunRecord>,
+    planned: u64,
+    speed: Option<Speed>,
+    processes_checked: Vec<u64>,
+) -> Result<Outcome, CampaignError> {
+    let rows: Vec<RunRecord> = records.into_values().collect();
+    let csv = dir.join(CAMPAIGN_CSV);
+    write_rows(c, &csv, &rows)?;
+    let mut results = Results {
+        runs_done: rows.len() as u64,
+        runs_planned: planned,
+        speed,
+        processes_checked,
+        cells: analysis::cell_stats(c, &rows),
+        files: vec![CAMPAIGN_CSV.into()],
+        manifest,
+    };
+    results
+        .files
+        .extend(analysis::write(c, &rows, &results, dir)?);
+    let path = dir.join(CAMPAIGN_JSON);
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&results).unwrap_or_default(),
+    )
+    .map_err(io_err(&path))?;
+    Ok(Outcome {
+        results,
+        dir: dir.to_path_buf(),
+    })
+}
+
+/// `supervisor campaign merge`: the shards' rows into one directory, exactly the
+/// `campaign.csv` one machine would have written, and its analysis.
+pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Outcome, CampaignError> {
+    let mut first: Option<(Manifest, Campaign)> = None;
+    let mut records: BTreeMap<u64, RunRecord> = BTreeMap::new();
+    for dir in dirs {
+        let manifest = Manifest::read(dir)?.ok_or_else(|| {
+            CampaignError::BadInput(format!(
+                "{}: no {MANIFEST_JSON}: not a campaign directory",
+                dir.display()
+            ))
+        })?;
+        let campaign = match &first {
+            Some((m, c)) if m.same_campaign(&manifest) => c.clone(),
+            Some(_) => {
+                return Err(CampaignError::BadInput(format!(
+                    "{}: another campaign than {} (file, runs, duration or version differ)",
+                    dir.display(),
+                    dirs[0].display()
+                )))
+            }
+            None => manifest.campaign(&dir.display().to_string())?,
+        };
+        let (rows, _) = read_rows(&campaign, &dir.join(JOURNAL_CSV))?;
+        for r in rows {
+            if !manifest.shard.holds(r.plan.run) {
+                return Err(CampaignError::BadInput(format!(
+                    "{}: run {} is not shard {}/{}'s",
+                    dir.display(),
+                    r.plan.run,
+                    manifest.shard.index,
+                    manifest.shard.count
+                )));
+            }
+            if let Some(old) = records.get(&r.plan.run) {
+                if *old != r {
+                    return Err(CampaignError::BadInput(format!(
+                        "{}: run {} differs from the same run in another directory",
+                        dir.display(),
+                        r.plan.run
+                    )));
+                }
+            }
+            records.insert(r.plan.run, r);
+        }
+        if first.is_none() {
+            first = Some((manifest, campaign));
+        }
+    }
+    let Some((manifest, campaign)) = first else {
+        return Err(CampaignError::BadInput(
+            "campaign merge: give at least one directory".into(),
+        ));
+    };
+    let missing: Vec<u64> = (0..campaign.runs)
+        .filter(|r| !records.contains_key(r))
+        .collect();
+    if let Some(m) = missing.first() {
+        return Err(CampaignError::BadInput(format!(
+            "campaign merge: {} of {} runs are missing (first: run {m}); is a shard unfinished or left out?",
+            missing.len(),
+            campaign.runs
+        )));
+    }
+    let manifest = Manifest {
+        shard: Shard::WHOLE,
+        ..manifest
+    };
+    prepare_dir(out, &manifest)?;
+    let journal = out.join(JOURNAL_CSV);
+    write_rows(&campaign, &journal, records.values())?;
+    finish(
+        &campaign,
+        out,
+        manifest,
+        records,
+        campaign.runs,
+        None,
+        Vec::new(),
+    )
+}
