@@ -693,3 +693,54 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Outcome, CampaignError> {
         Vec::new(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn env<'a>(vars: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
+        move |k| {
+            vars.iter()
+                .find(|(n, _)| *n == k)
+                .map(|(_, v)| v.to_string())
+        }
+    }
+
+    #[test]
+    fn shards_come_from_the_flag_or_the_scheduler() {
+        assert_eq!(Shard::parse(None, env(&[])), Ok(Shard::WHOLE));
+        assert_eq!(
+            Shard::parse(Some("1/4"), env(&[])),
+            Ok(Shard { index: 1, count: 4 })
+        );
+        let slurm = [
+            ("SLURM_ARRAY_TASK_ID", "3"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ];
+        assert_eq!(
+            Shard::parse(None, env(&slurm)),
+            Ok(Shard { index: 2, count: 4 })
+        );
+        assert_eq!(
+            Shard::parse(Some("/8"), env(&slurm)),
+            Ok(Shard { index: 2, count: 8 })
+        );
+        let k8s = [("JOB_COMPLETION_INDEX", "5")];
+        assert_eq!(
+            Shard::parse(Some("/6"), env(&k8s)),
+            Ok(Shard { index: 5, count: 6 })
+        );
+        assert!(Shard::parse(None, env(&k8s))
+            .unwrap_err()
+            .contains("--shard /N"));
+        for bad in ["4/4", "1/0", "x/2", "3", "/2"] {
+            let e = Shard::parse(Some(bad), env(&[])).expect_err(bad);
+            assert!(e.contains("--shard"), "{bad}: {e}");
+        }
+        let shards: Vec<Shard> = (0..3).map(|index| Shard { index, count: 3 }).collect();
+        for r in 0..30 {
+            assert_eq!(shards.iter().filter(|s| s.holds(r)).count(), 1);
+        }
+    }
+}

@@ -894,3 +894,128 @@ fn law_of(v: &RawVary, base: f64) -> Result<Distribution, (&'static str, String,
     }
     Ok(Distribution::List(list))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FILE: &str = r#"
+[campaign]
+seed = 7
+runs = 12
+[base]
+duration_s = 0.01
+[[grid]]
+key = "controller.kind"
+values = ["nafc", "rnc", "none"]
+[[vary]]
+key = "plant.motors.resistance_ohm"
+uniform_percent = 20
+[[vary]]
+key = "controller.nafc.gamma"
+log_uniform = [100.0, 10000.0]
+"#;
+
+    fn resolve(text: &str, runs: Option<u64>) -> Result<Campaign, SpecError> {
+        Campaign::resolve(
+            "test.toml",
+            text,
+            None,
+            Overrides {
+                runs,
+                duration_s: None,
+            },
+        )
+    }
+
+    #[test]
+    fn a_runs_draws_are_a_function_of_the_seed_and_its_index() {
+        let a = resolve(FILE, None).expect("valid");
+        let b = resolve(FILE, None).expect("valid");
+        assert_eq!(a.dims.len(), 4, "an array key is one dimension per element");
+        for r in 0..a.runs {
+            assert_eq!(a.plan(r), b.plan(r));
+        }
+        // Interleaved cells share their sample: the three controllers see the same plants.
+        let (p0, p1, p3) = (a.plan(0), a.plan(1), a.plan(3));
+        assert_eq!((p0.cell, p1.cell, p3.cell), (0, 1, 0));
+        assert_eq!(p0.params, p1.params);
+        assert_ne!(p0.params, p3.params);
+        let other = resolve(&FILE.replace("seed = 7", "seed = 8"), None).expect("valid");
+        assert_ne!(other.plan(0).params, a.plan(0).params);
+        let cfg = a.session(&a.plan(4)).expect("valid run");
+        assert_eq!(
+            cfg.controller.kind,
+            shared_types::config::ControllerKind::Rnc
+        );
+        assert_eq!(cfg.plant.motors.resistance_ohm[1], a.plan(4).params[1]);
+        assert_eq!(cfg.mode, Mode::Lockstep);
+    }
+
+    #[test]
+    fn latin_hypercube_puts_one_draw_in_each_stratum() {
+        let text = FILE.replace("runs = 12", "runs = 300");
+        let c = resolve(&text, None).expect("valid");
+        let n = c.samples() as usize;
+        assert_eq!(n, 100);
+        for (d, dim) in c.dims.iter().enumerate() {
+            let Distribution::Uniform { lo, hi } = dim.law else {
+                continue;
+            };
+            let mut hits = vec![0; n];
+            for s in 0..n as u64 {
+                let x = c.plan(s * c.cells()).params[d];
+                assert!((lo..=hi).contains(&x), "{x} outside [{lo}, {hi}]");
+                hits[(((x - lo) / (hi - lo)) * n as f64).min(n as f64 - 1.0) as usize] += 1;
+            }
+            assert!(hits.iter().all(|&h| h == 1), "{}: {hits:?}", dim.key);
+        }
+        let mc = resolve(
+            &text.replace("[campaign]", "[campaign]\nsampling = \"monte_carlo\""),
+            None,
+        )
+        .expect("valid");
+        assert_ne!(mc.plan(0).params, c.plan(0).params);
+    }
+
+    #[test]
+    fn distributions_map_quantiles() {
+        let n = Distribution::Normal { mean: 2.0, sd: 0.5 };
+        assert!((n.at(0.5) - 2.0).abs() < 1e-12);
+        assert!((n.at(0.975) - (2.0 + 0.5 * 1.959963984540054)).abs() < 1e-9);
+        let l = Distribution::LogUniform { lo: 1.0, hi: 100.0 };
+        assert!((l.at(0.5) - 10.0).abs() < 1e-9);
+        let list = Distribution::List(vec![1.0, 2.0, 3.0]);
+        assert_eq!(
+            [list.at(0.01), list.at(0.5), list.at(0.99)],
+            [1.0, 2.0, 3.0]
+        );
+    }
+
+    #[test]
+    fn bad_campaigns_name_the_key() {
+        for (text, needles) in [
+            ("[campaign]\nrunz = 3", vec!["runz", "line 2"]),
+            ("[[vary]]\nkey = \"plant.motors.resistence_ohm\"\nuniform_percent = 5", vec!["vary[0].key", "resistence_ohm", "not a key"]),
+            ("[[vary]]\nkey = \"controller.kind\"\nuniform_percent = 5", vec!["vary[0].key", "string", "[[grid]]"]),
+            ("[[vary]]\nkey = \"controller.kp\"\nuniform_percent = 5\nuniform = [1.0, 2.0]", vec!["vary[0].key", "exactly one", "uniform_percent, uniform"]),
+            ("[[vary]]\nkey = \"controller.kp\"\nuniform_percent = 150", vec!["vary[0].uniform_percent", "150", "below 100"]),
+            ("[[vary]]\nkey = \"controller.kp\"\nuniform = [3.0, 1.0]", vec!["vary[0].uniform", "low below high"]),
+            ("[[vary]]\nkey = \"plant.viscous_friction_n_m_s\"\nuniform_percent = 10", vec!["vary[0].uniform_percent", "which is 0", "uniform = [lo, hi]"]),
+            ("[[vary]]\nkey = \"controller.kp\"\nuniform = [1.0, 2.0]", vec!["campaign.runs", "must be set"]),
+            ("[[grid]]\nkey = \"controller.kind\"\nvalues = []", vec!["grid[0].values", "at least one"]),
+            ("[base]\nrate_hz = -1.0", vec!["[base]", "rate_hz", "-1"]),
+            ("[campaign]\nruns = 3\n[[vary]]\nkey = \"plant.links.mass_scale[1]\"\nuniform = [-1.0, -0.5]", vec!["run 0", "plant.links.mass_scale[1]", "greater than 0"]),
+        ] {
+            let msg = match resolve(text, None).and_then(|c| (0..c.runs).try_for_each(|r| c.session(&c.plan(r)).map(|_| ())).map(|_| c)) {
+                Ok(_) => panic!("{text:?} was accepted"),
+                Err(e) => e.to_string(),
+            };
+            for n in needles {
+                assert!(msg.contains(n), "{text:?}: {msg:?} lacks {n:?}");
+            }
+        }
+        let msg = resolve(FILE, Some(0)).expect_err("no runs").to_string();
+        assert!(msg.contains("--runs") && msg.contains("from 1"), "{msg}");
+    }
+}

@@ -1,0 +1,307 @@
+//! `supervisor campaign` end to end: the real supervisor runs the committed robustness example
+//! on one machine, as two shards merged, and killed and resumed, and all three give the same
+//! `campaign.csv` byte for byte; its worst run re-run as a session (through the real plant and
+//! controller processes) gives the same max |e|; bad campaigns exit 2 before anything runs;
+//! and `--processes` checks every run bit-identical through the processes.
+
+use stack_tests::*;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn example(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .join("examples/campaigns")
+        .join(name)
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(path)).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The small campaign: 16 runs of 1 s.
+const SMALL: [&str; 4] = ["--runs", "16", "--duration-s", "1"];
+
+fn campaign(args: &[&str]) -> std::process::Output {
+    let mut all = vec!["campaign"];
+    all.extend_from_slice(args);
+    supervisor(&all)
+}
+
+/// Data rows of a journal now (its header excluded).
+fn journal_rows(dir: &Path) -> usize {
+    std::fs::read_to_string(dir.join("runs.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+#[test]
+fn one_machine_two_shards_and_a_resume_write_the_same_csv() {
+    let _ipc = ipc_lock();
+    let scratch = scratch_dir("campaign-three-ways");
+    let file = example("robustness.toml");
+    let file = file.to_str().expect("utf-8 path");
+    let dir = |n: &str| scratch.join(n);
+    let s = |p: &Path| p.to_str().expect("utf-8 path").to_string();
+
+    // One machine.
+    let one = dir("one");
+    let out = campaign(&[&[file][..], &SMALL, &["--out", &s(&one)]].concat());
+    assert_exit(&out, 0);
+
+    // Two shards, merged.
+    for i in 0..2 {
+        let shard = format!("{i}/2");
+        let out = campaign(
+            &[
+                &[file][..],
+                &SMALL,
+                &["--shard", &shard, "--out", &s(&dir(&format!("shard{i}")))],
+            ]
+            .concat(),
+        );
+        assert_exit(&out, 0);
+    }
+    let merged = dir("merged");
+    let out = campaign(&[
+        "merge",
+        &s(&dir("shard0")),
+        &s(&dir("shard1")),
+        "--out",
+        &s(&merged),
+    ]);
+    assert_exit(&out, 0);
+
+    // Killed part way, then the same command again.
+    let resumed = dir("resumed");
+    let args: Vec<String> = [&[file][..], &SMALL, &["--jobs", "1", "--out", &s(&resumed)]]
+        .concat()
+        .iter()
+        .map(|a| a.to_string())
+        .collect();
+    let mut child = Command::new(bin("supervisor"))
+        .arg("campaign")
+        .args(&args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start supervisor");
+    let began = Instant::now();
+    while journal_rows(&resumed) < 4 {
+        assert!(
+            began.elapsed() < Duration::from_secs(120),
+            "no rows journalled"
+        );
+        assert!(
+            child.try_wait().expect("poll").is_none(),
+            "finished before the kill"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().expect("SIGKILL");
+    child.wait().expect("reap");
+    let done = journal_rows(&resumed);
+    assert!(
+        done < 16,
+        "the kill came too late to test a resume ({done} rows)"
+    );
+    assert!(!resumed.join("campaign.csv").exists());
+    let mut again: Vec<&str> = vec!["campaign"];
+    again.extend(args.iter().map(String::as_str));
+    let out = supervisor(&again);
+    assert_exit(&out, 0);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("resuming") && stderr.contains(&format!("{done} of 16 runs done")),
+        "{stderr}"
+    );
+
+    let csv = read(&one.join("campaign.csv"));
+    assert_eq!(csv.lines().count(), 17, "{csv}");
+    assert_eq!(
+        read(&merged.join("campaign.csv")),
+        csv,
+        "two merged shards differ from one machine"
+    );
+    assert_eq!(
+        read(&resumed.join("campaign.csv")),
+        csv,
+        "a resumed campaign differs from one run"
+    );
+
+    // Run 0 went through the real processes and matched, in the one-machine run.
+    let results = json(&one.join("campaign.json"));
+    assert_eq!(
+        results["processes_checked"],
+        serde_json::json!([0]),
+        "{results}"
+    );
+    assert!(
+        results["speed"]["runs_per_s"]
+            .as_f64()
+            .is_some_and(|r| r > 0.0),
+        "{results}"
+    );
+    for svg in ["max_error_distribution.svg", "sensitivity.svg"] {
+        let text = read(&one.join(svg));
+        assert!(text.starts_with("<svg") && text.contains("nafc"), "{svg}");
+    }
+    let md = read(&one.join("campaign.md"));
+    for needle in [
+        "| nafc | 6 |",
+        "| rnc | 5 |",
+        "| none | 5 |",
+        "worst-nafc-1.toml",
+    ] {
+        assert!(md.contains(needle), "campaign.md lacks {needle:?}:\n{md}");
+    }
+
+    // The worst NAFC run, re-run from its session file through the real processes.
+    let worst = one.join("worst-nafc-1.toml");
+    let header = read(&worst);
+    let run: u64 = header
+        .split(", run ")
+        .nth(1)
+        .and_then(|t| t.split(')').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no run index in {header}"));
+    let rerun = dir("rerun");
+    let out = supervisor(&["run", &s(&worst), "--out", &s(&rerun)]);
+    assert_exit(&out, 0);
+    let summary = summary(&rerun);
+    let mut rows = csv.lines();
+    let columns: Vec<&str> = rows.next().expect("header").split(',').collect();
+    let row: Vec<&str> = rows
+        .find(|l| l.starts_with(&format!("{run},")))
+        .expect("the worst run's row")
+        .split(',')
+        .collect();
+    for j in 1..=3 {
+        let col = columns
+            .iter()
+            .position(|c| *c == format!("j{j}_max_abs_error_rad"))
+            .expect("column");
+        let expected: f64 = row[col].parse().expect("number");
+        assert_eq!(
+            max_e(&summary, j - 1),
+            expected,
+            "joint {j} of the worst run re-run"
+        );
+    }
+}
+
+#[test]
+fn every_run_goes_through_the_processes_with_the_flag() {
+    let _ipc = ipc_lock();
+    let scratch = scratch_dir("campaign-processes");
+    let file = scratch.join("small.toml");
+    std::fs::write(
+        &file,
+        "[campaign]\ncheck_processes_every = 0\n[base]\nduration_s = 0.2\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"rnc\", \"none\"]\n",
+    )
+    .expect("write");
+    let before = iceoryx2_resources();
+    let out_dir = scratch.join("out");
+    let out = campaign(&[
+        file.to_str().expect("utf-8"),
+        "--processes",
+        "--out",
+        out_dir.to_str().expect("utf-8"),
+    ]);
+    assert_exit(&out, 0);
+    let results = json(&out_dir.join("campaign.json"));
+    assert_eq!(
+        results["processes_checked"],
+        serde_json::json!([0, 1, 2]),
+        "{results}"
+    );
+    assert!(
+        !out_dir.join("processes").exists(),
+        "matching runs leave no run directory"
+    );
+    assert_eq!(
+        iceoryx2_resources(),
+        before,
+        "the checks left shared memory behind"
+    );
+}
+
+#[test]
+fn bad_campaigns_exit_2_before_anything_runs() {
+    let scratch = scratch_dir("campaign-bad");
+    let cases: &[(&str, &[&str], &[&str])] = &[
+        ("[campaign]\nrunz = 3\n", &[], &["campaign file", "runz", "line 2"]),
+        ("[[vary]]\nkey = \"plant.motors.resistence_ohm\"\nuniform_percent = 5\n[campaign]\nruns = 2\n", &[], &["vary[0].key", "resistence_ohm"]),
+        ("[campaign]\nruns = 4\n[[vary]]\nkey = \"plant.links.mass_scale[1]\"\nuniform = [-1.0, -0.5]\n", &[], &["run 0", "plant.links.mass_scale[1]", "greater than 0"]),
+        ("[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"pid\"]\n", &[], &["run 1", "controller.kind", "pid"]),
+        ("[base]\nduration_s = 0.01\n", &["--shard", "2/2"], &["--shard", "2/2", "I < N"]),
+        ("[base]\nduration_s = 0.01\n", &["--jobs", "0"], &["--jobs", "at least 1"]),
+        ("[base]\nduration_s = 0.01\n", &["--duration-s", "-1"], &["--duration-s", "-1", "greater than 0"]),
+    ];
+    for (i, (text, flags, needles)) in cases.iter().enumerate() {
+        let file = scratch.join(format!("bad{i}.toml"));
+        std::fs::write(&file, text).expect("write");
+        let out_dir = scratch.join(format!("out{i}"));
+        let mut args = vec![file.to_str().expect("utf-8")];
+        args.extend_from_slice(flags);
+        args.extend_from_slice(&["--out", out_dir.to_str().expect("utf-8")]);
+        let out = campaign(&args);
+        assert_exit(&out, 2);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        for n in *needles {
+            assert!(stderr.contains(n), "case {i}: {stderr:?} lacks {n:?}");
+        }
+        assert_eq!(stderr.lines().count(), 1, "case {i}: one line: {stderr}");
+        assert!(
+            !out_dir.exists(),
+            "case {i}: {} was created",
+            out_dir.display()
+        );
+    }
+
+    // Another campaign's directory is refused, and so is an unfinished merge.
+    let a = scratch.join("a.toml");
+    std::fs::write(&a, "[base]\nduration_s = 0.01\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"none\"]\n").expect("write");
+    let out_dir = scratch.join("a-out");
+    let o = out_dir.to_str().expect("utf-8");
+    assert_exit(
+        &campaign(&[a.to_str().expect("utf-8"), "--shard", "0/2", "--out", o]),
+        0,
+    );
+    let b = scratch.join("b.toml");
+    std::fs::write(&b, "[base]\nduration_s = 0.02\n").expect("write");
+    let out = campaign(&[b.to_str().expect("utf-8"), "--out", o]);
+    assert_exit(&out, 2);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("another campaign"),
+        "{out:?}"
+    );
+    let out = campaign(&[
+        "merge",
+        o,
+        "--out",
+        scratch.join("merged").to_str().expect("utf-8"),
+    ]);
+    assert_exit(&out, 2);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("1 of 2 runs are missing") && stderr.contains("run 1"),
+        "{stderr}"
+    );
+    // A journal whose numbers were edited is not this campaign's.
+    let journal = out_dir.join("runs.csv");
+    let text = read(&journal).replacen(",0,0,nafc,", ",0,1,nafc,", 1);
+    std::fs::write(&journal, text).expect("write");
+    let out = campaign(&[a.to_str().expect("utf-8"), "--shard", "0/2", "--out", o]);
+    assert_exit(&out, 2);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("runs.csv: line 2"),
+        "{out:?}"
+    );
+}
