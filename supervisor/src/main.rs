@@ -235,6 +235,13 @@ fn campaign(args: &CampaignArgs) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if args.shard.as_deref().is_none_or(|s| s.starts_with('/')) && shard != Shard::WHOLE {
+        shared_types::errln!(
+            "campaign: shard {}/{} from the scheduler's environment",
+            shard.index,
+            shard.count
+        );
+    }
     let overrides = Overrides {
         runs: args.runs,
         duration_s: args.duration_s,
