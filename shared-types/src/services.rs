@@ -52,20 +52,24 @@ pub const MAX_NODES: usize = 32;
 
 /// Failure to set up or use the session's iceoryx2 ports.
 #[derive(Debug, thiserror::Error)]
-#[error("iceoryx2: {what}: {detail}")]
+#[error("iceoryx2: {what}: {source}")]
 pub struct TransportError {
     /// What was being done.
     pub what: String,
-    /// What iceoryx2 said.
-    pub detail: String,
+    /// What iceoryx2 (or the OS, for the event waiter) said.
+    #[source]
+    pub source: BoxedError,
 }
+
+/// An error of iceoryx2 or the OS, kept whole as the source of a [`TransportError`].
+pub type BoxedError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
 impl TransportError {
     /// Wraps an iceoryx2 error.
-    pub fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
+    pub fn new(what: impl Into<String>, source: impl Into<BoxedError>) -> Self {
         Self {
             what: what.into(),
-            detail: format!("{detail:?}"),
+            source: source.into(),
         }
     }
 }
@@ -158,7 +162,7 @@ fn service_name(name: &str) -> Result<ServiceName, TransportError> {
 /// has not made the service yet, or is making it now), and what iceoryx2 said.
 struct Attempt {
     heals: bool,
-    detail: String,
+    source: BoxedError,
 }
 
 impl Attempt {
@@ -166,7 +170,7 @@ impl Attempt {
         use PublishSubscribeOpenError as E;
         Self {
             heals: matches!(e, E::DoesNotExist | E::HangsInCreation | E::Interrupt),
-            detail: format!("{e:?}"),
+            source: e.into(),
         }
     }
 
@@ -174,14 +178,14 @@ impl Attempt {
         use EventOpenError as E;
         Self {
             heals: matches!(e, E::DoesNotExist | E::HangsInCreation | E::Interrupt),
-            detail: format!("{e:?}"),
+            source: e.into(),
         }
     }
 
-    fn fails(e: impl std::fmt::Debug) -> Self {
+    fn fails(e: impl Into<BoxedError>) -> Self {
         Self {
             heals: false,
-            detail: format!("{e:?}"),
+            source: e.into(),
         }
     }
 }
@@ -204,7 +208,7 @@ fn with_retry<T>(
             Err(e) if e.heals && Instant::now() < deadline => {
                 std::thread::sleep(Duration::from_millis(5))
             }
-            Err(e) => return Err(TransportError::new(what, e.detail)),
+            Err(e) => return Err(TransportError::new(what, e.source)),
         }
     }
 }
