@@ -1,12 +1,13 @@
 //! controller-proc: one or more joints' voltage controllers as a process of a control session.
 
 use clap::Parser;
-use controller_proc::run_loop::{run, ControllerPorts, ControllerResult, Ending, LoopOptions};
+use controller_proc::run_loop::{run, ControllerPorts, LoopOptions};
 use controller_proc::JointController;
 use shared_types::config::FaultConfig;
 use shared_types::files::{self, WriteError};
 use shared_types::latency;
 use shared_types::os::setup_realtime;
+use shared_types::run_dir::{joints_label, ControllerFiles, ControllerResult, Ending};
 use shared_types::{SessionConfig, JOINTS};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -77,12 +78,7 @@ fn main() -> ExitCode {
         .iter()
         .map(|j| JointController::from_config(&cfg, j - 1))
         .collect();
-    let label = joints
-        .iter()
-        .map(|j| j.to_string())
-        .collect::<Vec<_>>()
-        .join("_");
-    let node_name = format!("controller-{}-joint{label}", cli.session);
+    let node_name = format!("controller-{}-joint{}", cli.session, joints_label(&joints));
     let ports = match ControllerPorts::open(
         &cli.session,
         &node_name,
@@ -145,19 +141,11 @@ fn main() -> ExitCode {
         iceoryx2_loans: report.iceoryx2_loans,
         grants,
     };
-    let base = cli
-        .out
-        .join(format!("compute-joint{label}-{}", std::process::id()));
-    let hist = base.with_extension("hist");
-    let json_path = base.with_extension("json");
+    let out = ControllerFiles::new(&cli.out, &joints, result.pid);
     let written = std::fs::create_dir_all(&cli.out)
         .map_err(WriteError::at(&cli.out))
-        .and_then(|_| files::write(&hist, latency::serialize(&report.compute)))
-        .and_then(|_| {
-            let json = serde_json::to_string_pretty(&result)
-                .map_err(|e| WriteError::at(&json_path)(std::io::Error::other(e)))?;
-            files::write(&json_path, json)
-        });
+        .and_then(|_| files::write(&out.hist, latency::serialize(&report.compute)))
+        .and_then(|_| files::write_json(&out.result, &result));
     if let Err(e) = written {
         shared_types::errln!("controller-proc: {e}");
         return ExitCode::FAILURE;

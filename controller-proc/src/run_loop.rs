@@ -18,6 +18,7 @@ use shared_types::messages::{
     SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
+use shared_types::run_dir::Ending;
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -101,17 +102,6 @@ impl ControllerPorts {
             .map(|s| s.map(|s| *s))
             .map_err(|e| TransportError::new("receive sample", e))
     }
-}
-
-/// How the session ended for this controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Ending {
-    /// The plant sent the final sample.
-    Finished,
-    /// The plant said the session was interrupted.
-    Interrupted,
-    /// This process was asked to stop.
-    Stopped,
 }
 
 /// What a controller measured.
@@ -467,43 +457,4 @@ impl Server<'_> {
         }
         Ok(None)
     }
-}
-
-/// What a controller process leaves in the run directory (`compute-joint*.json`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ControllerResult {
-    /// Hosted joints, 1-based.
-    pub joints: Vec<usize>,
-    /// Process id.
-    pub pid: u32,
-    /// How it ended.
-    pub ending: Ending,
-    /// Commands published.
-    pub updates: u64,
-    /// Samples skipped in real time.
-    pub skipped_samples: u64,
-    /// Joints resumed from the plant's record (1-based).
-    pub resumed_joints: Vec<usize>,
-    /// Whether an injected stall happened.
-    pub stalled: bool,
-    /// Outages after which the joints re-entered the trajectory.
-    #[serde(default)]
-    pub reentries: u64,
-    /// Re-entries out of sustained saturation (a limit cycle), all hosted joints.
-    #[serde(default)]
-    pub limit_cycle_reentries: u64,
-    /// Injected stalls that happened.
-    #[serde(default)]
-    pub stalls: u32,
-    /// CPU time of the process, user plus system (s).
-    #[serde(default)]
-    pub cpu_s: f64,
-    /// Heap allocations after the handshake.
-    #[serde(default)]
-    pub loop_allocations: u64,
-    /// iceoryx2 loans after the handshake (one allocation each inside iceoryx2 0.10).
-    #[serde(default)]
-    pub iceoryx2_loans: u64,
-    /// What the OS granted.
-    pub grants: shared_types::os::Grants,
 }

@@ -1,13 +1,14 @@
 //! plant-proc: the simulated arm as a process of a control session, and a model checker.
 
 use clap::{Parser, Subcommand};
-use plant_proc::output::{write_run, PlantResult, TraceWriter, TRACE_FILE};
+use plant_proc::output::{plant_result, write_run, TraceWriter};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
 use shared_types::config::CorePlacement;
 use shared_types::console::print_then;
 use shared_types::files::WriteError;
 use shared_types::os::setup_realtime;
+use shared_types::run_dir::{TimerBaseline, TRACE_FILE};
 use shared_types::SessionConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -128,15 +129,21 @@ fn main() -> ExitCode {
             for b in busy {
                 let _ = b.join();
             }
-            let out = serde_json::json!({
-                "cycles": cfg.cycles(),
-                "busy_threads": busy_threads,
-                "deadline_misses": misses,
-                "wake_jitter": shared_types::latency::LatencySummary::of(&lateness),
-                "cpu_s": shared_types::os::cpu_time_s(),
-                "grants": grants,
-            });
-            print_then("plant-proc", &format!("{out}\n"), ExitCode::SUCCESS)
+            let out = TimerBaseline {
+                cycles: cfg.cycles(),
+                busy_threads,
+                deadline_misses: misses,
+                wake_jitter: shared_types::latency::LatencySummary::of(&lateness),
+                cpu_s: shared_types::os::cpu_time_s(),
+                grants,
+            };
+            match serde_json::to_string(&out) {
+                Ok(json) => print_then("plant-proc", &format!("{json}\n"), ExitCode::SUCCESS),
+                Err(e) => {
+                    shared_types::errln!("plant-proc: timer baseline: {e}");
+                    ExitCode::FAILURE
+                }
+            }
         }
         Command::Run {
             session,
@@ -216,7 +223,7 @@ fn run_plant(
         Err(e) => (None, Some(e.to_string())),
     };
     drop(ports);
-    let result = PlantResult::new(&session, report.as_ref(), error.clone(), grants);
+    let result = plant_result(&session, report.as_ref(), error.clone(), grants);
     let written = trace
         .finish()
         .and_then(|_| write_run(out, report.as_ref(), &result));

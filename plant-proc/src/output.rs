@@ -2,15 +2,16 @@
 //! counters, latency percentiles, what the OS granted), the per-sample trace as CSV, and its
 //! histograms for the supervisor to merge and report.
 
-use crate::run_loop::{LoopReport, PlantEvent};
-use crate::session::TraceRow;
-use crate::session::{JointFigures, PlantSession};
+use crate::run_loop::LoopReport;
+use crate::session::{PlantSession, TraceRow};
 use crate::trace_rows::TraceReader;
-use serde::{Deserialize, Serialize};
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
+use shared_types::run_dir::{
+    JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TRACE_FILE, WAKE_JITTER_HIST,
+};
 use shared_types::NominalModel;
 use shared_types::JOINTS;
 use std::fmt::Write as _;
@@ -19,146 +20,53 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-/// File name of the plant's result in the run directory.
-pub const PLANT_RESULT_FILE: &str = "plant.json";
-/// File name of the per-sample trace.
-pub const TRACE_FILE: &str = "trace.csv";
-/// Serialized (HdrHistogram V2) round-trip histogram.
-pub const ROUND_TRIP_HIST: &str = "round_trip.hist";
-/// Serialized wake-up lateness histogram.
-pub const WAKE_JITTER_HIST: &str = "wake_jitter.hist";
-
-/// Per-joint figures as JSON: summary.json's `joints[i]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct JointResult {
-    /// 1-based joint.
-    pub joint: usize,
-    /// The plant's figures, flattened into the object.
-    #[serde(flatten)]
-    pub figures: JointFigures,
-    /// Commands that missed their deadline.
-    pub deadline_misses: u64,
-}
-
-impl JointResult {
-    fn new(joint: usize, figures: &JointFigures, misses: u64) -> Self {
-        Self {
-            joint: joint + 1,
-            figures: *figures,
-            deadline_misses: misses,
-        }
-    }
-}
-
-/// The plant's account of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PlantResult {
-    /// Cycles N the session asked for.
-    pub cycles: u64,
-    /// Cycles that ran.
-    pub cycles_run: u64,
-    /// Whether a stop request ended it early.
-    pub interrupted: bool,
-    /// What stopped the plant, if it failed.
-    pub error: Option<String>,
-    /// Cycles with at least one missed command.
-    pub deadline_misses: u64,
-    /// Commands refused (non-finite, wrong joint, wrong kind, future cycle).
-    pub rejected_commands: u64,
-    /// Messages refused because their publisher is not the one bound to the joint.
-    #[serde(default)]
-    pub refused_commands: u64,
-    /// Handshakes refused: not from a controller the supervisor started.
-    #[serde(default)]
-    pub refused_handshakes: u64,
-    /// Wake-ups for commands that brought none (a notification flood shows here).
-    #[serde(default)]
-    pub spurious_wakeups: u64,
-    /// Periods the real-time schedule slipped because the plant itself stood still.
-    #[serde(default)]
-    pub slipped_periods: u64,
-    /// Events that did not fit the preallocated list.
-    #[serde(default)]
-    pub events_dropped: u64,
-    /// Commands for an earlier cycle.
-    pub late_commands: u64,
-    /// Voltages clamped to +/-u_max on arrival.
-    pub clamped_commands: u64,
-    /// Real time: samples not published because the plant woke after their deadline.
-    #[serde(default)]
-    pub skipped_samples: u64,
-    /// Wall time of the loop (s).
-    pub wall_s: f64,
-    /// Per-joint figures.
-    pub joints: Vec<JointResult>,
-    /// Sample published to last command received (ns).
-    pub round_trip: LatencySummary,
-    /// Period start lateness (ns), real time only.
-    pub wake_jitter: LatencySummary,
-    /// Controller compute time as carried by the commands (ns).
-    pub controller_compute_reported: LatencySummary,
-    /// What the OS granted the plant.
-    pub grants: Grants,
-    /// Watchdog trips and controller changes.
-    pub events: Vec<PlantEvent>,
-    /// CPU time of the plant process, user plus system (s).
-    pub cpu_s: f64,
-    /// Heap allocations during the cycles.
-    #[serde(default)]
-    pub loop_allocations: u64,
-    /// iceoryx2 loans during the cycles (one allocation each inside iceoryx2 0.10).
-    #[serde(default)]
-    pub iceoryx2_loans: u64,
-    /// CLOCK_MONOTONIC of cycle 0's period start (ns), to place wall-clock events in real time.
-    #[serde(default)]
-    pub cycle0_ns: u64,
-}
-
-impl PlantResult {
-    /// The result of a loop that ran (fully, partly, or until it failed).
-    pub fn new(
-        session: &PlantSession,
-        report: Option<&LoopReport>,
-        error: Option<String>,
-        grants: Grants,
-    ) -> Self {
-        let figures = session.figures();
-        let misses = report.map(|r| r.joint_misses).unwrap_or([0; JOINTS]);
-        Self {
-            cycles: session.cycles(),
-            cycles_run: session.cycle(),
-            interrupted: report.is_some_and(|r| r.interrupted),
-            error,
-            deadline_misses: report.map_or(0, |r| r.deadline_misses),
-            rejected_commands: report.map_or(0, |r| r.rejected_commands),
-            refused_commands: report.map_or(0, |r| r.refused_commands),
-            refused_handshakes: report.map_or(0, |r| r.refused_handshakes),
-            spurious_wakeups: report.map_or(0, |r| r.spurious_wakeups),
-            slipped_periods: report.map_or(0, |r| r.slipped_periods),
-            events_dropped: report.map_or(0, |r| r.events_dropped),
-            late_commands: report.map_or(0, |r| r.late_commands),
-            clamped_commands: report.map_or(0, |r| r.clamped_commands),
-            skipped_samples: report.map_or(0, |r| r.skipped_samples),
-            wall_s: report.map_or(0.0, |r| r.wall_s),
-            joints: (0..JOINTS)
-                .map(|j| JointResult::new(j, &figures[j], misses[j]))
-                .collect(),
-            round_trip: report
-                .map(|r| LatencySummary::of(&r.round_trip))
-                .unwrap_or_default(),
-            wake_jitter: report
-                .map(|r| LatencySummary::of(&r.wake_lateness))
-                .unwrap_or_default(),
-            controller_compute_reported: report
-                .map(|r| LatencySummary::of(&r.controller_compute))
-                .unwrap_or_default(),
-            grants,
-            events: report.map(|r| r.events.clone()).unwrap_or_default(),
-            cpu_s: shared_types::os::cpu_time_s(),
-            loop_allocations: report.map_or(0, |r| r.loop_allocations),
-            iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
-            cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
-        }
+/// The plant's result of a loop that ran (fully, partly, or until it failed).
+pub fn plant_result(
+    session: &PlantSession,
+    report: Option<&LoopReport>,
+    error: Option<String>,
+    grants: Grants,
+) -> PlantResult {
+    let figures = session.figures();
+    let misses = report.map(|r| r.joint_misses).unwrap_or([0; JOINTS]);
+    PlantResult {
+        cycles: session.cycles(),
+        cycles_run: session.cycle(),
+        interrupted: report.is_some_and(|r| r.interrupted),
+        error,
+        deadline_misses: report.map_or(0, |r| r.deadline_misses),
+        rejected_commands: report.map_or(0, |r| r.rejected_commands),
+        refused_commands: report.map_or(0, |r| r.refused_commands),
+        refused_handshakes: report.map_or(0, |r| r.refused_handshakes),
+        spurious_wakeups: report.map_or(0, |r| r.spurious_wakeups),
+        slipped_periods: report.map_or(0, |r| r.slipped_periods),
+        events_dropped: report.map_or(0, |r| r.events_dropped),
+        late_commands: report.map_or(0, |r| r.late_commands),
+        clamped_commands: report.map_or(0, |r| r.clamped_commands),
+        skipped_samples: report.map_or(0, |r| r.skipped_samples),
+        wall_s: report.map_or(0.0, |r| r.wall_s),
+        joints: (0..JOINTS)
+            .map(|j| JointResult {
+                joint: j + 1,
+                figures: figures[j],
+                deadline_misses: misses[j],
+            })
+            .collect(),
+        round_trip: report
+            .map(|r| LatencySummary::of(&r.round_trip))
+            .unwrap_or_default(),
+        wake_jitter: report
+            .map(|r| LatencySummary::of(&r.wake_lateness))
+            .unwrap_or_default(),
+        controller_compute_reported: report
+            .map(|r| LatencySummary::of(&r.controller_compute))
+            .unwrap_or_default(),
+        grants,
+        events: report.map(|r| r.events.clone()).unwrap_or_default(),
+        cpu_s: shared_types::os::cpu_time_s(),
+        loop_allocations: report.map_or(0, |r| r.loop_allocations),
+        iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
+        cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
     }
 }
 
@@ -314,18 +222,14 @@ pub fn write_run(
     result: &PlantResult,
 ) -> Result<(), WriteError> {
     std::fs::create_dir_all(dir).map_err(WriteError::at(dir))?;
-    if let Some(r) = report {
-        files::write(
-            &dir.join(ROUND_TRIP_HIST),
-            latency::serialize(&r.round_trip),
-        )?;
-        files::write(
-            &dir.join(WAKE_JITTER_HIST),
-            latency::serialize(&r.wake_lateness),
-        )?;
-    }
-    let path = dir.join(PLANT_RESULT_FILE);
-    let json = serde_json::to_string_pretty(result)
-        .map_err(|e| WriteError::at(&path)(std::io::Error::other(e)))?;
-    files::write(&path, json)
+    // Empty when the loop never ran: every run directory holds both.
+    let empty = latency::new_histogram();
+    let (round_trip, wake_lateness) =
+        report.map_or((&empty, &empty), |r| (&r.round_trip, &r.wake_lateness));
+    files::write(&dir.join(ROUND_TRIP_HIST), latency::serialize(round_trip))?;
+    files::write(
+        &dir.join(WAKE_JITTER_HIST),
+        latency::serialize(wake_lateness),
+    )?;
+    files::write_json(&dir.join(PLANT_RESULT_FILE), result)
 }

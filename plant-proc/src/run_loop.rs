@@ -23,6 +23,7 @@ use shared_types::messages::{
     SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
+use shared_types::run_dir::{PlantEvent, PlantEventKind};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use shared_types::{SessionConfig, JOINTS};
 use std::cell::Cell;
@@ -113,44 +114,6 @@ pub struct LoopReport {
 
 /// Most events a run records; the list is allocated before the first cycle.
 pub const MAX_EVENTS: usize = 1024;
-
-/// What happened to a joint's command stream, as the plant saw it.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlantEventKind {
-    /// No valid command for `watchdog_periods` periods: the safe action applies.
-    WatchdogTripped,
-    /// Valid commands are back (the controller answers again; whether the joint tracks again
-    /// is the supervisor's recovery figure).
-    WatchdogCleared,
-    /// A restarted controller's Rejoin was answered with the joint's record.
-    ResumeSent,
-    /// The first command accepted from a controller process (at the start, and after a restart).
-    ControllerChanged,
-    /// The plant itself stood still (stopped or descheduled) for `periods` periods; the
-    /// schedule slipped by them instead of integrating them open loop (joint 0: every joint).
-    PlantStalled,
-}
-
-/// One event of a run.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct PlantEvent {
-    /// What happened.
-    pub kind: PlantEventKind,
-    /// 1-based joint (0 for the plant itself).
-    pub joint: usize,
-    /// Cycle k it happened in.
-    pub cycle: u64,
-    /// Simulated time t_k (s).
-    pub t_s: f64,
-    /// CLOCK_MONOTONIC when the plant saw it (ns).
-    pub wall_ns: u64,
-    /// Process id of the controller concerned (0 if unknown).
-    pub pid: u32,
-    /// `PlantStalled`: the periods the schedule slipped.
-    #[serde(default)]
-    pub periods: u64,
-}
 
 /// How the loop waits, derived from the session.
 #[derive(Debug, Clone, Copy)]

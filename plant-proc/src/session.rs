@@ -8,6 +8,7 @@ use crate::trace_rows::{TraceReader, TraceRows};
 use nalgebra::Vector3;
 use shared_types::config::SafeAction;
 use shared_types::messages::ADAPTIVE_PARAMETERS;
+use shared_types::run_dir::JointFigures;
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS, PAPER_MOTOR};
 
 /// The plant state published at sample k.
@@ -58,27 +59,6 @@ struct FineStats {
     abs_error_integral: f64,
     max_abs_estimation_error: f64,
     max_abs_estimation_error_after_0p5: f64,
-}
-
-/// Per-joint figures of a finished session.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct JointFigures {
-    /// max |e| over the recorded samples k = 0..N (rad).
-    pub max_abs_error_rad: f64,
-    /// Time mean of |e| over [0, D] from the samples, trapezoidal (rad).
-    pub mean_abs_error_rad: f64,
-    /// max |e| at every integration step and t = D (rad), the reference's grid.
-    pub max_abs_error_fine_rad: f64,
-    /// Trapezoidal time mean of |e| on the integration grid (rad).
-    pub mean_abs_error_fine_rad: f64,
-    /// max |F - F^| at the start of every integration step (V).
-    pub max_abs_estimation_error_v: f64,
-    /// The same after t = 0.5 s (V).
-    pub max_abs_estimation_error_after_0p5_v: f64,
-    /// max |v| over the commands k < N (V).
-    pub max_abs_voltage_v: f64,
-    /// Commands k < N that saturated.
-    pub saturated_samples: u64,
 }
 
 /// Why the plant stopped a session.

@@ -28,3 +28,10 @@ impl WriteError {
 pub fn write(path: &Path, contents: impl AsRef<[u8]>) -> Result<(), WriteError> {
     std::fs::write(path, contents).map_err(WriteError::at(path))
 }
+
+/// Writes `value` as pretty JSON to `path`, the form of every result in the run directory.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), WriteError> {
+    let json = serde_json::to_string_pretty(value)
+        .map_err(|e| WriteError::at(path)(std::io::Error::other(e)))?;
+    write(path, json)
+}

@@ -52,6 +52,37 @@ impl LatencySummary {
     }
 }
 
+/// One step of a histogram's percentile distribution, as HdrHistogram's Java
+/// `outputPercentileDistribution` lists it with 5 ticks per half distance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PercentileStep {
+    /// The highest value equivalent to the step's (ns).
+    pub value_ns: u64,
+    /// The quantile reached, 0..=1.
+    pub quantile: f64,
+    /// Values recorded up to here.
+    pub total: u64,
+}
+
+/// The percentile distribution of `h` (empty for an empty histogram), what both the `.hgrm`
+/// text and the latency plot show.
+pub fn percentile_steps(h: &Histogram<u64>) -> Vec<PercentileStep> {
+    if h.is_empty() {
+        return Vec::new();
+    }
+    let mut total = 0u64;
+    h.iter_quantiles(5)
+        .map(|v| {
+            total += v.count_since_last_iteration();
+            PercentileStep {
+                value_ns: h.highest_equivalent(v.value_iterated_to()),
+                quantile: v.quantile_iterated_to(),
+                total,
+            }
+        })
+        .collect()
+}
+
 /// HdrHistogram's percentile distribution text (`.hgrm`), values in microseconds, as its
 /// Java `outputPercentileDistribution(out, 5, 1000.0)` writes it, so its plotter reads it.
 pub fn to_hgrm(h: &Histogram<u64>) -> String {
@@ -62,21 +93,17 @@ pub fn to_hgrm(h: &Histogram<u64>) -> String {
         "{:>12} {:>14} {:>10} {:>14}\n",
         "Value", "Percentile", "TotalCount", "1/(1-Percentile)"
     );
-    if !h.is_empty() {
-        let mut total = 0u64;
-        for v in h.iter_quantiles(5) {
-            total += v.count_since_last_iteration();
-            let q = v.quantile_iterated_to();
-            let value = h.highest_equivalent(v.value_iterated_to()) as f64 / scale;
-            if q < 1.0 {
-                let _ = writeln!(
-                    out,
-                    "{value:12.3} {q:2.12} {total:10} {:14.2}",
-                    1.0 / (1.0 - q)
-                );
-            } else {
-                let _ = writeln!(out, "{value:12.3} {q:2.12} {total:10}");
-            }
+    for step in percentile_steps(h) {
+        let (q, total) = (step.quantile, step.total);
+        let value = step.value_ns as f64 / scale;
+        if q < 1.0 {
+            let _ = writeln!(
+                out,
+                "{value:12.3} {q:2.12} {total:10} {:14.2}",
+                1.0 / (1.0 - q)
+            );
+        } else {
+            let _ = writeln!(out, "{value:12.3} {q:2.12} {total:10}");
         }
     }
     let (mean, sd, max) = if h.is_empty() {
@@ -108,11 +135,12 @@ pub fn serialize(h: &Histogram<u64>) -> Vec<u8> {
     buf
 }
 
+/// Why bytes are not a serialized histogram.
+pub type HistogramError = hdrhistogram::serialization::DeserializeError;
+
 /// The inverse of [`serialize`].
-pub fn deserialize(bytes: &[u8]) -> Result<Histogram<u64>, String> {
-    Deserializer::new()
-        .deserialize(&mut &bytes[..])
-        .map_err(|e| format!("{e:?}"))
+pub fn deserialize(bytes: &[u8]) -> Result<Histogram<u64>, HistogramError> {
+    Deserializer::new().deserialize(&mut &bytes[..])
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@ pub mod latency;
 pub mod messages;
 pub mod motor;
 pub mod os;
+pub mod run_dir;
 pub mod services;
 pub mod trajectory;
 

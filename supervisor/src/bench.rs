@@ -9,6 +9,7 @@ use crate::run::{io_err, run_session, RunError};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
+use shared_types::run_dir::TimerBaseline;
 use shared_types::SessionConfig;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -185,6 +186,20 @@ fn machine() -> String {
     )
 }
 
+/// Why the timer baseline could not be measured.
+#[derive(Debug, thiserror::Error)]
+pub enum TimerBaselineError {
+    /// plant-proc could not be started.
+    #[error("timer baseline: cannot start plant-proc: {0}")]
+    Spawn(#[source] std::io::Error),
+    /// plant-proc failed.
+    #[error("timer baseline: {0}")]
+    Failed(String),
+    /// What it printed is not a timer baseline.
+    #[error("timer baseline: {0}")]
+    Output(#[source] shared_types::run_dir::ResultError),
+}
+
 fn timer_baseline(
     cfg: &SessionConfig,
     dir: &Path,
@@ -192,7 +207,7 @@ fn timer_baseline(
     busy_threads: usize,
 ) -> Result<TimerRow, RunError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let path = dir.join("timer.toml");
+    let path = dir.join(shared_types::run_dir::TIMER_SESSION_FILE);
     std::fs::write(&path, cfg.to_toml_string()).map_err(io_err(&path))?;
     let exe = crate::launch::executable("plant-proc")?;
     let out = std::process::Command::new(exe)
@@ -204,24 +219,25 @@ fn timer_baseline(
             &busy_threads.to_string(),
         ])
         .output()
-        .map_err(|e| RunError::Failed(format!("timer baseline: {e}")))?;
+        .map_err(TimerBaselineError::Spawn)?;
     if !out.status.success() {
-        return Err(RunError::Failed(format!(
-            "timer baseline: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        )));
+        return Err(TimerBaselineError::Failed(
+            String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        )
+        .into());
     }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .map_err(|e| RunError::Failed(format!("timer baseline output: {e}")))?;
-    let cycles = v["cycles"].as_u64().unwrap_or(1).max(1);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let baseline: TimerBaseline =
+        shared_types::run_dir::parse_result(Path::new("plant-proc timer-baseline"), &stdout)
+            .map_err(TimerBaselineError::Output)?;
     Ok(TimerRow {
         rate_hz: cfg.rate_hz,
         pacing: cfg.realtime.pacing(),
         cores: cfg.realtime.cores,
         round,
         busy_threads,
-        miss_rate: v["deadline_misses"].as_u64().unwrap_or(0) as f64 / cycles as f64,
-        wake_jitter: serde_json::from_value(v["wake_jitter"].clone()).unwrap_or_default(),
+        miss_rate: baseline.miss_rate(),
+        wake_jitter: baseline.wake_jitter,
     })
 }
 
@@ -244,7 +260,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     lock_cfg.realtime.nice = plan.nice;
     shared_types::errln!("bench: in-process lockstep baseline ...");
     let t0 = std::time::Instant::now();
-    run_in_process(&lock_cfg).map_err(|e| RunError::Failed(e.to_string()))?;
+    run_in_process(&lock_cfg)?;
     let in_wall = t0.elapsed().as_secs_f64();
     let in_cps = lock_cfg.cycles() as f64 / in_wall;
     let mut lockstep = Vec::new();
@@ -337,10 +353,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         timer,
         realtime,
     };
-    let json =
-        serde_json::to_string_pretty(&report).map_err(|e| RunError::Failed(e.to_string()))?;
-    let json_path = plan.dir.join("bench.json");
-    std::fs::write(&json_path, json).map_err(io_err(&json_path))?;
+    shared_types::files::write_json(&plan.dir.join("bench.json"), &report)?;
     let md_path = plan.dir.join("bench.md");
     std::fs::write(&md_path, render_markdown(&report)).map_err(io_err(&md_path))?;
     Ok(report)

@@ -166,14 +166,10 @@ fn verdict(s: &Summary, u_max_v: f64) -> Verdict {
 
 /// max |e| of a joint over t >= `from_s` in a run's trace (rad).
 fn max_error_from(run_dir: &Path, joint: usize, from_s: f64) -> Result<f64, RunError> {
-    let trace = Trace::read(&run_dir.join(plant_proc::output::TRACE_FILE))
-        .map_err(|e| RunError::Failed(e.to_string()))?;
-    let (Some(t), Some(e)) = (trace.column("t_s"), trace.column(&format!("e{joint}_rad"))) else {
-        return Err(RunError::Failed(format!(
-            "{}: trace has no t_s or e{joint}_rad",
-            run_dir.display()
-        )));
-    };
+    let path = run_dir.join(shared_types::run_dir::TRACE_FILE);
+    let trace = Trace::read(&path)?;
+    let t = trace.required_column(&path, "t_s")?;
+    let e = trace.required_column(&path, &format!("e{joint}_rad"))?;
     Ok(t.iter()
         .zip(e)
         .filter(|(ti, _)| **ti >= from_s)
@@ -189,14 +185,12 @@ pub fn run_compare(
 ) -> Result<CompareReport, RunError> {
     let began = std::time::Instant::now();
     crate::run::check_run_dir(dir)?;
-    std::fs::create_dir_all(dir)
-        .map_err(|e| RunError::Failed(format!("{}: {e}", dir.display())))?;
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let u_max_v = shared_types::PAPER_MOTOR.max_voltage_v;
     let mut runs: Vec<(Scenario, Summary, PathBuf)> = Vec::new();
     for s in SCENARIOS {
         let cfg = scenario_config(&s, rate_hz, start);
-        cfg.validate()
-            .map_err(|e| RunError::Failed(e.to_string()))?;
+        cfg.validate()?;
         let run_dir = dir.join(s.name);
         shared_types::errln!(
             "compare: running {} ({:?}) at {rate_hz} Hz ...",
@@ -290,10 +284,7 @@ pub fn run_compare(
         sim3r,
     );
     // Fig. 10: NAFC against RNC on joint 2 under the step.
-    let load = |p: &Path| {
-        Trace::read(&p.join(plant_proc::output::TRACE_FILE))
-            .map_err(|e| RunError::Failed(e.to_string()))
-    };
+    let load = |p: &Path| Trace::read(&p.join(shared_types::run_dir::TRACE_FILE));
     let (tn, tr) = (load(&sim3n.2)?, load(&sim3r.2)?);
     if let Err(e) = plots::compare_joint_error(
         ("NAFC", &tn),
@@ -310,10 +301,7 @@ pub fn run_compare(
         dir: dir.display().to_string(),
         wall_s: began.elapsed().as_secs_f64(),
     };
-    let json =
-        serde_json::to_string_pretty(&report).map_err(|e| RunError::Failed(e.to_string()))?;
-    let json_path = dir.join("compare.json");
-    std::fs::write(&json_path, json).map_err(io_err(&json_path))?;
+    shared_types::files::write_json(&dir.join("compare.json"), &report)?;
     let md_path = dir.join("compare.md");
     std::fs::write(&md_path, render_markdown(&report)).map_err(io_err(&md_path))?;
     Ok(report)

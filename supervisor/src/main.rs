@@ -2,12 +2,13 @@
 
 use clap::Parser;
 use shared_types::console::print_then;
+use shared_types::run_dir::{REPORT_FILE, RUN_FILE};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use supervisor::cli::{BenchArgs, CompareArgs};
 use supervisor::cli::{Cli, Command, RunArgs};
-use supervisor::report::{render, REPORT_FILE, RUN_FILE};
+use supervisor::report::render;
 use supervisor::run::{run_session, stderr_is_terminal};
 
 fn main() -> ExitCode {

@@ -1,5 +1,5 @@
 //! SVG plots of a run: the paper's figures from `trace.csv`, and latency percentile
-//! curves from the `.hgrm` files.
+//! curves from the run's serialized histograms.
 //!
 //! | function | file | paper |
 //! |---|---|---|
@@ -19,6 +19,7 @@ use crate::trace::{Trace, TraceError};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
+use shared_types::latency;
 use std::path::{Path, PathBuf};
 
 /// The command limit u_max (Table 4), drawn on the voltage plot when it is approached.
@@ -63,15 +64,14 @@ pub enum PlotError {
     /// The trace lacks a column the plot needs.
     #[error("trace has no column `{0}`")]
     MissingColumn(String),
-    /// A `.hgrm` line is not a percentile row.
-    #[error("{}:{line}: {message}", path.display())]
-    Hgrm {
+    /// A histogram file is not a serialized histogram.
+    #[error("{}: {source}", path.display())]
+    Histogram {
         /// The file.
         path: PathBuf,
-        /// 1-based line number.
-        line: usize,
-        /// What is wrong.
-        message: String,
+        /// What HdrHistogram said.
+        #[source]
+        source: shared_types::latency::HistogramError,
     },
     /// There is nothing to draw.
     #[error("{0}: nothing to plot")]
@@ -151,52 +151,21 @@ pub fn decimate(x: &[f64], y: &[f64], buckets: usize) -> Vec<(f64, f64)> {
 }
 
 // ---------------------------------------------------------------------------------
-// .hgrm
+// histograms
 
-/// Reads an HdrHistogram percentile file (`Value Percentile TotalCount 1/(1-Percentile)`
-/// rows after a header, `#[...` footer lines) into `(value in the file's unit, here
-/// microseconds, percentile in 0..=1)`. An empty histogram gives an empty list.
-pub fn read_hgrm(path: &Path) -> Result<Vec<(f64, f64)>, PlotError> {
-    let text = shared_types::input::read_text(path, crate::report::RUN_FILE)?;
-    parse_hgrm(&text).map_err(|(line, message)| PlotError::Hgrm {
+/// Reads a serialized (HdrHistogram V2) histogram of the run directory into its
+/// percentile curve: `(latency in microseconds, percentile in 0..=1)`. An empty histogram
+/// gives an empty list.
+pub fn read_percentiles(path: &Path) -> Result<Vec<(f64, f64)>, PlotError> {
+    let bytes = shared_types::input::read_bytes(path, shared_types::run_dir::RUN_FILE)?;
+    let h = latency::deserialize(&bytes).map_err(|source| PlotError::Histogram {
         path: path.to_path_buf(),
-        line,
-        message,
-    })
-}
-
-/// [`read_hgrm`] on text; errors are `(1-based line, message)`.
-pub fn parse_hgrm(text: &str) -> Result<Vec<(f64, f64)>, (usize, String)> {
-    let mut rows = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line_no = i + 1;
-        let line = raw.trim();
-        if line.is_empty() || line.starts_with('#') || line.starts_with("Value") {
-            continue;
-        }
-        let fields: Vec<&str> = line.split_whitespace().collect();
-        if !(3..=4).contains(&fields.len()) {
-            return Err((
-                line_no,
-                format!("expected 3 or 4 fields, found {}", fields.len()),
-            ));
-        }
-        let num = |k: usize, what: &str| -> Result<f64, (usize, String)> {
-            fields[k]
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| (line_no, format!("{what} `{}` is not a number", fields[k])))
-        };
-        let value = num(0, "value")?;
-        let p = num(1, "percentile")?;
-        num(2, "total count")?;
-        if !(0.0..=1.0).contains(&p) {
-            return Err((line_no, format!("percentile {p} is outside 0..1")));
-        }
-        rows.push((value, p));
-    }
-    Ok(rows)
+        source,
+    })?;
+    Ok(latency::percentile_steps(&h)
+        .into_iter()
+        .map(|s| (s.value_ns as f64 / 1e3, s.quantile))
+        .collect())
 }
 
 // ---------------------------------------------------------------------------------
@@ -765,20 +734,20 @@ pub fn compare_joint_error(
     write_svg(out_path, None, &[panel])
 }
 
-/// Percentile curves of `.hgrm` files, drawn the way HdrHistogram's own plotter draws
+/// Percentile curves of histogram files, drawn the way HdrHistogram's own plotter draws
 /// them: x = percentile on a logarithmic 1/(1-p) axis (0%, 90%, 99%, 99.9%, ...), y =
 /// latency in microseconds, one series per file. The y axis turns logarithmic when the
 /// curves span more than two decades (then it says so). Empty files are skipped; if
 /// all are empty, this is [`PlotError::NoData`].
 pub fn latency_percentiles(
-    hgrm_files: &[(&str, &Path)],
+    histograms: &[(&str, &Path)],
     out_path: &Path,
 ) -> Result<PathBuf, PlotError> {
     let mut curves = Vec::new();
-    for (label, path) in hgrm_files {
+    for (label, path) in histograms {
         // The p = 1 row (the maximum) has no finite 1/(1-p); the row before it already
         // holds the maximum value.
-        let pts: Vec<(f64, f64)> = read_hgrm(path)?
+        let pts: Vec<(f64, f64)> = read_percentiles(path)?
             .into_iter()
             .filter(|&(_, p)| p < 1.0)
             .map(|(v, p)| ((1.0 / (1.0 - p)).log10(), v))
@@ -839,46 +808,15 @@ pub fn latency_percentiles(
     write_svg(out_path, None, &[panel])
 }
 
-/// The `.hgrm` files of a run directory that hold at least one percentile row, with
-/// labels: round trip, controller compute and wake-up lateness first, then any others
-/// by name.
-pub fn run_hgrm_files(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotError> {
-    const KNOWN: [(&str, &str); 3] = [
-        ("round_trip.hgrm", "round trip"),
-        ("controller_compute.hgrm", "controller compute"),
-        ("wake_jitter.hgrm", "wake-up lateness"),
-    ];
-    let entries = std::fs::read_dir(run_dir).map_err(|source| PlotError::Io {
-        path: run_dir.to_path_buf(),
-        source,
-    })?;
-    let mut names: Vec<String> = entries
-        .filter_map(Result::ok)
-        .filter(|e| e.path().is_file())
-        .filter_map(|e| e.file_name().into_string().ok())
-        .filter(|n| n.ends_with(".hgrm"))
-        .collect();
-    names.sort_by_key(|n| {
-        (
-            KNOWN
-                .iter()
-                .position(|(k, _)| k == n)
-                .unwrap_or(KNOWN.len()),
-            n.clone(),
-        )
-    });
+/// The histograms of a run directory that hold at least one value, with labels: round
+/// trip, controller compute and wake-up lateness, in that order.
+pub fn run_histograms(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotError> {
     let mut out = Vec::new();
-    for name in names {
-        let path = run_dir.join(&name);
-        if read_hgrm(&path)?.is_empty() {
-            continue;
+    for (name, label) in shared_types::run_dir::HISTOGRAMS {
+        let path = run_dir.join(name);
+        if path.is_file() && !read_percentiles(&path)?.is_empty() {
+            out.push((label.to_string(), path));
         }
-        let label = KNOWN
-            .iter()
-            .find(|(k, _)| *k == name)
-            .map(|(_, l)| l.to_string())
-            .unwrap_or_else(|| name.trim_end_matches(".hgrm").replace('_', " "));
-        out.push((label, path));
     }
     Ok(out)
 }
@@ -886,10 +824,10 @@ pub fn run_hgrm_files(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotErro
 /// Every plot that applies to a run directory, written into it: from `trace.csv` (if
 /// present) the tracking error, voltages, and for joint 2 the uncertainty and (when
 /// any is non-zero, i.e. NAFC ran) the adaptive parameters; and the latency
-/// percentiles of the non-empty `.hgrm` files. Returns the files written.
+/// percentiles of the non-empty histograms. Returns the files written.
 pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let mut out = Vec::new();
-    let trace_path = run_dir.join("trace.csv");
+    let trace_path = run_dir.join(shared_types::run_dir::TRACE_FILE);
     if trace_path.is_file() {
         let trace = Trace::read(&trace_path)?;
         if !trace.is_empty() {
@@ -909,7 +847,7 @@ pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             }
         }
     }
-    let files = run_hgrm_files(run_dir)?;
+    let files = run_histograms(run_dir)?;
     if !files.is_empty() {
         let refs: Vec<(&str, &Path)> = files
             .iter()

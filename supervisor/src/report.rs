@@ -1,25 +1,11 @@
 //! summary.json (SPEC §6's keys and more) and the report printed at the end of a run.
 
-use controller_proc::run_loop::ControllerResult;
-use plant_proc::output::JointResult;
 use serde::{Deserialize, Serialize};
 use shared_types::config::{ControllerKind, FaultConfig, Mode, SafeAction, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
 use shared_types::os::Grants;
+use shared_types::run_dir::{ControllerResult, JointResult};
 use std::fmt::Write as _;
-
-/// File name of the summary in the run directory.
-pub const SUMMARY_FILE: &str = "summary.json";
-/// File name of the markdown report in the run directory.
-pub const REPORT_FILE: &str = "report.md";
-
-/// What the supervisor reads back from a run directory (results, histograms, report.md).
-/// The largest a valid session writes is plant.json with an event per watchdog trip, at most
-/// one per cycle and joint: 3 x 1e6 events of under 80 bytes, within this cap.
-pub const RUN_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
-    what: "run file",
-    max_bytes: 256 << 20,
-};
 
 /// The three latencies every run measures (ns).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

@@ -5,19 +5,25 @@ use crate::launch::{self, controller_args, controller_groups, describe, Process}
 use crate::placement;
 use crate::recovery::Tracking;
 use crate::report::FaultReport;
-use crate::report::{Latencies, ProcessGrants, Refused, Summary, RUN_FILE, SUMMARY_FILE};
-use crate::trace::Trace;
-use controller_proc::run_loop::ControllerResult;
-use plant_proc::output::{PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, WAKE_JITTER_HIST};
-use plant_proc::run_loop::PlantEventKind;
-use shared_types::config::{CorePlacement, FaultConfig, Mode};
-use shared_types::latency::{self, LatencySummary};
+use crate::report::{Latencies, ProcessGrants, Refused, Summary};
+use crate::trace::{Trace, TraceError};
+use hdrhistogram::Histogram;
+use shared_types::config::{ConfigError, CorePlacement, FaultConfig, Mode};
+use shared_types::files::WriteError;
+use shared_types::input::ReadError;
+use shared_types::latency::{self, HistogramError, LatencySummary};
 use shared_types::os::{monotonic_ns, OffCore};
+use shared_types::run_dir::{
+    self, ControllerFiles, ControllerResult, PlantEventKind, PlantResult, ResultError,
+    CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST, RUN_FILE, SESSION_FILE,
+    SUMMARY_FILE, TRACE_FILE, WAKE_JITTER_HIST,
+};
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::{SessionConfig, JOINTS};
 use std::io::{IsTerminal, Write};
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
+use std::process::ExitStatus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -35,9 +41,38 @@ pub enum RunError {
         /// What the OS said.
         source: std::io::Error,
     },
-    /// A process failed; the summary, if any, says what ran.
-    #[error("{0}")]
-    Failed(String),
+    /// A result could not be written.
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    /// A process failed; the summary in the run directory says what ran.
+    #[error("{failure} (what ran is in {})", run_dir.display())]
+    Process {
+        /// What failed.
+        failure: Box<Failure>,
+        /// The run directory.
+        run_dir: PathBuf,
+    },
+    /// What the processes left could not be read back (after a failure, if any).
+    #[error("{}{source}", failure.as_ref().map(|f| format!("{f}; ")).unwrap_or_default())]
+    Results {
+        /// The process failure that came first, if any.
+        failure: Option<Box<Failure>>,
+        /// What could not be read.
+        #[source]
+        source: Box<SummaryError>,
+    },
+    /// A trace could not be read, or lacks a column a figure needs.
+    #[error(transparent)]
+    Trace(#[from] TraceError),
+    /// A built-in session (compare, bench) is not valid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The in-process loop stopped.
+    #[error(transparent)]
+    InProcess(#[from] plant_proc::session::SessionError),
+    /// The timer baseline could not be measured.
+    #[error(transparent)]
+    TimerBaseline(#[from] crate::bench::TimerBaselineError),
     /// The user asked for something that cannot be done; nothing was started.
     #[error("{0}")]
     BadInput(String),
@@ -56,6 +91,90 @@ impl RunError {
             _ => 1,
         }
     }
+}
+
+/// What ended a session early, found while watching its processes.
+#[derive(Debug, thiserror::Error)]
+pub enum Failure {
+    /// The plant exited with a failure.
+    #[error("plant-proc ended with {status}: {log}")]
+    Plant {
+        /// How it ended.
+        status: String,
+        /// The end of its log.
+        log: String,
+    },
+    /// A controller died once more than the restarts allow.
+    #[error("{label} (pid {pid}) ended with {status} before the session ended, and {max_restarts} restarts are used up: {log}")]
+    RestartsUsedUp {
+        /// Which controller.
+        label: String,
+        /// Its process id.
+        pid: u32,
+        /// How it ended.
+        status: String,
+        /// The restarts the session allows.
+        max_restarts: u32,
+        /// The end of its log.
+        log: String,
+    },
+    /// A replacement controller could not be started.
+    #[error("cannot restart {label}: {source}")]
+    Restart {
+        /// Which controller.
+        label: String,
+        /// Why.
+        #[source]
+        source: launch::LaunchError,
+    },
+}
+
+/// Why the results of a run could not be read back.
+#[derive(Debug, thiserror::Error)]
+pub enum SummaryError {
+    /// The plant wrote no result: it did not get to its end.
+    #[error("the plant left no result ({source}); its log: {log}")]
+    NoPlantResult {
+        /// Why it could not be read.
+        #[source]
+        source: ReadError,
+        /// The end of the plant's log.
+        log: String,
+    },
+    /// A result file is missing or corrupt.
+    #[error(transparent)]
+    Result(#[from] ResultError),
+    /// A histogram file is missing or unreadable.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// A histogram file is not a histogram.
+    #[error("{}: {source}", path.display())]
+    Histogram {
+        /// The file.
+        path: PathBuf,
+        /// What HdrHistogram said.
+        #[source]
+        source: HistogramError,
+    },
+    /// A controller that ended normally left no result.
+    #[error(
+        "{} (pid {pid}) ended with {status} but left no result: {source}",
+        label
+    )]
+    NoControllerResult {
+        /// Which controller.
+        label: String,
+        /// Its process id.
+        pid: u32,
+        /// How it ended.
+        status: String,
+        /// Why its result could not be read.
+        #[source]
+        source: ResultError,
+    },
+    /// A derived file could not be written.
+    #[error(transparent)]
+    Write(#[from] WriteError),
 }
 
 /// Refuses a run directory that already holds files (a run never mixes with an older one), or
@@ -128,6 +247,29 @@ struct ControllerSlot {
     joints: Vec<usize>,
     process: Process,
     restarts: u32,
+    /// The processes it replaced: pid and exit status.
+    replaced: Vec<(u32, ExitStatus)>,
+}
+
+/// Whether a dead controller was replaced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Replacement {
+    /// Not decided yet.
+    Pending,
+    /// A replacement runs under this pid.
+    Started(u32),
+    /// None will be: the restarts are used up, or it could not be started.
+    None,
+}
+
+impl Replacement {
+    /// The replacement's pid, if one was started.
+    pub fn pid(self) -> Option<u32> {
+        match self {
+            Replacement::Started(pid) => Some(pid),
+            _ => None,
+        }
+    }
 }
 
 /// A controller the supervisor killed (fault injection) or found dead, and its replacement.
@@ -145,8 +287,8 @@ pub struct RestartRecord {
     pub ended: String,
     /// The dead process.
     pub old_pid: u32,
-    /// Its replacement, if one was started.
-    pub new_pid: Option<u32>,
+    /// Its replacement.
+    pub replacement: Replacement,
 }
 
 /// Runs `cfg` to its end (or until `stop`), returning the summary of what ran.
@@ -185,7 +327,7 @@ pub fn run_session(
     });
     check_run_dir(&run_dir)?;
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
-    let config_path = run_dir.join("session.toml");
+    let config_path = run_dir.join(SESSION_FILE);
     std::fs::write(&config_path, cfg.to_toml_string()).map_err(io_err(&config_path))?;
     let launcher = Launcher {
         plant_exe: launch::executable("plant-proc")?,
@@ -209,6 +351,7 @@ pub fn run_session(
                 joints: group,
                 process,
                 restarts: 0,
+                replaced: Vec::new(),
             }),
             Err(e) => {
                 plant.kill();
@@ -247,30 +390,29 @@ pub fn run_session(
     // Whatever a killed process left in shared memory goes now, not at the next run.
     services::cleanup_dead_nodes();
 
-    let summary = summarise(
-        cfg,
-        &session,
-        &run_dir,
-        &plant,
-        &restarts,
-        failure.clone(),
-        stop.load(Ordering::Relaxed),
-    );
+    let summary = read_results(&run_dir, &plant, &mut slots).map(|results| {
+        summarise(
+            cfg,
+            &session,
+            &run_dir,
+            results,
+            &restarts,
+            failure.as_ref().map(ToString::to_string),
+            stop.load(Ordering::Relaxed),
+        )
+    });
     match summary {
         Ok(mut summary) => {
             summary.placement = Some(placement);
-            let path = run_dir.join(SUMMARY_FILE);
-            let json = serde_json::to_string_pretty(&summary)
-                .map_err(|e| RunError::Failed(e.to_string()))?;
-            std::fs::write(&path, json).map_err(io_err(&path))?;
+            shared_types::files::write_json(&run_dir.join(SUMMARY_FILE), &summary)?;
             write_report(&run_dir, &summary)?;
-            if let Some(f) = failure {
-                return Err(RunError::Failed(format!(
-                    "{f} (what ran is in {})",
-                    run_dir.display()
-                )));
+            match failure {
+                Some(f) => Err(RunError::Process {
+                    failure: Box::new(f),
+                    run_dir,
+                }),
+                None => Ok(RunOutcome { summary, run_dir }),
             }
-            Ok(RunOutcome { summary, run_dir })
         }
         Err(_) if failure.is_none() && stop.load(Ordering::Relaxed) => {
             Err(RunError::Interrupted(format!(
@@ -278,10 +420,10 @@ pub fn run_session(
                 run_dir.display()
             )))
         }
-        Err(e) => Err(RunError::Failed(match failure {
-            Some(f) => format!("{f}; {e}"),
-            None => e,
-        })),
+        Err(source) => Err(RunError::Results {
+            failure: failure.map(Box::new),
+            source: Box::new(source),
+        }),
     }
 }
 
@@ -299,7 +441,7 @@ fn write_report(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
         Err(e) => (Vec::new(), Some(format!("plots could not be drawn: {e}"))),
     };
     let toml = shared_types::input::read_text(
-        &run_dir.join("session.toml"),
+        &run_dir.join(SESSION_FILE),
         shared_types::input::SESSION_FILE,
     )
     .unwrap_or_default();
@@ -307,7 +449,7 @@ fn write_report(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
     if let Some(n) = note {
         md.push_str(&format!("\n{n}\n"));
     }
-    let path = run_dir.join(crate::report::REPORT_FILE);
+    let path = run_dir.join(run_dir::REPORT_FILE);
     std::fs::write(&path, md).map_err(io_err(&path))
 }
 
@@ -335,33 +477,29 @@ impl Launcher {
             "plant",
             &self.plant_exe,
             &args,
-            &self.run_dir.join("plant.log"),
+            &self.run_dir.join(run_dir::PLANT_LOG),
         )
     }
 
     /// A controller for `joints`; `restart` > 0 makes it resume from the plant's record.
     fn controller(&self, joints: &[usize], restart: u32) -> Result<Process, launch::LaunchError> {
-        let ids = joints
-            .iter()
-            .map(|j| j.to_string())
-            .collect::<Vec<_>>()
-            .join("_");
-        let label = format!(
-            "controller of joint{} {ids}",
-            if joints.len() > 1 { "s" } else { "" }
-        );
-        let log = if restart == 0 {
-            self.run_dir.join(format!("controller-{ids}.log"))
-        } else {
-            self.run_dir
-                .join(format!("controller-{ids}.restart{restart}.log"))
-        };
+        let label = controller_label(joints);
+        let log = run_dir::controller_log(&self.run_dir, joints, restart);
         let mut args = controller_args(&self.session, &self.config_path, &self.run_dir, joints);
         if restart > 0 {
             args.push("--resume".into());
         }
         launch::spawn(&label, &self.controller_exe, &args, &log)
     }
+}
+
+/// How messages name the controller process of `joints`.
+fn controller_label(joints: &[usize]) -> String {
+    format!(
+        "controller of joint{} {}",
+        if joints.len() > 1 { "s" } else { "" },
+        run_dir::joints_label(joints)
+    )
 }
 
 /// Watches the children until the plant ends: injects process faults, restarts dead
@@ -374,7 +512,7 @@ fn watch(
     restarts: &mut Vec<RestartRecord>,
     progress: bool,
     stop: &AtomicBool,
-) -> Option<String> {
+) -> Option<Failure> {
     let needs_time = cfg
         .faults
         .iter()
@@ -399,12 +537,10 @@ fn watch(
             // Stopped before it could install its handler: an interruption, not a failure.
             let stopped_early = terminated && status.signal() == Some(libc::SIGTERM);
             if !status.success() && failure.is_none() && !stopped_early {
-                let tail = plant.log_tail(3);
-                failure = Some(format!(
-                    "plant-proc ended with {}: {}",
-                    describe(status),
-                    tail
-                ));
+                failure = Some(Failure::Plant {
+                    status: describe(status),
+                    log: plant.log_tail(3),
+                });
             }
             return failure;
         }
@@ -438,7 +574,7 @@ fn watch(
                     down_ns,
                     ended: "killed by signal 9 (kill_controller)".into(),
                     old_pid,
-                    new_pid: None,
+                    replacement: Replacement::Pending,
                 });
             }
         }
@@ -454,7 +590,7 @@ fn watch(
             let record = match restarts
                 .iter_mut()
                 .rev()
-                .find(|r| r.old_pid == old_pid && r.new_pid.is_none())
+                .find(|r| r.old_pid == old_pid && r.replacement == Replacement::Pending)
             {
                 Some(r) => r,
                 None => {
@@ -465,25 +601,23 @@ fn watch(
                         down_ns: monotonic_ns(),
                         ended: describe(status),
                         old_pid,
-                        new_pid: None,
+                        replacement: Replacement::Pending,
                     });
                     restarts.last_mut().expect("just pushed")
                 }
             };
-            if record.new_pid.is_some() {
+            if record.replacement != Replacement::Pending {
                 continue;
             }
             if slot.restarts >= cfg.supervisor.max_restarts {
-                if failure.is_none() {
-                    failure = Some(format!(
-                        "{} (pid {old_pid}) ended with {} before the session ended, and {} restarts are used up: {}",
-                        slot.process.label,
-                        describe(status),
-                        cfg.supervisor.max_restarts,
-                        slot.process.log_tail(2)
-                    ));
-                }
-                record.new_pid = Some(0);
+                failure.get_or_insert_with(|| Failure::RestartsUsedUp {
+                    label: slot.process.label.clone(),
+                    pid: old_pid,
+                    status: describe(status),
+                    max_restarts: cfg.supervisor.max_restarts,
+                    log: slot.process.log_tail(2),
+                });
+                record.replacement = Replacement::None;
                 plant.terminate();
                 terminated = true;
                 terminate_at = Some(Instant::now());
@@ -492,12 +626,16 @@ fn watch(
             slot.restarts += 1;
             match launcher.controller(&slot.joints, slot.restarts) {
                 Ok(p) => {
-                    record.new_pid = Some(p.pid());
+                    record.replacement = Replacement::Started(p.pid());
+                    slot.replaced.push((old_pid, status));
                     slot.process = p;
                 }
-                Err(e) => {
-                    failure.get_or_insert(format!("cannot restart {}: {e}", slot.process.label));
-                    record.new_pid = Some(0);
+                Err(source) => {
+                    failure.get_or_insert(Failure::Restart {
+                        label: slot.process.label.clone(),
+                        source,
+                    });
+                    record.replacement = Replacement::None;
                     plant.terminate();
                     terminated = true;
                     terminate_at = Some(Instant::now());
@@ -616,73 +754,104 @@ pub fn stderr_is_terminal() -> bool {
     std::io::stderr().is_terminal()
 }
 
+/// What the processes left in the run directory, read back.
+struct RunResults {
+    plant: PlantResult,
+    round_trip: LatencySummary,
+    wake_jitter: LatencySummary,
+    controller_compute: LatencySummary,
+    controllers: Vec<ControllerResult>,
+}
+
+/// Reads the plant's and every controller process's results (restarted ones included) and
+/// the histograms, and writes the histograms' `.hgrm` text beside them. A controller that
+/// ended normally must have left its result; one that was killed or failed may have none.
+fn read_results(
+    dir: &Path,
+    plant: &Process,
+    slots: &mut [ControllerSlot],
+) -> Result<RunResults, SummaryError> {
+    let p: PlantResult =
+        run_dir::read_result(&dir.join(PLANT_RESULT_FILE)).map_err(|e| match e {
+            ResultError::Read(source) => SummaryError::NoPlantResult {
+                source,
+                log: plant.log_tail(3),
+            },
+            e => e.into(),
+        })?;
+    let round_trip = read_histogram(&dir.join(ROUND_TRIP_HIST))?;
+    let wake_jitter = read_histogram(&dir.join(WAKE_JITTER_HIST))?;
+    let mut compute = latency::new_histogram();
+    let mut controllers: Vec<ControllerResult> = Vec::new();
+    for slot in slots.iter_mut() {
+        let current = (slot.process.pid(), slot.process.poll());
+        let processes = slot.replaced.iter().map(|(pid, s)| (*pid, Some(*s)));
+        for (pid, status) in processes.chain(std::iter::once(current)) {
+            let files = ControllerFiles::new(dir, &slot.joints, pid);
+            let wrote = status.filter(|s| {
+                s.success() || s.code() == Some(i32::from(shared_types::STOPPED_BEFORE_END))
+            });
+            if wrote.is_none() && !files.result.exists() {
+                continue;
+            }
+            let result = run_dir::read_result(&files.result).map_err(|source| match wrote {
+                Some(status) => SummaryError::NoControllerResult {
+                    label: controller_label(&slot.joints),
+                    pid,
+                    status: describe(status),
+                    source,
+                },
+                None => source.into(),
+            })?;
+            let _ = compute.add(&read_histogram(&files.hist)?);
+            controllers.push(result);
+        }
+    }
+    controllers.sort_by(|a, b| a.joints.cmp(&b.joints).then(a.pid.cmp(&b.pid)));
+    // The merged histogram, for the plots, and each histogram's text, for HdrHistogram's
+    // own plotter; neither is needed to finish the run.
+    let _ = std::fs::write(
+        dir.join(CONTROLLER_COMPUTE_HIST),
+        latency::serialize(&compute),
+    );
+    for (name, h) in [
+        (ROUND_TRIP_HIST, &round_trip),
+        (WAKE_JITTER_HIST, &wake_jitter),
+        (CONTROLLER_COMPUTE_HIST, &compute),
+    ] {
+        let _ = std::fs::write(dir.join(name).with_extension("hgrm"), latency::to_hgrm(h));
+    }
+    Ok(RunResults {
+        plant: p,
+        round_trip: LatencySummary::of(&round_trip),
+        wake_jitter: LatencySummary::of(&wake_jitter),
+        controller_compute: LatencySummary::of(&compute),
+        controllers,
+    })
+}
+
+/// A serialized histogram of the run directory.
+fn read_histogram(path: &Path) -> Result<Histogram<u64>, SummaryError> {
+    let bytes = shared_types::input::read_bytes(path, RUN_FILE)?;
+    latency::deserialize(&bytes).map_err(|source| SummaryError::Histogram {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 fn summarise(
     cfg: &SessionConfig,
     session: &str,
     run_dir: &Path,
-    plant: &Process,
+    results: RunResults,
     restarts: &[RestartRecord],
     failure: Option<String>,
     interrupted_by_user: bool,
-) -> Result<Summary, String> {
-    let plant_path = run_dir.join(PLANT_RESULT_FILE);
-    let text = shared_types::input::read_text(&plant_path, RUN_FILE).map_err(|e| {
-        format!(
-            "the plant left no result ({e}); its log: {}",
-            plant.log_tail(3)
-        )
-    })?;
-    let p: PlantResult =
-        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", plant_path.display()))?;
-    let read_hist = |name: &str| -> LatencySummary {
-        shared_types::input::read_bytes(&run_dir.join(name), RUN_FILE)
-            .ok()
-            .and_then(|b| latency::deserialize(&b).ok())
-            .map(|h| {
-                let _ = std::fs::write(
-                    run_dir.join(name).with_extension("hgrm"),
-                    latency::to_hgrm(&h),
-                );
-                LatencySummary::of(&h)
-            })
-            .unwrap_or_default()
-    };
-    let round_trip = read_hist(ROUND_TRIP_HIST);
-    let wake_jitter = read_hist(WAKE_JITTER_HIST);
-    // Merge every controller process's compute histogram (restarted ones included).
-    let mut compute = latency::new_histogram();
-    let mut results: Vec<ControllerResult> = Vec::new();
-    let entries = std::fs::read_dir(run_dir).map_err(|e| format!("{}: {e}", run_dir.display()))?;
-    for entry in entries.flatten() {
-        let path = entry.path();
-        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if !name.starts_with("compute-joint") {
-            continue;
-        }
-        if name.ends_with(".hist") {
-            if let Some(h) = shared_types::input::read_bytes(&path, RUN_FILE)
-                .ok()
-                .and_then(|b| latency::deserialize(&b).ok())
-            {
-                let _ = compute.add(&h);
-            }
-        } else if name.ends_with(".json") {
-            if let Some(r) = shared_types::input::read_text(&path, RUN_FILE)
-                .ok()
-                .and_then(|t| serde_json::from_str(&t).ok())
-            {
-                results.push(r);
-            }
-        }
-    }
-    results.sort_by(|a: &ControllerResult, b| a.joints.cmp(&b.joints).then(a.pid.cmp(&b.pid)));
-    let _ = std::fs::write(
-        run_dir.join("controller_compute.hgrm"),
-        latency::to_hgrm(&compute),
-    );
-    let faults = fault_reports(cfg, run_dir, &p, restarts, &results);
+) -> Summary {
+    let p = results.plant;
+    let faults = fault_reports(cfg, run_dir, &p, restarts, &results.controllers);
     let error = p.error.clone().or(failure);
-    Ok(Summary {
+    Summary {
         session_id: session.to_string(),
         mode: cfg.mode,
         rate_hz: cfg.rate_hz,
@@ -711,18 +880,18 @@ fn summarise(
         },
         joints: p.joints,
         latency_ns: Latencies {
-            controller_compute: LatencySummary::of(&compute),
-            round_trip,
-            wake_jitter,
+            controller_compute: results.controller_compute,
+            round_trip: results.round_trip,
+            wake_jitter: results.wake_jitter,
         },
         grants: ProcessGrants {
             plant: p.grants,
-            controllers: results,
+            controllers: results.controllers,
         },
         faults,
         plant_cpu_s: p.cpu_s,
         placement: None,
-    })
+    }
 }
 
 /// What the faults did: the configured ones, each controller restart with its recovery time
@@ -748,14 +917,14 @@ fn fault_reports(
             )
         });
     let trace = if outages {
-        Trace::read(&run_dir.join(plant_proc::output::TRACE_FILE)).ok()
+        Trace::read(&run_dir.join(TRACE_FILE)).ok()
     } else {
         None
     };
     let tracking = trace.as_ref().and_then(Tracking::new);
     let period_s = cfg.period_s();
     for r in restarts {
-        let new_pid = r.new_pid.filter(|p| *p != 0);
+        let new_pid = r.replacement.pid();
         let first = new_pid.and_then(|pid| {
             p.events
                 .iter()

@@ -69,6 +69,14 @@ pub enum TraceError {
         /// The offending field.
         text: String,
     },
+    /// A column a figure needs is not in the header.
+    #[error("{}: no column `{name}`", path.display())]
+    MissingColumn {
+        /// The file.
+        path: PathBuf,
+        /// The column.
+        name: String,
+    },
     /// A row has a different number of fields from the header.
     #[error(
         "{}:{line}: {found} fields, but the header has {expected} (ragged row)",
@@ -187,6 +195,14 @@ impl Trace {
         Some(Trace {
             header,
             columns: data,
+        })
+    }
+
+    /// The column with this header name, or an error naming the trace `path` it came from.
+    pub fn required_column(&self, path: &Path, name: &str) -> Result<&[f64], TraceError> {
+        self.column(name).ok_or_else(|| TraceError::MissingColumn {
+            path: path.to_path_buf(),
+            name: name.to_string(),
         })
     }
 

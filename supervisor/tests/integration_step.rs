@@ -15,7 +15,7 @@
 //!   times the halving change) and the grid maximum grows as h shrinks. The reference's max_dF
 //!   is taken on its 1e-5 s grid, so only h = 1e-5 s reproduces that figure to 1 %.
 
-use plant_proc::session::JointFigures;
+use shared_types::run_dir::JointFigures;
 use shared_types::{SessionConfig, JOINTS};
 use std::sync::OnceLock;
 use supervisor::inprocess::run_in_process;

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 use std::process::Command;
-use supervisor::plots::{self, decimate, parse_hgrm};
+use supervisor::plots::{self, decimate};
 use supervisor::trace::Trace;
 
 fn tmp_dir(name: &str) -> tempfile::TempDir {
@@ -101,13 +101,11 @@ impl Svg {
     }
 }
 
-fn non_empty_hgrm(dir: &Path) -> usize {
-    std::fs::read_dir(dir)
-        .unwrap()
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "hgrm"))
-        .filter(|p| !plots::read_hgrm(p).unwrap().is_empty())
+fn non_empty_histograms(dir: &Path) -> usize {
+    shared_types::run_dir::HISTOGRAMS
+        .iter()
+        .map(|(name, _)| dir.join(name))
+        .filter(|p| !plots::read_percentiles(p).unwrap().is_empty())
         .count()
 }
 
@@ -223,7 +221,7 @@ fn run_plots_are_well_formed_svg() {
         svg.texts.iter().any(|t| t.starts_with("latency (us")),
         "{p:?}: y label"
     );
-    let n = non_empty_hgrm(dir);
+    let n = non_empty_histograms(dir);
     assert!(
         n >= 2,
         "round trip and compute histograms hold samples: {n}"
@@ -231,7 +229,7 @@ fn run_plots_are_well_formed_svg() {
     assert_eq!(
         svg.series().len(),
         n,
-        "{p:?}: one series per non-empty hgrm"
+        "{p:?}: one series per non-empty histogram"
     );
     svg.assert_texts(&p, &["round trip", "controller compute"]);
 }
@@ -333,46 +331,36 @@ fn decimation_keeps_ends_and_bucket_extrema() {
 }
 
 #[test]
-fn hgrm_parser_reads_rows_and_skips_footer() {
-    let text = "       Value     Percentile TotalCount 1/(1-Percentile)\n\
-                \n\
-                \x20     53.215 0.000000000000          1           1.00\n\
-                \x20     86.655 0.500000000000        501           2.00\n\
-                \x20    100.415 0.900000000000        901          10.00\n\
-                \x20   3209.215 0.999023437500       1000        1024.00\n\
-                \x20   3209.215 1.000000000000       1000\n\
-                #[Mean    =       92.441, StdDeviation   =      104.020]\n\
-                #[Max     =     3209.215, Total count    =         1000]\n\
-                #[Buckets =           26, SubBuckets     =        27648]\n";
-    let rows = parse_hgrm(text).expect("parse");
-    assert_eq!(
-        rows,
-        vec![
-            (53.215, 0.0),
-            (86.655, 0.5),
-            (100.415, 0.9),
-            (3209.215, 0.9990234375),
-            (3209.215, 1.0),
-        ]
-    );
-
-    let empty = "       Value     Percentile TotalCount 1/(1-Percentile)\n\n\
-                 #[Mean    =        0.000, StdDeviation   =        0.000]\n\
-                 #[Max     =        0.000, Total count    =            0]\n";
-    assert!(parse_hgrm(empty).expect("parse").is_empty());
-
-    let bad = "Value Percentile TotalCount 1/(1-Percentile)\n\n 1.0 x 3 4.0\n";
-    assert_eq!(parse_hgrm(bad).unwrap_err().0, 3);
-    assert!(parse_hgrm("1.0 1.5 3\n").is_err(), "percentile above 1");
-
-    // Through a file, and into a plot with one series.
-    let tmp = tmp_dir("hgrm");
+fn histogram_files_give_percentile_curves() {
+    let mut h = shared_types::latency::new_histogram();
+    for v in 1..=1000u64 {
+        h.record(v * 1000).expect("record");
+    }
+    let tmp = tmp_dir("hist");
     let dir = tmp.path();
-    let f = dir.join("x.hgrm");
-    std::fs::write(&f, text).unwrap();
-    let e = dir.join("empty.hgrm");
-    std::fs::write(&e, empty).unwrap();
-    assert_eq!(plots::read_hgrm(&f).unwrap().len(), 5);
+    let f = dir.join("x.hist");
+    std::fs::write(&f, shared_types::latency::serialize(&h)).unwrap();
+    let e = dir.join("empty.hist");
+    let empty = shared_types::latency::new_histogram();
+    std::fs::write(&e, shared_types::latency::serialize(&empty)).unwrap();
+    let rows = plots::read_percentiles(&f).expect("read");
+    assert!(rows.len() > 10, "{rows:?}");
+    assert!(
+        rows.windows(2)
+            .all(|w| w[0].0 <= w[1].0 && w[0].1 <= w[1].1),
+        "{rows:?}"
+    );
+    let last = rows.last().unwrap();
+    assert_eq!(last.1, 1.0, "{rows:?}");
+    assert!((last.0 - 1000.0).abs() <= 1.0, "max near 1000 us: {rows:?}");
+    assert!(plots::read_percentiles(&e).expect("read").is_empty());
+    let bad = dir.join("bad.hist");
+    std::fs::write(&bad, "1.0 0.5 3\n").unwrap();
+    let err = plots::read_percentiles(&bad).expect_err("text is not a histogram");
+    assert!(matches!(err, plots::PlotError::Histogram { .. }), "{err}");
+    assert!(err.to_string().contains("bad.hist"), "{err}");
+
+    // Into a plot with one series.
     let out = dir.join("lat.svg");
     plots::latency_percentiles(&[("x", f.as_path()), ("empty", e.as_path())], &out).expect("plot");
     let svg = parse_svg(&out);

@@ -126,7 +126,7 @@ pub fn pid_alive(pid: u64) -> bool {
 
 /// summary.json of a run directory.
 pub fn summary(dir: &Path) -> Value {
-    let path = dir.join("summary.json");
+    let path = dir.join(shared_types::run_dir::SUMMARY_FILE);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).expect("summary.json is JSON")
 }
@@ -140,7 +140,7 @@ pub fn max_e(s: &Value, j: usize) -> f64 {
 
 /// trace.csv of a run directory: the header and the rows.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
-    let path = dir.join("trace.csv");
+    let path = dir.join(shared_types::run_dir::TRACE_FILE);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
     let header = lines

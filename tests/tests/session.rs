@@ -2,6 +2,7 @@
 //! over real iceoryx2 services.
 
 use serde_json::Value;
+use shared_types::run_dir;
 use shared_types::SessionConfig;
 use stack_tests::*;
 use supervisor::inprocess::run_in_process;
@@ -27,12 +28,15 @@ fn assert_nothing_left(before: &std::collections::BTreeSet<String>, s: &Value) {
 /// The control loops allocate nothing of their own: every allocation a process counted during
 /// its cycles is the one iceoryx2 0.10 makes per loaned sample (an `Rc` in `loan_uninit`).
 fn assert_loops_allocate_only_iceoryx2_loans(dir: &std::path::Path) {
-    let mut files = vec![dir.join("plant.json")];
-    for e in std::fs::read_dir(dir).expect("run dir").flatten() {
-        let name = e.file_name().to_string_lossy().to_string();
-        if name.starts_with("compute-joint") && name.ends_with(".json") {
-            files.push(e.path());
-        }
+    let mut files = vec![dir.join(run_dir::PLANT_RESULT_FILE)];
+    for c in summary(dir)["grants"]["controllers"]
+        .as_array()
+        .expect("controllers")
+    {
+        let joints: Vec<usize> =
+            serde_json::from_value(c["joints"].clone()).expect("controller joints");
+        let pid = c["pid"].as_u64().expect("controller pid") as u32;
+        files.push(run_dir::ControllerFiles::new(dir, &joints, pid).result);
     }
     assert!(
         files.len() >= 2,
@@ -117,7 +121,12 @@ fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
     let (header, rows) = trace(&dir);
     assert_eq!(header[0], "t_s");
     assert_eq!(rows.len(), 5001, "one row per sample k = 0..N");
-    for name in ["round_trip.hgrm", "controller_compute.hgrm", "session.toml"] {
+    for name in [
+        "round_trip.hgrm",
+        "controller_compute.hgrm",
+        run_dir::CONTROLLER_COMPUTE_HIST,
+        run_dir::SESSION_FILE,
+    ] {
         assert!(dir.join(name).is_file(), "{name} missing");
     }
     assert!(s["latency_ns"]["controller_compute"]["count"].as_u64() >= Some(15_000));

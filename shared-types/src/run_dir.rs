@@ -1,0 +1,362 @@
+//! The run directory as a contract: the name of every file a run writes and the serde type
+//! of every result in it, in one place that the plant, the controllers, the supervisor, the
+//! plots, the bench and the tests all use. A result that is missing or does not parse is an
+//! error naming the file, never a default.
+
+use crate::input::{FileCap, ReadError};
+use crate::latency::LatencySummary;
+use crate::os::Grants;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The session file as the supervisor wrote it for its children.
+pub const SESSION_FILE: &str = "session.toml";
+/// The plant's result ([`PlantResult`]).
+pub const PLANT_RESULT_FILE: &str = "plant.json";
+/// The per-sample trace (CSV, one row per sample k = 0..N).
+pub const TRACE_FILE: &str = "trace.csv";
+/// The plant's log (its stderr).
+pub const PLANT_LOG: &str = "plant.log";
+/// Serialized (HdrHistogram V2) round-trip histogram.
+pub const ROUND_TRIP_HIST: &str = "round_trip.hist";
+/// Serialized wake-up lateness histogram.
+pub const WAKE_JITTER_HIST: &str = "wake_jitter.hist";
+/// Serialized controller compute histogram, every controller process's merged.
+pub const CONTROLLER_COMPUTE_HIST: &str = "controller_compute.hist";
+/// The supervisor's summary (summary.json).
+pub const SUMMARY_FILE: &str = "summary.json";
+/// The markdown report.
+pub const REPORT_FILE: &str = "report.md";
+/// A bench run's timer baseline session file.
+pub const TIMER_SESSION_FILE: &str = "timer.toml";
+
+/// The histograms a run directory holds, with the label the plots and the report give each.
+pub const HISTOGRAMS: [(&str, &str); 3] = [
+    (ROUND_TRIP_HIST, "round trip"),
+    (CONTROLLER_COMPUTE_HIST, "controller compute"),
+    (WAKE_JITTER_HIST, "wake-up lateness"),
+];
+
+/// What is read back from a run directory (results, histograms, report.md). The largest a
+/// valid session writes is plant.json with an event per watchdog trip, at most one per cycle
+/// and joint: 3 x 1e6 events of under 80 bytes, within this cap.
+pub const RUN_FILE: FileCap = FileCap {
+    what: "run file",
+    max_bytes: 256 << 20,
+};
+
+/// The joints a controller process hosts as they appear in its file names: `1_2_3`.
+pub fn joints_label(joints: &[usize]) -> String {
+    joints
+        .iter()
+        .map(|j| j.to_string())
+        .collect::<Vec<_>>()
+        .join("_")
+}
+
+/// The files one controller process leaves: its result and its compute histogram, named by
+/// its joints and process id so that a restarted process never overwrites its predecessor's.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ControllerFiles {
+    /// Its [`ControllerResult`].
+    pub result: PathBuf,
+    /// Its serialized compute histogram.
+    pub hist: PathBuf,
+}
+
+impl ControllerFiles {
+    /// The files of the controller process `pid` hosting `joints` (1-based) in `dir`.
+    pub fn new(dir: &Path, joints: &[usize], pid: u32) -> Self {
+        let base = dir.join(format!("compute-joint{}-{pid}", joints_label(joints)));
+        Self {
+            result: base.with_extension("json"),
+            hist: base.with_extension("hist"),
+        }
+    }
+}
+
+/// The log of a controller process hosting `joints`; `restart` > 0 for its replacements.
+pub fn controller_log(dir: &Path, joints: &[usize], restart: u32) -> PathBuf {
+    let ids = joints_label(joints);
+    match restart {
+        0 => dir.join(format!("controller-{ids}.log")),
+        n => dir.join(format!("controller-{ids}.restart{n}.log")),
+    }
+}
+
+/// Why a result could not be read back.
+#[derive(Debug, thiserror::Error)]
+pub enum ResultError {
+    /// The file is missing or unreadable.
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    /// The file is not the result it should be.
+    #[error("{}: not a valid result: {source}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What serde said.
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// Reads the JSON result `path`.
+pub fn read_result<T: DeserializeOwned>(path: &Path) -> Result<T, ResultError> {
+    let text = crate::input::read_text(path, RUN_FILE)?;
+    parse_result(path, &text)
+}
+
+/// Parses the JSON result `text` that was read from `path`.
+pub fn parse_result<T: DeserializeOwned>(path: &Path, text: &str) -> Result<T, ResultError> {
+    serde_json::from_str(text).map_err(|source| ResultError::Parse {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Per-joint figures of a finished session.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct JointFigures {
+    /// max |e| over the recorded samples k = 0..N (rad).
+    pub max_abs_error_rad: f64,
+    /// Time mean of |e| over [0, D] from the samples, trapezoidal (rad).
+    pub mean_abs_error_rad: f64,
+    /// max |e| at every integration step and t = D (rad), the reference's grid.
+    pub max_abs_error_fine_rad: f64,
+    /// Trapezoidal time mean of |e| on the integration grid (rad).
+    pub mean_abs_error_fine_rad: f64,
+    /// max |F - F^| at the start of every integration step (V).
+    pub max_abs_estimation_error_v: f64,
+    /// The same after t = 0.5 s (V).
+    pub max_abs_estimation_error_after_0p5_v: f64,
+    /// max |v| over the commands k < N (V).
+    pub max_abs_voltage_v: f64,
+    /// Commands k < N that saturated.
+    pub saturated_samples: u64,
+}
+
+/// Per-joint figures as JSON: summary.json's `joints[i]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JointResult {
+    /// 1-based joint.
+    pub joint: usize,
+    /// The plant's figures, flattened into the object.
+    #[serde(flatten)]
+    pub figures: JointFigures,
+    /// Commands that missed their deadline.
+    pub deadline_misses: u64,
+}
+
+/// What happened to a joint's command stream, as the plant saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlantEventKind {
+    /// No valid command for `watchdog_periods` periods: the safe action applies.
+    WatchdogTripped,
+    /// Valid commands are back (the controller answers again; whether the joint tracks again
+    /// is the supervisor's recovery figure).
+    WatchdogCleared,
+    /// A restarted controller's Rejoin was answered with the joint's record.
+    ResumeSent,
+    /// The first command accepted from a controller process (at the start, and after a restart).
+    ControllerChanged,
+    /// The plant itself stood still (stopped or descheduled) for `periods` periods; the
+    /// schedule slipped by them instead of integrating them open loop (joint 0: every joint).
+    PlantStalled,
+}
+
+/// One event of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlantEvent {
+    /// What happened.
+    pub kind: PlantEventKind,
+    /// 1-based joint (0 for the plant itself).
+    pub joint: usize,
+    /// Cycle k it happened in.
+    pub cycle: u64,
+    /// Simulated time t_k (s).
+    pub t_s: f64,
+    /// CLOCK_MONOTONIC when the plant saw it (ns).
+    pub wall_ns: u64,
+    /// Process id of the controller concerned (0 if unknown).
+    pub pid: u32,
+    /// `PlantStalled`: the periods the schedule slipped.
+    #[serde(default)]
+    pub periods: u64,
+}
+
+/// The plant's account of a run ([`PLANT_RESULT_FILE`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantResult {
+    /// Cycles N the session asked for.
+    pub cycles: u64,
+    /// Cycles that ran.
+    pub cycles_run: u64,
+    /// Whether a stop request ended it early.
+    pub interrupted: bool,
+    /// What stopped the plant, if it failed.
+    pub error: Option<String>,
+    /// Cycles with at least one missed command.
+    pub deadline_misses: u64,
+    /// Commands refused (non-finite, wrong joint, wrong kind, future cycle).
+    pub rejected_commands: u64,
+    /// Messages refused because their publisher is not the one bound to the joint.
+    #[serde(default)]
+    pub refused_commands: u64,
+    /// Handshakes refused: not from a controller the supervisor started.
+    #[serde(default)]
+    pub refused_handshakes: u64,
+    /// Wake-ups for commands that brought none (a notification flood shows here).
+    #[serde(default)]
+    pub spurious_wakeups: u64,
+    /// Periods the real-time schedule slipped because the plant itself stood still.
+    #[serde(default)]
+    pub slipped_periods: u64,
+    /// Events that did not fit the preallocated list.
+    #[serde(default)]
+    pub events_dropped: u64,
+    /// Commands for an earlier cycle.
+    pub late_commands: u64,
+    /// Voltages clamped to +/-u_max on arrival.
+    pub clamped_commands: u64,
+    /// Real time: samples not published because the plant woke after their deadline.
+    #[serde(default)]
+    pub skipped_samples: u64,
+    /// Wall time of the loop (s).
+    pub wall_s: f64,
+    /// Per-joint figures.
+    pub joints: Vec<JointResult>,
+    /// Sample published to last command received (ns).
+    pub round_trip: LatencySummary,
+    /// Period start lateness (ns), real time only.
+    pub wake_jitter: LatencySummary,
+    /// Controller compute time as carried by the commands (ns).
+    pub controller_compute_reported: LatencySummary,
+    /// What the OS granted the plant.
+    pub grants: Grants,
+    /// Watchdog trips and controller changes.
+    pub events: Vec<PlantEvent>,
+    /// CPU time of the plant process, user plus system (s).
+    pub cpu_s: f64,
+    /// Heap allocations during the cycles.
+    #[serde(default)]
+    pub loop_allocations: u64,
+    /// iceoryx2 loans during the cycles (one allocation each inside iceoryx2 0.10).
+    #[serde(default)]
+    pub iceoryx2_loans: u64,
+    /// CLOCK_MONOTONIC of cycle 0's period start (ns), to place wall-clock events in real time.
+    #[serde(default)]
+    pub cycle0_ns: u64,
+}
+
+/// How the session ended for a controller process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Ending {
+    /// The plant sent the final sample.
+    Finished,
+    /// The plant said the session was interrupted.
+    Interrupted,
+    /// This process was asked to stop.
+    Stopped,
+}
+
+/// What a controller process leaves in the run directory ([`ControllerFiles::result`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControllerResult {
+    /// Hosted joints, 1-based.
+    pub joints: Vec<usize>,
+    /// Process id.
+    pub pid: u32,
+    /// How it ended.
+    pub ending: Ending,
+    /// Commands published.
+    pub updates: u64,
+    /// Samples skipped in real time.
+    pub skipped_samples: u64,
+    /// Joints resumed from the plant's record (1-based).
+    pub resumed_joints: Vec<usize>,
+    /// Whether an injected stall happened.
+    pub stalled: bool,
+    /// Outages after which the joints re-entered the trajectory.
+    #[serde(default)]
+    pub reentries: u64,
+    /// Re-entries out of sustained saturation (a limit cycle), all hosted joints.
+    #[serde(default)]
+    pub limit_cycle_reentries: u64,
+    /// Injected stalls that happened.
+    #[serde(default)]
+    pub stalls: u32,
+    /// CPU time of the process, user plus system (s).
+    #[serde(default)]
+    pub cpu_s: f64,
+    /// Heap allocations after the handshake.
+    #[serde(default)]
+    pub loop_allocations: u64,
+    /// iceoryx2 loans after the handshake (one allocation each inside iceoryx2 0.10).
+    #[serde(default)]
+    pub iceoryx2_loans: u64,
+    /// What the OS granted.
+    pub grants: Grants,
+}
+
+/// What `plant-proc timer-baseline` prints: the plant's timer alone, without a session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimerBaseline {
+    /// Periods timed.
+    pub cycles: u64,
+    /// Threads that spun beside the timer.
+    pub busy_threads: usize,
+    /// Periods whose wake-up came after the period's end.
+    pub deadline_misses: u64,
+    /// Period start lateness (ns).
+    pub wake_jitter: LatencySummary,
+    /// CPU time of the process (s).
+    pub cpu_s: f64,
+    /// What the OS granted.
+    pub grants: Grants,
+}
+
+impl TimerBaseline {
+    /// Share of the periods that missed their deadline (0 for a baseline of no periods).
+    pub fn miss_rate(&self) -> f64 {
+        self.deadline_misses as f64 / self.cycles.max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn controller_files_are_named_by_joints_and_pid() {
+        let f = ControllerFiles::new(Path::new("run"), &[1, 2, 3], 42);
+        assert_eq!(f.result, Path::new("run/compute-joint1_2_3-42.json"));
+        assert_eq!(f.hist, Path::new("run/compute-joint1_2_3-42.hist"));
+        assert_eq!(
+            controller_log(Path::new("run"), &[2], 1),
+            Path::new("run/controller-2.restart1.log")
+        );
+    }
+
+    #[test]
+    fn a_missing_or_corrupt_result_names_its_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join(PLANT_RESULT_FILE);
+        let e = read_result::<PlantResult>(&path).expect_err("missing");
+        assert!(e.to_string().contains(PLANT_RESULT_FILE), "{e}");
+        std::fs::write(&path, "{\"cycles\": 1}").expect("write");
+        let e = read_result::<PlantResult>(&path).expect_err("corrupt");
+        assert!(e.to_string().contains(PLANT_RESULT_FILE), "{e}");
+    }
+
+    #[test]
+    fn a_renamed_timer_baseline_key_is_refused() {
+        let text = r#"{"cycles": 10, "busy_threads": 0, "misses": 3,
+            "wake_jitter": {}, "cpu_s": 0.0, "grants": {}}"#;
+        let e = parse_result::<TimerBaseline>(Path::new("stdout"), text).expect_err("renamed");
+        assert!(e.to_string().contains("stdout"), "{e}");
+    }
+}
