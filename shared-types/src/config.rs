@@ -105,6 +105,7 @@ impl ConfigError {
 /// How the plant paces the control cycles (SPEC §4).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Mode {
     /// Wait for every joint's command k before integrating: deterministic, as fast as the loop allows.
     #[default]
@@ -116,6 +117,7 @@ pub enum Mode {
 /// How joints are spread over controller processes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Topology {
     /// One controller process per joint (the paper's decentralised control).
     #[default]
@@ -138,6 +140,7 @@ pub enum TrajectoryShape {
 /// Which uncertainty estimator completes the voltage law (SPEC §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum ControllerKind {
     /// Nonlinear adaptive fuzzy controller (Sects. 3-4).
     #[default]
@@ -151,6 +154,7 @@ pub enum ControllerKind {
 /// How a process waits for the next sample or command in real time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum WaitStrategy {
     /// Block on an iceoryx2 WaitSet until notified.
     #[default]
@@ -164,6 +168,7 @@ pub enum WaitStrategy {
 /// How the plant waits for the start of each real-time period.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum PacingStrategy {
     /// clock_nanosleep to the absolute start: no CPU between periods, but an idle vCPU wakes
     /// late (tens of us here).
@@ -177,6 +182,7 @@ pub enum PacingStrategy {
 /// Which cores the session's processes run on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum CorePlacement {
     /// Chosen at launch by the supervisor from the mode, the rate, the topology, the wait,
     /// the cores it may use and the cores other live sessions hold; the run's session file

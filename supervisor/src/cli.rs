@@ -1,6 +1,6 @@
 //! The supervisor's command line: a session file, if any, then flags that override it.
 
-use clap::{Args, Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand};
 use shared_types::config::{
     ControllerKind, CorePlacement, FaultConfig, JointSelector, Mode, PacingStrategy, Topology,
     WaitStrategy,
@@ -48,7 +48,7 @@ pub struct RunArgs {
     pub session: Option<PathBuf>,
     /// Lockstep or real time.
     #[arg(long, value_enum)]
-    pub mode: Option<ModeArg>,
+    pub mode: Option<Mode>,
     /// Control rate (Hz).
     #[arg(long, allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
@@ -57,7 +57,7 @@ pub struct RunArgs {
     pub duration_s: Option<f64>,
     /// Controller kind.
     #[arg(long, value_enum)]
-    pub controller: Option<ControllerArg>,
+    pub controller: Option<ControllerKind>,
     /// A step disturbance JOINT:VOLTS@SECONDS (joint 1-3 or "all"); repeatable.
     #[arg(long, value_name = "JOINT:VOLTS@SECONDS")]
     pub step_disturbance: Vec<String>,
@@ -76,17 +76,17 @@ pub struct RunArgs {
     pub kill_controller: Vec<String>,
     /// One controller process per joint, or one for all.
     #[arg(long, value_enum)]
-    pub topology: Option<TopologyArg>,
+    pub topology: Option<Topology>,
     /// How processes wait in real time.
     #[arg(long, value_enum)]
-    pub wait: Option<WaitArg>,
+    pub wait: Option<WaitStrategy>,
     /// How the plant waits for each period's start (default: spin with --cores shared,
     /// otherwise as --wait).
     #[arg(long, value_enum)]
-    pub pacing: Option<PacingArg>,
+    pub pacing: Option<PacingStrategy>,
     /// Which cores the processes run on.
     #[arg(long, value_enum)]
-    pub cores: Option<CoresArg>,
+    pub cores: Option<CorePlacement>,
     /// Ask for SCHED_FIFO and mlockall.
     #[arg(long)]
     pub rt: bool,
@@ -134,7 +134,7 @@ pub struct BenchArgs {
         value_delimiter = ',',
         default_value = "auto,any,shared"
     )]
-    pub cores: Vec<CoresArg>,
+    pub cores: Vec<CorePlacement>,
     /// Rounds of the real-time matrix, each with its own timer baselines; more than one adds
     /// a table of medians.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
@@ -148,91 +148,6 @@ pub struct BenchArgs {
     /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
-}
-
-/// `--mode`.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum ModeArg {
-    /// Deterministic, as fast as possible.
-    Lockstep,
-    /// Wall-clock periods with deadlines.
-    Realtime,
-}
-
-/// `--controller`.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum ControllerArg {
-    /// Adaptive fuzzy.
-    Nafc,
-    /// Time-delay estimation.
-    Rnc,
-    /// Nominal law only.
-    None,
-}
-
-/// `--topology`.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum TopologyArg {
-    /// One process per joint.
-    PerJoint,
-    /// One process for all joints.
-    Single,
-}
-
-/// `--wait`.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum WaitArg {
-    /// Block on events.
-    Event,
-    /// Spin, then block.
-    Hybrid,
-    /// Busy-poll.
-    Spin,
-}
-
-/// `--pacing`.
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum PacingArg {
-    /// Sleep to each period's start.
-    Sleep,
-    /// Sleep, then spin the last spin budget.
-    Hybrid,
-    /// Spin on the clock.
-    Spin,
-}
-
-impl From<PacingArg> for PacingStrategy {
-    fn from(p: PacingArg) -> Self {
-        match p {
-            PacingArg::Sleep => PacingStrategy::Sleep,
-            PacingArg::Hybrid => PacingStrategy::Hybrid,
-            PacingArg::Spin => PacingStrategy::Spin,
-        }
-    }
-}
-
-/// `--cores`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum CoresArg {
-    /// Chosen at launch: shared on a free core where that works, else any (the default).
-    Auto,
-    /// Unpinned.
-    Any,
-    /// Plant on core 0, controllers on core 1.
-    Split,
-    /// Every process of the session on the last core, the supervisor off it.
-    Shared,
-}
-
-impl From<CoresArg> for CorePlacement {
-    fn from(c: CoresArg) -> Self {
-        match c {
-            CoresArg::Auto => CorePlacement::Auto,
-            CoresArg::Any => CorePlacement::Any,
-            CoresArg::Split => CorePlacement::Split,
-            CoresArg::Shared => CorePlacement::Shared,
-        }
-    }
 }
 
 /// Turns one fault flag's value into the fault.
@@ -365,10 +280,7 @@ impl RunArgs {
             None => SessionConfig::from_toml_str(EMBEDDED_DEFAULT, "embedded default")?,
         };
         if let Some(m) = self.mode {
-            cfg.mode = match m {
-                ModeArg::Lockstep => Mode::Lockstep,
-                ModeArg::Realtime => Mode::Realtime,
-            };
+            cfg.mode = m;
         }
         if let Some(r) = self.rate_hz {
             cfg.rate_hz = r;
@@ -377,33 +289,22 @@ impl RunArgs {
             cfg.duration_s = d;
         }
         if let Some(c) = self.controller {
-            cfg.controller.kind = match c {
-                ControllerArg::Nafc => ControllerKind::Nafc,
-                ControllerArg::Rnc => ControllerKind::Rnc,
-                ControllerArg::None => ControllerKind::None,
-            };
+            cfg.controller.kind = c;
         }
         if let Some(t) = self.topology {
-            cfg.topology = match t {
-                TopologyArg::PerJoint => Topology::PerJoint,
-                TopologyArg::Single => Topology::Single,
-            };
+            cfg.topology = t;
         }
         if let Some(w) = self.wait {
-            cfg.realtime.wait = match w {
-                WaitArg::Event => WaitStrategy::Event,
-                WaitArg::Hybrid => WaitStrategy::Hybrid,
-                WaitArg::Spin => WaitStrategy::Spin,
-            };
+            cfg.realtime.wait = w;
         }
         if self.rt {
             cfg.realtime.rt = true;
         }
         if let Some(p) = self.pacing {
-            cfg.realtime.pacing = Some(p.into());
+            cfg.realtime.pacing = Some(p);
         }
         if let Some(c) = self.cores {
-            cfg.realtime.cores = c.into();
+            cfg.realtime.cores = c;
         }
         if let Some(n) = self.nice {
             cfg.realtime.nice = n;

@@ -174,7 +174,7 @@ fn bench(args: &BenchArgs) -> ExitCode {
         rates_hz: first_of_each(args.rates_hz.iter().copied()),
         duration_s: args.duration_s,
         rt: args.rt,
-        cores: first_of_each(args.cores.iter().map(|&c| c.into())),
+        cores: first_of_each(args.cores.iter().copied()),
         rounds: args.rounds as usize,
         nice: args.nice,
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
