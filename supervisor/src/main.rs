@@ -2,12 +2,13 @@
 
 use clap::Parser;
 use shared_types::console::print_then;
+use shared_types::run_dir::{REPORT_FILE, RUN_FILE};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use supervisor::cli::{BenchArgs, CampaignAction, CampaignArgs, CompareArgs};
 use supervisor::cli::{Cli, Command, RunArgs};
-use supervisor::report::{render, REPORT_FILE, RUN_FILE};
+use supervisor::report::render;
 use supervisor::run::{run_session, stderr_is_terminal};
 
 fn main() -> ExitCode {
@@ -174,7 +175,7 @@ fn bench(args: &BenchArgs) -> ExitCode {
         rates_hz: first_of_each(args.rates_hz.iter().copied()),
         duration_s: args.duration_s,
         rt: args.rt,
-        cores: first_of_each(args.cores.iter().map(|&c| c.into())),
+        cores: first_of_each(args.cores.iter().copied()),
         rounds: args.rounds as usize,
         nice: args.nice,
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),

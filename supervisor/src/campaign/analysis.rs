@@ -147,10 +147,7 @@ fn controller_axis(c: &Campaign) -> Option<usize> {
 }
 
 /// Groups in first-seen order of the runs.
-fn groups<'a>(
-    rows: &'a [RunRecord],
-    by: impl Fn(&RunRecord) -> String,
-) -> Vec<(String, Vec<&'a RunRecord>)> {
+fn groups(rows: &[RunRecord], by: impl Fn(&RunRecord) -> String) -> Vec<(String, Vec<&RunRecord>)> {
     let mut out: Vec<(String, Vec<&RunRecord>)> = Vec::new();
     for r in rows {
         let g = by(r);
@@ -625,13 +622,7 @@ fn sensitivity(c: &Campaign, rows: &[RunRecord], path: &Path) -> Result<(), Stri
             x += 30 + 9 * g.len() as i32;
         }
         let areas = body.split_evenly((panel_rows, cols));
-        for (d, area) in c
-            .dims
-            .iter()
-            .enumerate()
-            .zip(areas.iter())
-            .map(|((d, dim), a)| ((d, dim), a))
-        {
+        for (d, area) in c.dims.iter().enumerate().zip(areas.iter()) {
             let (d, dim) = d;
             let (xlo, xhi) = axis_range(rows.iter().map(|r| r.plan.params[d]), 0.05)
                 .ok_or("no finite parameter")?;

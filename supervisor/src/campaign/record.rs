@@ -2,8 +2,8 @@
 //! the journal of finished runs that makes a campaign resumable.
 
 use super::spec::{Campaign, RunPlan, LIMIT_CYCLE_SHARE};
-use plant_proc::session::JointFigures;
 use serde::{Deserialize, Serialize};
+use shared_types::run_dir::JointFigures;
 use shared_types::JOINTS;
 use std::path::{Path, PathBuf};
 
