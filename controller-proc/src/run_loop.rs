@@ -15,7 +15,7 @@ use shared_types::config::{Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
-    SAMPLE_LATE,
+    sample_skip, SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
 use shared_types::run_dir::Ending;
@@ -400,6 +400,11 @@ impl Server<'_> {
         }
         if s.flags & SAMPLE_LATE != 0 {
             // Past its deadline already: the plant applies no command for it.
+            self.report.skipped_samples += 1;
+            return Ok(None);
+        }
+        if self.controllers.iter().all(|c| s.flags & sample_skip(c.joint) != 0) {
+            // A replay: the recorded run's controller never computed this sample.
             self.report.skipped_samples += 1;
             return Ok(None);
         }

@@ -51,6 +51,9 @@ enum Command {
         /// Lockstep: seconds to wait for a command before failing.
         #[arg(long, default_value_t = 10.0)]
         command_timeout_s: f64,
+        /// A lockstep replay: the recorded run's timing.csv, imposed cycle by cycle.
+        #[arg(long)]
+        replay_timing: Option<PathBuf>,
     },
     /// Measure the machine's own deadline misses: the plant's pacing with no work, no IPC.
     TimerBaseline {
@@ -151,12 +154,24 @@ fn main() -> ExitCode {
             out,
             handshake_timeout_s,
             command_timeout_s,
+            replay_timing,
         } => {
             let cfg = match load_config(&config) {
                 Ok(c) => c,
                 Err(code) => return code,
             };
-            run_plant(&cfg, &session, &out, handshake_timeout_s, command_timeout_s)
+            let replay = match replay_timing.map(|p| load_timing(&p, &cfg)).transpose() {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            run_plant(
+                &cfg,
+                &session,
+                &out,
+                handshake_timeout_s,
+                command_timeout_s,
+                replay.as_deref(),
+            )
         }
     }
 }
@@ -169,12 +184,28 @@ fn load_config(path: &std::path::Path) -> Result<SessionConfig, ExitCode> {
     })
 }
 
+/// A recorded run's timing to replay, for a lockstep session of the same cycles.
+fn load_timing(
+    path: &std::path::Path,
+    cfg: &SessionConfig,
+) -> Result<Vec<shared_types::timing::CycleTiming>, ExitCode> {
+    if cfg.mode != shared_types::config::Mode::Lockstep {
+        shared_types::errln!("plant-proc: --replay-timing replays in lockstep only");
+        return Err(ExitCode::from(2));
+    }
+    shared_types::timing::read_timing(path, cfg.cycles()).map_err(|e| {
+        shared_types::errln!("plant-proc: {e}");
+        ExitCode::from(2)
+    })
+}
+
 fn run_plant(
     cfg: &SessionConfig,
     session_id: &str,
     out: &std::path::Path,
     hs_s: f64,
     cmd_s: f64,
+    replay: Option<&[shared_types::timing::CycleTiming]>,
 ) -> ExitCode {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
@@ -217,6 +248,7 @@ fn run_plant(
                 &pacing,
                 &stop,
                 refused,
+                replay,
             );
             (Some(report), outcome.err().map(|e| e.to_string()))
         }

@@ -10,6 +10,7 @@ use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
 use shared_types::run_dir::{
+    TIMING_FILE,
     JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TRACE_FILE, WAKE_JITTER_HIST,
 };
 use shared_types::NominalModel;
@@ -231,5 +232,9 @@ pub fn write_run(
         &dir.join(WAKE_JITTER_HIST),
         latency::serialize(wake_lateness),
     )?;
+    if let Some(r) = report {
+        let ran = (r.cycles_run as usize).min(r.timing.len());
+        shared_types::timing::write_timing(&dir.join(TIMING_FILE), &r.timing[..ran])?;
+    }
     files::write_json(&dir.join(PLANT_RESULT_FILE), result)
 }

@@ -19,12 +19,13 @@ use shared_types::alloc_count::allocations;
 use shared_types::config::{Mode, PacingStrategy, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
-    CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
-    SAMPLE_LATE,
+    sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
+    SAMPLE_INTERRUPTED, SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::run_dir::{PlantEvent, PlantEventKind};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
+use shared_types::timing::CycleTiming;
 use shared_types::{SessionConfig, JOINTS};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -110,6 +111,8 @@ pub struct LoopReport {
     /// Samples loaned from iceoryx2 during the cycles: iceoryx2 0.10 allocates one small `Rc`
     /// per loan, so a loop that allocates nothing itself shows as many allocations as loans.
     pub iceoryx2_loans: u64,
+    /// Per cycle: who computed it, what was held, whether the plant was late (preallocated).
+    pub timing: Vec<CycleTiming>,
 }
 
 /// Most events a run records; the list is allocated before the first cycle.
@@ -462,6 +465,7 @@ pub fn run(
     pacing: &Pacing,
     stop: &AtomicBool,
     refused_handshakes: u64,
+    replay: Option<&[CycleTiming]>,
 ) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
         cycles_run: 0,
@@ -485,6 +489,7 @@ pub fn run(
         loop_allocations: 0,
         iceoryx2_loans: 0,
         cycle0_ns: 0,
+        timing: vec![CycleTiming::EMPTY; session.cycles() as usize],
     };
     let connected = ports.connect_all().map_err(PlantLoopError::from);
     let wall_start = monotonic_ns();
@@ -492,6 +497,7 @@ pub fn run(
     let loans_before = ports.loans.get();
     let outcome = connected.and_then(|_| {
         let mut cycles = Cycles::new(session, ports, responder, pacing, stop, &mut report);
+        cycles.replay = replay;
         cycles.run()
     });
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
@@ -543,6 +549,8 @@ struct Cycles<'a> {
     u_max: f64,
     /// CLOCK_MONOTONIC of cycle 0's period start, moved on by plant stalls (ns).
     start_ns: u64,
+    /// A lockstep replay: the recorded timing it imposes, one per cycle.
+    replay: Option<&'a [CycleTiming]>,
 }
 
 /// One cycle's state: the sample it answers and what has come for it.
@@ -553,6 +561,10 @@ struct Cycle {
     command: AppliedCommand,
     /// Joints whose command k has been accepted (bit j).
     got: u32,
+    /// Joints whose command k the cycle waits for: all, or in a replay those that computed it.
+    expect: u32,
+    /// A replay: joints whose command k comes but is held, as it came late in the recording.
+    held: u32,
     published_ns: u64,
     last_received_ns: u64,
     /// Wake-ups this cycle that brought nothing.
@@ -590,6 +602,7 @@ impl<'a> Cycles<'a> {
             notify: pacing.wait != WaitStrategy::Spin,
             u_max,
             start_ns,
+            replay: None,
         }
     }
 
@@ -606,12 +619,21 @@ impl<'a> Cycles<'a> {
             }
             let sample = self.session.measure();
             let deadline = period_start + self.pacing.deadline_ns;
-            if self.realtime && monotonic_ns() >= deadline {
+            let planned = self.replay.map(|r| r[k as usize]);
+            let plant_late = match planned {
+                Some(p) => p.plant_late(),
+                None => self.realtime && monotonic_ns() >= deadline,
+            };
+            if plant_late {
                 self.catch_up(&sample)?;
                 continue;
             }
+            let (expect, held) = planned.map_or((ALL, 0), |p| (p.computed_mask(), p.held_mask()));
+            let skips = (0..JOINTS)
+                .filter(|j| expect & (1 << j) == 0)
+                .fold(0, |f, j| f | sample_skip(j));
             let published_ns = monotonic_ns();
-            let wire = wire(&sample, published_ns, 0);
+            let wire = wire(&sample, published_ns, skips);
             // The first sample is always notified: controllers wait for it blocking.
             self.ports.publish(wire, self.notify || k == 0)?;
             let mut command = self.session.last_command();
@@ -622,6 +644,8 @@ impl<'a> Cycles<'a> {
                 wire,
                 command,
                 got: 0,
+                expect,
+                held,
                 published_ns,
                 last_received_ns: published_ns,
                 spurious: 0,
@@ -630,6 +654,12 @@ impl<'a> Cycles<'a> {
                 self.report.interrupted = true;
                 break;
             }
+            if planned.is_some_and(|p| p.held_mask() != 0) {
+                // The recording held these joints: their commands came after the deadline.
+                let fresh = ALL & !held;
+                self.mark_misses(&mut cycle.command, fresh, true, &cycle.sample);
+            }
+            self.report.timing[k as usize].set_held(&cycle.command.held);
             if cycle.got == ALL {
                 self.report
                     .round_trip
@@ -679,6 +709,9 @@ impl<'a> Cycles<'a> {
         // controller's watchdog moves for it.
         self.mark_misses(&mut command, 0, false, sample);
         self.report.skipped_samples += 1;
+        let timing = &mut self.report.timing[sample.cycle as usize];
+        timing.set_plant_late();
+        timing.set_held(&command.held);
         self.session.advance(&command)?;
         self.report.cycles_run += 1;
         Ok(())
@@ -696,7 +729,7 @@ impl<'a> Cycles<'a> {
                 self.report.spurious_wakeups += 1;
             }
             notified = false;
-            if cycle.got == ALL {
+            if cycle.got & cycle.expect == cycle.expect {
                 return Ok(true);
             }
             let now = monotonic_ns();
@@ -711,7 +744,7 @@ impl<'a> Cycles<'a> {
                 }
                 if now - cycle.published_ns > self.pacing.command_timeout.as_nanos() as u64 {
                     return Err(PlantLoopError::CommandTimeout {
-                        missing: missing_joints(cycle.got, ALL),
+                        missing: missing_joints(cycle.got, cycle.expect),
                         cycle: cycle.k,
                         timeout_s: self.pacing.command_timeout.as_secs_f64(),
                     });
@@ -762,6 +795,14 @@ impl<'a> Cycles<'a> {
             took += 1;
             let from = msg.header().publisher_id();
             match accept(&msg, cycle.k, self.u_max) {
+                Verdict::Accept { joint, .. }
+                    if cycle.held & (1 << joint) != 0 && self.responder.bound(joint, from) =>
+                {
+                    // A replay: computed as in the recording, and late as there.
+                    cycle.got |= 1 << joint;
+                    self.report.timing[cycle.k as usize].set_computed(joint);
+                    self.report.late_commands += 1;
+                }
                 Verdict::Accept {
                     joint,
                     voltage,
@@ -770,7 +811,15 @@ impl<'a> Cycles<'a> {
                     self.apply(cycle, &msg, joint, voltage, clamped)
                 }
                 Verdict::Accept { .. } => self.report.refused_commands += 1,
-                Verdict::Late => self.report.late_commands += 1,
+                Verdict::Late => {
+                    let joint = msg.joint as usize;
+                    if self.responder.bound(joint, from) {
+                        if let Some(t) = self.report.timing.get_mut(msg.cycle as usize) {
+                            t.set_computed(joint);
+                        }
+                    }
+                    self.report.late_commands += 1
+                }
                 Verdict::Handshake { rejoin } => self.handshake(cycle, &msg, from, rejoin)?,
                 Verdict::Reject => self.report.rejected_commands += 1,
             }
@@ -788,6 +837,7 @@ impl<'a> Cycles<'a> {
         clamped: bool,
     ) {
         cycle.got |= 1 << joint;
+        self.report.timing[cycle.k as usize].set_computed(joint);
         let now = monotonic_ns();
         let link = self.responder.joints[joint];
         if link.pid != msg.pid {

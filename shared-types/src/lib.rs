@@ -15,6 +15,7 @@ pub mod motor;
 pub mod os;
 pub mod run_dir;
 pub mod services;
+pub mod timing;
 pub mod trajectory;
 
 pub use config::{ConfigError, SessionConfig};

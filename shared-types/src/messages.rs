@@ -15,6 +15,14 @@ pub const SAMPLE_INTERRUPTED: u32 = 2;
 /// [`PlantSample::flags`]: published after its deadline (the plant woke too late for any
 /// command to make it): for readers that want every state; controllers do not answer it.
 pub const SAMPLE_LATE: u32 = 4;
+/// [`PlantSample::flags`]: bit `SAMPLE_SKIP << j` tells joint j's controller not to compute
+/// this sample, as it did not in the real-time run a lockstep replay reproduces.
+pub const SAMPLE_SKIP: u32 = 8;
+
+/// The skip flag of joint j (0-based).
+pub const fn sample_skip(j: usize) -> u32 {
+    SAMPLE_SKIP << j
+}
 
 /// The sampled plant state at t_k, published by plant-proc once per cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

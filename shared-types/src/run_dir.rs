@@ -16,6 +16,10 @@ pub const SESSION_FILE: &str = "session.toml";
 pub const PLANT_RESULT_FILE: &str = "plant.json";
 /// The per-sample trace (CSV, one row per sample k = 0..N).
 pub const TRACE_FILE: &str = "trace.csv";
+/// The run's timing faults, one row per cycle that was not nominal ([`crate::timing`]).
+pub const TIMING_FILE: &str = "timing.csv";
+/// A replay's comparison with its recording (`supervisor replay`).
+pub const REPLAY_FILE: &str = "replay.json";
 /// The plant's log (its stderr).
 pub const PLANT_LOG: &str = "plant.log";
 /// Serialized (HdrHistogram V2) round-trip histogram.

@@ -41,6 +41,17 @@ pub enum Command {
     Bench(BenchArgs),
     /// Run a robustness campaign: one base session over many perturbed plants and gains.
     Campaign(CampaignArgs),
+    /// Re-run a recorded run in lockstep under its recorded timing and compare it bit for bit.
+    Replay {
+        /// The recorded run directory (never written to).
+        run_dir: PathBuf,
+        /// Directory of the replay (default runs/replay-<time>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print replay.json instead of the verdict.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// `supervisor campaign`.

@@ -10,6 +10,7 @@ pub mod launch;
 pub mod placement;
 pub mod plots;
 pub mod recovery;
+pub mod replay;
 pub mod report;
 pub mod run;
 pub mod trace;

@@ -38,6 +38,7 @@ fn main() -> ExitCode {
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
         Command::Campaign(args) => campaign(&args),
+        Command::Replay { run_dir, out, json } => replay(&run_dir, out, json),
         Command::Sessions => match shared_types::services::live_sessions() {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
@@ -274,5 +275,46 @@ fn campaign(args: &CampaignArgs) -> ExitCode {
     match campaign::run_campaign(&c, &opts, &stop) {
         Ok(o) => show(o),
         Err(e) => fail(e),
+    }
+}
+
+fn replay(recorded: &std::path::Path, out: Option<std::path::PathBuf>, json: bool) -> ExitCode {
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let out = out.unwrap_or_else(|| default_dir("replay"));
+    match supervisor::replay::replay(recorded, Some(out), &stop) {
+        Ok(r) => {
+            let verdict = match &r.report.first_difference {
+                None => format!(
+                    "replay of {} is bit-identical: {} trace rows, {} cycles of recorded timing imposed ({} held and {} skipped joint-cycles, {} late samples)\nreplay in {}\n",
+                    r.report.recorded,
+                    r.report.rows_compared,
+                    r.report.imposed_cycles,
+                    r.report.held_joint_cycles,
+                    r.report.skipped_joint_cycles,
+                    r.report.plant_late_cycles,
+                    r.report.replayed
+                ),
+                Some(d) => format!("replay of {} differs: {d}\nreplay in {}\n", r.report.recorded, r.report.replayed),
+            };
+            let text = if json {
+                format!("{}\n", serde_json::to_string_pretty(&r.report).unwrap_or_default())
+            } else {
+                verdict
+            };
+            let code = if r.report.identical { ExitCode::SUCCESS } else { ExitCode::FAILURE };
+            if !r.report.identical && json {
+                if let Some(d) = &r.report.first_difference {
+                    shared_types::errln!("supervisor: replay differs: {d}");
+                }
+            }
+            print_then("supervisor", &text, code)
+        }
+        Err(e) => {
+            shared_types::errln!("supervisor: {e}");
+            ExitCode::from(e.exit_code())
+        }
     }
 }

@@ -298,6 +298,18 @@ pub fn run_session(
     progress: bool,
     stop: &AtomicBool,
 ) -> Result<RunOutcome, RunError> {
+    run_session_replaying(cfg, out, progress, stop, None)
+}
+
+/// [`run_session`], with the plant imposing a recorded run's `timing.csv` cycle by cycle (a
+/// lockstep replay, `supervisor replay`).
+pub fn run_session_replaying(
+    cfg: &SessionConfig,
+    out: Option<PathBuf>,
+    progress: bool,
+    stop: &AtomicBool,
+    replay_timing: Option<&Path>,
+) -> Result<RunOutcome, RunError> {
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
     // The placement is chosen here, from the supervisor's own mask and the cores other
@@ -335,6 +347,7 @@ pub fn run_session(
         session: session.clone(),
         config_path,
         run_dir: run_dir.clone(),
+        replay_timing: replay_timing.map(Path::to_path_buf),
     };
 
     // The supervisor's own wake-ups stay off the core the session shares.
@@ -460,11 +473,12 @@ struct Launcher {
     session: String,
     config_path: PathBuf,
     run_dir: PathBuf,
+    replay_timing: Option<PathBuf>,
 }
 
 impl Launcher {
     fn plant(&self) -> Result<Process, launch::LaunchError> {
-        let args: Vec<String> = vec![
+        let mut args: Vec<String> = vec![
             "run".into(),
             "--session".into(),
             self.session.clone(),
@@ -473,6 +487,10 @@ impl Launcher {
             "--out".into(),
             self.run_dir.display().to_string(),
         ];
+        if let Some(timing) = &self.replay_timing {
+            args.push("--replay-timing".into());
+            args.push(timing.display().to_string());
+        }
         launch::spawn(
             "plant",
             &self.plant_exe,

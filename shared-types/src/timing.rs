@@ -1,0 +1,195 @@
+//! A run's timing faults as data (`timing.csv`): per cycle and joint, whether the controller
+//! computed that sample and whether the plant applied a fresh or a held command, and whether
+//! the plant itself woke too late. What a lockstep replay imposes to reproduce a real-time run
+//! bit for bit; the rest it needs (noise seeds, faults) is in the session file, and restarts
+//! are in the plant's events.
+
+use crate::run_dir::ResultError;
+use crate::JOINTS;
+use std::path::{Path, PathBuf};
+
+/// One cycle: bit j, joint j's controller computed this sample (its command came, in time or
+/// late); bit 3 + j, the plant applied a held command to joint j; bit 6, the plant woke after
+/// the deadline and published the sample late, for no controller to answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CycleTiming(u8);
+
+const HELD_SHIFT: u32 = 3;
+const PLANT_LATE: u8 = 1 << 6;
+const ALL_JOINTS: u8 = (1 << JOINTS) - 1;
+
+impl CycleTiming {
+    /// Nothing happened: every joint computed and applied fresh (every lockstep cycle).
+    pub const NOMINAL: CycleTiming = CycleTiming(ALL_JOINTS);
+    /// Nothing recorded yet: how a real-time plant starts each cycle.
+    pub const EMPTY: CycleTiming = CycleTiming(0);
+
+    /// Whether joint j's controller computed the sample.
+    pub fn computed(self, j: usize) -> bool {
+        self.0 & (1 << j) != 0
+    }
+
+    /// Joint j's controller computed it.
+    pub fn set_computed(&mut self, j: usize) {
+        self.0 |= 1 << j;
+    }
+
+    /// The joints that computed it (bit j).
+    pub fn computed_mask(self) -> u32 {
+        u32::from(self.0 & ALL_JOINTS)
+    }
+
+    /// Whether the plant applied a held command to joint j.
+    pub fn held(self, j: usize) -> bool {
+        self.0 & (1 << (HELD_SHIFT + j as u32)) != 0
+    }
+
+    /// The joints held (bit j).
+    pub fn held_mask(self) -> u32 {
+        u32::from((self.0 >> HELD_SHIFT) & ALL_JOINTS)
+    }
+
+    /// Records which joints were held.
+    pub fn set_held(&mut self, held: &[bool; JOINTS]) {
+        for (j, h) in held.iter().enumerate() {
+            if *h {
+                self.0 |= 1 << (HELD_SHIFT + j as u32);
+            }
+        }
+    }
+
+    /// Whether the plant published this sample after its deadline.
+    pub fn plant_late(self) -> bool {
+        self.0 & PLANT_LATE != 0
+    }
+
+    /// The plant was late.
+    pub fn set_plant_late(&mut self) {
+        self.0 |= PLANT_LATE;
+    }
+}
+
+const HEADER: [&str; 8] = [
+    "cycle", "plant_late", "computed1", "computed2", "computed3", "held1", "held2", "held3",
+];
+const _: () = assert!(JOINTS == 3, "the header names three joints");
+
+/// Writes the cycles that were not [`CycleTiming::NOMINAL`] to `path` (a CSV of 0/1 flags).
+pub fn write_timing(path: &Path, timing: &[CycleTiming]) -> Result<(), crate::files::WriteError> {
+    let at = crate::files::WriteError::at(path);
+    let mut w = csv::Writer::from_path(path).map_err(|e| at(e.into()))?;
+    let result = (|| {
+        w.write_record(HEADER)?;
+        for (k, t) in timing.iter().enumerate() {
+            if *t == CycleTiming::NOMINAL {
+                continue;
+            }
+            let bit = |b: bool| if b { "1" } else { "0" };
+            let mut row = vec![k.to_string(), bit(t.plant_late()).to_string()];
+            row.extend((0..JOINTS).map(|j| bit(t.computed(j)).to_string()));
+            row.extend((0..JOINTS).map(|j| bit(t.held(j)).to_string()));
+            w.write_record(&row)?;
+        }
+        w.flush().map_err(csv::Error::from)
+    })();
+    result.map_err(|e| crate::files::WriteError::at(path)(e.into()))
+}
+
+/// Why a timing file cannot be replayed.
+#[derive(Debug, thiserror::Error)]
+pub enum TimingError {
+    /// It cannot be read.
+    #[error(transparent)]
+    Read(#[from] ResultError),
+    /// A row is not a cycle's timing.
+    #[error("{}: line {line}: {message}", path.display())]
+    Bad {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: u64,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Reads `path` back into one timing per cycle of a run of `cycles` cycles.
+pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingError> {
+    let text = crate::input::read_text(path, crate::run_dir::RUN_FILE).map_err(ResultError::from)?;
+    let bad = |line: u64, message: String| TimingError::Bad {
+        path: path.to_path_buf(),
+        line,
+        message,
+    };
+    let mut reader = csv::Reader::from_reader(text.as_bytes());
+    let header: Vec<String> = reader
+        .headers()
+        .map_err(|e| bad(1, e.to_string()))?
+        .iter()
+        .map(String::from)
+        .collect();
+    if header != HEADER {
+        return Err(bad(1, format!("the columns must be {}", HEADER.join(","))));
+    }
+    let mut out = vec![CycleTiming::NOMINAL; cycles as usize];
+    let mut last: Option<u64> = None;
+    for (i, rec) in reader.records().enumerate() {
+        let line = i as u64 + 2;
+        let rec = rec.map_err(|e| bad(line, e.to_string()))?;
+        let field = |n: usize| rec.get(n).unwrap_or("");
+        let k: u64 = field(0)
+            .parse()
+            .map_err(|_| bad(line, format!("cycle = {:?} is not a whole number", field(0))))?;
+        if k >= cycles || last.is_some_and(|l| k <= l) {
+            return Err(bad(line, format!("cycle {k} is out of order or beyond the run's {cycles} cycles")));
+        }
+        last = Some(k);
+        let mut flags = [false; 7];
+        for (n, f) in flags.iter_mut().enumerate() {
+            *f = match field(n + 1) {
+                "0" => false,
+                "1" => true,
+                other => return Err(bad(line, format!("{} = {other:?} must be 0 or 1", HEADER[n + 1]))),
+            };
+        }
+        let mut t = CycleTiming::EMPTY;
+        if flags[0] {
+            t.set_plant_late();
+        }
+        for j in 0..JOINTS {
+            if flags[1 + j] {
+                t.set_computed(j);
+            }
+        }
+        t.set_held(&[flags[4], flags[5], flags[6]]);
+        out[k as usize] = t;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn timing_round_trips_through_its_file() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("timing.csv");
+        let mut t = vec![CycleTiming::NOMINAL; 10];
+        t[3] = CycleTiming::EMPTY;
+        t[3].set_plant_late();
+        t[3].set_held(&[true, true, true]);
+        t[7] = CycleTiming::EMPTY;
+        t[7].set_computed(0);
+        t[7].set_computed(2);
+        t[7].set_held(&[false, true, false]);
+        write_timing(&path, &t).expect("write");
+        let text = std::fs::read_to_string(&path).expect("read");
+        assert_eq!(text.lines().count(), 3, "{text}");
+        assert_eq!(read_timing(&path, 10).expect("read back"), t);
+        assert_eq!(t[7].computed_mask(), 0b101);
+        assert_eq!(t[7].held_mask(), 0b010);
+        let err = read_timing(&path, 5).expect_err("beyond the run").to_string();
+        assert!(err.contains("line 3") && err.contains("cycle 7"), "{err}");
+    }
+}

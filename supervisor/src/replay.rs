@@ -1,0 +1,298 @@
+//! `supervisor replay`: a recorded run re-run in lockstep through the real plant and controller
+//! processes, with the recorded timing imposed cycle by cycle (`timing.csv`: which samples each
+//! controller computed, which commands were held, which samples the plant published late), and
+//! the result compared with the recording value for value. Nothing is written into the
+//! recorded directory.
+
+use crate::run::{run_session_replaying, RunError, RunOutcome};
+use serde::{Deserialize, Serialize};
+use shared_types::config::{FaultConfig, Mode};
+use shared_types::run_dir::{
+    read_result, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE, REPLAY_FILE,
+    SESSION_FILE, TIMING_FILE, TRACE_FILE,
+};
+use shared_types::timing::{read_timing, CycleTiming, TimingError};
+use shared_types::{ConfigError, SessionConfig};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+/// Why a replay could not be made or compared.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The directory cannot be replayed: incomplete, of another version, or modified (exit 2).
+    #[error("cannot replay {}: {why}", dir.display())]
+    NotReplayable {
+        /// The recorded run directory.
+        dir: PathBuf,
+        /// What is missing or wrong.
+        why: String,
+    },
+    /// Its session file is not a valid session of this version (exit 2).
+    #[error("cannot replay {}: {source}", dir.display())]
+    Session {
+        /// The recorded run directory.
+        dir: PathBuf,
+        /// The session's error.
+        #[source]
+        source: ConfigError,
+    },
+    /// Its timing file is not this version's (exit 2).
+    #[error("cannot replay: {0}")]
+    Timing(#[from] TimingError),
+    /// Its plant result is not this version's (exit 2).
+    #[error("cannot replay: {0}")]
+    Result(#[from] ResultError),
+    /// The replay session failed.
+    #[error(transparent)]
+    Run(#[from] RunError),
+    /// A trace could not be read.
+    #[error("{}: {source}", path.display())]
+    Trace {
+        /// The file.
+        path: PathBuf,
+        /// What the CSV reader said.
+        #[source]
+        source: csv::Error,
+    },
+}
+
+impl ReplayError {
+    /// 2 when the recording cannot be replayed, else the run's code (1, 130).
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ReplayError::Run(e) => e.exit_code(),
+            ReplayError::Trace { .. } => 1,
+            _ => 2,
+        }
+    }
+}
+
+/// The first value where the replay differs from the recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Difference {
+    /// Cycle k (the trace's row).
+    pub cycle: u64,
+    /// The joint the column belongs to (1-based), if it is a joint's.
+    pub joint: Option<usize>,
+    /// The trace column.
+    pub field: String,
+    /// The recorded value (empty past the recording's end).
+    pub recorded: String,
+    /// The replayed value (empty past the replay's end).
+    pub replayed: String,
+}
+
+impl std::fmt::Display for Difference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "first difference at cycle {}", self.cycle)?;
+        if let Some(j) = self.joint {
+            write!(f, ", joint {j}")?;
+        }
+        write!(
+            f,
+            ", field {}: recorded {}, replayed {}",
+            self.field,
+            if self.recorded.is_empty() { "(none)" } else { &self.recorded },
+            if self.replayed.is_empty() { "(none)" } else { &self.replayed }
+        )
+    }
+}
+
+/// What `replay.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayReport {
+    /// The recorded run directory.
+    pub recorded: String,
+    /// The replay's run directory.
+    pub replayed: String,
+    /// Cycles of the session.
+    pub cycles: u64,
+    /// Trace rows compared.
+    pub rows_compared: u64,
+    /// Cycles whose recorded timing was not nominal, as imposed.
+    pub imposed_cycles: u64,
+    /// Joint-cycles whose sample the controller did not compute.
+    pub skipped_joint_cycles: u64,
+    /// Joint-cycles applied with a held command.
+    pub held_joint_cycles: u64,
+    /// Cycles the plant published late.
+    pub plant_late_cycles: u64,
+    /// Whether every value of the trace is the same.
+    pub identical: bool,
+    /// Where it is not.
+    pub first_difference: Option<Difference>,
+}
+
+/// A replay run and its comparison.
+pub struct Replay {
+    /// The comparison.
+    pub report: ReplayReport,
+    /// The replay's run.
+    pub outcome: RunOutcome,
+}
+
+/// The lockstep session that replays `cfg`'s recording: the same session in lockstep, without
+/// the controller stalls, whose effect is in the recorded timing.
+pub fn replay_config(cfg: &SessionConfig) -> SessionConfig {
+    let mut replay = cfg.clone();
+    replay.mode = Mode::Lockstep;
+    replay
+        .faults
+        .retain(|f| !matches!(f, FaultConfig::ControllerStall { .. }));
+    replay
+}
+
+/// Replays `recorded` into `out` and compares the two traces.
+pub fn replay(recorded: &Path, out: Option<PathBuf>, stop: &AtomicBool) -> Result<Replay, ReplayError> {
+    let not = |why: String| ReplayError::NotReplayable {
+        dir: recorded.to_path_buf(),
+        why,
+    };
+    for file in [SESSION_FILE, TIMING_FILE, TRACE_FILE, PLANT_RESULT_FILE] {
+        if !recorded.join(file).is_file() {
+            return Err(not(format!(
+                "it has no {file} (not a finished run directory of this version)"
+            )));
+        }
+    }
+    let cfg = SessionConfig::from_file(&recorded.join(SESSION_FILE)).map_err(|source| {
+        ReplayError::Session {
+            dir: recorded.to_path_buf(),
+            source,
+        }
+    })?;
+    let plant: PlantResult = read_result(&recorded.join(PLANT_RESULT_FILE))?;
+    if plant.interrupted || plant.error.is_some() || plant.cycles_run != cfg.cycles() {
+        return Err(not(format!(
+            "the recorded run did not finish ({} of {} cycles{})",
+            plant.cycles_run,
+            cfg.cycles(),
+            plant.error.as_deref().map(|e| format!(": {e}")).unwrap_or_default()
+        )));
+    }
+    let restarts = plant
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::ResumeSent)
+        .count();
+    if restarts > 0 || cfg.faults.iter().any(|f| matches!(f, FaultConfig::KillController { .. })) {
+        return Err(not(format!(
+            "it restarted a controller ({restarts} resume(s)); replaying restarts is not supported yet"
+        )));
+    }
+    let timing_path = recorded.join(TIMING_FILE);
+    let timing = read_timing(&timing_path, cfg.cycles())?;
+    let replay_cfg = replay_config(&cfg);
+    let outcome = run_session_replaying(&replay_cfg, out, false, stop, Some(&timing_path))?;
+    let first_difference = compare_traces(
+        &recorded.join(TRACE_FILE),
+        &outcome.run_dir.join(TRACE_FILE),
+    )?;
+    let count = |f: fn(CycleTiming) -> u64| timing.iter().map(|t| f(*t)).sum::<u64>();
+    let (rows_compared, first_difference) = first_difference;
+    let report = ReplayReport {
+        recorded: recorded.display().to_string(),
+        replayed: outcome.run_dir.display().to_string(),
+        cycles: cfg.cycles(),
+        rows_compared,
+        imposed_cycles: count(|t| u64::from(t != CycleTiming::NOMINAL)),
+        skipped_joint_cycles: count(|t| u64::from(3 - t.computed_mask().count_ones())),
+        held_joint_cycles: count(|t| u64::from(t.held_mask().count_ones())),
+        plant_late_cycles: count(|t| u64::from(t.plant_late())),
+        identical: first_difference.is_none(),
+        first_difference,
+    };
+    shared_types::files::write_json(&outcome.run_dir.join(REPLAY_FILE), &report)
+        .map_err(RunError::from)?;
+    Ok(Replay { report, outcome })
+}
+
+/// The joint a trace column belongs to: the first digit of its name (`q2_rad`, `held3`).
+fn joint_of(column: &str) -> Option<usize> {
+    column
+        .chars()
+        .find(|c| c.is_ascii_digit())
+        .and_then(|c| c.to_digit(10))
+        .map(|d| d as usize)
+}
+
+/// Rows compared and the first cell that differs (as text: the trace writes floats
+/// shortest-exact, so equal text is equal bits).
+fn compare_traces(recorded: &Path, replayed: &Path) -> Result<(u64, Option<Difference>), ReplayError> {
+    let open = |p: &Path| {
+        csv::Reader::from_path(p).map_err(|source| ReplayError::Trace {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let (mut a, mut b) = (open(recorded)?, open(replayed)?);
+    let header = |r: &mut csv::Reader<std::fs::File>, p: &Path| {
+        r.headers().cloned().map_err(|source| ReplayError::Trace {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let (ha, hb) = (header(&mut a, recorded)?, header(&mut b, replayed)?);
+    if ha != hb {
+        return Err(ReplayError::NotReplayable {
+            dir: recorded.parent().unwrap_or(recorded).to_path_buf(),
+            why: format!("its {TRACE_FILE} has other columns than this version writes"),
+        });
+    }
+    let mut ra = a.records();
+    let mut rb = b.records();
+    let mut k = 0u64;
+    loop {
+        let read = |r: Option<Result<csv::StringRecord, csv::Error>>, p: &Path| {
+            r.transpose().map_err(|source| ReplayError::Trace {
+                path: p.to_path_buf(),
+                source,
+            })
+        };
+        let (x, y) = (read(ra.next(), recorded)?, read(rb.next(), replayed)?);
+        match (x, y) {
+            (None, None) => return Ok((k, None)),
+            (x, y) => {
+                let empty = csv::StringRecord::new();
+                let (x, y) = (x.unwrap_or_else(|| empty.clone()), y.unwrap_or_else(|| empty.clone()));
+                for (i, name) in ha.iter().enumerate() {
+                    let (u, v) = (x.get(i).unwrap_or(""), y.get(i).unwrap_or(""));
+                    if u != v {
+                        return Ok((
+                            k,
+                            Some(Difference {
+                                cycle: k,
+                                joint: joint_of(name),
+                                field: name.to_string(),
+                                recorded: u.to_string(),
+                                replayed: v.to_string(),
+                            }),
+                        ));
+                    }
+                }
+            }
+        }
+        k += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_first_differing_value_is_named() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
+        std::fs::write(&a, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,1\n").expect("write");
+        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,0\n").expect("write");
+        let (rows, d) = compare_traces(&a, &b).expect("compare");
+        let d = d.expect("a difference");
+        assert_eq!((rows, d.cycle, d.joint, d.field.as_str()), (1, 1, Some(2), "held2"));
+        assert_eq!(d.to_string(), "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0");
+        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n").expect("write");
+        let d = compare_traces(&a, &b).expect("compare").1.expect("shorter");
+        assert_eq!((d.cycle, d.field.as_str(), d.replayed.as_str()), (1, "t_s", ""));
+        assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
+    }
+}
