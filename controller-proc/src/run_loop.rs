@@ -14,8 +14,8 @@ use shared_types::alloc_count::allocations;
 use shared_types::config::{Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
-    CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
-    sample_skip, SAMPLE_LATE,
+    sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
+    SAMPLE_INTERRUPTED, SAMPLE_LATE,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
 use shared_types::run_dir::Ending;
@@ -403,7 +403,11 @@ impl Server<'_> {
             self.report.skipped_samples += 1;
             return Ok(None);
         }
-        if self.controllers.iter().all(|c| s.flags & sample_skip(c.joint) != 0) {
+        if self
+            .controllers
+            .iter()
+            .all(|c| s.flags & sample_skip(c.joint) != 0)
+        {
             // A replay: the recorded run's controller never computed this sample.
             self.report.skipped_samples += 1;
             return Ok(None);

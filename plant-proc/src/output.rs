@@ -10,8 +10,8 @@ use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
 use shared_types::run_dir::{
-    TIMING_FILE,
-    JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TRACE_FILE, WAKE_JITTER_HIST,
+    JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TIMING_FILE, TRACE_FILE,
+    WAKE_JITTER_HIST,
 };
 use shared_types::NominalModel;
 use shared_types::JOINTS;

@@ -344,6 +344,8 @@ struct JointLink {
     accepted_any: bool,
     /// The cycle of the last accepted command.
     accepted_cycle: u64,
+    /// Handshakes that bound the joint to a new publisher (1 after the first Ready).
+    bindings: u32,
 }
 
 /// The plant's side of the protocol with the controllers: who is bound to which joint, and
@@ -380,6 +382,7 @@ impl Responder {
             return Bind::Known;
         }
         link.publisher = Some(id.value());
+        link.bindings += 1;
         Bind::New(j)
     }
 
@@ -551,6 +554,8 @@ struct Cycles<'a> {
     start_ns: u64,
     /// A lockstep replay: the recorded timing it imposes, one per cycle.
     replay: Option<&'a [CycleTiming]>,
+    /// A replay: the restarted controllers each joint has rejoined with so far.
+    rejoins: [u32; JOINTS],
 }
 
 /// One cycle's state: the sample it answers and what has come for it.
@@ -565,6 +570,8 @@ struct Cycle {
     expect: u32,
     /// A replay: joints whose command k comes but is held, as it came late in the recording.
     held: u32,
+    /// A replay: joints that must be bound to a restarted controller before the cycle ends.
+    rebind: u32,
     published_ns: u64,
     last_received_ns: u64,
     /// Wake-ups this cycle that brought nothing.
@@ -603,6 +610,7 @@ impl<'a> Cycles<'a> {
             u_max,
             start_ns,
             replay: None,
+            rejoins: [0; JOINTS],
         }
     }
 
@@ -646,10 +654,21 @@ impl<'a> Cycles<'a> {
                 got: 0,
                 expect,
                 held,
+                rebind: 0,
                 published_ns,
                 last_received_ns: published_ns,
                 spurious: 0,
             };
+            if let Some(p) = planned {
+                // The recording's restarted controller rejoined here: the replay's must be
+                // bound (the supervisor restarts it) before the cycle can end.
+                for j in (0..JOINTS).filter(|&j| p.rejoined(j)) {
+                    self.rejoins[j] += 1;
+                    if self.responder.joints[j].bindings < 1 + self.rejoins[j] {
+                        cycle.rebind |= 1 << j;
+                    }
+                }
+            }
             if !self.collect(&mut cycle, deadline)? {
                 self.report.interrupted = true;
                 break;
@@ -729,7 +748,7 @@ impl<'a> Cycles<'a> {
                 self.report.spurious_wakeups += 1;
             }
             notified = false;
-            if cycle.got & cycle.expect == cycle.expect {
+            if cycle.got & cycle.expect == cycle.expect && cycle.rebind == 0 {
                 return Ok(true);
             }
             let now = monotonic_ns();
@@ -744,7 +763,10 @@ impl<'a> Cycles<'a> {
                 }
                 if now - cycle.published_ns > self.pacing.command_timeout.as_nanos() as u64 {
                     return Err(PlantLoopError::CommandTimeout {
-                        missing: missing_joints(cycle.got, cycle.expect),
+                        missing: missing_joints(
+                            cycle.got & !cycle.rebind,
+                            cycle.expect | cycle.rebind,
+                        ),
                         cycle: cycle.k,
                         timeout_s: self.pacing.command_timeout.as_secs_f64(),
                     });
@@ -874,13 +896,19 @@ impl<'a> Cycles<'a> {
     /// wait for forever in lockstep. Refused handshakes are only counted.
     fn handshake(
         &mut self,
-        cycle: &Cycle,
+        cycle: &mut Cycle,
         msg: &JointCommand,
         from: UniquePublisherId,
         rejoin: bool,
     ) -> Result<(), PlantLoopError> {
         let j = match self.responder.bind(self.ports, from, msg) {
-            Bind::New(j) => j,
+            Bind::New(j) => {
+                if rejoin {
+                    cycle.rebind &= !(1 << j);
+                    self.report.timing[cycle.k as usize].set_rejoined(j);
+                }
+                j
+            }
             Bind::Known => return Ok(()),
             Bind::Refused => {
                 self.report.refused_handshakes += 1;

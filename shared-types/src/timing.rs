@@ -10,13 +10,15 @@ use std::path::{Path, PathBuf};
 
 /// One cycle: bit j, joint j's controller computed this sample (its command came, in time or
 /// late); bit 3 + j, the plant applied a held command to joint j; bit 6, the plant woke after
-/// the deadline and published the sample late, for no controller to answer.
+/// the deadline and published the sample late, for no controller to answer; bit 7 + j, a
+/// restarted controller of joint j rejoined (the plant bound it and sent its resume).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CycleTiming(u8);
+pub struct CycleTiming(u16);
 
 const HELD_SHIFT: u32 = 3;
-const PLANT_LATE: u8 = 1 << 6;
-const ALL_JOINTS: u8 = (1 << JOINTS) - 1;
+const PLANT_LATE: u16 = 1 << 6;
+const REJOINED_SHIFT: u32 = 7;
+const ALL_JOINTS: u16 = (1 << JOINTS) - 1;
 
 impl CycleTiming {
     /// Nothing happened: every joint computed and applied fresh (every lockstep cycle).
@@ -67,10 +69,30 @@ impl CycleTiming {
     pub fn set_plant_late(&mut self) {
         self.0 |= PLANT_LATE;
     }
+
+    /// Whether a restarted controller of joint j rejoined in this cycle.
+    pub fn rejoined(self, j: usize) -> bool {
+        self.0 & (1 << (REJOINED_SHIFT + j as u32)) != 0
+    }
+
+    /// A restarted controller of joint j rejoined.
+    pub fn set_rejoined(&mut self, j: usize) {
+        self.0 |= 1 << (REJOINED_SHIFT + j as u32);
+    }
 }
 
-const HEADER: [&str; 8] = [
-    "cycle", "plant_late", "computed1", "computed2", "computed3", "held1", "held2", "held3",
+const HEADER: [&str; 11] = [
+    "cycle",
+    "plant_late",
+    "computed1",
+    "computed2",
+    "computed3",
+    "held1",
+    "held2",
+    "held3",
+    "rejoined1",
+    "rejoined2",
+    "rejoined3",
 ];
 const _: () = assert!(JOINTS == 3, "the header names three joints");
 
@@ -88,6 +110,7 @@ pub fn write_timing(path: &Path, timing: &[CycleTiming]) -> Result<(), crate::fi
             let mut row = vec![k.to_string(), bit(t.plant_late()).to_string()];
             row.extend((0..JOINTS).map(|j| bit(t.computed(j)).to_string()));
             row.extend((0..JOINTS).map(|j| bit(t.held(j)).to_string()));
+            row.extend((0..JOINTS).map(|j| bit(t.rejoined(j)).to_string()));
             w.write_record(&row)?;
         }
         w.flush().map_err(csv::Error::from)
@@ -115,7 +138,8 @@ pub enum TimingError {
 
 /// Reads `path` back into one timing per cycle of a run of `cycles` cycles.
 pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingError> {
-    let text = crate::input::read_text(path, crate::run_dir::RUN_FILE).map_err(ResultError::from)?;
+    let text =
+        crate::input::read_text(path, crate::run_dir::RUN_FILE).map_err(ResultError::from)?;
     let bad = |line: u64, message: String| TimingError::Bad {
         path: path.to_path_buf(),
         line,
@@ -137,19 +161,30 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
         let line = i as u64 + 2;
         let rec = rec.map_err(|e| bad(line, e.to_string()))?;
         let field = |n: usize| rec.get(n).unwrap_or("");
-        let k: u64 = field(0)
-            .parse()
-            .map_err(|_| bad(line, format!("cycle = {:?} is not a whole number", field(0))))?;
+        let k: u64 = field(0).parse().map_err(|_| {
+            bad(
+                line,
+                format!("cycle = {:?} is not a whole number", field(0)),
+            )
+        })?;
         if k >= cycles || last.is_some_and(|l| k <= l) {
-            return Err(bad(line, format!("cycle {k} is out of order or beyond the run's {cycles} cycles")));
+            return Err(bad(
+                line,
+                format!("cycle {k} is out of order or beyond the run's {cycles} cycles"),
+            ));
         }
         last = Some(k);
-        let mut flags = [false; 7];
+        let mut flags = [false; 10];
         for (n, f) in flags.iter_mut().enumerate() {
             *f = match field(n + 1) {
                 "0" => false,
                 "1" => true,
-                other => return Err(bad(line, format!("{} = {other:?} must be 0 or 1", HEADER[n + 1]))),
+                other => {
+                    return Err(bad(
+                        line,
+                        format!("{} = {other:?} must be 0 or 1", HEADER[n + 1]),
+                    ))
+                }
             };
         }
         let mut t = CycleTiming::EMPTY;
@@ -162,6 +197,11 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
             }
         }
         t.set_held(&[flags[4], flags[5], flags[6]]);
+        for j in 0..JOINTS {
+            if flags[7 + j] {
+                t.set_rejoined(j);
+            }
+        }
         out[k as usize] = t;
     }
     Ok(out)
@@ -183,13 +223,16 @@ mod tests {
         t[7].set_computed(0);
         t[7].set_computed(2);
         t[7].set_held(&[false, true, false]);
+        t[7].set_rejoined(1);
         write_timing(&path, &t).expect("write");
         let text = std::fs::read_to_string(&path).expect("read");
         assert_eq!(text.lines().count(), 3, "{text}");
         assert_eq!(read_timing(&path, 10).expect("read back"), t);
         assert_eq!(t[7].computed_mask(), 0b101);
         assert_eq!(t[7].held_mask(), 0b010);
-        let err = read_timing(&path, 5).expect_err("beyond the run").to_string();
+        let err = read_timing(&path, 5)
+            .expect_err("beyond the run")
+            .to_string();
         assert!(err.contains("line 3") && err.contains("cycle 7"), "{err}");
     }
 }

@@ -300,11 +300,18 @@ fn replay(recorded: &std::path::Path, out: Option<std::path::PathBuf>, json: boo
                 Some(d) => format!("replay of {} differs: {d}\nreplay in {}\n", r.report.recorded, r.report.replayed),
             };
             let text = if json {
-                format!("{}\n", serde_json::to_string_pretty(&r.report).unwrap_or_default())
+                format!(
+                    "{}\n",
+                    serde_json::to_string_pretty(&r.report).unwrap_or_default()
+                )
             } else {
                 verdict
             };
-            let code = if r.report.identical { ExitCode::SUCCESS } else { ExitCode::FAILURE };
+            let code = if r.report.identical {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            };
             if !r.report.identical && json {
                 if let Some(d) = &r.report.first_difference {
                     shared_types::errln!("supervisor: replay differs: {d}");

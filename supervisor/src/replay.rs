@@ -6,13 +6,13 @@
 
 use crate::run::{run_session_replaying, RunError, RunOutcome};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{FaultConfig, Mode};
+use shared_types::config::{FaultConfig, JointSelector, Mode};
 use shared_types::run_dir::{
     read_result, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE, REPLAY_FILE,
     SESSION_FILE, TIMING_FILE, TRACE_FILE,
 };
 use shared_types::timing::{read_timing, CycleTiming, TimingError};
-use shared_types::{ConfigError, SessionConfig};
+use shared_types::{ConfigError, SessionConfig, JOINTS};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -92,8 +92,16 @@ impl std::fmt::Display for Difference {
             f,
             ", field {}: recorded {}, replayed {}",
             self.field,
-            if self.recorded.is_empty() { "(none)" } else { &self.recorded },
-            if self.replayed.is_empty() { "(none)" } else { &self.replayed }
+            if self.recorded.is_empty() {
+                "(none)"
+            } else {
+                &self.recorded
+            },
+            if self.replayed.is_empty() {
+                "(none)"
+            } else {
+                &self.replayed
+            }
         )
     }
 }
@@ -131,19 +139,43 @@ pub struct Replay {
     pub outcome: RunOutcome,
 }
 
-/// The lockstep session that replays `cfg`'s recording: the same session in lockstep, without
-/// the controller stalls, whose effect is in the recorded timing.
-pub fn replay_config(cfg: &SessionConfig) -> SessionConfig {
+/// The lockstep session that replays `cfg`'s recording under `timing`: the same session in
+/// lockstep, without the controller stalls, whose effect is in the recorded timing, and with
+/// each kill moved to where the recording says the killed (or crashed) controller stopped: a
+/// quarter period before the sample after the last one it computed. In lockstep the plant
+/// does not wait for that joint until the cycle its successor rejoined in, and there waits
+/// for the successor, so the replay's kill and restart land on the recorded cycles.
+pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConfig {
     let mut replay = cfg.clone();
     replay.mode = Mode::Lockstep;
-    replay
-        .faults
-        .retain(|f| !matches!(f, FaultConfig::ControllerStall { .. }));
+    replay.faults.retain(|f| {
+        !matches!(
+            f,
+            FaultConfig::ControllerStall { .. } | FaultConfig::KillController { .. }
+        )
+    });
+    let period = cfg.period_s();
+    for (k, t) in timing.iter().enumerate() {
+        // One kill per process: with one process for all joints they rejoin together.
+        let Some(j) = (0..JOINTS).find(|&j| t.rejoined(j)) else {
+            continue;
+        };
+        let last = timing[..k].iter().rposition(|p| p.computed(j));
+        let stopped_after = last.map_or(0.0, |c| (c + 1) as f64);
+        replay.faults.push(FaultConfig::KillController {
+            joint: JointSelector::One(j as i64 + 1),
+            at_s: ((stopped_after - 0.25) * period).max(0.0),
+        });
+    }
     replay
 }
 
 /// Replays `recorded` into `out` and compares the two traces.
-pub fn replay(recorded: &Path, out: Option<PathBuf>, stop: &AtomicBool) -> Result<Replay, ReplayError> {
+pub fn replay(
+    recorded: &Path,
+    out: Option<PathBuf>,
+    stop: &AtomicBool,
+) -> Result<Replay, ReplayError> {
     let not = |why: String| ReplayError::NotReplayable {
         dir: recorded.to_path_buf(),
         why,
@@ -167,22 +199,30 @@ pub fn replay(recorded: &Path, out: Option<PathBuf>, stop: &AtomicBool) -> Resul
             "the recorded run did not finish ({} of {} cycles{})",
             plant.cycles_run,
             cfg.cycles(),
-            plant.error.as_deref().map(|e| format!(": {e}")).unwrap_or_default()
-        )));
-    }
-    let restarts = plant
-        .events
-        .iter()
-        .filter(|e| e.kind == PlantEventKind::ResumeSent)
-        .count();
-    if restarts > 0 || cfg.faults.iter().any(|f| matches!(f, FaultConfig::KillController { .. })) {
-        return Err(not(format!(
-            "it restarted a controller ({restarts} resume(s)); replaying restarts is not supported yet"
+            plant
+                .error
+                .as_deref()
+                .map(|e| format!(": {e}"))
+                .unwrap_or_default()
         )));
     }
     let timing_path = recorded.join(TIMING_FILE);
     let timing = read_timing(&timing_path, cfg.cycles())?;
-    let replay_cfg = replay_config(&cfg);
+    let resumes = plant
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::ResumeSent)
+        .count();
+    let rejoins = timing
+        .iter()
+        .filter(|t| (0..JOINTS).any(|j| t.rejoined(j)))
+        .count();
+    if resumes != rejoins {
+        return Err(not(format!(
+            "its {PLANT_RESULT_FILE} records {resumes} controller restart(s) but its {TIMING_FILE} {rejoins} (was it modified?)"
+        )));
+    }
+    let replay_cfg = replay_config(&cfg, &timing);
     let outcome = run_session_replaying(&replay_cfg, out, false, stop, Some(&timing_path))?;
     let first_difference = compare_traces(
         &recorded.join(TRACE_FILE),
@@ -218,7 +258,10 @@ fn joint_of(column: &str) -> Option<usize> {
 
 /// Rows compared and the first cell that differs (as text: the trace writes floats
 /// shortest-exact, so equal text is equal bits).
-fn compare_traces(recorded: &Path, replayed: &Path) -> Result<(u64, Option<Difference>), ReplayError> {
+fn compare_traces(
+    recorded: &Path,
+    replayed: &Path,
+) -> Result<(u64, Option<Difference>), ReplayError> {
     let open = |p: &Path| {
         csv::Reader::from_path(p).map_err(|source| ReplayError::Trace {
             path: p.to_path_buf(),
@@ -254,7 +297,10 @@ fn compare_traces(recorded: &Path, replayed: &Path) -> Result<(u64, Option<Diffe
             (None, None) => return Ok((k, None)),
             (x, y) => {
                 let empty = csv::StringRecord::new();
-                let (x, y) = (x.unwrap_or_else(|| empty.clone()), y.unwrap_or_else(|| empty.clone()));
+                let (x, y) = (
+                    x.unwrap_or_else(|| empty.clone()),
+                    y.unwrap_or_else(|| empty.clone()),
+                );
                 for (i, name) in ha.iter().enumerate() {
                     let (u, v) = (x.get(i).unwrap_or(""), y.get(i).unwrap_or(""));
                     if u != v {
@@ -288,11 +334,20 @@ mod tests {
         std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,0\n").expect("write");
         let (rows, d) = compare_traces(&a, &b).expect("compare");
         let d = d.expect("a difference");
-        assert_eq!((rows, d.cycle, d.joint, d.field.as_str()), (1, 1, Some(2), "held2"));
-        assert_eq!(d.to_string(), "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0");
+        assert_eq!(
+            (rows, d.cycle, d.joint, d.field.as_str()),
+            (1, 1, Some(2), "held2")
+        );
+        assert_eq!(
+            d.to_string(),
+            "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0"
+        );
         std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n").expect("write");
         let d = compare_traces(&a, &b).expect("compare").1.expect("shorter");
-        assert_eq!((d.cycle, d.field.as_str(), d.replayed.as_str()), (1, "t_s", ""));
+        assert_eq!(
+            (d.cycle, d.field.as_str(), d.replayed.as_str()),
+            (1, "t_s", "")
+        );
         assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
     }
 }
