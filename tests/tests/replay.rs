@@ -1,0 +1,175 @@
+//! `supervisor replay` end to end: a 1 kHz real-time run beside a busy loop (natural misses),
+//! with a controller stall and a killed controller, replays in lockstep through the real
+//! processes to a trace equal to the recorded one byte for byte; one value changed in the
+//! recording is named by its cycle (exit 1); directories that cannot be replayed exit 2; and
+//! nothing is written into the recorded directory.
+
+use stack_tests::*;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Every file of `dir` with its length and modification time.
+fn listing(dir: &Path) -> Vec<(String, u64, std::time::SystemTime)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .expect("read dir")
+        .flatten()
+        .map(|e| {
+            let m = e.metadata().expect("metadata");
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                m.len(),
+                m.modified().expect("mtime"),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read dir").flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
+        }
+    }
+}
+
+/// The rows of timing.csv with a flag set in `column`.
+fn flagged(timing: &str, column: &str) -> usize {
+    let mut lines = timing.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    let i = header.iter().position(|c| *c == column).expect("column");
+    lines.filter(|l| l.split(',').nth(i) == Some("1")).count()
+}
+
+#[test]
+fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
+    let _ipc = ipc_lock();
+    let scratch = scratch_dir("replay");
+    let recorded = scratch.join("recorded");
+    let s = |p: &Path| p.to_str().expect("utf-8 path").to_string();
+
+    // A busy loop beside the session: the host's own misses, which no lockstep run has.
+    let busy = Arc::new(AtomicBool::new(true));
+    let spinner = {
+        let busy = Arc::clone(&busy);
+        std::thread::spawn(move || {
+            let mut x = 0u64;
+            while busy.load(Ordering::Relaxed) {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                std::hint::black_box(x);
+            }
+        })
+    };
+    let out = supervisor(&[
+        "run",
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "1000",
+        "--duration-s",
+        "3",
+        "--controller-stall",
+        "2@1.0+0.03",
+        "--kill-controller",
+        "3@2.0",
+        "--out",
+        &s(&recorded),
+    ]);
+    busy.store(false, Ordering::Relaxed);
+    spinner.join().expect("spinner");
+    assert_exit(&out, 0);
+    let timing = read(&recorded.join("timing.csv"));
+    assert!(flagged(&timing, "held2") >= 20, "the 30 ms stall held joint 2:\n{timing}");
+    assert_eq!(flagged(&timing, "rejoined3"), 1, "joint 3's successor rejoined once");
+    assert!(flagged(&timing, "computed3") < timing.lines().count() - 1);
+
+    let before = listing(&recorded);
+    let replayed = scratch.join("replayed");
+    let out = supervisor(&["replay", &s(&recorded), "--out", &s(&replayed)]);
+    assert_exit(&out, 0);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("bit-identical"), "{stdout}");
+    assert_eq!(
+        read(&replayed.join("trace.csv")),
+        read(&recorded.join("trace.csv")),
+        "the replayed trace differs from the recording"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&read(&replayed.join("replay.json"))).expect("replay.json");
+    assert_eq!(report["identical"], true, "{report}");
+    assert!(report["held_joint_cycles"].as_u64() > Some(20), "{report}");
+    let summary = summary(&replayed);
+    assert_eq!(summary["mode"], "lockstep");
+    assert!(
+        summary["faults"]
+            .as_array()
+            .expect("faults")
+            .iter()
+            .any(|f| f["event"] == "controller_restart"),
+        "the replay killed and restarted joint 3's controller: {summary}"
+    );
+    assert_eq!(listing(&recorded), before, "the replay wrote into the recording");
+
+    // One trace value changed at cycle 1500: the replay names that cycle and exits 1.
+    let modified = scratch.join("modified");
+    copy_dir(&recorded, &modified);
+    let trace = read(&modified.join("trace.csv"));
+    let mut lines: Vec<String> = trace.lines().map(String::from).collect();
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let col = header.iter().position(|c| *c == "q2_rad").expect("q2_rad");
+    let mut cells: Vec<String> = lines[1501].split(',').map(String::from).collect();
+    let q: f64 = cells[col].parse().expect("number");
+    cells[col] = (q + 1e-9).to_string();
+    lines[1501] = cells.join(",");
+    std::fs::write(modified.join("trace.csv"), lines.join("\n") + "\n").expect("write");
+    let out = supervisor(&["replay", &s(&modified), "--out", &s(&scratch.join("replay2"))]);
+    assert_exit(&out, 1);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("cycle 1500") && stdout.contains("joint 2") && stdout.contains("q2_rad"),
+        "{stdout}"
+    );
+
+    // What cannot be replayed exits 2: a missing timing file, a timing file with other
+    // columns, a restart the timing does not record.
+    let cases: [(&str, Box<dyn Fn(&Path)>, &str); 3] = [
+        (
+            "no-timing",
+            Box::new(|d: &Path| std::fs::remove_file(d.join("timing.csv")).expect("rm")),
+            "no timing.csv",
+        ),
+        (
+            "bad-timing",
+            Box::new(|d: &Path| {
+                std::fs::write(d.join("timing.csv"), "cycle,late\n1,0\n").expect("write")
+            }),
+            "timing.csv: line 1",
+        ),
+        (
+            "lost-rejoin",
+            Box::new(|d: &Path| {
+                let t = read(&d.join("timing.csv"));
+                let t: Vec<&str> = t.lines().filter(|l| !l.ends_with(",1")).collect();
+                std::fs::write(d.join("timing.csv"), t.join("\n") + "\n").expect("write")
+            }),
+            "controller restart",
+        ),
+    ];
+    for (name, spoil, needle) in cases {
+        let dir = scratch.join(name);
+        copy_dir(&recorded, &dir);
+        spoil(&dir);
+        let out = supervisor(&["replay", &s(&dir), "--out", &s(&scratch.join(format!("{name}-out")))]);
+        assert_exit(&out, 2);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(needle), "{name}: {stderr}");
+        assert!(!scratch.join(format!("{name}-out")).exists(), "{name}: a replay started");
+    }
+}
