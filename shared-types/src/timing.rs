@@ -75,6 +75,11 @@ impl CycleTiming {
         self.0 & (1 << (REJOINED_SHIFT + j as u32)) != 0
     }
 
+    /// The same without its rejoins (a cycle copied onto another rate keeps them once).
+    pub fn without_rejoins(self) -> Self {
+        CycleTiming(self.0 & ((1 << REJOINED_SHIFT) - 1))
+    }
+
     /// A restarted controller of joint j rejoined.
     pub fn set_rejoined(&mut self, j: usize) {
         self.0 |= 1 << (REJOINED_SHIFT + j as u32);

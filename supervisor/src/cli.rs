@@ -41,16 +41,16 @@ pub enum Command {
     Bench(BenchArgs),
     /// Run a robustness campaign: one base session over many perturbed plants and gains.
     Campaign(CampaignArgs),
-    /// Re-run a recorded run in lockstep under its recorded timing and compare it bit for bit.
+    /// Re-run a recorded run in lockstep under its recorded timing and compare it bit for bit;
+    /// with `run` flags (`--controller none`, `--rate-hz`, a fault), a counterfactual under the
+    /// same timing instead, beside the recording and the same session without timing faults.
     Replay {
         /// The recorded run directory (never written to).
         run_dir: PathBuf,
-        /// Directory of the replay (default runs/replay-<time>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Print replay.json instead of the verdict.
-        #[arg(long)]
-        json: bool,
+        /// `supervisor run`'s flags, over the recorded session; `--out` is the replay's
+        /// directory (default runs/replay-<time>), `--json` prints replay.json.
+        #[command(flatten)]
+        args: RunArgs,
     },
 }
 

@@ -287,8 +287,7 @@ pub fn run_compare(
     let load = |p: &Path| Trace::read(&p.join(shared_types::run_dir::TRACE_FILE));
     let (tn, tr) = (load(&sim3n.2)?, load(&sim3r.2)?);
     if let Err(e) = plots::compare_joint_error(
-        ("NAFC", &tn),
-        ("RNC", &tr),
+        &[("NAFC", &tn), ("RNC", &tr)],
         PAPER_JOINT,
         &dir.join("fig10_nafc_vs_rnc_joint2_step.svg"),
     ) {

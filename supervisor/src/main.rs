@@ -38,7 +38,7 @@ fn main() -> ExitCode {
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
         Command::Campaign(args) => campaign(&args),
-        Command::Replay { run_dir, out, json } => replay(&run_dir, out, json),
+        Command::Replay { run_dir, args } => replay(&run_dir, &args),
         Command::Sessions => match shared_types::services::live_sessions() {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
@@ -278,13 +278,62 @@ fn campaign(args: &CampaignArgs) -> ExitCode {
     }
 }
 
-fn replay(recorded: &std::path::Path, out: Option<std::path::PathBuf>, json: bool) -> ExitCode {
+fn replay(recorded: &std::path::Path, args: &RunArgs) -> ExitCode {
+    if let Some(extra) = &args.session {
+        shared_types::errln!(
+            "supervisor: replay takes its session from {}; {} is one argument too many",
+            recorded.display(),
+            extra.display()
+        );
+        return ExitCode::from(2);
+    }
+    // The recorded session with the flags over it: a counterfactual when they change it.
+    let session = recorded.join(shared_types::run_dir::SESSION_FILE);
+    let counterfactual = if session.is_file() {
+        let with_flags = RunArgs {
+            session: Some(session.clone()),
+            ..args.clone()
+        };
+        match (
+            with_flags.session_config(),
+            shared_types::SessionConfig::from_file(&session),
+        ) {
+            (Ok(cf), Ok(cfg)) => (cf != cfg).then_some(cf),
+            (Err(e), _) | (_, Err(e)) => {
+                shared_types::errln!("supervisor: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    } else {
+        None
+    };
+    let json = args.json;
     let stop = match stop_flag() {
         Ok(s) => s,
         Err(code) => return code,
     };
-    let out = out.unwrap_or_else(|| default_dir("replay"));
-    match supervisor::replay::replay(recorded, Some(out), &stop) {
+    let out = args.out.clone().unwrap_or_else(|| default_dir("replay"));
+    let is_counterfactual = counterfactual.is_some();
+    match supervisor::replay::replay(recorded, Some(out), &stop, counterfactual) {
+        Ok(r) if is_counterfactual => {
+            let text = if json {
+                format!(
+                    "{}\n",
+                    serde_json::to_string_pretty(&r.report).unwrap_or_default()
+                )
+            } else {
+                let md = r
+                    .outcome
+                    .run_dir
+                    .join(supervisor::replay::COUNTERFACTUAL_MD);
+                format!(
+                    "{}\ncounterfactual in {}\n",
+                    std::fs::read_to_string(&md).unwrap_or_default(),
+                    r.report.replayed
+                )
+            };
+            print_then("supervisor", &text, ExitCode::SUCCESS)
+        }
         Ok(r) => {
             let verdict = match &r.report.first_difference {
                 None => format!(

@@ -703,26 +703,29 @@ pub fn adaptive_parameters(
     )
 }
 
-/// The tracking error of one joint from two runs on one chart (Fig. 10: NAFC against
+/// The tracking error of one joint from several runs on one chart (Fig. 10: NAFC against
 /// RNC on joint 2 under a step disturbance), written to `out_path`.
 pub fn compare_joint_error(
-    a: (&str, &Trace),
-    b: (&str, &Trace),
+    runs: &[(&str, &Trace)],
     joint: usize,
     out_path: &Path,
 ) -> Result<PathBuf, PlotError> {
     let name = format!("e{joint}_rad");
     let mut series = Vec::new();
-    for (i, (label, trace)) in [a, b].into_iter().enumerate() {
+    for (i, (label, trace)) in runs.iter().enumerate() {
         series.push(Series::line(
-            label,
+            *label,
             col(trace, "t_s")?,
             col(trace, &name)?,
-            PALETTE[i],
+            PALETTE[i % PALETTE.len()],
         ));
     }
+    let labels: Vec<&str> = runs.iter().map(|r| r.0).collect();
     let panel = Panel {
-        caption: format!("Tracking error e{joint}, joint {joint}: {} vs {}", a.0, b.0),
+        caption: format!(
+            "Tracking error e{joint}, joint {joint}: {}",
+            labels.join(" vs ")
+        ),
         x_desc: TIME_DESC.into(),
         y_desc: format!("tracking error e{joint} (rad)"),
         x_axis: Axis::Linear,

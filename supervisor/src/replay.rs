@@ -125,10 +125,40 @@ pub struct ReplayReport {
     pub held_joint_cycles: u64,
     /// Cycles the plant published late.
     pub plant_late_cycles: u64,
-    /// Whether every value of the trace is the same.
+    /// Whether every value of the trace is the same (a counterfactual is not compared).
     pub identical: bool,
     /// Where it is not.
     pub first_difference: Option<Difference>,
+    /// A counterfactual: another session under the recorded timing, beside the recording and
+    /// the same session without timing faults.
+    pub counterfactual: Option<CounterfactualReport>,
+}
+
+/// One run's figures in a counterfactual's table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunFigures {
+    /// Which run.
+    pub run: String,
+    /// Its directory.
+    pub dir: String,
+    /// max |e| per joint (rad).
+    pub max_abs_error_rad: [f64; JOINTS],
+    /// Mean |e| per joint (rad).
+    pub mean_abs_error_rad: [f64; JOINTS],
+    /// Commands at +/-u_max per joint.
+    pub saturated_samples: [u64; JOINTS],
+}
+
+/// What a counterfactual replay found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CounterfactualReport {
+    /// The recording, the counterfactual under its timing, the counterfactual without.
+    pub runs: [RunFigures; 3],
+    /// What the recorded timing faults cost the counterfactual: its max |e| under them less
+    /// its max |e| without them, per joint (rad).
+    pub cost_of_timing_faults_rad: [f64; JOINTS],
+    /// Whether the recorded timing was mapped onto another rate (by time).
+    pub rate_mapped: bool,
 }
 
 /// A replay run and its comparison.
@@ -170,11 +200,112 @@ pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConf
     replay
 }
 
-/// Replays `recorded` into `out` and compares the two traces.
+/// The recorded timing on `to`'s cycles: cycle k' takes the recorded cycle its time falls in,
+/// and each rejoin lands once, on the cycle nearest its time.
+pub fn map_timing(
+    timing: &[CycleTiming],
+    from: &SessionConfig,
+    to: &SessionConfig,
+) -> Vec<CycleTiming> {
+    let n = to.cycles() as usize;
+    if from.rate_hz == to.rate_hz && n == timing.len() {
+        return timing.to_vec();
+    }
+    let ratio = from.rate_hz / to.rate_hz;
+    let mut out: Vec<CycleTiming> = (0..n)
+        .map(|k| {
+            timing
+                .get((k as f64 * ratio).floor() as usize)
+                .map_or(CycleTiming::NOMINAL, |t| t.without_rejoins())
+        })
+        .collect();
+    for (k, t) in timing.iter().enumerate() {
+        let to_k = ((k as f64) / ratio).round() as usize;
+        for j in (0..JOINTS).filter(|&j| t.rejoined(j)) {
+            if let Some(c) = out.get_mut(to_k) {
+                c.set_rejoined(j);
+            }
+        }
+    }
+    out
+}
+
+/// The figures of a finished run directory.
+fn figures(run: &str, dir: &Path) -> Result<RunFigures, ReplayError> {
+    let plant: PlantResult = read_result(&dir.join(PLANT_RESULT_FILE))?;
+    let joint = |j: usize| plant.joints.get(j).map(|r| r.figures);
+    Ok(RunFigures {
+        run: run.into(),
+        dir: dir.display().to_string(),
+        max_abs_error_rad: std::array::from_fn(|j| {
+            joint(j).map_or(f64::NAN, |f| f.max_abs_error_rad)
+        }),
+        mean_abs_error_rad: std::array::from_fn(|j| {
+            joint(j).map_or(f64::NAN, |f| f.mean_abs_error_rad)
+        }),
+        saturated_samples: std::array::from_fn(|j| joint(j).map_or(0, |f| f.saturated_samples)),
+    })
+}
+
+/// The counterfactual's table and plots, in its run directory.
+fn write_counterfactual(r: &CounterfactualReport, dir: &Path) -> Result<(), ReplayError> {
+    use std::fmt::Write as _;
+    let mut md = String::from("# Counterfactual under the recorded timing\n\nThe recording; the counterfactual session under the recording's timing faults; the same session without timing faults.\n\n| run | directory |");
+    for j in 1..=JOINTS {
+        let _ = write!(md, " max \\|e{j}\\| (rad) |");
+    }
+    md.push_str(" saturated commands |\n|---|---|");
+    md.push_str(&"---:|".repeat(JOINTS + 1));
+    md.push('\n');
+    for f in &r.runs {
+        let _ = write!(md, "| {} | `{}` |", f.run, f.dir);
+        for e in f.max_abs_error_rad {
+            let _ = write!(md, " {e:.4e} |");
+        }
+        let _ = writeln!(md, " {} |", f.saturated_samples.iter().sum::<u64>());
+    }
+    md.push_str("\nWhat the recorded timing faults cost the counterfactual (its max |e| with them less without):");
+    for (j, c) in r.cost_of_timing_faults_rad.iter().enumerate() {
+        let _ = write!(md, " joint {}: {c:+.3e} rad;", j + 1);
+    }
+    md.push('\n');
+    if r.rate_mapped {
+        md.push_str("\nThe recorded timing was mapped onto the counterfactual's rate by time.\n");
+    }
+    shared_types::files::write(&dir.join(COUNTERFACTUAL_MD), md).map_err(RunError::from)?;
+    let traces: Vec<(String, crate::trace::Trace)> = r
+        .runs
+        .iter()
+        .filter_map(|f| {
+            crate::trace::Trace::read(&Path::new(&f.dir).join(TRACE_FILE))
+                .ok()
+                .map(|t| (f.run.clone(), t))
+        })
+        .collect();
+    let refs: Vec<(&str, &crate::trace::Trace)> =
+        traces.iter().map(|(n, t)| (n.as_str(), t)).collect();
+    for j in 1..=JOINTS {
+        let path = dir.join(format!("counterfactual_error_joint{j}.svg"));
+        if let Err(e) = crate::plots::compare_joint_error(&refs, j, &path) {
+            shared_types::errln!("replay: cannot draw {}: {e}", path.display());
+        }
+    }
+    Ok(())
+}
+
+/// The table of a counterfactual (`counterfactual.md` in its run directory).
+pub const COUNTERFACTUAL_MD: &str = "counterfactual.md";
+/// Where a counterfactual's run without timing faults goes, inside its run directory.
+pub const NO_TIMING_FAULTS_DIR: &str = "no_timing_faults";
+
+/// Replays `recorded` into `out` and compares the two traces; with `counterfactual`, runs
+/// that session instead under the recorded timing (mapped by time onto its rate), and beside
+/// it the same session without timing faults.
 pub fn replay(
     recorded: &Path,
     out: Option<PathBuf>,
     stop: &AtomicBool,
+    counterfactual: Option<SessionConfig>,
 ) -> Result<Replay, ReplayError> {
     let not = |why: String| ReplayError::NotReplayable {
         dir: recorded.to_path_buf(),
@@ -222,6 +353,9 @@ pub fn replay(
             "its {PLANT_RESULT_FILE} records {resumes} controller restart(s) but its {TIMING_FILE} {rejoins} (was it modified?)"
         )));
     }
+    if let Some(cf) = counterfactual {
+        return run_counterfactual(recorded, &cfg, &timing, cf, out, stop);
+    }
     let replay_cfg = replay_config(&cfg, &timing);
     let outcome = run_session_replaying(&replay_cfg, out, false, stop, Some(&timing_path))?;
     let first_difference = compare_traces(
@@ -241,6 +375,7 @@ pub fn replay(
         plant_late_cycles: count(|t| u64::from(t.plant_late())),
         identical: first_difference.is_none(),
         first_difference,
+        counterfactual: None,
     };
     shared_types::files::write_json(&outcome.run_dir.join(REPLAY_FILE), &report)
         .map_err(RunError::from)?;
@@ -350,4 +485,55 @@ mod tests {
         );
         assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
     }
+}
+
+/// The counterfactual `cf` under `recorded`'s timing, and without it.
+fn run_counterfactual(
+    recorded: &Path,
+    cfg: &SessionConfig,
+    timing: &[CycleTiming],
+    cf: SessionConfig,
+    out: Option<PathBuf>,
+    stop: &AtomicBool,
+) -> Result<Replay, ReplayError> {
+    let mapped = map_timing(timing, cfg, &cf);
+    let file = tempfile::NamedTempFile::new().map_err(|e| {
+        RunError::from(shared_types::files::WriteError::at(Path::new("timing.csv"))(e))
+    })?;
+    shared_types::timing::write_timing(file.path(), &mapped).map_err(RunError::from)?;
+    let cf_cfg = replay_config(&cf, &mapped);
+    let outcome = run_session_replaying(&cf_cfg, out, false, stop, Some(file.path()))?;
+    let baseline_dir = outcome.run_dir.join(NO_TIMING_FAULTS_DIR);
+    // No timing faults: no stalls, no kills (replay_config of an empty timing adds none).
+    let baseline = replay_config(&cf, &[]);
+    run_session_replaying(&baseline, Some(baseline_dir.clone()), false, stop, None)?;
+    let runs = [
+        figures("recording", recorded)?,
+        figures("counterfactual", &outcome.run_dir)?,
+        figures("no timing faults", &baseline_dir)?,
+    ];
+    let cost = std::array::from_fn(|j| runs[1].max_abs_error_rad[j] - runs[2].max_abs_error_rad[j]);
+    let count = |f: fn(CycleTiming) -> u64| mapped.iter().map(|t| f(*t)).sum::<u64>();
+    let counterfactual = CounterfactualReport {
+        runs,
+        cost_of_timing_faults_rad: cost,
+        rate_mapped: cf.rate_hz != cfg.rate_hz || cf.cycles() != cfg.cycles(),
+    };
+    write_counterfactual(&counterfactual, &outcome.run_dir)?;
+    let report = ReplayReport {
+        recorded: recorded.display().to_string(),
+        replayed: outcome.run_dir.display().to_string(),
+        cycles: cf.cycles(),
+        rows_compared: 0,
+        imposed_cycles: count(|t| u64::from(t != CycleTiming::NOMINAL)),
+        skipped_joint_cycles: count(|t| u64::from(3 - t.computed_mask().count_ones())),
+        held_joint_cycles: count(|t| u64::from(t.held_mask().count_ones())),
+        plant_late_cycles: count(|t| u64::from(t.plant_late())),
+        identical: false,
+        first_difference: None,
+        counterfactual: Some(counterfactual),
+    };
+    shared_types::files::write_json(&outcome.run_dir.join(REPLAY_FILE), &report)
+        .map_err(RunError::from)?;
+    Ok(Replay { report, outcome })
 }

@@ -260,7 +260,7 @@ fn compare_and_saturated_voltages() {
     let other = Trace::from_columns(cols).expect("same lengths");
 
     let p = dir.join("compare_e2.svg");
-    plots::compare_joint_error(("NAFC", &trace), ("RNC", &other), 2, &p).expect("compare");
+    plots::compare_joint_error(&[("NAFC", &trace), ("RNC", &other)], 2, &p).expect("compare");
     let svg = parse_svg(&p);
     svg.assert_texts(
         &p,

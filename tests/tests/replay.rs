@@ -86,8 +86,15 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
     spinner.join().expect("spinner");
     assert_exit(&out, 0);
     let timing = read(&recorded.join("timing.csv"));
-    assert!(flagged(&timing, "held2") >= 20, "the 30 ms stall held joint 2:\n{timing}");
-    assert_eq!(flagged(&timing, "rejoined3"), 1, "joint 3's successor rejoined once");
+    assert!(
+        flagged(&timing, "held2") >= 20,
+        "the 30 ms stall held joint 2:\n{timing}"
+    );
+    assert_eq!(
+        flagged(&timing, "rejoined3"),
+        1,
+        "joint 3's successor rejoined once"
+    );
     assert!(flagged(&timing, "computed3") < timing.lines().count() - 1);
 
     let before = listing(&recorded);
@@ -105,17 +112,21 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
         serde_json::from_str(&read(&replayed.join("replay.json"))).expect("replay.json");
     assert_eq!(report["identical"], true, "{report}");
     assert!(report["held_joint_cycles"].as_u64() > Some(20), "{report}");
-    let summary = summary(&replayed);
-    assert_eq!(summary["mode"], "lockstep");
+    let replay_summary = summary(&replayed);
+    assert_eq!(replay_summary["mode"], "lockstep");
     assert!(
-        summary["faults"]
+        replay_summary["faults"]
             .as_array()
             .expect("faults")
             .iter()
             .any(|f| f["event"] == "controller_restart"),
-        "the replay killed and restarted joint 3's controller: {summary}"
+        "the replay killed and restarted joint 3's controller: {replay_summary}"
     );
-    assert_eq!(listing(&recorded), before, "the replay wrote into the recording");
+    assert_eq!(
+        listing(&recorded),
+        before,
+        "the replay wrote into the recording"
+    );
 
     // One trace value changed at cycle 1500: the replay names that cycle and exits 1.
     let modified = scratch.join("modified");
@@ -129,13 +140,61 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
     cells[col] = (q + 1e-9).to_string();
     lines[1501] = cells.join(",");
     std::fs::write(modified.join("trace.csv"), lines.join("\n") + "\n").expect("write");
-    let out = supervisor(&["replay", &s(&modified), "--out", &s(&scratch.join("replay2"))]);
+    let out = supervisor(&[
+        "replay",
+        &s(&modified),
+        "--out",
+        &s(&scratch.join("replay2")),
+    ]);
     assert_exit(&out, 1);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("cycle 1500") && stdout.contains("joint 2") && stdout.contains("q2_rad"),
         "{stdout}"
     );
+
+    // A counterfactual: no estimator under the same timing faults, beside the recording and
+    // the same session without them; the kill lands on the recorded cycles again.
+    let cf = scratch.join("counterfactual");
+    let out = supervisor(&[
+        "replay",
+        &s(&recorded),
+        "--controller",
+        "none",
+        "--out",
+        &s(&cf),
+    ]);
+    assert_exit(&out, 0);
+    let md = read(&cf.join("counterfactual.md"));
+    for row in [
+        "| recording |",
+        "| counterfactual |",
+        "| no timing faults |",
+        "cost",
+    ] {
+        assert!(md.contains(row), "counterfactual.md lacks {row:?}:\n{md}");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&read(&cf.join("replay.json"))).expect("replay.json");
+    let runs = report["counterfactual"]["runs"]
+        .as_array()
+        .expect("three runs");
+    assert_eq!(runs.len(), 3, "{report}");
+    assert_ne!(
+        runs[1]["max_abs_error_rad"], runs[0]["max_abs_error_rad"],
+        "{report}"
+    );
+    assert_eq!(summary(&cf)["controller"], "none");
+    assert!(
+        summary(&cf)["faults"]
+            .as_array()
+            .expect("faults")
+            .iter()
+            .any(|f| f["event"] == "controller_restart"),
+        "the counterfactual killed and restarted joint 3's controller too"
+    );
+    assert!(cf.join("counterfactual_error_joint2.svg").is_file());
+    assert!(cf.join("no_timing_faults").join("trace.csv").is_file());
 
     // What cannot be replayed exits 2: a missing timing file, a timing file with other
     // columns, a restart the timing does not record.
@@ -166,10 +225,18 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
         let dir = scratch.join(name);
         copy_dir(&recorded, &dir);
         spoil(&dir);
-        let out = supervisor(&["replay", &s(&dir), "--out", &s(&scratch.join(format!("{name}-out")))]);
+        let out = supervisor(&[
+            "replay",
+            &s(&dir),
+            "--out",
+            &s(&scratch.join(format!("{name}-out"))),
+        ]);
         assert_exit(&out, 2);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(needle), "{name}: {stderr}");
-        assert!(!scratch.join(format!("{name}-out")).exists(), "{name}: a replay started");
+        assert!(
+            !scratch.join(format!("{name}-out")).exists(),
+            "{name}: a replay started"
+        );
     }
 }
