@@ -457,36 +457,6 @@ fn compare_traces(
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_first_differing_value_is_named() {
-        let dir = tempfile::tempdir().expect("tempdir");
-        let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
-        std::fs::write(&a, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,1\n").expect("write");
-        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,0\n").expect("write");
-        let (rows, d) = compare_traces(&a, &b).expect("compare");
-        let d = d.expect("a difference");
-        assert_eq!(
-            (rows, d.cycle, d.joint, d.field.as_str()),
-            (1, 1, Some(2), "held2")
-        );
-        assert_eq!(
-            d.to_string(),
-            "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0"
-        );
-        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n").expect("write");
-        let d = compare_traces(&a, &b).expect("compare").1.expect("shorter");
-        assert_eq!(
-            (d.cycle, d.field.as_str(), d.replayed.as_str()),
-            (1, "t_s", "")
-        );
-        assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
-    }
-}
-
 /// The counterfactual `cf` under `recorded`'s timing, and without it.
 fn run_counterfactual(
     recorded: &Path,
@@ -536,4 +506,34 @@ fn run_counterfactual(
     shared_types::files::write_json(&outcome.run_dir.join(REPLAY_FILE), &report)
         .map_err(RunError::from)?;
     Ok(Replay { report, outcome })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_first_differing_value_is_named() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
+        std::fs::write(&a, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,1\n").expect("write");
+        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,0\n").expect("write");
+        let (rows, d) = compare_traces(&a, &b).expect("compare");
+        let d = d.expect("a difference");
+        assert_eq!(
+            (rows, d.cycle, d.joint, d.field.as_str()),
+            (1, 1, Some(2), "held2")
+        );
+        assert_eq!(
+            d.to_string(),
+            "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0"
+        );
+        std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n").expect("write");
+        let d = compare_traces(&a, &b).expect("compare").1.expect("shorter");
+        assert_eq!(
+            (d.cycle, d.field.as_str(), d.replayed.as_str()),
+            (1, "t_s", "")
+        );
+        assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
+    }
 }
