@@ -40,6 +40,9 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// Damage done to a copy of a recording.
+type Spoil = Box<dyn Fn(&Path)>;
+
 /// The rows of timing.csv with a flag set in `column`.
 fn flagged(timing: &str, column: &str) -> usize {
     let mut lines = timing.lines();
@@ -198,7 +201,7 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
 
     // What cannot be replayed exits 2: a missing timing file, a timing file with other
     // columns, a restart the timing does not record.
-    let cases: [(&str, Box<dyn Fn(&Path)>, &str); 3] = [
+    let cases: [(&str, Spoil, &str); 3] = [
         (
             "no-timing",
             Box::new(|d: &Path| std::fs::remove_file(d.join("timing.csv")).expect("rm")),
