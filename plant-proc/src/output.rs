@@ -7,15 +7,13 @@ use crate::session::{PlantSession, TraceRow};
 use crate::trace_rows::TraceReader;
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
-use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::os::Grants;
 use shared_types::run_dir::{
     JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TRACE_FILE, WAKE_JITTER_HIST,
 };
+use shared_types::trace::{self, TraceJoint, TraceRecord};
 use shared_types::NominalModel;
 use shared_types::JOINTS;
-use std::fmt::Write as _;
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -74,56 +72,34 @@ pub fn plant_result(
 /// that dies loses at most of its trace.
 pub const TRACE_FLUSH_PERIOD: std::time::Duration = std::time::Duration::from_millis(100);
 
-/// The trace's header row.
-fn trace_header() -> String {
-    let mut h = String::from("t_s");
-    for j in 1..=JOINTS {
-        let _ = write!(
-            h,
-            ",q{j}_rad,qd{j}_rad_s,q{j}_desired_rad,e{j}_rad,ia{j}_a,v{j}_v,f{j}_v,f_hat{j}_v,saturated{j},held{j}"
-        );
-        for l in 1..=ADAPTIVE_PARAMETERS {
-            let _ = write!(h, ",p{j}_{l}_v");
-        }
-    }
-    h.push('\n');
-    h
-}
-
-/// Appends one trace row to `out`.
-fn trace_row(out: &mut String, nominal: &NominalModel, r: &TraceRow) {
+/// The trace's row of one recorded sample.
+fn trace_record(nominal: &NominalModel, r: &TraceRow) -> TraceRecord {
     let s = &r.sample;
-    let _ = write!(out, "{}", s.t_s);
-    for j in 0..JOINTS {
-        let v = r.command.voltage_v[j];
-        let f = nominal.measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
-        let _ = write!(
-            out,
-            ",{},{},{},{},{},{},{},{},{},{}",
-            s.q_rad[j],
-            s.qd_rad_s[j],
-            r.q_desired_rad[j],
-            r.q_desired_rad[j] - s.q_rad[j],
-            s.ia_a[j],
-            v,
-            f,
-            r.command.f_hat_v[j],
-            r.command.saturated[j] as u8,
-            r.command.held[j] as u8
-        );
-        for p in &r.command.adaptive_parameters[j] {
-            let _ = write!(out, ",{p}");
-        }
+    let c = &r.command;
+    TraceRecord {
+        t_s: s.t_s,
+        joints: std::array::from_fn(|j| TraceJoint {
+            q_rad: s.q_rad[j],
+            qd_rad_s: s.qd_rad_s[j],
+            q_desired_rad: r.q_desired_rad[j],
+            e_rad: r.q_desired_rad[j] - s.q_rad[j],
+            ia_a: s.ia_a[j],
+            v_v: c.voltage_v[j],
+            f_v: nominal.measured_uncertainty(c.voltage_v[j], s.ia_a[j], s.qd_rad_s[j]),
+            f_hat_v: c.f_hat_v[j],
+            saturated: u8::from(c.saturated[j]),
+            held: u8::from(c.held[j]),
+            adaptive_parameters_v: c.adaptive_parameters[j],
+        }),
     }
-    out.push('\n');
 }
 
-/// Writes the trace while the session runs: one row per sample k = 0..N with t and, per
-/// joint, q, qd, q_d, e, Ia, v, F, F^, saturated, held (the command missed its deadline and
-/// the last one was held) and the nine NAFC adaptive parameters p^, every number in its
-/// shortest exact form, so that runs compare bit for bit. A thread appends the rows the loop
-/// has published every [`TRACE_FLUSH_PERIOD`], whole rows in one write each time, so a plant
-/// that dies leaves its trace up to then; the loop itself does no I/O.
+/// Writes the trace while the session runs: one [`TraceRecord`] per sample k = 0..N with t
+/// and, per joint, q, qd, q_d, e, Ia, v, F, F^, saturated, held (the command missed its
+/// deadline and the last one was held) and the nine NAFC adaptive parameters p^, every
+/// number in its shortest exact form, so that runs compare bit for bit. A thread appends the
+/// rows the loop has published every [`TRACE_FLUSH_PERIOD`], in whole rows, so a plant that
+/// dies leaves its trace up to then; the loop itself does no I/O.
 pub struct TraceWriter {
     stop: Arc<AtomicBool>,
     thread: std::thread::JoinHandle<Result<usize, WriteError>>,
@@ -138,13 +114,20 @@ impl TraceWriter {
         core: Option<usize>,
     ) -> Result<Self, WriteError> {
         let err = WriteError::at(path);
-        let mut file = std::fs::File::create(path).map_err(&err)?;
-        file.write_all(trace_header().as_bytes()).map_err(&err)?;
+        let file = std::fs::File::create(path).map_err(&err)?;
+        // Everything the writer needs is allocated here, before the loop's allocations are
+        // counted (the count covers every thread of the process).
+        let mut csv = csv::WriterBuilder::new()
+            .has_headers(false)
+            .buffer_capacity(CSV_BUFFER_BYTES)
+            .from_writer(WholeRows::new(file));
+        csv.write_record(trace::header())
+            .map_err(|e| err(e.into()))?;
+        csv.flush().map_err(&err)?;
         let reader = session.trace_reader();
         let nominal = session.nominal;
         let stop = Arc::new(AtomicBool::new(false));
         let path = path.to_path_buf();
-        let text = String::with_capacity(TRACE_CHUNK_BYTES + TRACE_ROW_MAX_BYTES);
         // The thread says when it is set up, so that whatever its start allocates is done
         // before the loop's allocations are counted.
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
@@ -155,8 +138,7 @@ impl TraceWriter {
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
                     let _ = ready_tx.send(());
-                    append_rows(&mut file, &reader, &nominal, &stop, text)
-                        .map_err(WriteError::at(&path))
+                    append_rows(&mut csv, &reader, &nominal, &stop).map_err(WriteError::at(&path))
                 })
                 .map_err(&err)?
         };
@@ -178,19 +160,54 @@ impl TraceWriter {
     }
 }
 
-/// Bytes of rows the writer formats before it writes them out; with room for one more row
-/// (at most 58 numbers of 24 characters and their commas) its buffer never grows, so the
-/// writer allocates nothing while the loop runs (the process's allocation count covers
-/// every thread).
+/// Bytes of rows the writer collects before it writes them out.
 const TRACE_CHUNK_BYTES: usize = 64 * 1024;
-const TRACE_ROW_MAX_BYTES: usize = 2048;
+/// The csv writer's own buffer: more than the longest row (58 numbers of at most 327
+/// characters each, the longest `Display` of an f64, with their commas).
+const CSV_BUFFER_BYTES: usize = 32 * 1024;
+
+/// The file end of the csv writer: it writes out only whole rows (up to the last newline)
+/// once it holds a chunk, and everything on `flush`, which the writer calls at the end of
+/// each pass, when every row is whole. Its buffer never grows, so writing allocates nothing.
+struct WholeRows {
+    file: std::fs::File,
+    pending: Vec<u8>,
+}
+
+impl WholeRows {
+    fn new(file: std::fs::File) -> Self {
+        Self {
+            file,
+            pending: Vec::with_capacity(TRACE_CHUNK_BYTES + CSV_BUFFER_BYTES),
+        }
+    }
+}
+
+impl std::io::Write for WholeRows {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.pending.extend_from_slice(bytes);
+        if self.pending.len() >= TRACE_CHUNK_BYTES {
+            if let Some(last) = self.pending.iter().rposition(|b| *b == b'\n') {
+                self.file.write_all(&self.pending[..=last])?;
+                self.pending.copy_within(last + 1.., 0);
+                self.pending.truncate(self.pending.len() - (last + 1));
+            }
+        }
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.write_all(&self.pending)?;
+        self.pending.clear();
+        Ok(())
+    }
+}
 
 fn append_rows(
-    file: &mut std::fs::File,
+    csv: &mut csv::Writer<WholeRows>,
     reader: &TraceReader,
     nominal: &NominalModel,
     stop: &AtomicBool,
-    mut text: String,
 ) -> std::io::Result<usize> {
     let mut written = 0;
     loop {
@@ -198,17 +215,13 @@ fn append_rows(
         let last = stop.load(Ordering::Acquire);
         let rows = reader.rows();
         for r in &rows[written..] {
-            trace_row(&mut text, nominal, r);
-            if text.len() >= TRACE_CHUNK_BYTES {
-                file.write_all(text.as_bytes())?;
-                text.clear();
-            }
+            csv.serialize(trace_record(nominal, r))?;
         }
-        file.write_all(text.as_bytes())?;
-        text.clear();
+        csv.flush()?;
         written = rows.len();
         if last {
-            file.sync_data()?;
+            // The writer flushed its sink above; the rows reach the disk here.
+            csv.get_ref().file.sync_data()?;
             return Ok(written);
         }
         std::thread::sleep(TRACE_FLUSH_PERIOD);
@@ -232,4 +245,67 @@ pub fn write_run(
         latency::serialize(wake_lateness),
     )?;
     files::write_json(&dir.join(PLANT_RESULT_FILE), result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::{AppliedCommand, Sample};
+
+    /// The row as the plant formatted it by hand before the csv crate: the columns must not
+    /// change (lockstep traces are compared bit for bit across versions).
+    fn hand_formatted(nominal: &NominalModel, r: &TraceRow) -> String {
+        let s = &r.sample;
+        let mut out = format!("{}", s.t_s);
+        for j in 0..JOINTS {
+            let v = r.command.voltage_v[j];
+            let f = nominal.measured_uncertainty(v, s.ia_a[j], s.qd_rad_s[j]);
+            out += &format!(
+                ",{},{},{},{},{},{},{},{},{},{}",
+                s.q_rad[j],
+                s.qd_rad_s[j],
+                r.q_desired_rad[j],
+                r.q_desired_rad[j] - s.q_rad[j],
+                s.ia_a[j],
+                v,
+                f,
+                r.command.f_hat_v[j],
+                r.command.saturated[j] as u8,
+                r.command.held[j] as u8
+            );
+            for p in &r.command.adaptive_parameters[j] {
+                out += &format!(",{p}");
+            }
+        }
+        out + "\n"
+    }
+
+    #[test]
+    fn csv_rows_are_the_hand_formatted_rows() {
+        let nominal = NominalModel::new(&shared_types::PAPER_MOTOR, 0.8);
+        let mut command = AppliedCommand {
+            voltage_v: [40.0, -1e-7, 3.25],
+            f_hat_v: [f64::NAN, 0.1 + 0.2, -0.0],
+            saturated: [true, false, false],
+            held: [false, true, false],
+            ..Default::default()
+        };
+        command.adaptive_parameters[1][4] = 1e300;
+        command.adaptive_parameters[2][8] = -5e-324;
+        let row = TraceRow {
+            sample: Sample {
+                cycle: 1,
+                t_s: 0.0001,
+                q_rad: [0.0, 1.2345678901234567, -2.0],
+                qd_rad_s: [1e-12, f64::INFINITY, 7.0],
+                ia_a: [0.5, -0.25, 123456789.0],
+            },
+            q_desired_rad: [0.1, 0.2, 0.3],
+            command,
+        };
+        let mut csv = trace::writer(Vec::new());
+        csv.serialize(trace_record(&nominal, &row)).expect("row");
+        let text = String::from_utf8(csv.into_inner().expect("flush")).expect("utf-8");
+        assert_eq!(text, hand_formatted(&nominal, &row));
+    }
 }

@@ -14,6 +14,7 @@ pub mod motor;
 pub mod os;
 pub mod run_dir;
 pub mod services;
+pub mod trace;
 pub mod trajectory;
 
 pub use config::{ConfigError, SessionConfig};

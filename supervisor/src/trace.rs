@@ -1,13 +1,13 @@
 //! Reading a run's per-sample trace (`trace.csv`) back into columns.
 //!
 //! The file is a plain CSV of numbers with one header row (`t_s`, then per joint
-//! `q{j}_rad, qd{j}_rad_s, ..., p{j}_9_v`) and one row per control sample. It is read
-//! line by line through a [`BufReader`]; every malformed line is reported with the
-//! file, the 1-based line number and the column, never with a panic.
+//! `q{j}_rad, qd{j}_rad_s, ..., p{j}_9_v`, [`shared_types::trace::header`]) and one row per
+//! control sample. It is read record by record with the `csv` crate, by column name, so that
+//! a trace of some columns only (a tool's, a test's) reads too; every malformed line is
+//! reported with the file, the 1-based line number and the column, never with a panic.
 
 use shared_types::config::MAX_CYCLES;
 use shared_types::input::{open_regular, FileCap, ReadError};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
 /// Most bytes of one trace row: t_s and 19 numbers per joint (58), each at most 25
@@ -23,13 +23,14 @@ pub const TRACE_FILE_CAP: FileCap = FileCap {
 /// Why a trace could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum TraceError {
-    /// The file could not be opened or read.
+    /// The file could not be read as CSV.
     #[error("{}: {source}", path.display())]
-    Io {
+    Csv {
         /// The file.
         path: PathBuf,
-        /// What the OS said.
-        source: std::io::Error,
+        /// What the csv reader (or the OS) said.
+        #[source]
+        source: csv::Error,
     },
     /// The file is not a regular file, or larger than a trace can be.
     #[error(transparent)]
@@ -106,34 +107,30 @@ impl Trace {
     /// Reads a trace CSV. Blank lines are skipped; every other line must have as many
     /// fields as the header, each a number as Rust's `f64` parser reads it.
     pub fn read(path: &Path) -> Result<Trace, TraceError> {
-        let io_err = |source| TraceError::Io {
+        let csv_err = |source| TraceError::Csv {
             path: path.to_path_buf(),
             source,
         };
         let file = open_regular(path, TRACE_FILE_CAP)?;
-        let mut reader = BufReader::new(file);
-        let mut buf = String::new();
-        let mut line_no = 0usize;
-
-        // Header: the first non-blank line.
-        let header: Vec<String> = loop {
-            buf.clear();
-            if reader.read_line(&mut buf).map_err(io_err)? == 0 {
-                return Err(TraceError::NoHeader {
-                    path: path.to_path_buf(),
-                });
-            }
-            line_no += 1;
-            let line = buf.trim_end_matches(['\n', '\r']);
-            if !line.trim().is_empty() {
-                break line.split(',').map(|s| s.trim().to_string()).collect();
-            }
-        };
+        // Blank lines are no records to the csv reader; row lengths are checked here, to say
+        // which row is ragged.
+        let mut records = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_reader(file)
+            .into_records();
+        let first = records.next().ok_or_else(|| TraceError::NoHeader {
+            path: path.to_path_buf(),
+        })?;
+        let first = first.map_err(csv_err)?;
+        let line_of = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line() as usize);
+        let header: Vec<String> = first.iter().map(str::to_string).collect();
         for (i, name) in header.iter().enumerate() {
             if header[..i].contains(name) {
                 return Err(TraceError::DuplicateColumn {
                     path: path.to_path_buf(),
-                    line: line_no,
+                    line: line_of(&first),
                     column: i + 1,
                     name: name.clone(),
                 });
@@ -141,39 +138,26 @@ impl Trace {
         }
 
         let mut columns: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
-        loop {
-            buf.clear();
-            if reader.read_line(&mut buf).map_err(io_err)? == 0 {
-                break;
+        for record in records {
+            let record = record.map_err(csv_err)?;
+            let line = line_of(&record);
+            if record.len() != header.len() {
+                return Err(TraceError::Ragged {
+                    path: path.to_path_buf(),
+                    line,
+                    expected: header.len(),
+                    found: record.len(),
+                });
             }
-            line_no += 1;
-            let line = buf.trim_end_matches(['\n', '\r']);
-            if line.trim().is_empty() {
-                continue;
-            }
-            let mut found = 0usize;
-            for (i, field) in line.split(',').enumerate() {
-                found += 1;
-                let Some(col) = columns.get_mut(i) else {
-                    continue; // counted, reported as ragged below
-                };
-                let text = field.trim();
+            for (i, (text, col)) in record.iter().zip(&mut columns).enumerate() {
                 let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
                     path: path.to_path_buf(),
-                    line: line_no,
+                    line,
                     column: i + 1,
                     name: header[i].clone(),
                     text: text.to_string(),
                 })?;
                 col.push(value);
-            }
-            if found != header.len() {
-                return Err(TraceError::Ragged {
-                    path: path.to_path_buf(),
-                    line: line_no,
-                    expected: header.len(),
-                    found,
-                });
             }
         }
         Ok(Trace { header, columns })

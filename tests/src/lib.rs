@@ -138,20 +138,30 @@ pub fn max_e(s: &Value, j: usize) -> f64 {
         .expect("max_abs_error_rad")
 }
 
-/// trace.csv of a run directory: the header and the rows.
+/// trace.csv of a run directory: the header and the rows, each field as written. Every row
+/// must also read back as the shared row type, as any reader gets it.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let path = dir.join(shared_types::run_dir::TRACE_FILE);
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .unwrap_or("")
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    let rows = lines
-        .map(|l| l.split(',').map(str::to_string).collect())
-        .collect();
+    let mut records = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .from_reader(text.as_bytes())
+        .into_records()
+        .map(|r| {
+            r.unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+                .iter()
+                .map(str::to_string)
+                .collect::<Vec<String>>()
+        });
+    let header = records.next().unwrap_or_default();
+    assert_eq!(header, shared_types::trace::header(), "{}", path.display());
+    let rows: Vec<Vec<String>> = records.collect();
+    let mut typed = 0;
+    for (i, r) in shared_types::trace::records(text.as_bytes()).enumerate() {
+        r.unwrap_or_else(|e| panic!("{} row {}: {e}", path.display(), i + 1));
+        typed += 1;
+    }
+    assert_eq!(typed, rows.len(), "{}", path.display());
     (header, rows)
 }
 
