@@ -8,7 +8,10 @@
 //! inputs at once (two for sets so narrow that the shared one could overflow).
 
 /// Number of fuzzy rules (3 sets on each of 2 inputs).
-pub const RULES: usize = 9;
+pub const RULES: usize = 3 * 3;
+
+// Each rule has its adaptive parameter p^_l, and every command carries them all.
+const _: () = assert!(RULES == shared_types::messages::ADAPTIVE_PARAMETERS);
 
 /// Largest exp(1/sigma^2) for which both inputs share one normalising division: unnormalised
 /// products stay below 9e200 times p^, far from overflow (sigma >= 0.066).

@@ -11,8 +11,6 @@ use shared_types::run_dir::{joints_label, ControllerFiles, ControllerResult, End
 use shared_types::{SessionConfig, JOINTS};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::Duration;
 
 /// Counts allocations, so the result can say how many the loop made.
@@ -65,13 +63,13 @@ fn main() -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            shared_types::errln!("controller-proc: cannot handle signal {sig}: {e}");
+    let stop = match shared_types::os::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            shared_types::errln!("controller-proc: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     let core = cfg.realtime.core(true);
     let grants = setup_realtime(core, &cfg.realtime);
     let mut controllers: Vec<JointController> = joints

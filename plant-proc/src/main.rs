@@ -12,7 +12,7 @@ use shared_types::run_dir::{TimerBaseline, TRACE_FILE};
 use shared_types::SessionConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -100,8 +100,13 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(code) => return code,
             };
-            let stop = Arc::new(AtomicBool::new(false));
-            let _ = signal_hook::flag::register(signal_hook::consts::SIGTERM, Arc::clone(&stop));
+            let stop = match shared_types::os::stop_flag() {
+                Ok(s) => s,
+                Err(e) => {
+                    shared_types::errln!("plant-proc: {e}");
+                    return ExitCode::FAILURE;
+                }
+            };
             // Run on its own, the baseline resolves a shared core as the supervisor does.
             let mut rt = cfg.realtime.clone();
             if rt.cores == CorePlacement::Shared && rt.shared_core.is_none() {
@@ -176,13 +181,13 @@ fn run_plant(
     hs_s: f64,
     cmd_s: f64,
 ) -> ExitCode {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            shared_types::errln!("plant-proc: cannot handle signal {sig}: {e}");
+    let stop = match shared_types::os::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            shared_types::errln!("plant-proc: {e}");
             return ExitCode::FAILURE;
         }
-    }
+    };
     let grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
     let mut session = PlantSession::new(cfg);
     let ports = match PlantPorts::create(session_id, cfg.rate_hz) {

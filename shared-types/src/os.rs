@@ -176,6 +176,28 @@ pub fn parent_pid(pid: u32) -> Option<u32> {
         .and_then(|p| p.parse::<u32>().ok())
 }
 
+/// A signal whose handler could not be installed.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot handle signal {signal}: {source}")]
+pub struct SignalError {
+    /// The signal number.
+    pub signal: i32,
+    /// What the OS said.
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// A flag that SIGTERM or SIGINT sets, for a loop to stop at its next check: every process of
+/// the stack stops the same way, by its own loop, so it writes what it measured.
+pub fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, SignalError> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))
+            .map_err(|source| SignalError { signal, source })?;
+    }
+    Ok(stop)
+}
+
 /// CPU time this process has used, user plus system (s).
 pub fn cpu_time_s() -> f64 {
     // SAFETY: getrusage fills the struct we own.

@@ -149,6 +149,24 @@ pub struct JointResult {
     pub deadline_misses: u64,
 }
 
+/// Share of saturated commands above which a joint is in a limit cycle at +/-u_max, not
+/// tracking.
+pub const LIMIT_CYCLE_SHARE: f64 = 0.01;
+
+impl JointResult {
+    /// Share of the `cycles_run` commands of a run that saturated (a run stopped early
+    /// counts the commands it had).
+    pub fn saturated_share(&self, cycles_run: u64) -> f64 {
+        self.figures.saturated_samples as f64 / cycles_run.max(1) as f64
+    }
+
+    /// Whether the joint saturated so often ([`LIMIT_CYCLE_SHARE`]) that it was in a limit
+    /// cycle, not tracking.
+    pub fn in_limit_cycle(&self, cycles_run: u64) -> bool {
+        self.saturated_share(cycles_run) > LIMIT_CYCLE_SHARE
+    }
+}
+
 /// What happened to a joint's command stream, as the plant saw it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -238,26 +238,12 @@ pub fn state_service_with_buffer(
     role: Role,
     buffer: usize,
 ) -> Result<StateService, TransportError> {
-    let name = service_name(&names.state())?;
-    with_retry(
-        role,
-        &format!("{} service {}", verb(role), names.state()),
-        || {
-            let b = node
-                .service_builder(&name)
-                .publish_subscribe::<PlantSample>()
-                .max_publishers(1)
-                .max_subscribers(MAX_STATE_SUBSCRIBERS)
-                .max_nodes(MAX_NODES)
-                .subscriber_max_buffer_size(buffer)
-                .history_size(0)
-                .enable_safe_overflow(true);
-            match role {
-                Role::Create => b.create().map_err(Attempt::fails),
-                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
-            }
-        },
-    )
+    let shape = PubSubShape {
+        publishers: 1,
+        subscribers: MAX_STATE_SUBSCRIBERS,
+        buffer,
+    };
+    pub_sub_service(node, &names.state(), role, shape)
 }
 
 /// The command service of a session.
@@ -266,27 +252,12 @@ pub fn command_service(
     names: &ServiceNames,
     role: Role,
 ) -> Result<CommandService, TransportError> {
-    let name = service_name(&names.command())?;
-    with_retry(
-        role,
-        &format!("{} service {}", verb(role), names.command()),
-        || {
-            let b = node
-                .service_builder(&name)
-                .publish_subscribe::<JointCommand>()
-                .max_publishers(MAX_COMMAND_PUBLISHERS)
-                .max_subscribers(4)
-                .max_nodes(MAX_NODES)
-                .subscriber_max_buffer_size(COMMAND_BUFFER)
-                .history_size(0)
-                // A dead plant must never block a controller's send.
-                .enable_safe_overflow(true);
-            match role {
-                Role::Create => b.create().map_err(Attempt::fails),
-                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
-            }
-        },
-    )
+    let shape = PubSubShape {
+        publishers: MAX_COMMAND_PUBLISHERS,
+        subscribers: 4,
+        buffer: COMMAND_BUFFER,
+    };
+    pub_sub_service(node, &names.command(), role, shape)
 }
 
 /// The resume service: few messages, each answering one Ready, so a small buffer does.
@@ -298,26 +269,46 @@ pub fn resume_service(
     names: &ServiceNames,
     role: Role,
 ) -> Result<ResumeService, TransportError> {
-    let name = service_name(&names.resume())?;
-    with_retry(
-        role,
-        &format!("{} service {}", verb(role), names.resume()),
-        || {
-            let b = node
-                .service_builder(&name)
-                .publish_subscribe::<JointResume>()
-                .max_publishers(1)
-                .max_subscribers(MAX_STATE_SUBSCRIBERS)
-                .max_nodes(MAX_NODES)
-                .subscriber_max_buffer_size(8)
-                .history_size(0)
-                .enable_safe_overflow(true);
-            match role {
-                Role::Create => b.create().map_err(Attempt::fails),
-                Role::Open(_) => b.open().map_err(Attempt::pub_sub),
-            }
-        },
-    )
+    let shape = PubSubShape {
+        publishers: 1,
+        subscribers: MAX_STATE_SUBSCRIBERS,
+        buffer: 8,
+    };
+    pub_sub_service(node, &names.resume(), role, shape)
+}
+
+/// The three numbers in which the session's publish-subscribe services differ.
+struct PubSubShape {
+    publishers: usize,
+    subscribers: usize,
+    /// The deepest subscriber buffer.
+    buffer: usize,
+}
+
+/// A publish-subscribe service of the session: no history, and safe overflow, so that a slow
+/// or dead reader (a dead plant, for a controller's commands) never blocks a sender.
+fn pub_sub_service<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    role: Role,
+    shape: PubSubShape,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, TransportError> {
+    let sname = service_name(name)?;
+    with_retry(role, &format!("{} service {name}", verb(role)), || {
+        let b = node
+            .service_builder(&sname)
+            .publish_subscribe::<T>()
+            .max_publishers(shape.publishers)
+            .max_subscribers(shape.subscribers)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(shape.buffer)
+            .history_size(0)
+            .enable_safe_overflow(true);
+        match role {
+            Role::Create => b.create().map_err(Attempt::fails),
+            Role::Open(_) => b.open().map_err(Attempt::pub_sub),
+        }
+    })
 }
 
 /// An event service of a session (`name` from [`ServiceNames`]).

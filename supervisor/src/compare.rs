@@ -15,8 +15,6 @@ use std::sync::atomic::AtomicBool;
 
 /// The joint whose figures the paper quotes (1-based).
 pub const PAPER_JOINT: usize = 2;
-/// Share of saturated commands above which a run is a limit cycle, not tracking.
-pub const LIMIT_CYCLE_SHARE: f64 = 0.01;
 /// Time and size of sim3's step disturbance (eq. 80): 2 V on every motor from 2 s.
 pub const STEP_AT_S: f64 = 2.0;
 /// Volts of sim3's step.
@@ -153,10 +151,9 @@ fn scenario_config(s: &Scenario, rate_hz: f64, start: Start) -> SessionConfig {
 
 fn verdict(s: &Summary, u_max_v: f64) -> Verdict {
     let j = &s.joints[PAPER_JOINT - 1];
-    let share = j.figures.saturated_samples as f64 / s.cycles.max(1) as f64;
-    if share > LIMIT_CYCLE_SHARE {
+    if j.in_limit_cycle(s.cycles_run) {
         Verdict::LimitCycle {
-            saturated_share: share,
+            saturated_share: j.saturated_share(s.cycles_run),
             u_max_v,
         }
     } else {

@@ -137,14 +137,10 @@ fn compare(args: &CompareArgs) -> ExitCode {
 }
 
 fn stop_flag() -> Result<Arc<AtomicBool>, ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            shared_types::errln!("supervisor: cannot handle signal {sig}: {e}");
-            return Err(ExitCode::FAILURE);
-        }
-    }
-    Ok(stop)
+    shared_types::os::stop_flag().map_err(|e| {
+        shared_types::errln!("supervisor: {e}");
+        ExitCode::FAILURE
+    })
 }
 
 fn default_dir(prefix: &str) -> std::path::PathBuf {

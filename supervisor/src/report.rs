@@ -166,16 +166,17 @@ pub enum FaultReport {
     },
 }
 
-/// Joints that saturated on more than 1 % of their commands: a limit cycle, not tracking.
+/// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
+/// commands: a limit cycle, not tracking.
 pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
     s.joints
         .iter()
-        .filter(|j| j.figures.saturated_samples as f64 > 0.01 * s.cycles_run.max(1) as f64)
+        .filter(|j| j.in_limit_cycle(s.cycles_run))
         .map(|j| {
             format!(
                 "joint {} saturated on {:.1} % of its commands: a limit cycle at +/-{:.0} V, not tracking",
                 j.joint,
-                100.0 * j.figures.saturated_samples as f64 / s.cycles_run.max(1) as f64,
+                100.0 * j.saturated_share(s.cycles_run),
                 j.figures.max_abs_voltage_v
             )
         })
