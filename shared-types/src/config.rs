@@ -634,6 +634,30 @@ impl Default for SupervisorConfig {
     }
 }
 
+/// `Display` as the session file spells the value (`lockstep`, `per-joint`), for reports.
+macro_rules! display_as_in_session_file {
+    ($($t:ty),*) => {$(
+        impl std::fmt::Display for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                match serde_json::to_value(self) {
+                    Ok(serde_json::Value::String(name)) => f.write_str(&name),
+                    _ => Err(std::fmt::Error),
+                }
+            }
+        }
+    )*};
+}
+
+display_as_in_session_file!(
+    Mode,
+    Topology,
+    ControllerKind,
+    WaitStrategy,
+    PacingStrategy,
+    CorePlacement,
+    SafeAction
+);
+
 impl TrajectoryShape {
     /// Peak |qd_d| of a move of 1 rad in 1 s: pi/2 for the cosine, 15/8 for the quintic.
     pub fn peak_speed_factor(self) -> f64 {

@@ -144,11 +144,7 @@ fn stop_flag() -> Result<Arc<AtomicBool>, ExitCode> {
 }
 
 fn default_dir(prefix: &str) -> std::path::PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    std::path::PathBuf::from("runs").join(format!("{prefix}-{secs}"))
+    std::path::PathBuf::from("runs").join(format!("{prefix}-{}", supervisor::run::utc_now_label()))
 }
 
 fn bench(args: &BenchArgs) -> ExitCode {

@@ -231,7 +231,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     let procs = s.grants.controllers.len();
     let _ = writeln!(
         o,
-        "session {}: {:?} at {} Hz, {:?} controller, {:?} ({} controller process{}), wait {:?}",
+        "session {}: {} at {} Hz, {} controller, {} ({} controller process{}), wait {}",
         s.session_id,
         s.mode,
         s.rate_hz,
@@ -427,7 +427,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     let _ = writeln!(o, "# Control session {}\n", s.session_id);
     let _ = writeln!(
         o,
-        "{:?} at {} Hz, {:?} controller, {:?} topology ({} controller processes), wait {:?}.\n",
+        "{} at {} Hz, {} controller, {} topology ({} controller processes), wait {}.\n",
         s.mode,
         s.rate_hz,
         s.controller,

@@ -231,6 +231,35 @@ pub fn new_session_id() -> String {
     )
 }
 
+/// The current UTC time as a file name can hold it, to the second: `2026-12-15T12-00-04Z`.
+pub fn utc_now_label() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    utc_label(secs)
+}
+
+/// `unix_s` (seconds since 1970 UTC) as `YYYY-MM-DDTHH-MM-SSZ` (colons are awkward in paths).
+pub fn utc_label(unix_s: u64) -> String {
+    let (days, s) = (unix_s / 86_400, unix_s % 86_400);
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm, proleptic Gregorian).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}-{:02}-{:02}Z",
+        s / 3600,
+        s % 3600 / 60,
+        s % 60
+    )
+}
+
 /// What a run left behind.
 pub struct RunOutcome {
     /// The summary, as also written to summary.json.
@@ -318,13 +347,8 @@ pub fn run_session(
     cfg.realtime.pacing = Some(placement.pacing);
     let cfg = &cfg;
     let session = new_session_id();
-    let run_dir = out.unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from("runs").join(format!("{secs}-{session}"))
-    });
+    let run_dir =
+        out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{session}", utc_now_label())));
     check_run_dir(&run_dir)?;
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
     let config_path = run_dir.join(SESSION_FILE);
@@ -1010,4 +1034,17 @@ fn fault_reports(
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_labels_are_readable_and_sort_by_time() {
+        assert_eq!(utc_label(0), "1970-01-01T00-00-00Z");
+        assert_eq!(utc_label(1_796_817_604), "2026-12-09T12-00-04Z");
+        assert_eq!(utc_label(951_782_400), "2000-02-29T00-00-00Z");
+        assert!(utc_label(1_796_817_604) < utc_label(1_796_817_605));
+    }
 }
