@@ -8,6 +8,7 @@ use crate::report::FaultReport;
 use crate::report::{Latencies, ProcessGrants, Refused, Summary};
 use crate::trace::{Trace, TraceError};
 use hdrhistogram::Histogram;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shared_types::config::{ConfigError, CorePlacement, FaultConfig, Mode};
 use shared_types::files::WriteError;
 use shared_types::input::ReadError;
@@ -20,7 +21,7 @@ use shared_types::run_dir::{
 };
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::{SessionConfig, JOINTS};
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
@@ -694,7 +695,8 @@ struct ProgressView {
     session: String,
     duration_s: f64,
     rate_hz: f64,
-    draw: bool,
+    /// The progress bar, when one is drawn.
+    bar: Option<ProgressBar>,
     last_t: Option<f64>,
     started: Instant,
     last_draw: Instant,
@@ -711,7 +713,7 @@ impl ProgressView {
             session: session.to_string(),
             duration_s: cfg.duration_s,
             rate_hz: cfg.rate_hz,
-            draw,
+            bar: draw.then(progress_bar),
             last_t: None,
             started: Instant::now(),
             last_draw: Instant::now(),
@@ -744,33 +746,45 @@ impl ProgressView {
                 self.last_t = Some(s.t_s);
             }
         }
-        if !self.draw || self.last_draw.elapsed() < Duration::from_millis(100) {
+        let Some(bar) = &self.bar else {
+            return self.last_t;
+        };
+        if self.last_draw.elapsed() < Duration::from_millis(100) {
             return self.last_t;
         }
         self.last_draw = Instant::now();
         let t = self.last_t.unwrap_or(0.0);
         let frac = (t / self.duration_s).clamp(0.0, 1.0);
-        let width = 30;
-        let filled = (frac * width as f64).round() as usize;
         let cps = t * self.rate_hz / self.started.elapsed().as_secs_f64().max(1e-9);
-        shared_types::err!(
-            "\r[{}{}] t = {:.3} / {:.3} s  {:>8.0} cycles/s ",
-            "#".repeat(filled),
-            " ".repeat(width - filled),
-            t,
-            self.duration_s,
-            cps
-        );
-        let _ = std::io::stderr().flush();
+        bar.set_position((frac * PROGRESS_STEPS as f64).round() as u64);
+        bar.set_message(format!(
+            "t = {t:.3} / {:.3} s  {cps:>8.0} cycles/s",
+            self.duration_s
+        ));
         self.last_t
     }
 
     fn finish(&mut self) {
-        if self.ports.is_some() && self.draw {
-            shared_types::err!("\n");
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
         }
         self.ports = None;
     }
+}
+
+/// Steps of the progress bar from t = 0 to the session's duration.
+const PROGRESS_STEPS: u64 = 1000;
+
+/// The bar drawn on stderr while a session runs: the share of simulated time done, then the
+/// time and the cycles per wall second.
+fn progress_bar() -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(PROGRESS_STEPS), ProgressDrawTarget::stderr());
+    // The template is a constant; should it ever be refused, the default bar still shows progress.
+    let style = ProgressStyle::with_template("[{bar:30}] {msg}")
+        .map(|s| s.progress_chars("## "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
 }
 
 /// Whether progress should be drawn: only on a terminal.
