@@ -577,9 +577,15 @@ fn parse_f64(text: &str, what: &str) -> f64 {
 }
 
 fn read_monitor_csv(path: &Path) -> (Vec<MonitorSample>, Vec<MonitorCommand>) {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("csv header").split(',').collect();
+    let mut rows = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_path(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .into_records()
+        .map(|r| r.unwrap_or_else(|e| panic!("{}: {e}", path.display())));
+    let header = rows.next().expect("csv header");
+    let header: Vec<&str> = header.iter().collect();
     let col = |name: &str| {
         header
             .iter()
@@ -600,9 +606,9 @@ fn read_monitor_csv(path: &Path) -> (Vec<MonitorSample>, Vec<MonitorCommand>) {
     let (joint, v, f_hat, sat) = (col("joint"), col("v_v"), col("f_hat_v"), col("saturated"));
     let mut samples = Vec::new();
     let mut commands = Vec::new();
-    for (n, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        assert_eq!(f.len(), header.len(), "monitor csv line {}: {line}", n + 2);
+    for (n, row) in rows.enumerate() {
+        let f: Vec<&str> = row.iter().collect();
+        assert_eq!(f.len(), header.len(), "monitor csv line {}: {f:?}", n + 2);
         let k: u64 = f[cycle].parse().expect("cycle");
         match f[record] {
             "sample" => samples.push(MonitorSample {
