@@ -3,6 +3,10 @@
 //! plots, the bench and the tests all use. A result that is missing or does not parse is an
 //! error naming the file, never a default.
 
+use crate::config::{
+    ControllerKind, CorePlacement, FaultConfig, Mode, PacingStrategy, SafeAction, Topology,
+    WaitStrategy,
+};
 use crate::input::{FileCap, ReadError};
 use crate::latency::LatencySummary;
 use crate::os::Grants;
@@ -342,6 +346,184 @@ impl TimerBaseline {
     pub fn miss_rate(&self) -> f64 {
         self.deadline_misses as f64 / self.cycles.max(1) as f64
     }
+}
+
+// The supervisor's summary of a run and the types in it.
+
+/// The three latencies every run measures (ns).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Latencies {
+    /// Controller compute time per joint update, from the controllers' own histograms.
+    pub controller_compute: LatencySummary,
+    /// Sample published to last command received.
+    pub round_trip: LatencySummary,
+    /// Plant wake-up lateness at each period start (real time).
+    pub wake_jitter: LatencySummary,
+}
+
+/// What each process was granted.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProcessGrants {
+    /// The plant's.
+    pub plant: Grants,
+    /// Each controller process's result, grants included.
+    pub controllers: Vec<ControllerResult>,
+}
+
+/// A finished (or stopped) run, as the supervisor sums it up ([`SUMMARY_FILE`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Session id (in every service name).
+    pub session_id: String,
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// Control rate (Hz).
+    pub rate_hz: f64,
+    /// Cycles N the session asked for.
+    pub cycles: u64,
+    /// Cycles that ran.
+    pub cycles_run: u64,
+    /// Cycles with a missed command.
+    pub deadline_misses: u64,
+    /// Wall time of the control loop (s).
+    pub wall_s: f64,
+    /// Cycles per wall second.
+    pub cycles_per_s: f64,
+    /// Whether the run was stopped before its end.
+    pub interrupted: bool,
+    /// What went wrong, if anything.
+    pub error: Option<String>,
+    /// Controller kind.
+    pub controller: ControllerKind,
+    /// Process topology.
+    pub topology: Topology,
+    /// Wait strategy.
+    pub wait: WaitStrategy,
+    /// Commands the plant refused.
+    pub rejected_commands: u64,
+    /// Commands that came after their cycle.
+    pub late_commands: u64,
+    /// Voltages clamped on arrival.
+    pub clamped_commands: u64,
+    /// What the plant refused from processes it does not trust, and what a flood cost.
+    #[serde(default)]
+    pub refused: Refused,
+    /// Per-joint figures.
+    pub joints: Vec<JointResult>,
+    /// Latency percentiles (ns).
+    pub latency_ns: Latencies,
+    /// What the OS granted.
+    pub grants: ProcessGrants,
+    /// Configured faults and what happened: restarts, watchdog trips.
+    pub faults: Vec<FaultReport>,
+    /// CPU time of the plant process (s); each controller's is in `grants.controllers`.
+    pub plant_cpu_s: f64,
+    /// Where the processes ran, and why (what `cores = "auto"` chose, or the named placement).
+    #[serde(default)]
+    pub placement: Option<Placement>,
+}
+
+/// What the plant kept out: messages from publishers no handshake bound, handshakes from
+/// processes that are not the supervisor's controllers, wake-ups that brought nothing, and
+/// events beyond the preallocated list (the rest of the run's record).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Refused {
+    /// Commands from publishers not bound to their joint.
+    pub commands: u64,
+    /// Ready or Rejoin messages from untrusted processes.
+    pub handshakes: u64,
+    /// Plant wake-ups for commands that brought none.
+    pub spurious_wakeups: u64,
+    /// Events the plant could not record.
+    pub events_dropped: u64,
+}
+
+impl Refused {
+    /// Whether anything was refused or lost.
+    pub fn any(&self) -> bool {
+        self.commands + self.handshakes + self.events_dropped > 0
+    }
+}
+
+/// One entry of summary.json's `faults`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum FaultReport {
+    /// A fault of the session file or the flags.
+    Configured {
+        /// As configured.
+        fault: FaultConfig,
+    },
+    /// A controller process died (or was killed) and was restarted.
+    ControllerRestart {
+        /// Whether it was the `kill_controller` fault.
+        injected: bool,
+        /// Joints it hosted (1-based).
+        joints: Vec<usize>,
+        /// Simulated time it went down (s).
+        at_s: f64,
+        /// How it ended.
+        ended: String,
+        /// The dead process.
+        old_pid: u32,
+        /// Its replacement (none when restarts were used up).
+        new_pid: Option<u32>,
+        /// Whether the plant sent the replacement the last accepted state.
+        resumed: bool,
+        /// Down (kill or noticed death) to the first accepted command of the replacement (ms).
+        recovery_ms: Option<f64>,
+        /// Simulated time of that first command (s).
+        recovered_at_s: Option<f64>,
+        /// Peak |e| of its joints from going down to 0.5 s after recovery (rad).
+        peak_error_rad: Option<f64>,
+        /// When every joint tracked again (see `recovery`), if it did before the end (s).
+        #[serde(default)]
+        tracking_at_s: Option<f64>,
+    },
+    /// A joint had no valid command for `watchdog_periods` periods.
+    Watchdog {
+        /// 1-based joint.
+        joint: usize,
+        /// Simulated time it tripped (s).
+        tripped_at_s: f64,
+        /// When valid commands came back (s).
+        cleared_at_s: Option<f64>,
+        /// When every joint tracked again (see `recovery`), if it did before the end: what
+        /// "recovered" means (s).
+        #[serde(default)]
+        tracking_at_s: Option<f64>,
+        /// What the joint got meanwhile.
+        safe_action: SafeAction,
+    },
+    /// The plant itself stood still (stopped, or its core taken) for `periods` periods; the
+    /// real-time schedule slipped by them, and simulated time paused with it.
+    PlantStall {
+        /// Simulated time it happened (s).
+        at_s: f64,
+        /// Periods slipped.
+        periods: u64,
+        /// Wall time it stood still (ms).
+        duration_ms: f64,
+        /// When every joint tracked again, if it did before the end (s).
+        tracking_at_s: Option<f64>,
+    },
+}
+
+/// Where the processes ran ([`Summary::placement`]): what was chosen, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Placement {
+    /// The placement the session runs with (never `auto`).
+    pub cores: CorePlacement,
+    /// The shared core, for `shared`.
+    pub shared_core: Option<usize>,
+    /// How the plant paces its periods.
+    pub pacing: PacingStrategy,
+    /// Whether the user named the placement (it is then applied exactly as named).
+    pub named: bool,
+    /// Another live session holds the same core.
+    pub shares_core_with_another_session: bool,
+    /// Why, in words.
+    pub reason: String,
 }
 
 #[cfg(test)]

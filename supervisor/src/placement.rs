@@ -10,6 +10,7 @@
 //! when it cannot.
 
 use shared_types::config::{CorePlacement, PacingStrategy, RealtimeConfig, WaitStrategy};
+pub use shared_types::run_dir::Placement;
 use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::PathBuf;
@@ -17,23 +18,6 @@ use std::path::PathBuf;
 /// Where the per-core claims live: one lock file per core, held (flock) by the supervisor
 /// of the session on it for as long as it runs; the kernel drops a dead supervisor's lock.
 pub const CLAIM_DIR: &str = "/tmp/nafc_stack/cores";
-
-/// What was chosen, and why.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Placement {
-    /// The placement the session runs with (never `auto`).
-    pub cores: CorePlacement,
-    /// The shared core, for `shared`.
-    pub shared_core: Option<usize>,
-    /// How the plant paces its periods.
-    pub pacing: PacingStrategy,
-    /// Whether the user named the placement (it is then applied exactly as named).
-    pub named: bool,
-    /// Another live session holds the same core.
-    pub shares_core_with_another_session: bool,
-    /// Why, in words.
-    pub reason: String,
-}
 
 /// A held claim on a core; dropping it releases the core.
 #[derive(Debug)]
