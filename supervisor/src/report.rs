@@ -4,6 +4,7 @@ use shared_types::latency::LatencySummary;
 use shared_types::os::Grants;
 // The summary's types live with the run directory's other files; the supervisor's modules
 // name them from here too.
+use shared_types::run_dir::JointResult;
 pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
 use std::fmt::Write as _;
 
@@ -22,6 +23,83 @@ pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
             )
         })
         .collect()
+}
+
+/// A column of a [`Table`]: its terminal header and width, if the terminal shows it, and its
+/// report.md header.
+struct Column {
+    text: Option<(&'static str, usize)>,
+    markdown: &'static str,
+}
+
+/// A table as both reports print it, from the same cells: right-aligned columns on the
+/// terminal, a markdown table in report.md.
+struct Table {
+    columns: Vec<Column>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    /// The terminal's lines: headers and cells right-aligned to each column's width.
+    fn text(&self) -> String {
+        let line = |cells: &mut dyn Iterator<Item = &str>| {
+            let shown = self
+                .columns
+                .iter()
+                .zip(cells)
+                .filter_map(|(c, cell)| c.text.map(|(_, width)| format!("{cell:>width$}")));
+            shown.collect::<Vec<_>>().join(" ") + "\n"
+        };
+        let mut out = line(&mut self.columns.iter().map(|c| c.text.map_or("", |t| t.0)));
+        for row in &self.rows {
+            out += &line(&mut row.iter().map(String::as_str));
+        }
+        out
+    }
+
+    /// The markdown table of report.md.
+    fn markdown(&self) -> String {
+        let row = |cells: Vec<&str>| format!("| {} |\n", cells.join(" | "));
+        let mut out = row(self.columns.iter().map(|c| c.markdown).collect());
+        out += &format!("|{}\n", "---|".repeat(self.columns.len()));
+        for r in &self.rows {
+            out += &row(r.iter().map(String::as_str).collect());
+        }
+        out
+    }
+}
+
+/// Per-joint tracking and estimation figures (the terminal leaves out F^'s after 0.5 s).
+fn joint_table(joints: &[JointResult]) -> Table {
+    let column = |text, markdown| Column { text, markdown };
+    Table {
+        columns: vec![
+            column(Some(("joint", 5)), "joint"),
+            column(Some(("max|e| rad", 13)), "max abs e (rad)"),
+            column(Some(("mean|e| rad", 13)), "mean abs e (rad)"),
+            column(Some(("max|F-F^| V", 14)), "max abs(F - F^) (V)"),
+            column(None, "after 0.5 s (V)"),
+            column(Some(("max|v| V", 10)), "max abs v (V)"),
+            column(Some(("saturated", 10)), "saturated"),
+            column(Some(("misses", 8)), "deadline misses"),
+        ],
+        rows: joints
+            .iter()
+            .map(|j| {
+                let f = &j.figures;
+                vec![
+                    j.joint.to_string(),
+                    format!("{:.4e}", f.max_abs_error_rad),
+                    format!("{:.4e}", f.mean_abs_error_rad),
+                    format!("{:.4e}", f.max_abs_estimation_error_v),
+                    format!("{:.4e}", f.max_abs_estimation_error_after_0p5_v),
+                    format!("{:.3}", f.max_abs_voltage_v),
+                    f.saturated_samples.to_string(),
+                    j.deadline_misses.to_string(),
+                ]
+            })
+            .collect(),
+    }
 }
 
 /// The three latencies of a run, named as the reports name them.
@@ -95,24 +173,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     if let Some(e) = &s.error {
         let _ = writeln!(o, "FAILED: {e}");
     }
-    let _ = writeln!(
-        o,
-        "\n{:>5} {:>13} {:>13} {:>14} {:>10} {:>10} {:>8}",
-        "joint", "max|e| rad", "mean|e| rad", "max|F-F^| V", "max|v| V", "saturated", "misses"
-    );
-    for j in &s.joints {
-        let _ = writeln!(
-            o,
-            "{:>5} {:>13.4e} {:>13.4e} {:>14.4e} {:>10.3} {:>10} {:>8}",
-            j.joint,
-            j.figures.max_abs_error_rad,
-            j.figures.mean_abs_error_rad,
-            j.figures.max_abs_estimation_error_v,
-            j.figures.max_abs_voltage_v,
-            j.figures.saturated_samples,
-            j.deadline_misses
-        );
-    }
+    let _ = write!(o, "\n{}", joint_table(&s.joints).text());
     for w in limit_cycle_warnings(s) {
         let _ = writeln!(o, "WARNING: {w}");
     }
@@ -290,24 +351,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         let _ = writeln!(o, "**Failed:** {e}\n");
     }
     let _ = writeln!(o, "## Tracking and estimation\n");
-    let _ = writeln!(
-        o,
-        "| joint | max abs e (rad) | mean abs e (rad) | max abs(F - F^) (V) | after 0.5 s (V) | max abs v (V) | saturated | deadline misses |\n|---|---|---|---|---|---|---|---|"
-    );
-    for j in &s.joints {
-        let _ = writeln!(
-            o,
-            "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |",
-            j.joint,
-            j.figures.max_abs_error_rad,
-            j.figures.mean_abs_error_rad,
-            j.figures.max_abs_estimation_error_v,
-            j.figures.max_abs_estimation_error_after_0p5_v,
-            j.figures.max_abs_voltage_v,
-            j.figures.saturated_samples,
-            j.deadline_misses
-        );
-    }
+    let _ = write!(o, "{}", joint_table(&s.joints).markdown());
     for w in limit_cycle_warnings(s) {
         let _ = writeln!(o, "\n**Warning:** {w}.");
     }
@@ -359,4 +403,62 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     }
     let _ = writeln!(o, "## Configuration\n\n```toml\n{}```", session_toml);
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::run_dir::JointFigures;
+
+    /// The per-joint table prints what both reports printed by hand before [`Table`].
+    #[test]
+    fn joint_table_prints_as_the_reports_did() {
+        let joints: Vec<JointResult> = (1..=3)
+            .map(|joint| JointResult {
+                joint,
+                figures: JointFigures {
+                    max_abs_error_rad: 1.2063e-5 * joint as f64,
+                    mean_abs_error_rad: 6.6361e-7,
+                    max_abs_estimation_error_v: 0.33,
+                    max_abs_estimation_error_after_0p5_v: 0.01,
+                    max_abs_voltage_v: 12.0289,
+                    saturated_samples: 7,
+                    ..Default::default()
+                },
+                deadline_misses: 75,
+            })
+            .collect();
+        let mut text = format!(
+            "{:>5} {:>13} {:>13} {:>14} {:>10} {:>10} {:>8}\n",
+            "joint", "max|e| rad", "mean|e| rad", "max|F-F^| V", "max|v| V", "saturated", "misses"
+        );
+        let mut md = "| joint | max abs e (rad) | mean abs e (rad) | max abs(F - F^) (V) | after 0.5 s (V) | max abs v (V) | saturated | deadline misses |\n|---|---|---|---|---|---|---|---|\n".to_string();
+        for j in &joints {
+            let f = &j.figures;
+            text += &format!(
+                "{:>5} {:>13.4e} {:>13.4e} {:>14.4e} {:>10.3} {:>10} {:>8}\n",
+                j.joint,
+                f.max_abs_error_rad,
+                f.mean_abs_error_rad,
+                f.max_abs_estimation_error_v,
+                f.max_abs_voltage_v,
+                f.saturated_samples,
+                j.deadline_misses
+            );
+            md += &format!(
+                "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |\n",
+                j.joint,
+                f.max_abs_error_rad,
+                f.mean_abs_error_rad,
+                f.max_abs_estimation_error_v,
+                f.max_abs_estimation_error_after_0p5_v,
+                f.max_abs_voltage_v,
+                f.saturated_samples,
+                j.deadline_misses
+            );
+        }
+        let table = joint_table(&joints);
+        assert_eq!(table.text(), text);
+        assert_eq!(table.markdown(), md);
+    }
 }
