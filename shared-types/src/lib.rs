@@ -16,6 +16,7 @@ pub mod os;
 pub mod run_dir;
 pub mod services;
 pub mod timing;
+pub mod trace;
 pub mod trajectory;
 
 pub use config::{ConfigError, SessionConfig};

@@ -139,22 +139,14 @@ fn compare(args: &CompareArgs) -> ExitCode {
 }
 
 fn stop_flag() -> Result<Arc<AtomicBool>, ExitCode> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-            shared_types::errln!("supervisor: cannot handle signal {sig}: {e}");
-            return Err(ExitCode::FAILURE);
-        }
-    }
-    Ok(stop)
+    shared_types::os::stop_flag().map_err(|e| {
+        shared_types::errln!("supervisor: {e}");
+        ExitCode::FAILURE
+    })
 }
 
 fn default_dir(prefix: &str) -> std::path::PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    std::path::PathBuf::from("runs").join(format!("{prefix}-{secs}"))
+    std::path::PathBuf::from("runs").join(format!("{prefix}-{}", supervisor::run::utc_now_label()))
 }
 
 fn bench(args: &BenchArgs) -> ExitCode {

@@ -1,185 +1,105 @@
 //! summary.json (SPEC §6's keys and more) and the report printed at the end of a run.
 
-use serde::{Deserialize, Serialize};
-use shared_types::config::{ControllerKind, FaultConfig, Mode, SafeAction, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
 use shared_types::os::Grants;
-use shared_types::run_dir::{ControllerResult, JointResult};
+// The summary's types live with the run directory's other files; the supervisor's modules
+// name them from here too.
+use shared_types::run_dir::JointResult;
+pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
 use std::fmt::Write as _;
 
-/// The three latencies every run measures (ns).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Latencies {
-    /// Controller compute time per joint update, from the controllers' own histograms.
-    pub controller_compute: LatencySummary,
-    /// Sample published to last command received.
-    pub round_trip: LatencySummary,
-    /// Plant wake-up lateness at each period start (real time).
-    pub wake_jitter: LatencySummary,
-}
-
-/// What each process was granted.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct ProcessGrants {
-    /// The plant's.
-    pub plant: Grants,
-    /// Each controller process's result, grants included.
-    pub controllers: Vec<ControllerResult>,
-}
-
-/// A finished (or stopped) run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Summary {
-    /// Session id (in every service name).
-    pub session_id: String,
-    /// Lockstep or real time.
-    pub mode: Mode,
-    /// Control rate (Hz).
-    pub rate_hz: f64,
-    /// Cycles N the session asked for.
-    pub cycles: u64,
-    /// Cycles that ran.
-    pub cycles_run: u64,
-    /// Cycles with a missed command.
-    pub deadline_misses: u64,
-    /// Wall time of the control loop (s).
-    pub wall_s: f64,
-    /// Cycles per wall second.
-    pub cycles_per_s: f64,
-    /// Whether the run was stopped before its end.
-    pub interrupted: bool,
-    /// What went wrong, if anything.
-    pub error: Option<String>,
-    /// Controller kind.
-    pub controller: ControllerKind,
-    /// Process topology.
-    pub topology: Topology,
-    /// Wait strategy.
-    pub wait: WaitStrategy,
-    /// Commands the plant refused.
-    pub rejected_commands: u64,
-    /// Commands that came after their cycle.
-    pub late_commands: u64,
-    /// Voltages clamped on arrival.
-    pub clamped_commands: u64,
-    /// What the plant refused from processes it does not trust, and what a flood cost.
-    #[serde(default)]
-    pub refused: Refused,
-    /// Per-joint figures.
-    pub joints: Vec<JointResult>,
-    /// Latency percentiles (ns).
-    pub latency_ns: Latencies,
-    /// What the OS granted.
-    pub grants: ProcessGrants,
-    /// Configured faults and what happened: restarts, watchdog trips.
-    pub faults: Vec<FaultReport>,
-    /// CPU time of the plant process (s); each controller's is in `grants.controllers`.
-    pub plant_cpu_s: f64,
-    /// Where the processes ran, and why (what `cores = "auto"` chose, or the named placement).
-    #[serde(default)]
-    pub placement: Option<crate::placement::Placement>,
-}
-
-/// What the plant kept out: messages from publishers no handshake bound, handshakes from
-/// processes that are not the supervisor's controllers, wake-ups that brought nothing, and
-/// events beyond the preallocated list (the rest of the run's record).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Refused {
-    /// Commands from publishers not bound to their joint.
-    pub commands: u64,
-    /// Ready or Rejoin messages from untrusted processes.
-    pub handshakes: u64,
-    /// Plant wake-ups for commands that brought none.
-    pub spurious_wakeups: u64,
-    /// Events the plant could not record.
-    pub events_dropped: u64,
-}
-
-impl Refused {
-    /// Whether anything was refused or lost.
-    pub fn any(&self) -> bool {
-        self.commands + self.handshakes + self.events_dropped > 0
-    }
-}
-
-/// One entry of summary.json's `faults`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "event", rename_all = "snake_case")]
-pub enum FaultReport {
-    /// A fault of the session file or the flags.
-    Configured {
-        /// As configured.
-        fault: FaultConfig,
-    },
-    /// A controller process died (or was killed) and was restarted.
-    ControllerRestart {
-        /// Whether it was the `kill_controller` fault.
-        injected: bool,
-        /// Joints it hosted (1-based).
-        joints: Vec<usize>,
-        /// Simulated time it went down (s).
-        at_s: f64,
-        /// How it ended.
-        ended: String,
-        /// The dead process.
-        old_pid: u32,
-        /// Its replacement (none when restarts were used up).
-        new_pid: Option<u32>,
-        /// Whether the plant sent the replacement the last accepted state.
-        resumed: bool,
-        /// Down (kill or noticed death) to the first accepted command of the replacement (ms).
-        recovery_ms: Option<f64>,
-        /// Simulated time of that first command (s).
-        recovered_at_s: Option<f64>,
-        /// Peak |e| of its joints from going down to 0.5 s after recovery (rad).
-        peak_error_rad: Option<f64>,
-        /// When every joint tracked again (see `recovery`), if it did before the end (s).
-        #[serde(default)]
-        tracking_at_s: Option<f64>,
-    },
-    /// A joint had no valid command for `watchdog_periods` periods.
-    Watchdog {
-        /// 1-based joint.
-        joint: usize,
-        /// Simulated time it tripped (s).
-        tripped_at_s: f64,
-        /// When valid commands came back (s).
-        cleared_at_s: Option<f64>,
-        /// When every joint tracked again (see `recovery`), if it did before the end: what
-        /// "recovered" means (s).
-        #[serde(default)]
-        tracking_at_s: Option<f64>,
-        /// What the joint got meanwhile.
-        safe_action: SafeAction,
-    },
-    /// The plant itself stood still (stopped, or its core taken) for `periods` periods; the
-    /// real-time schedule slipped by them, and simulated time paused with it.
-    PlantStall {
-        /// Simulated time it happened (s).
-        at_s: f64,
-        /// Periods slipped.
-        periods: u64,
-        /// Wall time it stood still (ms).
-        duration_ms: f64,
-        /// When every joint tracked again, if it did before the end (s).
-        tracking_at_s: Option<f64>,
-    },
-}
-
-/// Joints that saturated on more than 1 % of their commands: a limit cycle, not tracking.
+/// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
+/// commands: a limit cycle, not tracking.
 pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
     s.joints
         .iter()
-        .filter(|j| j.figures.saturated_samples as f64 > 0.01 * s.cycles_run.max(1) as f64)
+        .filter(|j| j.in_limit_cycle(s.cycles_run))
         .map(|j| {
             format!(
                 "joint {} saturated on {:.1} % of its commands: a limit cycle at +/-{:.0} V, not tracking",
                 j.joint,
-                100.0 * j.figures.saturated_samples as f64 / s.cycles_run.max(1) as f64,
+                100.0 * j.saturated_share(s.cycles_run),
                 j.figures.max_abs_voltage_v
             )
         })
         .collect()
+}
+
+/// A column of a [`Table`]: its terminal header and width, if the terminal shows it, and its
+/// report.md header.
+struct Column {
+    text: Option<(&'static str, usize)>,
+    markdown: &'static str,
+}
+
+/// A table as both reports print it, from the same cells: right-aligned columns on the
+/// terminal, a markdown table in report.md.
+struct Table {
+    columns: Vec<Column>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    /// The terminal's lines: headers and cells right-aligned to each column's width.
+    fn text(&self) -> String {
+        let line = |cells: &mut dyn Iterator<Item = &str>| {
+            let shown = self
+                .columns
+                .iter()
+                .zip(cells)
+                .filter_map(|(c, cell)| c.text.map(|(_, width)| format!("{cell:>width$}")));
+            shown.collect::<Vec<_>>().join(" ") + "\n"
+        };
+        let mut out = line(&mut self.columns.iter().map(|c| c.text.map_or("", |t| t.0)));
+        for row in &self.rows {
+            out += &line(&mut row.iter().map(String::as_str));
+        }
+        out
+    }
+
+    /// The markdown table of report.md.
+    fn markdown(&self) -> String {
+        let row = |cells: Vec<&str>| format!("| {} |\n", cells.join(" | "));
+        let mut out = row(self.columns.iter().map(|c| c.markdown).collect());
+        out += &format!("|{}\n", "---|".repeat(self.columns.len()));
+        for r in &self.rows {
+            out += &row(r.iter().map(String::as_str).collect());
+        }
+        out
+    }
+}
+
+/// Per-joint tracking and estimation figures (the terminal leaves out F^'s after 0.5 s).
+fn joint_table(joints: &[JointResult]) -> Table {
+    let column = |text, markdown| Column { text, markdown };
+    Table {
+        columns: vec![
+            column(Some(("joint", 5)), "joint"),
+            column(Some(("max|e| rad", 13)), "max abs e (rad)"),
+            column(Some(("mean|e| rad", 13)), "mean abs e (rad)"),
+            column(Some(("max|F-F^| V", 14)), "max abs(F - F^) (V)"),
+            column(None, "after 0.5 s (V)"),
+            column(Some(("max|v| V", 10)), "max abs v (V)"),
+            column(Some(("saturated", 10)), "saturated"),
+            column(Some(("misses", 8)), "deadline misses"),
+        ],
+        rows: joints
+            .iter()
+            .map(|j| {
+                let f = &j.figures;
+                vec![
+                    j.joint.to_string(),
+                    format!("{:.4e}", f.max_abs_error_rad),
+                    format!("{:.4e}", f.mean_abs_error_rad),
+                    format!("{:.4e}", f.max_abs_estimation_error_v),
+                    format!("{:.4e}", f.max_abs_estimation_error_after_0p5_v),
+                    format!("{:.3}", f.max_abs_voltage_v),
+                    f.saturated_samples.to_string(),
+                    j.deadline_misses.to_string(),
+                ]
+            })
+            .collect(),
+    }
 }
 
 /// The three latencies of a run, named as the reports name them.
@@ -230,7 +150,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     let procs = s.grants.controllers.len();
     let _ = writeln!(
         o,
-        "session {}: {:?} at {} Hz, {:?} controller, {:?} ({} controller process{}), wait {:?}",
+        "session {}: {} at {} Hz, {} controller, {} ({} controller process{}), wait {}",
         s.session_id,
         s.mode,
         s.rate_hz,
@@ -253,24 +173,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     if let Some(e) = &s.error {
         let _ = writeln!(o, "FAILED: {e}");
     }
-    let _ = writeln!(
-        o,
-        "\n{:>5} {:>13} {:>13} {:>14} {:>10} {:>10} {:>8}",
-        "joint", "max|e| rad", "mean|e| rad", "max|F-F^| V", "max|v| V", "saturated", "misses"
-    );
-    for j in &s.joints {
-        let _ = writeln!(
-            o,
-            "{:>5} {:>13.4e} {:>13.4e} {:>14.4e} {:>10.3} {:>10} {:>8}",
-            j.joint,
-            j.figures.max_abs_error_rad,
-            j.figures.mean_abs_error_rad,
-            j.figures.max_abs_estimation_error_v,
-            j.figures.max_abs_voltage_v,
-            j.figures.saturated_samples,
-            j.deadline_misses
-        );
-    }
+    let _ = write!(o, "\n{}", joint_table(&s.joints).text());
     for w in limit_cycle_warnings(s) {
         let _ = writeln!(o, "WARNING: {w}");
     }
@@ -426,7 +329,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     let _ = writeln!(o, "# Control session {}\n", s.session_id);
     let _ = writeln!(
         o,
-        "{:?} at {} Hz, {:?} controller, {:?} topology ({} controller processes), wait {:?}.\n",
+        "{} at {} Hz, {} controller, {} topology ({} controller processes), wait {}.\n",
         s.mode,
         s.rate_hz,
         s.controller,
@@ -448,24 +351,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         let _ = writeln!(o, "**Failed:** {e}\n");
     }
     let _ = writeln!(o, "## Tracking and estimation\n");
-    let _ = writeln!(
-        o,
-        "| joint | max abs e (rad) | mean abs e (rad) | max abs(F - F^) (V) | after 0.5 s (V) | max abs v (V) | saturated | deadline misses |\n|---|---|---|---|---|---|---|---|"
-    );
-    for j in &s.joints {
-        let _ = writeln!(
-            o,
-            "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |",
-            j.joint,
-            j.figures.max_abs_error_rad,
-            j.figures.mean_abs_error_rad,
-            j.figures.max_abs_estimation_error_v,
-            j.figures.max_abs_estimation_error_after_0p5_v,
-            j.figures.max_abs_voltage_v,
-            j.figures.saturated_samples,
-            j.deadline_misses
-        );
-    }
+    let _ = write!(o, "{}", joint_table(&s.joints).markdown());
     for w in limit_cycle_warnings(s) {
         let _ = writeln!(o, "\n**Warning:** {w}.");
     }
@@ -517,4 +403,62 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     }
     let _ = writeln!(o, "## Configuration\n\n```toml\n{}```", session_toml);
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::run_dir::JointFigures;
+
+    /// The per-joint table prints what both reports printed by hand before [`Table`].
+    #[test]
+    fn joint_table_prints_as_the_reports_did() {
+        let joints: Vec<JointResult> = (1..=3)
+            .map(|joint| JointResult {
+                joint,
+                figures: JointFigures {
+                    max_abs_error_rad: 1.2063e-5 * joint as f64,
+                    mean_abs_error_rad: 6.6361e-7,
+                    max_abs_estimation_error_v: 0.33,
+                    max_abs_estimation_error_after_0p5_v: 0.01,
+                    max_abs_voltage_v: 12.0289,
+                    saturated_samples: 7,
+                    ..Default::default()
+                },
+                deadline_misses: 75,
+            })
+            .collect();
+        let mut text = format!(
+            "{:>5} {:>13} {:>13} {:>14} {:>10} {:>10} {:>8}\n",
+            "joint", "max|e| rad", "mean|e| rad", "max|F-F^| V", "max|v| V", "saturated", "misses"
+        );
+        let mut md = "| joint | max abs e (rad) | mean abs e (rad) | max abs(F - F^) (V) | after 0.5 s (V) | max abs v (V) | saturated | deadline misses |\n|---|---|---|---|---|---|---|---|\n".to_string();
+        for j in &joints {
+            let f = &j.figures;
+            text += &format!(
+                "{:>5} {:>13.4e} {:>13.4e} {:>14.4e} {:>10.3} {:>10} {:>8}\n",
+                j.joint,
+                f.max_abs_error_rad,
+                f.mean_abs_error_rad,
+                f.max_abs_estimation_error_v,
+                f.max_abs_voltage_v,
+                f.saturated_samples,
+                j.deadline_misses
+            );
+            md += &format!(
+                "| {} | {:.4e} | {:.4e} | {:.4e} | {:.4e} | {:.3} | {} | {} |\n",
+                j.joint,
+                f.max_abs_error_rad,
+                f.mean_abs_error_rad,
+                f.max_abs_estimation_error_v,
+                f.max_abs_estimation_error_after_0p5_v,
+                f.max_abs_voltage_v,
+                f.saturated_samples,
+                j.deadline_misses
+            );
+        }
+        let table = joint_table(&joints);
+        assert_eq!(table.text(), text);
+        assert_eq!(table.markdown(), md);
+    }
 }

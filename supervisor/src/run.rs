@@ -8,6 +8,7 @@ use crate::report::FaultReport;
 use crate::report::{Latencies, ProcessGrants, Refused, Summary};
 use crate::trace::{Trace, TraceError};
 use hdrhistogram::Histogram;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shared_types::config::{ConfigError, CorePlacement, FaultConfig, Mode};
 use shared_types::files::WriteError;
 use shared_types::input::ReadError;
@@ -20,7 +21,7 @@ use shared_types::run_dir::{
 };
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::{SessionConfig, JOINTS};
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
@@ -231,6 +232,35 @@ pub fn new_session_id() -> String {
     )
 }
 
+/// The current UTC time as a file name can hold it, to the second: `2026-12-15T12-00-04Z`.
+pub fn utc_now_label() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    utc_label(secs)
+}
+
+/// `unix_s` (seconds since 1970 UTC) as `YYYY-MM-DDTHH-MM-SSZ` (colons are awkward in paths).
+pub fn utc_label(unix_s: u64) -> String {
+    let (days, s) = (unix_s / 86_400, unix_s % 86_400);
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm, proleptic Gregorian).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}-{:02}-{:02}Z",
+        s / 3600,
+        s % 3600 / 60,
+        s % 60
+    )
+}
+
 /// What a run left behind.
 pub struct RunOutcome {
     /// The summary, as also written to summary.json.
@@ -330,13 +360,8 @@ pub fn run_session_replaying(
     cfg.realtime.pacing = Some(placement.pacing);
     let cfg = &cfg;
     let session = new_session_id();
-    let run_dir = out.unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        PathBuf::from("runs").join(format!("{secs}-{session}"))
-    });
+    let run_dir =
+        out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-{session}", utc_now_label())));
     check_run_dir(&run_dir)?;
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
     let config_path = run_dir.join(SESSION_FILE);
@@ -688,7 +713,8 @@ struct ProgressView {
     session: String,
     duration_s: f64,
     rate_hz: f64,
-    draw: bool,
+    /// The progress bar, when one is drawn.
+    bar: Option<ProgressBar>,
     last_t: Option<f64>,
     started: Instant,
     last_draw: Instant,
@@ -705,7 +731,7 @@ impl ProgressView {
             session: session.to_string(),
             duration_s: cfg.duration_s,
             rate_hz: cfg.rate_hz,
-            draw,
+            bar: draw.then(progress_bar),
             last_t: None,
             started: Instant::now(),
             last_draw: Instant::now(),
@@ -738,33 +764,45 @@ impl ProgressView {
                 self.last_t = Some(s.t_s);
             }
         }
-        if !self.draw || self.last_draw.elapsed() < Duration::from_millis(100) {
+        let Some(bar) = &self.bar else {
+            return self.last_t;
+        };
+        if self.last_draw.elapsed() < Duration::from_millis(100) {
             return self.last_t;
         }
         self.last_draw = Instant::now();
         let t = self.last_t.unwrap_or(0.0);
         let frac = (t / self.duration_s).clamp(0.0, 1.0);
-        let width = 30;
-        let filled = (frac * width as f64).round() as usize;
         let cps = t * self.rate_hz / self.started.elapsed().as_secs_f64().max(1e-9);
-        shared_types::err!(
-            "\r[{}{}] t = {:.3} / {:.3} s  {:>8.0} cycles/s ",
-            "#".repeat(filled),
-            " ".repeat(width - filled),
-            t,
-            self.duration_s,
-            cps
-        );
-        let _ = std::io::stderr().flush();
+        bar.set_position((frac * PROGRESS_STEPS as f64).round() as u64);
+        bar.set_message(format!(
+            "t = {t:.3} / {:.3} s  {cps:>8.0} cycles/s",
+            self.duration_s
+        ));
         self.last_t
     }
 
     fn finish(&mut self) {
-        if self.ports.is_some() && self.draw {
-            shared_types::err!("\n");
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
         }
         self.ports = None;
     }
+}
+
+/// Steps of the progress bar from t = 0 to the session's duration.
+const PROGRESS_STEPS: u64 = 1000;
+
+/// The bar drawn on stderr while a session runs: the share of simulated time done, then the
+/// time and the cycles per wall second.
+fn progress_bar() -> ProgressBar {
+    let bar = ProgressBar::with_draw_target(Some(PROGRESS_STEPS), ProgressDrawTarget::stderr());
+    // The template is a constant; should it ever be refused, the default bar still shows progress.
+    let style = ProgressStyle::with_template("[{bar:30}] {msg}")
+        .map(|s| s.progress_chars("## "))
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar
 }
 
 /// Whether progress should be drawn: only on a terminal.
@@ -1028,4 +1066,17 @@ fn fault_reports(
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_labels_are_readable_and_sort_by_time() {
+        assert_eq!(utc_label(0), "1970-01-01T00-00-00Z");
+        assert_eq!(utc_label(1_796_817_604), "2026-12-09T12-00-04Z");
+        assert_eq!(utc_label(951_782_400), "2000-02-29T00-00-00Z");
+        assert!(utc_label(1_796_817_604) < utc_label(1_796_817_605));
+    }
 }

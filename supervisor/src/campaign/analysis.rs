@@ -326,7 +326,7 @@ fn markdown(
             results.manifest.shard.index, results.manifest.shard.count
         );
     }
-    let _ = writeln!(o, "A run **tracks** when it neither diverges nor limit-cycles (some joint at +/-u_max on more than 1 % of its commands) and every joint's max |e| stays within {} rad.\n", s.tracks_max_error_rad);
+    let _ = writeln!(o, "A run **tracks** when it neither diverges nor limit-cycles (some joint at +/-u_max on more than {} % of its commands) and every joint's max |e| stays within {} rad.\n", 100.0 * shared_types::run_dir::LIMIT_CYCLE_SHARE, s.tracks_max_error_rad);
     if !c.dims.is_empty() {
         let _ = writeln!(o, "## Drawn\n\n| key | distribution |\n|---|---|");
         for d in &c.dims {

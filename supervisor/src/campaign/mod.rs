@@ -503,7 +503,6 @@ fn simulate(c: &Campaign, run: u64) -> Result<RunRecord, CampaignError> {
     Ok(RunRecord::new(
         plan,
         &session.figures(),
-        session.cycles(),
         session.cycle(),
         end.is_err(),
         c.settings.tracks_max_error_rad,

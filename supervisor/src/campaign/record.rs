@@ -1,7 +1,7 @@
 //! One run's result as a row of `campaign.csv`, the columns a function of the campaign, and
 //! the journal of finished runs that makes a campaign resumable.
 
-use super::spec::{Campaign, RunPlan, LIMIT_CYCLE_SHARE};
+use super::spec::{Campaign, RunPlan};
 use serde::{Deserialize, Serialize};
 use shared_types::run_dir::JointFigures;
 use shared_types::JOINTS;
@@ -112,7 +112,6 @@ impl RunRecord {
     pub fn new(
         plan: RunPlan,
         figures: &[JointFigures; JOINTS],
-        cycles: u64,
         cycles_run: u64,
         diverged: bool,
         tracks_max_error_rad: f64,
@@ -121,12 +120,12 @@ impl RunRecord {
             max_abs_error_rad: f.max_abs_error_rad,
             mean_abs_error_rad: f.mean_abs_error_rad,
             max_abs_estimation_error_v: f.max_abs_estimation_error_v,
-            saturated_share: f.saturated_samples as f64 / cycles.max(1) as f64,
+            saturated_share: f.saturated_share(cycles_run),
             max_abs_voltage_v: f.max_abs_voltage_v,
         });
         let verdict = if diverged {
             Verdict::Diverged
-        } else if joints.iter().any(|j| j.saturated_share > LIMIT_CYCLE_SHARE) {
+        } else if figures.iter().any(|f| f.in_limit_cycle(cycles_run)) {
             Verdict::LimitCycle
         } else if joints
             .iter()

@@ -26,8 +26,6 @@ pub const CAMPAIGN_FILE: FileCap = FileCap {
 
 /// Most runs one campaign may plan.
 pub const MAX_RUNS: u64 = 10_000_000;
-/// Share of saturated commands above which a joint is in a limit cycle (as `compare` says).
-pub use crate::compare::LIMIT_CYCLE_SHARE;
 
 /// What the user reads in an error: what a campaign file says, where, and why it is refused.
 #[derive(Debug, thiserror::Error)]
