@@ -396,7 +396,7 @@ fn markdown(
         Some(sp) => {
             let _ = writeln!(
                 o,
-                "- Workers: {} ({}). One run alone took {} s; the pool did {} runs in {:.2} s: **{:.2} runs/s against {:.2} for perfect scaling ({:.0} %)**.",
+                "- Workers: {} ({}). One run alone (before and after the pool) took {} s; the pool did {} runs in {:.2} s: **{:.2} runs/s against {:.2} for perfect scaling ({:.0} %)**.",
                 sp.jobs,
                 sp.jobs_reason,
                 sp.single_run_s.iter().map(|t| format!("{t:.3}")).collect::<Vec<_>>().join(" and "),

@@ -27,6 +27,8 @@ pub const PROCESSES_DIR: &str = "processes";
 /// Runs done alone before the pool starts, whose median wall time is the single-run speed
 /// (the first run of a process also pays its page faults, hence more than one).
 pub const CALIBRATION_RUNS: usize = 3;
+/// Of those, how many run alone again after the pool (timed, and checked equal).
+pub const RECHECK_RUNS: usize = 2;
 /// Format of the files a campaign writes; another value is another version's campaign.
 pub const FORMAT: u32 = 1;
 
@@ -69,6 +71,12 @@ pub enum CampaignError {
         detail: String,
         /// Its multi-process run directory.
         dir: PathBuf,
+    },
+    /// A run done again in this process gave another record: the loop is not deterministic.
+    #[error("run {run} done again in this process gave other figures than the first time")]
+    Rerun {
+        /// The run.
+        run: u64,
     },
     /// Ctrl-C or SIGTERM: what finished is journalled.
     #[error("interrupted after {done} of {total} runs; rerun the same command to continue")]
@@ -261,7 +269,8 @@ pub struct Speed {
     pub jobs: usize,
     /// Why that many.
     pub jobs_reason: String,
-    /// Wall time of the first runs, each alone before the pool started (s).
+    /// Wall time of single runs alone: the first runs before the pool started, and some of
+    /// them again after it ended (s).
     pub single_run_s: Vec<f64>,
     /// Runs the pool did.
     pub pool_runs: u64,
@@ -450,6 +459,19 @@ pub fn run_campaign(
             done: records.len() as u64,
             total: mine.len() as u64,
         });
+    }
+    // The same runs alone again after the pool: the host's speed drifts on a shared machine,
+    // so the single-run time is taken on both sides of the pool; and a rerun must give the
+    // same record (the loop is deterministic).
+    if !pool.is_empty() {
+        for &r in &pending[..calibration.min(RECHECK_RUNS)] {
+            let began = Instant::now();
+            let again = simulate(c, r)?;
+            single_run_s.push(began.elapsed().as_secs_f64());
+            if records.get(&r) != Some(&again) {
+                return Err(CampaignError::Rerun { run: r });
+            }
+        }
     }
     let speed = (!pool.is_empty() && !single_run_s.is_empty()).then(|| {
         let single = analysis::median(&single_run_s);
