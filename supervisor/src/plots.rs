@@ -171,7 +171,8 @@ pub fn read_percentiles(path: &Path) -> Result<Vec<(f64, f64)>, PlotError> {
 // ---------------------------------------------------------------------------------
 // Drawing helpers
 
-const PALETTE: [RGBColor; 9] = [
+/// The series colours of every plot, in order.
+pub(crate) const PALETTE: [RGBColor; 9] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
     RGBColor(44, 160, 44),

@@ -5,7 +5,7 @@
 use super::record::{RunRecord, Verdict};
 use super::spec::{Campaign, Distribution};
 use super::{CampaignError, Results, CAMPAIGN_JSON};
-use crate::plots::axis_range;
+use crate::plots::{axis_range, PALETTE};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared_types::JOINTS;
@@ -442,14 +442,6 @@ fn markdown(
 // ---------------------------------------------------------------------------------------
 // Plots
 
-const COLORS: [RGBColor; 6] = [
-    RGBColor(31, 119, 180),
-    RGBColor(214, 39, 40),
-    RGBColor(44, 160, 44),
-    RGBColor(148, 103, 189),
-    RGBColor(255, 127, 14),
-    RGBColor(23, 190, 207),
-];
 const FONT: &str = "sans-serif";
 
 fn draw<T, E: std::fmt::Display>(r: Result<T, E>) -> Result<(), String> {
@@ -540,7 +532,7 @@ fn distribution(c: &Campaign, rows: &[RunRecord], path: &Path) -> Result<(), Str
             )?;
         }
         for (i, (label, pts)) in curves.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
+            let color = PALETTE[i % PALETTE.len()];
             let mut step = Vec::new();
             let mut prev = 0.0;
             for &(x, y) in pts {
@@ -616,7 +608,7 @@ fn sensitivity(c: &Campaign, rows: &[RunRecord], path: &Path) -> Result<(), Stri
         let (legend, body) = root.split_vertically(28);
         let mut x = 10;
         for (i, (g, _)) in gs.iter().enumerate() {
-            let color = COLORS[i % COLORS.len()];
+            let color = PALETTE[i % PALETTE.len()];
             draw(legend.draw(&Circle::new((x + 6, 14), 5, color.filled())))?;
             draw(legend.draw(&Text::new(g.clone(), (x + 16, 6), (FONT, 15))))?;
             x += 30 + 9 * g.len() as i32;
@@ -643,7 +635,7 @@ fn sensitivity(c: &Campaign, rows: &[RunRecord], path: &Path) -> Result<(), Stri
                     .draw(),
             )?;
             for (i, (_, rs)) in gs.iter().enumerate() {
-                let color = COLORS[i % COLORS.len()];
+                let color = PALETTE[i % PALETTE.len()];
                 draw(chart.draw_series(rs.iter().filter_map(|r| {
                     let y = log10(r.max_abs_error_rad())?;
                     let style = if r.verdict == Verdict::LimitCycle {
