@@ -41,6 +41,18 @@ pub enum Command {
     Bench(BenchArgs),
     /// Run a robustness campaign: one base session over many perturbed plants and gains.
     Campaign(CampaignArgs),
+    /// Write a run's state and command streams as iceoryx2 record files, which `iox2 service
+    /// replay` republishes onto a live service.
+    Export {
+        /// The run directory (never written to).
+        run_dir: PathBuf,
+        /// iceoryx2's record format (human-readable), the one format there is.
+        #[arg(long, required = true)]
+        iox2: bool,
+        /// Output directory (default runs/export-<time>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Re-run a recorded run in lockstep under its recorded timing and compare it bit for bit;
     /// with `run` flags (`--controller none`, `--rate-hz`, a fault), a counterfactual under the
     /// same timing instead, beside the recording and the same session without timing faults.

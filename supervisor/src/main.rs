@@ -39,6 +39,29 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench(&args),
         Command::Campaign(args) => campaign(&args),
         Command::Replay { run_dir, args } => replay(&run_dir, &args),
+        Command::Export { run_dir, out, .. } => {
+            let out = out.unwrap_or_else(|| default_dir("export"));
+            match supervisor::export::export_iox2(&run_dir, &out) {
+                Ok(e) => {
+                    let text = format!(
+                        "{} samples -> {} (service {})\n{} commands -> {} (service {})\nrepublish: iox2 service replay --input {} {}\n",
+                        e.samples,
+                        e.state.0.display(),
+                        e.state.1,
+                        e.commands,
+                        e.command.0.display(),
+                        e.command.1,
+                        e.state.0.display(),
+                        e.state.1
+                    );
+                    print_then("supervisor", &text, ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    shared_types::errln!("supervisor: {e}");
+                    ExitCode::from(e.exit_code())
+                }
+            }
+        }
         Command::Sessions => match shared_types::services::live_sessions() {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)

@@ -1,0 +1,240 @@
+//! `supervisor export RUN_DIR --iox2`: a run's state and command streams as iceoryx2 record
+//! files (the human-readable format of `iceoryx2-userland-record-and-replay`, the crate the
+//! `iox2` CLI records and replays with), so that `iox2 service replay` can republish a run
+//! onto a live service. The payloads are the stack's own wire types, rebuilt from the run
+//! directory: the trace's states with the session's seeded sensor noise applied as the plant
+//! applied it, the timing's late-sample flags, and the commands the plant applied fresh.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::header::publish_subscribe::Header;
+use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVariant};
+use iceoryx2_userland_record_and_replay::prelude::*;
+use iceoryx2_userland_record_and_replay::recorder::Recorder;
+use plant_proc::faults::SensorNoise;
+use shared_types::messages::{CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_LATE};
+use shared_types::run_dir::{
+    read_result, ResultError, Summary, SESSION_FILE, SUMMARY_FILE, TIMING_FILE, TRACE_FILE,
+};
+use shared_types::services::ServiceNames;
+use shared_types::timing::{read_timing, TimingError};
+use shared_types::{ConfigError, SessionConfig, JOINTS};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The exported state stream.
+pub const STATE_RECORD: &str = "state.iox2";
+/// The exported command stream.
+pub const COMMAND_RECORD: &str = "command.iox2";
+
+/// Why a run could not be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// A file of the run is missing or not this version's (exit 2).
+    #[error("cannot export {}: {why}", dir.display())]
+    NotExportable {
+        /// The run directory.
+        dir: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// Its session is not valid here (exit 2).
+    #[error("cannot export: {0}")]
+    Session(#[from] ConfigError),
+    /// Its result is not this version's (exit 2).
+    #[error("cannot export: {0}")]
+    Result(#[from] ResultError),
+    /// Its timing is not this version's (exit 2).
+    #[error("cannot export: {0}")]
+    Timing(#[from] TimingError),
+    /// Its trace cannot be read (exit 2).
+    #[error("cannot export: {0}")]
+    Trace(#[from] crate::trace::TraceError),
+    /// The output directory is not new or empty (exit 2).
+    #[error(transparent)]
+    Out(#[from] crate::run::RunError),
+    /// iceoryx2's recorder refused (exit 1).
+    #[error("{}: {message}", path.display())]
+    Record {
+        /// The record file.
+        path: PathBuf,
+        /// What the recorder said.
+        message: String,
+    },
+}
+
+impl ExportError {
+    /// 2 for what the run directory or `--out` is, 1 for a failure to write.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            ExportError::Record { .. } => 1,
+            ExportError::Out(e) => e.exit_code(),
+            _ => 2,
+        }
+    }
+}
+
+/// What `export` wrote.
+#[derive(Debug, Clone)]
+pub struct Exported {
+    /// The state record and its service.
+    pub state: (PathBuf, String),
+    /// The command record and its service.
+    pub command: (PathBuf, String),
+    /// Samples and commands written.
+    pub samples: u64,
+    /// Commands written.
+    pub commands: u64,
+}
+
+/// The record types of a pub/sub service of `T` without a user header, as `iox2` reads them
+/// off a live service.
+fn types<T: ZeroCopySend>() -> ServiceTypes {
+    ServiceTypes {
+        payload: TypeDetail::new::<T>(TypeVariant::FixedSize),
+        user_header: TypeDetail::new::<()>(TypeVariant::FixedSize),
+        system_header: TypeDetail::new::<Header>(TypeVariant::FixedSize),
+    }
+}
+
+/// The bytes of a wire value (`repr(C)`, plain numbers).
+fn bytes_of<T: ZeroCopySend>(value: &T) -> &[u8] {
+    // SAFETY: T is a ZeroCopySend wire type: repr(C), Copy, no pointers; reading its bytes is
+    // what iceoryx2 itself does when it copies it into shared memory.
+    unsafe { std::slice::from_raw_parts((value as *const T).cast(), std::mem::size_of::<T>()) }
+}
+
+/// A record file, created new.
+fn recorder(path: &Path, types: &ServiceTypes, service: &str) -> Result<Recorder, ExportError> {
+    let err = |message: String| ExportError::Record {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file = FilePath::new(path.display().to_string().as_bytes())
+        .map_err(|e| err(format!("not a file path: {e:?}")))?;
+    let name = ServiceName::new(service).map_err(|e| err(format!("{e:?}")))?;
+    RecorderBuilder::new(types)
+        .data_representation(DataRepresentation::HumanReadable)
+        .create(&file, &name)
+        .map_err(|e| err(format!("{e:?}")))
+}
+
+/// Writes `run`'s state and command streams into `out` (a new or empty directory).
+pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
+    for file in [SESSION_FILE, TRACE_FILE, TIMING_FILE, SUMMARY_FILE] {
+        if !run.join(file).is_file() {
+            return Err(ExportError::NotExportable {
+                dir: run.to_path_buf(),
+                why: format!("it has no {file} (not a finished run directory of this version)"),
+            });
+        }
+    }
+    let cfg = SessionConfig::from_file(&run.join(SESSION_FILE))?;
+    let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
+    let timing = read_timing(&run.join(TIMING_FILE), cfg.cycles())?;
+    let trace = crate::trace::Trace::read(&run.join(TRACE_FILE))?;
+    let column = |name: String| {
+        trace
+            .column(&name)
+            .ok_or_else(|| ExportError::NotExportable {
+                dir: run.to_path_buf(),
+                why: format!("its {TRACE_FILE} has no column {name}"),
+            })
+    };
+    let t = column("t_s".into())?;
+    let per_joint = |name: &dyn Fn(usize) -> String| -> Result<Vec<&[f64]>, ExportError> {
+        (1..=JOINTS).map(|j| column(name(j))).collect()
+    };
+    let q = per_joint(&|j| format!("q{j}_rad"))?;
+    let qd = per_joint(&|j| format!("qd{j}_rad_s"))?;
+    let ia = per_joint(&|j| format!("ia{j}_a"))?;
+    let v = per_joint(&|j| format!("v{j}_v"))?;
+    let f_hat = per_joint(&|j| format!("f_hat{j}_v"))?;
+    let saturated = per_joint(&|j| format!("saturated{j}"))?;
+    let params: Vec<Vec<&[f64]>> = (1..=JOINTS)
+        .map(|j| {
+            (1..=shared_types::messages::ADAPTIVE_PARAMETERS)
+                .map(|p| column(format!("p{j}_{p}_v")))
+                .collect()
+        })
+        .collect::<Result<_, _>>()?;
+    crate::run::check_run_dir(out)?;
+    std::fs::create_dir_all(out).map_err(|e| ExportError::Record {
+        path: out.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let names = ServiceNames::new(&summary.session_id);
+    let (state_path, command_path) = (out.join(STATE_RECORD), out.join(COMMAND_RECORD));
+    let mut states = recorder(&state_path, &types::<PlantSample>(), &names.state())?;
+    let mut commands = recorder(&command_path, &types::<JointCommand>(), &names.command())?;
+    let zero_header = vec![0u8; std::mem::size_of::<Header>()];
+    let mut noise = SensorNoise::from_config(&cfg);
+    let n = cfg.cycles() as usize;
+    let (mut samples, mut sent) = (0u64, 0u64);
+    let write = |r: &mut Recorder, path: &Path, at: f64, payload: &[u8]| {
+        r.write(RawRecord {
+            timestamp: Duration::from_secs_f64(at.max(0.0)),
+            system_header: &zero_header,
+            user_header: &[],
+            payload,
+        })
+        .map_err(|e| ExportError::Record {
+            path: path.to_path_buf(),
+            message: format!("{e:?}"),
+        })
+    };
+    for k in 0..t.len().min(n + 1) {
+        let mut sample = PlantSample {
+            cycle: k as u64,
+            t_s: t[k],
+            q_rad: std::array::from_fn(|j| q[j][k]),
+            qd_rad_s: std::array::from_fn(|j| qd[j][k]),
+            ia_a: std::array::from_fn(|j| ia[j][k]),
+            published_ns: 0,
+            flags: 0,
+            joints: JOINTS as u32,
+        };
+        if k < n {
+            // What the plant published: the measurement, noise included (drawn per cycle).
+            noise.apply(
+                sample.t_s,
+                &mut sample.q_rad,
+                &mut sample.qd_rad_s,
+                &mut sample.ia_a,
+            );
+            if timing[k].plant_late() {
+                sample.flags |= SAMPLE_LATE;
+            }
+        } else {
+            sample.flags |= SAMPLE_FINAL;
+        }
+        write(&mut states, &state_path, t[k], bytes_of(&sample))?;
+        samples += 1;
+        if k >= n {
+            continue;
+        }
+        for j in 0..JOINTS {
+            if timing[k].plant_late() || timing[k].held(j) || !timing[k].computed(j) {
+                continue;
+            }
+            let command = JointCommand {
+                cycle: k as u64,
+                joint: j as u32,
+                kind: CommandKind::Voltage as u32,
+                voltage_v: v[j][k],
+                f_hat_v: f_hat[j][k],
+                compute_ns: 0,
+                saturated: (saturated[j][k] != 0.0) as u32,
+                pid: 0,
+                adaptive_parameters: std::array::from_fn(|p| params[j][p][k]),
+            };
+            write(&mut commands, &command_path, t[k], bytes_of(&command))?;
+            sent += 1;
+        }
+    }
+    Ok(Exported {
+        state: (state_path, names.state()),
+        command: (command_path, names.command()),
+        samples,
+        commands: sent,
+    })
+}
