@@ -54,6 +54,10 @@ enum Command {
         /// A lockstep replay: the recorded run's timing.csv, imposed cycle by cycle.
         #[arg(long)]
         replay_timing: Option<PathBuf>,
+        /// A controllers-only replay: publish this recorded trace's states instead of
+        /// simulating the arm.
+        #[arg(long)]
+        playback_trace: Option<PathBuf>,
     },
     /// Measure the machine's own deadline misses: the plant's pacing with no work, no IPC.
     TimerBaseline {
@@ -160,6 +164,7 @@ fn main() -> ExitCode {
             handshake_timeout_s,
             command_timeout_s,
             replay_timing,
+            playback_trace,
         } => {
             let cfg = match load_config(&config) {
                 Ok(c) => c,
@@ -169,6 +174,10 @@ fn main() -> ExitCode {
                 Ok(r) => r,
                 Err(code) => return code,
             };
+            let playback = match playback_trace.map(|p| load_states(&p)).transpose() {
+                Ok(p) => p,
+                Err(code) => return code,
+            };
             run_plant(
                 &cfg,
                 &session,
@@ -176,6 +185,7 @@ fn main() -> ExitCode {
                 handshake_timeout_s,
                 command_timeout_s,
                 replay.as_deref(),
+                playback,
             )
         }
     }
@@ -204,6 +214,33 @@ fn load_timing(
     })
 }
 
+/// The states of a recorded trace, one per sample.
+fn load_states(path: &std::path::Path) -> Result<Vec<plant_proc::plant::State>, ExitCode> {
+    let text =
+        shared_types::input::read_text(path, shared_types::run_dir::RUN_FILE).map_err(|e| {
+            shared_types::errln!("plant-proc: {e}");
+            ExitCode::from(2)
+        })?;
+    shared_types::trace::records(text.as_bytes())
+        .map(|r| {
+            r.map(|r| {
+                let part = |f: fn(&shared_types::trace::TraceJoint) -> f64| {
+                    nalgebra::Vector3::from_fn(|j, _| f(&r.joints[j]))
+                };
+                plant_proc::plant::join(
+                    &part(|j| j.q_rad),
+                    &part(|j| j.qd_rad_s),
+                    &part(|j| j.ia_a),
+                )
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| {
+            shared_types::errln!("plant-proc: {}: {e}", path.display());
+            ExitCode::from(2)
+        })
+}
+
 fn run_plant(
     cfg: &SessionConfig,
     session_id: &str,
@@ -211,6 +248,7 @@ fn run_plant(
     hs_s: f64,
     cmd_s: f64,
     replay: Option<&[shared_types::timing::CycleTiming]>,
+    playback: Option<Vec<plant_proc::plant::State>>,
 ) -> ExitCode {
     let stop = match shared_types::os::stop_flag() {
         Ok(s) => s,
@@ -221,6 +259,15 @@ fn run_plant(
     };
     let grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
     let mut session = PlantSession::new(cfg);
+    if let Some(states) = playback {
+        if let Err(n) = session.play_back(states) {
+            shared_types::errln!(
+                "plant-proc: --playback-trace has {n} samples; the session has {}",
+                cfg.cycles() + 1
+            );
+            return ExitCode::from(2);
+        }
+    }
     let ports = match PlantPorts::create(session_id, cfg.rate_hz) {
         Ok(p) => p,
         Err(e) => {

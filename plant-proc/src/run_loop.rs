@@ -665,6 +665,9 @@ impl<'a> Cycles<'a> {
                 for j in (0..JOINTS).filter(|&j| p.rejoined(j)) {
                     self.rejoins[j] += 1;
                     if self.responder.joints[j].bindings < 1 + self.rejoins[j] {
+                        // The predecessor, if the supervisor has not killed it yet, must not
+                        // answer for its successor: only a new binding counts now.
+                        self.responder.joints[j].publisher = None;
                         cycle.rebind |= 1 << j;
                     }
                 }

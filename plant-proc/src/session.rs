@@ -106,6 +106,9 @@ pub struct PlantSession {
     fine: [FineStats; JOINTS],
     last_command: AppliedCommand,
     trace: TraceRows,
+    /// Playback: the recorded states t_0..t_N the session steps through instead of
+    /// integrating (a controllers-only replay feeds the controllers a recorded run's samples).
+    playback: Option<Vec<State>>,
 }
 
 impl PlantSession {
@@ -134,7 +137,20 @@ impl PlantSession {
             fine: [FineStats::default(); JOINTS],
             last_command: AppliedCommand::default(),
             trace,
+            playback: None,
         }
+    }
+
+    /// Steps through `states` (t_0..t_N, N + 1 of them) instead of integrating: the plant then
+    /// publishes a recorded run's states whatever the controllers answer. Refused unless
+    /// there is one state per sample.
+    pub fn play_back(&mut self, states: Vec<State>) -> Result<(), usize> {
+        if states.len() != self.cycles as usize + 1 {
+            return Err(states.len());
+        }
+        self.state = states[0];
+        self.playback = Some(states);
+        Ok(())
     }
 
     /// N, the number of control cycles.
@@ -191,17 +207,24 @@ impl PlantSession {
         let v = Vector3::from(command.voltage_v);
         let first_step = self.cycle * self.substeps;
         self.record_row(command);
-        for i in 0..self.substeps {
-            let n = first_step + i;
-            if self.payload.as_ref().is_some_and(|p| n >= p.start_step) {
-                if let Some(p) = self.payload.take() {
-                    self.plant.arm = p.arm;
+        if let Some(states) = &self.playback {
+            // The next recorded state, whatever the command: the controllers are under test.
+            // Nothing is integrated, so the integration-grid figures stay 0; the sample-grid
+            // ones (max and mean |e|) come from the trace as always.
+            self.state = states[(self.cycle as usize + 1).min(states.len() - 1)];
+        } else {
+            for i in 0..self.substeps {
+                let n = first_step + i;
+                if self.payload.as_ref().is_some_and(|p| n >= p.start_step) {
+                    if let Some(p) = self.payload.take() {
+                        self.plant.arm = p.arm;
+                    }
                 }
+                self.take_fine_figures(n, Some(command));
+                self.state = self
+                    .plant
+                    .rk4_step(&self.state, &v, &self.disturbances.phi(n));
             }
-            self.take_fine_figures(n, Some(command));
-            self.state = self
-                .plant
-                .rk4_step(&self.state, &v, &self.disturbances.phi(n));
         }
         self.last_command = *command;
         self.cycle += 1;
@@ -213,7 +236,9 @@ impl PlantSession {
         }
         if self.is_done() {
             // The final state at t_N is recorded too; no command is computed from it.
-            self.take_fine_figures(self.cycle * self.substeps, None);
+            if self.playback.is_none() {
+                self.take_fine_figures(self.cycle * self.substeps, None);
+            }
             let last = self.last_command;
             self.record_row(&last);
         }

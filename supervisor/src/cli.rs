@@ -59,6 +59,10 @@ pub enum Command {
     Replay {
         /// The recorded run directory (never written to).
         run_dir: PathBuf,
+        /// Feed the recorded samples to the controllers (of the recording, or as the flags
+        /// change them) and compare their commands with the recorded ones: a regression check.
+        #[arg(long)]
+        controllers_only: bool,
         /// `supervisor run`'s flags, over the recorded session; `--out` is the replay's
         /// directory (default runs/replay-<time>), `--json` prints replay.json.
         #[command(flatten)]

@@ -38,7 +38,11 @@ fn main() -> ExitCode {
         Command::Compare(args) => compare(&args),
         Command::Bench(args) => bench(&args),
         Command::Campaign(args) => campaign(&args),
-        Command::Replay { run_dir, args } => replay(&run_dir, &args),
+        Command::Replay {
+            run_dir,
+            controllers_only,
+            args,
+        } => replay(&run_dir, controllers_only, &args),
         Command::Export { run_dir, out, .. } => {
             let out = out.unwrap_or_else(|| default_dir("export"));
             match supervisor::export::export_iox2(&run_dir, &out) {
@@ -293,7 +297,7 @@ fn campaign(args: &CampaignArgs) -> ExitCode {
     }
 }
 
-fn replay(recorded: &std::path::Path, args: &RunArgs) -> ExitCode {
+fn replay(recorded: &std::path::Path, controllers_only: bool, args: &RunArgs) -> ExitCode {
     if let Some(extra) = &args.session {
         shared_types::errln!(
             "supervisor: replay takes its session from {}; {} is one argument too many",
@@ -328,8 +332,8 @@ fn replay(recorded: &std::path::Path, args: &RunArgs) -> ExitCode {
         Err(code) => return code,
     };
     let out = args.out.clone().unwrap_or_else(|| default_dir("replay"));
-    let is_counterfactual = counterfactual.is_some();
-    match supervisor::replay::replay(recorded, Some(out), &stop, counterfactual) {
+    let is_counterfactual = counterfactual.is_some() && !controllers_only;
+    match supervisor::replay::replay(recorded, Some(out), &stop, counterfactual, controllers_only) {
         Ok(r) if is_counterfactual => {
             let text = if json {
                 format!(

@@ -4,7 +4,7 @@
 //! the result compared with the recording value for value. Nothing is written into the
 //! recorded directory.
 
-use crate::run::{run_session_replaying, RunError, RunOutcome};
+use crate::run::{run_session_replaying, Replaying, RunError, RunOutcome};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{FaultConfig, JointSelector, Mode};
 use shared_types::run_dir::{
@@ -300,12 +300,15 @@ pub const NO_TIMING_FAULTS_DIR: &str = "no_timing_faults";
 
 /// Replays `recorded` into `out` and compares the two traces; with `counterfactual`, runs
 /// that session instead under the recorded timing (mapped by time onto its rate), and beside
-/// it the same session without timing faults.
+/// it the same session without timing faults. With `controllers_only`, the plant publishes
+/// the recorded states instead of simulating, to the controllers of the recording (or of
+/// `counterfactual`), and their commands are compared with the recorded ones.
 pub fn replay(
     recorded: &Path,
     out: Option<PathBuf>,
     stop: &AtomicBool,
     counterfactual: Option<SessionConfig>,
+    controllers_only: bool,
 ) -> Result<Replay, ReplayError> {
     let not = |why: String| ReplayError::NotReplayable {
         dir: recorded.to_path_buf(),
@@ -353,11 +356,32 @@ pub fn replay(
             "its {PLANT_RESULT_FILE} records {resumes} controller restart(s) but its {TIMING_FILE} {rejoins} (was it modified?)"
         )));
     }
-    if let Some(cf) = counterfactual {
-        return run_counterfactual(recorded, &cfg, &timing, cf, out, stop);
-    }
-    let replay_cfg = replay_config(&cfg, &timing);
-    let outcome = run_session_replaying(&replay_cfg, out, false, stop, Some(&timing_path))?;
+    let session = match counterfactual {
+        // Controllers only: the recorded samples, to this session's controllers.
+        Some(cf) if controllers_only => {
+            if cf.rate_hz != cfg.rate_hz || cf.cycles() != cfg.cycles() {
+                return Err(not(
+                    "--controllers-only feeds the recorded samples cycle by cycle, so the rate and the duration must stay the recording's".into(),
+                ));
+            }
+            cf
+        }
+        Some(cf) => return run_counterfactual(recorded, &cfg, &timing, cf, out, stop),
+        None => cfg.clone(),
+    };
+    let replay_cfg = replay_config(&session, &timing);
+    let outcome = run_session_replaying(
+        &replay_cfg,
+        out,
+        false,
+        stop,
+        Replaying {
+            timing: Some(&timing_path),
+            playback_trace: controllers_only
+                .then_some(recorded.join(TRACE_FILE))
+                .as_deref(),
+        },
+    )?;
     let first_difference = compare_traces(
         &recorded.join(TRACE_FILE),
         &outcome.run_dir.join(TRACE_FILE),
@@ -472,11 +496,26 @@ fn run_counterfactual(
     })?;
     shared_types::timing::write_timing(file.path(), &mapped).map_err(RunError::from)?;
     let cf_cfg = replay_config(&cf, &mapped);
-    let outcome = run_session_replaying(&cf_cfg, out, false, stop, Some(file.path()))?;
+    let outcome = run_session_replaying(
+        &cf_cfg,
+        out,
+        false,
+        stop,
+        Replaying {
+            timing: Some(file.path()),
+            playback_trace: None,
+        },
+    )?;
     let baseline_dir = outcome.run_dir.join(NO_TIMING_FAULTS_DIR);
     // No timing faults: no stalls, no kills (replay_config of an empty timing adds none).
     let baseline = replay_config(&cf, &[]);
-    run_session_replaying(&baseline, Some(baseline_dir.clone()), false, stop, None)?;
+    run_session_replaying(
+        &baseline,
+        Some(baseline_dir.clone()),
+        false,
+        stop,
+        Replaying::default(),
+    )?;
     let runs = [
         figures("recording", recorded)?,
         figures("counterfactual", &outcome.run_dir)?,

@@ -328,7 +328,17 @@ pub fn run_session(
     progress: bool,
     stop: &AtomicBool,
 ) -> Result<RunOutcome, RunError> {
-    run_session_replaying(cfg, out, progress, stop, None)
+    run_session_replaying(cfg, out, progress, stop, Replaying::default())
+}
+
+/// What a replay gives the plant: a recorded run's timing to impose, and (controllers only)
+/// its trace, whose states the plant publishes instead of simulating.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Replaying<'a> {
+    /// `timing.csv` of the recording.
+    pub timing: Option<&'a Path>,
+    /// `trace.csv` of the recording.
+    pub playback_trace: Option<&'a Path>,
 }
 
 /// [`run_session`], with the plant imposing a recorded run's `timing.csv` cycle by cycle (a
@@ -338,7 +348,7 @@ pub fn run_session_replaying(
     out: Option<PathBuf>,
     progress: bool,
     stop: &AtomicBool,
-    replay_timing: Option<&Path>,
+    replaying: Replaying<'_>,
 ) -> Result<RunOutcome, RunError> {
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
@@ -372,7 +382,8 @@ pub fn run_session_replaying(
         session: session.clone(),
         config_path,
         run_dir: run_dir.clone(),
-        replay_timing: replay_timing.map(Path::to_path_buf),
+        replay_timing: replaying.timing.map(Path::to_path_buf),
+        playback_trace: replaying.playback_trace.map(Path::to_path_buf),
     };
 
     // The supervisor's own wake-ups stay off the core the session shares.
@@ -499,6 +510,7 @@ struct Launcher {
     config_path: PathBuf,
     run_dir: PathBuf,
     replay_timing: Option<PathBuf>,
+    playback_trace: Option<PathBuf>,
 }
 
 impl Launcher {
@@ -515,6 +527,10 @@ impl Launcher {
         if let Some(timing) = &self.replay_timing {
             args.push("--replay-timing".into());
             args.push(timing.display().to_string());
+        }
+        if let Some(trace) = &self.playback_trace {
+            args.push("--playback-trace".into());
+            args.push(trace.display().to_string());
         }
         launch::spawn(
             "plant",

@@ -1,8 +1,9 @@
 //! `supervisor replay` end to end: a 1 kHz real-time run beside a busy loop (natural misses),
-//! with a controller stall and a killed controller, replays in lockstep through the real
+//! with a controller stall, a killed controller, sensor noise, a step and a payload, replays in lockstep through the real
 //! processes to a trace equal to the recorded one byte for byte; one value changed in the
-//! recording is named by its cycle (exit 1); directories that cannot be replayed exit 2; and
-//! nothing is written into the recorded directory.
+//! recording is named by its cycle (exit 1); a counterfactual runs beside the recording; the
+//! controllers-only replay reproduces the commands, and catches a changed controller;
+//! directories that cannot be replayed exit 2; nothing is written into the recording.
 
 use stack_tests::*;
 use std::path::Path;
@@ -52,7 +53,7 @@ fn flagged(timing: &str, column: &str) -> usize {
 }
 
 #[test]
-fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
+fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
     let _ipc = ipc_lock();
     let scratch = scratch_dir("replay");
     let recorded = scratch.join("recorded");
@@ -82,6 +83,13 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
         "2@1.0+0.03",
         "--kill-controller",
         "3@2.0",
+        // The other fault kinds, which lockstep reproduces from the session file alone.
+        "--sensor-noise",
+        "1:1e-5,1e-4,1e-3@11",
+        "--step-disturbance",
+        "2:1.0@0.5",
+        "--payload",
+        "2.0@1.5",
         "--out",
         &s(&recorded),
     ]);
@@ -198,6 +206,47 @@ fn a_realtime_run_with_misses_a_stall_and_a_kill_replays_bit_for_bit() {
     );
     assert!(cf.join("counterfactual_error_joint2.svg").is_file());
     assert!(cf.join("no_timing_faults").join("trace.csv").is_file());
+
+    // Controllers only: the recorded states fed to the controllers; the same controllers give
+    // the recorded commands, another controller is caught at its first differing command.
+    let only = scratch.join("controllers-only");
+    let out = supervisor(&[
+        "replay",
+        &s(&recorded),
+        "--controllers-only",
+        "--out",
+        &s(&only),
+    ]);
+    assert_exit(&out, 0);
+    assert_eq!(
+        read(&only.join("trace.csv")),
+        read(&recorded.join("trace.csv"))
+    );
+    let changed = scratch.join("controllers-only-none");
+    let out = supervisor(&[
+        "replay",
+        &s(&recorded),
+        "--controllers-only",
+        "--controller",
+        "none",
+        "--out",
+        &s(&changed),
+    ]);
+    assert_exit(&out, 1);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("first difference at cycle"), "{stdout}");
+    let out = supervisor(&[
+        "replay",
+        &s(&recorded),
+        "--controllers-only",
+        "--rate-hz",
+        "2000",
+    ]);
+    assert_exit(&out, 2);
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--controllers-only"),
+        "{out:?}"
+    );
 
     // What cannot be replayed exits 2: a missing timing file, a timing file with other
     // columns, a restart the timing does not record.
