@@ -1,6 +1,6 @@
 //! `supervisor export --iox2` end to end: a run's state stream written as an iceoryx2 record
 //! file is republished by the iceoryx2 CLI itself (`iox2 service replay`, iceoryx2-cli
-//! 0.10.0, which `.ci/run` installs) onto a live service of the stack's own shape, and a
+//! 0.10.0, installed into target/ if the machine has none) onto a live service of the stack's own shape, and a
 //! subscriber reads every sample: the cycle, the time and the states of the trace, the
 //! session's sensor noise on what the plant published, the final sample flagged final.
 
@@ -11,8 +11,17 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// The iceoryx2 CLI: on PATH, or where `cargo install` puts it.
+/// The iceoryx2 CLI 0.10.0: on PATH, in ~/.cargo/bin, or installed once into target/ by this
+/// test (as the Python monitor's test makes its venv), so the README's test command works on a
+/// machine that has only the registry.
 fn iox2() -> PathBuf {
+    let on_path = Command::new("iox2")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if on_path {
+        return PathBuf::from("iox2");
+    }
     let home = std::env::var_os("HOME")
         .map(PathBuf::from)
         .unwrap_or_default();
@@ -20,7 +29,22 @@ fn iox2() -> PathBuf {
     if installed.is_file() {
         return installed;
     }
-    PathBuf::from("iox2")
+    let root = bin("supervisor")
+        .parent()
+        .and_then(|release| release.parent())
+        .expect("target/")
+        .join("iox2-cli");
+    let local = root.join("bin/iox2");
+    if !local.is_file() {
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let status = Command::new(cargo)
+            .args(["install", "iceoryx2-cli@0.10.0", "--locked", "--root"])
+            .arg(&root)
+            .status()
+            .expect("run cargo install");
+        assert!(status.success(), "cargo install iceoryx2-cli@0.10.0 failed");
+    }
+    local
 }
 
 #[test]
