@@ -308,12 +308,12 @@ fn markdown(
     let _ = writeln!(o, "# Campaign {}\n", c.origin);
     let _ = writeln!(
         o,
-        "{} of {} runs ({} grid cells x {} samples, {:?} sampling, seed {}), lockstep, {} s each at {} Hz (base), controller nominal model `estimate_ratio` = {} of the nameplate.\n",
+        "{} of {} runs ({} grid cells x {} samples, {} sampling, seed {}), lockstep, {} s each at {} Hz (base), controller nominal model `estimate_ratio` = {} of the nameplate.\n",
         results.runs_done,
         c.runs,
         c.cells(),
         c.samples(),
-        s.sampling,
+        s.sampling.name(),
         s.seed,
         c.base.duration_s,
         c.base.rate_hz,

@@ -78,6 +78,16 @@ pub enum Sampling {
     LatinHypercube,
 }
 
+impl Sampling {
+    /// The name the campaign file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::MonteCarlo => "monte_carlo",
+            Sampling::LatinHypercube => "latin_hypercube",
+        }
+    }
+}
+
 /// `[campaign]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
