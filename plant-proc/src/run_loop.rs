@@ -676,10 +676,9 @@ impl<'a> Cycles<'a> {
                 self.report.interrupted = true;
                 break;
             }
-            if planned.is_some_and(|p| p.held_mask() != 0) {
+            if held != 0 {
                 // The recording held these joints: their commands came after the deadline.
-                let fresh = ALL & !held;
-                self.mark_misses(&mut cycle.command, fresh, true, &cycle.sample);
+                self.mark_misses(&mut cycle.command, ALL & !held, true, &cycle.sample);
             }
             self.report.timing[k as usize].set_held(&cycle.command.held);
             if cycle.got == ALL {

@@ -86,7 +86,41 @@ impl CycleTiming {
     }
 }
 
-const HEADER: [&str; 11] = [
+/// The flags of a cycle in [`HEADER`]'s order after `cycle`: plant late, computed by joint,
+/// held by joint, rejoined by joint.
+const FLAGS: usize = 1 + 3 * JOINTS;
+
+impl CycleTiming {
+    fn flags(self) -> [bool; FLAGS] {
+        let mut f = [false; FLAGS];
+        f[0] = self.plant_late();
+        for j in 0..JOINTS {
+            f[1 + j] = self.computed(j);
+            f[1 + JOINTS + j] = self.held(j);
+            f[1 + 2 * JOINTS + j] = self.rejoined(j);
+        }
+        f
+    }
+
+    fn from_flags(f: [bool; FLAGS]) -> Self {
+        let mut t = CycleTiming::EMPTY;
+        if f[0] {
+            t.set_plant_late();
+        }
+        t.set_held(&std::array::from_fn(|j| f[1 + JOINTS + j]));
+        for j in 0..JOINTS {
+            if f[1 + j] {
+                t.set_computed(j);
+            }
+            if f[1 + 2 * JOINTS + j] {
+                t.set_rejoined(j);
+            }
+        }
+        t
+    }
+}
+
+const HEADER: [&str; 1 + FLAGS] = [
     "cycle",
     "plant_late",
     "computed1",
@@ -103,24 +137,19 @@ const _: () = assert!(JOINTS == 3, "the header names three joints");
 
 /// Writes the cycles that were not [`CycleTiming::NOMINAL`] to `path` (a CSV of 0/1 flags).
 pub fn write_timing(path: &Path, timing: &[CycleTiming]) -> Result<(), crate::files::WriteError> {
-    let at = crate::files::WriteError::at(path);
-    let mut w = csv::Writer::from_path(path).map_err(|e| at(e.into()))?;
-    let result = (|| {
+    let write = || -> Result<(), csv::Error> {
+        let mut w = csv::Writer::from_path(path)?;
         w.write_record(HEADER)?;
         for (k, t) in timing.iter().enumerate() {
             if *t == CycleTiming::NOMINAL {
                 continue;
             }
-            let bit = |b: bool| if b { "1" } else { "0" };
-            let mut row = vec![k.to_string(), bit(t.plant_late()).to_string()];
-            row.extend((0..JOINTS).map(|j| bit(t.computed(j)).to_string()));
-            row.extend((0..JOINTS).map(|j| bit(t.held(j)).to_string()));
-            row.extend((0..JOINTS).map(|j| bit(t.rejoined(j)).to_string()));
-            w.write_record(&row)?;
+            let flags = t.flags().map(|b| if b { "1" } else { "0" });
+            w.write_record(std::iter::once(k.to_string().as_str()).chain(flags))?;
         }
-        w.flush().map_err(csv::Error::from)
-    })();
-    result.map_err(|e| crate::files::WriteError::at(path)(e.into()))
+        Ok(w.flush()?)
+    };
+    write().map_err(|e| crate::files::WriteError::at(path)(e.into()))
 }
 
 /// Why a timing file cannot be replayed.
@@ -179,7 +208,7 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
             ));
         }
         last = Some(k);
-        let mut flags = [false; 10];
+        let mut flags = [false; FLAGS];
         for (n, f) in flags.iter_mut().enumerate() {
             *f = match field(n + 1) {
                 "0" => false,
@@ -192,21 +221,7 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
                 }
             };
         }
-        let mut t = CycleTiming::EMPTY;
-        if flags[0] {
-            t.set_plant_late();
-        }
-        for j in 0..JOINTS {
-            if flags[1 + j] {
-                t.set_computed(j);
-            }
-        }
-        t.set_held(&[flags[4], flags[5], flags[6]]);
-        for j in 0..JOINTS {
-            if flags[7 + j] {
-                t.set_rejoined(j);
-            }
-        }
+        let t = CycleTiming::from_flags(flags);
         out[k as usize] = t;
     }
     Ok(out)

@@ -6,6 +6,7 @@
 use crate::inprocess::run_in_process;
 use crate::report::us;
 use crate::run::{io_err, run_session, RunError};
+use crate::stats::median;
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
@@ -478,9 +479,14 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             .filter(|y| (y.rate_hz as u64, y.topology, y.wait, y.cores) == key)
             .collect();
         let per_round: Vec<String> = same.iter().map(|y| pct(y.miss_rate)).collect();
-        let miss = median(same.iter().map(|y| y.miss_rate).collect());
-        let timer = median(same.iter().map(|y| y.timer_miss_rate).collect());
-        let loaded = median(same.iter().map(|y| y.loaded_timer_miss_rate).collect());
+        let miss = median(&same.iter().map(|y| y.miss_rate).collect::<Vec<_>>());
+        let timer = median(&same.iter().map(|y| y.timer_miss_rate).collect::<Vec<_>>());
+        let loaded = median(
+            &same
+                .iter()
+                .map(|y| y.loaded_timer_miss_rate)
+                .collect::<Vec<_>>(),
+        );
         let _ = writeln!(
             o,
             "| {} | {:?} | {:?} | {:?} | {} | {} | {} | {:.2} | {} | {:.2} |",
@@ -495,15 +501,6 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             pct(loaded),
             ratio(miss, loaded)
         );
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => 0.0,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
     }
 }
 

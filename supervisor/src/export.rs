@@ -80,7 +80,7 @@ pub struct Exported {
     pub state: (PathBuf, String),
     /// The command record and its service.
     pub command: (PathBuf, String),
-    /// Samples and commands written.
+    /// Samples written.
     pub samples: u64,
     /// Commands written.
     pub commands: u64,

@@ -14,4 +14,5 @@ pub mod recovery;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod stats;
 pub mod trace;

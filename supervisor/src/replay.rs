@@ -106,6 +106,32 @@ impl std::fmt::Display for Difference {
     }
 }
 
+/// What a replay imposed of the recorded timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Imposed {
+    /// Cycles whose recorded timing was not nominal.
+    pub imposed_cycles: u64,
+    /// Joint-cycles whose sample the controller did not compute.
+    pub skipped_joint_cycles: u64,
+    /// Joint-cycles applied with a held command.
+    pub held_joint_cycles: u64,
+    /// Cycles the plant published late.
+    pub plant_late_cycles: u64,
+}
+
+impl Imposed {
+    /// The counts of `timing`.
+    pub fn of(timing: &[CycleTiming]) -> Self {
+        let count = |f: fn(CycleTiming) -> u32| timing.iter().map(|t| u64::from(f(*t))).sum();
+        Self {
+            imposed_cycles: count(|t| u32::from(t != CycleTiming::NOMINAL)),
+            skipped_joint_cycles: count(|t| JOINTS as u32 - t.computed_mask().count_ones()),
+            held_joint_cycles: count(|t| t.held_mask().count_ones()),
+            plant_late_cycles: count(|t| u32::from(t.plant_late())),
+        }
+    }
+}
+
 /// What `replay.json` holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ReplayReport {
@@ -117,14 +143,9 @@ pub struct ReplayReport {
     pub cycles: u64,
     /// Trace rows compared.
     pub rows_compared: u64,
-    /// Cycles whose recorded timing was not nominal, as imposed.
-    pub imposed_cycles: u64,
-    /// Joint-cycles whose sample the controller did not compute.
-    pub skipped_joint_cycles: u64,
-    /// Joint-cycles applied with a held command.
-    pub held_joint_cycles: u64,
-    /// Cycles the plant published late.
-    pub plant_late_cycles: u64,
+    /// What the recorded timing imposed.
+    #[serde(flatten)]
+    pub imposed: Imposed,
     /// Whether every value of the trace is the same (a counterfactual is not compared).
     pub identical: bool,
     /// Where it is not.
@@ -386,17 +407,13 @@ pub fn replay(
         &recorded.join(TRACE_FILE),
         &outcome.run_dir.join(TRACE_FILE),
     )?;
-    let count = |f: fn(CycleTiming) -> u64| timing.iter().map(|t| f(*t)).sum::<u64>();
     let (rows_compared, first_difference) = first_difference;
     let report = ReplayReport {
         recorded: recorded.display().to_string(),
         replayed: outcome.run_dir.display().to_string(),
         cycles: cfg.cycles(),
         rows_compared,
-        imposed_cycles: count(|t| u64::from(t != CycleTiming::NOMINAL)),
-        skipped_joint_cycles: count(|t| u64::from(3 - t.computed_mask().count_ones())),
-        held_joint_cycles: count(|t| u64::from(t.held_mask().count_ones())),
-        plant_late_cycles: count(|t| u64::from(t.plant_late())),
+        imposed: Imposed::of(&timing),
         identical: first_difference.is_none(),
         first_difference,
         counterfactual: None,
@@ -522,7 +539,6 @@ fn run_counterfactual(
         figures("no timing faults", &baseline_dir)?,
     ];
     let cost = std::array::from_fn(|j| runs[1].max_abs_error_rad[j] - runs[2].max_abs_error_rad[j]);
-    let count = |f: fn(CycleTiming) -> u64| mapped.iter().map(|t| f(*t)).sum::<u64>();
     let counterfactual = CounterfactualReport {
         runs,
         cost_of_timing_faults_rad: cost,
@@ -534,10 +550,7 @@ fn run_counterfactual(
         replayed: outcome.run_dir.display().to_string(),
         cycles: cf.cycles(),
         rows_compared: 0,
-        imposed_cycles: count(|t| u64::from(t != CycleTiming::NOMINAL)),
-        skipped_joint_cycles: count(|t| u64::from(3 - t.computed_mask().count_ones())),
-        held_joint_cycles: count(|t| u64::from(t.held_mask().count_ones())),
-        plant_late_cycles: count(|t| u64::from(t.plant_late())),
+        imposed: Imposed::of(&mapped),
         identical: false,
         first_difference: None,
         counterfactual: Some(counterfactual),

@@ -10,7 +10,7 @@ use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared_types::JOINTS;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The table of a campaign.
 pub const CAMPAIGN_MD: &str = "campaign.md";
@@ -51,17 +51,6 @@ pub struct CellStats {
     pub diverged: u64,
     /// The metrics, over the runs that did not diverge.
     pub metrics: Vec<MetricStats>,
-}
-
-/// The median of `xs` (the mean of the middle two for an even count); NaN when empty.
-pub fn median(xs: &[f64]) -> f64 {
-    let mut v: Vec<f64> = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
 }
 
 /// The nearest-rank percentile p (0-100) of sorted `v`.
@@ -114,7 +103,7 @@ fn stats(group: String, rows: &[&RunRecord]) -> CellStats {
             v.sort_by(f64::total_cmp);
             MetricStats {
                 metric: name.to_string(),
-                median: median(&v),
+                median: crate::stats::median(&v),
                 p95: percentile(&v, 95.0),
                 worst: v.last().copied().unwrap_or(f64::NAN),
             }
@@ -881,20 +870,6 @@ impl StabilityMap {
         }
         save(svg, path)
     }
-}
-
-/// Every plot file name `write` may produce for `c` (for tests and the README).
-pub fn plot_files(dir: &Path) -> Vec<PathBuf> {
-    std::fs::read_dir(dir)
-        .map(|entries| {
-            let mut v: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.extension().is_some_and(|x| x == "svg"))
-                .collect();
-            v.sort();
-            v
-        })
-        .unwrap_or_default()
 }
 
 const _: () = assert!(JOINTS == 3, "METRICS names three joints");

@@ -378,11 +378,11 @@ pub fn run_campaign(
     let (mut journal, done) = Journal::open(c, &opts.out)?;
     let mut records: BTreeMap<u64, RunRecord> = BTreeMap::new();
     for r in done {
-        if !opts.shard.holds(r.plan.run) || records.insert(r.plan.run, r.clone()).is_some() {
+        let run = r.plan.run;
+        if !opts.shard.holds(run) || records.insert(run, r).is_some() {
             return Err(CampaignError::BadInput(format!(
-                "{}: run {} is not this shard's or appears twice",
+                "{}: run {run} is not this shard's or appears twice",
                 opts.out.join(JOURNAL_CSV).display(),
-                r.plan.run
             )));
         }
     }
@@ -474,7 +474,7 @@ pub fn run_campaign(
         }
     }
     let speed = (!pool.is_empty() && !single_run_s.is_empty()).then(|| {
-        let single = analysis::median(&single_run_s);
+        let single = crate::stats::median(&single_run_s);
         let runs_per_s = pool.len() as f64 / pool_wall_s;
         let ideal = jobs.min(pool.len()) as f64 / single;
         Speed {
