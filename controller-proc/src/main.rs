@@ -54,6 +54,10 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Err(e) = shared_types::services::select_domain(cfg.domain.as_deref()) {
+        shared_types::errln!("controller-proc: {e}");
+        return ExitCode::FAILURE;
+    }
     let mut joints = cli.joint.clone();
     joints.sort_unstable();
     joints.dedup();

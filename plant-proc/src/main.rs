@@ -170,6 +170,10 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(code) => return code,
             };
+            if let Err(e) = shared_types::services::select_domain(cfg.domain.as_deref()) {
+                shared_types::errln!("plant-proc: {e}");
+                return ExitCode::FAILURE;
+            }
             let replay = match replay_timing.map(|p| load_timing(&p, &cfg)).transpose() {
                 Ok(r) => r,
                 Err(code) => return code,
@@ -288,7 +292,7 @@ fn run_plant(
             return ExitCode::FAILURE;
         }
     };
-    let mut responder = Responder::new();
+    let mut responder = Responder::new(&cfg.link.remote_joints);
     let mut refused = 0;
     let hs = Duration::from_secs_f64(hs_s);
     let (report, error) = match handshake(&ports, &mut responder, hs, &stop, &mut refused) {

@@ -94,6 +94,9 @@ pub struct LoopReport {
     pub wall_s: f64,
     /// Sample published to last command received (ns), cycles where all commands came.
     pub round_trip: Histogram<u64>,
+    /// The last cycle's round trip (ns), 0 when a joint did not answer it: the next
+    /// sample carries it.
+    pub last_round_trip_ns: u64,
     /// Period start lateness in real time (ns).
     pub wake_lateness: Histogram<u64>,
     /// Controller compute time carried by the accepted commands (ns).
@@ -269,11 +272,30 @@ const SPURIOUS_LIMIT: u32 = 16;
 const FLOOD_STEPS_PER_DEADLINE: u64 = 16;
 const FLOOD_STEP_LOCKSTEP_NS: u64 = 20_000;
 
-/// Whether process `pid` is a sibling of this one (a child of the same supervisor); only
-/// asked for a publisher the plant has not judged yet.
-fn is_sibling(pid: u32) -> bool {
+/// Who sent a handshake, as far as the plant can tell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Sender {
+    /// A sibling: a controller the supervisor started on this host.
+    Sibling,
+    /// The supervisor itself: its network link, speaking for remote joints' controllers.
+    Supervisor,
+    /// Anyone else, or a process that does not own the publisher it sent from.
+    Untrusted,
+}
+
+/// Who process `pid` is to this plant; only asked for a publisher the plant has not judged
+/// yet.
+fn sender_of(pid: u32) -> Sender {
     let parent = std::os::unix::process::parent_id();
-    parent > 1 && parent_pid(pid) == Some(parent)
+    if parent <= 1 {
+        Sender::Untrusted
+    } else if pid == parent {
+        Sender::Supervisor
+    } else if parent_pid(pid) == Some(parent) {
+        Sender::Sibling
+    } else {
+        Sender::Untrusted
+    }
 }
 
 /// Publishers the plant has judged, by iceoryx2 port id: a fixed table, so judging a flood
@@ -281,7 +303,7 @@ fn is_sibling(pid: u32) -> bool {
 /// iceoryx2's registry and `/proc`.
 struct Senders {
     ids: [u128; SENDERS],
-    trusted: [bool; SENDERS],
+    judged: [Sender; SENDERS],
     len: usize,
     next_evict: usize,
 }
@@ -294,20 +316,24 @@ impl Senders {
     fn new() -> Self {
         Self {
             ids: [0; SENDERS],
-            trusted: [false; SENDERS],
+            judged: [Sender::Untrusted; SENDERS],
             len: 0,
             next_evict: 0,
         }
     }
 
-    /// Whether `id`, which sent a handshake claiming process `pid`, is a controller started
-    /// by the supervisor that owns that publisher.
-    fn judge(&mut self, ports: &PlantPorts, id: UniquePublisherId, pid: u32) -> bool {
+    /// Who `id`, which sent a handshake claiming process `pid`, is: a controller started by
+    /// the supervisor, or the supervisor, that owns that publisher, or neither.
+    fn judge(&mut self, ports: &PlantPorts, id: UniquePublisherId, pid: u32) -> Sender {
         let key = id.value();
         if let Some(i) = self.ids[..self.len].iter().position(|k| *k == key) {
-            return self.trusted[i];
+            return self.judged[i];
         }
-        let trusted = ports.publisher_pid(id) == Some(pid) && is_sibling(pid);
+        let trusted = if ports.publisher_pid(id) == Some(pid) {
+            sender_of(pid)
+        } else {
+            Sender::Untrusted
+        };
         let i = if self.len < SENDERS {
             self.len += 1;
             self.len - 1
@@ -317,7 +343,7 @@ impl Senders {
             self.next_evict
         };
         self.ids[i] = key;
-        self.trusted[i] = trusted;
+        self.judged[i] = trusted;
         trusted
     }
 }
@@ -353,28 +379,44 @@ struct JointLink {
 pub struct Responder {
     senders: Senders,
     joints: [JointLink; JOINTS],
+    /// Bit j: joint j's controller is remote, and its handshakes come from the supervisor's
+    /// link; every other joint's come from a sibling controller.
+    remote: u32,
 }
 
 impl Default for Responder {
     fn default() -> Self {
-        Self::new()
+        Self::new(&[])
     }
 }
 
 impl Responder {
-    /// Nobody bound yet.
-    pub fn new() -> Self {
+    /// Nobody bound yet; `remote_joints` (1-based) are served over the supervisor's link.
+    pub fn new(remote_joints: &[usize]) -> Self {
         Self {
             senders: Senders::new(),
             joints: [JointLink::default(); JOINTS],
+            remote: remote_joints
+                .iter()
+                .filter(|j| (1..=JOINTS).contains(j))
+                .fold(0, |m, j| m | 1 << (j - 1)),
         }
     }
 
     /// A Ready or Rejoin from publisher `id`: binds the joint to it when it is a trusted
-    /// controller; says whether it did, or it was bound already, or the sender is refused.
+    /// controller (a sibling for a local joint, the supervisor's link for a remote one); says
+    /// whether it did, or it was bound already, or the sender is refused.
     fn bind(&mut self, ports: &PlantPorts, id: UniquePublisherId, msg: &JointCommand) -> Bind {
         let j = msg.joint as usize;
-        if j >= JOINTS || !self.senders.judge(ports, id, msg.pid) {
+        if j >= JOINTS {
+            return Bind::Refused;
+        }
+        let wanted = if self.remote & (1 << j) != 0 {
+            Sender::Supervisor
+        } else {
+            Sender::Sibling
+        };
+        if self.senders.judge(ports, id, msg.pid) != wanted {
             return Bind::Refused;
         }
         let link = &mut self.joints[j];
@@ -485,6 +527,7 @@ pub fn run(
         spurious_wakeups: 0,
         wall_s: 0.0,
         round_trip: new_histogram(),
+        last_round_trip_ns: 0,
         wake_lateness: new_histogram(),
         controller_compute: new_histogram(),
         events: Vec::with_capacity(MAX_EVENTS),
@@ -511,13 +554,17 @@ pub fn run(
     } else {
         SAMPLE_FINAL
     };
-    let last = ports.publish(wire(&session.sample(), monotonic_ns(), flags), true);
+    let last = ports.publish(
+        wire(&session.sample(), monotonic_ns(), flags, &report),
+        true,
+    );
     (report, outcome.and(last.map_err(PlantLoopError::from)))
 }
 
-/// The sample as it goes on the wire.
+/// The sample as it goes on the wire, with the run's misses so far and the previous cycle's
+/// round trip.
 #[inline]
-fn wire(s: &Sample, published_ns: u64, flags: u32) -> PlantSample {
+fn wire(s: &Sample, published_ns: u64, flags: u32, report: &LoopReport) -> PlantSample {
     PlantSample {
         cycle: s.cycle,
         t_s: s.t_s,
@@ -527,6 +574,8 @@ fn wire(s: &Sample, published_ns: u64, flags: u32) -> PlantSample {
         published_ns,
         flags,
         joints: JOINTS as u32,
+        deadline_misses: report.deadline_misses,
+        round_trip_ns: report.last_round_trip_ns,
     }
 }
 
@@ -641,7 +690,7 @@ impl<'a> Cycles<'a> {
                 .filter(|j| expect & (1 << j) == 0)
                 .fold(0, |f, j| f | sample_skip(j));
             let published_ns = monotonic_ns();
-            let wire = wire(&sample, published_ns, skips);
+            let wire = wire(&sample, published_ns, skips, self.report);
             // The first sample is always notified: controllers wait for it blocking.
             self.ports.publish(wire, self.notify || k == 0)?;
             let mut command = self.session.last_command();
@@ -681,11 +730,13 @@ impl<'a> Cycles<'a> {
                 self.mark_misses(&mut cycle.command, ALL & !held, true, &cycle.sample);
             }
             self.report.timing[k as usize].set_held(&cycle.command.held);
-            if cycle.got == ALL {
-                self.report
-                    .round_trip
-                    .saturating_record(cycle.last_received_ns - cycle.published_ns);
-            }
+            self.report.last_round_trip_ns = if cycle.got == ALL {
+                let rtt = cycle.last_received_ns - cycle.published_ns;
+                self.report.round_trip.saturating_record(rtt);
+                rtt
+            } else {
+                0
+            };
             self.session.advance(&cycle.command)?;
             self.report.cycles_run += 1;
         }
@@ -722,8 +773,10 @@ impl<'a> Cycles<'a> {
     /// not notified, so that a monitor or a recorder sees every state, while the controllers,
     /// which are not woken for it and do not answer it, cost the catch-up nothing.
     fn catch_up(&mut self, sample: &Sample) -> Result<(), PlantLoopError> {
-        self.ports
-            .publish(wire(sample, monotonic_ns(), SAMPLE_LATE), false)?;
+        self.ports.publish(
+            wire(sample, monotonic_ns(), SAMPLE_LATE, self.report),
+            false,
+        )?;
         let mut command = self.session.last_command();
         command.held = [false; JOINTS];
         // The plant was late, not the controllers: counted as a miss, held, but no

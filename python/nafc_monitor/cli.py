@@ -41,8 +41,12 @@ def _parser() -> argparse.ArgumentParser:
                    "SCHED_IDLE, only CPU time nobody else wants (may lose samples when the "
                    "machine is busy); normal = unchanged")
     a.add_argument("--quiet", action="store_true", help="no live view, only the final summary")
+    a.add_argument("--domain", default=None, metavar="NAME",
+                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
 
-    sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
+    s = sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
+    s.add_argument("--domain", default=None, metavar="NAME",
+                   help="the iceoryx2 domain to list (default: iceoryx2's default domain)")
     sub.add_parser("layout", help="print the wire mirrors' sizes and offsets as JSON")
     return p
 
@@ -56,7 +60,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
     try:
         if args.command == "sessions":
-            return sessions()
+            return sessions(domain=args.domain)
         if args.refresh <= 0 or args.poll_ms < 0 or (args.seconds is not None and args.seconds < 0):
             print("nafc-monitor: --refresh must be > 0, --poll-ms and --seconds >= 0",
                   file=sys.stderr)
@@ -70,6 +74,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             wait_s=args.wait,
             priority=args.priority,
             quiet=args.quiet,
+            domain=args.domain,
         )
     except MonitorError as e:
         print(f"nafc-monitor: {e}", file=sys.stderr)

@@ -43,6 +43,8 @@ class PlantSample(ctypes.Structure):
         ("published_ns", ctypes.c_uint64),  # CLOCK_MONOTONIC at publish (ns)
         ("flags", ctypes.c_uint32),  # SAMPLE_* bits
         ("joints", ctypes.c_uint32),  # joints whose command the plant expects
+        ("deadline_misses", ctypes.c_uint64),  # cycles with a missed command so far
+        ("round_trip_ns", ctypes.c_uint64),  # the previous cycle's round trip, 0 if unanswered (ns)
     ]
 
     @staticmethod
@@ -74,6 +76,20 @@ class JointCommand(ctypes.Structure):
 
 #: The mirrored wire types, by their Rust names.
 WIRE_TYPES = {"PlantSample": PlantSample, "JointCommand": JointCommand}
+
+
+#: Where domains other than iceoryx2's default keep their files (services::DOMAIN_ROOT).
+DOMAIN_ROOT = "/tmp/iceoryx2/domains"
+
+
+def domain_prefix(domain: str) -> str:
+    """iceoryx2's file prefix in `domain` (services::domain_config)."""
+    return f"iox2_{domain}_"
+
+
+def domain_root(domain: str) -> str:
+    """iceoryx2's root path in `domain` (services::domain_config)."""
+    return f"{DOMAIN_ROOT}/{domain}/"
 
 
 def state_service(session: str) -> str:

@@ -20,6 +20,7 @@ creation, or the supervisor at the session's end, removes.
 import ctypes
 import gc
 import os
+import re
 import signal
 import sys
 import time
@@ -327,9 +328,11 @@ def attach(
     priority: str = "batch",
     quiet: bool = False,
     out: TextIO = sys.stdout,
+    domain: Optional[str] = None,
 ) -> int:
     """Follows `session` until `seconds` pass, the session ends or a signal comes; returns 0."""
     iox2 = _iox2()
+    config = _config(iox2, domain)
     csv = _Csv(csv_path) if csv_path else None
     granted = _lower_priority(priority)
     stop = _Stop()
@@ -341,6 +344,7 @@ def attach(
     try:
         node = (
             iox2.NodeBuilder.new()
+            .config(config)
             .name(iox2.NodeName.new(f"nafc-monitor-{os.getpid()}"))
             .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
             .create(iox2.ServiceType.Ipc)
@@ -458,11 +462,25 @@ def _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
         time.sleep(poll_s)
 
 
-def sessions(out: TextIO = sys.stdout) -> int:
+def _config(iox2, domain: Optional[str]):
+    """iceoryx2's configuration of `domain`, as the stack builds it (services::domain_config):
+    the defaults, with the domain's own prefix and root path."""
+    config = iox2.config.default()
+    if domain is not None:
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", domain):
+            raise MonitorError(
+                f"invalid --domain = {domain!r}: must be 1 to 32 ASCII letters, digits, '-' or '_'"
+            )
+        config.global_cfg.prefix = iox2.FileName.new(messages.domain_prefix(domain))
+        config.global_cfg.root_path = iox2.Path.new(messages.domain_root(domain))
+    return config
+
+
+def sessions(out: TextIO = sys.stdout, domain: Optional[str] = None) -> int:
     """Lists the sessions whose services exist, from iceoryx2's service list; returns 0."""
     iox2 = _iox2()
     found = {}
-    for details in iox2.Service.list(iox2.config.global_config(), iox2.ServiceType.Ipc):
+    for details in iox2.Service.list(_config(iox2, domain), iox2.ServiceType.Ipc):
         name = details.name().to_string()
         parts = name.split("/")
         if len(parts) != 3 or parts[0] != messages.SERVICE_PREFIX:

@@ -6,7 +6,7 @@ use crate::input::{elide, read_text, ReadError, SESSION_FILE};
 use crate::{MotorParams, JOINTS, PAPER_MOTOR};
 use serde::{Deserialize, Serialize};
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Highest control rate a session accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 20_000.0;
@@ -225,6 +225,55 @@ pub struct SessionConfig {
     /// Faults to inject, `[[fault]]` in the file.
     #[serde(rename = "fault", deserialize_with = "faults")]
     pub faults: Vec<FaultConfig>,
+    /// The iceoryx2 domain the session's processes meet in (its own file prefix and root
+    /// path); none is iceoryx2's default domain. Sessions in two domains share nothing, as
+    /// on two hosts.
+    pub domain: Option<String>,
+    /// `[link]`: the session seen, and joined, from other hosts.
+    pub link: LinkConfig,
+}
+
+/// Characters a domain name may have at most: it becomes part of every shared-memory file
+/// name, which Linux limits to 255 bytes with iceoryx2's hashes and suffixes.
+pub const MAX_DOMAIN_CHARS: usize = 32;
+
+/// The network link a session's streams cross hosts by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum LinkKind {
+    /// None: the session stays on its machine.
+    #[default]
+    None,
+    /// Zenoh: the state and command streams are put on Zenoh, and remote joints' commands
+    /// come back by it.
+    Zenoh,
+}
+
+/// `[link]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkConfig {
+    /// Which link, if any.
+    pub kind: LinkKind,
+    /// A Zenoh configuration file (JSON5), read at launch; Zenoh's defaults without one.
+    pub zenoh_config: Option<PathBuf>,
+    /// Joints (1-based) whose controllers run on another host and reach the plant over the
+    /// link (`supervisor join`); the supervisor starts no local controller for them.
+    pub remote_joints: Vec<usize>,
+    /// How long the plant waits for the remote joints' controllers to join (s).
+    pub join_timeout_s: f64,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            kind: LinkKind::None,
+            zenoh_config: None,
+            remote_joints: Vec::new(),
+            join_timeout_s: 60.0,
+        }
+    }
 }
 
 /// `[plant]`.
@@ -767,6 +816,8 @@ impl Default for SessionConfig {
             realtime: RealtimeConfig::default(),
             supervisor: SupervisorConfig::default(),
             faults: Vec::new(),
+            domain: None,
+            link: LinkConfig::default(),
         }
     }
 }
@@ -1142,6 +1193,10 @@ impl SessionConfig {
 
     /// Checks every rule; the first broken one is returned with its key and value.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if let Some(d) = &self.domain {
+            validate_domain("domain", d)?;
+        }
+        self.validate_link()?;
         check(
             "rate_hz",
             self.rate_hz,
@@ -1359,6 +1414,49 @@ impl SessionConfig {
     /// Each `kill_controller` uses up one restart of the process it hits (one per joint, or
     /// the single process of `topology = "single"`): more than `supervisor.max_restarts` would
     /// fail the session when they run out, so they are refused before it starts.
+    fn validate_link(&self) -> Result<(), ConfigError> {
+        let link = &self.link;
+        positive("link.join_timeout_s", link.join_timeout_s)?;
+        if link.kind == LinkKind::None {
+            if let Some(p) = &link.zenoh_config {
+                return Err(ConfigError::invalid(
+                    "link.zenoh_config",
+                    p.display(),
+                    "needs link.kind = \"zenoh\"",
+                ));
+            }
+            if !link.remote_joints.is_empty() {
+                return Err(ConfigError::invalid(
+                    "link.remote_joints",
+                    format!("{:?}", link.remote_joints),
+                    "needs link.kind = \"zenoh\": remote controllers reach the plant over the link",
+                ));
+            }
+        }
+        let mut seen = [false; JOINTS];
+        for (i, &j) in link.remote_joints.iter().enumerate() {
+            let key = format!("link.remote_joints[{i}]");
+            if !(1..=JOINTS).contains(&j) {
+                return Err(ConfigError::invalid(
+                    key,
+                    j,
+                    format!("must be a joint from 1 to {JOINTS}"),
+                ));
+            }
+            if std::mem::replace(&mut seen[j - 1], true) {
+                return Err(ConfigError::invalid(key, j, "is listed twice"));
+            }
+        }
+        if !link.remote_joints.is_empty() && self.topology != Topology::PerJoint {
+            return Err(ConfigError::invalid(
+                "link.remote_joints",
+                format!("{:?}", link.remote_joints),
+                "needs topology = \"per-joint\": a remote joint has a controller process of its own",
+            ));
+        }
+        Ok(())
+    }
+
     fn validate_kills(&self) -> Result<(), ConfigError> {
         let max = self.supervisor.max_restarts;
         let mut kills = [0u32; JOINTS];
@@ -1528,6 +1626,25 @@ impl FaultConfig {
                 validate_single_joint(&format!("{key}.joint"), joint)
             }
         }
+    }
+}
+
+/// Checks an iceoryx2 domain name: it becomes part of file names, so it is 1 to
+/// [`MAX_DOMAIN_CHARS`] ASCII letters, digits, `-` or `_`.
+pub fn validate_domain(key: &str, name: &str) -> Result<(), ConfigError> {
+    let ok = !name.is_empty()
+        && name.len() <= MAX_DOMAIN_CHARS
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            key,
+            format!("{name:?}"),
+            format!("must be 1 to {MAX_DOMAIN_CHARS} ASCII letters, digits, '-' or '_'"),
+        ))
     }
 }
 

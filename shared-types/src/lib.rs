@@ -10,6 +10,7 @@ pub mod console;
 pub mod files;
 pub mod input;
 pub mod latency;
+pub mod link;
 pub mod messages;
 pub mod motor;
 pub mod os;

@@ -45,6 +45,12 @@ pub struct PlantSample {
     pub flags: u32,
     /// Number of joints whose command the plant expects per cycle.
     pub joints: u32,
+    /// Cycles so far in which a command missed its deadline: the plant's own count, so a
+    /// monitor on any host shows the figure the report will give.
+    pub deadline_misses: u64,
+    /// Round trip of the previous cycle as the plant measured it, from its publish to the
+    /// last joint's command (ns); 0 when a joint did not answer it.
+    pub round_trip_ns: u64,
 }
 
 /// What a [`JointCommand`] message is.

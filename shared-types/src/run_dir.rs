@@ -16,6 +16,18 @@ use std::path::{Path, PathBuf};
 
 /// The session file as the supervisor wrote it for its children.
 pub const SESSION_FILE: &str = "session.toml";
+
+/// Where the supervisor keeps a copy of each running session's file, by domain, so that a
+/// local `supervisor watch` can follow the session's trajectory; removed when the run ends.
+pub const LIVE_SESSIONS_DIR: &str = "/tmp/nafc_stack/sessions";
+
+/// The live copy of `session`'s file in `domain` (`.default` for iceoryx2's default
+/// domain: no domain name has a dot).
+pub fn live_session_file(domain: Option<&str>, session: &str) -> PathBuf {
+    PathBuf::from(LIVE_SESSIONS_DIR)
+        .join(domain.unwrap_or(".default"))
+        .join(format!("{session}.toml"))
+}
 /// The plant's result ([`PlantResult`]).
 pub const PLANT_RESULT_FILE: &str = "plant.json";
 /// The per-sample trace (CSV, one row per sample k = 0..N).
@@ -437,6 +449,37 @@ pub struct Summary {
     /// Where the processes ran, and why (what `cores = "auto"` chose, or the named placement).
     #[serde(default)]
     pub placement: Option<Placement>,
+    /// What the network link carried, when the session had one (`[link]`).
+    #[serde(default)]
+    pub link: Option<LinkStats>,
+    /// The iceoryx2 domain the session ran in (none: the default domain).
+    #[serde(default)]
+    pub domain: Option<String>,
+    /// Joints (1-based) whose controllers ran on another host.
+    #[serde(default)]
+    pub remote_joints: Vec<usize>,
+}
+
+/// What a session's network link carried (`supervisor run --link`), from host A's side.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LinkStats {
+    /// The link (`zenoh`).
+    pub kind: String,
+    /// State frames put on the network.
+    pub state_frames: u64,
+    /// Command frames put on the network (every command the plant's service carried).
+    pub command_frames: u64,
+    /// Resume frames put on the network.
+    pub resume_frames: u64,
+    /// Samples the link's own subscriber lost (its buffer overflowed): never the plant's.
+    pub samples_lost: u64,
+    /// Puts the network layer refused.
+    pub put_errors: u64,
+    /// Remote joints' messages passed to the plant.
+    pub remote_accepted: u64,
+    /// Remote messages refused on arrival: malformed frames, another joint, non-finite
+    /// values, or a command for another cycle than the current one.
+    pub remote_refused: u64,
 }
 
 /// What the plant kept out: messages from publishers no handshake bound, handshakes from

@@ -129,8 +129,49 @@ pub enum Role {
 /// user's or the system's file), so a stray file could move a session's root path and prefix
 /// away from its peers and from the cleanup.
 pub fn iceoryx2_config() -> &'static Config {
-    static CONFIG: OnceLock<Config> = OnceLock::new();
-    CONFIG.get_or_init(Config::default)
+    CONFIG.get_or_init(|| domain_config(None))
+}
+
+static CONFIG: OnceLock<Config> = OnceLock::new();
+
+/// Where the domains other than iceoryx2's default keep their files, one folder each.
+pub const DOMAIN_ROOT: &str = "/tmp/iceoryx2/domains";
+
+/// iceoryx2's configuration of `domain` (validated with
+/// [`crate::config::validate_domain`]): its defaults, with the file prefix
+/// `iox2_<domain>_` and the root path `DOMAIN_ROOT/<domain>/`, so that nothing, neither a
+/// service, a node nor a shared-memory file, is seen from another domain. `None` is the
+/// default domain (prefix `iox2_`, root `/tmp/iceoryx2/`).
+pub fn domain_config(domain: Option<&str>) -> Config {
+    let mut cfg = Config::default();
+    if let Some(d) = domain {
+        // Both are checked names: ASCII letters, digits, '-' and '_'.
+        if let Ok(prefix) = FileName::new(format!("iox2_{d}_").as_bytes()) {
+            cfg.global.prefix = prefix;
+        }
+        if let Ok(root) = iceoryx2::prelude::Path::new(format!("{DOMAIN_ROOT}/{d}/").as_bytes()) {
+            cfg.global.set_root_path(&root);
+        }
+    }
+    cfg
+}
+
+/// Puts this process in `domain` (none: the default one). It must come before the process's
+/// first node; a second, different choice is refused, since the nodes already made are in
+/// the first domain.
+pub fn select_domain(domain: Option<&str>) -> Result<(), TransportError> {
+    let wanted = domain_config(domain);
+    let chosen = CONFIG.get_or_init(|| wanted.clone());
+    if chosen.global.prefix == wanted.global.prefix
+        && chosen.global.root_path() == wanted.global.root_path()
+    {
+        Ok(())
+    } else {
+        Err(TransportError::new(
+            format!("select domain {domain:?}"),
+            "this process is already in another iceoryx2 domain",
+        ))
+    }
 }
 
 /// A node of this stack; iceoryx2's own signal handling is off, the processes handle signals.

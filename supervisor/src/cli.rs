@@ -2,8 +2,8 @@
 
 use clap::{Args, Parser, Subcommand};
 use shared_types::config::{
-    ControllerKind, CorePlacement, FaultConfig, JointSelector, Mode, PacingStrategy, Topology,
-    WaitStrategy,
+    ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode, PacingStrategy,
+    Topology, WaitStrategy,
 };
 use shared_types::{ConfigError, SessionConfig};
 use std::path::PathBuf;
@@ -36,7 +36,17 @@ pub enum Command {
     /// Run the paper's three simulations and compare every figure it quotes with ours.
     Compare(CompareArgs),
     /// List the sessions running on this machine (to attach a monitor to).
-    Sessions,
+    Sessions {
+        /// The iceoryx2 domain to list (default: iceoryx2's default domain).
+        #[arg(long, value_name = "NAME")]
+        domain: Option<String>,
+    },
+    /// Watch a running session live: per joint q, e, v, F^ and saturation, the rate, the
+    /// misses and the latencies; on this host over iceoryx2, or from another over the link.
+    Watch(WatchArgs),
+    /// Run one joint's controller on this host for a session whose plant runs on another
+    /// host (`supervisor run --link zenoh --remote-joint J` there), over the link.
+    Join(JoinArgs),
     /// Measure latency and throughput: a matrix of real-time runs, lockstep, and baselines.
     Bench(BenchArgs),
     /// Run a robustness campaign: one base session over many perturbed plants and gains.
@@ -68,6 +78,53 @@ pub enum Command {
         #[command(flatten)]
         args: RunArgs,
     },
+}
+
+/// `supervisor watch`.
+#[derive(Args, Debug, Clone)]
+pub struct WatchArgs {
+    /// The session id (`supervisor sessions`).
+    pub session: String,
+    /// The iceoryx2 domain the session runs in.
+    #[arg(long, value_name = "NAME")]
+    pub domain: Option<String>,
+    /// Watch over the network link instead: `zenoh` or `zenoh=CONFIG.json5`.
+    #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
+    pub link: Option<LinkSpec>,
+    /// Stop after S seconds from the first sample (default: when the session ends).
+    #[arg(long, value_name = "S")]
+    pub seconds: Option<f64>,
+    /// How long to wait for the session to appear (s); exit 1 if it does not.
+    #[arg(long, default_value_t = 10.0, value_name = "S")]
+    pub timeout_s: f64,
+    /// No live view: print what was received as JSON at the end.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `supervisor join`.
+#[derive(Args, Debug, Clone)]
+pub struct JoinArgs {
+    /// The session id (as host A's `supervisor run` printed it).
+    pub session: String,
+    /// The joint (1-3) whose controller runs here.
+    #[arg(long, value_name = "JOINT")]
+    pub joint: usize,
+    /// This host's iceoryx2 domain.
+    #[arg(long, value_name = "NAME")]
+    pub domain: Option<String>,
+    /// The link to the plant's host: `zenoh` or `zenoh=CONFIG.json5`.
+    #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
+    pub link: LinkSpec,
+    /// Run directory for the controller's files (default runs/<time>-<session>-joint<J>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// How long to wait for the session to appear on the link (s).
+    #[arg(long, default_value_t = 30.0, value_name = "S")]
+    pub timeout_s: f64,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `supervisor campaign`.
@@ -175,6 +232,45 @@ pub struct RunArgs {
     /// Print summary.json instead of the report.
     #[arg(long)]
     pub json: bool,
+    /// The iceoryx2 domain the session's processes meet in (`domain`).
+    #[arg(long, value_name = "NAME")]
+    pub domain: Option<String>,
+    /// Put the session's state and command streams on a network link (`[link]`):
+    /// `zenoh`, `zenoh=CONFIG.json5`, or `none`.
+    #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
+    pub link: Option<LinkSpec>,
+    /// A joint (1-3) whose controller runs on another host, joined by `supervisor join`
+    /// over the link (`link.remote_joints`); repeatable.
+    #[arg(long, value_name = "JOINT")]
+    pub remote_joint: Vec<usize>,
+}
+
+/// A `--link` value: which link, and its configuration file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkSpec {
+    /// The link.
+    pub kind: LinkKind,
+    /// Its configuration file, if one was given.
+    pub config: Option<PathBuf>,
+}
+
+/// Parses `none`, `zenoh` or `zenoh=PATH`.
+pub fn parse_link(s: &str) -> Result<LinkSpec, String> {
+    let (kind, config) = match s.split_once('=') {
+        Some((k, p)) if !p.is_empty() => (k, Some(PathBuf::from(p))),
+        Some(_) => return Err("a configuration file must follow '='".into()),
+        None => (s, None),
+    };
+    let kind = match kind {
+        "zenoh" => LinkKind::Zenoh,
+        "none" if config.is_none() => LinkKind::None,
+        other => {
+            return Err(format!(
+                "{other:?} is not a link: use zenoh, zenoh=CONFIG.json5 or none"
+            ))
+        }
+    };
+    Ok(LinkSpec { kind, config })
 }
 
 /// `supervisor compare`.
@@ -385,6 +481,16 @@ impl RunArgs {
         if let Some(n) = self.nice {
             cfg.realtime.nice = n;
         }
+        if let Some(d) = &self.domain {
+            cfg.domain = Some(d.clone());
+        }
+        if let Some(l) = &self.link {
+            cfg.link.kind = l.kind;
+            cfg.link.zenoh_config = l.config.clone();
+        }
+        if !self.remote_joint.is_empty() {
+            cfg.link.remote_joints = self.remote_joint.clone();
+        }
         let flags: [(&Vec<String>, FaultFlagParser); 5] = [
             (&self.step_disturbance, parse_step_disturbance),
             (&self.sensor_noise, parse_sensor_noise),
@@ -415,6 +521,9 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
     let flag = match key {
         "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
         "duration_s" if a.duration_s.is_some() => "--duration-s",
+        "domain" if a.domain.is_some() => "--domain",
+        "link.zenoh_config" if a.link.is_some() => "--link",
+        k if k.starts_with("link.remote_joints") && !a.remote_joint.is_empty() => "--remote-joint",
         k if k.starts_with("fault[") => return fault_flag(k, a),
         _ => return None,
     };

@@ -192,6 +192,9 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             published_ns: 0,
             flags: 0,
             joints: JOINTS as u32,
+            // The trace keeps neither the live miss count nor the round trips.
+            deadline_misses: 0,
+            round_trip_ns: 0,
         };
         if k < n {
             // What the plant published: the measurement, noise included (drawn per cycle).

@@ -220,11 +220,13 @@ fn copy_stderr(mut pipe: ChildStderr, log: File, tail: &Mutex<Vec<u8>>) {
     }
 }
 
-/// The controller processes a session needs: the joints each hosts, 1-based.
+/// The controller processes a session needs on this host: the joints each hosts, 1-based
+/// (remote joints' controllers run on another host, `link.remote_joints`).
 pub fn controller_groups(cfg: &SessionConfig) -> Vec<Vec<usize>> {
+    let local = (1..=shared_types::JOINTS).filter(|j| !cfg.link.remote_joints.contains(j));
     match cfg.topology {
-        Topology::PerJoint => (1..=shared_types::JOINTS).map(|j| vec![j]).collect(),
-        Topology::Single => vec![(1..=shared_types::JOINTS).collect()],
+        Topology::PerJoint => local.map(|j| vec![j]).collect(),
+        Topology::Single => vec![local.collect()],
     }
 }
 

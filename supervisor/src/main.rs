@@ -66,7 +66,9 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Sessions => match shared_types::services::live_sessions() {
+        Command::Watch(args) => watch(&args),
+        Command::Join(args) => join(&args),
+        Command::Sessions { domain } => match sessions_in(domain.as_deref()) {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
             }
@@ -75,8 +77,13 @@ fn main() -> ExitCode {
                 for s in list {
                     text += &format!("{:<14} {:>6} {:>6}\n", s.session, s.nodes, s.alive);
                 }
-                text +=
-                    "\nattach: target/py-venv/bin/nafc-monitor attach SESSION (python/README.md)\n";
+                let d = domain
+                    .as_deref()
+                    .map(|d| format!(" --domain {d}"))
+                    .unwrap_or_default();
+                text += &format!(
+                    "\nwatch: supervisor watch SESSION{d} (or target/py-venv/bin/nafc-monitor attach SESSION{d}, python/README.md)\n"
+                );
                 print_then("supervisor", &text, ExitCode::SUCCESS)
             }
             Err(e) => {
@@ -84,6 +91,84 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
+    }
+}
+
+/// The live sessions of `domain`, after checking its name.
+fn sessions_in(domain: Option<&str>) -> Result<Vec<shared_types::services::LiveSession>, String> {
+    if let Some(d) = domain {
+        shared_types::config::validate_domain("--domain", d).map_err(|e| e.to_string())?;
+    }
+    shared_types::services::select_domain(domain).map_err(|e| e.to_string())?;
+    shared_types::services::live_sessions().map_err(|e| e.to_string())
+}
+
+fn watch(args: &supervisor::cli::WatchArgs) -> ExitCode {
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let req = supervisor::watch::WatchRequest {
+        session: args.session.clone(),
+        domain: args.domain.clone(),
+        link: args.link.clone(),
+        seconds: args.seconds,
+        timeout_s: args.timeout_s,
+        json: args.json,
+    };
+    match supervisor::watch::watch(&req, &stop) {
+        Ok(report) if args.json => match serde_json::to_string_pretty(&report) {
+            Ok(json) => print_then("supervisor", &format!("{json}\n"), ExitCode::SUCCESS),
+            Err(e) => {
+                shared_types::errln!("supervisor: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Ok(report) => print_then(
+            "supervisor",
+            &supervisor::watch::render(&report),
+            ExitCode::SUCCESS,
+        ),
+        Err(e) => {
+            shared_types::errln!("supervisor: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn join(args: &supervisor::cli::JoinArgs) -> ExitCode {
+    let stop = match stop_flag() {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let req = supervisor::join::JoinRequest {
+        session: args.session.clone(),
+        joint: args.joint,
+        domain: args.domain.clone(),
+        link: args.link.clone(),
+        out: args.out.clone(),
+        timeout_s: args.timeout_s,
+    };
+    match supervisor::join::join(&req, &stop) {
+        Ok(report) => {
+            let text = if args.json {
+                serde_json::to_string_pretty(&report)
+                    .map(|j| j + "\n")
+                    .unwrap_or_default()
+            } else {
+                supervisor::join::render(&report)
+            };
+            let code = if report.session_state == "ended" {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            };
+            print_then("supervisor", &text, code)
+        }
+        Err(e) => {
+            shared_types::errln!("supervisor: {e}");
+            ExitCode::from(e.exit_code())
+        }
     }
 }
 

@@ -135,6 +135,26 @@ fn placement_lines(s: &Summary) -> Vec<String> {
         return Vec::new();
     };
     let mut lines = vec![format!("placement: {}", p.reason)];
+    if let Some(d) = &s.domain {
+        lines.push(format!("iceoryx2 domain: {d}"));
+    }
+    if let Some(l) = &s.link {
+        lines.push(format!(
+            "link {}: {} state, {} command and {} resume frames put ({} put errors, {} samples lost by the link's reader)",
+            l.kind,
+            l.state_frames,
+            l.command_frames,
+            l.resume_frames,
+            l.put_errors,
+            l.samples_lost,
+        ));
+        if !s.remote_joints.is_empty() {
+            lines.push(format!(
+                "remote joints {:?}: {} messages passed to the plant, {} refused on arrival (late, malformed or not theirs)",
+                s.remote_joints, l.remote_accepted, l.remote_refused
+            ));
+        }
+    }
     if p.shares_core_with_another_session {
         lines.push(format!(
             "WARNING: core {} is shared with another live session; both may miss deadlines",

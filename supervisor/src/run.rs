@@ -2,6 +2,7 @@
 //! clean-up and the summary.
 
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
+use crate::link::{LinkError, LinkHost};
 use crate::placement;
 use crate::recovery::Tracking;
 use crate::report::FaultReport;
@@ -80,6 +81,9 @@ pub enum RunError {
     /// Stopped by Ctrl-C or SIGTERM before anything ran.
     #[error("{0}")]
     Interrupted(String),
+    /// The network link could not be set up.
+    #[error(transparent)]
+    Link(#[from] LinkError),
 }
 
 impl RunError {
@@ -350,6 +354,12 @@ pub fn run_session_replaying(
     stop: &AtomicBool,
     replaying: Replaying<'_>,
 ) -> Result<RunOutcome, RunError> {
+    // The domain first: every node of this process is in it.
+    services::select_domain(cfg.domain.as_deref())
+        .map_err(|e| RunError::BadInput(e.to_string()))?;
+    if let Some(p) = &cfg.link.zenoh_config {
+        crate::link::zenoh_config(Some(p)).map_err(|e| RunError::BadInput(e.to_string()))?;
+    }
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
     // The placement is chosen here, from the supervisor's own mask and the cores other
@@ -375,7 +385,9 @@ pub fn run_session_replaying(
     check_run_dir(&run_dir)?;
     std::fs::create_dir_all(&run_dir).map_err(io_err(&run_dir))?;
     let config_path = run_dir.join(SESSION_FILE);
-    std::fs::write(&config_path, cfg.to_toml_string()).map_err(io_err(&config_path))?;
+    let session_toml = cfg.to_toml_string();
+    std::fs::write(&config_path, &session_toml).map_err(io_err(&config_path))?;
+    let _live = LiveSessionFile::write(cfg.domain.as_deref(), &session, &session_toml);
     let launcher = Launcher {
         plant_exe: launch::executable("plant-proc")?,
         controller_exe: launch::executable("controller-proc")?,
@@ -384,6 +396,7 @@ pub fn run_session_replaying(
         run_dir: run_dir.clone(),
         replay_timing: replaying.timing.map(Path::to_path_buf),
         playback_trace: replaying.playback_trace.map(Path::to_path_buf),
+        join_timeout_s: (!cfg.link.remote_joints.is_empty()).then_some(cfg.link.join_timeout_s),
     };
 
     // The supervisor's own wake-ups stay off the core the session shares.
@@ -410,9 +423,32 @@ pub fn run_session_replaying(
         }
     }
 
+    // The link after the children, as the supervisor's own node: nothing leaks into them.
+    let link = match LinkHost::start(&session, cfg, session_toml) {
+        Ok(l) => l,
+        Err(e) => {
+            plant.kill();
+            slots.iter_mut().for_each(|s| s.process.kill());
+            services::cleanup_dead_nodes();
+            return Err(e.into());
+        }
+    };
+    let domain_flag = cfg
+        .domain
+        .as_deref()
+        .map(|d| format!(" --domain {d}"))
+        .unwrap_or_default();
     shared_types::errln!(
-        "session {session}: watch it live with `target/py-venv/bin/nafc-monitor attach {session}` (python/README.md)"
+        "session {session}: watch it live with `supervisor watch {session}{domain_flag}` (or `target/py-venv/bin/nafc-monitor attach {session}{domain_flag}`)"
     );
+    if !cfg.link.remote_joints.is_empty() {
+        shared_types::errln!(
+            "session {session}: waiting {} s for joint{} {:?} to join from another host: `supervisor join {session} --joint J --link zenoh=CONFIG`",
+            cfg.link.join_timeout_s,
+            if cfg.link.remote_joints.len() > 1 { "s" } else { "" },
+            cfg.link.remote_joints
+        );
+    }
     let mut restarts = Vec::new();
     let failure = watch(
         cfg,
@@ -436,6 +472,7 @@ pub fn run_session_replaying(
         s.process.wait_or_kill(Duration::from_secs(1));
     }
     plant.wait_or_kill(Duration::from_secs(5));
+    let link_stats = link.map(|l| l.finish(Duration::from_secs(1)));
     // Whatever a killed process left in shared memory goes now, not at the next run.
     services::cleanup_dead_nodes();
 
@@ -453,6 +490,13 @@ pub fn run_session_replaying(
     match summary {
         Ok(mut summary) => {
             summary.placement = Some(placement);
+            match link_stats {
+                Some(Ok(stats)) => summary.link = Some(stats),
+                Some(Err(e)) => {
+                    summary.error.get_or_insert(format!("link: {e}"));
+                }
+                None => {}
+            }
             shared_types::files::write_json(&run_dir.join(SUMMARY_FILE), &summary)?;
             write_report(&run_dir, &summary)?;
             match failure {
@@ -473,6 +517,29 @@ pub fn run_session_replaying(
             failure: failure.map(Box::new),
             source: Box::new(source),
         }),
+    }
+}
+
+/// The live copy of a running session's file ([`run_dir::live_session_file`]), removed when
+/// the run ends; a copy that cannot be written only costs a local watch its error column.
+struct LiveSessionFile(Option<PathBuf>);
+
+impl LiveSessionFile {
+    fn write(domain: Option<&str>, session: &str, toml: &str) -> Self {
+        let path = run_dir::live_session_file(domain, session);
+        let written = path
+            .parent()
+            .is_some_and(|dir| std::fs::create_dir_all(dir).is_ok())
+            && std::fs::write(&path, toml).is_ok();
+        Self(written.then_some(path))
+    }
+}
+
+impl Drop for LiveSessionFile {
+    fn drop(&mut self) {
+        if let Some(p) = &self.0 {
+            let _ = std::fs::remove_file(p);
+        }
     }
 }
 
@@ -511,6 +578,8 @@ struct Launcher {
     run_dir: PathBuf,
     replay_timing: Option<PathBuf>,
     playback_trace: Option<PathBuf>,
+    /// How long the plant waits for remote joints to join, when there are any (s).
+    join_timeout_s: Option<f64>,
 }
 
 impl Launcher {
@@ -531,6 +600,10 @@ impl Launcher {
         if let Some(trace) = &self.playback_trace {
             args.push("--playback-trace".into());
             args.push(trace.display().to_string());
+        }
+        if let Some(s) = self.join_timeout_s {
+            args.push("--handshake-timeout-s".into());
+            args.push(s.to_string());
         }
         launch::spawn(
             "plant",
@@ -963,6 +1036,9 @@ fn summarise(
         faults,
         plant_cpu_s: p.cpu_s,
         placement: None,
+        link: None,
+        domain: cfg.domain.clone(),
+        remote_joints: cfg.link.remote_joints.clone(),
     }
 }
 

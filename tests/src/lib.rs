@@ -105,10 +105,27 @@ pub fn supervisor_at_nice(args: &[&str], nice: i32) -> Output {
 /// The iceoryx2 shared-memory objects and node files present now.
 pub fn iceoryx2_resources() -> BTreeSet<String> {
     let mut out = BTreeSet::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"] {
+    let mut dirs: Vec<String> = ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"]
+        .map(String::from)
+        .to_vec();
+    // Every other domain's node and service folders.
+    if let Ok(domains) = std::fs::read_dir(shared_types::services::DOMAIN_ROOT) {
+        for d in domains.flatten() {
+            for sub in ["nodes", "services"] {
+                dirs.push(d.path().join(sub).display().to_string());
+            }
+        }
+    }
+    for dir in &dirs {
+        let dir = dir.as_str();
         if let Ok(entries) = std::fs::read_dir(dir) {
             for e in entries.flatten() {
                 let name = e.file_name().to_string_lossy().to_string();
+                // iceoryx2 keeps one management segment per domain for the machine's
+                // lifetime; it is no session's leftover.
+                if name.ends_with(".global_mgmt") {
+                    continue;
+                }
                 if dir != "/dev/shm" || name.starts_with("iox2_") {
                     out.insert(format!("{dir}/{name}"));
                 }

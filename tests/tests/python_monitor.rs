@@ -198,7 +198,9 @@ fn python_mirrors_match_the_rust_wire_layout() {
             ia_a,
             published_ns,
             flags,
-            joints
+            joints,
+            deadline_misses,
+            round_trip_ns
         }),
     );
     check_struct(

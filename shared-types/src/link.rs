@@ -1,0 +1,377 @@
+//! The network link's contract: the Zenoh key expressions of a session's streams and the
+//! byte layout of their frames, for the supervisor that puts them on the network and any
+//! reader or writer on another host.
+//!
+//! A frame is a fixed header (magic, version, kind, the cycle, the plant's CLOCK_MONOTONIC
+//! publish time and its CLOCK_REALTIME equivalent) followed by the message's fields, all
+//! little-endian, in the order of the `repr(C)` struct. Bytes from the network are never
+//! trusted: [`decode_state`] and [`decode_command`] check the length, the magic, the version
+//! and the kind, and return `None` for anything else.
+
+use crate::messages::{JointCommand, JointResume, PlantSample, ADAPTIVE_PARAMETERS};
+use crate::JOINTS;
+
+/// First segment of every key of the stack on Zenoh.
+pub const KEY_ROOT: &str = "nafc_stack";
+
+/// `b"NAFC"` as a little-endian u32: what every frame starts with.
+pub const FRAME_MAGIC: u32 = u32::from_le_bytes(*b"NAFC");
+/// The frame layout's version; a reader refuses any other.
+pub const FRAME_VERSION: u16 = 1;
+/// Bytes of the frame header.
+pub const HEADER_BYTES: usize = 4 + 2 + 2 + 8 + 8 + 8;
+/// Bytes of a state frame.
+pub const STATE_FRAME_BYTES: usize = HEADER_BYTES + 8 + 8 + 3 * 8 * JOINTS + 8 + 4 + 4 + 8 + 8;
+/// Bytes of a command frame.
+pub const COMMAND_FRAME_BYTES: usize =
+    HEADER_BYTES + 8 + 4 + 4 + 8 + 8 + 8 + 4 + 4 + 8 * ADAPTIVE_PARAMETERS;
+/// Bytes of a resume frame.
+pub const RESUME_FRAME_BYTES: usize = HEADER_BYTES + 8 + 4 + 4 + 8 + 8 + 8 * ADAPTIVE_PARAMETERS;
+
+/// What a frame holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u16)]
+pub enum FrameKind {
+    /// A [`PlantSample`].
+    State = 1,
+    /// A [`JointCommand`].
+    Command = 2,
+    /// A [`JointResume`].
+    Resume = 3,
+}
+
+/// The key expressions of one session's streams.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LinkKeys {
+    session: String,
+}
+
+impl LinkKeys {
+    /// The keys of `session`.
+    pub fn new(session: &str) -> Self {
+        Self {
+            session: session.to_string(),
+        }
+    }
+
+    /// Every sample the plant publishes (host A to the network).
+    pub fn state(&self) -> String {
+        format!("{KEY_ROOT}/{}/state", self.session)
+    }
+
+    /// Every command the plant's command service carries, local and remote (host A to the
+    /// network).
+    pub fn command(&self) -> String {
+        format!("{KEY_ROOT}/{}/command", self.session)
+    }
+
+    /// Commands and handshakes of remote joints' controllers (the network to host A).
+    pub fn remote_command(&self) -> String {
+        format!("{KEY_ROOT}/{}/remote_command", self.session)
+    }
+
+    /// The plant's answers to restarted controllers (host A to the network).
+    pub fn resume(&self) -> String {
+        format!("{KEY_ROOT}/{}/resume", self.session)
+    }
+
+    /// A queryable answering with the session's file (TOML), for a remote joint's controller.
+    pub fn session_file(&self) -> String {
+        format!("{KEY_ROOT}/{}/session", self.session)
+    }
+
+    /// The liveliness token host A holds while the session runs.
+    pub fn alive(&self) -> String {
+        format!("{KEY_ROOT}/{}/alive", self.session)
+    }
+}
+
+/// The header every frame carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameHeader {
+    /// The cycle the message belongs to.
+    pub cycle: u64,
+    /// The plant's CLOCK_MONOTONIC time of the sample (ns); for a command, of the sample it
+    /// answers as far as the sender knows (0 if unknown).
+    pub plant_ns: u64,
+    /// `plant_ns` on the sending host's CLOCK_REALTIME (ns), so a reader on another host can
+    /// measure the latency against its own wall clock (to the hosts' clock agreement).
+    pub plant_wall_ns: u64,
+}
+
+/// Writes little-endian fields into a fixed buffer.
+struct Writer<const N: usize> {
+    buf: [u8; N],
+    at: usize,
+}
+
+impl<const N: usize> Writer<N> {
+    fn new(kind: FrameKind, header: &FrameHeader) -> Self {
+        let mut w = Self { buf: [0; N], at: 0 };
+        w.put(&FRAME_MAGIC.to_le_bytes());
+        w.put(&FRAME_VERSION.to_le_bytes());
+        w.put(&(kind as u16).to_le_bytes());
+        w.put(&header.cycle.to_le_bytes());
+        w.put(&header.plant_ns.to_le_bytes());
+        w.put(&header.plant_wall_ns.to_le_bytes());
+        w
+    }
+
+    fn put(&mut self, bytes: &[u8]) {
+        self.buf[self.at..self.at + bytes.len()].copy_from_slice(bytes);
+        self.at += bytes.len();
+    }
+
+    fn u32(&mut self, v: u32) {
+        self.put(&v.to_le_bytes());
+    }
+
+    fn u64(&mut self, v: u64) {
+        self.put(&v.to_le_bytes());
+    }
+
+    fn f64s(&mut self, v: &[f64]) {
+        for x in v {
+            self.put(&x.to_le_bytes());
+        }
+    }
+
+    fn finish(self) -> [u8; N] {
+        debug_assert_eq!(self.at, N, "a frame's fields fill it exactly");
+        self.buf
+    }
+}
+
+/// Reads little-endian fields from a frame whose length and header were checked.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    /// Checks the length, magic, version and kind; returns the header and a reader of the
+    /// fields.
+    fn open(bytes: &'a [u8], kind: FrameKind, len: usize) -> Option<(FrameHeader, Self)> {
+        if bytes.len() != len {
+            return None;
+        }
+        let mut r = Self { bytes, at: 0 };
+        if r.u32() != FRAME_MAGIC || r.u16() != FRAME_VERSION || r.u16() != kind as u16 {
+            return None;
+        }
+        let header = FrameHeader {
+            cycle: r.u64(),
+            plant_ns: r.u64(),
+            plant_wall_ns: r.u64(),
+        };
+        Some((header, r))
+    }
+
+    fn take<const K: usize>(&mut self) -> [u8; K] {
+        let mut out = [0; K];
+        out.copy_from_slice(&self.bytes[self.at..self.at + K]);
+        self.at += K;
+        out
+    }
+
+    fn u16(&mut self) -> u16 {
+        u16::from_le_bytes(self.take())
+    }
+
+    fn u32(&mut self) -> u32 {
+        u32::from_le_bytes(self.take())
+    }
+
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(self.take())
+    }
+
+    fn f64(&mut self) -> f64 {
+        f64::from_le_bytes(self.take())
+    }
+
+    fn f64s<const K: usize>(&mut self) -> [f64; K] {
+        std::array::from_fn(|_| self.f64())
+    }
+}
+
+/// The frame of a sample.
+pub fn encode_state(s: &PlantSample, plant_wall_ns: u64) -> [u8; STATE_FRAME_BYTES] {
+    let header = FrameHeader {
+        cycle: s.cycle,
+        plant_ns: s.published_ns,
+        plant_wall_ns,
+    };
+    let mut w = Writer::<STATE_FRAME_BYTES>::new(FrameKind::State, &header);
+    w.u64(s.cycle);
+    w.f64s(&[s.t_s]);
+    w.f64s(&s.q_rad);
+    w.f64s(&s.qd_rad_s);
+    w.f64s(&s.ia_a);
+    w.u64(s.published_ns);
+    w.u32(s.flags);
+    w.u32(s.joints);
+    w.u64(s.deadline_misses);
+    w.u64(s.round_trip_ns);
+    w.finish()
+}
+
+/// A sample from a frame, with the frame's header; `None` unless it is a well-formed state
+/// frame of this version whose header agrees with its sample.
+pub fn decode_state(bytes: &[u8]) -> Option<(FrameHeader, PlantSample)> {
+    let (header, mut r) = Reader::open(bytes, FrameKind::State, STATE_FRAME_BYTES)?;
+    let s = PlantSample {
+        cycle: r.u64(),
+        t_s: r.f64(),
+        q_rad: r.f64s(),
+        qd_rad_s: r.f64s(),
+        ia_a: r.f64s(),
+        published_ns: r.u64(),
+        flags: r.u32(),
+        joints: r.u32(),
+        deadline_misses: r.u64(),
+        round_trip_ns: r.u64(),
+    };
+    (header.cycle == s.cycle && header.plant_ns == s.published_ns).then_some((header, s))
+}
+
+/// The frame of a command; `header` says which sample it answers, as far as the sender knows.
+pub fn encode_command(c: &JointCommand, header: &FrameHeader) -> [u8; COMMAND_FRAME_BYTES] {
+    let mut w = Writer::<COMMAND_FRAME_BYTES>::new(FrameKind::Command, header);
+    w.u64(c.cycle);
+    w.u32(c.joint);
+    w.u32(c.kind);
+    w.f64s(&[c.voltage_v, c.f_hat_v]);
+    w.u64(c.compute_ns);
+    w.u32(c.saturated);
+    w.u32(c.pid);
+    w.f64s(&c.adaptive_parameters);
+    w.finish()
+}
+
+/// A command from a frame, with the frame's header; `None` unless it is a well-formed command
+/// frame of this version. Its values are as sent: the receiver judges them.
+pub fn decode_command(bytes: &[u8]) -> Option<(FrameHeader, JointCommand)> {
+    let (header, mut r) = Reader::open(bytes, FrameKind::Command, COMMAND_FRAME_BYTES)?;
+    let c = JointCommand {
+        cycle: r.u64(),
+        joint: r.u32(),
+        kind: r.u32(),
+        voltage_v: r.f64(),
+        f_hat_v: r.f64(),
+        compute_ns: r.u64(),
+        saturated: r.u32(),
+        pid: r.u32(),
+        adaptive_parameters: r.f64s(),
+    };
+    Some((header, c))
+}
+
+/// The frame of a resume message.
+pub fn encode_resume(m: &JointResume, header: &FrameHeader) -> [u8; RESUME_FRAME_BYTES] {
+    let mut w = Writer::<RESUME_FRAME_BYTES>::new(FrameKind::Resume, header);
+    w.u64(m.cycle);
+    w.u32(m.joint);
+    w.u32(m.valid);
+    w.f64s(&[m.voltage_v, m.f_hat_v]);
+    w.f64s(&m.adaptive_parameters);
+    w.finish()
+}
+
+/// A resume message from a frame; `None` unless it is a well-formed resume frame.
+pub fn decode_resume(bytes: &[u8]) -> Option<(FrameHeader, JointResume)> {
+    let (header, mut r) = Reader::open(bytes, FrameKind::Resume, RESUME_FRAME_BYTES)?;
+    let m = JointResume {
+        cycle: r.u64(),
+        joint: r.u32(),
+        valid: r.u32(),
+        voltage_v: r.f64(),
+        f_hat_v: r.f64(),
+        adaptive_parameters: r.f64s(),
+    };
+    Some((header, m))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> PlantSample {
+        PlantSample {
+            cycle: 42,
+            t_s: 0.042,
+            q_rad: [0.1, -0.2, 0.3],
+            qd_rad_s: [1.0, 2.0, -3.0],
+            ia_a: [0.5, f64::MIN_POSITIVE, -7.25],
+            published_ns: 123_456_789,
+            flags: 5,
+            joints: 3,
+            deadline_misses: 7,
+            round_trip_ns: 23_000,
+        }
+    }
+
+    #[test]
+    fn frames_round_trip_bit_for_bit() {
+        let s = sample();
+        let (h, back) = decode_state(&encode_state(&s, 99)).expect("state frame");
+        assert_eq!(back, s);
+        assert_eq!(
+            (h.cycle, h.plant_ns, h.plant_wall_ns),
+            (42, 123_456_789, 99)
+        );
+        let c = JointCommand {
+            cycle: 42,
+            joint: 1,
+            kind: 0,
+            voltage_v: -3.5,
+            f_hat_v: 0.25,
+            compute_ns: 300,
+            saturated: 1,
+            pid: 77,
+            adaptive_parameters: std::array::from_fn(|i| i as f64 * 0.5),
+        };
+        let header = FrameHeader {
+            cycle: 42,
+            plant_ns: 1,
+            plant_wall_ns: 2,
+        };
+        assert_eq!(
+            decode_command(&encode_command(&c, &header)),
+            Some((header, c))
+        );
+        let m = JointResume {
+            cycle: 40,
+            joint: 2,
+            valid: 1,
+            voltage_v: 1.0,
+            f_hat_v: -1.0,
+            adaptive_parameters: [3.0; ADAPTIVE_PARAMETERS],
+        };
+        assert_eq!(
+            decode_resume(&encode_resume(&m, &header)),
+            Some((header, m))
+        );
+    }
+
+    #[test]
+    fn malformed_frames_are_refused() {
+        let frame = encode_state(&sample(), 0);
+        // Short, long, empty.
+        assert!(decode_state(&frame[..frame.len() - 1]).is_none());
+        assert!(decode_state(&[frame.as_slice(), &[0]].concat()).is_none());
+        assert!(decode_state(&[]).is_none());
+        // Another magic, version or kind.
+        for at in [0, 4, 6] {
+            let mut bad = frame;
+            bad[at] ^= 0xff;
+            assert!(decode_state(&bad).is_none(), "byte {at} changed");
+        }
+        // A header that disagrees with its sample.
+        let mut bad = frame;
+        bad[8] ^= 1;
+        assert!(decode_state(&bad).is_none());
+        // A state frame is not a command frame.
+        assert!(decode_command(&frame).is_none());
+    }
+}

@@ -1,0 +1,524 @@
+//! The network link of a session on its own host (host A): its state, command and resume
+//! streams put on Zenoh, and remote joints' commands taken from Zenoh into the plant's
+//! command service, after checking them.
+//!
+//! It runs in the supervisor, off the plant's core, in two threads with iceoryx2 ports of
+//! their own. The outbound thread is woken by the plant's own sample notification (or, when
+//! the plant does not notify, paced at the control period), so every sample goes out within
+//! a wake-up of its publish. Its subscriber holds 50 ms of samples with safe overflow, and
+//! every Zenoh put drops rather than blocks on a full queue: a slow network or reader loses
+//! frames, never a plant deadline.
+//!
+//! Zenoh 1.9 is used directly rather than iceoryx2's link crates: the README gives the
+//! measurements behind that choice.
+
+use shared_types::config::LinkKind;
+use shared_types::link::{self, FrameHeader, LinkKeys};
+use shared_types::messages::{CommandKind, JointCommand, SAMPLE_FINAL, SAMPLE_INTERRUPTED};
+use shared_types::os::{monotonic_ns, realtime_ns, sleep_until_ns};
+use shared_types::run_dir::LinkStats;
+use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
+use shared_types::{SessionConfig, JOINTS};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// Why the link could not be set up or went down.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The Zenoh configuration file is missing or invalid.
+    #[error("invalid link.zenoh_config = {path}: {source}")]
+    Config {
+        /// The file.
+        path: PathBuf,
+        /// What Zenoh said.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// Zenoh refused an operation.
+    #[error("zenoh: {what}: {source}")]
+    Zenoh {
+        /// What was being done.
+        what: String,
+        /// What Zenoh said.
+        #[source]
+        source: zenoh::Error,
+    },
+    /// iceoryx2 refused an operation.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+impl LinkError {
+    /// A mapper of Zenoh's error while doing `what`.
+    pub(crate) fn zenoh_err(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> Self {
+        let what = what.into();
+        move |source| Self::Zenoh { what, source }
+    }
+}
+
+/// Reads a Zenoh configuration file (JSON5), or Zenoh's defaults without one.
+pub fn zenoh_config(path: Option<&Path>) -> Result<zenoh::Config, LinkError> {
+    match path {
+        Some(p) => zenoh::Config::from_file(p).map_err(|source| LinkError::Config {
+            path: p.to_path_buf(),
+            source,
+        }),
+        None => Ok(zenoh::Config::default()),
+    }
+}
+
+/// Opens a Zenoh session with the configuration at `path` (Zenoh's defaults without one).
+pub fn open_zenoh(path: Option<&Path>) -> Result<zenoh::Session, LinkError> {
+    zenoh::open(zenoh_config(path)?)
+        .wait()
+        .map_err(LinkError::zenoh_err("open session"))
+}
+
+/// A publisher that never blocks the caller: on a full queue the frame is dropped, and it is
+/// sent at once rather than batched (one frame per cycle is the traffic).
+pub fn frame_publisher(
+    z: &zenoh::Session,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'static>, LinkError> {
+    z.declare_publisher(key.clone())
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(LinkError::zenoh_err(format!("declare publisher {key}")))
+}
+
+/// CLOCK_REALTIME at CLOCK_MONOTONIC time `monotonic_ns` on this host, for a frame's
+/// `plant_wall_ns`.
+pub fn wall_of(monotonic: u64) -> u64 {
+    let (wall, mono) = (realtime_ns(), monotonic_ns());
+    (wall + monotonic).saturating_sub(mono)
+}
+
+/// Why a session's file could not be had from the link.
+#[derive(Debug, thiserror::Error)]
+pub enum FetchError {
+    /// Nobody answered for the session in time.
+    #[error("session {session} did not appear on the link within {timeout_s} s")]
+    NotFound {
+        /// The session.
+        session: String,
+        /// How long was waited.
+        timeout_s: f64,
+    },
+    /// The file that came is not a valid session.
+    #[error(transparent)]
+    Invalid(#[from] shared_types::ConfigError),
+    /// The link failed.
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+/// Asks host A's link for the session's file until `timeout` or `stop`.
+pub fn fetch_session_file(
+    z: &zenoh::Session,
+    keys: &LinkKeys,
+    session: &str,
+    timeout: Duration,
+    stop: &AtomicBool,
+) -> Result<SessionConfig, FetchError> {
+    let until = Instant::now() + timeout;
+    while Instant::now() < until && !stop.load(Ordering::Relaxed) {
+        let replies = z
+            .get(keys.session_file())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(LinkError::zenoh_err("ask for the session file"))?;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let text = String::from_utf8_lossy(&sample.payload().to_bytes()).to_string();
+                return Ok(SessionConfig::from_toml_str(
+                    &text,
+                    &format!("session {session} (from the link)"),
+                )?);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Err(FetchError::NotFound {
+        session: session.to_string(),
+        timeout_s: timeout.as_secs_f64(),
+    })
+}
+
+/// How long the link waits for the plant's services to appear.
+const OPEN_TIMEOUT: Duration = Duration::from_secs(30);
+/// Longest a link thread blocks before it looks at its stop flag.
+const POLL_SLICE: Duration = Duration::from_millis(50);
+/// Remote messages queued between Zenoh's threads and the inbound thread.
+const INBOX: usize = 256;
+
+/// Opens a service of the plant, waiting for it until [`OPEN_TIMEOUT`] or `stop`.
+pub fn open_waiting<T>(
+    stop: &AtomicBool,
+    mut open: impl FnMut(Role) -> Result<T, TransportError>,
+) -> Result<Option<T>, TransportError> {
+    let until = Instant::now() + OPEN_TIMEOUT;
+    loop {
+        match open(Role::Open(POLL_SLICE)) {
+            Ok(v) => return Ok(Some(v)),
+            Err(_) if Instant::now() < until && !stop.load(Ordering::Relaxed) => {}
+            Err(_) if stop.load(Ordering::Relaxed) => return Ok(None),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+/// What the two threads share: the newest sample forwarded, so remote commands can be
+/// checked against the current cycle.
+#[derive(Debug, Default)]
+struct Latest {
+    /// Whether a sample was forwarded yet.
+    any: AtomicBool,
+    cycle: AtomicU64,
+    plant_ns: AtomicU64,
+    /// The outbound thread is subscribed: from now on, no sample is lost to the network.
+    subscribed: AtomicBool,
+}
+
+/// Host A's link: running until [`LinkHost::finish`].
+pub struct LinkHost {
+    stop: Arc<AtomicBool>,
+    outbound: Option<JoinHandle<Result<LinkStats, LinkError>>>,
+    inbound: Option<JoinHandle<Result<(u64, u64), LinkError>>>,
+    _session_file: zenoh::query::Queryable<()>,
+    _alive: zenoh::liveliness::LivelinessToken,
+    zenoh: zenoh::Session,
+}
+
+impl LinkHost {
+    /// Starts the link of session `session` (whose run file is `session_toml`), when `cfg`
+    /// has one.
+    pub fn start(
+        session: &str,
+        cfg: &SessionConfig,
+        session_toml: String,
+    ) -> Result<Option<Self>, LinkError> {
+        if cfg.link.kind == LinkKind::None {
+            return Ok(None);
+        }
+        let z = open_zenoh(cfg.link.zenoh_config.as_deref())?;
+        let keys = LinkKeys::new(session);
+        let reply_key = keys.session_file();
+        let session_file = z
+            .declare_queryable(keys.session_file())
+            .callback(move |q| {
+                // A reader that went away gets no answer; nothing else to do.
+                let _ = q.reply(reply_key.clone(), session_toml.clone()).wait();
+            })
+            .wait()
+            .map_err(LinkError::zenoh_err("declare the session file"))?;
+        let alive = z
+            .liveliness()
+            .declare_token(keys.alive())
+            .wait()
+            .map_err(LinkError::zenoh_err("declare the liveliness token"))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let latest = Arc::new(Latest::default());
+        let pace_ns = (cfg.realtime.wait == shared_types::config::WaitStrategy::Spin
+            && cfg.mode == shared_types::config::Mode::Realtime)
+            .then(|| cfg.period_ns());
+        let outbound = {
+            let (session, z, stop, latest) = (
+                session.to_string(),
+                z.clone(),
+                Arc::clone(&stop),
+                Arc::clone(&latest),
+            );
+            let rate_hz = cfg.rate_hz;
+            std::thread::Builder::new()
+                .name("link-out".into())
+                .spawn(move || outbound(&session, rate_hz, pace_ns, &z, &stop, &latest))
+                .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))?
+        };
+        let remote = cfg
+            .link
+            .remote_joints
+            .iter()
+            .fold(0u32, |m, j| m | 1 << (j - 1));
+        let inbound = (remote != 0)
+            .then(|| {
+                let (session, z, stop, latest) = (
+                    session.to_string(),
+                    z.clone(),
+                    Arc::clone(&stop),
+                    Arc::clone(&latest),
+                );
+                std::thread::Builder::new()
+                    .name("link-in".into())
+                    .spawn(move || inbound(&session, remote, &z, &stop, &latest))
+                    .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))
+            })
+            .transpose()?;
+        Ok(Some(Self {
+            stop,
+            outbound: Some(outbound),
+            inbound,
+            _session_file: session_file,
+            _alive: alive,
+            zenoh: z,
+        }))
+    }
+
+    /// Whether the outbound thread has ended (it does after the plant's last sample).
+    pub fn is_finished(&self) -> bool {
+        self.outbound.as_ref().is_none_or(JoinHandle::is_finished)
+    }
+
+    /// Stops the link, once the outbound thread has forwarded the plant's last sample or
+    /// `grace` has passed, and says what it carried.
+    pub fn finish(mut self, grace: Duration) -> Result<LinkStats, LinkError> {
+        let until = Instant::now() + grace;
+        while !self.is_finished() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.stop.store(true, Ordering::Relaxed);
+        let mut stats = match self.outbound.take().map(JoinHandle::join) {
+            Some(Ok(r)) => r?,
+            _ => LinkStats::default(),
+        };
+        if let Some(Ok(r)) = self.inbound.take().map(JoinHandle::join) {
+            let (accepted, refused) = r?;
+            stats.remote_accepted = accepted;
+            stats.remote_refused = refused;
+        }
+        stats.kind = "zenoh".into();
+        // Frames in flight get out before the session closes.
+        let _ = self.zenoh.close().wait();
+        Ok(stats)
+    }
+}
+
+impl Drop for LinkHost {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// The outbound thread: every sample, command and resume message of the session, as frames.
+fn outbound(
+    session: &str,
+    rate_hz: f64,
+    pace_ns: Option<u64>,
+    z: &zenoh::Session,
+    stop: &AtomicBool,
+    latest: &Latest,
+) -> Result<LinkStats, LinkError> {
+    let mut stats = LinkStats::default();
+    let names = ServiceNames::new(session);
+    let keys = LinkKeys::new(session);
+    let node = services::create_node(&format!("link-{session}"))?;
+    let buffer = services::state_buffer(rate_hz);
+    let Some(state) = open_waiting(stop, |role| {
+        services::state_service_with_buffer(&node, &names, role, buffer)
+    })?
+    else {
+        return Ok(stats);
+    };
+    let samples = services::subscriber_with_buffer(&state, buffer)?;
+    let command = services::command_service(&node, &names, Role::Open(OPEN_TIMEOUT))?;
+    let commands = services::subscriber(&command)?;
+    let resume = services::resume_service(&node, &names, Role::Open(OPEN_TIMEOUT))?;
+    let resumes = services::subscriber(&resume)?;
+    let state_event =
+        services::event_service(&node, &names.state_event(), Role::Open(OPEN_TIMEOUT))?;
+    let woken = EventWait::new(&state_event)?;
+    latest.subscribed.store(true, Ordering::Release);
+    let state_out = frame_publisher(z, keys.state())?;
+    let command_out = frame_publisher(z, keys.command())?;
+    let resume_out = frame_publisher(z, keys.resume())?;
+    let mut last_cycle: Option<u64> = None;
+    let mut ended = false;
+    while !ended && !stop.load(Ordering::Relaxed) {
+        match pace_ns {
+            // The plant does not notify a spinning session's readers: wake at its period.
+            Some(period) => sleep_until_ns(monotonic_ns() + period),
+            None => {
+                woken.wait_for(POLL_SLICE, "link: wait for a sample")?;
+            }
+        }
+        while let Some(s) = samples
+            .receive()
+            .map_err(|e| TransportError::new("link: receive sample", e))?
+        {
+            let s = *s;
+            if let Some(last) = last_cycle {
+                stats.samples_lost += s.cycle.saturating_sub(last + 1);
+            }
+            last_cycle = Some(s.cycle);
+            latest.cycle.store(s.cycle, Ordering::Release);
+            latest.plant_ns.store(s.published_ns, Ordering::Release);
+            latest.any.store(true, Ordering::Release);
+            let frame = link::encode_state(&s, wall_of(s.published_ns));
+            match state_out.put(frame.to_vec()).wait() {
+                Ok(()) => stats.state_frames += 1,
+                Err(_) => stats.put_errors += 1,
+            }
+            ended |= s.flags & (SAMPLE_FINAL | SAMPLE_INTERRUPTED) != 0;
+        }
+        let header = FrameHeader {
+            cycle: latest.cycle.load(Ordering::Acquire),
+            plant_ns: latest.plant_ns.load(Ordering::Acquire),
+            plant_wall_ns: 0,
+        };
+        let header = FrameHeader {
+            plant_wall_ns: wall_of(header.plant_ns),
+            ..header
+        };
+        while let Some(c) = commands
+            .receive()
+            .map_err(|e| TransportError::new("link: receive command", e))?
+        {
+            let frame = link::encode_command(
+                &c,
+                &FrameHeader {
+                    cycle: c.cycle,
+                    ..header
+                },
+            );
+            match command_out.put(frame.to_vec()).wait() {
+                Ok(()) => stats.command_frames += 1,
+                Err(_) => stats.put_errors += 1,
+            }
+        }
+        while let Some(r) = resumes
+            .receive()
+            .map_err(|e| TransportError::new("link: receive resume", e))?
+        {
+            let frame = link::encode_resume(
+                &r,
+                &FrameHeader {
+                    cycle: r.cycle,
+                    ..header
+                },
+            );
+            match resume_out.put(frame.to_vec()).wait() {
+                Ok(()) => stats.resume_frames += 1,
+                Err(_) => stats.put_errors += 1,
+            }
+        }
+    }
+    Ok(stats)
+}
+
+/// Whether a remote joint's message may go to the plant: a well-formed frame for a remote
+/// joint, a handshake or a voltage with finite values for the cycle the plant published last.
+pub fn admit_remote(bytes: &[u8], remote: u32, current_cycle: Option<u64>) -> Option<JointCommand> {
+    let (_, c) = link::decode_command(bytes)?;
+    let j = c.joint as usize;
+    if j >= JOINTS || remote & (1 << j) == 0 {
+        return None;
+    }
+    match c.kind()? {
+        CommandKind::Ready | CommandKind::Rejoin => Some(c),
+        CommandKind::Voltage => {
+            let finite = c.voltage_v.is_finite()
+                && c.f_hat_v.is_finite()
+                && c.adaptive_parameters.iter().all(|p| p.is_finite());
+            (finite && current_cycle == Some(c.cycle)).then_some(c)
+        }
+    }
+}
+
+/// The inbound thread: remote joints' commands and handshakes, checked, into the plant's
+/// command service as this process's own (the plant binds remote joints to the supervisor).
+/// Returns (accepted, refused).
+fn inbound(
+    session: &str,
+    remote: u32,
+    z: &zenoh::Session,
+    stop: &AtomicBool,
+    latest: &Latest,
+) -> Result<(u64, u64), LinkError> {
+    let names = ServiceNames::new(session);
+    let keys = LinkKeys::new(session);
+    let node = services::create_node(&format!("link-in-{session}"))?;
+    let Some(command) = open_waiting(stop, |role| services::command_service(&node, &names, role))?
+    else {
+        return Ok((0, 0));
+    };
+    let publisher = services::publisher(&command)?;
+    let command_event =
+        services::event_service(&node, &names.command_event(), Role::Open(OPEN_TIMEOUT))?;
+    let notifier = services::notifier(&command_event)?;
+    let inbox = z
+        .declare_subscriber(keys.remote_command())
+        .with(zenoh::handlers::FifoChannel::new(INBOX))
+        .wait()
+        .map_err(LinkError::zenoh_err("subscribe to remote commands"))?;
+    // A handshake passed before the outbound side subscribed could start the plant with
+    // samples nobody forwards.
+    while !latest.subscribed.load(Ordering::Acquire) && !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let pid = std::process::id();
+    let (mut accepted, mut refused) = (0, 0);
+    while !stop.load(Ordering::Relaxed) {
+        let sample = match inbox.recv_timeout(POLL_SLICE) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(_) => break,
+        };
+        let current = latest
+            .any
+            .load(Ordering::Acquire)
+            .then(|| latest.cycle.load(Ordering::Acquire));
+        let Some(mut c) = admit_remote(&sample.payload().to_bytes(), remote, current) else {
+            refused += 1;
+            continue;
+        };
+        c.pid = pid;
+        publisher
+            .send_copy(c)
+            .map_err(|e| TransportError::new("link: send remote command", e))?;
+        notifier
+            .notify()
+            .map_err(|e| TransportError::new("link: notify remote command", e))?;
+        accepted += 1;
+    }
+    Ok((accepted, refused))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn voltage(joint: u32, cycle: u64, v: f64) -> Vec<u8> {
+        let c = JointCommand {
+            cycle,
+            joint,
+            voltage_v: v,
+            ..Default::default()
+        };
+        link::encode_command(&c, &FrameHeader::default()).to_vec()
+    }
+
+    #[test]
+    fn remote_commands_are_checked_on_arrival() {
+        let remote = 0b010; // joint 2
+        assert!(admit_remote(&voltage(1, 7, 1.0), remote, Some(7)).is_some());
+        // Another joint, another cycle, no cycle yet, a non-finite voltage, garbage.
+        assert!(admit_remote(&voltage(0, 7, 1.0), remote, Some(7)).is_none());
+        assert!(admit_remote(&voltage(1, 6, 1.0), remote, Some(7)).is_none());
+        assert!(admit_remote(&voltage(1, 0, 1.0), remote, None).is_none());
+        assert!(admit_remote(&voltage(1, 7, f64::NAN), remote, Some(7)).is_none());
+        assert!(admit_remote(&[1, 2, 3], remote, Some(7)).is_none());
+        // A handshake needs no cycle.
+        let ready = JointCommand::ready(1, 5);
+        let frame = link::encode_command(&ready, &FrameHeader::default());
+        assert!(admit_remote(&frame, remote, None).is_some());
+        // An unknown kind.
+        let odd = JointCommand { kind: 9, ..ready };
+        let frame = link::encode_command(&odd, &FrameHeader::default());
+        assert!(admit_remote(&frame, remote, None).is_none());
+    }
+}

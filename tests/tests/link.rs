@@ -1,0 +1,312 @@
+//! Two "hosts" on one machine: separate iceoryx2 domains, joined by real Zenoh sessions on
+//! explicit `tcp/127.0.0.1` endpoints with multicast scouting off. Every test starts the real
+//! supervisor, plant-proc and controller-proc executables.
+
+use serde_json::Value;
+use stack_tests::{
+    assert_exit, bin, iceoryx2_resources, ipc_lock, scratch_dir, session_of, summary, supervisor,
+    trace,
+};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+/// A free TCP port on loopback (bound, then released for Zenoh to take).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+/// Zenoh configs of host A (listening) and host B (connecting) on one loopback port.
+fn zenoh_configs(dir: &Path) -> (PathBuf, PathBuf) {
+    let port = free_port();
+    let a = dir.join("hosta.json5");
+    let b = dir.join("hostb.json5");
+    let scouting = "scouting: { multicast: { enabled: false } }";
+    std::fs::write(
+        &a,
+        format!(
+            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }}, {scouting} }}"
+        ),
+    )
+    .expect("write A");
+    std::fs::write(
+        &b,
+        format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }}, {scouting} }}"),
+    )
+    .expect("write B");
+    (a, b)
+}
+
+/// A test domain: fixed names, so that iceoryx2's one management segment per domain (16
+/// bytes, kept for the machine's lifetime as its default domain's is) is made once, not once
+/// per test run.
+fn domain(tag: &str) -> String {
+    format!("nafc-test-{tag}")
+}
+
+fn json(stdout: &[u8]) -> Value {
+    serde_json::from_slice(stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(stdout)))
+}
+
+fn u(v: &Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+#[test]
+fn domains_share_nothing_and_a_local_watch_sees_every_sample() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("domains");
+    let run_dir = dir.join("run");
+    let hosta = domain("a");
+    let hostb = domain("b");
+    let mut run = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "3",
+        ])
+        .args(["--domain", &hosta, "--out"])
+        .arg(&run_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start session");
+    let session = session_of(&mut run);
+    // The session is listed in its own domain only.
+    let listed = |d: Option<&str>| {
+        let mut args = vec!["sessions"];
+        if let Some(d) = d {
+            args.extend(["--domain", d]);
+        }
+        let out = supervisor(&args);
+        assert_exit(&out, 0);
+        String::from_utf8_lossy(&out.stdout).contains(&session)
+    };
+    let mut seen = false;
+    for _ in 0..200 {
+        seen = listed(Some(&hosta));
+        if seen {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(seen, "session {session} not listed in domain {hosta}");
+    assert!(!listed(Some(&hostb)), "domain {hostb} lists {session}");
+    assert!(!listed(None), "the default domain lists {session}");
+    // A watcher in another domain never finds it; one in its domain sees every sample.
+    let wrong = supervisor(&[
+        "watch",
+        &session,
+        "--domain",
+        &hostb,
+        "--timeout-s",
+        "1",
+        "--json",
+    ]);
+    assert_exit(&wrong, 1);
+    let out = supervisor(&[
+        "watch",
+        &session,
+        "--domain",
+        &hosta,
+        "--seconds",
+        "1",
+        "--json",
+    ]);
+    assert_exit(&out, 0);
+    let w = json(&out.stdout);
+    assert_eq!(w["source"], "iceoryx2");
+    assert_eq!(w["session_state"], "running");
+    assert!(u(&w, "samples_received") >= 500, "{w}");
+    assert_eq!(u(&w, "samples_lost"), 0, "{w}");
+    let cycles = w["cycles"].as_array().expect("cycles");
+    let span = cycles[1].as_u64().unwrap() - cycles[0].as_u64().unwrap() + 1;
+    assert_eq!(span, u(&w, "samples_received"), "{w}");
+    assert!(u(&w, "commands_received") >= 3 * 500, "{w}");
+    let status = run.wait().expect("session");
+    assert!(status.success(), "{status}");
+    let s = summary(&run_dir);
+    assert_eq!(s["domain"], hosta.as_str());
+    // Nothing of either domain is left behind.
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+#[test]
+fn a_watcher_on_another_host_follows_the_session_over_zenoh() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("link_watch");
+    let (a, b) = zenoh_configs(&dir);
+    let run_dir = dir.join("run");
+    let hosta = domain("la");
+    let hostb = domain("lb");
+    let mut run = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "4",
+        ])
+        .args(["--domain", &hosta])
+        .arg(format!("--link=zenoh={}", a.display()))
+        .arg("--out")
+        .arg(&run_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start session");
+    let session = session_of(&mut run);
+    let out = supervisor(&[
+        "watch",
+        &session,
+        "--domain",
+        &hostb,
+        &format!("--link=zenoh={}", b.display()),
+        "--seconds",
+        "2",
+        "--json",
+    ]);
+    assert_exit(&out, 0);
+    let w = json(&out.stdout);
+    assert_eq!(w["source"], "zenoh");
+    let received = u(&w, "samples_received");
+    assert!(received >= 1000, "{w}");
+    // Loss is a buffer property, not a speed: the link's reader buffers 50 ms and Zenoh is
+    // reliable, so on loopback nothing but a stall of 50 ms loses a frame.
+    assert!(u(&w, "samples_lost") * 1000 <= received, "{w}");
+    let cycles = w["cycles"].as_array().expect("cycles");
+    let span = cycles[1].as_u64().unwrap() - cycles[0].as_u64().unwrap() + 1;
+    assert_eq!(span, received + u(&w, "samples_lost"), "{w}");
+    // Host B's domain does not list the session.
+    let listed = supervisor(&["sessions", "--domain", &hostb]);
+    assert_exit(&listed, 0);
+    assert!(!String::from_utf8_lossy(&listed.stdout).contains(&session));
+    let status = run.wait().expect("session");
+    assert!(status.success(), "{status}");
+    let s = summary(&run_dir);
+    let link = &s["link"];
+    assert_eq!(link["kind"], "zenoh");
+    assert_eq!(
+        u(link, "state_frames"),
+        4001,
+        "every sample and the final one: {link}"
+    );
+    assert_eq!(u(link, "samples_lost"), 0, "{link}");
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+#[test]
+fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("remote_joint");
+    let (a, b) = zenoh_configs(&dir);
+    let local_dir = dir.join("local");
+    let remote_dir = dir.join("remote");
+    let join_dir = dir.join("join");
+    let args = [
+        "run",
+        "--mode",
+        "lockstep",
+        "--rate-hz",
+        "1000",
+        "--duration-s",
+        "0.5",
+    ];
+    let local = {
+        let mut v: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        v.extend(["--out".into(), local_dir.display().to_string()]);
+        supervisor(&v.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    assert_exit(&local, 0);
+    let hosta = domain("ra");
+    let hostb = domain("rb");
+    let mut run = Command::new(bin("supervisor"))
+        .args(args)
+        .args(["--domain", &hosta, "--remote-joint", "2"])
+        .arg(format!("--link=zenoh={}", a.display()))
+        .arg("--out")
+        .arg(&remote_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start session");
+    let session = session_of(&mut run);
+    let joined = Command::new(bin("supervisor"))
+        .args([
+            "join", &session, "--joint", "2", "--domain", &hostb, "--json",
+        ])
+        .arg(format!("--link=zenoh={}", b.display()))
+        .arg("--out")
+        .arg(&join_dir)
+        .output()
+        .expect("join");
+    assert_exit(&joined, 0);
+    let j = json(&joined.stdout);
+    assert_eq!(j["session_state"], "ended", "{j}");
+    assert_eq!(u(&j, "samples_received"), 501, "{j}");
+    assert_eq!(u(&j, "samples_lost"), 0, "{j}");
+    let status = run.wait().expect("session");
+    assert!(status.success(), "{status}");
+    let s = summary(&remote_dir);
+    assert_eq!(s["remote_joints"], serde_json::json!([2]));
+    assert_eq!(s["grants"]["controllers"].as_array().map(Vec::len), Some(2));
+    assert!(u(&s["link"], "remote_accepted") >= 500, "{}", s["link"]);
+    // The controller on host B is the same code on the same samples: the same trace.
+    let (h1, rows1) = trace(&local_dir);
+    let (h2, rows2) = trace(&remote_dir);
+    assert_eq!(h1, h2);
+    assert_eq!(rows1.len(), rows2.len());
+    for (k, (r1, r2)) in rows1.iter().zip(&rows2).enumerate() {
+        assert_eq!(r1, r2, "row {k} differs");
+    }
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+#[test]
+fn bad_link_input_is_refused_before_anything_starts() {
+    let _ipc = ipc_lock();
+    let dir = scratch_dir("link_bad_input");
+    let out_dir = dir.join("never");
+    let out_arg = out_dir.display().to_string();
+    let cases: [(&[&str], &str); 6] = [
+        (&["run", "--link", "tcp"], "--link"),
+        (&["run", "--remote-joint", "2"], "link.remote_joints"),
+        (
+            &["run", "--link", "zenoh", "--remote-joint", "4"],
+            "link.remote_joints[0]",
+        ),
+        (&["run", "--domain", "a/b"], "domain"),
+        (
+            &["run", "--link=zenoh=/nonexistent/nafc.json5"],
+            "link.zenoh_config",
+        ),
+        (&["join", "abc", "--joint", "2", "--link", "none"], "--link"),
+    ];
+    for (args, key) in cases {
+        let mut all = args.to_vec();
+        if args[0] == "run" {
+            all.extend(["--out", &out_arg]);
+        }
+        let out = supervisor(&all);
+        assert_exit(&out, 2);
+        let err = String::from_utf8_lossy(&out.stderr);
+        let first = err.lines().next().unwrap_or("");
+        assert!(first.contains(key), "{args:?}: {err}");
+        assert!(!out_dir.exists(), "{args:?} created the run directory");
+    }
+}
