@@ -2,8 +2,8 @@
 //! can be compared against external tools (e.g. `tests/fixtures/dynamics.json`) from outside Rust.
 
 use nalgebra::Vector3;
+use serde::de::IgnoredAny;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
 use crate::arm::paper_arm;
 
@@ -17,68 +17,47 @@ pub const STATES_FILE: shared_types::input::FileCap = shared_types::input::FileC
 /// What is wrong with a `states` document, located by JSON path (e.g. `states[3].q`).
 #[derive(Debug, thiserror::Error)]
 pub enum DynamicsInputError {
-    /// The input does not parse as JSON.
-    #[error("input is not valid JSON: {0}")]
-    Json(#[from] serde_json::Error),
-    /// The top level is not an object.
-    #[error("top level: expected a JSON object with a \"states\" array")]
-    NotAnObject,
-    /// The top-level object has no `states` key.
-    #[error("top level: missing \"states\"")]
-    MissingStates,
-    /// `states` is present but not an array.
-    #[error("states: expected an array of objects")]
-    StatesNotArray,
-    /// An entry of `states` is not an object.
-    #[error("states[{index}]: expected an object with q, qd and qdd")]
-    StateNotObject {
-        /// Position in `states`.
-        index: usize,
-    },
-    /// A state lacks `q`, `qd` or `qdd`.
-    #[error("states[{index}].{field}: missing")]
-    MissingField {
-        /// Position in `states`.
-        index: usize,
-        /// `q`, `qd` or `qdd`.
-        field: &'static str,
-    },
-    /// A field is not an array.
-    #[error("states[{index}].{field}: expected an array of 3 numbers")]
-    NotAnArray {
-        /// Position in `states`.
-        index: usize,
-        /// `q`, `qd` or `qdd`.
-        field: &'static str,
-    },
-    /// A field has the wrong number of entries.
-    #[error("states[{index}].{field}: expected 3 numbers, got {got}")]
-    WrongLength {
-        /// Position in `states`.
-        index: usize,
-        /// `q`, `qd` or `qdd`.
-        field: &'static str,
-        /// Number of entries found.
-        got: usize,
-    },
-    /// An entry of a field is not a number.
-    #[error("states[{index}].{field}[{element}]: expected a number, got {found}")]
-    NotANumber {
-        /// Position in `states`.
-        index: usize,
-        /// `q`, `qd` or `qdd`.
-        field: &'static str,
-        /// Position in the field.
-        element: usize,
-        /// The offending JSON value.
-        found: String,
-    },
+    /// The input is not JSON, or not a `states` document: serde's message, after the path of
+    /// the value it is about.
+    #[error("{0}")]
+    Parse(#[from] serde_path_to_error::Error<serde_json::Error>),
+    /// The output could not be written as JSON.
+    #[error("cannot write the output as JSON: {0}")]
+    Output(#[from] serde_json::Error),
     /// The inputs are so large that some output overflowed f64 (JSON cannot carry inf/NaN).
     #[error("states[{index}]: dynamics overflow f64 (inputs too large)")]
     NonFinite {
         /// Position in `states`.
         index: usize,
     },
+}
+
+/// A `--states` document: the reference file's shape, or what `dynamics --states` prints.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Input {
+    states: Vec<InputState>,
+    /// Where the states and their terms come from (the reference names its tool).
+    #[serde(default, rename = "source")]
+    _source: Option<String>,
+}
+
+/// One state to evaluate (rad, rad/s, rad/s^2); the terms an output already holds for it are
+/// accepted and computed afresh.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct InputState {
+    q: [f64; 3],
+    qd: [f64; 3],
+    qdd: [f64; 3],
+    #[serde(default, rename = "mass_matrix")]
+    _mass_matrix: Option<IgnoredAny>,
+    #[serde(default, rename = "coriolis_times_qd")]
+    _coriolis_times_qd: Option<IgnoredAny>,
+    #[serde(default, rename = "gravity")]
+    _gravity: Option<IgnoredAny>,
+    #[serde(default, rename = "tau")]
+    _tau: Option<IgnoredAny>,
 }
 
 /// The JSON document: what `dynamics --states` prints, and the shape of the reference file.
@@ -99,58 +78,17 @@ pub(crate) struct OutputState {
     pub(crate) tau: [f64; 3],
 }
 
-fn field3(
-    state: &serde_json::Map<String, Value>,
-    index: usize,
-    field: &'static str,
-) -> Result<[f64; 3], DynamicsInputError> {
-    let value = state
-        .get(field)
-        .ok_or(DynamicsInputError::MissingField { index, field })?;
-    let items = value
-        .as_array()
-        .ok_or(DynamicsInputError::NotAnArray { index, field })?;
-    if items.len() != 3 {
-        return Err(DynamicsInputError::WrongLength {
-            index,
-            field,
-            got: items.len(),
-        });
-    }
-    let mut out = [0.0; 3];
-    for (element, (slot, item)) in out.iter_mut().zip(items).enumerate() {
-        *slot = item
-            .as_f64()
-            .ok_or_else(|| DynamicsInputError::NotANumber {
-                index,
-                field,
-                element,
-                found: shared_types::input::elide(&item.to_string()),
-            })?;
-    }
-    Ok(out)
-}
-
-/// Evaluate `paper_arm()` on every `states[i]` (`q` rad, `qd` rad/s, `qdd` rad/s^2; other keys
-/// ignored) and return pretty JSON with `mass_matrix` (kg m^2), `coriolis_times_qd`, `gravity`
-/// and `tau` (N m) added.
+/// Evaluate `paper_arm()` on every `states[i]` (`q` rad, `qd` rad/s, `qdd` rad/s^2; a
+/// `source` and the terms of a previous output are accepted, any other key is refused) and
+/// return pretty JSON with `mass_matrix` (kg m^2), `coriolis_times_qd`, `gravity` and `tau`
+/// (N m) added.
 pub fn evaluate_states_json(input: &str) -> Result<String, DynamicsInputError> {
-    let doc: Value = serde_json::from_str(input)?;
-    let top = doc.as_object().ok_or(DynamicsInputError::NotAnObject)?;
-    let states = top
-        .get("states")
-        .ok_or(DynamicsInputError::MissingStates)?
-        .as_array()
-        .ok_or(DynamicsInputError::StatesNotArray)?;
+    let doc: Input =
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(input))?;
     let arm = paper_arm();
-    let mut out = Vec::with_capacity(states.len());
-    for (index, state) in states.iter().enumerate() {
-        let state = state
-            .as_object()
-            .ok_or(DynamicsInputError::StateNotObject { index })?;
-        let q = field3(state, index, "q")?;
-        let qd = field3(state, index, "qd")?;
-        let qdd = field3(state, index, "qdd")?;
+    let mut out = Vec::with_capacity(doc.states.len());
+    for (index, state) in doc.states.iter().enumerate() {
+        let &InputState { q, qd, qdd, .. } = state;
         let (qv, qdv, qddv) = (Vector3::from(q), Vector3::from(qd), Vector3::from(qdd));
         let d = arm.mass_matrix(&qv);
         let c = arm.coriolis_times_qd(&qv, &qdv);
@@ -181,9 +119,10 @@ pub fn evaluate_states_json(input: &str) -> Result<String, DynamicsInputError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::Value;
 
     #[test]
-    fn evaluates_states_and_ignores_extra_keys() {
+    fn evaluates_states_and_recomputes_the_terms_given() {
         let input = r#"{"source": "x", "states": [
             {"q": [0, 0, 0], "qd": [0, 0, 0], "qdd": [0, 0, 0], "tau": "ignored"},
             {"q": [0.3, -0.2, 1.1], "qd": [1, -2, 0.5], "qdd": [0.1, 0.2, -0.3]}
@@ -216,28 +155,41 @@ mod tests {
 
     #[test]
     fn reports_exactly_what_is_wrong() {
+        // (input, the message's start: where, then serde's words)
         let cases = [
-            ("not json", "input is not valid JSON"),
-            ("[1]", "top level: expected a JSON object"),
-            ("{}", "top level: missing \"states\""),
-            (r#"{"states": 3}"#, "states: expected an array"),
-            (r#"{"states": [7]}"#, "states[0]: expected an object"),
+            ("not json", "expected ident at line 1 column 2"),
+            // serde reads a struct from an array too, field by field.
+            ("[1]", "[0]: invalid type: integer `1`, expected a sequence"),
+            ("{}", "missing field `states`"),
+            (
+                r#"{"states": 3}"#,
+                "states: invalid type: integer `3`, expected a sequence",
+            ),
+            (r#"{"states": [7]}"#, "states[0]: invalid type: integer `7`"),
             (
                 r#"{"states": [{"q": [0,0,0], "qd": [0,0,0], "qdd": [0,0,0]},
                                {"qd": [0,0,0], "qdd": [0,0,0]}]}"#,
-                "states[1].q: missing",
+                "states[1]: missing field `q`",
             ),
             (
                 r#"{"states": [{"q": [0,0], "qd": [0,0,0], "qdd": [0,0,0]}]}"#,
-                "states[0].q: expected 3 numbers, got 2",
+                "states[0].q: invalid length 2, expected an array of length 3",
             ),
             (
                 r#"{"states": [{"q": [0,0,0], "qd": 1, "qdd": [0,0,0]}]}"#,
-                "states[0].qd: expected an array of 3 numbers",
+                "states[0].qd: invalid type: integer `1`, expected an array of length 3",
             ),
             (
                 r#"{"states": [{"q": [0,0,0], "qd": [0,0,0], "qdd": [0,"x",0]}]}"#,
-                "states[0].qdd[1]: expected a number, got \"x\"",
+                "states[0].qdd[1]: invalid type: string \"x\", expected f64",
+            ),
+            (
+                r#"{"states": [{"q": [0,0,0], "qd": [0,0,0], "qdd": [0,0,0], "qdd2": 1}]}"#,
+                "states[0].qdd2: unknown field `qdd2`",
+            ),
+            (
+                r#"{"state": []}"#,
+                "state: unknown field `state`, expected `states` or `source`",
             ),
             (
                 r#"{"states": [{"q": [0,0,0], "qd": [1e200,0,0], "qdd": [0,0,0]}]}"#,
