@@ -55,28 +55,75 @@ pub struct TraceJoint {
     pub adaptive_parameters_v: [f64; ADAPTIVE_PARAMETERS],
 }
 
+/// The time column's header name.
+pub const TIME_COLUMN: &str = "t_s";
+
+/// A joint's column of a [`TraceRecord`]; [`JointColumn::name`] is its header name, the one
+/// spelling that the writer and every reader use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointColumn {
+    /// [`TraceJoint::q_rad`].
+    Q,
+    /// [`TraceJoint::qd_rad_s`].
+    Qd,
+    /// [`TraceJoint::q_desired_rad`].
+    QDesired,
+    /// [`TraceJoint::e_rad`].
+    E,
+    /// [`TraceJoint::ia_a`].
+    Ia,
+    /// [`TraceJoint::v_v`].
+    V,
+    /// [`TraceJoint::f_v`].
+    F,
+    /// [`TraceJoint::f_hat_v`].
+    FHat,
+    /// [`TraceJoint::saturated`].
+    Saturated,
+    /// [`TraceJoint::held`].
+    Held,
+    /// [`TraceJoint::adaptive_parameters_v`]`[l - 1]`, l = 1..=[`ADAPTIVE_PARAMETERS`].
+    AdaptiveParameter(usize),
+}
+
+impl JointColumn {
+    /// One joint's columns, in file order.
+    pub fn all() -> impl Iterator<Item = JointColumn> {
+        use JointColumn::*;
+        [Q, Qd, QDesired, E, Ia, V, F, FHat, Saturated, Held]
+            .into_iter()
+            .chain((1..=ADAPTIVE_PARAMETERS).map(AdaptiveParameter))
+    }
+
+    /// The header name of this column of `joint` (1-based): `e2_rad`, `p2_5_v`.
+    pub fn name(self, joint: usize) -> String {
+        use JointColumn::*;
+        match self {
+            Q => format!("q{joint}_rad"),
+            Qd => format!("qd{joint}_rad_s"),
+            QDesired => format!("q{joint}_desired_rad"),
+            E => format!("e{joint}_rad"),
+            Ia => format!("ia{joint}_a"),
+            V => format!("v{joint}_v"),
+            F => format!("f{joint}_v"),
+            FHat => format!("f_hat{joint}_v"),
+            Saturated => format!("saturated{joint}"),
+            Held => format!("held{joint}"),
+            AdaptiveParameter(l) => format!("p{joint}_{l}_v"),
+        }
+    }
+}
+
 /// The trace's header row, naming every column of a [`TraceRecord`].
 pub fn header() -> Vec<String> {
-    let mut h = vec!["t_s".to_string()];
-    for j in 1..=JOINTS {
-        h.extend(
-            [
-                format!("q{j}_rad"),
-                format!("qd{j}_rad_s"),
-                format!("q{j}_desired_rad"),
-                format!("e{j}_rad"),
-                format!("ia{j}_a"),
-                format!("v{j}_v"),
-                format!("f{j}_v"),
-                format!("f_hat{j}_v"),
-                format!("saturated{j}"),
-                format!("held{j}"),
-            ]
-            .into_iter()
-            .chain((1..=ADAPTIVE_PARAMETERS).map(|l| format!("p{j}_{l}_v"))),
-        );
-    }
-    h
+    std::iter::once(TIME_COLUMN.to_string())
+        .chain((1..=JOINTS).flat_map(|j| JointColumn::all().map(move |c| c.name(j))))
+        .collect()
+}
+
+/// The joint (1-based) whose column `name` is, or `None` for the time or an unknown column.
+pub fn joint_of(name: &str) -> Option<usize> {
+    (1..=JOINTS).find(|&j| JointColumn::all().any(|c| c.name(j) == name))
 }
 
 /// A CSV writer of trace rows: the header is [`header`], written once by the caller; rows
@@ -185,5 +232,22 @@ mod tests {
             r.joints[1].e_rad.to_bits()
         );
         assert_eq!(back[0], r);
+    }
+
+    #[test]
+    fn the_header_names_each_field_once_and_its_joint() {
+        let h = header();
+        assert_eq!(h.len(), 1 + JOINTS * (10 + ADAPTIVE_PARAMETERS));
+        assert_eq!(
+            &h[..5],
+            ["t_s", "q1_rad", "qd1_rad_s", "q1_desired_rad", "e1_rad"]
+        );
+        assert_eq!(h.last().map(String::as_str), Some("p3_9_v"));
+        for (i, name) in h.iter().enumerate() {
+            assert!(!h[..i].contains(name), "{name} twice");
+        }
+        assert_eq!(joint_of("held2"), Some(2));
+        assert_eq!(joint_of("p3_1_v"), Some(3));
+        assert_eq!((joint_of(TIME_COLUMN), joint_of("e4_rad")), (None, None));
     }
 }

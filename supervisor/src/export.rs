@@ -17,6 +17,7 @@ use shared_types::run_dir::{
 };
 use shared_types::services::ServiceNames;
 use shared_types::timing::{read_timing, TimingError};
+use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -140,20 +141,20 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
                 why: format!("its {TRACE_FILE} has no column {name}"),
             })
     };
-    let t = column("t_s".into())?;
+    let t = column(TIME_COLUMN.into())?;
     let per_joint = |name: &dyn Fn(usize) -> String| -> Result<Vec<&[f64]>, ExportError> {
         (1..=JOINTS).map(|j| column(name(j))).collect()
     };
-    let q = per_joint(&|j| format!("q{j}_rad"))?;
-    let qd = per_joint(&|j| format!("qd{j}_rad_s"))?;
-    let ia = per_joint(&|j| format!("ia{j}_a"))?;
-    let v = per_joint(&|j| format!("v{j}_v"))?;
-    let f_hat = per_joint(&|j| format!("f_hat{j}_v"))?;
-    let saturated = per_joint(&|j| format!("saturated{j}"))?;
+    let q = per_joint(&|j| JointColumn::Q.name(j))?;
+    let qd = per_joint(&|j| JointColumn::Qd.name(j))?;
+    let ia = per_joint(&|j| JointColumn::Ia.name(j))?;
+    let v = per_joint(&|j| JointColumn::V.name(j))?;
+    let f_hat = per_joint(&|j| JointColumn::FHat.name(j))?;
+    let saturated = per_joint(&|j| JointColumn::Saturated.name(j))?;
     let params: Vec<Vec<&[f64]>> = (1..=JOINTS)
         .map(|j| {
             (1..=shared_types::messages::ADAPTIVE_PARAMETERS)
-                .map(|p| column(format!("p{j}_{p}_v")))
+                .map(|p| column(JointColumn::AdaptiveParameter(p).name(j)))
                 .collect()
         })
         .collect::<Result<_, _>>()?;

@@ -20,6 +20,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use shared_types::latency;
+use shared_types::messages::ADAPTIVE_PARAMETERS;
+use shared_types::trace::{JointColumn, TIME_COLUMN};
 use std::path::{Path, PathBuf};
 
 /// The command limit u_max (Table 4), drawn on the voltage plot when it is approached.
@@ -529,14 +531,14 @@ fn col<'a>(trace: &'a Trace, name: &str) -> Result<&'a [f64], PlotError> {
 /// Joints present in the trace (1, 2, ... while `e{j}_rad` exists).
 pub fn joints(trace: &Trace) -> Vec<usize> {
     (1..)
-        .take_while(|j| trace.column(&format!("e{j}_rad")).is_some())
+        .take_while(|j| trace.column(&JointColumn::E.name(*j)).is_some())
         .collect()
 }
 
 fn joints_or_err(trace: &Trace) -> Result<Vec<usize>, PlotError> {
     let js = joints(trace);
     if js.is_empty() {
-        return Err(PlotError::MissingColumn("e1_rad".to_string()));
+        return Err(PlotError::MissingColumn(JointColumn::E.name(1)));
     }
     Ok(js)
 }
@@ -549,10 +551,10 @@ const TIME_DESC: &str = "time t (s)";
 /// Tracking error e = q_d - q of every joint against time (the paper's Figs. 4 and 9):
 /// `out_dir/tracking_error.svg`.
 pub fn tracking_error(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
-    let t = col(trace, "t_s")?;
+    let t = col(trace, TIME_COLUMN)?;
     let mut series = Vec::new();
     for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
-        let e = col(trace, &format!("e{j}_rad"))?;
+        let e = col(trace, &JointColumn::E.name(j))?;
         series.push(Series::line(
             format!("e{j} (joint {j})"),
             t,
@@ -577,9 +579,9 @@ pub fn tracking_error(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotErro
 /// joint (Figs. 6, 7, 11): `out_dir/uncertainty_joint{j}.svg`, F and F^ above, F - F^
 /// below (its own scale: it is orders of magnitude smaller).
 pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBuf, PlotError> {
-    let t = col(trace, "t_s")?;
-    let f = col(trace, &format!("f{joint}_v"))?;
-    let f_hat = col(trace, &format!("f_hat{joint}_v"))?;
+    let t = col(trace, TIME_COLUMN)?;
+    let f = col(trace, &JointColumn::F.name(joint))?;
+    let f_hat = col(trace, &JointColumn::FHat.name(joint))?;
     let diff: Vec<f64> = f.iter().zip(f_hat).map(|(a, b)| a - b).collect();
     let top = Panel {
         caption: format!("Uncertainty F and its estimate F^, joint {joint}"),
@@ -614,11 +616,11 @@ pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBu
 /// The applied voltage v of every joint (Fig. 8): `out_dir/voltages.svg`, with the
 /// +/- 40 V limit as dashed lines when any |v| exceeds 30 V.
 pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
-    let t = col(trace, "t_s")?;
+    let t = col(trace, TIME_COLUMN)?;
     let mut series = Vec::new();
     let mut v_max = 0.0f64;
     for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
-        let v = col(trace, &format!("v{j}_v"))?;
+        let v = col(trace, &JointColumn::V.name(j))?;
         v_max = v
             .iter()
             .filter(|x| x.is_finite())
@@ -670,10 +672,10 @@ pub fn adaptive_parameters(
     joint: usize,
     out_dir: &Path,
 ) -> Result<PathBuf, PlotError> {
-    let t = col(trace, "t_s")?;
+    let t = col(trace, TIME_COLUMN)?;
     let mut series = Vec::new();
-    for l in 1..=9usize {
-        let p = col(trace, &format!("p{joint}_{l}_v"))?;
+    for l in 1..=ADAPTIVE_PARAMETERS {
+        let p = col(trace, &JointColumn::AdaptiveParameter(l).name(joint))?;
         let (a, b) = ((l - 1) / 3, (l - 1) % 3);
         let mut s = Series::line(
             format!("p{l} (x1 {}, x2 {})", FUZZY_SETS[a], FUZZY_SETS[b]),
@@ -711,12 +713,12 @@ pub fn compare_joint_error(
     joint: usize,
     out_path: &Path,
 ) -> Result<PathBuf, PlotError> {
-    let name = format!("e{joint}_rad");
+    let name = JointColumn::E.name(joint);
     let mut series = Vec::new();
     for (i, (label, trace)) in runs.iter().enumerate() {
         series.push(Series::line(
             *label,
-            col(trace, "t_s")?,
+            col(trace, TIME_COLUMN)?,
             col(trace, &name)?,
             PALETTE[i % PALETTE.len()],
         ));
@@ -838,12 +840,12 @@ pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             out.push(tracking_error(&trace, run_dir)?);
             out.push(voltages(&trace, run_dir)?);
             let j = RUN_PLOT_JOINT;
-            if trace.column(&format!("f{j}_v")).is_some() {
+            if trace.column(&JointColumn::F.name(j)).is_some() {
                 out.push(uncertainty(&trace, j, run_dir)?);
             }
-            let adapted = (1..=9).any(|l| {
+            let adapted = (1..=ADAPTIVE_PARAMETERS).any(|l| {
                 trace
-                    .column(&format!("p{j}_{l}_v"))
+                    .column(&JointColumn::AdaptiveParameter(l).name(j))
                     .is_some_and(|c| c.iter().any(|&p| p != 0.0))
             });
             if adapted {

@@ -8,6 +8,7 @@
 //! same run did while it was clean.
 
 use crate::trace::Trace;
+use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::JOINTS;
 
 /// How long every joint must stay unsaturated and within its band (s).
@@ -33,11 +34,11 @@ impl<'a> Tracking<'a> {
         let mut error_rad = [&[][..]; JOINTS];
         let mut saturated = [&[][..]; JOINTS];
         for j in 0..JOINTS {
-            error_rad[j] = col(format!("e{}_rad", j + 1))?;
-            saturated[j] = col(format!("saturated{}", j + 1))?;
+            error_rad[j] = col(JointColumn::E.name(j + 1))?;
+            saturated[j] = col(JointColumn::Saturated.name(j + 1))?;
         }
         Some(Self {
-            t_s: trace.column("t_s")?,
+            t_s: trace.column(TIME_COLUMN)?,
             error_rad,
             saturated,
         })

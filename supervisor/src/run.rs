@@ -20,6 +20,7 @@ use shared_types::run_dir::{
     SUMMARY_FILE, TRACE_FILE, WAKE_JITTER_HIST,
 };
 use shared_types::services::{self, Role, ServiceNames};
+use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::{SessionConfig, JOINTS};
 use std::io::IsTerminal;
 use std::os::unix::process::ExitStatusExt;
@@ -1025,10 +1026,10 @@ fn fault_reports(
         };
         let peak_error_rad = first.and_then(|e| {
             let t = trace.as_ref()?;
-            let time = t.column("t_s")?;
+            let time = t.column(TIME_COLUMN)?;
             let mut peak: f64 = 0.0;
             for j in &r.joints {
-                let err = t.column(&format!("e{j}_rad"))?;
+                let err = t.column(&JointColumn::E.name(*j))?;
                 for (ti, ei) in time.iter().zip(err) {
                     if *ti >= at_s && *ti <= e.t_s + 0.5 {
                         peak = peak.max(ei.abs());

@@ -175,17 +175,17 @@ fn one_machine_two_shards_and_a_resume_write_the_same_csv() {
     let out = supervisor(&["run", &s(&worst), "--out", &s(&rerun)]);
     assert_exit(&out, 0);
     let summary = summary(&rerun);
-    let mut rows = csv.lines();
-    let columns: Vec<&str> = rows.next().expect("header").split(',').collect();
-    let row: Vec<&str> = rows
-        .find(|l| l.starts_with(&format!("{run},")))
-        .expect("the worst run's row")
-        .split(',')
-        .collect();
+    let mut rows = ::csv::Reader::from_reader(csv.as_bytes());
+    let columns = rows.headers().expect("header").clone();
+    let row = rows
+        .records()
+        .map(|r| r.expect("campaign.csv row"))
+        .find(|r| r.get(0) == Some(run.to_string().as_str()))
+        .expect("the worst run's row");
     for j in 1..=3 {
         let col = columns
             .iter()
-            .position(|c| *c == format!("j{j}_max_abs_error_rad"))
+            .position(|c| c == format!("j{j}_max_abs_error_rad"))
             .expect("column");
         let expected: f64 = row[col].parse().expect("number");
         assert_eq!(

@@ -5,6 +5,9 @@
 //! controllers-only replay reproduces the commands, and catches a changed controller;
 //! directories that cannot be replayed exit 2; nothing is written into the recording.
 
+use shared_types::run_dir::{TIMING_FILE, TRACE_FILE};
+use shared_types::timing::{read_timing, CycleTiming};
+use shared_types::trace::{self, TraceRecord};
 use stack_tests::*;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,14 +46,6 @@ fn copy_dir(from: &Path, to: &Path) {
 
 /// Damage done to a copy of a recording.
 type Spoil = Box<dyn Fn(&Path)>;
-
-/// The rows of timing.csv with a flag set in `column`.
-fn flagged(timing: &str, column: &str) -> usize {
-    let mut lines = timing.lines();
-    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
-    let i = header.iter().position(|c| *c == column).expect("column");
-    lines.filter(|l| l.split(',').nth(i) == Some("1")).count()
-}
 
 #[test]
 fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
@@ -96,17 +91,23 @@ fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
     busy.store(false, Ordering::Relaxed);
     spinner.join().expect("spinner");
     assert_exit(&out, 0);
-    let timing = read(&recorded.join("timing.csv"));
+    let cycles = summary(&recorded)["cycles"].as_u64().expect("cycles");
+    let timing = read_timing(&recorded.join(TIMING_FILE), cycles).expect("timing.csv");
+    let cycles_where = |f: &dyn Fn(CycleTiming) -> bool| timing.iter().filter(|t| f(**t)).count();
+    let held2 = cycles_where(&|t| t.held(1));
     assert!(
-        flagged(&timing, "held2") >= 20,
-        "the 30 ms stall held joint 2:\n{timing}"
+        held2 >= 20,
+        "the 30 ms stall held joint 2 in {held2} cycles"
     );
     assert_eq!(
-        flagged(&timing, "rejoined3"),
+        cycles_where(&|t| t.rejoined(2)),
         1,
         "joint 3's successor rejoined once"
     );
-    assert!(flagged(&timing, "computed3") < timing.lines().count() - 1);
+    assert!(
+        cycles_where(&|t| !t.computed(2)) > 0,
+        "joint 3 missed samples"
+    );
 
     let before = listing(&recorded);
     let replayed = scratch.join("replayed");
@@ -142,15 +143,17 @@ fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
     // One trace value changed at cycle 1500: the replay names that cycle and exits 1.
     let modified = scratch.join("modified");
     copy_dir(&recorded, &modified);
-    let trace = read(&modified.join("trace.csv"));
-    let mut lines: Vec<String> = trace.lines().map(String::from).collect();
-    let header: Vec<&str> = lines[0].split(',').collect();
-    let col = header.iter().position(|c| *c == "q2_rad").expect("q2_rad");
-    let mut cells: Vec<String> = lines[1501].split(',').map(String::from).collect();
-    let q: f64 = cells[col].parse().expect("number");
-    cells[col] = (q + 1e-9).to_string();
-    lines[1501] = cells.join(",");
-    std::fs::write(modified.join("trace.csv"), lines.join("\n") + "\n").expect("write");
+    let trace_path = modified.join(TRACE_FILE);
+    let mut rows: Vec<TraceRecord> = trace::records(read(&trace_path).as_bytes())
+        .collect::<Result<_, _>>()
+        .expect("trace rows");
+    rows[1500].joints[1].q_rad += 1e-9;
+    let mut w = trace::writer(Vec::new());
+    w.write_record(trace::header()).expect("header");
+    for r in &rows {
+        w.serialize(r).expect("row");
+    }
+    std::fs::write(&trace_path, w.into_inner().expect("flush")).expect("write");
     let out = supervisor(&[
         "replay",
         &s(&modified),
