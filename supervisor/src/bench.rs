@@ -7,6 +7,7 @@ use crate::inprocess::run_in_process;
 use crate::report::us;
 use crate::run::{io_err, run_session, RunError};
 use crate::stats::median;
+use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
@@ -466,7 +467,22 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
     if !run.iter().any(|x| x.round > 0) {
         return;
     }
-    let _ = writeln!(o, "\n## Over the rounds\n\n| rate (Hz) | topology | wait | cores | miss rate per round | median | timer median | ratio | loaded timer median | ratio |\n|---|---|---|---|---|---|---|---|---|---|");
+    let mut t = Table::new(
+        [
+            "rate (Hz)",
+            "topology",
+            "wait",
+            "cores",
+            "miss rate per round",
+            "median",
+            "timer median",
+            "ratio",
+            "loaded timer median",
+            "ratio",
+        ]
+        .map(Column::markdown)
+        .into(),
+    );
     let mut seen: Vec<(u64, Topology, WaitStrategy, CorePlacement)> = Vec::new();
     for x in &run {
         let key = (x.rate_hz as u64, x.topology, x.wait, x.cores);
@@ -487,21 +503,20 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
                 .map(|y| y.loaded_timer_miss_rate)
                 .collect::<Vec<_>>(),
         );
-        let _ = writeln!(
-            o,
-            "| {} | {:?} | {:?} | {:?} | {} | {} | {} | {:.2} | {} | {:.2} |",
-            x.rate_hz,
-            x.topology,
-            x.wait,
-            x.cores,
+        t.row([
+            x.rate_hz.to_string(),
+            format!("{:?}", x.topology),
+            format!("{:?}", x.wait),
+            format!("{:?}", x.cores),
             per_round.join(", "),
             pct(miss),
             pct(timer),
-            ratio(miss, timer),
+            format!("{:.2}", ratio(miss, timer)),
             pct(loaded),
-            ratio(miss, loaded)
-        );
+            format!("{:.2}", ratio(miss, loaded)),
+        ]);
     }
+    let _ = write!(o, "\n## Over the rounds\n\n{}", t.markdown());
 }
 
 /// The tables as markdown (also what the terminal shows).
@@ -513,52 +528,85 @@ pub fn render_markdown(r: &BenchReport) -> String {
         "## Lockstep throughput (5 s at 10 kHz, 50,000 cycles)\n\nIn-process loop, no IPC (baseline): {:.3} s wall, {:.0} cycles/s.\n",
         r.in_process_wall_s, r.in_process_cycles_per_s
     );
-    let _ = writeln!(o, "| topology | wait | cores | wall (s) | cycles/s | ratio to in-process | round trip p50 (us) | p99 (us) |\n|---|---|---|---|---|---|---|---|");
+    let mut t = Table::new(
+        [
+            "topology",
+            "wait",
+            "cores",
+            "wall (s)",
+            "cycles/s",
+            "ratio to in-process",
+            "round trip p50 (us)",
+            "p99 (us)",
+        ]
+        .map(Column::markdown)
+        .into(),
+    );
     for l in &r.lockstep {
-        let _ = writeln!(
-            o,
-            "| {:?} | {:?} | {:?} | {:.3} | {:.0} | {:.3} | {} | {} |",
-            l.topology,
-            l.wait,
-            l.cores,
-            l.wall_s,
-            l.cycles_per_s,
-            l.ratio_to_in_process,
+        t.row([
+            format!("{:?}", l.topology),
+            format!("{:?}", l.wait),
+            format!("{:?}", l.cores),
+            format!("{:.3}", l.wall_s),
+            format!("{:.0}", l.cycles_per_s),
+            format!("{:.3}", l.ratio_to_in_process),
             us(l.round_trip.p50),
-            us(l.round_trip.p99)
-        );
+            us(l.round_trip.p99),
+        ]);
     }
+    let _ = write!(o, "{}", t.markdown());
     let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
-    let _ = writeln!(
-        o,
-        "| round | rate (Hz) | topology | wait | cores | pacing | miss rate | timer | ratio | loaded timer | ratio | RTT p50 | p99 | p99.9 | max (us) | wake p99 (us) | compute p50 | p99 (ns) | CPU plant | CPU controllers |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    let mut t = Table::new(
+        [
+            "round",
+            "rate (Hz)",
+            "topology",
+            "wait",
+            "cores",
+            "pacing",
+            "miss rate",
+            "timer",
+            "ratio",
+            "loaded timer",
+            "ratio",
+            "RTT p50",
+            "p99",
+            "p99.9",
+            "max (us)",
+            "wake p99 (us)",
+            "compute p50",
+            "p99 (ns)",
+            "CPU plant",
+            "CPU controllers",
+        ]
+        .map(Column::markdown)
+        .into(),
     );
     for x in r.realtime.iter().filter(|x| x.skipped.is_none()) {
-        let _ = writeln!(
-            o,
-            "| {} | {} | {:?} | {:?} | {:?} | {:?} | {} | {} | {:.2} | {} | {:.2} | {} | {} | {} | {} | {} | {} | {} | {:.0} % | {:.0} % |",
-            x.round + 1,
-            x.rate_hz,
-            x.topology,
-            x.wait,
-            x.cores,
-            x.pacing,
+        t.row([
+            (x.round + 1).to_string(),
+            x.rate_hz.to_string(),
+            format!("{:?}", x.topology),
+            format!("{:?}", x.wait),
+            format!("{:?}", x.cores),
+            format!("{:?}", x.pacing),
             pct(x.miss_rate),
             pct(x.timer_miss_rate),
-            x.miss_ratio_to_timer,
+            format!("{:.2}", x.miss_ratio_to_timer),
             pct(x.loaded_timer_miss_rate),
-            x.miss_ratio_to_loaded_timer,
+            format!("{:.2}", x.miss_ratio_to_loaded_timer),
             us(x.round_trip.p50),
             us(x.round_trip.p99),
             us(x.round_trip.p99_9),
             us(x.round_trip.max),
             us(x.wake_jitter.p99),
-            x.compute.p50,
-            x.compute.p99,
-            x.plant_cpu_share * 100.0,
-            x.controllers_cpu_share * 100.0
-        );
+            x.compute.p50.to_string(),
+            x.compute.p99.to_string(),
+            format!("{:.0} %", x.plant_cpu_share * 100.0),
+            format!("{:.0} %", x.controllers_cpu_share * 100.0),
+        ]);
     }
+    let _ = write!(o, "{}", t.markdown());
     render_rounds(&mut o, r);
     let mut skipped: Vec<String> = Vec::new();
     for x in &r.realtime {

@@ -5,9 +5,11 @@
 use crate::plots;
 use crate::report::Summary;
 use crate::run::{io_err, run_session, RunError};
+use crate::table::{Column, Table};
 use crate::trace::Trace;
 use serde::{Deserialize, Serialize};
 use shared_types::config::{AllJoints, ControllerKind, FaultConfig, JointSelector, Mode};
+use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::SessionConfig;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -165,8 +167,8 @@ fn verdict(s: &Summary, u_max_v: f64) -> Verdict {
 fn max_error_from(run_dir: &Path, joint: usize, from_s: f64) -> Result<f64, RunError> {
     let path = run_dir.join(shared_types::run_dir::TRACE_FILE);
     let trace = Trace::read(&path)?;
-    let t = trace.required_column(&path, "t_s")?;
-    let e = trace.required_column(&path, &format!("e{joint}_rad"))?;
+    let t = trace.required_column(&path, TIME_COLUMN)?;
+    let e = trace.required_column(&path, &JointColumn::E.name(joint))?;
     Ok(t.iter()
         .zip(e)
         .filter(|(ti, _)| **ti >= from_s)
@@ -303,6 +305,27 @@ pub fn run_compare(
     Ok(report)
 }
 
+/// The paper's figures against ours, for both renderings.
+fn figures_table(r: &CompareReport) -> Table {
+    let mut t = Table::new(vec![
+        Column::markdown("figure").text_left("figure", 58),
+        Column::markdown("paper").text("paper", 10),
+        Column::markdown("ours").text("ours", 10),
+        Column::markdown("ours/paper").text("ours/paper", 10),
+        Column::markdown("behaviour").text_left("behaviour", 0),
+    ]);
+    for row in &r.rows {
+        t.row([
+            format!("{} ({})", row.figure, row.unit),
+            format!("{:.3e}", row.paper),
+            format!("{:.3e}", row.ours),
+            format!("{:.2}", row.ratio),
+            row.verdict.text(),
+        ]);
+    }
+    t
+}
+
 /// The table for a terminal.
 pub fn render(r: &CompareReport) -> String {
     let mut o = String::new();
@@ -311,22 +334,7 @@ pub fn render(r: &CompareReport) -> String {
         "The paper's figures (SPEC §5) against ours: lockstep, {} Hz, {:?} start, joint 2\n",
         r.rate_hz, r.start
     );
-    let _ = writeln!(
-        o,
-        "{:<58} {:>10} {:>10} {:>9}  behaviour",
-        "figure", "paper", "ours", "ours/paper"
-    );
-    for row in &r.rows {
-        let _ = writeln!(
-            o,
-            "{:<58} {:>10.3e} {:>10.3e} {:>9.2}  {}",
-            format!("{} ({})", row.figure, row.unit),
-            row.paper,
-            row.ours,
-            row.ratio,
-            row.verdict.text()
-        );
-    }
+    let _ = write!(o, "{}", figures_table(r).text());
     let _ = writeln!(
         o,
         "\nruns, plots and compare.md in {} ({:.1} s)",
@@ -344,22 +352,7 @@ pub fn render_markdown(r: &CompareReport) -> String {
         "Lockstep, {} Hz, {:?} start; figures of joint 2 (SPEC §5).\n",
         r.rate_hz, r.start
     );
-    let _ = writeln!(
-        o,
-        "| figure | paper | ours | ours/paper | behaviour |\n|---|---|---|---|---|"
-    );
-    for row in &r.rows {
-        let _ = writeln!(
-            o,
-            "| {} ({}) | {:.3e} | {:.3e} | {:.2} | {} |",
-            row.figure,
-            row.unit,
-            row.paper,
-            row.ours,
-            row.ratio,
-            row.verdict.text()
-        );
-    }
+    let _ = write!(o, "{}", figures_table(r).markdown());
     let _ = writeln!(o, "\n![Fig. 10: NAFC against RNC, joint 2, under the step](fig10_nafc_vs_rnc_joint2_step.svg)\n");
     for s in SCENARIOS {
         let _ = writeln!(o, "- [{}]({}/report.md)", s.name, s.name);

@@ -5,6 +5,7 @@
 //! recorded directory.
 
 use crate::run::{run_session_replaying, Replaying, RunError, RunOutcome};
+use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{FaultConfig, JointSelector, Mode};
 use shared_types::run_dir::{
@@ -271,20 +272,22 @@ fn figures(run: &str, dir: &Path) -> Result<RunFigures, ReplayError> {
 /// The counterfactual's table and plots, in its run directory.
 fn write_counterfactual(r: &CounterfactualReport, dir: &Path) -> Result<(), ReplayError> {
     use std::fmt::Write as _;
-    let mut md = String::from("# Counterfactual under the recorded timing\n\nThe recording; the counterfactual session under the recording's timing faults; the same session without timing faults.\n\n| run | directory |");
-    for j in 1..=JOINTS {
-        let _ = write!(md, " max \\|e{j}\\| (rad) |");
-    }
-    md.push_str(" saturated commands |\n|---|---|");
-    md.push_str(&"---:|".repeat(JOINTS + 1));
-    md.push('\n');
+    let mut table = Table::new(
+        [Column::markdown("run"), Column::markdown("directory")]
+            .into_iter()
+            .chain((1..=JOINTS).map(|j| Column::markdown(format!("max \\|e{j}\\| (rad)")).right()))
+            .chain([Column::markdown("saturated commands").right()])
+            .collect(),
+    );
     for f in &r.runs {
-        let _ = write!(md, "| {} | `{}` |", f.run, f.dir);
-        for e in f.max_abs_error_rad {
-            let _ = write!(md, " {e:.4e} |");
-        }
-        let _ = writeln!(md, " {} |", f.saturated_samples.iter().sum::<u64>());
+        table.row(
+            [f.run.clone(), format!("`{}`", f.dir)]
+                .into_iter()
+                .chain(f.max_abs_error_rad.iter().map(|e| format!("{e:.4e}")))
+                .chain([f.saturated_samples.iter().sum::<u64>().to_string()]),
+        );
     }
+    let mut md = format!("# Counterfactual under the recorded timing\n\nThe recording; the counterfactual session under the recording's timing faults; the same session without timing faults.\n\n{}", table.markdown());
     md.push_str("\nWhat the recorded timing faults cost the counterfactual (its max |e| with them less without):");
     for (j, c) in r.cost_of_timing_faults_rad.iter().enumerate() {
         let _ = write!(md, " joint {}: {c:+.3e} rad;", j + 1);
@@ -423,15 +426,6 @@ pub fn replay(
     Ok(Replay { report, outcome })
 }
 
-/// The joint a trace column belongs to: the first digit of its name (`q2_rad`, `held3`).
-fn joint_of(column: &str) -> Option<usize> {
-    column
-        .chars()
-        .find(|c| c.is_ascii_digit())
-        .and_then(|c| c.to_digit(10))
-        .map(|d| d as usize)
-}
-
 /// Rows compared and the first cell that differs (as text: the trace writes floats
 /// shortest-exact, so equal text is equal bits).
 fn compare_traces(
@@ -484,7 +478,7 @@ fn compare_traces(
                             k,
                             Some(Difference {
                                 cycle: k,
-                                joint: joint_of(name),
+                                joint: shared_types::trace::joint_of(name),
                                 field: name.to_string(),
                                 recorded: u.to_string(),
                                 replayed: v.to_string(),

@@ -4,6 +4,7 @@ use shared_types::latency::LatencySummary;
 use shared_types::os::Grants;
 // The summary's types live with the run directory's other files; the supervisor's modules
 // name them from here too.
+use crate::table::{Column, Table};
 use shared_types::run_dir::JointResult;
 pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
 use std::fmt::Write as _;
@@ -25,89 +26,61 @@ pub fn limit_cycle_warnings(s: &Summary) -> Vec<String> {
         .collect()
 }
 
-/// A column of a [`Table`]: its terminal header and width, if the terminal shows it, and its
-/// report.md header.
-struct Column {
-    text: Option<(&'static str, usize)>,
-    markdown: &'static str,
-}
-
-/// A table as both reports print it, from the same cells: right-aligned columns on the
-/// terminal, a markdown table in report.md.
-struct Table {
-    columns: Vec<Column>,
-    rows: Vec<Vec<String>>,
-}
-
-impl Table {
-    /// The terminal's lines: headers and cells right-aligned to each column's width.
-    fn text(&self) -> String {
-        let line = |cells: &mut dyn Iterator<Item = &str>| {
-            let shown = self
-                .columns
-                .iter()
-                .zip(cells)
-                .filter_map(|(c, cell)| c.text.map(|(_, width)| format!("{cell:>width$}")));
-            shown.collect::<Vec<_>>().join(" ") + "\n"
-        };
-        let mut out = line(&mut self.columns.iter().map(|c| c.text.map_or("", |t| t.0)));
-        for row in &self.rows {
-            out += &line(&mut row.iter().map(String::as_str));
-        }
-        out
-    }
-
-    /// The markdown table of report.md.
-    fn markdown(&self) -> String {
-        let row = |cells: Vec<&str>| format!("| {} |\n", cells.join(" | "));
-        let mut out = row(self.columns.iter().map(|c| c.markdown).collect());
-        out += &format!("|{}\n", "---|".repeat(self.columns.len()));
-        for r in &self.rows {
-            out += &row(r.iter().map(String::as_str).collect());
-        }
-        out
-    }
-}
-
 /// Per-joint tracking and estimation figures (the terminal leaves out F^'s after 0.5 s).
 fn joint_table(joints: &[JointResult]) -> Table {
-    let column = |text, markdown| Column { text, markdown };
-    Table {
-        columns: vec![
-            column(Some(("joint", 5)), "joint"),
-            column(Some(("max|e| rad", 13)), "max abs e (rad)"),
-            column(Some(("mean|e| rad", 13)), "mean abs e (rad)"),
-            column(Some(("max|F-F^| V", 14)), "max abs(F - F^) (V)"),
-            column(None, "after 0.5 s (V)"),
-            column(Some(("max|v| V", 10)), "max abs v (V)"),
-            column(Some(("saturated", 10)), "saturated"),
-            column(Some(("misses", 8)), "deadline misses"),
-        ],
-        rows: joints
-            .iter()
-            .map(|j| {
-                let f = &j.figures;
-                vec![
-                    j.joint.to_string(),
-                    format!("{:.4e}", f.max_abs_error_rad),
-                    format!("{:.4e}", f.mean_abs_error_rad),
-                    format!("{:.4e}", f.max_abs_estimation_error_v),
-                    format!("{:.4e}", f.max_abs_estimation_error_after_0p5_v),
-                    format!("{:.3}", f.max_abs_voltage_v),
-                    f.saturated_samples.to_string(),
-                    j.deadline_misses.to_string(),
-                ]
-            })
-            .collect(),
+    let mut t = Table::new(vec![
+        Column::markdown("joint").text("joint", 5),
+        Column::markdown("max abs e (rad)").text("max|e| rad", 13),
+        Column::markdown("mean abs e (rad)").text("mean|e| rad", 13),
+        Column::markdown("max abs(F - F^) (V)").text("max|F-F^| V", 14),
+        Column::markdown("after 0.5 s (V)"),
+        Column::markdown("max abs v (V)").text("max|v| V", 10),
+        Column::markdown("saturated").text("saturated", 10),
+        Column::markdown("deadline misses").text("misses", 8),
+    ]);
+    for j in joints {
+        let f = &j.figures;
+        t.row([
+            j.joint.to_string(),
+            format!("{:.4e}", f.max_abs_error_rad),
+            format!("{:.4e}", f.mean_abs_error_rad),
+            format!("{:.4e}", f.max_abs_estimation_error_v),
+            format!("{:.4e}", f.max_abs_estimation_error_after_0p5_v),
+            format!("{:.3}", f.max_abs_voltage_v),
+            f.saturated_samples.to_string(),
+            j.deadline_misses.to_string(),
+        ]);
     }
+    t
+}
+
+/// The latency percentiles (us) of a run; the terminal shows an empty histogram as `-`.
+fn latency_table(latency: &Latencies) -> Table {
+    let mut t = Table::new(
+        std::iter::once(Column::markdown("").text_left("latency (us)", 20))
+            .chain(
+                ["count", "p50", "p90", "p99", "p99.9", "p99.99", "max"]
+                    .map(|h| Column::markdown(h).text(h, 9)),
+            )
+            .collect(),
+    );
+    for (name, l) in latencies(latency) {
+        let cells = std::iter::once(name.to_string()).chain(latency_cells(l));
+        if l.count == 0 {
+            t.row_shown_as(cells, [name, "-"]);
+        } else {
+            t.row(cells);
+        }
+    }
+    t
 }
 
 /// The three latencies of a run, named as the reports name them.
-fn latencies(s: &Summary) -> [(&'static str, &LatencySummary); 3] {
+fn latencies(l: &Latencies) -> [(&'static str, &LatencySummary); 3] {
     [
-        ("controller compute", &s.latency_ns.controller_compute),
-        ("round trip", &s.latency_ns.round_trip),
-        ("wake-up lateness", &s.latency_ns.wake_jitter),
+        ("controller compute", &l.controller_compute),
+        ("round trip", &l.round_trip),
+        ("wake-up lateness", &l.wake_jitter),
     ]
 }
 
@@ -195,19 +168,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             r.commands, r.handshakes, r.spurious_wakeups, r.events_dropped
         );
     }
-    let _ = writeln!(
-        o,
-        "\n{:<20} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
-        "latency (us)", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max"
-    );
-    for (name, l) in latencies(s) {
-        if l.count == 0 {
-            let _ = writeln!(o, "{name:<20} {:>9}", "-");
-            continue;
-        }
-        let cells = latency_cells(l).map(|c| format!("{c:>9}")).join(" ");
-        let _ = writeln!(o, "{name:<20} {cells}");
-    }
+    let _ = write!(o, "\n{}", latency_table(&s.latency_ns).text());
     let events: Vec<&FaultReport> = s
         .faults
         .iter()
@@ -361,13 +322,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, s.rejected_commands, s.late_commands, s.clamped_commands
     );
     let _ = writeln!(o, "## Latency (us)\n");
-    let _ = writeln!(
-        o,
-        "| | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|"
-    );
-    for (name, l) in latencies(s) {
-        let _ = writeln!(o, "| {name} | {} |", latency_cells(l).join(" | "));
-    }
+    let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());
     let events: Vec<&FaultReport> = s
         .faults
         .iter()
@@ -458,6 +413,45 @@ mod tests {
             );
         }
         let table = joint_table(&joints);
+        assert_eq!(table.text(), text);
+        assert_eq!(table.markdown(), md);
+    }
+
+    /// The latency table prints what both reports printed by hand before [`Table`].
+    #[test]
+    fn latency_table_prints_as_the_reports_did() {
+        let l = LatencySummary {
+            count: 3000,
+            p50: 1500,
+            p90: 2500,
+            p99: 9100,
+            p99_9: 41_000,
+            p99_99: 52_000,
+            max: 52_049,
+        };
+        let latency = Latencies {
+            controller_compute: l,
+            round_trip: l,
+            wake_jitter: LatencySummary::default(),
+        };
+        let mut text = format!(
+            "{:<20} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+            "latency (us)", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max"
+        );
+        let mut md = "| | count | p50 | p90 | p99 | p99.9 | p99.99 | max |\n|---|---|---|---|---|---|---|---|\n".to_string();
+        for (name, l) in latencies(&latency) {
+            let cells = latency_cells(l);
+            if l.count == 0 {
+                text += &format!("{name:<20} {:>9}\n", "-");
+            } else {
+                text += &format!(
+                    "{name:<20} {}\n",
+                    cells.clone().map(|c| format!("{c:>9}")).join(" ")
+                );
+            }
+            md += &format!("| {name} | {} |\n", cells.join(" | "));
+        }
+        let table = latency_table(&latency);
         assert_eq!(table.text(), text);
         assert_eq!(table.markdown(), md);
     }

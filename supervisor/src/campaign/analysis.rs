@@ -6,6 +6,7 @@ use super::record::{RunRecord, Verdict};
 use super::spec::{Campaign, Distribution};
 use super::{CampaignError, Results, CAMPAIGN_JSON};
 use crate::plots::{axis_range, PALETTE};
+use crate::table::{Column, Table};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use shared_types::JOINTS;
@@ -317,69 +318,79 @@ fn markdown(
     }
     let _ = writeln!(o, "A run **tracks** when it neither diverges nor limit-cycles (some joint at +/-u_max on more than {} % of its commands) and every joint's max |e| stays within {} rad.\n", 100.0 * shared_types::run_dir::LIMIT_CYCLE_SHARE, s.tracks_max_error_rad);
     if !c.dims.is_empty() {
-        let _ = writeln!(o, "## Drawn\n\n| key | distribution |\n|---|---|");
+        let mut t = Table::new(["key", "distribution"].map(Column::markdown).into());
         for d in &c.dims {
-            let _ = writeln!(o, "| `{}` | {} |", d.key, law_text(&d.law));
+            t.row([format!("`{}`", d.key), law_text(&d.law)]);
         }
+        let _ = write!(o, "## Drawn\n\n{}", t.markdown());
         o.push('\n');
     }
     if !c.grid.is_empty() {
-        let _ = writeln!(o, "## Crossed\n\n| key | values |\n|---|---|");
+        let mut t = Table::new(["key", "values"].map(Column::markdown).into());
         for g in &c.grid {
-            let _ = writeln!(o, "| `{}` | {} |", g.key, g.labels.join(", "));
+            t.row([format!("`{}`", g.key), g.labels.join(", ")]);
         }
+        let _ = write!(o, "## Crossed\n\n{}", t.markdown());
         o.push('\n');
     }
-    let _ = writeln!(o, "## Verdicts\n\n| group | runs | tracks | off track | limit cycle | diverged |\n|---|---:|---:|---:|---:|---:|");
+    let mut t = Table::new(
+        std::iter::once(Column::markdown("group"))
+            .chain(
+                ["runs", "tracks", "off track", "limit cycle", "diverged"]
+                    .map(|h| Column::markdown(h).right()),
+            )
+            .collect(),
+    );
     for cs in &results.cells {
-        let _ = writeln!(
-            o,
-            "| {} | {} | {} | {} | {} | {} |",
-            cs.group,
-            cs.runs,
+        t.row([
+            cs.group.clone(),
+            cs.runs.to_string(),
             share(cs.tracks, cs.runs),
             share(cs.off_track, cs.runs),
             share(cs.limit_cycle, cs.runs),
-            share(cs.diverged, cs.runs)
-        );
+            share(cs.diverged, cs.runs),
+        ]);
     }
+    let _ = write!(o, "## Verdicts\n\n{}", t.markdown());
     let _ = writeln!(
         o,
         "\n## Figures (median / p95 / worst, over the runs that did not diverge)\n"
     );
-    let _ = write!(o, "| metric |");
-    for cs in &results.cells {
-        let _ = write!(o, " {} |", cs.group);
-    }
-    let _ = write!(o, "\n|---|");
-    for _ in &results.cells {
-        let _ = write!(o, "---|");
-    }
-    o.push('\n');
-    for (m, _) in METRICS.iter().enumerate() {
-        let _ = write!(o, "| {} |", METRICS[m].0.replace('|', "\\|"));
-        for cs in &results.cells {
+    let mut t = Table::new(
+        std::iter::once(Column::markdown("metric"))
+            .chain(
+                results
+                    .cells
+                    .iter()
+                    .map(|cs| Column::markdown(cs.group.as_str())),
+            )
+            .collect(),
+    );
+    for (m, (name, _)) in METRICS.iter().enumerate() {
+        let stats = results.cells.iter().map(|cs| {
             let st = &cs.metrics[m];
-            let _ = write!(
-                o,
-                " {:.3e} / {:.3e} / {:.3e} |",
-                st.median, st.p95, st.worst
-            );
-        }
-        o.push('\n');
+            format!("{:.3e} / {:.3e} / {:.3e}", st.median, st.p95, st.worst)
+        });
+        t.row(std::iter::once(name.replace('|', "\\|")).chain(stats));
     }
-    let _ = writeln!(o, "\n## Worst runs\n\nEach is a session file; `supervisor run FILE` reproduces its figures (its header lists what the run drew).\n\n| group | file | run | verdict | max \\|e\\| (rad) |\n|---|---|---:|---|---:|");
+    let _ = write!(o, "{}", t.markdown());
+    let mut t = Table::new(vec![
+        Column::markdown("group"),
+        Column::markdown("file"),
+        Column::markdown("run").right(),
+        Column::markdown("verdict"),
+        Column::markdown("max \\|e\\| (rad)").right(),
+    ]);
     for w in worst {
-        let _ = writeln!(
-            o,
-            "| {} | `{}` | {} | {} | {:.4e} |",
-            w.group,
-            w.file,
-            w.run,
-            w.verdict.name(),
-            w.max_abs_error_rad
-        );
+        t.row([
+            w.group.to_string(),
+            format!("`{}`", w.file),
+            w.run.to_string(),
+            w.verdict.name().to_string(),
+            format!("{:.4e}", w.max_abs_error_rad),
+        ]);
     }
+    let _ = write!(o, "\n## Worst runs\n\nEach is a session file; `supervisor run FILE` reproduces its figures (its header lists what the run drew).\n\n{}", t.markdown());
     let _ = writeln!(o, "\n## How it ran\n");
     match &results.speed {
         Some(sp) => {
