@@ -1,6 +1,8 @@
 //! `plant-proc dynamics` against Pinocchio's values for all 20 states of
 //! tests/fixtures/dynamics.json.
 
+mod common;
+
 use serde_json::Value;
 use std::process::Command;
 
@@ -11,16 +13,8 @@ const REFERENCE: &str = concat!(
 
 #[test]
 fn dynamics_command_agrees_with_pinocchio_to_1e_9() {
-    let out = Command::new(env!("CARGO_BIN_EXE_plant-proc"))
-        .args(["dynamics", "--states", REFERENCE])
-        .output()
-        .expect("run plant-proc");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let ours: Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    let stdout = common::plant_proc_stdout(["dynamics", "--states", REFERENCE]);
+    let ours: Value = serde_json::from_slice(&stdout).expect("JSON on stdout");
     let theirs: Value =
         serde_json::from_str(&std::fs::read_to_string(REFERENCE).expect("reference"))
             .expect("JSON");

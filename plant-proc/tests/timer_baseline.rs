@@ -1,25 +1,23 @@
 //! `plant-proc timer-baseline`: the bare timer loop that `supervisor bench` compares against,
 //! run as the real process.
 
+mod common;
+
 use serde_json::Value;
-use std::process::Command;
+use std::ffi::OsStr;
 
 fn baseline(session: &str, busy_threads: usize) -> Value {
     let dir = tempfile::tempdir().expect("scratch dir");
     let path = dir.path().join("session.toml");
     std::fs::write(&path, session).expect("session file");
-    let out = Command::new(env!("CARGO_BIN_EXE_plant-proc"))
-        .args(["timer-baseline", "--config"])
-        .arg(&path)
-        .args(["--busy-threads", &busy_threads.to_string()])
-        .output()
-        .expect("run plant-proc");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+    let stdout = common::plant_proc_stdout([
+        OsStr::new("timer-baseline"),
+        OsStr::new("--config"),
+        path.as_os_str(),
+        OsStr::new("--busy-threads"),
+        OsStr::new(&busy_threads.to_string()),
+    ]);
+    serde_json::from_slice(&stdout).expect("JSON on stdout")
 }
 
 /// The misses counted agree with the wake-up lateness recorded for every period: a period is a

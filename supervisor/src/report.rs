@@ -169,11 +169,7 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
         );
     }
     let _ = write!(o, "\n{}", latency_table(&s.latency_ns).text());
-    let events: Vec<&FaultReport> = s
-        .faults
-        .iter()
-        .filter(|f| !matches!(f, FaultReport::Configured { .. }))
-        .collect();
+    let (_, events) = fault_reports(s);
     if !events.is_empty() {
         let _ = writeln!(o, "\nfaults:");
         for f in events {
@@ -192,6 +188,13 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     }
     let _ = writeln!(o, "run directory: {run_dir}");
     o
+}
+
+/// The faults the session configured, and what happened during the run.
+fn fault_reports(s: &Summary) -> (Vec<&FaultReport>, Vec<&FaultReport>) {
+    s.faults
+        .iter()
+        .partition(|f| matches!(f, FaultReport::Configured { .. }))
 }
 
 fn grants_text(g: &Grants) -> String {
@@ -323,16 +326,7 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     );
     let _ = writeln!(o, "## Latency (us)\n");
     let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());
-    let events: Vec<&FaultReport> = s
-        .faults
-        .iter()
-        .filter(|f| !matches!(f, FaultReport::Configured { .. }))
-        .collect();
-    let configured: Vec<&FaultReport> = s
-        .faults
-        .iter()
-        .filter(|f| matches!(f, FaultReport::Configured { .. }))
-        .collect();
+    let (configured, events) = fault_reports(s);
     if !s.faults.is_empty() {
         let _ = writeln!(o, "\n## Faults\n");
         for f in configured.iter().chain(events.iter()) {

@@ -138,6 +138,19 @@ pub fn max_e(s: &Value, j: usize) -> f64 {
         .expect("max_abs_error_rad")
 }
 
+/// Every joint's max |e| in summary `s` is, to the bit, the reference's (the in-process
+/// loop's figures for the same session): nothing the test did disturbed the run.
+pub fn assert_undisturbed(s: &Value, reference: &[shared_types::run_dir::JointFigures]) {
+    for (j, f) in reference.iter().enumerate() {
+        assert_eq!(
+            max_e(s, j),
+            f.max_abs_error_rad,
+            "joint {} disturbed",
+            j + 1
+        );
+    }
+}
+
 /// trace.csv of a run directory: the header and the rows, each field as written. Every row
 /// must also read back as the shared row type, as any reader gets it.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {

@@ -335,12 +335,5 @@ fn plant_rejects_bad_commands_from_a_rogue_publisher() {
         ..Default::default()
     };
     let reference = run_in_process(&cfg).expect("in-process").figures();
-    for (j, f) in reference.iter().enumerate() {
-        assert_eq!(
-            max_e(&s, j),
-            f.max_abs_error_rad,
-            "joint {} disturbed",
-            j + 1
-        );
-    }
+    assert_undisturbed(&s, &reference);
 }

@@ -327,14 +327,7 @@ fn a_rogue_flood_is_refused_and_changes_nothing() {
     })
     .expect("in-process")
     .figures();
-    for (j, f) in reference.iter().enumerate() {
-        assert_eq!(
-            max_e(&s, j),
-            f.max_abs_error_rad,
-            "joint {} disturbed",
-            j + 1
-        );
-    }
+    assert_undisturbed(&s, &reference);
 }
 
 /// The plant itself stopped (SIGSTOP) for 0.3 s: a plant that stood still slips its schedule,
