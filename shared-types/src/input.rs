@@ -184,8 +184,8 @@ mod tests {
 
     #[test]
     fn only_regular_files_within_the_cap_are_read() {
-        let dir = std::env::temp_dir().join(format!("shared-types-input-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("dir");
+        let scratch = tempfile::tempdir().expect("scratch dir");
+        let dir = scratch.path();
         let ok = dir.join("ok");
         std::fs::write(&ok, "0123456789abcdef").expect("write");
         assert_eq!(
@@ -209,8 +209,7 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("character device"), "{e}");
-        let e = read_text(&dir, SMALL).unwrap_err().to_string();
+        let e = read_text(dir, SMALL).unwrap_err().to_string();
         assert!(e.contains("a directory"), "{e}");
-        std::fs::remove_dir_all(&dir).expect("clean up");
     }
 }

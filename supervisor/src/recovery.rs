@@ -95,25 +95,18 @@ mod tests {
     use super::*;
 
     fn trace(rows: &[(f64, f64, bool)]) -> Trace {
-        let mut text = String::from("t_s");
+        let mut columns = vec![(
+            TIME_COLUMN.to_string(),
+            rows.iter().map(|r| r.0).collect::<Vec<f64>>(),
+        )];
         for j in 1..=JOINTS {
-            text.push_str(&format!(",e{j}_rad,saturated{j}"));
+            columns.push((JointColumn::E.name(j), rows.iter().map(|r| r.1).collect()));
+            columns.push((
+                JointColumn::Saturated.name(j),
+                rows.iter().map(|r| f64::from(u8::from(r.2))).collect(),
+            ));
         }
-        text.push('\n');
-        for (t, e, sat) in rows {
-            text.push_str(&format!("{t}"));
-            for _ in 0..JOINTS {
-                text.push_str(&format!(",{e},{}", u8::from(*sat)));
-            }
-            text.push('\n');
-        }
-        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let path = std::env::temp_dir().join(format!("recovery-{}-{n}.csv", std::process::id()));
-        std::fs::write(&path, text).expect("write trace");
-        let t = Trace::read(&path).expect("trace");
-        let _ = std::fs::remove_file(&path);
-        t
+        Trace::from_columns(columns).expect("columns of one length")
     }
 
     #[test]
