@@ -17,6 +17,7 @@ never waits for it. A SIGKILLed monitor leaves a dead node that the next iceoryx
 creation, or the supervisor at the session's end, removes.
 """
 
+import csv as csvlib
 import ctypes
 import gc
 import os
@@ -248,30 +249,34 @@ class _View:
 
 
 class _Csv:
-    """Every received sample and command, one row each, floats in shortest round-trip form."""
+    """Every received sample and command, one row each, floats in shortest round-trip form
+    (what `str` of a float gives), written with the standard library's csv module."""
 
     def __init__(self, path: str) -> None:
         self.path = path
-        self.file = open(path, "w", buffering=1 << 16)
+        self.file = open(path, "w", buffering=1 << 16, newline="")
+        self.writer = csvlib.writer(self.file, lineterminator="\n")
         cols = ["record", "cycle", "recv_ns", "t_s"]
         for j in range(1, JOINTS + 1):
             cols += [f"q{j}_rad", f"qd{j}_rad_s", f"ia{j}_a"]
-        cols += ["joint", "v_v", "f_hat_v", "saturated"]
-        self.file.write(",".join(cols) + "\n")
-        self.empty_sample_tail = ",,,,"
-        self.empty_command_head = "," * (1 + 3 * JOINTS)
+        self.command_cols = ["joint", "v_v", "f_hat_v", "saturated"]
+        self.writer.writerow(cols + self.command_cols)
+        self.empty_sample_tail = [""] * len(self.command_cols)
+        self.empty_command_head = [""] * (1 + 3 * JOINTS)
         self.rows = 0
 
     def sample(self, s, recv_ns: int) -> None:
         q, qd, ia = s.q_rad, s.qd_rad_s, s.ia_a
-        joints = ",".join(f"{q[j]!r},{qd[j]!r},{ia[j]!r}" for j in range(JOINTS))
-        self.file.write(f"sample,{s.cycle},{recv_ns},{s.t_s!r},{joints}{self.empty_sample_tail}\n")
+        row = ["sample", s.cycle, recv_ns, s.t_s]
+        for j in range(JOINTS):
+            row += [q[j], qd[j], ia[j]]
+        self.writer.writerow(row + self.empty_sample_tail)
         self.rows += 1
 
     def command(self, c, recv_ns: int) -> None:
-        self.file.write(
-            f"command,{c.cycle},{recv_ns}{self.empty_command_head},{c.joint + 1},"
-            f"{c.voltage_v!r},{c.f_hat_v!r},{c.saturated}\n"
+        self.writer.writerow(
+            ["command", c.cycle, recv_ns, *self.empty_command_head,
+             c.joint + 1, c.voltage_v, c.f_hat_v, c.saturated]
         )
         self.rows += 1
 
@@ -398,15 +403,24 @@ def attach(
     return 0
 
 
+def _drain(sub, payload_t):
+    """Yields each payload waiting on `sub`, copied out, its sample released at once."""
+    memmove = ctypes.memmove
+    addressof = ctypes.addressof
+    size = ctypes.sizeof(payload_t)
+    while True:
+        smp = sub.receive()
+        if smp is None:
+            return
+        payload = payload_t()
+        memmove(addressof(payload), smp.payload_ptr, size)
+        smp.delete()
+        yield payload
+
+
 def _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
           attached_at, seconds, refresh_hz, poll_ms) -> None:
     """Drains both queues every `poll_ms` until the end; redraws and flushes the CSV."""
-    sample_t = messages.PlantSample
-    command_t = messages.JointCommand
-    memmove = ctypes.memmove
-    addressof = ctypes.addressof
-    sample_size = ctypes.sizeof(sample_t)
-    command_size = ctypes.sizeof(command_t)
     poll_s = max(poll_ms, 0.0) * 1e-3
     refresh_s = 1.0 / refresh_hz if refresh_hz > 0 else float("inf")
     end = attached_at + seconds if seconds is not None else float("inf")
@@ -415,27 +429,14 @@ def _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
     publishers = subscribers = 0
     ended = False
     while not stop:
-        # Drain both queues; copy each payload out and release the sample at once.
-        while True:
-            smp = state_sub.receive()
-            if smp is None:
-                break
-            s = sample_t()
-            memmove(addressof(s), smp.payload_ptr, sample_size)
-            smp.delete()
+        for s in _drain(state_sub, messages.PlantSample):
             recv_ns = _monotonic_ns()
             view.on_sample(s, recv_ns)
             if csv is not None:
                 csv.sample(s, recv_ns)
             if s.flags & (SAMPLE_FINAL | SAMPLE_INTERRUPTED):
                 ended = True
-        while True:
-            smp = command_sub.receive()
-            if smp is None:
-                break
-            c = command_t()
-            memmove(addressof(c), smp.payload_ptr, command_size)
-            smp.delete()
+        for c in _drain(command_sub, messages.JointCommand):
             view.on_command(c)
             if csv is not None and c.kind == COMMAND_VOLTAGE:
                 csv.command(c, _monotonic_ns())
