@@ -17,5 +17,6 @@ pub mod replay;
 pub mod report;
 pub mod run;
 pub mod stats;
+mod table;
 pub mod trace;
 pub mod watch;
