@@ -5,9 +5,9 @@
 //! It runs in the supervisor, off the plant's core, in two threads with iceoryx2 ports of
 //! their own. The outbound thread is woken by the plant's own sample notification (or, when
 //! the plant does not notify, paced at the control period), so every sample goes out within
-//! a wake-up of its publish. Its subscriber holds 50 ms of samples with safe overflow, and
-//! every Zenoh put drops rather than blocks on a full queue: a slow network or reader loses
-//! frames, never a plant deadline.
+//! a wake-up of its publish. Its subscriber holds 50 ms of samples with safe overflow, so a
+//! put that waits for room on a busy network delays frames, and a network slower than that
+//! for longer loses them at this subscriber: never a plant deadline.
 //!
 //! Zenoh 1.9 is used directly rather than iceoryx2's link crates: the README gives the
 //! measurements behind that choice.
@@ -30,11 +30,16 @@ use zenoh::Wait;
 /// Why the link could not be set up or went down.
 #[derive(Debug, thiserror::Error)]
 pub enum LinkError {
-    /// The Zenoh configuration file is missing or invalid.
-    #[error("invalid link.zenoh_config = {path}: {source}")]
+    /// The Zenoh configuration file cannot be read.
+    #[error(transparent)]
+    Read(#[from] shared_types::input::ReadError),
+    /// The Zenoh configuration file is not one Zenoh accepts.
+    #[error("invalid link.zenoh_config = {path}: {message}")]
     Config {
         /// The file.
         path: PathBuf,
+        /// What Zenoh said, without its source location.
+        message: String,
         /// What Zenoh said.
         #[source]
         source: zenoh::Error,
@@ -61,15 +66,32 @@ impl LinkError {
     }
 }
 
+/// A Zenoh configuration file: JSON5, at most this big.
+const ZENOH_CONFIG_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "Zenoh configuration (link.zenoh_config)",
+    max_bytes: 1 << 20,
+};
+
 /// Reads a Zenoh configuration file (JSON5), or Zenoh's defaults without one.
 pub fn zenoh_config(path: Option<&Path>) -> Result<zenoh::Config, LinkError> {
-    match path {
-        Some(p) => zenoh::Config::from_file(p).map_err(|source| LinkError::Config {
+    let Some(p) = path else {
+        return Ok(zenoh::Config::default());
+    };
+    let text = shared_types::input::read_text(p, ZENOH_CONFIG_FILE)?;
+    zenoh::Config::from_json5(&text).map_err(|source| {
+        // Zenoh's messages end with the Rust source line they came from.
+        let full = source.to_string();
+        let message = match full.rsplit_once(" at ") {
+            Some((m, at)) if at.contains(".rs:") => m.to_string(),
+            _ => full,
+        };
+        LinkError::Config {
             path: p.to_path_buf(),
+            // One line: the JSON5 parser draws its position over several.
+            message: message.split_whitespace().collect::<Vec<_>>().join(" "),
             source,
-        }),
-        None => Ok(zenoh::Config::default()),
-    }
+        }
+    })
 }
 
 /// Opens a Zenoh session with the configuration at `path` (Zenoh's defaults without one).
@@ -79,14 +101,31 @@ pub fn open_zenoh(path: Option<&Path>) -> Result<zenoh::Session, LinkError> {
         .map_err(LinkError::zenoh_err("open session"))
 }
 
-/// A publisher that never blocks the caller: on a full queue the frame is dropped, and it is
-/// sent at once rather than batched (one frame per cycle is the traffic).
+/// What a publisher does when Zenoh's queue towards a peer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WhenFull {
+    /// Wait for room (bounded by Zenoh's `wait_before_close`): for host A's outbound
+    /// streams, whose thread is not the plant's and whose iceoryx2 subscriber buffers 50 ms
+    /// of samples meanwhile, so that a busy machine delays frames instead of losing them.
+    Wait,
+    /// Drop the frame: for a remote controller's commands, where a late command is as
+    /// missed as a lost one.
+    Drop,
+}
+
+/// A publisher of frames, sent at once rather than batched (one frame per cycle is the
+/// traffic).
 pub fn frame_publisher(
     z: &zenoh::Session,
     key: String,
+    when_full: WhenFull,
 ) -> Result<zenoh::pubsub::Publisher<'static>, LinkError> {
+    let congestion = match when_full {
+        WhenFull::Wait => CongestionControl::Block,
+        WhenFull::Drop => CongestionControl::Drop,
+    };
     z.declare_publisher(key.clone())
-        .congestion_control(CongestionControl::Drop)
+        .congestion_control(congestion)
         .express(true)
         .wait()
         .map_err(LinkError::zenoh_err(format!("declare publisher {key}")))
@@ -333,9 +372,9 @@ fn outbound(
         services::event_service(&node, &names.state_event(), Role::Open(OPEN_TIMEOUT))?;
     let woken = EventWait::new(&state_event)?;
     latest.subscribed.store(true, Ordering::Release);
-    let state_out = frame_publisher(z, keys.state())?;
-    let command_out = frame_publisher(z, keys.command())?;
-    let resume_out = frame_publisher(z, keys.resume())?;
+    let state_out = frame_publisher(z, keys.state(), WhenFull::Wait)?;
+    let command_out = frame_publisher(z, keys.command(), WhenFull::Wait)?;
+    let resume_out = frame_publisher(z, keys.resume(), WhenFull::Wait)?;
     let mut last_cycle: Option<u64> = None;
     let mut ended = false;
     while !ended && !stop.load(Ordering::Relaxed) {

@@ -423,6 +423,31 @@ pub const BAD_INPUTS: &[BadInput] = &[
         is_file: false,
         needles: &["fault[3].joint", "kill number 4", "max_restarts = 3"],
     },
+    BadInput {
+        input: "--domain a/b",
+        is_file: false,
+        needles: &["--domain (domain)", "a/b", "ASCII letters"],
+    },
+    BadInput {
+        input: "--link tcp",
+        is_file: false,
+        needles: &["--link", "tcp", "not a link"],
+    },
+    BadInput {
+        input: "--remote-joint 2",
+        is_file: false,
+        needles: &["link.remote_joints", "[2]", "needs link.kind"],
+    },
+    BadInput {
+        input: "--link zenoh --remote-joint 4",
+        is_file: false,
+        needles: &["link.remote_joints[0]", "4", "joint from 1 to 3"],
+    },
+    BadInput {
+        input: "[link]\nkind = \"zenoh\"\nzenoh_config = \"/nonexistent/nafc.json5\"",
+        is_file: true,
+        needles: &["link.zenoh_config", "/nonexistent/nafc.json5"],
+    },
 ];
 
 /// The first line of a message, with the scratch directory replaced so the table is stable.

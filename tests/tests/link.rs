@@ -278,35 +278,45 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
 }
 
 #[test]
-fn bad_link_input_is_refused_before_anything_starts() {
-    let _ipc = ipc_lock();
+fn bad_watch_and_join_input_exits_2_before_anything_starts() {
+    // `supervisor run`'s link keys are among the README's bad-input cases (shutdown.rs).
     let dir = scratch_dir("link_bad_input");
     let out_dir = dir.join("never");
     let out_arg = out_dir.display().to_string();
-    let cases: [(&[&str], &str); 6] = [
-        (&["run", "--link", "tcp"], "--link"),
-        (&["run", "--remote-joint", "2"], "link.remote_joints"),
+    let cases: [(&[&str], &str); 5] = [
         (
-            &["run", "--link", "zenoh", "--remote-joint", "4"],
-            "link.remote_joints[0]",
+            &["join", "abc", "--joint", "2", "--link", "none"],
+            "--link = none",
         ),
-        (&["run", "--domain", "a/b"], "domain"),
         (
-            &["run", "--link=zenoh=/nonexistent/nafc.json5"],
-            "link.zenoh_config",
+            &["join", "abc", "--joint", "5", "--link", "zenoh"],
+            "--joint = 5",
         ),
-        (&["join", "abc", "--joint", "2", "--link", "none"], "--link"),
+        (
+            &[
+                "join",
+                "abc",
+                "--joint",
+                "2",
+                "--link=zenoh=/nonexistent/b.json5",
+            ],
+            "/nonexistent/b.json5",
+        ),
+        (&["watch", "abc", "--domain", "a b"], "--domain"),
+        (&["watch", "abc", "--seconds", "0"], "--seconds = 0"),
     ];
-    for (args, key) in cases {
+    for (args, needle) in cases {
         let mut all = args.to_vec();
-        if args[0] == "run" {
+        if args[0] == "join" {
             all.extend(["--out", &out_arg]);
         }
         let out = supervisor(&all);
         assert_exit(&out, 2);
         let err = String::from_utf8_lossy(&out.stderr);
-        let first = err.lines().next().unwrap_or("");
-        assert!(first.contains(key), "{args:?}: {err}");
+        assert!(
+            err.lines().next().unwrap_or("").contains(needle),
+            "{args:?}: {err}"
+        );
         assert!(!out_dir.exists(), "{args:?} created the run directory");
     }
 }
