@@ -12,6 +12,8 @@
 //! Zenoh 1.9 is used directly rather than iceoryx2's link crates: the README gives the
 //! measurements behind that choice.
 
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::ipc;
 use shared_types::config::LinkKind;
 use shared_types::link::{self, FrameHeader, LinkKeys};
 use shared_types::messages::{CommandKind, JointCommand, SAMPLE_FINAL, SAMPLE_INTERRUPTED};
@@ -485,7 +487,11 @@ fn inbound(
     else {
         return Ok((0, 0));
     };
-    let publisher = services::publisher(&command)?;
+    // One publisher per remote controller process and joint: the plant binds a joint to a
+    // publisher, so a restarted controller on host B (a new pid) must reach it through a
+    // new one, to be answered with the joint's record as a local one would be.
+    let mut publishers: [Option<(u32, Publisher<ipc::Service, JointCommand, ()>)>; JOINTS] =
+        std::array::from_fn(|_| None);
     let command_event =
         services::event_service(&node, &names.command_event(), Role::Open(OPEN_TIMEOUT))?;
     let notifier = services::notifier(&command_event)?;
@@ -513,6 +519,21 @@ fn inbound(
             .then(|| latest.cycle.load(Ordering::Acquire));
         let Some(mut c) = admit_remote(&sample.payload().to_bytes(), remote, current) else {
             refused += 1;
+            continue;
+        };
+        let j = c.joint as usize;
+        let handshake = c.kind() != Some(CommandKind::Voltage);
+        match &publishers[j] {
+            Some((remote_pid, _)) if *remote_pid == c.pid => {}
+            // A new controller process announces itself: a new port for it.
+            _ if handshake => publishers[j] = Some((c.pid, services::publisher(&command)?)),
+            // Voltages from a process that has not (or no longer) said Ready.
+            _ => {
+                refused += 1;
+                continue;
+            }
+        }
+        let Some((_, publisher)) = &publishers[j] else {
             continue;
         };
         c.pid = pid;

@@ -320,3 +320,84 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
         assert!(!out_dir.exists(), "{args:?} created the run directory");
     }
 }
+
+#[test]
+fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("remote_restart");
+    let (a, b) = zenoh_configs(&dir);
+    let run_dir = dir.join("run");
+    let join_dir = dir.join("join");
+    let hosta = domain("ka");
+    let hostb = domain("kb");
+    let mut run = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "lockstep",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "3",
+        ])
+        .args(["--domain", &hosta, "--remote-joint", "2"])
+        .arg(format!("--link=zenoh={}", a.display()))
+        .arg("--out")
+        .arg(&run_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start session");
+    let session = session_of(&mut run);
+    let mut join = Command::new(bin("supervisor"))
+        .args([
+            "join", &session, "--joint", "2", "--domain", &hostb, "--json",
+        ])
+        .arg(format!("--link=zenoh={}", b.display()))
+        .arg("--out")
+        .arg(&join_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("join");
+    // Once the joined controller has run a while, SIGKILL it.
+    let started = std::time::Instant::now();
+    let victim = loop {
+        let pids = stack_tests::child_pids(join.id());
+        if let Some(&pid) = pids.first() {
+            break pid;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no controller under join"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    std::thread::sleep(Duration::from_millis(800));
+    // SAFETY: kill on a pid of the test's own grandchild.
+    unsafe { libc::kill(victim as libc::pid_t, libc::SIGKILL) };
+    let out = join.wait_with_output().expect("join ends");
+    assert_exit(&out, 0);
+    let j = json(&out.stdout);
+    assert_eq!(j["session_state"], "ended", "{j}");
+    assert_eq!(u(&j, "restarts"), 1, "{j}");
+    let status = run.wait().expect("session");
+    assert!(status.success(), "{status}");
+    let s = summary(&run_dir);
+    assert_eq!(s["cycles_run"], 3000);
+    // The replacement resumed from the plant's record, which crossed the link.
+    assert!(u(&s["link"], "resume_frames") >= 1, "{}", s["link"]);
+    let resumed = std::fs::read_dir(&join_dir)
+        .expect("join dir")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+        .filter_map(|e| std::fs::read_to_string(e.path()).ok())
+        .filter_map(|t| serde_json::from_str::<Value>(&t).ok())
+        .any(|r| r["resumed_joints"] == serde_json::json!([2]));
+    assert!(
+        resumed,
+        "no controller result on host B says it resumed joint 2"
+    );
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
