@@ -927,3 +927,68 @@ fn monitor_killed_mid_session_disturbs_nothing_and_leaves_nothing() {
         &[base_session, session, format!("monitor-{monitor_pid}")],
     );
 }
+
+/// The monitor finds a session in its iceoryx2 domain only (`--domain`, as the stack builds
+/// the domain's configuration), and reads every sample there.
+#[test]
+fn monitor_follows_a_session_in_another_domain() {
+    let _ipc = ipc_lock();
+    let _venv = ensure_venv();
+    let dir = scratch_dir("py_domain");
+    let run = dir.join("run");
+    let mut child = Command::new(bin("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "3",
+            "--domain",
+            "nafc-test-py",
+        ])
+        .arg("--out")
+        .arg(&run)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start supervisor");
+    let session = session_of(&mut child);
+    let monitor = |args: &[&str]| {
+        Command::new(venv_dir().join("bin").join("nafc-monitor"))
+            .args(args)
+            .output()
+            .expect("nafc-monitor")
+    };
+    // Wait for the services, then list both domains.
+    let start = Instant::now();
+    let listed = loop {
+        let out = monitor(&["sessions", "--domain", "nafc-test-py"]);
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        if text.contains(&session) || start.elapsed() > Duration::from_secs(10) {
+            break text;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(listed.contains(&session), "{listed}");
+    let default = monitor(&["sessions"]);
+    assert!(!String::from_utf8_lossy(&default.stdout).contains(&session));
+    let out = monitor(&[
+        "attach",
+        &session,
+        "--domain",
+        "nafc-test-py",
+        "--seconds",
+        "1",
+        "--quiet",
+    ]);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{said}");
+    assert!(said.contains("; 0 lost"), "{said}");
+    let status = wait_for(&mut child, "supervisor", Duration::from_secs(30));
+    assert!(status.success(), "{status}");
+}
