@@ -10,9 +10,7 @@
 
 use crate::cli::LinkSpec;
 use crate::launch::{self, controller_args, describe};
-use crate::link::{
-    fetch_session_file, frame_publisher, open_zenoh, FetchError, LinkError, WhenFull,
-};
+use crate::link::{fetch_session_file, frame_publisher, open_zenoh, FetchError, LinkError, Stream};
 use crate::placement;
 use crate::run::{check_run_dir, io_err, utc_now_label, RunError};
 use serde::Serialize;
@@ -411,7 +409,7 @@ fn bridge_out(
     let commands = services::subscriber(&command)?;
     let command_event = services::event_service(&node, &names.command_event(), open)?;
     let woken = EventWait::new(&command_event)?;
-    let out = frame_publisher(z, keys.remote_command(), WhenFull::Drop)?;
+    let out = frame_publisher(z, keys.remote_command(), Stream::Commands)?;
     while !halt.load(Ordering::Relaxed) {
         woken.wait_for(Duration::from_millis(50), "join: wait for a command")?;
         while let Some(c) = commands

@@ -103,32 +103,37 @@ pub fn open_zenoh(path: Option<&Path>) -> Result<zenoh::Session, LinkError> {
         .map_err(LinkError::zenoh_err("open session"))
 }
 
-/// What a publisher does when Zenoh's queue towards a peer is full.
+/// How a stream's frames go out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum WhenFull {
-    /// Wait for room (bounded by Zenoh's `wait_before_close`): for host A's outbound
-    /// streams, whose thread is not the plant's and whose iceoryx2 subscriber buffers 50 ms
-    /// of samples meanwhile, so that a busy machine delays frames instead of losing them.
-    Wait,
-    /// Drop the frame: for a remote controller's commands, where a late command is as
-    /// missed as a lost one.
-    Drop,
+pub enum Stream {
+    /// At once (`express`), waiting for room when Zenoh's queue to a peer is full (bounded
+    /// by its `wait_before_close`): host A's newest sample. The link thread is not the
+    /// plant's, and its iceoryx2 subscriber buffers 50 ms of samples meanwhile, so a busy
+    /// machine delays frames instead of losing them.
+    Now,
+    /// Batched with what else is queued, waiting for room: samples the link is behind on,
+    /// and the copies of the commands (three per cycle). One write per frame cost the link
+    /// thread so much at 10 kHz here that it lost 25-43 % of the samples at its buffer.
+    Queued,
+    /// At once, dropped on a full queue: a remote controller's commands, where a late
+    /// command is as missed as a lost one.
+    Commands,
 }
 
-/// A publisher of frames, sent at once rather than batched (one frame per cycle is the
-/// traffic).
+/// A publisher of one stream's frames.
 pub fn frame_publisher(
     z: &zenoh::Session,
     key: String,
-    when_full: WhenFull,
+    stream: Stream,
 ) -> Result<zenoh::pubsub::Publisher<'static>, LinkError> {
-    let congestion = match when_full {
-        WhenFull::Wait => CongestionControl::Block,
-        WhenFull::Drop => CongestionControl::Drop,
+    let (congestion, express) = match stream {
+        Stream::Now => (CongestionControl::Block, true),
+        Stream::Queued => (CongestionControl::Block, false),
+        Stream::Commands => (CongestionControl::Drop, true),
     };
     z.declare_publisher(key.clone())
         .congestion_control(congestion)
-        .express(true)
+        .express(express)
         .wait()
         .map_err(LinkError::zenoh_err(format!("declare publisher {key}")))
 }
@@ -374,11 +379,20 @@ fn outbound(
         services::event_service(&node, &names.state_event(), Role::Open(OPEN_TIMEOUT))?;
     let woken = EventWait::new(&state_event)?;
     latest.subscribed.store(true, Ordering::Release);
-    let state_out = frame_publisher(z, keys.state(), WhenFull::Wait)?;
-    let command_out = frame_publisher(z, keys.command(), WhenFull::Wait)?;
-    let resume_out = frame_publisher(z, keys.resume(), WhenFull::Wait)?;
+    // Two publishers on the state key: what is queued behind goes batched, the newest at
+    // once, which also flushes the batch (one priority, so the order holds).
+    let state_now = frame_publisher(z, keys.state(), Stream::Now)?;
+    let state_queued = frame_publisher(z, keys.state(), Stream::Queued)?;
+    let command_out = frame_publisher(z, keys.command(), Stream::Queued)?;
+    let resume_out = frame_publisher(z, keys.resume(), Stream::Now)?;
     let mut last_cycle: Option<u64> = None;
     let mut ended = false;
+    let mut put = |publisher: &zenoh::pubsub::Publisher<'static>, frame: &[u8], sent: &mut u64| {
+        match publisher.put(frame.to_vec()).wait() {
+            Ok(()) => *sent += 1,
+            Err(_) => stats.put_errors += 1,
+        }
+    };
     while !ended && !stop.load(Ordering::Relaxed) {
         match pace_ns {
             // The plant does not notify a spinning session's readers: wake at its period.
@@ -386,6 +400,38 @@ fn outbound(
             None => {
                 woken.wait_for(POLL_SLICE, "link: wait for a sample")?;
             }
+        }
+        // Commands first: those of cycle k came before sample k + 1, which flushes them.
+        let header = FrameHeader {
+            cycle: latest.cycle.load(Ordering::Acquire),
+            plant_ns: latest.plant_ns.load(Ordering::Acquire),
+            plant_wall_ns: wall_of(latest.plant_ns.load(Ordering::Acquire)),
+        };
+        while let Some(c) = commands
+            .receive()
+            .map_err(|e| TransportError::new("link: receive command", e))?
+        {
+            let frame = link::encode_command(
+                &c,
+                &FrameHeader {
+                    cycle: c.cycle,
+                    ..header
+                },
+            );
+            put(&command_out, &frame, &mut stats.command_frames);
+        }
+        while let Some(r) = resumes
+            .receive()
+            .map_err(|e| TransportError::new("link: receive resume", e))?
+        {
+            let frame = link::encode_resume(
+                &r,
+                &FrameHeader {
+                    cycle: r.cycle,
+                    ..header
+                },
+            );
+            put(&resume_out, &frame, &mut stats.resume_frames);
         }
         while let Some(s) = samples
             .receive()
@@ -400,52 +446,11 @@ fn outbound(
             latest.plant_ns.store(s.published_ns, Ordering::Release);
             latest.any.store(true, Ordering::Release);
             let frame = link::encode_state(&s, wall_of(s.published_ns));
-            match state_out.put(frame.to_vec()).wait() {
-                Ok(()) => stats.state_frames += 1,
-                Err(_) => stats.put_errors += 1,
-            }
+            // Behind (more samples queued): batch; the newest goes at once.
+            let behind = samples.has_samples().unwrap_or(false);
+            let publisher = if behind { &state_queued } else { &state_now };
+            put(publisher, &frame, &mut stats.state_frames);
             ended |= s.flags & (SAMPLE_FINAL | SAMPLE_INTERRUPTED) != 0;
-        }
-        let header = FrameHeader {
-            cycle: latest.cycle.load(Ordering::Acquire),
-            plant_ns: latest.plant_ns.load(Ordering::Acquire),
-            plant_wall_ns: 0,
-        };
-        let header = FrameHeader {
-            plant_wall_ns: wall_of(header.plant_ns),
-            ..header
-        };
-        while let Some(c) = commands
-            .receive()
-            .map_err(|e| TransportError::new("link: receive command", e))?
-        {
-            let frame = link::encode_command(
-                &c,
-                &FrameHeader {
-                    cycle: c.cycle,
-                    ..header
-                },
-            );
-            match command_out.put(frame.to_vec()).wait() {
-                Ok(()) => stats.command_frames += 1,
-                Err(_) => stats.put_errors += 1,
-            }
-        }
-        while let Some(r) = resumes
-            .receive()
-            .map_err(|e| TransportError::new("link: receive resume", e))?
-        {
-            let frame = link::encode_resume(
-                &r,
-                &FrameHeader {
-                    cycle: r.cycle,
-                    ..header
-                },
-            );
-            match resume_out.put(frame.to_vec()).wait() {
-                Ok(()) => stats.resume_frames += 1,
-                Err(_) => stats.put_errors += 1,
-            }
         }
     }
     Ok(stats)
