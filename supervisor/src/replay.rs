@@ -200,6 +200,9 @@ pub struct Replay {
 pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConfig {
     let mut replay = cfg.clone();
     replay.mode = Mode::Lockstep;
+    // A replay runs on this host alone: a joint recorded on another host gets a local
+    // controller under its recorded timing, like any other.
+    replay.link = shared_types::config::LinkConfig::default();
     replay.faults.retain(|f| {
         !matches!(
             f,

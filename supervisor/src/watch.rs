@@ -527,7 +527,8 @@ fn draw(f: &mut ratatui::Frame, session: &str, source: &str, t: &Tally, rate_hz:
     use ratatui::style::{Modifier, Style};
     use ratatui::widgets::{Block, Paragraph, Row, Table};
     let [head, joints, lat] = Layout::vertical([
-        Constraint::Length(4),
+        // Three lines inside the border.
+        Constraint::Length(5),
         Constraint::Length(JOINTS as u16 + 3),
         Constraint::Min(5),
     ])

@@ -567,7 +567,9 @@ fn check_processes(
             );
         }
         let plan = c.plan(r);
-        let cfg = c.session(&plan)?;
+        let mut cfg = c.session(&plan)?;
+        // The check compares with the in-process loop on this host: no link, every joint here.
+        cfg.link = shared_types::config::LinkConfig::default();
         let dir = opts.out.join(PROCESSES_DIR).join(format!("run-{r:07}"));
         let _ = std::fs::remove_dir_all(&dir);
         let outcome = run_session(&cfg, Some(dir.clone()), false, stop)
