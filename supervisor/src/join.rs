@@ -224,30 +224,27 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
 
     let counts = Arc::new(Counts::default());
     let halt = Arc::new(AtomicBool::new(false));
-    let latencies = {
-        let (session, z, counts, halt) = (
+    // Each bridge thread gets its own handles, and makes its own iceoryx2 ports.
+    let bridge = |name: &str| {
+        (
+            name.to_string(),
             req.session.clone(),
             z.clone(),
             Arc::clone(&counts),
             Arc::clone(&halt),
-        );
-        std::thread::Builder::new()
-            .name("join-in".into())
-            .spawn(move || bridge_in(&session, buffer, &z, &counts, &halt))
-            .map_err(|e| TransportError::new("start bridge thread", e))?
+        )
     };
-    let outbound = {
-        let (session, z, counts, halt) = (
-            req.session.clone(),
-            z.clone(),
-            Arc::clone(&counts),
-            Arc::clone(&halt),
-        );
-        std::thread::Builder::new()
-            .name("join-out".into())
-            .spawn(move || bridge_out(&session, &z, &counts, &halt))
-            .map_err(|e| TransportError::new("start bridge thread", e))?
-    };
+    let spawn_err = |e| TransportError::new("start bridge thread", e);
+    let (name, session, zi, counts_in, halt_in) = bridge("join-in");
+    let latencies = std::thread::Builder::new()
+        .name(name)
+        .spawn(move || bridge_in(&session, buffer, &zi, &counts_in, &halt_in))
+        .map_err(spawn_err)?;
+    let (name, session, zo, counts_out, halt_out) = bridge("join-out");
+    let outbound = std::thread::Builder::new()
+        .name(name)
+        .spawn(move || bridge_out(&session, &zo, &counts_out, &halt_out))
+        .map_err(spawn_err)?;
 
     let exe = launch::executable("controller-proc").map_err(RunError::from)?;
     let joints = [req.joint];

@@ -407,31 +407,23 @@ fn outbound(
             plant_ns: latest.plant_ns.load(Ordering::Acquire),
             plant_wall_ns: wall_of(latest.plant_ns.load(Ordering::Acquire)),
         };
+        let of = |cycle| FrameHeader { cycle, ..header };
         while let Some(c) = commands
             .receive()
             .map_err(|e| TransportError::new("link: receive command", e))?
         {
-            let frame = link::encode_command(
-                &c,
-                &FrameHeader {
-                    cycle: c.cycle,
-                    ..header
-                },
-            );
+            let frame = link::encode_command(&c, &of(c.cycle));
             put(&command_out, &frame, &mut stats.command_frames);
         }
         while let Some(r) = resumes
             .receive()
             .map_err(|e| TransportError::new("link: receive resume", e))?
         {
-            let frame = link::encode_resume(
-                &r,
-                &FrameHeader {
-                    cycle: r.cycle,
-                    ..header
-                },
+            put(
+                &resume_out,
+                &link::encode_resume(&r, &of(r.cycle)),
+                &mut stats.resume_frames,
             );
-            put(&resume_out, &frame, &mut stats.resume_frames);
         }
         while let Some(s) = samples
             .receive()
@@ -455,6 +447,9 @@ fn outbound(
     }
     Ok(stats)
 }
+
+/// A port of the plant's command service.
+type CommandPublisher = Publisher<ipc::Service, JointCommand, ()>;
 
 /// Whether a remote joint's message may go to the plant: a well-formed frame for a remote
 /// joint, a handshake or a voltage with finite values for the cycle the plant published last.
@@ -495,8 +490,7 @@ fn inbound(
     // One publisher per remote controller process and joint: the plant binds a joint to a
     // publisher, so a restarted controller on host B (a new pid) must reach it through a
     // new one, to be answered with the joint's record as a local one would be.
-    let mut publishers: [Option<(u32, Publisher<ipc::Service, JointCommand, ()>)>; JOINTS] =
-        std::array::from_fn(|_| None);
+    let mut publishers: [Option<(u32, CommandPublisher)>; JOINTS] = std::array::from_fn(|_| None);
     let command_event =
         services::event_service(&node, &names.command_event(), Role::Open(OPEN_TIMEOUT))?;
     let notifier = services::notifier(&command_event)?;

@@ -47,6 +47,29 @@ fn domain(tag: &str) -> String {
     format!("nafc-test-{tag}")
 }
 
+/// Starts `supervisor run ARGS --out OUT` (host A) and returns it with its session id.
+fn start_host_a(args: &[String], out: &Path) -> (std::process::Child, String) {
+    let mut run = Command::new(bin("supervisor"))
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start session");
+    let session = session_of(&mut run);
+    (run, session)
+}
+
+/// Owned arguments from words, with `--link=zenoh=CONFIG` when a config is given.
+fn words(w: &[&str], link: Option<&Path>) -> Vec<String> {
+    let mut v: Vec<String> = w.iter().map(|s| s.to_string()).collect();
+    if let Some(c) = link {
+        v.push(format!("--link=zenoh={}", c.display()));
+    }
+    v
+}
+
 fn json(stdout: &[u8]) -> Value {
     serde_json::from_slice(stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(stdout)))
@@ -66,23 +89,21 @@ fn domains_share_nothing_and_a_local_watch_sees_every_sample() {
     let run_dir = dir.join("run");
     let hosta = domain("a");
     let hostb = domain("b");
-    let mut run = Command::new(bin("supervisor"))
-        .args([
-            "run",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
-            "--duration-s",
-            "3",
-        ])
-        .args(["--domain", &hosta, "--out"])
-        .arg(&run_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start session");
-    let session = session_of(&mut run);
+    let (mut run, session) = start_host_a(
+        &words(
+            &[
+                "run",
+                "--mode",
+                "realtime",
+                "--duration-s",
+                "3",
+                "--domain",
+                &hosta,
+            ],
+            None,
+        ),
+        &run_dir,
+    );
     // The session is listed in its own domain only.
     let listed = |d: Option<&str>| {
         let mut args = vec!["sessions"];
@@ -151,25 +172,21 @@ fn a_watcher_on_another_host_follows_the_session_over_zenoh() {
     let run_dir = dir.join("run");
     let hosta = domain("la");
     let hostb = domain("lb");
-    let mut run = Command::new(bin("supervisor"))
-        .args([
-            "run",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
-            "--duration-s",
-            "4",
-        ])
-        .args(["--domain", &hosta])
-        .arg(format!("--link=zenoh={}", a.display()))
-        .arg("--out")
-        .arg(&run_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start session");
-    let session = session_of(&mut run);
+    let (mut run, session) = start_host_a(
+        &words(
+            &[
+                "run",
+                "--mode",
+                "realtime",
+                "--duration-s",
+                "4",
+                "--domain",
+                &hosta,
+            ],
+            Some(&a),
+        ),
+        &run_dir,
+    );
     let out = supervisor(&[
         "watch",
         &session,
@@ -235,17 +252,9 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
     assert_exit(&local, 0);
     let hosta = domain("ra");
     let hostb = domain("rb");
-    let mut run = Command::new(bin("supervisor"))
-        .args(args)
-        .args(["--domain", &hosta, "--remote-joint", "2"])
-        .arg(format!("--link=zenoh={}", a.display()))
-        .arg("--out")
-        .arg(&remote_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start session");
-    let session = session_of(&mut run);
+    let mut remote_args = words(&args, Some(&a));
+    remote_args.extend(words(&["--domain", &hosta, "--remote-joint", "2"], None));
+    let (mut run, session) = start_host_a(&remote_args, &remote_dir);
     let joined = Command::new(bin("supervisor"))
         .args([
             "join", &session, "--joint", "2", "--domain", &hostb, "--json",
@@ -331,26 +340,24 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
     let join_dir = dir.join("join");
     let hosta = domain("ka");
     let hostb = domain("kb");
-    let mut run = Command::new(bin("supervisor"))
-        .args([
-            "run",
-            "--mode",
-            "lockstep",
-            "--rate-hz",
-            "1000",
-            "--duration-s",
-            "3",
-        ])
-        .args(["--domain", &hosta, "--remote-joint", "2"])
-        .arg(format!("--link=zenoh={}", a.display()))
-        .arg("--out")
-        .arg(&run_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start session");
-    let session = session_of(&mut run);
-    let mut join = Command::new(bin("supervisor"))
+    let (mut run, session) = start_host_a(
+        &words(
+            &[
+                "run",
+                "--mode",
+                "lockstep",
+                "--duration-s",
+                "3",
+                "--domain",
+                &hosta,
+                "--remote-joint",
+                "2",
+            ],
+            Some(&a),
+        ),
+        &run_dir,
+    );
+    let join = Command::new(bin("supervisor"))
         .args([
             "join", &session, "--joint", "2", "--domain", &hostb, "--json",
         ])

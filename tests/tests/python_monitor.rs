@@ -393,6 +393,11 @@ fn ensure_venv() -> PathBuf {
 
 /// A real-time session of SESSION_S seconds into `dir`, with its output in files beside it.
 fn start_session(dir: &Path) -> (Child, String) {
+    start_session_with(dir, SESSION_S, &[])
+}
+
+/// A real-time session of `seconds` into run directory `dir`, with `extra` flags.
+fn start_session_with(dir: &Path, seconds: &str, extra: &[&str]) -> (Child, String) {
     let parent = dir.parent().expect("run dir has a parent");
     let out = std::fs::File::create(parent.join("supervisor.stdout")).expect("stdout file");
     let err = std::fs::File::create(parent.join("supervisor.stderr")).expect("stderr file");
@@ -402,10 +407,11 @@ fn start_session(dir: &Path) -> (Child, String) {
             "--mode",
             "realtime",
             "--duration-s",
-            SESSION_S,
+            seconds,
             "--out",
             &dir.display().to_string(),
         ])
+        .args(extra)
         .stdin(Stdio::null())
         .stdout(out)
         .stderr(err)
@@ -936,24 +942,7 @@ fn monitor_follows_a_session_in_another_domain() {
     let _venv = ensure_venv();
     let dir = scratch_dir("py_domain");
     let run = dir.join("run");
-    let mut child = Command::new(bin("supervisor"))
-        .args([
-            "run",
-            "--mode",
-            "realtime",
-            "--duration-s",
-            "3",
-            "--domain",
-            "nafc-test-py",
-        ])
-        .arg("--out")
-        .arg(&run)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start supervisor");
-    let session = session_of(&mut child);
+    let (mut child, session) = start_session_with(&run, "3", &["--domain", "nafc-test-py"]);
     let monitor = |args: &[&str]| {
         Command::new(venv_dir().join("bin").join("nafc-monitor"))
             .args(args)
