@@ -837,6 +837,15 @@ impl<'a> Cycles<'a> {
                 WaitStrategy::Hybrid if now - wait_start < self.pacing.spin_budget_ns => {
                     std::hint::spin_loop()
                 }
+                // A plant that paces by spin shares its core with its controllers: it never
+                // lets the core idle while a command is missing either, but yields it to
+                // whichever controller is runnable. Blocking here would idle the vCPU, and
+                // a host that takes idle vCPUs away then wakes the plant late at the
+                // deadline, costing every joint the next period (F3 under CPU steal).
+                _ if self.realtime && self.pacing.pacing == PacingStrategy::Spin => {
+                    self.ports.commands.drain();
+                    std::thread::yield_now();
+                }
                 _ if cycle.spurious > SPURIOUS_LIMIT => {
                     let step = if self.realtime {
                         (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1)

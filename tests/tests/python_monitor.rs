@@ -805,10 +805,21 @@ fn monitor_attached_to_a_realtime_session_receives_the_traced_samples() {
             ));
         }
     }
-    let command_ratio = in_window as f64 / (window as usize * JOINTS) as f64;
+    // What the controllers sent in the window: every joint of every cycle, but for the
+    // samples a late plant published flagged late, which controllers do not answer
+    // (timing.csv's computed bits, the plant's own record).
+    let cycles = s["cycles"].as_u64().expect("cycles");
+    let timing =
+        shared_types::timing::read_timing(&run.join(shared_types::run_dir::TIMING_FILE), cycles)
+            .expect("timing.csv");
+    let sent: usize = (first..=last)
+        .filter_map(|k| timing.get(k as usize))
+        .map(|t| t.computed_mask().count_ones() as usize)
+        .sum();
+    let command_ratio = in_window as f64 / sent.max(1) as f64;
     println!(
-        "monitor: {in_window} voltage commands in the window ({:.2} % of {} expected), \
-         {checked} compared with applied trace rows",
+        "monitor: {in_window} voltage commands in the window ({:.2} % of the {sent} the \
+         controllers computed, of {} cycles x joints), {checked} compared with applied trace rows",
         command_ratio * 100.0,
         window as usize * JOINTS
     );
@@ -825,8 +836,7 @@ fn monitor_attached_to_a_realtime_session_receives_the_traced_samples() {
     );
     assert!(
         command_ratio >= 0.95,
-        "the monitor received {in_window} of {} commands of its window",
-        window as usize * JOINTS
+        "the monitor received {in_window} of the {sent} commands computed in its window"
     );
     assert!(
         mout.contains("attached") && mout.contains(&session),
