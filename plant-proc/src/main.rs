@@ -292,7 +292,7 @@ fn run_plant(
             return ExitCode::FAILURE;
         }
     };
-    let mut responder = Responder::new(&cfg.link.remote_joints);
+    let mut responder = Responder::new(cfg.link.remote_mask());
     let mut refused = 0;
     let hs = Duration::from_secs_f64(hs_s);
     let (report, error) = match handshake(&ports, &mut responder, hs, &stop, &mut refused) {

@@ -386,20 +386,18 @@ pub struct Responder {
 
 impl Default for Responder {
     fn default() -> Self {
-        Self::new(&[])
+        Self::new(0)
     }
 }
 
 impl Responder {
-    /// Nobody bound yet; `remote_joints` (1-based) are served over the supervisor's link.
-    pub fn new(remote_joints: &[usize]) -> Self {
+    /// Nobody bound yet; the joints in `remote` (`LinkConfig::remote_mask`) are served over
+    /// the supervisor's link.
+    pub fn new(remote: u32) -> Self {
         Self {
             senders: Senders::new(),
             joints: [JointLink::default(); JOINTS],
-            remote: remote_joints
-                .iter()
-                .filter(|j| (1..=JOINTS).contains(j))
-                .fold(0, |m, j| m | 1 << (j - 1)),
+            remote,
         }
     }
 
@@ -655,7 +653,7 @@ impl<'a> Cycles<'a> {
             report,
             watchdog,
             realtime: pacing.mode == Mode::Realtime,
-            notify: pacing.wait != WaitStrategy::Spin,
+            notify: pacing.wait.notifies_readers(),
             u_max,
             start_ns,
             replay: None,

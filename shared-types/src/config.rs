@@ -265,6 +265,17 @@ pub struct LinkConfig {
     pub join_timeout_s: f64,
 }
 
+impl LinkConfig {
+    /// `remote_joints` as a mask, bit j for joint j + 1 (out-of-range joints, which
+    /// validation refuses, are left out).
+    pub fn remote_mask(&self) -> u32 {
+        self.remote_joints
+            .iter()
+            .filter(|j| (1..=JOINTS).contains(j))
+            .fold(0, |m, j| m | 1 << (j - 1))
+    }
+}
+
 impl Default for LinkConfig {
     fn default() -> Self {
         Self {
@@ -913,6 +924,12 @@ impl WaitStrategy {
             WaitStrategy::Hybrid => "hybrid",
             WaitStrategy::Spin => "spin",
         }
+    }
+
+    /// Whether the plant notifies the sample's readers under this wait: processes that spin
+    /// poll instead, so a reader that blocks (the link) must pace itself.
+    pub fn notifies_readers(self) -> bool {
+        self != WaitStrategy::Spin
     }
 }
 

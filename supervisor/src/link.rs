@@ -203,12 +203,13 @@ const POLL_SLICE: Duration = Duration::from_millis(50);
 /// Remote messages queued between Zenoh's threads and the inbound thread.
 const INBOX: usize = 256;
 
-/// Opens a service of the plant, waiting for it until [`OPEN_TIMEOUT`] or `stop`.
+/// Opens a service of the plant, waiting for it until `timeout` or `stop` (then `None`).
 pub fn open_waiting<T>(
     stop: &AtomicBool,
+    timeout: Duration,
     mut open: impl FnMut(Role) -> Result<T, TransportError>,
 ) -> Result<Option<T>, TransportError> {
-    let until = Instant::now() + OPEN_TIMEOUT;
+    let until = Instant::now() + timeout;
     loop {
         match open(Role::Open(POLL_SLICE)) {
             Ok(v) => return Ok(Some(v)),
@@ -270,9 +271,7 @@ impl LinkHost {
             .map_err(LinkError::zenoh_err("declare the liveliness token"))?;
         let stop = Arc::new(AtomicBool::new(false));
         let latest = Arc::new(Latest::default());
-        let pace_ns = (cfg.realtime.wait == shared_types::config::WaitStrategy::Spin
-            && cfg.mode == shared_types::config::Mode::Realtime)
-            .then(|| cfg.period_ns());
+        let pace_ns = (!cfg.realtime.wait.notifies_readers()).then(|| cfg.period_ns());
         let outbound = {
             let (session, z, stop, latest) = (
                 session.to_string(),
@@ -286,11 +285,7 @@ impl LinkHost {
                 .spawn(move || outbound(&session, rate_hz, pace_ns, &z, &stop, &latest))
                 .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))?
         };
-        let remote = cfg
-            .link
-            .remote_joints
-            .iter()
-            .fold(0u32, |m, j| m | 1 << (j - 1));
+        let remote = cfg.link.remote_mask();
         let inbound = (remote != 0)
             .then(|| {
                 let (session, z, stop, latest) = (
@@ -364,7 +359,7 @@ fn outbound(
     let keys = LinkKeys::new(session);
     let node = services::create_node(&format!("link-{session}"))?;
     let buffer = services::state_buffer(rate_hz);
-    let Some(state) = open_waiting(stop, |role| {
+    let Some(state) = open_waiting(stop, OPEN_TIMEOUT, |role| {
         services::state_service_with_buffer(&node, &names, role, buffer)
     })?
     else {
@@ -483,7 +478,9 @@ fn inbound(
     let names = ServiceNames::new(session);
     let keys = LinkKeys::new(session);
     let node = services::create_node(&format!("link-in-{session}"))?;
-    let Some(command) = open_waiting(stop, |role| services::command_service(&node, &names, role))?
+    let Some(command) = open_waiting(stop, OPEN_TIMEOUT, |role| {
+        services::command_service(&node, &names, role)
+    })?
     else {
         return Ok((0, 0));
     };

@@ -243,27 +243,23 @@ fn open(
             services::select_domain(req.domain.as_deref())?;
             let names = ServiceNames::new(&req.session);
             let node = services::create_node(&format!("watch-{}", std::process::id()))?;
-            let until = Instant::now() + Duration::from_secs_f64(req.timeout_s);
-            let state_svc = loop {
-                match services::state_service(&node, &names, Role::Open(Duration::from_millis(100)))
-                {
-                    Ok(s) => break s,
-                    Err(_) if Instant::now() < until && !stop.load(Ordering::Relaxed) => {}
-                    Err(_) => {
-                        return Err(WatchError::NotFound {
-                            session: req.session.clone(),
-                            timeout_s: req.timeout_s,
-                            hint: format!(
-                                " in iceoryx2 domain {} (`supervisor sessions{}`)",
-                                req.domain.as_deref().unwrap_or("default"),
-                                req.domain
-                                    .as_deref()
-                                    .map(|d| format!(" --domain {d}"))
-                                    .unwrap_or_default()
-                            ),
-                        })
-                    }
-                }
+            let opened =
+                crate::link::open_waiting(stop, Duration::from_secs_f64(req.timeout_s), |role| {
+                    services::state_service(&node, &names, role)
+                });
+            let Ok(Some(state_svc)) = opened else {
+                return Err(WatchError::NotFound {
+                    session: req.session.clone(),
+                    timeout_s: req.timeout_s,
+                    hint: format!(
+                        " in iceoryx2 domain {} (`supervisor sessions{}`)",
+                        req.domain.as_deref().unwrap_or("default"),
+                        req.domain
+                            .as_deref()
+                            .map(|d| format!(" --domain {d}"))
+                            .unwrap_or_default()
+                    ),
+                });
             };
             let command_svc =
                 services::command_service(&node, &names, Role::Open(Duration::from_secs(1)))?;
