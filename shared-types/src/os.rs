@@ -188,6 +188,51 @@ pub fn parent_pid(pid: u32) -> Option<u32> {
         .and_then(|p| p.parse::<u32>().ok())
 }
 
+/// Which of `files` some process holds open or has mapped, from every readable
+/// `/proc/PID/fd` and `/proc/PID/maps`. A process of another user is unreadable to a
+/// non-root caller, whose own files are the only ones it could remove anyway.
+pub fn files_in_use(
+    files: &std::collections::HashSet<std::path::PathBuf>,
+) -> std::collections::HashSet<std::path::PathBuf> {
+    let mut used = std::collections::HashSet::new();
+    let Ok(procs) = std::fs::read_dir("/proc") else {
+        return used;
+    };
+    for p in procs.flatten() {
+        let dir = p.path();
+        if !p
+            .file_name()
+            .to_string_lossy()
+            .bytes()
+            .all(|b| b.is_ascii_digit())
+        {
+            continue;
+        }
+        if let Ok(fds) = std::fs::read_dir(dir.join("fd")) {
+            for fd in fds.flatten() {
+                if let Ok(target) = std::fs::read_link(fd.path()) {
+                    if files.contains(&target) {
+                        used.insert(target);
+                    }
+                }
+            }
+        }
+        if let Ok(maps) = std::fs::read_to_string(dir.join("maps")) {
+            for line in maps.lines() {
+                // The path is the sixth field; a mapped file that was unlinked ends in
+                // " (deleted)" and is no longer one of `files`.
+                if let Some(path) = line.split_whitespace().nth(5) {
+                    let path = std::path::Path::new(path);
+                    if files.contains(path) {
+                        used.insert(path.to_path_buf());
+                    }
+                }
+            }
+        }
+    }
+    used
+}
+
 /// A signal whose handler could not be installed.
 #[derive(Debug, thiserror::Error)]
 #[error("cannot handle signal {signal}: {source}")]

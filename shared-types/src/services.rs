@@ -176,7 +176,7 @@ pub fn select_domain(domain: Option<&str>) -> Result<(), TransportError> {
 
 /// A node of this stack; iceoryx2's own signal handling is off, the processes handle signals.
 pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
-    quiet_log();
+    before_iceoryx2(iceoryx2_config());
     let node_name: NodeName = name
         .try_into()
         .map_err(|e| TransportError::new(format!("node name {name:?}"), e))?;
@@ -188,10 +188,13 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
         .map_err(|e| TransportError::new("create node", e))
 }
 
-/// iceoryx2 warns on stderr that it found no config file, which is expected here;
-/// `IOX2_LOG_LEVEL` still overrides.
-fn quiet_log() {
+/// What comes before the stack asks iceoryx2 to make a node or to list nodes or services:
+/// its log is quiet (it warns on stderr that it found no config file, which is expected
+/// here; `IOX2_LOG_LEVEL` still overrides), and the half-made segments that would hang
+/// those calls are gone ([`remove_half_made_segments`]).
+fn before_iceoryx2(cfg: &Config) {
     set_log_level_from_env_or(LogLevel::Error);
+    remove_half_made_segments(cfg);
 }
 
 fn service_name(name: &str) -> Result<ServiceName, TransportError> {
@@ -475,8 +478,8 @@ pub fn listener(svc: &EventService) -> Result<Listener<ipc::Service>, TransportE
 /// its node leaves (a node directory without a monitor, or a monitor still in its initial
 /// state) iceoryx2 never reports, so those go by [`remove_orphaned_nodes`].
 pub fn cleanup_dead_nodes() -> (usize, usize) {
-    quiet_log();
     let cfg = iceoryx2_config();
+    before_iceoryx2(cfg);
     let mut cleaned = 0;
     let mut failed = HashSet::new();
     let mut alive = HashSet::new();
@@ -499,6 +502,43 @@ pub fn cleanup_dead_nodes() -> (usize, usize) {
     let (removed, not_removed) = remove_orphaned_nodes(cfg, &alive);
     let failed = failed.difference(&removed).count() + not_removed;
     (cleaned + removed.len(), failed)
+}
+
+/// Where Linux's `shm_open` keeps shared memory, iceoryx2's segments among it.
+const SHM_DIR: &str = "/dev/shm";
+
+/// Removes the shared-memory segments of this user that iceoryx2 began to make and never
+/// finished, because their maker was killed in between: iceoryx2 makes a segment write-only
+/// and grants read only once it is initialised, and a maker holds it open or mapped
+/// throughout, so a write-only segment that no process holds is one nobody will finish.
+/// iceoryx2 0.10 waits forever on such a segment of zero size (`posix_shared_memory`'s open
+/// retries an empty mapping without its timeout), so a dead node's cleanup, which every new
+/// node runs, hung every later process of the machine. Returns how many were removed.
+pub fn remove_half_made_segments(cfg: &Config) -> usize {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = cfg.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return 0;
+    };
+    // SAFETY: geteuid has no preconditions.
+    let uid = unsafe { libc::geteuid() };
+    let half_made: HashSet<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .filter(|e| {
+            e.metadata()
+                .is_ok_and(|m| m.is_file() && m.uid() == uid && m.permissions().mode() & 0o400 == 0)
+        })
+        .map(|e| e.path())
+        .collect();
+    if half_made.is_empty() {
+        return 0;
+    }
+    let in_use = crate::os::files_in_use(&half_made);
+    half_made
+        .difference(&in_use)
+        .filter(|p| std::fs::remove_file(p).is_ok())
+        .count()
 }
 
 /// The process id and the creation time (seconds of CLOCK_MONOTONIC) that an iceoryx2 node
@@ -622,7 +662,7 @@ pub struct LiveSession {
 
 /// The sessions whose sample service exists now, from iceoryx2's own service list.
 pub fn live_sessions() -> Result<Vec<LiveSession>, TransportError> {
-    quiet_log();
+    before_iceoryx2(iceoryx2_config());
     let mut out = Vec::new();
     let prefix = format!("{SERVICE_PREFIX}/");
     <ipc::Service as iceoryx2::service::Service>::list(iceoryx2_config(), |details| {

@@ -101,6 +101,85 @@ fn nodes_half_made_by_killed_processes_are_removed_by_the_next_run() {
 /// nothing: every process of the session builds its iceoryx2 configuration in code, so the
 /// session's services are where the stack (and `supervisor sessions`, and cleanup) look, and
 /// nothing appears under the file's root path or prefix.
+/// A segment iceoryx2 began and never initialised because its maker was killed (zero size,
+/// write-only) hung every later process of the machine: iceoryx2 0.10 retries an empty
+/// mapping forever when a dead node's cleanup opens it, and every new node cleans up dead
+/// ones. Makes one from a killed plant's own service segment, as a kill at the worst moment
+/// leaves it, beside a write-only segment that this test holds open (one being made now),
+/// and runs a session: it must end, remove the first and leave the second.
+#[test]
+fn a_segment_half_made_by_a_killed_process_hangs_nothing() {
+    use std::os::unix::fs::PermissionsExt;
+    let _g = ipc_lock();
+    let dir = scratch_dir("half_made_segment");
+    let cfg = dir.join("session.toml");
+    std::fs::write(&cfg, "duration_s = 60\n").expect("write session file");
+    let session = format!("halfseg{}", std::process::id());
+    let mut plant = Command::new(bin("plant-proc"))
+        .args(["run", "--session", &session, "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join("plant"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start plant");
+    let maps = format!("/proc/{}/maps", plant.id());
+    let start = std::time::Instant::now();
+    let segment = loop {
+        let mapped = std::fs::read_to_string(&maps)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| l.split_whitespace().nth(5).map(str::to_string))
+            .find(|p| p.starts_with("/dev/shm/iox2_") && p.ends_with(".dynamic"));
+        if let Some(p) = mapped {
+            break p;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the plant mapped no service segment in 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = plant.kill();
+    let _ = plant.wait();
+    let half_made = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&segment)
+        .expect("open the dead plant's segment");
+    half_made.set_len(0).expect("truncate");
+    half_made
+        .set_permissions(std::fs::Permissions::from_mode(0o200))
+        .expect("chmod");
+    drop(half_made);
+    let held_path = format!("/dev/shm/iox2_heldby{}.dynamic", std::process::id());
+    let held = std::fs::File::create(&held_path).expect("create the held segment");
+    held.set_permissions(std::fs::Permissions::from_mode(0o200))
+        .expect("chmod");
+
+    let out = output_within(
+        Command::new(bin("supervisor")).args([
+            "run",
+            "--duration-s",
+            "0.2",
+            "--out",
+            &dir.join("next").display().to_string(),
+        ]),
+        Duration::from_secs(120),
+    );
+    let held_stayed = std::path::Path::new(&held_path).exists();
+    drop(held);
+    let _ = std::fs::remove_file(&held_path);
+    assert_exit(&out, 0);
+    assert!(
+        !std::path::Path::new(&segment).exists(),
+        "the half-made {segment} is still there"
+    );
+    assert!(held_stayed, "a segment a live process holds was removed");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_stray_iceoryx2_config_in_the_working_directory_changes_nothing() {
     let _g = ipc_lock();
