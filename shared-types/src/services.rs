@@ -522,22 +522,25 @@ pub fn remove_half_made_segments(cfg: &Config) -> usize {
     };
     // SAFETY: geteuid has no preconditions.
     let uid = unsafe { libc::geteuid() };
+    let write_only = |p: &Path| {
+        std::fs::symlink_metadata(p)
+            .is_ok_and(|m| m.is_file() && m.uid() == uid && m.permissions().mode() & 0o400 == 0)
+    };
     let half_made: HashSet<PathBuf> = entries
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-        .filter(|e| {
-            e.metadata()
-                .is_ok_and(|m| m.is_file() && m.uid() == uid && m.permissions().mode() & 0o400 == 0)
-        })
         .map(|e| e.path())
+        .filter(|p| write_only(p))
         .collect();
     if half_made.is_empty() {
         return 0;
     }
     let in_use = crate::os::files_in_use(&half_made);
+    // Checked again: one whose maker finished it while the processes were read is readable
+    // now, and stays.
     half_made
         .difference(&in_use)
-        .filter(|p| std::fs::remove_file(p).is_ok())
+        .filter(|p| write_only(p) && std::fs::remove_file(p).is_ok())
         .count()
 }
 
