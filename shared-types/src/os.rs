@@ -308,6 +308,9 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
     };
     if let Some(c) = core {
         let id = c % online_cores();
+        if let Some(set) = affinity() {
+            let _ = LAUNCH_MASK.set(set);
+        }
         if core_affinity_set(id) {
             g.pinned_core = Some(id);
         } else {
@@ -349,6 +352,10 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
     }
     g
 }
+
+/// The process's mask before [`setup_realtime`] pinned it: where its background threads go,
+/// since a thread spawned after the pinning inherits only the loop's core.
+static LAUNCH_MASK: std::sync::OnceLock<libc::cpu_set_t> = std::sync::OnceLock::new();
 
 fn set_affinity(set: &libc::cpu_set_t) -> bool {
     // SAFETY: sched_setaffinity reads the cpu_set_t we own; pid 0 is the calling thread.
@@ -393,8 +400,13 @@ impl OffCore {
     /// Moves off `core`, within the cores the thread may use already; stays where it is when
     /// that leaves none.
     pub fn new(core: usize) -> Self {
+        Self::within(None, core)
+    }
+
+    /// Moves off `core`, within `cores` (none: those the thread may use already).
+    fn within(cores: Option<libc::cpu_set_t>, core: usize) -> Self {
         let saved = affinity().filter(|set| {
-            let mut rest = *set;
+            let mut rest = cores.unwrap_or(*set);
             // SAFETY: CPU_CLR writes into our copy, for an id checked against CPU_SETSIZE.
             if core < libc::CPU_SETSIZE as usize {
                 unsafe { libc::CPU_CLR(core, &mut rest) };
@@ -425,7 +437,9 @@ fn core_affinity_set(id: usize) -> bool {
 
 /// Makes the calling thread a background one beside a real-time loop: SCHED_OTHER at nice 19
 /// (it may have inherited SCHED_FIFO and a negative nice value from the process), and off the
-/// loop's `core` while the returned guard lives, when the loop is pinned.
+/// loop's `core` while the returned guard lives, when the loop is pinned: on the other cores
+/// the process was launched with, not on the pinned core it inherited (where the plant's
+/// trace writer took the spinning plant's core for ms at a time, 1 % misses at 1 kHz).
 pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: both take plain values or a param we own; 0 is the calling thread on Linux.
@@ -433,7 +447,7 @@ pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
         libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
         libc::setpriority(libc::PRIO_PROCESS, 0, 19);
     }
-    core.map(OffCore::new)
+    core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c))
 }
 
 #[cfg(test)]
@@ -526,5 +540,39 @@ mod tests {
             }
         }
         assert_eq!(mask(), before);
+    }
+
+    /// A thread spawned by a loop pinned to its core inherits only that core; a background
+    /// one must still leave it, for the cores the process had.
+    #[test]
+    fn a_background_thread_of_a_pinned_loop_leaves_the_loops_core() {
+        let launched = mask();
+        let core = highest_allowed_core();
+        let cfg = crate::config::RealtimeConfig {
+            rt: false,
+            nice: 0,
+            ..Default::default()
+        };
+        let background = std::thread::spawn(move || {
+            let grants = setup_realtime(Some(core), &cfg);
+            assert_eq!(grants.pinned_core, Some(core));
+            assert_eq!(mask(), vec![core]);
+            std::thread::spawn(move || {
+                let _off = background_thread(Some(core));
+                mask()
+            })
+            .join()
+            .expect("background thread")
+        })
+        .join()
+        .expect("loop thread");
+        if launched.len() > 1 {
+            assert!(
+                !background.contains(&core),
+                "on the loop's core: {background:?}"
+            );
+            let others: Vec<usize> = launched.into_iter().filter(|&c| c != core).collect();
+            assert_eq!(background, others);
+        }
     }
 }
