@@ -271,7 +271,7 @@ impl LinkHost {
             .map_err(LinkError::zenoh_err("declare the liveliness token"))?;
         let stop = Arc::new(AtomicBool::new(false));
         let latest = Arc::new(Latest::default());
-        let pace_ns = (!cfg.realtime.wait.notifies_readers()).then(|| cfg.period_ns());
+        let pace_ns = outbound_pace_ns(cfg);
         let outbound = {
             let (session, z, stop, latest) = (
                 session.to_string(),
@@ -345,6 +345,27 @@ impl Drop for LinkHost {
     }
 }
 
+/// Longest the outbound thread waits between two wake-ups when it paces itself (ns): above
+/// this rate a sample's frame waits at most this long for the next batch.
+const LINK_PACE_NS: u64 = 1_000_000;
+
+/// How the outbound thread wakes: `None`, on each of the plant's sample notifications; or
+/// every so many ns by the clock. The clock paces it where the plant notifies no reader (a
+/// spinning session), and above 1 kHz: a reader woken per sample costs the plant one more
+/// notification every cycle and the machine a wake-up per cycle on the other core (at 10 kHz
+/// on this 2-vCPU host the link then raised host A's misses from 5-38 % to 45-58 %, side by
+/// side), while a batch each millisecond keeps every sample and bounds their wait by it.
+pub fn outbound_pace_ns(cfg: &SessionConfig) -> Option<u64> {
+    let period = cfg.period_ns();
+    if !cfg.realtime.wait.notifies_readers() {
+        Some(period)
+    } else if period < LINK_PACE_NS {
+        Some(LINK_PACE_NS)
+    } else {
+        None
+    }
+}
+
 /// The outbound thread: every sample, command and resume message of the session, as frames.
 fn outbound(
     session: &str,
@@ -370,9 +391,16 @@ fn outbound(
     let commands = services::subscriber(&command)?;
     let resume = services::resume_service(&node, &names, Role::Open(OPEN_TIMEOUT))?;
     let resumes = services::subscriber(&resume)?;
-    let state_event =
-        services::event_service(&node, &names.state_event(), Role::Open(OPEN_TIMEOUT))?;
-    let woken = EventWait::new(&state_event)?;
+    // Paced by the clock, the thread holds no listener: the plant would notify it each cycle.
+    let state_event = match pace_ns {
+        Some(_) => None,
+        None => Some(services::event_service(
+            &node,
+            &names.state_event(),
+            Role::Open(OPEN_TIMEOUT),
+        )?),
+    };
+    let woken = state_event.as_ref().map(EventWait::new).transpose()?;
     latest.subscribed.store(true, Ordering::Release);
     // Two publishers on the state key: what is queued behind goes batched, the newest at
     // once, which also flushes the batch (one priority, so the order holds).
@@ -389,12 +417,11 @@ fn outbound(
         }
     };
     while !ended && !stop.load(Ordering::Relaxed) {
-        match pace_ns {
-            // The plant does not notify a spinning session's readers: wake at its period.
-            Some(period) => sleep_until_ns(monotonic_ns() + period),
-            None => {
+        match (&woken, pace_ns) {
+            (Some(woken), _) => {
                 woken.wait_for(POLL_SLICE, "link: wait for a sample")?;
             }
+            (None, pace) => sleep_until_ns(monotonic_ns() + pace.unwrap_or(LINK_PACE_NS)),
         }
         // Commands first: those of cycle k came before sample k + 1, which flushes them.
         let header = FrameHeader {
