@@ -23,6 +23,7 @@ import gc
 import os
 import re
 import signal
+import stat
 import sys
 import time
 from typing import Optional, TextIO
@@ -47,6 +48,78 @@ def _iox2():
         ) from e
     iceoryx2.set_log_level_from_env_or(iceoryx2.LogLevel.Error)
     return iceoryx2
+
+
+_SHM_DIR = "/dev/shm"
+
+
+def _write_only(path: str, uid: int) -> bool:
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    return stat.S_ISREG(st.st_mode) and st.st_uid == uid and not st.st_mode & stat.S_IRUSR
+
+
+def _files_in_use(paths: set) -> set:
+    """Which of `paths` some process holds open or has mapped (`/proc/PID/fd` and `maps`)."""
+    used = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        fd_dir = f"/proc/{pid}/fd"
+        try:
+            for fd in os.listdir(fd_dir):
+                try:
+                    target = os.readlink(f"{fd_dir}/{fd}")
+                except OSError:
+                    continue
+                if target in paths:
+                    used.add(target)
+        except OSError:
+            pass
+        try:
+            with open(f"/proc/{pid}/maps") as maps:
+                for line in maps:
+                    fields = line.split()
+                    if len(fields) > 5 and fields[5] in paths:
+                        used.add(fields[5])
+        except OSError:
+            pass
+    return used
+
+
+def _remove_half_made_segments(domain: Optional[str]) -> int:
+    """Removes this user's iceoryx2 segments that their maker, killed, never finished.
+
+    The same rule as the stack's own (`shared_types::services::remove_half_made_segments`),
+    for the same reason: iceoryx2 0.10 waits forever on an empty write-only segment when it
+    cleans up the dead node that used it, which making a node and listing services both do,
+    so without this a monitor started first beside one would hang. A segment still write-only
+    (iceoryx2's "not yet initialised") that no process holds open or mapped is one nobody will
+    finish. Returns how many were removed.
+    """
+    prefix = messages.domain_prefix(domain) if domain else "iox2_"
+    uid = os.geteuid()
+    try:
+        names = os.listdir(_SHM_DIR)
+    except OSError:
+        return 0
+    half_made = {
+        f"{_SHM_DIR}/{n}" for n in names if n.startswith(prefix) and _write_only(f"{_SHM_DIR}/{n}", uid)
+    }
+    if not half_made:
+        return 0
+    removed = 0
+    for path in half_made - _files_in_use(half_made):
+        # Checked again: one whose maker finished it meanwhile is readable now, and stays.
+        if _write_only(path, uid):
+            try:
+                os.unlink(path)
+                removed += 1
+            except OSError:
+                pass
+    return removed
 
 
 class _Stop:
@@ -347,6 +420,7 @@ def attach(
     node = state_svc = command_svc = state_sub = command_sub = None
     attached_at = time.monotonic()
     try:
+        _remove_half_made_segments(domain)
         node = (
             iox2.NodeBuilder.new()
             .config(config)
@@ -481,6 +555,7 @@ def sessions(out: TextIO = sys.stdout, domain: Optional[str] = None) -> int:
     """Lists the sessions whose services exist, from iceoryx2's service list; returns 0."""
     iox2 = _iox2()
     found = {}
+    _remove_half_made_segments(domain)
     for details in iox2.Service.list(_config(iox2, domain), iox2.ServiceType.Ipc):
         name = details.name().to_string()
         parts = name.split("/")

@@ -552,6 +552,60 @@ pub fn iceoryx2_node_entries_of(pids: &[u32]) -> Vec<String> {
     out
 }
 
+/// Makes a shared-memory segment as a process SIGKILLed in the middle of making it leaves it
+/// (zero size, write-only, held by nobody), from a service segment of a plant started in
+/// `dir` and SIGKILLed: its node is then dead, and its cleanup opens that segment, on which
+/// iceoryx2 0.10 waits forever. Returns the segment's path.
+pub fn half_made_segment_of_a_killed_plant(dir: &Path) -> String {
+    use std::os::unix::fs::PermissionsExt;
+    use std::process::Stdio;
+    use std::time::Duration;
+    static MADE: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let cfg = dir.join("session.toml");
+    std::fs::write(&cfg, "duration_s = 60\n").expect("write session file");
+    let session = format!("halfseg{}x{n}", std::process::id());
+    let mut plant = Command::new(bin("plant-proc"))
+        .args(["run", "--session", &session, "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join(format!("plant{n}")))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start plant");
+    let maps = format!("/proc/{}/maps", plant.id());
+    let start = std::time::Instant::now();
+    let segment = loop {
+        let mapped = std::fs::read_to_string(&maps)
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| l.split_whitespace().nth(5).map(str::to_string))
+            .find(|p| p.starts_with("/dev/shm/iox2_") && p.ends_with(".dynamic"));
+        if let Some(p) = mapped {
+            break p;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the plant mapped no service segment in 30 s"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = plant.kill();
+    let _ = plant.wait();
+    let half_made = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&segment)
+        .expect("open the dead plant's segment");
+    half_made.set_len(0).expect("truncate");
+    half_made
+        .set_permissions(std::fs::Permissions::from_mode(0o200))
+        .expect("chmod");
+    drop(half_made);
+    segment
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -112,47 +112,7 @@ fn a_segment_half_made_by_a_killed_process_hangs_nothing() {
     use std::os::unix::fs::PermissionsExt;
     let _g = ipc_lock();
     let dir = scratch_dir("half_made_segment");
-    let cfg = dir.join("session.toml");
-    std::fs::write(&cfg, "duration_s = 60\n").expect("write session file");
-    let session = format!("halfseg{}", std::process::id());
-    let mut plant = Command::new(bin("plant-proc"))
-        .args(["run", "--session", &session, "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.join("plant"))
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start plant");
-    let maps = format!("/proc/{}/maps", plant.id());
-    let start = std::time::Instant::now();
-    let segment = loop {
-        let mapped = std::fs::read_to_string(&maps)
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| l.split_whitespace().nth(5).map(str::to_string))
-            .find(|p| p.starts_with("/dev/shm/iox2_") && p.ends_with(".dynamic"));
-        if let Some(p) = mapped {
-            break p;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the plant mapped no service segment in 30 s"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let _ = plant.kill();
-    let _ = plant.wait();
-    let half_made = std::fs::OpenOptions::new()
-        .write(true)
-        .open(&segment)
-        .expect("open the dead plant's segment");
-    half_made.set_len(0).expect("truncate");
-    half_made
-        .set_permissions(std::fs::Permissions::from_mode(0o200))
-        .expect("chmod");
-    drop(half_made);
+    let segment = half_made_segment_of_a_killed_plant(&dir);
     let held_path = format!("/dev/shm/iox2_heldby{}.dynamic", std::process::id());
     let held = std::fs::File::create(&held_path).expect("create the held segment");
     held.set_permissions(std::fs::Permissions::from_mode(0o200))

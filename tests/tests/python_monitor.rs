@@ -991,3 +991,28 @@ fn monitor_follows_a_session_in_another_domain() {
     let status = wait_for(&mut child, "supervisor", Duration::from_secs(30));
     assert!(status.success(), "{status}");
 }
+
+/// The monitor started before any run of the stack, beside a segment half made by a killed
+/// process (which hangs iceoryx2 0.10's dead-node cleanup and service listing forever):
+/// `sessions` and `attach` each end, and the segment is gone.
+#[test]
+fn monitor_beside_a_half_made_segment_hangs_nothing() {
+    let _ipc = ipc_lock();
+    let _venv = ensure_venv();
+    let dir = scratch_dir("py_half_made");
+    let monitor = |args: &[&str]| {
+        output_within(
+            Command::new(venv_dir().join("bin").join("nafc-monitor")).args(args),
+            Duration::from_secs(60),
+        )
+    };
+    let segment = half_made_segment_of_a_killed_plant(&dir);
+    let listed = monitor(&["sessions"]);
+    assert!(listed.status.success(), "{listed:?}");
+    assert!(!Path::new(&segment).exists(), "sessions left {segment}");
+    let segment = half_made_segment_of_a_killed_plant(&dir);
+    let attached = monitor(&["attach", "nosuchsession", "--wait", "0.2", "--quiet"]);
+    // No such session: the monitor says so, after its wait, instead of hanging.
+    assert_eq!(attached.status.code(), Some(1), "{attached:?}");
+    assert!(!Path::new(&segment).exists(), "attach left {segment}");
+}
