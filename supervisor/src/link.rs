@@ -345,8 +345,8 @@ impl Drop for LinkHost {
     }
 }
 
-/// Longest the outbound thread waits between two wake-ups when it paces itself (ns): above
-/// this rate a sample's frame waits at most this long for the next batch.
+/// The outbound thread's wake-up interval when the clock paces it above 1 kHz (ns): a
+/// sample's frame waits at most this long for its batch.
 const LINK_PACE_NS: u64 = 1_000_000;
 
 /// How the outbound thread wakes: `None`, on each of the plant's sample notifications; or
