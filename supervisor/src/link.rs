@@ -366,6 +366,13 @@ pub fn outbound_pace_ns(cfg: &SessionConfig) -> Option<u64> {
     }
 }
 
+/// How the outbound thread wakes ([`outbound_pace_ns`]): on the sample notification, with
+/// the listener and then its service (dropped in that order), or every so many ns.
+enum Wake {
+    Event(Box<(EventWait, services::EventService)>),
+    Clock(u64),
+}
+
 /// The outbound thread: every sample, command and resume message of the session, as frames.
 fn outbound(
     session: &str,
@@ -392,15 +399,14 @@ fn outbound(
     let resume = services::resume_service(&node, &names, Role::Open(OPEN_TIMEOUT))?;
     let resumes = services::subscriber(&resume)?;
     // Paced by the clock, the thread holds no listener: the plant would notify it each cycle.
-    let state_event = match pace_ns {
-        Some(_) => None,
-        None => Some(services::event_service(
-            &node,
-            &names.state_event(),
-            Role::Open(OPEN_TIMEOUT),
-        )?),
+    let wake = match pace_ns {
+        Some(pace) => Wake::Clock(pace),
+        None => {
+            let svc =
+                services::event_service(&node, &names.state_event(), Role::Open(OPEN_TIMEOUT))?;
+            Wake::Event(Box::new((EventWait::new(&svc)?, svc)))
+        }
     };
-    let woken = state_event.as_ref().map(EventWait::new).transpose()?;
     latest.subscribed.store(true, Ordering::Release);
     // Two publishers on the state key: what is queued behind goes batched, the newest at
     // once, which also flushes the batch (one priority, so the order holds).
@@ -417,11 +423,11 @@ fn outbound(
         }
     };
     while !ended && !stop.load(Ordering::Relaxed) {
-        match (&woken, pace_ns) {
-            (Some(woken), _) => {
-                woken.wait_for(POLL_SLICE, "link: wait for a sample")?;
+        match &wake {
+            Wake::Event(event) => {
+                event.0.wait_for(POLL_SLICE, "link: wait for a sample")?;
             }
-            (None, pace) => sleep_until_ns(monotonic_ns() + pace.unwrap_or(LINK_PACE_NS)),
+            Wake::Clock(pace) => sleep_until_ns(monotonic_ns() + pace),
         }
         // Commands first: those of cycle k came before sample k + 1, which flushes them.
         let header = FrameHeader {
