@@ -13,22 +13,35 @@ use std::time::{Duration, Instant};
 
 /// The iceoryx2 CLI 0.10.0: on PATH, in ~/.cargo/bin, or installed once into target/ by this
 /// test (as the Python monitor's test makes its venv), so the README's test command works on a
-/// machine that has only the registry.
-fn iox2() -> PathBuf {
+/// machine that has only the registry. `iox2` runs its subcommands (`iox2-service`, ...) from
+/// PATH, so the command gets the directory it was found in put first on its PATH.
+fn iox2() -> Command {
     let on_path = Command::new("iox2")
         .arg("--version")
         .output()
         .is_ok_and(|o| o.status.success());
     if on_path {
-        return PathBuf::from("iox2");
+        return Command::new("iox2");
     }
     let home = std::env::var_os("HOME")
         .map(PathBuf::from)
         .unwrap_or_default();
     let installed = home.join(".cargo/bin/iox2");
-    if installed.is_file() {
-        return installed;
-    }
+    let exe = if installed.is_file() {
+        installed
+    } else {
+        install_iox2()
+    };
+    let dir = exe.parent().expect("iox2's directory").to_path_buf();
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    let paths = std::iter::once(dir).chain(std::env::split_paths(&path));
+    let mut command = Command::new(&exe);
+    command.env("PATH", std::env::join_paths(paths).expect("PATH"));
+    command
+}
+
+/// Installs iceoryx2-cli 0.10.0 into `target/iox2-cli` once; returns its `iox2`.
+fn install_iox2() -> PathBuf {
     let root = bin("supervisor")
         .parent()
         .and_then(|release| release.parent())
@@ -76,7 +89,7 @@ fn iox2_republishes_an_exported_state_stream_onto_a_live_service() {
     let svc = services::state_service_with_buffer(&node, &names, Role::Create, 4096)
         .expect("state service");
     let reader = services::subscriber_with_buffer(&svc, 4096).expect("subscriber");
-    let mut replay = Command::new(iox2())
+    let mut replay = iox2()
         .args(["service", "replay", "--input"])
         .arg(exported.join("state.iox2"))
         .arg(names.state())
