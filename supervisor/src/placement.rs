@@ -266,6 +266,14 @@ mod tests {
         let first = claim(core).expect("a free core can be claimed");
         assert!(claim(core).is_none(), "claimed twice");
         drop(first);
-        assert!(claim(core).is_some(), "not released");
+        // A child that another test forks in this process holds a copy of the descriptor
+        // until it execs (the flock goes with the open file), so the release may take a moment.
+        let released = (0..100).any(|_| {
+            claim(core).is_some() || {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                false
+            }
+        });
+        assert!(released, "not released within 1 s");
     }
 }
