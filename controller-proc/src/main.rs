@@ -111,6 +111,7 @@ fn main() -> ExitCode {
     let opts = LoopOptions {
         mode: cfg.mode,
         wait: cfg.realtime.wait,
+        handoff: cfg.handoff(),
         spin_budget_ns: cfg.realtime.spin_budget_ns(),
         period_ns: cfg.period_ns(),
         resume: cli.resume,

@@ -11,7 +11,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use shared_types::alloc_count::allocations;
-use shared_types::config::{Mode, WaitStrategy};
+use shared_types::config::{Handoff, Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
@@ -140,6 +140,9 @@ pub struct LoopOptions {
     pub mode: Mode,
     /// How to wait for samples.
     pub wait: WaitStrategy,
+    /// Whether the plant is notified of commands, and whether a controller with no sample yet
+    /// yields its core instead of blocking.
+    pub handoff: Handoff,
     /// Hybrid spin budget (ns).
     pub spin_budget_ns: u64,
     /// Control period (ns): when the next real-time sample is due.
@@ -262,7 +265,7 @@ pub fn run(
         report: &mut report,
         stalls,
         pid,
-        notify: opts.wait != WaitStrategy::Spin,
+        notify: opts.handoff.commands_notified(),
         answered: resumed_after,
     };
     let result = server.serve(stop, first);
@@ -290,7 +293,7 @@ struct Server<'a> {
     /// The injected stalls still to come, in order of time.
     stalls: &'a [(f64, Duration)],
     pid: u32,
-    /// Blocking waits need the plant notified; spinning ones poll.
+    /// Whether the plant blocks for commands and must be notified of them.
     notify: bool,
     /// The last cycle answered, by this process or (restarted) by its predecessor.
     answered: Option<u64>,
@@ -349,6 +352,12 @@ impl Server<'_> {
             };
             sleep_until_ns(now + step);
             self.ports.samples.drain();
+            return Ok(false);
+        }
+        if opts.handoff == Handoff::Yielded {
+            // Lockstep on a shared core: the plant, which does not notify, runs when this
+            // process gives the core up.
+            std::thread::yield_now();
             return Ok(false);
         }
         match opts.wait {

@@ -16,7 +16,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use shared_types::alloc_count::allocations;
-use shared_types::config::{Mode, PacingStrategy, SafeAction, WaitStrategy};
+use shared_types::config::{Handoff, Mode, PacingStrategy, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
@@ -128,6 +128,8 @@ pub struct Pacing {
     pub mode: Mode,
     /// How commands are waited for: event, hybrid or spin.
     pub wait: WaitStrategy,
+    /// Who notifies whom, and whether a side with nothing to read yields its core.
+    pub handoff: Handoff,
     /// How each period's start is waited for: sleep, hybrid or spin.
     pub pacing: PacingStrategy,
     /// Control period (ns).
@@ -147,6 +149,7 @@ impl Pacing {
         Self {
             mode: cfg.mode,
             wait: cfg.realtime.wait,
+            handoff: cfg.handoff(),
             pacing: cfg.realtime.pacing(),
             period_ns,
             deadline_ns: (period_ns as f64 * cfg.realtime.deadline_fraction).round() as u64,
@@ -653,7 +656,7 @@ impl<'a> Cycles<'a> {
             report,
             watchdog,
             realtime: pacing.mode == Mode::Realtime,
-            notify: pacing.wait.notifies_readers(),
+            notify: pacing.handoff.samples_notified(),
             u_max,
             start_ns,
             replay: None,
@@ -794,6 +797,7 @@ impl<'a> Cycles<'a> {
     fn collect(&mut self, cycle: &mut Cycle, deadline: u64) -> Result<bool, PlantLoopError> {
         let wait_start = monotonic_ns();
         let mut notified = false;
+        let mut listener_drained = false;
         loop {
             let took = self.drain(cycle)?;
             if notified && took == 0 {
@@ -830,18 +834,23 @@ impl<'a> Cycles<'a> {
             } else {
                 now + services::WAIT_SLICE.as_nanos() as u64
             };
-            match self.pacing.wait {
-                WaitStrategy::Spin => std::hint::spin_loop(),
-                WaitStrategy::Hybrid if now - wait_start < self.pacing.spin_budget_ns => {
+            match (self.pacing.handoff, self.pacing.wait) {
+                (Handoff::Spun, _) => std::hint::spin_loop(),
+                (_, WaitStrategy::Hybrid) if now - wait_start < self.pacing.spin_budget_ns => {
                     std::hint::spin_loop()
                 }
-                // A plant that paces by spin shares its core with its controllers: it never
-                // lets the core idle while a command is missing either, but yields it to
-                // whichever controller is runnable. Blocking here would idle the vCPU, and
-                // a host that takes idle vCPUs away then wakes the plant late at the
-                // deadline, costing every joint the next period (F3 under CPU steal).
-                _ if self.realtime && self.pacing.pacing == PacingStrategy::Spin => {
-                    self.ports.commands.drain();
+                // A plant that paces by spin (or runs lockstep on a shared core) shares its
+                // core with its controllers: it never lets the core idle while a command is
+                // missing either, but yields it to whichever controller is runnable. Blocking
+                // here would idle the vCPU, and a host that takes idle vCPUs away then wakes
+                // the plant late at the deadline, costing every joint the next period (F3
+                // under CPU steal). No controller notifies it; what others send its listener
+                // (a handshake, a flood) is dropped once a cycle.
+                (Handoff::SamplesNotified | Handoff::Yielded, _) => {
+                    if !listener_drained {
+                        self.ports.commands.drain();
+                        listener_drained = true;
+                    }
                     std::thread::yield_now();
                 }
                 _ if cycle.spurious > SPURIOUS_LIMIT => {

@@ -4,8 +4,8 @@
 //! error naming the file, never a default.
 
 use crate::config::{
-    ControllerKind, CorePlacement, FaultConfig, Mode, PacingStrategy, SafeAction, Topology,
-    WaitStrategy,
+    ControllerKind, CorePlacement, FaultConfig, Handoff, Mode, PacingStrategy, SafeAction,
+    Topology, WaitStrategy,
 };
 use crate::input::{FileCap, ReadError};
 use crate::latency::LatencySummary;
@@ -583,6 +583,10 @@ pub struct Placement {
     pub shares_core_with_another_session: bool,
     /// Why, in words.
     pub reason: String,
+    /// How the plant and the controllers handed each cycle over, which follows from the
+    /// placement (absent from runs made before it was recorded).
+    #[serde(default)]
+    pub handoff: Option<Handoff>,
 }
 
 #[cfg(test)]

@@ -65,6 +65,7 @@ pub fn choose(
         named,
         shares_core_with_another_session: shares,
         reason,
+        handoff: None,
     };
     let resolved_pacing = |cores| {
         RealtimeConfig {

@@ -108,6 +108,9 @@ fn placement_lines(s: &Summary) -> Vec<String> {
         return Vec::new();
     };
     let mut lines = vec![format!("placement: {}", p.reason)];
+    if let Some(h) = p.handoff {
+        lines.push(format!("handoff: {}", h.describe()));
+    }
     if let Some(d) = &s.domain {
         lines.push(format!("iceoryx2 domain: {d}"));
     }

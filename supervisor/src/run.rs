@@ -379,6 +379,10 @@ pub fn run_session_replaying(
     cfg.realtime.cores = placement.cores;
     cfg.realtime.shared_core = placement.shared_core;
     cfg.realtime.pacing = Some(placement.pacing);
+    let placement = placement::Placement {
+        handoff: Some(cfg.handoff()),
+        ..placement
+    };
     let cfg = &cfg;
     let session = new_session_id();
     let run_dir =

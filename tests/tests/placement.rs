@@ -40,6 +40,9 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
         let toml = std::fs::read_to_string(auto.join("session.toml")).expect("session.toml");
         assert!(toml.contains("cores = \"shared\""), "{toml}");
         assert!(toml.contains(&format!("shared_core = {core}")), "{toml}");
+        // Lockstep on the shared core: the processes hand each cycle over by yielding it.
+        assert_eq!(p["handoff"], "yielded", "{p}");
+        assert!(stdout.contains("handoff: yielded"), "{stdout}");
     } else {
         assert_eq!(p["cores"], "any", "{p}");
     }
@@ -58,6 +61,7 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
         let s = summary(&run);
         assert_eq!(placement(&s)["cores"], named);
         assert_eq!(placement(&s)["named"], true);
+        assert_eq!(placement(&s)["handoff"], "notified");
     }
 }
 
