@@ -797,7 +797,6 @@ impl<'a> Cycles<'a> {
     fn collect(&mut self, cycle: &mut Cycle, deadline: u64) -> Result<bool, PlantLoopError> {
         let wait_start = monotonic_ns();
         let mut notified = false;
-        let mut listener_drained = false;
         loop {
             let took = self.drain(cycle)?;
             if notified && took == 0 {
@@ -844,15 +843,10 @@ impl<'a> Cycles<'a> {
                 // missing either, but yields it to whichever controller is runnable. Blocking
                 // here would idle the vCPU, and a host that takes idle vCPUs away then wakes
                 // the plant late at the deadline, costing every joint the next period (F3
-                // under CPU steal). No controller notifies it; what others send its listener
-                // (a handshake, a flood) is dropped once a cycle.
-                (Handoff::SamplesNotified | Handoff::Yielded, _) => {
-                    if !listener_drained {
-                        self.ports.commands.drain();
-                        listener_drained = true;
-                    }
-                    std::thread::yield_now();
-                }
+                // under CPU steal). No controller notifies it, so it does not read its
+                // listener: iceoryx2 sends a listener one datagram until it reads, so what
+                // others notify meanwhile (a handshake, a flood) piles up nowhere.
+                (Handoff::SamplesNotified | Handoff::Yielded, _) => std::thread::yield_now(),
                 _ if cycle.spurious > SPURIOUS_LIMIT => {
                     let step = if self.realtime {
                         (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1)
