@@ -943,8 +943,10 @@ pub enum Handoff {
     SamplesNotified,
     /// Lockstep on one shared core: nobody notifies; the plant and its controllers poll, each
     /// yielding the core to the others between looks, so a cycle costs a context switch per
-    /// process and no wake-up syscalls (per joint, 50,000 cycles took 1.33 s instead of 2.82 s
-    /// on this project's 2-vCPU machine).
+    /// process and no wake-up syscalls (per joint, 50,000 cycles took 1.30 s instead of 2.74-2.83
+    /// s side by side on this project's 2-vCPU machine, `docs/bench/handoff-ab.md`). Not in real
+    /// time: four processes that are always runnable share the core fairly, so the plant would
+    /// wait for the yielders' share before its period (measured: more misses, not fewer).
     Yielded,
     /// wait = "spin": nobody notifies; each side polls, spinning.
     Spun,
