@@ -941,7 +941,7 @@ pub enum Handoff {
     /// notifies each sample to controllers that sleep between periods, and polls for their
     /// commands, yielding its core between looks, so the controllers notify nothing.
     SamplesNotified,
-    /// Lockstep on one shared core: nobody notifies; the plant and its controllers poll, each
+    /// Lockstep on one shared core, without SCHED_FIFO: nobody notifies; the plant and its controllers poll, each
     /// yielding the core to the others between looks, so a cycle costs a context switch per
     /// process and no wake-up syscalls (per joint, 50,000 cycles took 1.30 s instead of 2.74-2.83
     /// s side by side on this project's 2-vCPU machine, `docs/bench/handoff-ab.md`). Not in real
@@ -1245,7 +1245,10 @@ impl SessionConfig {
         let rt = &self.realtime;
         match (self.mode, rt.wait, rt.cores, rt.pacing()) {
             (_, WaitStrategy::Spin, _, _) => Handoff::Spun,
-            (Mode::Lockstep, WaitStrategy::Event, CorePlacement::Shared, _) => Handoff::Yielded,
+            // Not under SCHED_FIFO: processes that never sleep are throttled by the kernel.
+            (Mode::Lockstep, WaitStrategy::Event, CorePlacement::Shared, _) if !rt.rt => {
+                Handoff::Yielded
+            }
             (Mode::Realtime, _, _, PacingStrategy::Spin) => Handoff::SamplesNotified,
             _ => Handoff::Notified,
         }
@@ -1932,6 +1935,13 @@ mod tests {
         assert_eq!(
             handoff(&format!("{lockstep}cores = \"shared\"")),
             Handoff::Yielded
+        );
+        // SCHED_FIFO processes that never sleep would be throttled: they block instead.
+        assert_eq!(
+            handoff(&format!(
+                "{lockstep}cores = \"shared\"\npacing = \"hybrid\"\nrt = true"
+            )),
+            Handoff::Notified
         );
         // Real time on a shared core: the plant spins to each period and polls for commands.
         let shared_rt = handoff(&format!("{realtime}cores = \"shared\""));
