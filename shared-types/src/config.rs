@@ -941,12 +941,13 @@ pub enum Handoff {
     /// notifies each sample to controllers that sleep between periods, and polls for their
     /// commands, yielding its core between looks, so the controllers notify nothing.
     SamplesNotified,
-    /// Lockstep on one shared core, without SCHED_FIFO: nobody notifies; the plant and its controllers poll, each
-    /// yielding the core to the others between looks, so a cycle costs a context switch per
-    /// process and no wake-up syscalls (per joint, 50,000 cycles took 1.30 s instead of 2.74-2.83
-    /// s side by side on this project's 2-vCPU machine, `docs/bench/handoff-ab.md`). Not in real
-    /// time: four processes that are always runnable share the core fairly, so the plant would
-    /// wait for the yielders' share before its period (measured: more misses, not fewer).
+    /// Lockstep on one shared core, without SCHED_FIFO: nobody notifies; the plant and its
+    /// controllers poll, each yielding the core to the others between looks, so a cycle costs
+    /// a context switch per process and no wake-up syscalls (per joint, 50,000 cycles took
+    /// 1.30 s instead of 2.74-2.83 s side by side on this project's 2-vCPU machine,
+    /// `docs/bench/handoff-ab.md`). Not in real time: four processes that are always runnable
+    /// share the core fairly, so the plant would wait for the yielders' share before its
+    /// period (measured: more misses, not fewer).
     Yielded,
     /// wait = "spin": nobody notifies; each side polls, spinning.
     Spun,

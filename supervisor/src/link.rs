@@ -351,10 +351,11 @@ const LINK_PACE_NS: u64 = 1_000_000;
 
 /// How the outbound thread wakes: `None`, on each of the plant's sample notifications; or
 /// every so many ns by the clock. The clock paces it where the plant notifies no reader (a
-/// spinning session, or lockstep on a shared core), and above 1 kHz: a reader woken per sample costs the plant one more
-/// notification every cycle and the machine a wake-up per cycle on the other core (at 10 kHz
-/// on this 2-vCPU host the link then raised host A's misses from 5-38 % to 45-58 %, side by
-/// side), while a batch each millisecond keeps every sample and bounds their wait by it.
+/// spinning session, or lockstep on a shared core), and above 1 kHz: a reader woken per
+/// sample costs the plant one more notification every cycle and the machine a wake-up per
+/// cycle on the other core (at 10 kHz on this 2-vCPU host the link then raised host A's misses
+/// from 5-38 % to 45-58 %, side by side), while a batch each millisecond keeps every sample
+/// and bounds their wait by it.
 pub fn outbound_pace_ns(cfg: &SessionConfig) -> Option<u64> {
     let period = cfg.period_ns();
     if !cfg.handoff().samples_notified() {
