@@ -38,6 +38,7 @@ fn samples(cfg: &SessionConfig) -> Vec<JointSample> {
                 q_rad: q_d - e,
                 qd_rad_s: qd_d - edot,
                 ia_a: 5.0 + 3.0 * (0.9 * t).sin(),
+                recovering: false,
             }
         })
         .collect()

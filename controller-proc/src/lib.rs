@@ -9,7 +9,7 @@ pub mod run_loop;
 pub mod voltage_law;
 
 use fuzzy::{FuzzyEstimator, RULES};
-use nafc::Nafc;
+use nafc::{Nafc, ShapeGuard, SHAPE_MARK};
 use rnc::Rnc;
 use shared_types::config::ControllerKind;
 use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
@@ -26,6 +26,8 @@ pub struct JointSample {
     pub qd_rad_s: f64,
     /// Armature current Ia (A).
     pub ia_a: f64,
+    /// Whether the plant flags recovery from an outage (`SAMPLE_RECOVERING`).
+    pub recovering: bool,
 }
 
 /// What a controller answers to one sample.
@@ -73,6 +75,11 @@ pub struct Reentry {
     pub offset_rate_rad_s: f64,
     /// Time over which delta goes to zero (s).
     pub duration_s: f64,
+    /// Whether the NAFC adapts meanwhile: after an outage it does, since the uncertainty
+    /// moved with the arm (frozen at the old one, the error grew to 30 times a clean run's in
+    /// a 0.05 s stall's re-entry); out of a limit cycle it does not, since the parameters were
+    /// just reset (adapting, the paper's step at 1 kHz saturated on 6.9 % instead of 3.3 %).
+    pub adapting: bool,
 }
 
 impl Reentry {
@@ -125,6 +132,8 @@ pub struct JointController {
     pub tracking_parameters: ([f64; RULES], [f64; RULES]),
     /// Updates since the start, for the 64-sample marks.
     pub updates: u64,
+    /// The NAFC's shape during recovery; `None` for other controllers or when turned off.
+    pub shape_guard: Option<ShapeGuard>,
 }
 
 /// Saturated commands among the last 64 that mark a limit cycle: a tracking NAFC saturates
@@ -164,6 +173,8 @@ impl JointController {
             limit_cycle_reentries: 0,
             tracking_parameters: ([0.0; RULES], [0.0; RULES]),
             updates: 0,
+            shape_guard: (c.shape_guard && c.kind == ControllerKind::Nafc)
+                .then(ShapeGuard::default),
         }
     }
 
@@ -187,12 +198,9 @@ impl JointController {
         } else {
             f_hat
         };
+        let adapting = self.reentry.is_none_or(|r| r.adapting);
         match (&mut self.estimator, zeta) {
-            // Frozen during a re-entry: the parameters that tracked before the outage keep F^
-            // smooth while the joint is brought back, instead of learning the transient.
-            (Estimator::Nafc(n), Some(z)) if !sat.saturated && self.reentry.is_none() => {
-                n.adapt(&z, &err)
-            }
+            (Estimator::Nafc(n), Some(z)) if !sat.saturated && adapting => n.adapt(&z, &err),
             (Estimator::Rnc(r), _) => r.record(
                 self.law
                     .nominal
@@ -202,6 +210,14 @@ impl JointController {
         }
         self.recent_saturation = (self.recent_saturation << 1) | u64::from(sat.saturated);
         self.updates += 1;
+        if let (Some(g), Estimator::Nafc(n)) = (&mut self.shape_guard, &mut self.estimator) {
+            if self.updates.is_multiple_of(SHAPE_MARK) {
+                g.mark(&n.params, self.recent_saturation == 0, s.recovering);
+            }
+            if s.recovering {
+                g.project(&mut n.params);
+            }
+        }
         if let Some(d) = self.limit_cycle_reentry_s {
             if self.updates.is_multiple_of(64) && self.recent_saturation == 0 {
                 self.tracking_parameters = (self.tracking_parameters.1, self.adaptive_parameters());
@@ -215,7 +231,7 @@ impl JointController {
                 let good = self.tracking_parameters.0;
                 let mean = good.iter().sum::<f64>() / RULES as f64;
                 self.restore_adaptive_parameters(&[mean; RULES]);
-                self.begin_reentry(s, d);
+                self.begin_reentry(s, d, false);
                 self.recent_saturation = 0;
                 self.limit_cycle_reentries += 1;
             }
@@ -250,7 +266,7 @@ impl JointController {
 
     /// Starts a re-entry at sample `s` lasting `duration_s`: the reference starts at the
     /// measured state (see [`Reentry`]). A non-finite sample starts none.
-    pub fn begin_reentry(&mut self, s: &JointSample, duration_s: f64) {
+    pub fn begin_reentry(&mut self, s: &JointSample, duration_s: f64, adapting: bool) {
         if !(s.q_rad.is_finite() && s.qd_rad_s.is_finite()) || duration_s <= 0.0 {
             return;
         }
@@ -261,6 +277,7 @@ impl JointController {
             offset_rad: q_d - s.q_rad,
             offset_rate_rad_s: qd_d - s.qd_rad_s,
             duration_s,
+            adapting,
         });
     }
 
@@ -295,6 +312,7 @@ mod tests {
             q_rad: q,
             qd_rad_s: 0.0,
             ia_a: 0.0,
+            recovering: false,
         }
     }
 
@@ -363,8 +381,9 @@ mod tests {
             q_rad: q_d - 0.05,
             qd_rad_s: qd_d + 0.3,
             ia_a: 0.0,
+            recovering: false,
         };
-        c.begin_reentry(&s, 0.2);
+        c.begin_reentry(&s, 0.2, true);
         // At the start the reference is where the joint is: no error to throw it at.
         let (r, rd) = c.desired(t0);
         assert!((r - s.q_rad).abs() < 1e-12 && (rd - s.qd_rad_s).abs() < 1e-12);
@@ -380,6 +399,7 @@ mod tests {
             offset_rad: 0.05,
             offset_rate_rad_s: -0.3,
             duration_s: 0.2,
+            adapting: true,
         };
         for t in [0.01, 0.05, 0.1, 0.15, 0.19] {
             let h = 1e-6;

@@ -139,6 +139,10 @@ fn main() -> ExitCode {
         stalls: report.stalls,
         reentries: report.reentries,
         limit_cycle_reentries: controllers.iter().map(|c| c.limit_cycle_reentries).sum(),
+        shape_projections: controllers
+            .iter()
+            .filter_map(|c| c.shape_guard.map(|g| g.projections))
+            .sum(),
         cpu_s: shared_types::os::cpu_time_s(),
         loop_allocations: report.loop_allocations,
         iceoryx2_loans: report.iceoryx2_loans,

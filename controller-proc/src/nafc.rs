@@ -40,3 +40,153 @@ impl Nafc {
         zeta.add_scaled_basis(self.step_gain * err.s, &mut self.params);
     }
 }
+
+/// Samples between the guard's marks, where it decides whether the shape has settled.
+pub const SHAPE_MARK: u64 = 64;
+/// Settled: each row's odd part moved by at most this (V) plus [`SETTLED_RELATIVE`] of itself
+/// since the previous mark.
+const SETTLED_ODD_V: f64 = 0.005;
+/// See [`SETTLED_ODD_V`].
+const SETTLED_RELATIVE: f64 = 0.02;
+/// Half-width of the box around the settled shape: this share of the settled odd part...
+const BOX_RELATIVE: f64 = 0.5;
+/// ...plus this (V).
+const BOX_FLOOR_V: f64 = 0.02;
+
+/// Keeps the shape of F^ over edot that the NAFC learned while it tracked, while the plant
+/// flags an outage and its aftermath.
+///
+/// Each row of p^ (one set of e) holds F^ at edot negative, zero and positive: a level (the Z
+/// rule), an odd part (P - N)/2 and an even part (P + N)/2 - Z. Since s = edot + kp e, eq.
+/// (41) grows the odd part by about the integral of edot^2 whenever the joint oscillates, and
+/// nothing brings it back: it is the derivative gain the start transient taught, and once it
+/// passes the joint's sampled-data limit (at 1 kHz, joint 3 tracked at twice its learned
+/// value and oscillated at three times) the oscillation feeds the growth until the voltage
+/// saturates. An outage's return excites exactly that, in the joint that stalled and through
+/// the arm's coupling in the others. So while the plant flags recovery, each row's odd and
+/// even parts are projected back into a box of half the settled odd part (plus 0.02 V)
+/// around the shape at the last settled mark (no saturation, no projection, the odd parts
+/// still); the levels adapt freely. Outside recovery the guard only takes its marks, so a
+/// run without an outage is the paper's law to the bit.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ShapeGuard {
+    /// p^ at the last settled mark.
+    settled: Option<[f64; RULES]>,
+    /// Each row's odd part at the previous mark (V).
+    odd_at_mark: [f64; 3],
+    /// Whether the guard moved p^ since the previous mark.
+    projected_since_mark: bool,
+    /// Samples on which the guard moved p^.
+    pub projections: u64,
+}
+
+/// Each row's (odd, even) parts of p^ over the edot sets (V).
+#[inline]
+fn shape(p: &[f64; RULES], row: usize) -> (f64, f64) {
+    let (n, z, pos) = (p[3 * row], p[3 * row + 1], p[3 * row + 2]);
+    ((pos - n) / 2.0, (pos + n) / 2.0 - z)
+}
+
+impl ShapeGuard {
+    /// Takes a mark (call every [`SHAPE_MARK`] samples): p^ is the settled shape when the
+    /// last [`SHAPE_MARK`] commands were unsaturated (`tracked`), the guard did not move it,
+    /// the arm is not recovering, and no row's odd part moved since the previous mark.
+    #[inline]
+    pub fn mark(&mut self, p: &[f64; RULES], tracked: bool, recovering: bool) {
+        let odd = [0, 1, 2].map(|row| shape(p, row).0);
+        let still = (0..3).all(|r| {
+            (odd[r] - self.odd_at_mark[r]).abs() <= SETTLED_ODD_V + SETTLED_RELATIVE * odd[r].abs()
+        });
+        if tracked && still && !self.projected_since_mark && !recovering {
+            self.settled = Some(*p);
+        }
+        self.odd_at_mark = odd;
+        self.projected_since_mark = false;
+    }
+
+    /// Projects p^ into the box around the settled shape, keeping each row's level; true
+    /// when it moved p^. Nothing before the first settled mark.
+    #[inline]
+    pub fn project(&mut self, p: &mut [f64; RULES]) -> bool {
+        let Some(good) = self.settled else {
+            return false;
+        };
+        let mut moved = false;
+        for row in 0..3 {
+            let (odd_s, even_s) = shape(&good, row);
+            let (odd, even) = shape(p, row);
+            let half_width = BOX_RELATIVE * odd_s.abs() + BOX_FLOOR_V;
+            let odd_c = odd.clamp(odd_s - half_width, odd_s + half_width);
+            let even_c = even.clamp(even_s - half_width, even_s + half_width);
+            if odd_c != odd || even_c != even {
+                let z = p[3 * row + 1];
+                p[3 * row] = z + even_c - odd_c;
+                p[3 * row + 2] = z + even_c + odd_c;
+                moved = true;
+            }
+        }
+        if moved {
+            self.projections += 1;
+            self.projected_since_mark = true;
+        }
+        moved
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A p^ whose three rows all have level `z`, odd part `odd` and even part `even`.
+    fn params(z: f64, odd: f64, even: f64) -> [f64; RULES] {
+        let row = [z + even - odd, z, z + even + odd];
+        [row, row, row].concat().try_into().expect("nine")
+    }
+
+    #[test]
+    fn the_guard_does_nothing_before_a_settled_mark() {
+        let mut g = ShapeGuard::default();
+        let mut p = params(-2.0, 5.0, 1.0);
+        assert!(!g.project(&mut p));
+        // A mark while the odd part still moves (from 0 at the start) is not settled.
+        g.mark(&params(-1.0, 0.3, 0.0), true, false);
+        assert!(!g.project(&mut p));
+    }
+
+    #[test]
+    fn the_shape_is_kept_within_half_of_the_settled_odd_part_and_the_level_is_free() {
+        let mut g = ShapeGuard::default();
+        let good = params(-1.0, 0.3, 0.0);
+        g.mark(&good, true, false);
+        g.mark(&good, true, false);
+        // Inside the box: untouched, whatever the level.
+        let mut p = params(-4.0, 0.4, -0.1);
+        assert!(!g.project(&mut p));
+        assert_eq!(p, params(-4.0, 0.4, -0.1));
+        // The odd part pumped to 3 V and the even part to 2 V: both back to the box's edge
+        // (0.3 +/- 0.17), the level (-4 V) kept.
+        let mut p = params(-4.0, 3.0, 2.0);
+        assert!(g.project(&mut p));
+        for row in 0..3 {
+            let (odd, even) = shape(&p, row);
+            assert!((odd - 0.47).abs() < 1e-12 && (even - 0.17).abs() < 1e-12);
+            assert_eq!(p[3 * row + 1], -4.0);
+        }
+        assert_eq!(g.projections, 1);
+    }
+
+    #[test]
+    fn no_mark_settles_while_recovering_or_after_a_projection() {
+        let mut g = ShapeGuard::default();
+        g.mark(&params(-1.0, 0.3, 0.0), true, false);
+        g.mark(&params(-1.0, 0.3, 0.0), true, false);
+        // A shape pinned at the box's edge must not become the new centre (a ratchet).
+        let mut p = params(-1.0, 0.9, 0.0);
+        g.project(&mut p);
+        g.mark(&p, true, false);
+        g.mark(&p, true, true);
+        let mut q = params(-1.0, 0.9, 0.0);
+        assert!(g.project(&mut q));
+        assert!((shape(&q, 0).0 - 0.47).abs() < 1e-12);
+    }
+}

@@ -15,7 +15,7 @@ use shared_types::config::{Handoff, Mode, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
-    SAMPLE_INTERRUPTED, SAMPLE_LATE,
+    SAMPLE_INTERRUPTED, SAMPLE_LATE, SAMPLE_RECOVERING,
 };
 use shared_types::os::{monotonic_ns, sleep_until_ns, Woken};
 use shared_types::run_dir::Ending;
@@ -448,9 +448,10 @@ impl Server<'_> {
                 q_rad: s.q_rad[j],
                 qd_rad_s: s.qd_rad_s[j],
                 ia_a: s.ia_a[j],
+                recovering: s.flags & SAMPLE_RECOVERING != 0,
             };
             if outage {
-                c.begin_reentry(&sample, self.opts.reentry_s);
+                c.begin_reentry(&sample, self.opts.reentry_s, true);
             }
             let t0 = monotonic_ns();
             let out = c.update(&sample);

@@ -33,6 +33,8 @@ fn update_allocates_nothing() {
                     q_rad: q,
                     qd_rad_s: 0.1,
                     ia_a: 1.0,
+                    // The shape guard's branch too.
+                    recovering: k % 1000 >= 500,
                 });
                 sum += out.voltage_v;
             }

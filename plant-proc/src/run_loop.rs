@@ -20,7 +20,7 @@ use shared_types::config::{Handoff, Mode, PacingStrategy, SafeAction, WaitStrate
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
     sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
-    SAMPLE_INTERRUPTED, SAMPLE_LATE,
+    SAMPLE_INTERRUPTED, SAMPLE_LATE, SAMPLE_RECOVERING,
 };
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::run_dir::{PlantEvent, PlantEventKind};
@@ -585,6 +585,8 @@ fn wire(s: &Sample, published_ns: u64, flags: u32, report: &LoopReport) -> Plant
 struct WatchdogSettings {
     periods: u32,
     action: SafeAction,
+    /// Samples flagged `SAMPLE_RECOVERING` after the last tripped watchdog clears.
+    recovery_cycles: u64,
 }
 
 /// The cycles of one run: the protocol's state between cycles.
@@ -606,6 +608,8 @@ struct Cycles<'a> {
     replay: Option<&'a [CycleTiming]>,
     /// A replay: the restarted controllers each joint has rejoined with so far.
     rejoins: [u32; JOINTS],
+    /// The first cycle after the last watchdog clearance's recovery window.
+    recovering_until: u64,
 }
 
 /// One cycle's state: the sample it answers and what has come for it.
@@ -642,6 +646,7 @@ impl<'a> Cycles<'a> {
         let watchdog = WatchdogSettings {
             periods: session.watchdog_periods,
             action: session.safe_action,
+            recovery_cycles: session.recovery_cycles,
         };
         let u_max = session.nominal.max_voltage_v;
         // Real time starts a little ahead so the first period is not already late.
@@ -661,6 +666,20 @@ impl<'a> Cycles<'a> {
             start_ns,
             replay: None,
             rejoins: [0; JOINTS],
+            recovering_until: 0,
+        }
+    }
+
+    /// `SAMPLE_RECOVERING` while a watchdog is tripped and for `recovery_cycles` samples
+    /// after the last one cleared, else 0. Derived from the watchdog alone, which a replay
+    /// re-derives, so a replay flags the same samples.
+    #[inline]
+    fn recovery_flag(&self, k: u64) -> u32 {
+        let tripped = self.responder.joints.iter().any(|l| l.tripped);
+        if tripped || k < self.recovering_until {
+            SAMPLE_RECOVERING
+        } else {
+            0
         }
     }
 
@@ -691,7 +710,8 @@ impl<'a> Cycles<'a> {
                 .filter(|j| expect & (1 << j) == 0)
                 .fold(0, |f, j| f | sample_skip(j));
             let published_ns = monotonic_ns();
-            let wire = wire(&sample, published_ns, skips, self.report);
+            let flags = skips | self.recovery_flag(k);
+            let wire = wire(&sample, published_ns, flags, self.report);
             // The first sample is always notified: controllers wait for it blocking.
             self.ports.publish(wire, self.notify || k == 0)?;
             let mut command = self.session.last_command();
@@ -934,6 +954,8 @@ impl<'a> Cycles<'a> {
         if link.tripped {
             let kind = PlantEventKind::WatchdogCleared;
             self.record(kind, Some(joint), &cycle.sample, now, msg.pid, 0);
+            let until = cycle.k + 1 + self.watchdog.recovery_cycles;
+            self.recovering_until = self.recovering_until.max(until);
         }
         self.responder.joints[joint] = JointLink {
             pid: msg.pid,

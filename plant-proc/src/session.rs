@@ -97,6 +97,8 @@ pub struct PlantSession {
     pub watchdog_periods: u32,
     /// What it gets then.
     pub safe_action: SafeAction,
+    /// Samples flagged recovering after the last tripped watchdog clears.
+    pub recovery_cycles: u64,
     payload: Option<PayloadChange<3>>,
     rate_hz: f64,
     cycles: u64,
@@ -125,6 +127,7 @@ impl PlantSession {
             noise: SensorNoise::from_config(cfg),
             watchdog_periods: cfg.plant.watchdog_periods,
             safe_action: cfg.plant.safe_action,
+            recovery_cycles: (cfg.plant.recovery_s * cfg.rate_hz).round() as u64,
             plant,
             trajectory: DesiredTrajectory::from_config(cfg),
             nominal: NominalModel::new(&PAPER_MOTOR, cfg.controller.estimate_ratio),

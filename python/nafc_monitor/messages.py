@@ -19,6 +19,9 @@ SAMPLE_FINAL = 1
 SAMPLE_INTERRUPTED = 2
 #: PlantSample.flags: published after its deadline; no command is wanted for it.
 SAMPLE_LATE = 4
+#: PlantSample.flags: the arm is recovering from an outage (a watchdog tripped, or cleared
+#: less than plant.recovery_s ago).
+SAMPLE_RECOVERING = 64
 
 #: JointCommand.kind: a voltage for `cycle` (messages::CommandKind::Voltage).
 COMMAND_VOLTAGE = 0

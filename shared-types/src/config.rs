@@ -303,6 +303,10 @@ pub struct PlantConfig {
     pub watchdog_periods: u32,
     /// What a joint gets once its watchdog trips.
     pub safe_action: SafeAction,
+    /// How long after the last tripped watchdog clears the plant still flags its samples as
+    /// recovering (`SAMPLE_RECOVERING`), so that the controllers of every joint, the coupled
+    /// ones too, know the arm is coming back from an outage (s).
+    pub recovery_s: f64,
     /// `[plant.links]`: the arm's mass properties.
     pub links: LinksConfig,
     /// `[plant.motors]`: the motors the plant simulates.
@@ -424,6 +428,10 @@ pub struct ControllerConfig {
     /// Whether sustained saturation (16 of the last 64 commands at +/-u_max: a limit cycle)
     /// also starts a re-entry; off, the paper's law runs alone (as `compare` does).
     pub limit_cycle_reentry: bool,
+    /// Whether, while the plant flags recovery from an outage, the NAFC keeps the shape of F^
+    /// over edot that it last learned while tracking (within half of it); off, the paper's
+    /// law adapts alone then too.
+    pub shape_guard: bool,
     /// `[controller.nafc]`.
     pub nafc: NafcConfig,
     /// `[controller.rnc]`.
@@ -841,6 +849,7 @@ impl Default for PlantConfig {
             viscous_friction_n_m_s: [0.0; JOINTS],
             watchdog_periods: 10,
             safe_action: SafeAction::Hold,
+            recovery_s: 0.5,
             links: LinksConfig::default(),
             motors: MotorsConfig::default(),
         }
@@ -893,6 +902,7 @@ impl Default for ControllerConfig {
             estimate_ratio: 0.8,
             reentry_s: 0.2,
             limit_cycle_reentry: true,
+            shape_guard: true,
             nafc: NafcConfig::default(),
             rnc: RncConfig::default(),
         }
@@ -1357,6 +1367,12 @@ impl SessionConfig {
             c.reentry_s,
             (0.0..=60.0).contains(&c.reentry_s),
             "must be from 0 (off) to 60 s",
+        )?;
+        check(
+            "plant.recovery_s",
+            self.plant.recovery_s,
+            (0.0..=60.0).contains(&self.plant.recovery_s),
+            "must be from 0 (only while a watchdog is tripped) to 60 s",
         )?;
         check(
             "controller.nafc.gamma",
@@ -2091,6 +2107,9 @@ mod tests {
                 "[plant]\nviscous_friction_n_m_s = [0.0, 1e9, 0.0]",
                 "plant.viscous_friction_n_m_s[1]",
             ),
+            ("[plant]\nrecovery_s = -0.1", "plant.recovery_s"),
+            ("[plant]\nrecovery_s = nan", "plant.recovery_s"),
+            ("[plant]\nrecovery_s = 1e308", "plant.recovery_s"),
             (
                 "[[fault]]\nkind = \"step_disturbance\"\njoint = 2\nat_s = 1.0\nvolts = 1e308",
                 "fault[0].volts",

@@ -24,6 +24,13 @@ pub const fn sample_skip(j: usize) -> u32 {
     SAMPLE_SKIP << j
 }
 
+/// [`PlantSample::flags`]: some joint's watchdog has tripped, or one cleared less than
+/// `plant.recovery_s` ago. The plant says only that the arm is recovering from an outage; what
+/// a controller does about it is its own (the NAFC keeps the shape it learned).
+pub const SAMPLE_RECOVERING: u32 = 64;
+
+const _: () = assert!(SAMPLE_RECOVERING > sample_skip(JOINTS - 1));
+
 /// The sampled plant state at t_k, published by plant-proc once per cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]

@@ -335,6 +335,10 @@ pub struct ControllerResult {
     /// Re-entries out of sustained saturation (a limit cycle), all hosted joints.
     #[serde(default)]
     pub limit_cycle_reentries: u64,
+    /// Samples on which the NAFC's shape guard moved the parameters during a recovery, all
+    /// hosted joints.
+    #[serde(default)]
+    pub shape_projections: u64,
     /// Injected stalls that happened.
     #[serde(default)]
     pub stalls: u32,

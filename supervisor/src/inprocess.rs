@@ -41,6 +41,8 @@ pub fn compute_commands(
             q_rad: sample.q_rad[j],
             qd_rad_s: sample.qd_rad_s[j],
             ia_a: sample.ia_a[j],
+            // No outage happens in the in-process loop.
+            recovering: false,
         });
         command.voltage_v[j] = out.voltage_v;
         command.f_hat_v[j] = out.f_hat_v;

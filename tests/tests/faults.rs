@@ -337,3 +337,88 @@ fn plant_rejects_bad_commands_from_a_rogue_publisher() {
     let reference = run_in_process(&cfg).expect("in-process").figures();
     assert_undisturbed(&s, &reference);
 }
+
+/// F4: after a 0.3 s outage at 1 kHz the whole arm tracks again, deterministically. The
+/// outage is imposed by a replay: a lockstep recording whose timing says joint 2's controller
+/// computed none of 300 samples, held by the plant meanwhile, as a real-time stall records
+/// it. The replay runs the real processes under that timing, so the plant's watchdog trips,
+/// flags recovery, and the controllers come back exactly as they would in real time, minus
+/// the host's noise. With `controller.shape_guard = false` the same outage drives the coupled
+/// joints into the 1 kHz limit cycle, as every outage of 0.3 s did before the guard.
+#[test]
+fn a_long_outage_at_1khz_is_recovered_deterministically() {
+    use shared_types::run_dir::{SESSION_FILE, TIMING_FILE};
+    use shared_types::timing::{write_timing, CycleTiming};
+    let _g = ipc_lock();
+    let dir = scratch_dir("outage-recovery");
+    let recorded = dir.join("recorded");
+    let p = |p: &Path| p.display().to_string();
+    let out = supervisor(&[
+        "run",
+        "--mode",
+        "lockstep",
+        "--rate-hz",
+        "1000",
+        "--duration-s",
+        "3",
+        "--out",
+        &p(&recorded),
+    ]);
+    assert_exit(&out, 0);
+    // Joint 2 silent from cycle 1000 to 1299 (t = 1.0 to 1.3 s).
+    let mut timing = vec![CycleTiming::NOMINAL; 3000];
+    for t in &mut timing[1000..1300] {
+        *t = CycleTiming::EMPTY;
+        t.set_computed(0);
+        t.set_computed(2);
+        t.set_held(&[false, true, false]);
+    }
+    write_timing(&recorded.join(TIMING_FILE), &timing).expect("write timing");
+    let unguarded = dir.join("unguarded");
+    std::fs::create_dir_all(&unguarded).expect("mkdir");
+    for e in std::fs::read_dir(&recorded).expect("read dir").flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), unguarded.join(e.file_name())).expect("copy");
+        }
+    }
+    let session = std::fs::read_to_string(recorded.join(SESSION_FILE)).expect("session");
+    let off = session.replace("shape_guard = true", "shape_guard = false");
+    assert_ne!(
+        off, session,
+        "the recorded session names controller.shape_guard"
+    );
+    std::fs::write(unguarded.join(SESSION_FILE), off).expect("write session");
+
+    let recovery = |from: &Path, to: &Path| {
+        // Exit 1: the replay differs from the outage-free recording, as it must.
+        assert_exit(&supervisor(&["replay", &p(from), "--out", &p(to)]), 1);
+        let s = summary(to);
+        let trips = events(&s, "watchdog");
+        assert_eq!(trips.len(), 1, "{}", s["faults"]);
+        let t = &trips[0];
+        assert_eq!(t["joint"], 2);
+        let cleared = t["cleared_at_s"].as_f64().expect("commands came back");
+        assert!((cleared - 1.3).abs() < 1e-9, "cleared at {cleared}");
+        let projections: u64 = s["grants"]["controllers"]
+            .as_array()
+            .expect("controller results")
+            .iter()
+            .filter_map(|c| c["shape_projections"].as_u64())
+            .sum();
+        (cleared, t["tracking_at_s"].as_f64(), projections)
+    };
+    let (cleared, back, projections) = recovery(&recorded, &dir.join("guarded"));
+    assert!(projections > 0, "the guard acted during the recovery");
+    let back = back.expect("the arm tracks again after a 0.3 s outage");
+    assert!(
+        back - cleared <= 0.6,
+        "tracking again {:.0} ms after commands came back",
+        (back - cleared) * 1e3
+    );
+    let (_, unguarded_back, none) = recovery(&unguarded, &dir.join("unguarded-replay"));
+    assert_eq!(none, 0);
+    assert_eq!(
+        unguarded_back, None,
+        "without the guard the coupled joints limit-cycle to the end"
+    );
+}

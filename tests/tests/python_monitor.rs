@@ -10,7 +10,7 @@
 use serde_json::Value;
 use shared_types::messages::{
     CommandKind, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
-    SAMPLE_LATE,
+    SAMPLE_LATE, SAMPLE_RECOVERING,
 };
 use shared_types::services::{ServiceNames, SERVICE_PREFIX};
 use shared_types::JOINTS;
@@ -228,6 +228,7 @@ fn python_mirrors_match_the_rust_wire_layout() {
         ("SAMPLE_FINAL", SAMPLE_FINAL as u64),
         ("SAMPLE_INTERRUPTED", SAMPLE_INTERRUPTED as u64),
         ("SAMPLE_LATE", SAMPLE_LATE as u64),
+        ("SAMPLE_RECOVERING", SAMPLE_RECOVERING as u64),
         ("COMMAND_VOLTAGE", CommandKind::Voltage as u64),
         ("COMMAND_READY", CommandKind::Ready as u64),
         ("COMMAND_REJOIN", CommandKind::Rejoin as u64),
