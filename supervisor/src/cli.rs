@@ -15,12 +15,17 @@ pub const EMBEDDED_DEFAULT: &str = include_str!("../default-session.toml");
 #[command(
     name = "supervisor",
     version,
-    about = "Run, measure and compare NAFC/RNC control sessions of an electrically driven arm"
+    about = "Run, measure and compare NAFC/RNC control sessions of an electrically driven arm",
+    args_conflicts_with_subcommands = true
 )]
 pub struct Cli {
-    /// What to do; with none, run the embedded default session.
+    /// What to do; with none, `run` with the flags given here (the embedded default session
+    /// when there are none).
     #[command(subcommand)]
     pub command: Option<Command>,
+    /// `run`'s session file and flags, for `supervisor [FILE] [FLAGS]` without `run`.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 /// Subcommands.
@@ -571,6 +576,23 @@ impl RunArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn run_flags_need_no_run_subcommand() {
+        use clap::Parser;
+        let cli = Cli::try_parse_from(["supervisor", "--mode", "realtime", "--rate-hz", "10000"])
+            .expect("run's flags at the top level");
+        assert!(cli.command.is_none());
+        assert_eq!(cli.run.mode, Some(Mode::Realtime));
+        assert_eq!(cli.run.rate_hz, Some(10000.0));
+        // A subcommand is still one, and its arguments are its own.
+        let cli = Cli::try_parse_from(["supervisor", "report", "runs/x"]).expect("report");
+        assert!(matches!(cli.command, Some(Command::Report { .. })));
+        // A session file without `run`, and no mixing of top-level flags with a subcommand.
+        let cli = Cli::try_parse_from(["supervisor", "a.toml"]).expect("a session file");
+        assert_eq!(cli.run.session, Some(PathBuf::from("a.toml")));
+        assert!(Cli::try_parse_from(["supervisor", "--mode", "realtime", "report", "x"]).is_err());
+    }
 
     #[test]
     fn embedded_default_is_spec_default() {

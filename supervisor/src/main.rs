@@ -23,7 +23,7 @@ fn main() -> ExitCode {
         }
         Err(e) => e.exit(),
     };
-    match cli.command.unwrap_or(Command::Run(RunArgs::default())) {
+    match cli.command.unwrap_or(Command::Run(cli.run)) {
         Command::Run(args) => run(&args),
         Command::Report { run_dir } => {
             let path = run_dir.join(REPORT_FILE);
