@@ -161,6 +161,8 @@ impl TraceWriter {
     }
 }
 
+/// Rows the writer formats between two yields of its core (about 50 us of work).
+const YIELD_EVERY_ROWS: usize = 8;
 /// Bytes of rows the writer collects before it writes them out.
 const TRACE_CHUNK_BYTES: usize = 64 * 1024;
 /// The csv writer's own buffer: more than the longest row (58 numbers of at most 327
@@ -215,8 +217,16 @@ fn append_rows(
         // Read the stop flag before the rows: once it is set, every row is published.
         let last = stop.load(Ordering::Acquire);
         let rows = reader.rows();
-        for r in &rows[written..] {
+        for (i, r) in rows[written..].iter().enumerate() {
             csv.serialize(trace_record(nominal, r))?;
+            if i % YIELD_EVERY_ROWS == YIELD_EVERY_ROWS - 1 {
+                // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
+                // EEVDF picks even an idle-policy thread while a woken one has no lag left:
+                // a whole pass (100 rows at 1 kHz, 1 ms of formatting) then kept a remote
+                // joint's link threads waiting for 1 ms, one missed deadline per pass. Short
+                // bursts that yield let them in within tens of microseconds.
+                std::thread::yield_now();
+            }
         }
         csv.flush()?;
         written = rows.len();

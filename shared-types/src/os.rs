@@ -435,16 +435,21 @@ fn core_affinity_set(id: usize) -> bool {
     core_affinity::set_for_current(core_affinity::CoreId { id })
 }
 
-/// Makes the calling thread a background one beside a real-time loop: SCHED_OTHER at nice 19
-/// (it may have inherited SCHED_FIFO and a negative nice value from the process), and off the
-/// loop's `core` while the returned guard lives, when the loop is pinned: on the other cores
-/// the process was launched with, not on the pinned core it inherited (where the plant's
-/// trace writer took the spinning plant's core for ms at a time, 1 % misses at 1 kHz).
+/// Makes the calling thread a background one beside a real-time loop: SCHED_IDLE (it may have
+/// inherited SCHED_FIFO and a negative nice value from the process), and off the loop's `core`
+/// while the returned guard lives, when the loop is pinned: on the other cores the process was
+/// launched with, not on the pinned core it inherited (where the plant's trace writer took the
+/// spinning plant's core for ms at a time, 1 % misses at 1 kHz). SCHED_IDLE, the least weight
+/// there is; under EEVDF even that does not keep it from a core that a woken task may not
+/// take yet, so a background thread must also work in short bursts (the trace writer yields
+/// every few rows).
 pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: both take plain values or a param we own; 0 is the calling thread on Linux.
     unsafe {
-        libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+        if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
+            libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
+        }
         libc::setpriority(libc::PRIO_PROCESS, 0, 19);
     }
     core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c))
@@ -559,6 +564,9 @@ mod tests {
             assert_eq!(mask(), vec![core]);
             std::thread::spawn(move || {
                 let _off = background_thread(Some(core));
+                // SAFETY: a plain query of the calling thread's policy.
+                let policy = unsafe { libc::sched_getscheduler(0) };
+                assert_eq!(policy, libc::SCHED_IDLE, "the least weight there is");
                 mask()
             })
             .join()
