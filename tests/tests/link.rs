@@ -1,6 +1,7 @@
 //! Two "hosts" on one machine: separate iceoryx2 domains, joined by real Zenoh sessions on
-//! explicit `tcp/127.0.0.1` endpoints with multicast scouting off. Every test starts the real
-//! supervisor, plant-proc and controller-proc executables.
+//! explicit `tcp/127.0.0.1` endpoints with multicast scouting off, and in one test also
+//! separate network namespaces joined by a veth pair (netem on it where the kernel has it).
+//! Every test starts the real supervisor, plant-proc and controller-proc executables.
 
 use serde_json::Value;
 use stack_tests::{
@@ -407,4 +408,236 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
         "no controller result on host B says it resumed joint 2"
     );
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+/// Two network namespaces joined by a veth pair, each created, configured and removed by
+/// this test: the end of one namespace's network stack is not the other's.
+struct Namespaces {
+    names: [String; 2],
+}
+
+impl Namespaces {
+    /// Both namespaces with the veth pair up at 10.213.0.1 (A) and 10.213.0.2 (B), or why
+    /// they cannot be made here.
+    fn new() -> Result<Self, String> {
+        // SAFETY: a plain query of the process's effective uid.
+        if unsafe { libc::geteuid() } != 0 {
+            return Err("not root: network namespaces need CAP_SYS_ADMIN".into());
+        }
+        let tag = std::process::id() % 100_000;
+        let ns = Self {
+            names: [format!("nafcA{tag}"), format!("nafcB{tag}")],
+        };
+        let (a, b) = (&ns.names[0], &ns.names[1]);
+        let (va, vb) = (format!("nva{tag}"), format!("nvb{tag}"));
+        let steps: Vec<Vec<&str>> = vec![
+            vec!["netns", "add", a],
+            vec!["netns", "add", b],
+            vec![
+                "link", "add", &va, "netns", a, "type", "veth", "peer", "name", &vb, "netns", b,
+            ],
+            vec!["-n", a, "addr", "add", "10.213.0.1/24", "dev", &va],
+            vec!["-n", b, "addr", "add", "10.213.0.2/24", "dev", &vb],
+            vec!["-n", a, "link", "set", &va, "up"],
+            vec!["-n", b, "link", "set", &vb, "up"],
+            vec!["-n", a, "link", "set", "lo", "up"],
+            vec!["-n", b, "link", "set", "lo", "up"],
+        ];
+        for step in steps {
+            let out = Command::new("ip")
+                .args(&step)
+                .output()
+                .map_err(|e| format!("cannot run ip: {e}"))?;
+            if !out.status.success() {
+                return Err(format!(
+                    "ip {}: {}",
+                    step.join(" "),
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ));
+            }
+        }
+        Ok(ns)
+    }
+
+    /// Adds netem's delay and loss on both ends, or says why not.
+    fn impair(&self, netem: &[&str]) -> Result<(), String> {
+        let tag = std::process::id() % 100_000;
+        for (ns, dev) in [
+            (&self.names[0], format!("nva{tag}")),
+            (&self.names[1], format!("nvb{tag}")),
+        ] {
+            let out = Command::new("ip")
+                .args([
+                    "netns", "exec", ns, "tc", "qdisc", "add", "dev", &dev, "root", "netem",
+                ])
+                .args(netem)
+                .output()
+                .map_err(|e| format!("cannot run tc: {e}"))?;
+            if !out.status.success() {
+                return Err(format!(
+                    "tc qdisc add ... netem: {}",
+                    String::from_utf8_lossy(&out.stderr).trim()
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// A command run inside namespace `i` (0: A, 1: B).
+    fn command(&self, i: usize, program: &Path) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.names[i]]).arg(program);
+        c
+    }
+}
+
+impl Drop for Namespaces {
+    fn drop(&mut self) {
+        // Deleting a namespace deletes its end of the veth pair, and with it the other.
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", n]).status();
+        }
+    }
+}
+
+/// Host A and host B in their own network namespaces, Zenoh over the veth pair between them:
+/// a watcher on B follows a 1 kHz session on A, and joint 2's controller on B controls A's
+/// plant at 100 Hz. Where netem exists, both ends first get 1 ms +/- 0.3 ms of delay and
+/// 0.5 % loss, and the test reports what the NAFC did; where it does not (this project's
+/// machine: CONFIG_NET_SCH_NETEM is not set), it says so and runs the unimpaired link. Without
+/// root it says why and runs nothing.
+#[test]
+fn two_hosts_in_network_namespaces_over_a_veth_link() {
+    let ns = match Namespaces::new() {
+        Ok(ns) => ns,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let _ipc = ipc_lock();
+    let impaired = match ns.impair(&["delay", "1ms", "0.3ms", "loss", "0.5%"]) {
+        Ok(()) => true,
+        Err(why) => {
+            eprintln!("netem not run ({why}): the link between the namespaces is unimpaired");
+            false
+        }
+    };
+    let dir = scratch_dir("netns_link");
+    let port = free_port();
+    let scouting = "scouting: { multicast: { enabled: false } }";
+    let a = dir.join("hosta.json5");
+    let b = dir.join("hostb.json5");
+    std::fs::write(
+        &a,
+        format!("{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/10.213.0.1:{port}\"] }}, {scouting} }}"),
+    )
+    .expect("write A");
+    std::fs::write(
+        &b,
+        format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/10.213.0.1:{port}\"] }}, {scouting} }}"),
+    )
+    .expect("write B");
+    let sv = bin("supervisor");
+    let (hosta, hostb) = (domain("na"), domain("nb"));
+    let link_a = format!("--link=zenoh={}", a.display());
+    let link_b = format!("--link=zenoh={}", b.display());
+
+    // A watcher on B.
+    let run_dir = dir.join("watched");
+    let mut run = ns
+        .command(0, &sv)
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--duration-s",
+            "4",
+            "--domain",
+            &hosta,
+            &link_a,
+        ])
+        .arg("--out")
+        .arg(&run_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("host A");
+    let session = session_of(&mut run);
+    let out = ns
+        .command(1, &sv)
+        .args([
+            "watch",
+            &session,
+            "--domain",
+            &hostb,
+            &link_b,
+            "--seconds",
+            "2",
+            "--json",
+        ])
+        .output()
+        .expect("watch");
+    assert_exit(&out, 0);
+    let w = json(&out.stdout);
+    let received = u(&w, "samples_received");
+    assert!(received >= 1000, "{w}");
+    assert!(run.wait().expect("session").success());
+    if impaired {
+        eprintln!("watcher behind netem: {w}");
+    } else {
+        assert!(u(&w, "samples_lost") * 1000 <= received, "{w}");
+    }
+
+    // Joint 2's controller on B, at 100 Hz: a 10 ms period leaves room for the delay.
+    let run_dir = dir.join("remote");
+    let mut run = ns
+        .command(0, &sv)
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "100",
+            "--duration-s",
+            "3",
+        ])
+        .args(["--domain", &hosta, &link_a, "--remote-joint", "2"])
+        .arg("--out")
+        .arg(&run_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("host A");
+    let session = session_of(&mut run);
+    let join = ns
+        .command(1, &sv)
+        .args([
+            "join", &session, "--joint", "2", "--domain", &hostb, &link_b, "--json",
+        ])
+        .arg("--out")
+        .arg(dir.join("join"))
+        .output()
+        .expect("join");
+    assert_exit(&join, 0);
+    assert!(run.wait().expect("session").success());
+    let s = summary(&run_dir);
+    assert_eq!(s["cycles_run"], 300);
+    let misses = s["joints"][1]["deadline_misses"].as_u64().expect("misses");
+    let trips = s["faults"]
+        .as_array()
+        .map(|f| f.iter().filter(|e| e["event"] == "watchdog").count())
+        .unwrap_or(0);
+    let e2 = s["joints"][1]["max_abs_error_rad"].as_f64().expect("e2");
+    if impaired {
+        eprintln!(
+            "remote joint 2 at 100 Hz behind netem: {misses} of 300 deadlines missed, {trips} watchdog trips, max |e2| {e2:.3e} rad, round trip {}",
+            s["latency_ns"]["round_trip"]
+        );
+    } else {
+        assert!(misses <= 3, "{misses} of 300 missed");
+        assert_eq!(trips, 0, "{}", s["faults"]);
+    }
+    // As the same joint local at 100 Hz (9.4e-2 rad): the move outruns a 100 Hz NAFC alike.
+    assert!(e2 < 0.2, "max |e2| {e2}");
 }
