@@ -65,6 +65,17 @@ impl AsRef<Path> for ScratchDir {
     }
 }
 
+/// Copies the files (not the subdirectories) of `from` into `to`, made if missing: a run
+/// directory to modify without touching the recording.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read dir").flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
+        }
+    }
+}
+
 /// A fresh, empty directory for one test, named after it; keep it alive for as long as the
 /// test uses it.
 pub fn scratch_dir(test: &str) -> ScratchDir {

@@ -375,12 +375,7 @@ fn a_long_outage_at_1khz_is_recovered_deterministically() {
     }
     write_timing(&recorded.join(TIMING_FILE), &timing).expect("write timing");
     let unguarded = dir.join("unguarded");
-    std::fs::create_dir_all(&unguarded).expect("mkdir");
-    for e in std::fs::read_dir(&recorded).expect("read dir").flatten() {
-        if e.path().is_file() {
-            std::fs::copy(e.path(), unguarded.join(e.file_name())).expect("copy");
-        }
-    }
+    copy_dir(&recorded, &unguarded);
     let session = std::fs::read_to_string(recorded.join(SESSION_FILE)).expect("session");
     let off = session.replace("shape_guard = true", "shape_guard = false");
     assert_ne!(

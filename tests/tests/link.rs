@@ -22,6 +22,12 @@ fn free_port() -> u16 {
 
 /// Zenoh configs of host A (listening) and host B (connecting) on one loopback port.
 fn zenoh_configs(dir: &Path) -> (PathBuf, PathBuf) {
+    zenoh_configs_on(dir, "127.0.0.1")
+}
+
+/// Zenoh configs of host A (listening on `address`) and host B (connecting to it), on a port
+/// free on loopback.
+fn zenoh_configs_on(dir: &Path, address: &str) -> (PathBuf, PathBuf) {
     let port = free_port();
     let a = dir.join("hosta.json5");
     let b = dir.join("hostb.json5");
@@ -29,13 +35,13 @@ fn zenoh_configs(dir: &Path) -> (PathBuf, PathBuf) {
     std::fs::write(
         &a,
         format!(
-            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }}, {scouting} }}"
+            "{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/{address}:{port}\"] }}, {scouting} }}"
         ),
     )
     .expect("write A");
     std::fs::write(
         &b,
-        format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/127.0.0.1:{port}\"] }}, {scouting} }}"),
+        format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/{address}:{port}\"] }}, {scouting} }}"),
     )
     .expect("write B");
     (a, b)
@@ -50,7 +56,17 @@ fn domain(tag: &str) -> String {
 
 /// Starts `supervisor run ARGS --out OUT` (host A) and returns it with its session id.
 fn start_host_a(args: &[String], out: &Path) -> (std::process::Child, String) {
-    let mut run = Command::new(bin("supervisor"))
+    start_host_a_by(Command::new(bin("supervisor")), args, out)
+}
+
+/// [`start_host_a`] through `supervisor`, a command that runs the supervisor (in a network
+/// namespace, say).
+fn start_host_a_by(
+    mut supervisor: Command,
+    args: &[String],
+    out: &Path,
+) -> (std::process::Child, String) {
+    let mut run = supervisor
         .args(args)
         .arg("--out")
         .arg(out)
@@ -414,6 +430,28 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
 /// this test: the end of one namespace's network stack is not the other's.
 struct Namespaces {
     names: [String; 2],
+    /// Each namespace's end of the veth pair.
+    devices: [String; 2],
+}
+
+/// Host A's address on the veth pair (B's is 10.213.0.2).
+const HOST_A_ADDRESS: &str = "10.213.0.1";
+
+/// Runs `ip ARGS`; its error output when it fails.
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run ip: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
 }
 
 impl Namespaces {
@@ -427,58 +465,38 @@ impl Namespaces {
         let tag = std::process::id() % 100_000;
         let ns = Self {
             names: [format!("nafcA{tag}"), format!("nafcB{tag}")],
+            devices: [format!("nva{tag}"), format!("nvb{tag}")],
         };
-        let (a, b) = (&ns.names[0], &ns.names[1]);
-        let (va, vb) = (format!("nva{tag}"), format!("nvb{tag}"));
-        let steps: Vec<Vec<&str>> = vec![
-            vec!["netns", "add", a],
-            vec!["netns", "add", b],
-            vec![
-                "link", "add", &va, "netns", a, "type", "veth", "peer", "name", &vb, "netns", b,
+        let [a, b] = &ns.names;
+        let [va, vb] = &ns.devices;
+        let address_a = format!("{HOST_A_ADDRESS}/24");
+        let steps: [&[&str]; 9] = [
+            &["netns", "add", a],
+            &["netns", "add", b],
+            &[
+                "link", "add", va, "netns", a, "type", "veth", "peer", "name", vb, "netns", b,
             ],
-            vec!["-n", a, "addr", "add", "10.213.0.1/24", "dev", &va],
-            vec!["-n", b, "addr", "add", "10.213.0.2/24", "dev", &vb],
-            vec!["-n", a, "link", "set", &va, "up"],
-            vec!["-n", b, "link", "set", &vb, "up"],
-            vec!["-n", a, "link", "set", "lo", "up"],
-            vec!["-n", b, "link", "set", "lo", "up"],
+            &["-n", a, "addr", "add", &address_a, "dev", va],
+            &["-n", b, "addr", "add", "10.213.0.2/24", "dev", vb],
+            &["-n", a, "link", "set", va, "up"],
+            &["-n", b, "link", "set", vb, "up"],
+            &["-n", a, "link", "set", "lo", "up"],
+            &["-n", b, "link", "set", "lo", "up"],
         ];
         for step in steps {
-            let out = Command::new("ip")
-                .args(&step)
-                .output()
-                .map_err(|e| format!("cannot run ip: {e}"))?;
-            if !out.status.success() {
-                return Err(format!(
-                    "ip {}: {}",
-                    step.join(" "),
-                    String::from_utf8_lossy(&out.stderr).trim()
-                ));
-            }
+            ip(step)?;
         }
         Ok(ns)
     }
 
     /// Adds netem's delay and loss on both ends, or says why not.
     fn impair(&self, netem: &[&str]) -> Result<(), String> {
-        let tag = std::process::id() % 100_000;
-        for (ns, dev) in [
-            (&self.names[0], format!("nva{tag}")),
-            (&self.names[1], format!("nvb{tag}")),
-        ] {
-            let out = Command::new("ip")
-                .args([
-                    "netns", "exec", ns, "tc", "qdisc", "add", "dev", &dev, "root", "netem",
-                ])
-                .args(netem)
-                .output()
-                .map_err(|e| format!("cannot run tc: {e}"))?;
-            if !out.status.success() {
-                return Err(format!(
-                    "tc qdisc add ... netem: {}",
-                    String::from_utf8_lossy(&out.stderr).trim()
-                ));
-            }
+        for (ns, dev) in self.names.iter().zip(&self.devices) {
+            let mut args = vec![
+                "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root", "netem",
+            ];
+            args.extend_from_slice(netem);
+            ip(&args)?;
         }
         Ok(())
     }
@@ -524,46 +542,29 @@ fn two_hosts_in_network_namespaces_over_a_veth_link() {
         }
     };
     let dir = scratch_dir("netns_link");
-    let port = free_port();
-    let scouting = "scouting: { multicast: { enabled: false } }";
-    let a = dir.join("hosta.json5");
-    let b = dir.join("hostb.json5");
-    std::fs::write(
-        &a,
-        format!("{{ mode: \"peer\", listen: {{ endpoints: [\"tcp/10.213.0.1:{port}\"] }}, {scouting} }}"),
-    )
-    .expect("write A");
-    std::fs::write(
-        &b,
-        format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/10.213.0.1:{port}\"] }}, {scouting} }}"),
-    )
-    .expect("write B");
+    let (a, b) = zenoh_configs_on(&dir, HOST_A_ADDRESS);
     let sv = bin("supervisor");
     let (hosta, hostb) = (domain("na"), domain("nb"));
-    let link_a = format!("--link=zenoh={}", a.display());
     let link_b = format!("--link=zenoh={}", b.display());
 
     // A watcher on B.
     let run_dir = dir.join("watched");
-    let mut run = ns
-        .command(0, &sv)
-        .args([
-            "run",
-            "--mode",
-            "realtime",
-            "--duration-s",
-            "4",
-            "--domain",
-            &hosta,
-            &link_a,
-        ])
-        .arg("--out")
-        .arg(&run_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("host A");
-    let session = session_of(&mut run);
+    let (mut run, session) = start_host_a_by(
+        ns.command(0, &sv),
+        &words(
+            &[
+                "run",
+                "--mode",
+                "realtime",
+                "--duration-s",
+                "4",
+                "--domain",
+                &hosta,
+            ],
+            Some(&a),
+        ),
+        &run_dir,
+    );
     let out = ns
         .command(1, &sv)
         .args([
@@ -591,25 +592,26 @@ fn two_hosts_in_network_namespaces_over_a_veth_link() {
 
     // Joint 2's controller on B, at 100 Hz: a 10 ms period leaves room for the delay.
     let run_dir = dir.join("remote");
-    let mut run = ns
-        .command(0, &sv)
-        .args([
-            "run",
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "100",
-            "--duration-s",
-            "3",
-        ])
-        .args(["--domain", &hosta, &link_a, "--remote-joint", "2"])
-        .arg("--out")
-        .arg(&run_dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("host A");
-    let session = session_of(&mut run);
+    let (mut run, session) = start_host_a_by(
+        ns.command(0, &sv),
+        &words(
+            &[
+                "run",
+                "--mode",
+                "realtime",
+                "--rate-hz",
+                "100",
+                "--duration-s",
+                "3",
+                "--domain",
+                &hosta,
+                "--remote-joint",
+                "2",
+            ],
+            Some(&a),
+        ),
+        &run_dir,
+    );
     let join = ns
         .command(1, &sv)
         .args([

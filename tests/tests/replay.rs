@@ -35,15 +35,6 @@ fn listing(dir: &Path) -> Vec<(String, u64, std::time::SystemTime)> {
     v
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from).expect("read dir").flatten() {
-        if e.path().is_file() {
-            std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
-        }
-    }
-}
-
 /// Damage done to a copy of a recording.
 type Spoil = Box<dyn Fn(&Path)>;
 
