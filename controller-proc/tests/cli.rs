@@ -13,62 +13,25 @@ fn bad_arguments_exit_2() {
     let cfg = cfg.display().to_string();
     let bad_cfg = bad_cfg.display().to_string();
     let out_dir = dir.display().to_string();
-    for (args, needle) in [
-        (
-            vec![
-                "--session",
-                "x",
-                "--config",
-                cfg.as_str(),
-                "--joint",
-                "4",
-                "--out",
-                out_dir.as_str(),
-            ],
-            "--joint",
-        ),
-        (
-            vec![
-                "--session",
-                "x",
-                "--config",
-                cfg.as_str(),
-                "--joint",
-                "0",
-                "--out",
-                out_dir.as_str(),
-            ],
-            "--joint",
-        ),
-        (
-            vec![
-                "--session",
-                "x",
-                "--config",
-                bad_cfg.as_str(),
-                "--joint",
-                "1",
-                "--out",
-                out_dir.as_str(),
-            ],
-            "rate_hz",
-        ),
-        (
-            vec![
-                "--session",
-                "x",
-                "--config",
-                "/nonexistent.toml",
-                "--joint",
-                "1",
-                "--out",
-                out_dir.as_str(),
-            ],
-            "/nonexistent.toml",
-        ),
+    // (config file, joint, what the error must name)
+    for (config, joint, needle) in [
+        (cfg.as_str(), "4", "--joint"),
+        (cfg.as_str(), "0", "--joint"),
+        (bad_cfg.as_str(), "1", "rate_hz"),
+        ("/nonexistent.toml", "1", "/nonexistent.toml"),
     ] {
+        let args = [
+            "--session",
+            "x",
+            "--config",
+            config,
+            "--joint",
+            joint,
+            "--out",
+            out_dir.as_str(),
+        ];
         let out = Command::new(env!("CARGO_BIN_EXE_controller-proc"))
-            .args(&args)
+            .args(args)
             .output()
             .expect("run");
         assert_eq!(out.status.code(), Some(2), "{args:?}");

@@ -73,20 +73,10 @@ CONSTANTS = {
 }
 
 
-def service_names(session: str) -> dict:
-    """The service names of `session` as the monitor builds them."""
-    return {
-        "state": messages.state_service(session),
-        "command": messages.command_service(session),
-        "state_event": messages.state_event_service(session),
-        "command_event": messages.command_event_service(session),
-    }
-
-
 def as_json(session: str = "abc123") -> str:
     """Everything the guard compares, as one JSON document."""
     return json.dumps(
-        {"types": LAYOUT, "constants": CONSTANTS, "services": service_names(session)},
+        {"types": LAYOUT, "constants": CONSTANTS, "services": messages.service_names(session)},
         indent=2,
     )
 

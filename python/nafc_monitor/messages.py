@@ -95,21 +95,11 @@ def domain_root(domain: str) -> str:
     return f"{DOMAIN_ROOT}/{domain}/"
 
 
-def state_service(session: str) -> str:
-    """Pub/sub of PlantSample (ServiceNames::state)."""
-    return f"{SERVICE_PREFIX}/{session}/state"
-
-
-def command_service(session: str) -> str:
-    """Pub/sub of JointCommand (ServiceNames::command)."""
-    return f"{SERVICE_PREFIX}/{session}/command"
-
-
-def state_event_service(session: str) -> str:
-    """Event: a sample was published (ServiceNames::state_event)."""
-    return f"{SERVICE_PREFIX}/{session}/state_event"
-
-
-def command_event_service(session: str) -> str:
-    """Event: a command was published (ServiceNames::command_event)."""
-    return f"{SERVICE_PREFIX}/{session}/command_event"
+def service_names(session: str) -> dict:
+    """The session's four service names by the Rust ServiceNames method that makes each:
+    pub/sub of PlantSample (state) and JointCommand (command), and the events that a sample
+    or a command was published."""
+    return {
+        what: f"{SERVICE_PREFIX}/{session}/{what}"
+        for what in ("state", "command", "state_event", "command_event")
+    }

@@ -429,11 +429,10 @@ def attach(
             .create(iox2.ServiceType.Ipc)
         )
         deadline = time.monotonic() + wait_s
-        state_svc = _open(
-            iox2, node, messages.state_service(session), messages.PlantSample, deadline, stop
-        )
+        names = messages.service_names(session)
+        state_svc = _open(iox2, node, names["state"], messages.PlantSample, deadline, stop)
         command_svc = _open(
-            iox2, node, messages.command_service(session), messages.JointCommand, deadline, stop
+            iox2, node, names["command"], messages.JointCommand, deadline, stop
         )
         # The buffers the services offer, and no history (the plant keeps none).
         state_sub = (

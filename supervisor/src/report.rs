@@ -140,6 +140,20 @@ fn placement_lines(s: &Summary) -> Vec<String> {
     lines
 }
 
+/// How a run ended early, if it did: (label, text) pairs that each report emphasises in its
+/// own markup.
+fn early_end(s: &Summary) -> Vec<(&'static str, String)> {
+    let mut v = Vec::new();
+    if s.interrupted {
+        let text = format!("after {} of {} cycles", s.cycles_run, s.cycles);
+        v.push(("Interrupted", text));
+    }
+    if let Some(e) = &s.error {
+        v.push(("Failed:", e.clone()));
+    }
+    v
+}
+
 /// The report a user reads at the end of a run.
 pub fn render(s: &Summary, run_dir: &str) -> String {
     let mut o = String::new();
@@ -159,15 +173,8 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     for line in placement_lines(s) {
         let _ = writeln!(o, "{line}");
     }
-    if s.interrupted {
-        let _ = writeln!(
-            o,
-            "INTERRUPTED after {} of {} cycles",
-            s.cycles_run, s.cycles
-        );
-    }
-    if let Some(e) = &s.error {
-        let _ = writeln!(o, "FAILED: {e}");
+    for (label, text) in early_end(s) {
+        let _ = writeln!(o, "{} {text}", label.to_uppercase());
     }
     let _ = write!(o, "\n{}", joint_table(&s.joints).text());
     for w in limit_cycle_warnings(s) {
@@ -199,15 +206,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             let _ = writeln!(o, "  {}", fault_text(f));
         }
     }
-    let _ = writeln!(o, "\ngranted: plant {}", grants_text(&s.grants.plant));
-    for c in &s.grants.controllers {
-        let _ = writeln!(
-            o,
-            "         controller joints {:?} (pid {}) {}",
-            c.joints,
-            c.pid,
-            grants_text(&c.grants)
-        );
+    for (k, (who, granted)) in granted(s).iter().enumerate() {
+        let head = if k == 0 { "\ngranted:" } else { "        " };
+        let _ = writeln!(o, "{head} {who} {granted}");
     }
     let _ = writeln!(o, "run directory: {run_dir}");
     o
@@ -218,6 +219,16 @@ fn fault_reports(s: &Summary) -> (Vec<&FaultReport>, Vec<&FaultReport>) {
     s.faults
         .iter()
         .partition(|f| matches!(f, FaultReport::Configured { .. }))
+}
+
+/// What each process was granted: (the process, its grants), the plant first.
+fn granted(s: &Summary) -> Vec<(String, String)> {
+    let plant = ("plant".to_string(), grants_text(&s.grants.plant));
+    let controllers = s.grants.controllers.iter().map(|c| {
+        let who = format!("controller of joints {:?} (pid {})", c.joints, c.pid);
+        (who, grants_text(&c.grants))
+    });
+    std::iter::once(plant).chain(controllers).collect()
 }
 
 fn grants_text(g: &Grants) -> String {
@@ -327,15 +338,8 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     for line in placement_lines(s) {
         let _ = writeln!(o, "{line}\n");
     }
-    if s.interrupted {
-        let _ = writeln!(
-            o,
-            "**Interrupted** after {} of {} cycles.\n",
-            s.cycles_run, s.cycles
-        );
-    }
-    if let Some(e) = &s.error {
-        let _ = writeln!(o, "**Failed:** {e}\n");
+    for (label, text) in early_end(s) {
+        let _ = writeln!(o, "**{label}** {text}.\n");
     }
     let _ = writeln!(o, "## Tracking and estimation\n");
     let _ = write!(o, "{}", joint_table(&s.joints).markdown());
@@ -357,15 +361,8 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         }
     }
     let _ = writeln!(o, "\n## Granted\n");
-    let _ = writeln!(o, "- plant: {}", grants_text(&s.grants.plant));
-    for c in &s.grants.controllers {
-        let _ = writeln!(
-            o,
-            "- controller of joints {:?} (pid {}): {}",
-            c.joints,
-            c.pid,
-            grants_text(&c.grants)
-        );
+    for (who, granted) in granted(s) {
+        let _ = writeln!(o, "- {who}: {granted}");
     }
     if !plots.is_empty() {
         let _ = writeln!(o, "\n## Plots\n");

@@ -78,13 +78,58 @@ fn start_host_a_by(
     (run, session)
 }
 
-/// Owned arguments from words, with `--link=zenoh=CONFIG` when a config is given.
-fn words(w: &[&str], link: Option<&Path>) -> Vec<String> {
-    let mut v: Vec<String> = w.iter().map(|s| s.to_string()).collect();
+/// `supervisor run --mode MODE --duration-s S EXTRA...` as owned arguments.
+fn run_args(mode: &str, duration_s: &str, extra: &[&str]) -> Vec<String> {
+    ["run", "--mode", mode, "--duration-s", duration_s]
+        .iter()
+        .chain(extra)
+        .map(|s| s.to_string())
+        .collect()
+}
+
+/// `args` run as host A: in `domain`, with `--link=zenoh=CONFIG` when a config is given.
+fn on_host_a(mut args: Vec<String>, domain: &str, link: Option<&Path>) -> Vec<String> {
+    args.extend(["--domain".to_string(), domain.to_string()]);
     if let Some(c) = link {
-        v.push(format!("--link=zenoh={}", c.display()));
+        args.push(format!("--link=zenoh={}", c.display()));
     }
-    v
+    args
+}
+
+/// `supervisor watch SESSION` on host B (`domain`, Zenoh config `link`) for `seconds`.
+fn watch_args(session: &str, domain: &str, link: &Path, seconds: &str) -> Vec<String> {
+    let link = format!("--link=zenoh={}", link.display());
+    [
+        "watch",
+        session,
+        "--domain",
+        domain,
+        &link,
+        "--seconds",
+        seconds,
+        "--json",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// `supervisor join SESSION --joint 2` on host B (`domain`, Zenoh config `link`), its
+/// controller's files in `out`.
+fn join_args(session: &str, domain: &str, link: &Path, out: &Path) -> Vec<String> {
+    let link = format!("--link=zenoh={}", link.display());
+    let out = out.display().to_string();
+    [
+        "join", session, "--joint", "2", "--domain", domain, "--json", &link, "--out", &out,
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
+/// Waits for host A's session to end successfully and reads its summary.
+fn ended(mut run: std::process::Child, run_dir: &Path) -> Value {
+    let status = run.wait().expect("session");
+    assert!(status.success(), "{status}");
+    summary(run_dir)
 }
 
 fn json(stdout: &[u8]) -> Value {
@@ -106,19 +151,8 @@ fn domains_share_nothing_and_a_local_watch_sees_every_sample() {
     let run_dir = dir.join("run");
     let hosta = domain("a");
     let hostb = domain("b");
-    let (mut run, session) = start_host_a(
-        &words(
-            &[
-                "run",
-                "--mode",
-                "realtime",
-                "--duration-s",
-                "3",
-                "--domain",
-                &hosta,
-            ],
-            None,
-        ),
+    let (run, session) = start_host_a(
+        &on_host_a(run_args("realtime", "3", &[]), &hosta, None),
         &run_dir,
     );
     // The session is listed in its own domain only.
@@ -172,9 +206,7 @@ fn domains_share_nothing_and_a_local_watch_sees_every_sample() {
     let span = cycles[1].as_u64().unwrap() - cycles[0].as_u64().unwrap() + 1;
     assert_eq!(span, u(&w, "samples_received"), "{w}");
     assert!(u(&w, "commands_received") >= 3 * 500, "{w}");
-    let status = run.wait().expect("session");
-    assert!(status.success(), "{status}");
-    let s = summary(&run_dir);
+    let s = ended(run, &run_dir);
     assert_eq!(s["domain"], hosta.as_str());
     // Nothing of either domain is left behind.
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
@@ -189,31 +221,12 @@ fn a_watcher_on_another_host_follows_the_session_over_zenoh() {
     let run_dir = dir.join("run");
     let hosta = domain("la");
     let hostb = domain("lb");
-    let (mut run, session) = start_host_a(
-        &words(
-            &[
-                "run",
-                "--mode",
-                "realtime",
-                "--duration-s",
-                "4",
-                "--domain",
-                &hosta,
-            ],
-            Some(&a),
-        ),
+    let (run, session) = start_host_a(
+        &on_host_a(run_args("realtime", "4", &[]), &hosta, Some(&a)),
         &run_dir,
     );
-    let out = supervisor(&[
-        "watch",
-        &session,
-        "--domain",
-        &hostb,
-        &format!("--link=zenoh={}", b.display()),
-        "--seconds",
-        "2",
-        "--json",
-    ]);
+    let watch = watch_args(&session, &hostb, &b, "2");
+    let out = supervisor(&watch.iter().map(String::as_str).collect::<Vec<_>>());
     assert_exit(&out, 0);
     let w = json(&out.stdout);
     assert_eq!(w["source"], "zenoh");
@@ -229,9 +242,7 @@ fn a_watcher_on_another_host_follows_the_session_over_zenoh() {
     let listed = supervisor(&["sessions", "--domain", &hostb]);
     assert_exit(&listed, 0);
     assert!(!String::from_utf8_lossy(&listed.stdout).contains(&session));
-    let status = run.wait().expect("session");
-    assert!(status.success(), "{status}");
-    let s = summary(&run_dir);
+    let s = ended(run, &run_dir);
     let link = &s["link"];
     assert_eq!(link["kind"], "zenoh");
     assert_eq!(
@@ -252,33 +263,20 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
     let local_dir = dir.join("local");
     let remote_dir = dir.join("remote");
     let join_dir = dir.join("join");
-    let args = [
-        "run",
-        "--mode",
-        "lockstep",
-        "--rate-hz",
-        "1000",
-        "--duration-s",
-        "0.5",
-    ];
+    let args = || run_args("lockstep", "0.5", &["--rate-hz", "1000"]);
     let local = {
-        let mut v: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+        let mut v = args();
         v.extend(["--out".into(), local_dir.display().to_string()]);
         supervisor(&v.iter().map(String::as_str).collect::<Vec<_>>())
     };
     assert_exit(&local, 0);
     let hosta = domain("ra");
     let hostb = domain("rb");
-    let mut remote_args = words(&args, Some(&a));
-    remote_args.extend(words(&["--domain", &hosta, "--remote-joint", "2"], None));
-    let (mut run, session) = start_host_a(&remote_args, &remote_dir);
+    let mut remote_args = args();
+    remote_args.extend(["--remote-joint".into(), "2".into()]);
+    let (run, session) = start_host_a(&on_host_a(remote_args, &hosta, Some(&a)), &remote_dir);
     let joined = Command::new(bin("supervisor"))
-        .args([
-            "join", &session, "--joint", "2", "--domain", &hostb, "--json",
-        ])
-        .arg(format!("--link=zenoh={}", b.display()))
-        .arg("--out")
-        .arg(&join_dir)
+        .args(join_args(&session, &hostb, &b, &join_dir))
         .output()
         .expect("join");
     assert_exit(&joined, 0);
@@ -286,9 +284,7 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
     assert_eq!(j["session_state"], "ended", "{j}");
     assert_eq!(u(&j, "samples_received"), 501, "{j}");
     assert_eq!(u(&j, "samples_lost"), 0, "{j}");
-    let status = run.wait().expect("session");
-    assert!(status.success(), "{status}");
-    let s = summary(&remote_dir);
+    let s = ended(run, &remote_dir);
     assert_eq!(s["remote_joints"], serde_json::json!([2]));
     assert_eq!(s["grants"]["controllers"].as_array().map(Vec::len), Some(2));
     assert!(u(&s["link"], "remote_accepted") >= 500, "{}", s["link"]);
@@ -357,30 +353,16 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
     let join_dir = dir.join("join");
     let hosta = domain("ka");
     let hostb = domain("kb");
-    let (mut run, session) = start_host_a(
-        &words(
-            &[
-                "run",
-                "--mode",
-                "lockstep",
-                "--duration-s",
-                "3",
-                "--domain",
-                &hosta,
-                "--remote-joint",
-                "2",
-            ],
+    let (run, session) = start_host_a(
+        &on_host_a(
+            run_args("lockstep", "3", &["--remote-joint", "2"]),
+            &hosta,
             Some(&a),
         ),
         &run_dir,
     );
     let join = Command::new(bin("supervisor"))
-        .args([
-            "join", &session, "--joint", "2", "--domain", &hostb, "--json",
-        ])
-        .arg(format!("--link=zenoh={}", b.display()))
-        .arg("--out")
-        .arg(&join_dir)
+        .args(join_args(&session, &hostb, &b, &join_dir))
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -406,9 +388,7 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
     let j = json(&out.stdout);
     assert_eq!(j["session_state"], "ended", "{j}");
     assert_eq!(u(&j, "restarts"), 1, "{j}");
-    let status = run.wait().expect("session");
-    assert!(status.success(), "{status}");
-    let s = summary(&run_dir);
+    let s = ended(run, &run_dir);
     assert_eq!(s["cycles_run"], 3000);
     // The replacement resumed from the plant's record, which crossed the link.
     assert!(u(&s["link"], "resume_frames") >= 1, "{}", s["link"]);
@@ -545,45 +525,24 @@ fn two_hosts_in_network_namespaces_over_a_veth_link() {
     let (a, b) = zenoh_configs_on(&dir, HOST_A_ADDRESS);
     let sv = bin("supervisor");
     let (hosta, hostb) = (domain("na"), domain("nb"));
-    let link_b = format!("--link=zenoh={}", b.display());
 
     // A watcher on B.
     let run_dir = dir.join("watched");
-    let (mut run, session) = start_host_a_by(
+    let (run, session) = start_host_a_by(
         ns.command(0, &sv),
-        &words(
-            &[
-                "run",
-                "--mode",
-                "realtime",
-                "--duration-s",
-                "4",
-                "--domain",
-                &hosta,
-            ],
-            Some(&a),
-        ),
+        &on_host_a(run_args("realtime", "4", &[]), &hosta, Some(&a)),
         &run_dir,
     );
     let out = ns
         .command(1, &sv)
-        .args([
-            "watch",
-            &session,
-            "--domain",
-            &hostb,
-            &link_b,
-            "--seconds",
-            "2",
-            "--json",
-        ])
+        .args(watch_args(&session, &hostb, &b, "2"))
         .output()
         .expect("watch");
     assert_exit(&out, 0);
     let w = json(&out.stdout);
     let received = u(&w, "samples_received");
     assert!(received >= 1000, "{w}");
-    assert!(run.wait().expect("session").success());
+    ended(run, &run_dir);
     if impaired {
         eprintln!("watcher behind netem: {w}");
     } else {
@@ -592,38 +551,26 @@ fn two_hosts_in_network_namespaces_over_a_veth_link() {
 
     // Joint 2's controller on B, at 100 Hz: a 10 ms period leaves room for the delay.
     let run_dir = dir.join("remote");
-    let (mut run, session) = start_host_a_by(
+    let (run, session) = start_host_a_by(
         ns.command(0, &sv),
-        &words(
-            &[
-                "run",
-                "--mode",
+        &on_host_a(
+            run_args(
                 "realtime",
-                "--rate-hz",
-                "100",
-                "--duration-s",
                 "3",
-                "--domain",
-                &hosta,
-                "--remote-joint",
-                "2",
-            ],
+                &["--rate-hz", "100", "--remote-joint", "2"],
+            ),
+            &hosta,
             Some(&a),
         ),
         &run_dir,
     );
     let join = ns
         .command(1, &sv)
-        .args([
-            "join", &session, "--joint", "2", "--domain", &hostb, &link_b, "--json",
-        ])
-        .arg("--out")
-        .arg(dir.join("join"))
+        .args(join_args(&session, &hostb, &b, &dir.join("join")))
         .output()
         .expect("join");
     assert_exit(&join, 0);
-    assert!(run.wait().expect("session").success());
-    let s = summary(&run_dir);
+    let s = ended(run, &run_dir);
     assert_eq!(s["cycles_run"], 300);
     let misses = s["joints"][1]["deadline_misses"].as_u64().expect("misses");
     let trips = s["faults"]
