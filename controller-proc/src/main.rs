@@ -6,7 +6,7 @@ use controller_proc::JointController;
 use shared_types::config::FaultConfig;
 use shared_types::files::{self, WriteError};
 use shared_types::latency;
-use shared_types::os::setup_realtime;
+use shared_types::os::{set_batch_policy, setup_realtime};
 use shared_types::run_dir::{joints_label, ControllerFiles, ControllerResult, Ending};
 use shared_types::{SessionConfig, JOINTS};
 use std::path::PathBuf;
@@ -75,7 +75,10 @@ fn main() -> ExitCode {
         }
     };
     let core = cfg.realtime.core(true);
-    let grants = setup_realtime(core, &cfg.realtime);
+    let mut grants = setup_realtime(core, &cfg.realtime);
+    if cfg.handoff().controllers_batched(grants.sched_fifo) {
+        set_batch_policy(&mut grants);
+    }
     let mut controllers: Vec<JointController> = joints
         .iter()
         .map(|j| JointController::from_config(&cfg, j - 1))

@@ -970,6 +970,15 @@ impl Handoff {
         matches!(self, Handoff::Notified | Handoff::SamplesNotified)
     }
 
+    /// Whether the controllers run SCHED_BATCH: where the plant notifies them and then
+    /// yields its core to them (samples notified), a woken controller that does not preempt
+    /// the plant lets it finish notifying all of them, so a per-joint cycle costs four context
+    /// switches (plant, three controllers) instead of five (measured per cycle on the shared
+    /// core, `docs/bench/batch-ab.md`). Not where the plant blocks, nor under SCHED_FIFO.
+    pub fn controllers_batched(self, rt: bool) -> bool {
+        self == Handoff::SamplesNotified && !rt
+    }
+
     /// Whether the controllers notify the plant of each command.
     pub fn commands_notified(self) -> bool {
         self == Handoff::Notified
@@ -1964,6 +1973,8 @@ mod tests {
         let shared_rt = handoff(&format!("{realtime}cores = \"shared\""));
         assert_eq!(shared_rt, Handoff::SamplesNotified);
         assert!(shared_rt.samples_notified() && !shared_rt.commands_notified());
+        // Its controllers are batch tasks, unless they run SCHED_FIFO.
+        assert!(shared_rt.controllers_batched(false) && !shared_rt.controllers_batched(true));
         // A shared core that sleeps between periods blocks for commands, so it is notified.
         assert_eq!(
             handoff(&format!(
@@ -1988,6 +1999,10 @@ mod tests {
         }
         let yielded = Handoff::Yielded;
         assert!(!yielded.samples_notified() && !yielded.commands_notified());
+        // Nobody else: a plant that blocks, or never yields, would keep a batch task waiting.
+        for h in [Handoff::Notified, Handoff::Yielded, Handoff::Spun] {
+            assert!(!h.controllers_batched(false), "{h:?}");
+        }
     }
 
     #[test]

@@ -273,6 +273,9 @@ pub struct Grants {
     pub pinned_core: Option<usize>,
     /// Whether SCHED_FIFO was granted.
     pub sched_fifo: bool,
+    /// Whether the process runs SCHED_BATCH (see [`set_batch_policy`]).
+    #[serde(default)]
+    pub sched_batch: bool,
     /// Whether mlockall was granted.
     pub memory_locked: bool,
     /// Whether the timer slack was set to 1 ns.
@@ -351,6 +354,22 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
         }
     }
     g
+}
+
+/// Moves this process to SCHED_BATCH, its nice value kept, and records it in `g` (or why
+/// not). The kernel lets a woken batch task wait for the running one to give up its core
+/// instead of preempting it: a plant that notifies three such controllers on its core then
+/// finishes its notifications before any of them runs.
+pub fn set_batch_policy(g: &mut Grants) {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: sched_setscheduler reads the param we own; pid 0 is the calling thread, the one
+    // that runs the loop (threads it spawns later inherit the policy).
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) } == 0 {
+        g.sched_batch = true;
+    } else {
+        g.refused
+            .push(format!("SCHED_BATCH: {}", std::io::Error::last_os_error()));
+    }
 }
 
 /// The process's mask before [`setup_realtime`] pinned it: where its background threads go,
@@ -582,5 +601,25 @@ mod tests {
             let others: Vec<usize> = launched.into_iter().filter(|&c| c != core).collect();
             assert_eq!(background, others);
         }
+    }
+
+    /// The batch policy is the calling thread's, and granted without privileges.
+    #[test]
+    fn the_batch_policy_is_granted_and_applied() {
+        let (grants, policy) = std::thread::spawn(|| {
+            let mut g = Grants::default();
+            set_batch_policy(&mut g);
+            // SAFETY: a plain query of the calling thread's policy.
+            (g, unsafe { libc::sched_getscheduler(0) })
+        })
+        .join()
+        .expect("thread");
+        assert!(
+            grants.sched_batch && grants.refused.is_empty(),
+            "{grants:?}"
+        );
+        assert_eq!(policy, libc::SCHED_BATCH);
+        // SAFETY: as above, on the test's own thread, which kept its policy.
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_OTHER);
     }
 }

@@ -355,6 +355,11 @@ fn pub_sub_service<T: std::fmt::Debug + ZeroCopySend>(
     })
 }
 
+/// The greatest event id a session's event services carry. Every notification is the
+/// default id 0, and a listener's drain visits every id up to this one: iceoryx2's default
+/// of 255 made the drain about 1.9 us of each controller's 12 us per 10 kHz cycle here.
+const EVENT_ID_MAX: usize = 0;
+
 /// An event service of a session (`name` from [`ServiceNames`]).
 pub fn event_service(
     node: &Node<ipc::Service>,
@@ -366,6 +371,7 @@ pub fn event_service(
         let b = node
             .service_builder(&sname)
             .event()
+            .event_id_max_value(EVENT_ID_MAX)
             .max_notifiers(MAX_COMMAND_PUBLISHERS + 4)
             .max_listeners(MAX_STATE_SUBSCRIBERS)
             .max_nodes(MAX_NODES);

@@ -236,11 +236,14 @@ fn grants_text(g: &Grants) -> String {
         Some(c) => format!("core {c}"),
         None => "unpinned".into(),
     }];
-    parts.push(if g.sched_fifo {
-        "SCHED_FIFO".into()
-    } else {
-        "SCHED_OTHER".into()
-    });
+    parts.push(
+        match (g.sched_fifo, g.sched_batch) {
+            (true, _) => "SCHED_FIFO",
+            (false, true) => "SCHED_BATCH",
+            (false, false) => "SCHED_OTHER",
+        }
+        .into(),
+    );
     if g.memory_locked {
         parts.push("mlockall".into());
     }

@@ -86,10 +86,22 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
     for c in children.iter_mut() {
         assert!(c.wait().expect("wait").success());
     }
-    let p: Vec<Value> = runs
-        .iter()
-        .map(|r| placement(&summary(r)).clone())
-        .collect();
+    let summaries: Vec<Value> = runs.iter().map(|r| summary(r)).collect();
+    // A plant that notifies and then yields its core has batch controllers, which do not
+    // preempt it; any other handoff keeps the default policy.
+    for s in &summaries {
+        let batched = placement(s)["handoff"] == "samples_notified";
+        if allowed.len() >= 2 {
+            assert!(batched, "{}", placement(s));
+        }
+        let controllers = s["grants"]["controllers"].as_array().expect("controllers");
+        assert_eq!(controllers.len(), 3);
+        for c in controllers {
+            assert_eq!(c["grants"]["sched_batch"], batched, "{c}");
+        }
+        assert_eq!(s["grants"]["plant"]["sched_batch"], false);
+    }
+    let p: Vec<Value> = summaries.iter().map(|s| placement(s).clone()).collect();
     let cores: Vec<Option<u64>> = p.iter().map(|p| p["shared_core"].as_u64()).collect();
     let shares: Vec<bool> = p
         .iter()
