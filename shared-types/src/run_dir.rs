@@ -417,6 +417,11 @@ pub struct Summary {
     pub cycles_run: u64,
     /// Cycles with a missed command.
     pub deadline_misses: u64,
+    /// Real time: the misses in which the plant itself began the cycle after its deadline
+    /// (its process or vCPU stood still), so every joint missed it before any sample was
+    /// sent; the rest are commands that came too late.
+    #[serde(default)]
+    pub plant_late_cycles: u64,
     /// Wall time of the control loop (s).
     pub wall_s: f64,
     /// Cycles per wall second.

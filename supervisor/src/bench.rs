@@ -57,6 +57,10 @@ pub struct RealtimeRow {
     pub cycles: u64,
     /// Cycles with a missed command / cycles.
     pub miss_rate: f64,
+    /// The part of `miss_rate` in which the plant itself began the cycle late (stalled),
+    /// before any IPC: what the machine cost, where the rest is what the stack did.
+    #[serde(default)]
+    pub plant_late_rate: f64,
     /// The bare timer loop's miss rate at the same rate, pacing and core.
     pub timer_miss_rate: f64,
     /// The same with one busy thread beside it, the CPU demand of a spinning controller.
@@ -310,6 +314,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     skipped,
                     cycles: 0,
                     miss_rate: 0.0,
+                    plant_late_rate: 0.0,
                     timer_miss_rate: t.unwrap_or(0.0),
                     loaded_timer_miss_rate: loaded.unwrap_or(0.0),
                     miss_ratio_to_timer: 0.0,
@@ -329,6 +334,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     let wall = s.wall_s.max(1e-9);
                     row.cycles = s.cycles_run;
                     row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
+                    row.plant_late_rate = s.plant_late_cycles as f64 / s.cycles_run.max(1) as f64;
                     row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
                     row.miss_ratio_to_loaded_timer =
                         ratio(row.miss_rate, row.loaded_timer_miss_rate);
@@ -555,7 +561,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
     let mut t = Table::new(
         [
             "round",
@@ -565,6 +571,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             "cores",
             "pacing",
             "miss rate",
+            "plant late",
             "timer",
             "ratio",
             "loaded timer",
@@ -591,6 +598,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             format!("{:?}", x.cores),
             format!("{:?}", x.pacing),
             pct(x.miss_rate),
+            pct(x.plant_late_rate),
             pct(x.timer_miss_rate),
             format!("{:.2}", x.miss_ratio_to_timer),
             pct(x.loaded_timer_miss_rate),

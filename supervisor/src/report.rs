@@ -187,8 +187,8 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     };
     let _ = writeln!(
         o,
-        "\n{} cycles in {:.3} s wall: {:.0} cycles/s; deadline misses {} ({:.3} %); rejected {}, late {}, clamped {}",
-        s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, miss_pct, s.rejected_commands, s.late_commands, s.clamped_commands
+        "\n{} cycles in {:.3} s wall: {:.0} cycles/s; deadline misses {} ({:.3} %{}); rejected {}, late {}, clamped {}",
+        s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, miss_pct, plant_late_text(s), s.rejected_commands, s.late_commands, s.clamped_commands
     );
     if s.refused.any() {
         let r = &s.refused;
@@ -219,6 +219,14 @@ fn fault_reports(s: &Summary) -> (Vec<&FaultReport>, Vec<&FaultReport>) {
     s.faults
         .iter()
         .partition(|f| matches!(f, FaultReport::Configured { .. }))
+}
+
+/// ", N with the plant itself late" where the plant was stalled past a deadline.
+fn plant_late_text(s: &Summary) -> String {
+    match s.plant_late_cycles {
+        0 => String::new(),
+        n => format!(", {n} with the plant itself late"),
+    }
 }
 
 /// What each process was granted: (the process, its grants), the plant first.
@@ -351,8 +359,8 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     }
     let _ = writeln!(
         o,
-        "\n{} cycles in {:.3} s wall ({:.0} cycles/s); {} cycles with a deadline miss; {} commands rejected, {} late, {} clamped.\n",
-        s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, s.rejected_commands, s.late_commands, s.clamped_commands
+        "\n{} cycles in {:.3} s wall ({:.0} cycles/s); {} cycles with a deadline miss{}; {} commands rejected, {} late, {} clamped.\n",
+        s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, plant_late_text(s), s.rejected_commands, s.late_commands, s.clamped_commands
     );
     let _ = writeln!(o, "## Latency (us)\n");
     let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());

@@ -1022,6 +1022,7 @@ fn summarise(
         rejected_commands: p.rejected_commands,
         late_commands: p.late_commands,
         clamped_commands: p.clamped_commands,
+        plant_late_cycles: p.skipped_samples,
         refused: Refused {
             commands: p.refused_commands,
             handshakes: p.refused_handshakes,

@@ -339,10 +339,21 @@ fn a_stopped_plant_slips_its_schedule_and_says_so() {
     let dir = scratch_dir("sigstop-plant");
     let out = dir.join("run");
     let mut child = start(&out, &["--mode", "realtime", "--duration-s", "2"]);
-    let _ = session_of(&mut child);
-    let since = Instant::now();
-    wait_wall(since, 0.8);
-    let plant = child_pids(child.id())
+    stop_plant(&mut child, 0.8, Duration::from_millis(300));
+    let status = finish(&mut child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    let s = summary(&out);
+    assert_eq!(s["cycles_run"].as_u64(), Some(2000));
+    let stalls = faults_of(&s, "plant_stall");
+    let slipped: u64 = stalls.iter().filter_map(|f| f["periods"].as_u64()).sum();
+    assert!(slipped >= 250, "slipped {slipped} periods: {stalls:?}");
+}
+
+/// Stops the session's plant-proc (SIGSTOP) `after_s` into the session, for `stopped`.
+fn stop_plant(session: &mut Child, after_s: f64, stopped: Duration) {
+    let _ = session_of(session);
+    wait_wall(Instant::now(), after_s);
+    let plant = child_pids(session.id())
         .into_iter()
         .find(|p| {
             cmdline(*p)
@@ -353,16 +364,43 @@ fn a_stopped_plant_slips_its_schedule_and_says_so() {
     // SAFETY: kill(2) with a pid we just read.
     unsafe {
         libc::kill(plant as i32, libc::SIGSTOP);
-        std::thread::sleep(Duration::from_millis(300));
+        std::thread::sleep(stopped);
         libc::kill(plant as i32, libc::SIGCONT);
     }
+}
+
+/// A plant stopped for a few periods, fewer than the watchdog's, is late itself: it runs those
+/// cycles on held commands, and the summary tells these misses, the machine's, from the ones
+/// commands caused, as `timing.csv` records them.
+#[test]
+fn a_plant_late_by_a_few_periods_says_which_misses_were_its_own() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("plant-late");
+    let out = dir.join("run");
+    let mut child = start(&out, &["--mode", "realtime", "--duration-s", "1.5"]);
+    // 3 periods at 1 kHz: under the watchdog's 10, so the schedule does not slip.
+    stop_plant(&mut child, 0.8, Duration::from_millis(3));
     let status = finish(&mut child, Duration::from_secs(60));
     assert!(status.success(), "{status}");
     let s = summary(&out);
-    assert_eq!(s["cycles_run"].as_u64(), Some(2000));
-    let stalls = faults_of(&s, "plant_stall");
-    let slipped: u64 = stalls.iter().filter_map(|f| f["periods"].as_u64()).sum();
-    assert!(slipped >= 250, "slipped {slipped} periods: {stalls:?}");
+    let late = s["plant_late_cycles"].as_u64().expect("plant_late_cycles");
+    let misses = s["deadline_misses"].as_u64().expect("deadline_misses");
+    assert!(
+        late >= 2 && late <= misses,
+        "{late} plant-late of {misses} misses"
+    );
+    let timing =
+        shared_types::timing::read_timing(&out.join(shared_types::run_dir::TIMING_FILE), 1500)
+            .expect("timing.csv");
+    let recorded = timing.iter().filter(|t| t.plant_late()).count() as u64;
+    assert_eq!(late, recorded);
+    assert!(faults_of(&s, "plant_stall").is_empty(), "{}", s["faults"]);
+    let report =
+        std::fs::read_to_string(out.join(shared_types::run_dir::REPORT_FILE)).expect("report.md");
+    assert!(
+        report.contains(&format!("{late} with the plant itself late")),
+        "{report}"
+    );
 }
 
 /// A replacement controller that is itself killed still counts as resumed: the plant's record
