@@ -356,8 +356,8 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
     g
 }
 
-/// Moves this process to SCHED_BATCH, its nice value kept, and records it in `g` (or why
-/// not). The kernel lets a woken batch task wait for the running one to give up its core
+/// Moves the calling thread, the loop's, to SCHED_BATCH, its nice value kept, and records it
+/// in `g` (or why not). The kernel lets a woken batch task wait for the running one to give up its core
 /// instead of preempting it: a plant that notifies three such controllers on its core then
 /// finishes its notifications before any of them runs.
 pub fn set_batch_policy(g: &mut Grants) {
@@ -606,6 +606,8 @@ mod tests {
     /// The batch policy is the calling thread's, and granted without privileges.
     #[test]
     fn the_batch_policy_is_granted_and_applied() {
+        // SAFETY: a plain query of the calling thread's policy.
+        let before = unsafe { libc::sched_getscheduler(0) };
         let (grants, policy) = std::thread::spawn(|| {
             let mut g = Grants::default();
             set_batch_policy(&mut g);
@@ -619,7 +621,7 @@ mod tests {
             "{grants:?}"
         );
         assert_eq!(policy, libc::SCHED_BATCH);
-        // SAFETY: as above, on the test's own thread, which kept its policy.
-        assert_eq!(unsafe { libc::sched_getscheduler(0) }, libc::SCHED_OTHER);
+        // SAFETY: as above; the test's own thread kept its policy.
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, before);
     }
 }
