@@ -134,8 +134,12 @@ fn main() -> ExitCode {
                 .collect();
             let grants = setup_realtime(core, &cfg.realtime);
             let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
-            let (misses, lateness) =
-                plant_proc::run_loop::timer_baseline(&pacing, cfg.cycles(), &stop);
+            let count = plant_proc::run_loop::timer_baseline(
+                &pacing,
+                cfg.cycles(),
+                cfg.plant.watchdog_periods,
+                &stop,
+            );
             stop.store(true, Ordering::Relaxed);
             let busy_threads = busy.len();
             for b in busy {
@@ -144,8 +148,9 @@ fn main() -> ExitCode {
             let out = TimerBaseline {
                 cycles: cfg.cycles(),
                 busy_threads,
-                deadline_misses: misses,
-                wake_jitter: shared_types::latency::LatencySummary::of(&lateness),
+                deadline_misses: count.misses,
+                slipped_periods: count.slipped_periods,
+                wake_jitter: shared_types::latency::LatencySummary::of(&count.lateness),
                 cpu_s: shared_types::os::cpu_time_s(),
                 grants,
             };

@@ -771,9 +771,8 @@ impl<'a> Cycles<'a> {
     fn start_period(&mut self, k: u64, period_start: u64) -> u64 {
         let period = self.pacing.period_ns;
         let now = monotonic_ns();
-        let behind = now.saturating_sub(period_start) / period;
-        let period_start = if behind >= u64::from(self.watchdog.periods) {
-            let slip = behind + 1;
+        let slip = periods_to_slip(now, period_start, period, self.watchdog.periods);
+        let period_start = if slip > 0 {
             self.start_ns += slip * period;
             self.report.slipped_periods += slip;
             let sample = self.session.sample();
@@ -1085,24 +1084,65 @@ impl<'a> Cycles<'a> {
     }
 }
 
-/// The machine's own misses: the plant's pacing with no work and no IPC. Each period waits
-/// for its absolute start as the plant does; a period whose wake-up comes after its deadline
-/// is a miss. Returns (misses, wake-up lateness in ns).
-pub fn timer_baseline(pacing: &Pacing, cycles: u64, stop: &AtomicBool) -> (u64, Histogram<u64>) {
-    let mut lateness = new_histogram();
-    let mut misses = 0;
-    let start_ns = monotonic_ns() + 2 * pacing.period_ns;
+/// The plant's schedule rule: a loop `slip_after` periods or more behind its schedule stood
+/// still (SIGSTOP, its vCPU taken away), and moves its schedule on by the periods it lost
+/// instead of running them late. The periods to slip at `now` (0: none).
+fn periods_to_slip(now: u64, period_start: u64, period: u64, slip_after: u32) -> u64 {
+    let behind = now.saturating_sub(period_start) / period;
+    if behind >= u64::from(slip_after) {
+        behind + 1
+    } else {
+        0
+    }
+}
+
+/// What the bare timer loop measured.
+#[derive(Debug)]
+pub struct TimerCount {
+    /// Periods whose wake-up came at or after the deadline.
+    pub misses: u64,
+    /// Periods the schedule slipped by, which are not misses (see [`periods_to_slip`]).
+    pub slipped_periods: u64,
+    /// Wake-up lateness of each period (ns).
+    pub lateness: Histogram<u64>,
+}
+
+/// The machine's own misses: the plant's pacing and schedule with no work and no IPC. Each
+/// period waits for its absolute start as the plant does, and the schedule slips after
+/// `slip_after` lost periods as the plant's does, so a long stall counts here as it does in a
+/// session; a period whose wake-up comes after its deadline is a miss.
+pub fn timer_baseline(
+    pacing: &Pacing,
+    cycles: u64,
+    slip_after: u32,
+    stop: &AtomicBool,
+) -> TimerCount {
+    let mut count = TimerCount {
+        misses: 0,
+        slipped_periods: 0,
+        lateness: new_histogram(),
+    };
+    let period = pacing.period_ns;
+    let mut start_ns = monotonic_ns() + 2 * period;
     for k in 0..cycles {
         if stop.load(Ordering::Relaxed) {
             break;
         }
-        let period_start = start_ns + k * pacing.period_ns;
+        let mut period_start = start_ns + k * period;
+        let slip = periods_to_slip(monotonic_ns(), period_start, period, slip_after);
+        if slip > 0 {
+            start_ns += slip * period;
+            count.slipped_periods += slip;
+            period_start = start_ns + k * period;
+        }
         wait_until(period_start, pacing);
         let now = monotonic_ns();
-        lateness.saturating_record(now.saturating_sub(period_start));
-        misses += (now >= period_start + pacing.deadline_ns) as u64;
+        count
+            .lateness
+            .saturating_record(now.saturating_sub(period_start));
+        count.misses += (now >= period_start + pacing.deadline_ns) as u64;
     }
-    (misses, lateness)
+    count
 }
 
 /// Sleeps, spins, or both, until the absolute time `t_ns`.
@@ -1189,6 +1229,23 @@ mod tests {
             voltage_v: v,
             ..Default::default()
         }
+    }
+
+    /// The plant and the timer baseline slip by one rule: not for fewer than `slip_after`
+    /// lost periods, and past the period they are in once they are that far behind.
+    #[test]
+    fn a_schedule_slips_only_after_the_watchdogs_periods() {
+        let (start, period) = (1_000_000, 100_000);
+        assert_eq!(periods_to_slip(start - 5, start, period, 10), 0, "early");
+        assert_eq!(
+            periods_to_slip(start + 9 * period + 99_999, start, period, 10),
+            0
+        );
+        assert_eq!(periods_to_slip(start + 10 * period, start, period, 10), 11);
+        assert_eq!(
+            periods_to_slip(start + 25 * period + 1, start, period, 10),
+            26
+        );
     }
 
     #[test]

@@ -365,6 +365,9 @@ pub struct TimerBaseline {
     pub busy_threads: usize,
     /// Periods whose wake-up came after the period's end.
     pub deadline_misses: u64,
+    /// Periods the schedule slipped by after a stall, as a plant's does (no misses).
+    #[serde(default)]
+    pub slipped_periods: u64,
     /// Period start lateness (ns).
     pub wake_jitter: LatencySummary,
     /// CPU time of the process (s).

@@ -119,6 +119,9 @@ pub struct TimerRow {
     pub busy_threads: usize,
     /// Periods whose wake-up came after the deadline / periods.
     pub miss_rate: f64,
+    /// Periods its schedule slipped by after stalls, as a plant's does (not misses).
+    #[serde(default)]
+    pub slipped_periods: u64,
     /// Wake-up lateness (ns).
     pub wake_jitter: LatencySummary,
 }
@@ -243,6 +246,7 @@ fn timer_baseline(
         round,
         busy_threads,
         miss_rate: baseline.miss_rate(),
+        slipped_periods: baseline.slipped_periods,
         wake_jitter: baseline.wake_jitter,
     })
 }
@@ -561,7 +565,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing and core, no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
     let mut t = Table::new(
         [
             "round",
