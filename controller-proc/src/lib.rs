@@ -9,7 +9,7 @@ pub mod run_loop;
 pub mod voltage_law;
 
 use fuzzy::{FuzzyEstimator, RULES};
-use nafc::{Nafc, ShapeGuard, SHAPE_MARK};
+use nafc::{Nafc, ShapeGuard};
 use rnc::Rnc;
 use shared_types::config::ControllerKind;
 use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
@@ -136,6 +136,11 @@ pub struct JointController {
     pub shape_guard: Option<ShapeGuard>,
 }
 
+/// Samples between a controller's marks (the limit-cycle breaker's tracking parameters, the
+/// shape guard's settled shape): the width of `recent_saturation`, so that "no saturation
+/// since the last mark" is that one word at zero.
+pub const MARK_SAMPLES: u64 = u64::BITS as u64;
+
 /// Saturated commands among the last 64 that mark a limit cycle: a tracking NAFC saturates
 /// on none (the clean runs here: 0 of 5000), the +/-40 V limit cycle on about half.
 pub const LIMIT_CYCLE_SATURATED: u32 = 16;
@@ -211,7 +216,7 @@ impl JointController {
         self.recent_saturation = (self.recent_saturation << 1) | u64::from(sat.saturated);
         self.updates += 1;
         if let (Some(g), Estimator::Nafc(n)) = (&mut self.shape_guard, &mut self.estimator) {
-            if self.updates.is_multiple_of(SHAPE_MARK) {
+            if self.updates.is_multiple_of(MARK_SAMPLES) {
                 g.mark(&n.params, self.recent_saturation == 0, s.recovering);
             }
             if s.recovering {
@@ -219,7 +224,7 @@ impl JointController {
             }
         }
         if let Some(d) = self.limit_cycle_reentry_s {
-            if self.updates.is_multiple_of(64) && self.recent_saturation == 0 {
+            if self.updates.is_multiple_of(MARK_SAMPLES) && self.recent_saturation == 0 {
                 self.tracking_parameters = (self.tracking_parameters.1, self.adaptive_parameters());
             }
             if self.recent_saturation.count_ones() >= LIMIT_CYCLE_SATURATED {

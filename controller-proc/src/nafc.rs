@@ -41,8 +41,6 @@ impl Nafc {
     }
 }
 
-/// Samples between the guard's marks, where it decides whether the shape has settled.
-pub const SHAPE_MARK: u64 = 64;
 /// Settled: each row's odd part moved by at most this (V) plus [`SETTLED_RELATIVE`] of itself
 /// since the previous mark.
 const SETTLED_ODD_V: f64 = 0.005;
@@ -88,9 +86,9 @@ fn shape(p: &[f64; RULES], row: usize) -> (f64, f64) {
 }
 
 impl ShapeGuard {
-    /// Takes a mark (call every [`SHAPE_MARK`] samples): p^ is the settled shape when the
-    /// last [`SHAPE_MARK`] commands were unsaturated (`tracked`), the guard did not move it,
-    /// the arm is not recovering, and no row's odd part moved since the previous mark.
+    /// Takes a mark (call every [`crate::MARK_SAMPLES`] samples): p^ is the settled shape
+    /// when the commands since the previous mark were unsaturated (`tracked`), the guard did
+    /// not move it, the arm is not recovering, and no row's odd part moved since that mark.
     #[inline]
     pub fn mark(&mut self, p: &[f64; RULES], tracked: bool, recovering: bool) {
         let odd = [0, 1, 2].map(|row| shape(p, row).0);

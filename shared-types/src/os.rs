@@ -333,17 +333,9 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
         }
     }
     if rt {
-        let param = libc::sched_param {
-            sched_priority: priority,
-        };
-        // SAFETY: sched_setscheduler reads the param we own; pid 0 is this process.
-        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-            g.sched_fifo = true;
-        } else {
-            g.refused.push(format!(
-                "SCHED_FIFO {priority}: {}",
-                std::io::Error::last_os_error()
-            ));
+        match set_scheduler(libc::SCHED_FIFO, priority) {
+            Ok(()) => g.sched_fifo = true,
+            Err(e) => g.refused.push(format!("SCHED_FIFO {priority}: {e}")),
         }
         // SAFETY: mlockall takes flags only.
         if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
@@ -356,19 +348,27 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
     g
 }
 
-/// Moves the calling thread, the loop's, to SCHED_BATCH, its nice value kept, and records it
-/// in `g` (or why not). The kernel lets a woken batch task wait for the running one to give up its core
-/// instead of preempting it: a plant that notifies three such controllers on its core then
-/// finishes its notifications before any of them runs.
-pub fn set_batch_policy(g: &mut Grants) {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: sched_setscheduler reads the param we own; pid 0 is the calling thread, the one
-    // that runs the loop (threads it spawns later inherit the policy).
-    if unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) } == 0 {
-        g.sched_batch = true;
+/// Sets the calling thread's scheduling policy (threads it spawns later inherit it).
+fn set_scheduler(policy: libc::c_int, priority: libc::c_int) -> std::io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sched_setscheduler reads the param we own; pid 0 is the calling thread on Linux.
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } == 0 {
+        Ok(())
     } else {
-        g.refused
-            .push(format!("SCHED_BATCH: {}", std::io::Error::last_os_error()));
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// Moves the calling thread, the loop's, to SCHED_BATCH, its nice value kept, and records it
+/// in `g` (or why not). The kernel lets a woken batch task wait for the running one to give
+/// up its core instead of preempting it: a plant that notifies three such controllers on its
+/// core then finishes its notifications before any of them runs.
+pub fn set_batch_policy(g: &mut Grants) {
+    match set_scheduler(libc::SCHED_BATCH, 0) {
+        Ok(()) => g.sched_batch = true,
+        Err(e) => g.refused.push(format!("SCHED_BATCH: {e}")),
     }
 }
 
@@ -463,14 +463,11 @@ fn core_affinity_set(id: usize) -> bool {
 /// take yet, so a background thread must also work in short bursts (the trace writer yields
 /// every few rows).
 pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
-    let param = libc::sched_param { sched_priority: 0 };
-    // SAFETY: both take plain values or a param we own; 0 is the calling thread on Linux.
-    unsafe {
-        if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
-            libc::sched_setscheduler(0, libc::SCHED_OTHER, &param);
-        }
-        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+    if set_scheduler(libc::SCHED_IDLE, 0).is_err() {
+        let _ = set_scheduler(libc::SCHED_OTHER, 0);
     }
+    // SAFETY: setpriority takes plain values; 0 is the calling thread on Linux.
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) };
     core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c))
 }
 
