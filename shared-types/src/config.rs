@@ -951,13 +951,15 @@ pub enum Handoff {
     /// notifies each sample to controllers that sleep between periods, and polls for their
     /// commands, yielding its core between looks, so the controllers notify nothing.
     SamplesNotified,
-    /// Lockstep on one shared core, without SCHED_FIFO: nobody notifies; the plant and its
-    /// controllers poll, each yielding the core to the others between looks, so a cycle costs
-    /// a context switch per process and no wake-up syscalls (per joint, 50,000 cycles took
-    /// 1.30 s instead of 2.74-2.83 s side by side on this project's 2-vCPU machine,
-    /// `docs/bench/handoff-ab.md`). Not in real time: four processes that are always runnable
-    /// share the core fairly, so the plant would wait for the yielders' share before its
-    /// period (measured: more misses, not fewer).
+    /// One shared core without SCHED_FIFO, in lockstep, or in real time with a plant that
+    /// paces by hybrid: nobody notifies; the plant and its controllers poll, each yielding
+    /// the core to the others between looks, so a cycle costs a context switch per process
+    /// and no wake-up syscalls (per joint, lockstep's 50,000 cycles took 1.30 s instead of
+    /// 2.74-2.83 s, `docs/bench/handoff-ab.md`; real time's round trip p50 fell from 34-37 to
+    /// 15-22 us, `docs/bench/yield-ab.md`). In real time the plant sleeps through most of each
+    /// period, so the polling controllers keep the core busy without competing with its
+    /// pacing; a plant that spun to its period start instead would wait for their fair share
+    /// of the core (measured: more misses, not fewer).
     Yielded,
     /// wait = "spin": nobody notifies; each side polls, spinning.
     Spun,
@@ -1269,6 +1271,12 @@ impl SessionConfig {
             (Mode::Lockstep, WaitStrategy::Event, CorePlacement::Shared, _) if !rt.rt => {
                 Handoff::Yielded
             }
+            (
+                Mode::Realtime,
+                WaitStrategy::Event,
+                CorePlacement::Shared,
+                PacingStrategy::Hybrid,
+            ) if !rt.rt => Handoff::Yielded,
             (Mode::Realtime, _, _, PacingStrategy::Spin) => Handoff::SamplesNotified,
             _ => Handoff::Notified,
         }
@@ -1975,13 +1983,22 @@ mod tests {
         assert!(shared_rt.samples_notified() && !shared_rt.commands_notified());
         // Its controllers are batch tasks, unless they run SCHED_FIFO.
         assert!(shared_rt.controllers_batched(false) && !shared_rt.controllers_batched(true));
-        // A shared core that sleeps between periods blocks for commands, so it is notified.
+        // A shared core whose plant sleeps, then spins to each period: everyone polls and
+        // yields, so the core never idles while the plant sleeps.
         assert_eq!(
             handoff(&format!(
                 "{realtime}cores = \"shared\"\npacing = \"hybrid\""
             )),
-            Handoff::Notified
+            Handoff::Yielded
         );
+        // Under SCHED_FIFO, or where the plant sleeps to the start itself, readers block.
+        for extra in ["pacing = \"hybrid\"\nrt = true", "pacing = \"sleep\""] {
+            assert_eq!(
+                handoff(&format!("{realtime}cores = \"shared\"\n{extra}")),
+                Handoff::Notified,
+                "{extra}"
+            );
+        }
         assert_eq!(
             handoff(&format!("{realtime}pacing = \"spin\"")),
             Handoff::SamplesNotified

@@ -410,7 +410,7 @@ fn timer_for(
 /// says what it chose.
 fn resolved(cfg: &SessionConfig) -> SessionConfig {
     let mut cfg = cfg.clone();
-    let p = crate::placement::resolve_unclaimed(&cfg.realtime);
+    let p = crate::placement::resolve_unclaimed(&cfg);
     cfg.realtime.cores = p.cores;
     cfg.realtime.shared_core = p.shared_core;
     cfg.realtime.pacing = Some(p.pacing);

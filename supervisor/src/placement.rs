@@ -2,15 +2,21 @@
 //! chosen core that other sessions on the machine see.
 //!
 //! Measured on this project's 2-vCPU machine (README, `docs/bench`): every session process
-//! on one core with the plant spinning to each period (`shared`) is the best placement at
-//! every rate and topology, in lockstep and in real time: the core never idles, so a
-//! notification wakes its reader with a context switch instead of a 20-50 us interrupt into
-//! an idle vCPU, and the other cores are left to the rest of the machine. Auto therefore
-//! picks `shared` wherever it can apply, on a core no other live session holds, and says why
-//! when it cannot.
+//! on one core (`shared`) is the best placement at every rate and topology, in lockstep and
+//! in real time: the core never idles, so a reader is reached by a context switch instead of
+//! a 20-50 us interrupt into an idle vCPU, and the other cores are left to the rest of the
+//! machine. Auto therefore picks `shared` wherever it can apply, on a core no other live
+//! session holds, and says why when it cannot. In real time it paces a per-joint plant by
+//! hybrid, so that its three controllers poll and yield instead of being woken one by one
+//! (`Handoff::Yielded`: round trip p50 15-22 us instead of 34-37, `docs/bench/yield-ab.md`),
+//! and a single controller's plant by spin, whose one wake-up a cycle is cheaper than
+//! polling (p50 14-16 us against 20-22).
 
-use shared_types::config::{CorePlacement, PacingStrategy, RealtimeConfig, WaitStrategy};
+use shared_types::config::{
+    CorePlacement, LinkKind, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
+};
 pub use shared_types::run_dir::Placement;
+use shared_types::SessionConfig;
 use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::PathBuf;
@@ -27,9 +33,9 @@ pub struct CoreClaim {
 
 /// What auto chooses on a machine where no other session holds a core, without claiming
 /// one (the bench measures each choice's bare timer before its session runs).
-pub fn resolve_unclaimed(rt: &RealtimeConfig) -> Placement {
+pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
     let allowed = shared_types::os::allowed_cores();
-    choose(rt, &allowed, |_| Some(CoreClaim { _file: None })).0
+    choose(cfg, &allowed, |_| Some(CoreClaim { _file: None })).0
 }
 
 /// Tries to claim `core` for this session without waiting.
@@ -47,16 +53,16 @@ pub fn claim(core: usize) -> Option<CoreClaim> {
     locked.then_some(CoreClaim { _file: Some(file) })
 }
 
-/// Resolves the placement of a session with real-time settings `rt` on a machine where the
-/// supervisor may use `allowed` (ascending), claiming its core with `claim`. A named
-/// placement is kept as named (a `shared` one gets the highest allowed core unless it names
-/// one); `auto` picks `shared` on the highest core that no other session holds, leaving the
-/// lowest allowed core to the rest of the machine.
+/// Resolves the placement of session `cfg` on a machine where the supervisor may use
+/// `allowed` (ascending), claiming its core with `claim`. A named placement is kept as named (a `shared` one gets the highest allowed core
+/// unless it names one); `auto` picks `shared` on the highest core that no other session
+/// holds, leaving the lowest allowed core to the rest of the machine.
 pub fn choose(
-    rt: &RealtimeConfig,
+    cfg: &SessionConfig,
     allowed: &[usize],
     mut claim: impl FnMut(usize) -> Option<CoreClaim>,
 ) -> (Placement, Option<CoreClaim>) {
+    let rt = &cfg.realtime;
     let highest = allowed.last().copied().unwrap_or(0);
     let placement = |cores, shared_core, pacing, named, shares, reason: String| Placement {
         cores,
@@ -123,18 +129,38 @@ pub fn choose(
             rt.wait.name()
         ));
     }
-    // A SCHED_FIFO plant that spins is throttled by the kernel, so rt paces by hybrid.
-    let pacing = match (rt.pacing, rt.rt) {
-        (Some(p), _) => p,
-        (None, true) => PacingStrategy::Hybrid,
-        (None, false) => PacingStrategy::Spin,
+    // A SCHED_FIFO plant that spins is throttled by the kernel, so rt paces by hybrid. Without
+    // it, per joint paces by hybrid too, which makes the controllers poll and yield; not with
+    // a link, whose sender is woken by each sample's notification.
+    let topology = match cfg.link.kind {
+        LinkKind::None => Some(cfg.topology),
+        LinkKind::Zenoh => None,
+    };
+    let (pacing, why) = match (rt.pacing, rt.rt, topology) {
+        (Some(p), _, _) => (p, "as the session names it"),
+        (None, false, None) => (
+            PacingStrategy::Spin,
+            "and notifies each sample, which wakes the link's sender",
+        ),
+        (None, true, _) => (
+            PacingStrategy::Hybrid,
+            "since a SCHED_FIFO plant that spins is throttled",
+        ),
+        (None, false, Some(Topology::PerJoint)) => (
+            PacingStrategy::Hybrid,
+            "so that the controllers poll and yield the core instead of being woken",
+        ),
+        (None, false, Some(Topology::Single)) => (
+            PacingStrategy::Spin,
+            "and wakes its one controller each period",
+        ),
     };
     // Highest first, leaving the lowest allowed core to the supervisor and the rest.
     let candidates = &allowed[1..];
     for &core in candidates.iter().rev() {
         if let Some(held) = claim(core) {
             let reason = format!(
-                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}); the plant paces by {}, the supervisor keeps off it",
+                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}), the supervisor keeps off it; the plant paces by {} {why}",
                 pacing_name(pacing)
             );
             return (
@@ -187,12 +213,9 @@ fn pacing_name(p: PacingStrategy) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_types::SessionConfig;
 
-    fn rt(text: &str) -> RealtimeConfig {
-        SessionConfig::from_toml_str(text, "test")
-            .expect("valid")
-            .realtime
+    fn session(text: &str) -> SessionConfig {
+        SessionConfig::from_toml_str(text, "test").expect("valid")
     }
 
     /// A machine where the cores in `taken` are held by other sessions.
@@ -202,22 +225,46 @@ mod tests {
 
     #[test]
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
-        let (p, held) = choose(&rt(""), &[0, 1], machine(&[]));
+        let (p, held) = choose(&session(""), &[0, 1], machine(&[]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
-        assert_eq!(p.pacing, PacingStrategy::Spin);
+        assert_eq!(p.pacing, PacingStrategy::Hybrid);
         assert!(!p.named && !p.shares_core_with_another_session && held.is_some());
+        assert!(p.reason.contains("poll and yield"), "{}", p.reason);
+        // One controller process: the plant spins and wakes it.
+        let (p, _) = choose(&session("topology = \"single\""), &[0, 1], machine(&[]));
+        assert_eq!(
+            (p.cores, p.pacing),
+            (CorePlacement::Shared, PacingStrategy::Spin)
+        );
+        // With a link the plant spins and notifies each sample, which wakes the link's sender.
+        let (p, _) = choose(&session("[link]\nkind = \"zenoh\""), &[0, 1], machine(&[]));
+        assert_eq!(
+            (p.cores, p.pacing),
+            (CorePlacement::Shared, PacingStrategy::Spin)
+        );
+        assert!(p.reason.contains("link"), "{}", p.reason);
+        // A pacing the session names is kept.
+        let (p, _) = choose(
+            &session("[realtime]\npacing = \"spin\""),
+            &[0, 1],
+            machine(&[]),
+        );
+        assert_eq!(
+            (p.cores, p.pacing),
+            (CorePlacement::Shared, PacingStrategy::Spin)
+        );
         // Four cores, the top one taken: the next one down.
-        let (p, _) = choose(&rt(""), &[0, 1, 2, 3], machine(&[3]));
+        let (p, _) = choose(&session(""), &[0, 1, 2, 3], machine(&[3]));
         assert_eq!(p.shared_core, Some(2));
         // A cpuset of cores 4-7: the highest allowed, not "online - 1".
-        let (p, _) = choose(&rt(""), &[4, 5, 6, 7], machine(&[]));
+        let (p, _) = choose(&session(""), &[4, 5, 6, 7], machine(&[]));
         assert_eq!(p.shared_core, Some(7));
     }
 
     #[test]
     fn auto_says_when_sessions_must_share() {
         // Two cores, and another session on core 1: core 0 stays for the machine.
-        let (p, held) = choose(&rt(""), &[0, 1], machine(&[1]));
+        let (p, held) = choose(&session(""), &[0, 1], machine(&[1]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
         assert!(p.shares_core_with_another_session && held.is_none());
         assert!(p.reason.contains("share"), "{}", p.reason);
@@ -225,16 +272,20 @@ mod tests {
 
     #[test]
     fn auto_falls_back_to_any_where_sharing_cannot_work() {
-        let (p, _) = choose(&rt(""), &[0], machine(&[]));
+        let (p, _) = choose(&session(""), &[0], machine(&[]));
         assert_eq!(p.cores, CorePlacement::Any);
         assert!(p.reason.contains("1 core"), "{}", p.reason);
-        let (p, _) = choose(&rt("[realtime]\nwait = \"spin\""), &[0, 1], machine(&[]));
+        let (p, _) = choose(
+            &session("[realtime]\nwait = \"spin\""),
+            &[0, 1],
+            machine(&[]),
+        );
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Any, PacingStrategy::Spin)
         );
         // SCHED_FIFO: shared, paced by hybrid (a spinning FIFO plant is throttled).
-        let (p, _) = choose(&rt("[realtime]\nrt = true"), &[0, 1], machine(&[]));
+        let (p, _) = choose(&session("[realtime]\nrt = true"), &[0, 1], machine(&[]));
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Hybrid)
@@ -247,12 +298,12 @@ mod tests {
             ("[realtime]\ncores = \"any\"", CorePlacement::Any),
             ("[realtime]\ncores = \"split\"", CorePlacement::Split),
         ] {
-            let (p, held) = choose(&rt(text), &[0, 1], machine(&[]));
+            let (p, held) = choose(&session(text), &[0, 1], machine(&[]));
             assert_eq!((p.cores, p.shared_core, p.named), (cores, None, true));
             assert!(held.is_none());
         }
         let (p, _) = choose(
-            &rt("[realtime]\ncores = \"shared\"\nshared_core = 0"),
+            &session("[realtime]\ncores = \"shared\"\nshared_core = 0"),
             &[0, 1],
             machine(&[0]),
         );

@@ -375,7 +375,7 @@ pub fn run_session_replaying(
             )));
         }
     }
-    let (placement, _claim) = placement::choose(&cfg.realtime, &allowed, placement::claim);
+    let (placement, _claim) = placement::choose(&cfg, &allowed, placement::claim);
     cfg.realtime.cores = placement.cores;
     cfg.realtime.shared_core = placement.shared_core;
     cfg.realtime.pacing = Some(placement.pacing);

@@ -70,12 +70,17 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
     let _g = ipc_lock();
     let dir = scratch_dir("placement-two");
     let allowed = shared_types::os::allowed_cores();
-    let runs: Vec<_> = (0..2).map(|i| dir.join(format!("s{i}"))).collect();
+    // One per-joint session and one with a single controller process, whose auto choices
+    // differ in pacing and handoff.
+    let topologies = ["per-joint", "single"];
+    let runs: Vec<_> = topologies.iter().map(|t| dir.join(t)).collect();
     let mut children: Vec<_> = runs
         .iter()
-        .map(|r| {
+        .zip(topologies)
+        .map(|(r, topology)| {
             Command::new(bin("supervisor"))
-                .args(["run", "--mode", "realtime", "--duration-s", "1.5", "--out"])
+                .args(["run", "--mode", "realtime", "--duration-s", "1.5"])
+                .args(["--topology", topology, "--out"])
                 .arg(r)
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
@@ -87,15 +92,22 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
         assert!(c.wait().expect("wait").success());
     }
     let summaries: Vec<Value> = runs.iter().map(|r| summary(r)).collect();
-    // A plant that notifies and then yields its core has batch controllers, which do not
-    // preempt it; any other handoff keeps the default policy.
-    for s in &summaries {
-        let batched = placement(s)["handoff"] == "samples_notified";
+    // On a shared core, per joint: the plant paces by hybrid and everyone polls and yields.
+    // A single controller: the plant spins, notifies it and yields its core, and it is a
+    // batch task, which does not preempt the plant. Other handoffs keep the default policy.
+    let auto = [("hybrid", "yielded", 3), ("spin", "samples_notified", 1)];
+    for (s, (pacing, handoff, processes)) in summaries.iter().zip(auto) {
+        let p = placement(s);
+        let batched = p["handoff"] == "samples_notified";
         if allowed.len() >= 2 {
-            assert!(batched, "{}", placement(s));
+            assert_eq!(
+                (&p["pacing"], &p["handoff"]),
+                (&pacing.into(), &handoff.into()),
+                "{p}"
+            );
         }
         let controllers = s["grants"]["controllers"].as_array().expect("controllers");
-        assert_eq!(controllers.len(), 3);
+        assert_eq!(controllers.len(), processes);
         for c in controllers {
             assert_eq!(c["grants"]["sched_batch"], batched, "{c}");
         }
