@@ -218,8 +218,8 @@ pub struct RunArgs {
     /// How processes wait in real time.
     #[arg(long, value_enum)]
     pub wait: Option<WaitStrategy>,
-    /// How the plant waits for each period's start (default: spin with --cores shared,
-    /// otherwise as --wait).
+    /// How the plant waits for each period's start (default: auto's choice, the report says
+    /// it; spin with --cores shared; otherwise as --wait).
     #[arg(long, value_enum)]
     pub pacing: Option<PacingStrategy>,
     /// Which cores the processes run on.

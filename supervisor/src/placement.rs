@@ -6,11 +6,11 @@
 //! in real time: the core never idles, so a reader is reached by a context switch instead of
 //! a 20-50 us interrupt into an idle vCPU, and the other cores are left to the rest of the
 //! machine. Auto therefore picks `shared` wherever it can apply, on a core no other live
-//! session holds, and says why when it cannot. In real time it paces a per-joint plant by
-//! hybrid, so that its three controllers poll and yield instead of being woken one by one
-//! (`Handoff::Yielded`: round trip p50 15-22 us instead of 34-37, `docs/bench/yield-ab.md`),
-//! and a single controller's plant by spin, whose one wake-up a cycle is cheaper than
-//! polling (p50 14-16 us against 20-22).
+//! session holds, and says why when it cannot. In real time above 2 kHz it paces a
+//! per-joint plant by hybrid, so that its three controllers poll and yield instead of being
+//! woken one by one (`Handoff::Yielded`: round trip p50 15-22 us instead of 34-37,
+//! `docs/bench/yield-ab.md`), and a single controller's plant by spin, whose one wake-up a
+//! cycle is cheaper than polling (p50 14-16 us against 20-22).
 
 use shared_types::config::{
     CorePlacement, LinkKind, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
@@ -20,6 +20,14 @@ use shared_types::SessionConfig;
 use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::PathBuf;
+
+/// Per joint, auto makes the processes poll and yield (hybrid pacing) below this period
+/// (ns), above 2 kHz. At 10 kHz that took the woken round trip's tail (p99.9 80-110 us) out
+/// of the 90 us deadline. At 1 kHz the woken round trip is far inside the deadline, and one
+/// bench round of the sleeping plant began 25 of 10,000 cycles late (0.25 %), where the
+/// spinning plant's worst of 10 rounds that day was 1 (`docs/bench/yield-ab.md`). Only the
+/// two ends were measured.
+pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 
 /// Where the per-core claims live: one lock file per core, held (flock) by the supervisor
 /// of the session on it for as long as it runs; the kernel drops a dead supervisor's lock.
@@ -146,9 +154,13 @@ pub fn choose(
             PacingStrategy::Hybrid,
             "since a SCHED_FIFO plant that spins is throttled",
         ),
-        (None, false, Some(Topology::PerJoint)) => (
+        (None, false, Some(Topology::PerJoint)) if cfg.period_ns() < YIELDED_BELOW_PERIOD_NS => (
             PacingStrategy::Hybrid,
             "so that the controllers poll and yield the core instead of being woken",
+        ),
+        (None, false, Some(Topology::PerJoint)) => (
+            PacingStrategy::Spin,
+            "and wakes the controllers each period: at this period their round trip is far inside the deadline, and a plant that spins is never woken late",
         ),
         (None, false, Some(Topology::Single)) => (
             PacingStrategy::Spin,
@@ -227,17 +239,37 @@ mod tests {
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
         let (p, held) = choose(&session(""), &[0, 1], machine(&[]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
-        assert_eq!(p.pacing, PacingStrategy::Hybrid);
+        // 1 kHz, the default rate: the plant spins and wakes the controllers.
+        assert_eq!(p.pacing, PacingStrategy::Spin);
         assert!(!p.named && !p.shares_core_with_another_session && held.is_some());
-        assert!(p.reason.contains("poll and yield"), "{}", p.reason);
+        // Above 2 kHz per joint: hybrid, and everyone polls and yields.
+        for rate in ["2500.0", "10000.0"] {
+            let (p, _) = choose(
+                &session(&format!("rate_hz = {rate}")),
+                &[0, 1],
+                machine(&[]),
+            );
+            assert_eq!(p.pacing, PacingStrategy::Hybrid, "{rate}");
+            assert!(p.reason.contains("poll and yield"), "{}", p.reason);
+        }
+        let (p, _) = choose(&session("rate_hz = 2000.0"), &[0, 1], machine(&[]));
+        assert_eq!(p.pacing, PacingStrategy::Spin);
         // One controller process: the plant spins and wakes it.
-        let (p, _) = choose(&session("topology = \"single\""), &[0, 1], machine(&[]));
+        let (p, _) = choose(
+            &session("rate_hz = 10000.0\ntopology = \"single\""),
+            &[0, 1],
+            machine(&[]),
+        );
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Spin)
         );
         // With a link the plant spins and notifies each sample, which wakes the link's sender.
-        let (p, _) = choose(&session("[link]\nkind = \"zenoh\""), &[0, 1], machine(&[]));
+        let (p, _) = choose(
+            &session("rate_hz = 10000.0\n[link]\nkind = \"zenoh\""),
+            &[0, 1],
+            machine(&[]),
+        );
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Spin)

@@ -79,7 +79,15 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
         .zip(topologies)
         .map(|(r, topology)| {
             Command::new(bin("supervisor"))
-                .args(["run", "--mode", "realtime", "--duration-s", "1.5"])
+                .args([
+                    "run",
+                    "--mode",
+                    "realtime",
+                    "--rate-hz",
+                    "10000",
+                    "--duration-s",
+                    "1.5",
+                ])
                 .args(["--topology", topology, "--out"])
                 .arg(r)
                 .stdout(Stdio::null())
