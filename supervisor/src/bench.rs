@@ -9,7 +9,7 @@ use crate::run::{io_err, run_session, RunError};
 use crate::stats::median;
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{CorePlacement, Mode, PacingStrategy, Topology, WaitStrategy};
+use shared_types::config::{CorePlacement, Handoff, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
 use shared_types::run_dir::TimerBaseline;
 use shared_types::SessionConfig;
@@ -381,7 +381,7 @@ fn timer_for(
     busy_threads: usize,
 ) -> Result<f64, RunError> {
     // The default's timer is that of what auto chooses here.
-    let cfg = &resolved(cfg);
+    let cfg = &timer_config(cfg);
     let pacing = cfg.realtime.pacing();
     let cores = cfg.realtime.cores;
     if let Some(t) = timer.iter().find(|t| {
@@ -403,6 +403,19 @@ fn timer_for(
     let rate = row.miss_rate;
     timer.push(row);
     Ok(rate)
+}
+
+/// The bare timer's session for `cfg`: resolved as the supervisor resolves it, and pacing by
+/// spin where the session's processes poll and yield. Their core never idles, while a
+/// hybrid timer alone on its core sleeps, and an idle vCPU wakes late here (0.115-0.168 % at
+/// 10 kHz against 0-0.023 % for the spinning timer in the same rounds,
+/// `docs/bench/yield-ab.md`): the spinning timer is the floor such a session is held to.
+fn timer_config(cfg: &SessionConfig) -> SessionConfig {
+    let mut cfg = resolved(cfg);
+    if cfg.mode == Mode::Realtime && cfg.handoff() == Handoff::Yielded {
+        cfg.realtime.pacing = Some(PacingStrategy::Spin);
+    }
+    cfg
 }
 
 /// `cfg` with its placement resolved as the supervisor resolves it on this machine (`auto`
@@ -565,7 +578,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, measured in the same round; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, measured in the same round; where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
     let mut t = Table::new(
         [
             "round",
@@ -639,4 +652,46 @@ pub fn render_markdown(r: &BenchReport) -> String {
         }
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn session(text: &str) -> SessionConfig {
+        SessionConfig::from_toml_str(text, "test").expect("valid")
+    }
+
+    #[test]
+    fn a_session_that_polls_and_yields_is_held_to_a_spinning_timer() {
+        let rt = "mode = \"realtime\"\nrate_hz = 10000.0\n";
+        let shared = shared_types::os::allowed_cores().len() >= 2;
+        // Per joint at 10 kHz auto paces by hybrid and the processes poll and yield.
+        let per_joint = session(rt);
+        assert_eq!(
+            resolved(&per_joint).handoff() == Handoff::Yielded,
+            shared,
+            "{:?}",
+            resolved(&per_joint).realtime
+        );
+        if shared {
+            assert_eq!(
+                timer_config(&per_joint).realtime.pacing(),
+                PacingStrategy::Spin
+            );
+        }
+        // Everywhere else the timer paces as the plant does.
+        for text in [
+            format!("{rt}topology = \"single\""),
+            format!("{rt}[realtime]\ncores = \"any\"\npacing = \"sleep\""),
+            "mode = \"realtime\"\nrate_hz = 1000.0\n[realtime]\ncores = \"shared\"\npacing = \"hybrid\"\nrt = true".to_string(),
+        ] {
+            let cfg = session(&text);
+            assert_eq!(
+                timer_config(&cfg).realtime.pacing(),
+                resolved(&cfg).realtime.pacing(),
+                "{text}"
+            );
+        }
+    }
 }
