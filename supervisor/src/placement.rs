@@ -13,7 +13,7 @@
 //! cycle is cheaper than polling (p50 14-16 us against 20-22).
 
 use shared_types::config::{
-    CorePlacement, LinkKind, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
+    CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
 };
 pub use shared_types::run_dir::Placement;
 use shared_types::SessionConfig;
@@ -167,13 +167,17 @@ pub fn choose(
             "and wakes its one controller each period",
         ),
     };
+    // Lockstep does not pace.
+    let paces = match cfg.mode {
+        Mode::Lockstep => String::new(),
+        Mode::Realtime => format!("; the plant paces by {} {why}", pacing_name(pacing)),
+    };
     // Highest first, leaving the lowest allowed core to the supervisor and the rest.
     let candidates = &allowed[1..];
     for &core in candidates.iter().rev() {
         if let Some(held) = claim(core) {
             let reason = format!(
-                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}), the supervisor keeps off it; the plant paces by {} {why}",
-                pacing_name(pacing)
+                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}), the supervisor keeps off it{paces}"
             );
             return (
                 placement(
@@ -189,7 +193,7 @@ pub fn choose(
         }
     }
     let reason = format!(
-        "auto: shared on core {highest}, which another live session holds: every allowed core but one ({allowed:?}) is taken, so the sessions share it and each may miss more deadlines"
+        "auto: shared on core {highest}, which another live session holds: every allowed core but one ({allowed:?}) is taken, so the sessions share it and each may miss more deadlines{paces}"
     );
     (
         placement(
@@ -239,13 +243,15 @@ mod tests {
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
         let (p, held) = choose(&session(""), &[0, 1], machine(&[]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
+        // Lockstep, the default mode, does not pace, so the reason does not speak of it.
+        assert!(!p.reason.contains("paces"), "{}", p.reason);
         // 1 kHz, the default rate: the plant spins and wakes the controllers.
         assert_eq!(p.pacing, PacingStrategy::Spin);
         assert!(!p.named && !p.shares_core_with_another_session && held.is_some());
         // Above 2 kHz per joint: hybrid, and everyone polls and yields.
         for rate in ["2500.0", "10000.0"] {
             let (p, _) = choose(
-                &session(&format!("rate_hz = {rate}")),
+                &session(&format!("mode = \"realtime\"\nrate_hz = {rate}")),
                 &[0, 1],
                 machine(&[]),
             );
@@ -266,7 +272,7 @@ mod tests {
         );
         // With a link the plant spins and notifies each sample, which wakes the link's sender.
         let (p, _) = choose(
-            &session("rate_hz = 10000.0\n[link]\nkind = \"zenoh\""),
+            &session("mode = \"realtime\"\nrate_hz = 10000.0\n[link]\nkind = \"zenoh\""),
             &[0, 1],
             machine(&[]),
         );
