@@ -468,8 +468,11 @@ pub struct RealtimeConfig {
     pub wait: WaitStrategy,
     /// Commands must arrive within this fraction of the period after the sample is published.
     pub deadline_fraction: f64,
-    /// Spin budget of the hybrid strategy before it blocks (us).
-    pub spin_budget_us: f64,
+    /// Spin budget of the hybrid strategy before it blocks, and of hybrid pacing before the
+    /// period start (us); unset, [`DEFAULT_SPIN_BUDGET_US`], or what auto chooses for the
+    /// placement it picks (the run's session.toml then says it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spin_budget_us: Option<f64>,
     /// How the plant waits for each period's start; unset, spin when `cores = "shared"`
     /// (that core must not idle) and otherwise as `wait` (event sleeps).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -1001,10 +1004,13 @@ impl Handoff {
     }
 }
 
+/// The hybrid spin budget where neither the session nor auto sets one (us).
+pub const DEFAULT_SPIN_BUDGET_US: f64 = 50.0;
+
 impl RealtimeConfig {
     /// The hybrid spin budget (ns), rounded: plant and controllers use this one value.
     pub fn spin_budget_ns(&self) -> u64 {
-        (self.spin_budget_us * 1e3).round() as u64
+        (self.spin_budget_us.unwrap_or(DEFAULT_SPIN_BUDGET_US) * 1e3).round() as u64
     }
 
     /// The core of one process, the plant's (`controller = false`) or a controller's, if
@@ -1036,7 +1042,7 @@ impl Default for RealtimeConfig {
         Self {
             wait: WaitStrategy::Event,
             deadline_fraction: 0.9,
-            spin_budget_us: 50.0,
+            spin_budget_us: None,
             pacing: None,
             cores: CorePlacement::Auto,
             shared_core: None,
@@ -1429,12 +1435,14 @@ impl SessionConfig {
                 ),
             ));
         }
-        check(
-            "realtime.spin_budget_us",
-            rt.spin_budget_us,
-            (0.0..=1e6).contains(&rt.spin_budget_us),
-            "must be from 0 to 1e6 us",
-        )?;
+        if let Some(budget) = rt.spin_budget_us {
+            check(
+                "realtime.spin_budget_us",
+                budget,
+                (0.0..=1e6).contains(&budget),
+                "must be from 0 to 1e6 us",
+            )?;
+        }
         if rt.rt && rt.wait == WaitStrategy::Spin {
             return Err(ConfigError::invalid(
                 "realtime.wait",

@@ -599,6 +599,9 @@ pub struct Placement {
     /// placement (absent from runs made before it was recorded).
     #[serde(default)]
     pub handoff: Option<Handoff>,
+    /// The hybrid spin budget auto chose (us); absent where the session's own applies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spin_budget_us: Option<f64>,
 }
 
 #[cfg(test)]

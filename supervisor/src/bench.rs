@@ -427,6 +427,9 @@ fn resolved(cfg: &SessionConfig) -> SessionConfig {
     cfg.realtime.cores = p.cores;
     cfg.realtime.shared_core = p.shared_core;
     cfg.realtime.pacing = Some(p.pacing);
+    if p.spin_budget_us.is_some() {
+        cfg.realtime.spin_budget_us = p.spin_budget_us;
+    }
     cfg
 }
 

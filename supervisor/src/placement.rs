@@ -13,7 +13,7 @@
 //! cycle is cheaper than polling (p50 14-16 us against 20-22).
 
 use shared_types::config::{
-    CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
+    CorePlacement, Handoff, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
 };
 pub use shared_types::run_dir::Placement;
 use shared_types::SessionConfig;
@@ -28,6 +28,14 @@ use std::path::PathBuf;
 /// spinning plant's worst of 10 rounds that day was 1 (`docs/bench/yield-ab.md`). Only the
 /// two ends were measured.
 pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
+
+/// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).
+/// With 50 us the plant held about 80 % of the core, more than its fair share beside three
+/// yielders, and once in a while the kernel kept it waiting after its wake-up while a
+/// yielder ran on (209 us seen in `perf sched timehist`). In ten alternating 5 s sessions at
+/// 10 kHz, 20 us missed a median of 4 of 50,000 cycles against 8.5, fewer in 8 of the 10
+/// (`docs/bench/yield-ab.md`).
+pub const YIELDED_SPIN_BUDGET_US: f64 = 20.0;
 
 /// Where the per-core claims live: one lock file per core, held (flock) by the supervisor
 /// of the session on it for as long as it runs; the kernel drops a dead supervisor's lock.
@@ -80,6 +88,7 @@ pub fn choose(
         shares_core_with_another_session: shares,
         reason,
         handoff: None,
+        spin_budget_us: None,
     };
     let resolved_pacing = |cores| {
         RealtimeConfig {
@@ -167,10 +176,33 @@ pub fn choose(
             "and wakes its one controller each period",
         ),
     };
+    // Where everyone yields, a plant that spins less of each period keeps less of the core
+    // than its fair share, so its wake-up is not held back behind the yielders.
+    let yielded = cfg.mode == Mode::Realtime
+        && Handoff::Yielded
+            == SessionConfig {
+                realtime: RealtimeConfig {
+                    cores: CorePlacement::Shared,
+                    pacing: Some(pacing),
+                    ..rt.clone()
+                },
+                ..cfg.clone()
+            }
+            .handoff();
+    let spin_budget_us = rt
+        .spin_budget_us
+        .is_none()
+        .then_some(YIELDED_SPIN_BUDGET_US)
+        .filter(|_| yielded && rt.pacing.is_none());
+    let spins = spin_budget_us.map_or(String::new(), |b| format!(", spinning the last {b} us,"));
     // Lockstep does not pace.
     let paces = match cfg.mode {
         Mode::Lockstep => String::new(),
-        Mode::Realtime => format!("; the plant paces by {} {why}", pacing_name(pacing)),
+        Mode::Realtime => format!("; the plant paces by {}{spins} {why}", pacing_name(pacing)),
+    };
+    let placement = |cores, shared_core, pacing, named, shares, reason: String| Placement {
+        spin_budget_us,
+        ..placement(cores, shared_core, pacing, named, shares, reason)
     };
     // Highest first, leaving the lowest allowed core to the supervisor and the rest.
     let candidates = &allowed[1..];
@@ -257,7 +289,25 @@ mod tests {
             );
             assert_eq!(p.pacing, PacingStrategy::Hybrid, "{rate}");
             assert!(p.reason.contains("poll and yield"), "{}", p.reason);
+            // It spins less of each period than a plant whose readers block.
+            assert_eq!(p.spin_budget_us, Some(YIELDED_SPIN_BUDGET_US), "{rate}");
+            assert!(p.reason.contains("spinning the last 20 us"), "{}", p.reason);
         }
+        // A budget the session names is kept, and so is its own pacing's default budget.
+        for extra in ["spin_budget_us = 35.0", "pacing = \"hybrid\""] {
+            let text = format!("mode = \"realtime\"\nrate_hz = 10000.0\n[realtime]\n{extra}");
+            let (p, _) = choose(&session(&text), &[0, 1], machine(&[]));
+            assert_eq!(
+                (p.pacing, p.spin_budget_us),
+                (PacingStrategy::Hybrid, None),
+                "{extra}"
+            );
+        }
+        // Spin pacing has no budget to choose.
+        assert_eq!(
+            choose(&session(""), &[0, 1], machine(&[])).0.spin_budget_us,
+            None
+        );
         let (p, _) = choose(&session("rate_hz = 2000.0"), &[0, 1], machine(&[]));
         assert_eq!(p.pacing, PacingStrategy::Spin);
         // One controller process: the plant spins and wakes it.

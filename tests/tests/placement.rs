@@ -121,6 +121,11 @@ fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
         }
         assert_eq!(s["grants"]["plant"]["sched_batch"], false);
     }
+    if allowed.len() >= 2 {
+        // The yielding plant spins less of each period; the single one keeps its own budget.
+        assert_eq!(placement(&summaries[0])["spin_budget_us"], 20.0);
+        assert!(placement(&summaries[1])["spin_budget_us"].is_null());
+    }
     let p: Vec<Value> = summaries.iter().map(|s| placement(s).clone()).collect();
     let cores: Vec<Option<u64>> = p.iter().map(|p| p["shared_core"].as_u64()).collect();
     let shares: Vec<bool> = p
