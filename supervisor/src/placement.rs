@@ -70,9 +70,10 @@ pub fn claim(core: usize) -> Option<CoreClaim> {
 }
 
 /// Resolves the placement of session `cfg` on a machine where the supervisor may use
-/// `allowed` (ascending), claiming its core with `claim`. A named placement is kept as named (a `shared` one gets the highest allowed core
-/// unless it names one); `auto` picks `shared` on the highest core that no other session
-/// holds, leaving the lowest allowed core to the rest of the machine.
+/// `allowed` (ascending), claiming its core with `claim`. A named placement is kept as named
+/// (a `shared` one gets the highest allowed core unless it names one); `auto` picks `shared`
+/// on the highest core that no other session holds, leaving the lowest allowed core to the
+/// rest of the machine.
 pub fn choose(
     cfg: &SessionConfig,
     allowed: &[usize],
@@ -169,15 +170,15 @@ pub fn choose(
         ),
         (None, false, Some(Topology::PerJoint)) => (
             PacingStrategy::Spin,
-            "and wakes the controllers each period: at this period their round trip is far inside the deadline, and a plant that spins is never woken late",
+            "and wakes the controllers each period: at this period their round trip is far inside the deadline, and a plant that spins needs no wake-up",
         ),
         (None, false, Some(Topology::Single)) => (
             PacingStrategy::Spin,
             "and wakes its one controller each period",
         ),
     };
-    // Where everyone yields, a plant that spins less of each period keeps less of the core
-    // than its fair share, so its wake-up is not held back behind the yielders.
+    // Where everyone yields, a plant that spins less of each period takes nearer its fair
+    // share of the core, so the kernel does not hold its wake-up back behind the yielders.
     let yielded = cfg.mode == Mode::Realtime
         && Handoff::Yielded
             == SessionConfig {
@@ -189,11 +190,8 @@ pub fn choose(
                 ..cfg.clone()
             }
             .handoff();
-    let spin_budget_us = rt
-        .spin_budget_us
-        .is_none()
-        .then_some(YIELDED_SPIN_BUDGET_US)
-        .filter(|_| yielded && rt.pacing.is_none());
+    let spin_budget_us = (yielded && rt.pacing.is_none() && rt.spin_budget_us.is_none())
+        .then_some(YIELDED_SPIN_BUDGET_US);
     let spins = spin_budget_us.map_or(String::new(), |b| format!(", spinning the last {b} us,"));
     // Lockstep does not pace.
     let paces = match cfg.mode {
