@@ -424,12 +424,7 @@ fn timer_config(cfg: &SessionConfig) -> SessionConfig {
 fn resolved(cfg: &SessionConfig) -> SessionConfig {
     let mut cfg = cfg.clone();
     let p = crate::placement::resolve_unclaimed(&cfg);
-    cfg.realtime.cores = p.cores;
-    cfg.realtime.shared_core = p.shared_core;
-    cfg.realtime.pacing = Some(p.pacing);
-    if p.spin_budget_us.is_some() {
-        cfg.realtime.spin_budget_us = p.spin_budget_us;
-    }
+    crate::placement::apply(&p, &mut cfg);
     cfg
 }
 

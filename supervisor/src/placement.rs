@@ -13,7 +13,7 @@
 //! cycle is cheaper than polling (p50 14-16 us against 20-22).
 
 use shared_types::config::{
-    CorePlacement, Handoff, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
+    CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
 };
 pub use shared_types::run_dir::Placement;
 use shared_types::SessionConfig;
@@ -22,7 +22,7 @@ use std::os::fd::AsRawFd;
 use std::path::PathBuf;
 
 /// Per joint, auto makes the processes poll and yield (hybrid pacing) below this period
-/// (ns), above 2 kHz. At 10 kHz that took the woken round trip's tail (p99.9 80-110 us) out
+/// (ns), above 2 kHz. At 10 kHz that took the woken round trip's tail (p99.9 75-118 us in the sessions of `docs/bench/yield-ab.md`) out
 /// of the 90 us deadline. At 1 kHz the woken round trip is far inside the deadline, and one
 /// bench round of the sleeping plant began 25 of 10,000 cycles late (0.25 %), where the
 /// spinning plant's worst of 10 rounds that day was 1 (`docs/bench/yield-ab.md`). Only the
@@ -154,43 +154,38 @@ pub fn choose(
         LinkKind::None => Some(cfg.topology),
         LinkKind::Zenoh => None,
     };
-    let (pacing, why) = match (rt.pacing, rt.rt, topology) {
-        (Some(p), _, _) => (p, "as the session names it"),
+    // Whether auto's pacing makes everyone poll and yield (`Handoff::Yielded`).
+    let (pacing, yields, why) = match (rt.pacing, rt.rt, topology) {
+        (Some(p), _, _) => (p, false, "as the session names it"),
         (None, false, None) => (
             PacingStrategy::Spin,
+            false,
             "and notifies each sample, which wakes the link's sender",
         ),
         (None, true, _) => (
             PacingStrategy::Hybrid,
+            false,
             "since a SCHED_FIFO plant that spins is throttled",
         ),
         (None, false, Some(Topology::PerJoint)) if cfg.period_ns() < YIELDED_BELOW_PERIOD_NS => (
             PacingStrategy::Hybrid,
+            true,
             "so that the controllers poll and yield the core instead of being woken",
         ),
         (None, false, Some(Topology::PerJoint)) => (
             PacingStrategy::Spin,
+            false,
             "and wakes the controllers each period: at this period their round trip is far inside the deadline, and a plant that spins needs no wake-up",
         ),
         (None, false, Some(Topology::Single)) => (
             PacingStrategy::Spin,
+            false,
             "and wakes its one controller each period",
         ),
     };
     // Where everyone yields, a plant that spins less of each period takes nearer its fair
     // share of the core, so the kernel does not hold its wake-up back behind the yielders.
-    let yielded = cfg.mode == Mode::Realtime
-        && Handoff::Yielded
-            == SessionConfig {
-                realtime: RealtimeConfig {
-                    cores: CorePlacement::Shared,
-                    pacing: Some(pacing),
-                    ..rt.clone()
-                },
-                ..cfg.clone()
-            }
-            .handoff();
-    let spin_budget_us = (yielded && rt.pacing.is_none() && rt.spin_budget_us.is_none())
+    let spin_budget_us = (yields && cfg.mode == Mode::Realtime && rt.spin_budget_us.is_none())
         .then_some(YIELDED_SPIN_BUDGET_US);
     let spins = spin_budget_us.map_or(String::new(), |b| format!(", spinning the last {b} us,"));
     // Lockstep does not pace.
@@ -236,6 +231,16 @@ pub fn choose(
         ),
         None,
     )
+}
+
+/// Writes placement `p` into `cfg`'s real-time settings, as the processes are to apply it.
+pub fn apply(p: &Placement, cfg: &mut SessionConfig) {
+    cfg.realtime.cores = p.cores;
+    cfg.realtime.shared_core = p.shared_core;
+    cfg.realtime.pacing = Some(p.pacing);
+    if p.spin_budget_us.is_some() {
+        cfg.realtime.spin_budget_us = p.spin_budget_us;
+    }
 }
 
 /// The session file's name of a placement.

@@ -376,12 +376,7 @@ pub fn run_session_replaying(
         }
     }
     let (placement, _claim) = placement::choose(&cfg, &allowed, placement::claim);
-    cfg.realtime.cores = placement.cores;
-    cfg.realtime.shared_core = placement.shared_core;
-    cfg.realtime.pacing = Some(placement.pacing);
-    if placement.spin_budget_us.is_some() {
-        cfg.realtime.spin_budget_us = placement.spin_budget_us;
-    }
+    placement::apply(&placement, &mut cfg);
     let placement = placement::Placement {
         handoff: Some(cfg.handoff()),
         ..placement
