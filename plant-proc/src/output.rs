@@ -66,6 +66,7 @@ pub fn plant_result(
         loop_allocations: report.map_or(0, |r| r.loop_allocations),
         iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
         cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
+        first_exchange_ns: report.map_or(0, |r| r.first_exchange_ns),
     }
 }
 

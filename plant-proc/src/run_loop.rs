@@ -105,9 +105,13 @@ pub struct LoopReport {
     pub events: Vec<PlantEvent>,
     /// Events that did not fit the preallocated list.
     pub events_dropped: u64,
-    /// CLOCK_MONOTONIC of cycle 0's period start (ns): in real time, t_k = (start - this) / 1e9
-    /// until the first `PlantStalled` event, which shifts the schedule by its periods.
+    /// CLOCK_MONOTONIC of cycle 0's place on the real-time schedule (ns): t_k = (start -
+    /// this) / 1e9 from cycle 1 until the first `PlantStalled` event, which shifts the schedule
+    /// by its periods. Cycle 0 itself, the first exchange, ran before the schedule started.
     pub cycle0_ns: u64,
+    /// Real time: cycle 0's sample published to its last command received (ns), untimed,
+    /// before the schedule starts (see [`services::FIRST_EXCHANGE_TIMEOUT`]); 0 in lockstep.
+    pub first_exchange_ns: u64,
     /// Heap allocations of this process during the cycles (0 unless the counting allocator
     /// is installed, as plant-proc's binary does).
     pub loop_allocations: u64,
@@ -536,6 +540,7 @@ pub fn run(
         loop_allocations: 0,
         iceoryx2_loans: 0,
         cycle0_ns: 0,
+        first_exchange_ns: 0,
         timing: vec![CycleTiming::EMPTY; session.cycles() as usize],
     };
     let connected = ports.connect_all().map_err(PlantLoopError::from);
@@ -634,6 +639,10 @@ struct Cycle {
 
 const ALL: u32 = (1 << JOINTS) - 1;
 
+/// Periods from the end of the first exchange to cycle 1's start, so that it is not already
+/// late; also the lead of the schedule before cycle 0.
+const START_LEAD_PERIODS: u64 = 2;
+
 impl<'a> Cycles<'a> {
     fn new(
         session: &'a mut PlantSession,
@@ -649,8 +658,7 @@ impl<'a> Cycles<'a> {
             recovery_cycles: session.recovery_cycles,
         };
         let u_max = session.nominal.max_voltage_v;
-        // Real time starts a little ahead so the first period is not already late.
-        let start_ns = monotonic_ns() + 2 * pacing.period_ns;
+        let start_ns = monotonic_ns() + START_LEAD_PERIODS * pacing.period_ns;
         report.cycle0_ns = start_ns;
         Self {
             session,
@@ -695,8 +703,13 @@ impl<'a> Cycles<'a> {
                 period_start = self.start_period(k, period_start);
             }
             let sample = self.session.measure();
-            let deadline = period_start + self.pacing.deadline_ns;
             let planned = self.replay.map(|r| r[k as usize]);
+            let first_exchange = self.realtime && k == 0;
+            let deadline = if first_exchange {
+                monotonic_ns() + services::FIRST_EXCHANGE_TIMEOUT.as_nanos() as u64
+            } else {
+                period_start + self.pacing.deadline_ns
+            };
             let plant_late = match planned {
                 Some(p) => p.plant_late(),
                 None => self.realtime && monotonic_ns() >= deadline,
@@ -753,11 +766,20 @@ impl<'a> Cycles<'a> {
             self.report.timing[k as usize].set_held(&cycle.command.held);
             self.report.last_round_trip_ns = if cycle.got == ALL {
                 let rtt = cycle.last_received_ns - cycle.published_ns;
-                self.report.round_trip.saturating_record(rtt);
+                if !first_exchange {
+                    self.report.round_trip.saturating_record(rtt);
+                }
                 rtt
             } else {
                 0
             };
+            if first_exchange {
+                // The schedule starts now: cycle 1 a lead ahead, as cycle 0 was.
+                let now = monotonic_ns();
+                self.report.first_exchange_ns = now - cycle.published_ns;
+                self.start_ns = now + (START_LEAD_PERIODS - 1) * self.pacing.period_ns;
+                self.report.cycle0_ns = self.start_ns;
+            }
             self.session.advance(&cycle.command)?;
             self.report.cycles_run += 1;
         }

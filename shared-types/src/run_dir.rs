@@ -296,9 +296,13 @@ pub struct PlantResult {
     /// iceoryx2 loans during the cycles (one allocation each inside iceoryx2 0.10).
     #[serde(default)]
     pub iceoryx2_loans: u64,
-    /// CLOCK_MONOTONIC of cycle 0's period start (ns), to place wall-clock events in real time.
+    /// CLOCK_MONOTONIC of cycle 0's place on the real-time schedule (ns), to place wall-clock
+    /// events in real time.
     #[serde(default)]
     pub cycle0_ns: u64,
+    /// Real time: how long cycle 0, the untimed first exchange, took (ns); 0 in lockstep.
+    #[serde(default)]
+    pub first_exchange_ns: u64,
 }
 
 /// How the session ended for a controller process.
@@ -470,6 +474,10 @@ pub struct Summary {
     /// Joints (1-based) whose controllers ran on another host.
     #[serde(default)]
     pub remote_joints: Vec<usize>,
+    /// Real time: how long cycle 0, the untimed first exchange before the schedule started,
+    /// took (ns); 0 in lockstep.
+    #[serde(default)]
+    pub first_exchange_ns: u64,
 }
 
 /// What a session's network link carried (`supervisor run --link`), from host A's side.

@@ -45,6 +45,12 @@ pub const READER_WINDOW_S: f64 = 0.05;
 pub fn state_buffer(rate_hz: f64) -> usize {
     ((rate_hz * READER_WINDOW_S).ceil() as usize).max(STATE_BUFFER)
 }
+/// Real time starts once every controller has answered cycle 0, or after this long. That first
+/// exchange opens the controllers' last iceoryx2 connections and touches pages and code for
+/// the first time (a page fault costs about 30 us on the project's VM): timed, it cost a
+/// session its first 1 to 7 deadlines, every joint's, at any rate. A controller that does not
+/// answer within it misses cycle 0 as it would any other.
+pub const FIRST_EXCHANGE_TIMEOUT: Duration = Duration::from_millis(100);
 /// Longest a blocking wait of a loop lasts before it re-checks its stop flag and clock.
 pub const WAIT_SLICE: Duration = Duration::from_millis(50);
 /// Nodes that may share a service (processes, restarts, monitors).

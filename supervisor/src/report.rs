@@ -190,6 +190,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
         "\n{} cycles in {:.3} s wall: {:.0} cycles/s; deadline misses {} ({:.3} %{}); rejected {}, late {}, clamped {}",
         s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, miss_pct, plant_late_text(s), s.rejected_commands, s.late_commands, s.clamped_commands
     );
+    if let Some(t) = first_exchange_text(s) {
+        let _ = writeln!(o, "{t}");
+    }
     if s.refused.any() {
         let r = &s.refused;
         let _ = writeln!(
@@ -219,6 +222,16 @@ fn fault_reports(s: &Summary) -> (Vec<&FaultReport>, Vec<&FaultReport>) {
     s.faults
         .iter()
         .partition(|f| matches!(f, FaultReport::Configured { .. }))
+}
+
+/// Real time: how long the untimed first exchange took, which the misses do not count.
+fn first_exchange_text(s: &Summary) -> Option<String> {
+    (s.first_exchange_ns > 0).then(|| {
+        format!(
+            "Real time started after the first exchange: the controllers answered cycle 0 in {} us, untimed (their first connections and page faults)",
+            us(s.first_exchange_ns)
+        )
+    })
 }
 
 /// ", N with the plant itself late" where the plant was stalled past a deadline.
@@ -362,6 +375,9 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         "\n{} cycles in {:.3} s wall ({:.0} cycles/s); {} cycles with a deadline miss{}; {} commands rejected, {} late, {} clamped.\n",
         s.cycles_run, s.wall_s, s.cycles_per_s, s.deadline_misses, plant_late_text(s), s.rejected_commands, s.late_commands, s.clamped_commands
     );
+    if let Some(t) = first_exchange_text(s) {
+        let _ = writeln!(o, "{t}.\n");
+    }
     let _ = writeln!(o, "## Latency (us)\n");
     let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());
     let (configured, events) = fault_reports(s);

@@ -1043,6 +1043,7 @@ fn summarise(
         link: None,
         domain: cfg.domain.clone(),
         remote_joints: cfg.link.remote_joints.clone(),
+        first_exchange_ns: p.first_exchange_ns,
     }
 }
 

@@ -141,6 +141,74 @@ fn a_controller_stalls_as_often_as_configured() {
     assert_eq!(iceoryx2_resources(), before);
 }
 
+/// Runs a 1 kHz real-time session of `duration_s` whose joint 2 controller stalls for
+/// `stall_s` before it answers the first sample; gives the summary and `timing.csv`.
+fn first_exchange_with_a_stall(
+    name: &str,
+    duration_s: f64,
+    stall_s: f64,
+) -> (Value, Vec<shared_types::timing::CycleTiming>) {
+    let dir = scratch_dir(name);
+    let s = run_file(
+        &dir,
+        &format!(
+            "mode = \"realtime\"\nduration_s = {duration_s}\n\
+             [[fault]]\nkind = \"controller_stall\"\njoint = 2\nat_s = 0.0\nduration_s = {stall_s}\n"
+        ),
+    );
+    let cycles = s["cycles"].as_u64().expect("cycles");
+    let timing = shared_types::timing::read_timing(
+        &dir.join("run").join(shared_types::run_dir::TIMING_FILE),
+        cycles,
+    )
+    .expect("timing.csv");
+    (s, timing)
+}
+
+/// Real time starts once every controller has answered cycle 0: a controller that takes
+/// 30 ms over its first sample, well inside the first exchange's bound, costs no deadline.
+/// Timed, as before, it missed the 30 periods it was silent for.
+#[test]
+fn real_time_starts_after_the_first_exchange() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let (s, timing) = first_exchange_with_a_stall("first-exchange", 0.5, 0.03);
+    let first = s["first_exchange_ns"].as_u64().expect("first_exchange_ns");
+    assert!(
+        first >= 30_000_000 && first < services::FIRST_EXCHANGE_TIMEOUT.as_nanos() as u64,
+        "first exchange {first} ns"
+    );
+    assert!(
+        timing[0].computed(1) && !timing[0].held(1),
+        "{:?}",
+        timing[0]
+    );
+    // The machine's own rare misses may fall anywhere; a timed stall would miss all 30.
+    let early = timing[..30].iter().filter(|t| t.held_mask() != 0).count();
+    assert!(early < 5, "{early} of the first 30 cycles missed");
+    assert_eq!(iceoryx2_resources(), before);
+}
+
+/// The first exchange is bounded: a controller silent for longer misses cycle 0, and real time
+/// starts without it after [`services::FIRST_EXCHANGE_TIMEOUT`].
+#[test]
+fn the_first_exchange_waits_no_longer_than_its_bound() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let (s, timing) = first_exchange_with_a_stall("first-exchange-bound", 0.6, 0.3);
+    let first = s["first_exchange_ns"].as_u64().expect("first_exchange_ns");
+    let bound = services::FIRST_EXCHANGE_TIMEOUT.as_nanos() as u64;
+    assert!(
+        first >= bound && first < 3 * bound,
+        "first exchange {first} ns, bound {bound} ns"
+    );
+    assert!(timing[0].held(1) && !timing[0].held(0), "{:?}", timing[0]);
+    // Silent 0.2 s more once real time has started: about 200 periods held.
+    let misses = s["joints"][1]["deadline_misses"].as_u64().expect("misses");
+    assert!(misses >= 100, "joint 2 missed {misses}");
+    assert_eq!(iceoryx2_resources(), before);
+}
+
 /// A controller restarted after its joint's stall does not stall again: the stalls before
 /// it joined were its predecessor's.
 #[test]
