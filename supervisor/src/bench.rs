@@ -6,7 +6,7 @@
 use crate::inprocess::run_in_process;
 use crate::report::us;
 use crate::run::{io_err, run_session, RunError};
-use crate::stats::median;
+use crate::stats::{mean, median};
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Handoff, Mode, PacingStrategy, Topology, WaitStrategy};
@@ -65,9 +65,12 @@ pub struct RealtimeRow {
     pub timer_miss_rate: f64,
     /// The same with one busy thread beside it, the CPU demand of a spinning controller.
     pub loaded_timer_miss_rate: f64,
-    /// miss_rate / timer_miss_rate (infinite when the timer missed nothing and the stack did).
+    /// miss_rate / timer_miss_rate (infinite when the timer missed nothing and the stack did,
+    /// which JSON writes as null).
+    #[serde(deserialize_with = "null_as_infinity")]
     pub miss_ratio_to_timer: f64,
     /// miss_rate / loaded_timer_miss_rate.
+    #[serde(deserialize_with = "null_as_infinity")]
     pub miss_ratio_to_loaded_timer: f64,
     /// Round trip (ns).
     pub round_trip: LatencySummary,
@@ -467,6 +470,11 @@ fn label(cfg: &SessionConfig) -> String {
 }
 
 /// stack / baseline; infinite when the baseline missed nothing and the stack did.
+/// A ratio read back from `bench.json`: serde_json writes an infinite one as null.
+fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+}
+
 fn ratio(stack: f64, baseline: f64) -> f64 {
     if baseline > 0.0 {
         stack / baseline
@@ -498,6 +506,9 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             "median",
             "timer median",
             "ratio",
+            "mean",
+            "timer mean",
+            "ratio of means",
             "loaded timer median",
             "ratio",
         ]
@@ -518,6 +529,9 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
         let per_round: Vec<String> = same.iter().map(|y| pct(y.miss_rate)).collect();
         let miss = median(&same.iter().map(|y| y.miss_rate).collect::<Vec<_>>());
         let timer = median(&same.iter().map(|y| y.timer_miss_rate).collect::<Vec<_>>());
+        // The rounds are of equal length, so the means are the pooled rates.
+        let miss_mean = mean(&same.iter().map(|y| y.miss_rate).collect::<Vec<_>>());
+        let timer_mean = mean(&same.iter().map(|y| y.timer_miss_rate).collect::<Vec<_>>());
         let loaded = median(
             &same
                 .iter()
@@ -533,11 +547,18 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             pct(miss),
             pct(timer),
             format!("{:.2}", ratio(miss, timer)),
+            pct(miss_mean),
+            pct(timer_mean),
+            format!("{:.2}", ratio(miss_mean, timer_mean)),
             pct(loaded),
             format!("{:.2}", ratio(miss, loaded)),
         ]);
     }
-    let _ = write!(o, "\n## Over the rounds\n\n{}", t.markdown());
+    let _ = write!(
+        o,
+        "\n## Over the rounds\n\nMean: every round's cycles pooled. Where a round misses a few cycles, the ratio of means is the steadier one: a round in which the timer missed 0 or 1 decides the ratio of medians.\n\n{}",
+        t.markdown()
+    );
 }
 
 /// The tables as markdown (also what the terminal shows).
@@ -658,6 +679,37 @@ mod tests {
 
     fn session(text: &str) -> SessionConfig {
         SessionConfig::from_toml_str(text, "test").expect("valid")
+    }
+
+    /// A round whose timer missed nothing reads back from `bench.json` as it was written.
+    #[test]
+    fn an_infinite_ratio_reads_back() {
+        let row = RealtimeRow {
+            round: 0,
+            rate_hz: 10000.0,
+            topology: Topology::PerJoint,
+            wait: WaitStrategy::Event,
+            cores: CorePlacement::Auto,
+            pacing: PacingStrategy::Hybrid,
+            skipped: None,
+            cycles: 100_000,
+            miss_rate: 1e-4,
+            plant_late_rate: 0.0,
+            timer_miss_rate: 0.0,
+            loaded_timer_miss_rate: 1e-4,
+            miss_ratio_to_timer: ratio(1e-4, 0.0),
+            miss_ratio_to_loaded_timer: ratio(1e-4, 1e-4),
+            round_trip: Default::default(),
+            wake_jitter: Default::default(),
+            compute: Default::default(),
+            plant_cpu_share: 0.0,
+            controllers_cpu_share: 0.0,
+            run: String::new(),
+        };
+        let json = serde_json::to_string(&row).expect("serialize");
+        assert!(json.contains("\"miss_ratio_to_timer\":null"), "{json}");
+        let back: RealtimeRow = serde_json::from_str(&json).expect("reads back");
+        assert_eq!(back, row);
     }
 
     #[test]

@@ -11,8 +11,20 @@ pub fn median(xs: &[f64]) -> f64 {
     }
 }
 
+/// The mean of `xs`; NaN when empty. Over rounds of equal length it is the rate of all their
+/// cycles pooled, which, unlike the median, counts a round's few misses however they fall.
+pub fn mean(xs: &[f64]) -> f64 {
+    xs.iter().sum::<f64>() / xs.len() as f64
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn mean_of_some_and_empty() {
+        assert_eq!(super::mean(&[0.0, 3.0, 0.0, 1.0]), 1.0);
+        assert!(super::mean(&[]).is_nan());
+    }
+
     #[test]
     fn median_of_odd_even_and_empty() {
         assert_eq!(super::median(&[3.0, 1.0, 2.0]), 2.0);
