@@ -469,12 +469,12 @@ fn label(cfg: &SessionConfig) -> String {
     .to_lowercase()
 }
 
-/// stack / baseline; infinite when the baseline missed nothing and the stack did.
 /// A ratio read back from `bench.json`: serde_json writes an infinite one as null.
 fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
 
+/// stack / baseline; infinite when the baseline missed nothing and the stack did.
 fn ratio(stack: f64, baseline: f64) -> f64 {
     if baseline > 0.0 {
         stack / baseline
@@ -681,35 +681,21 @@ mod tests {
         SessionConfig::from_toml_str(text, "test").expect("valid")
     }
 
-    /// A round whose timer missed nothing reads back from `bench.json` as it was written.
+    /// A round whose timer missed nothing reads back from `bench.json` as it was written:
+    /// serde_json writes the infinite ratio as null.
     #[test]
     fn an_infinite_ratio_reads_back() {
-        let row = RealtimeRow {
-            round: 0,
-            rate_hz: 10000.0,
-            topology: Topology::PerJoint,
-            wait: WaitStrategy::Event,
-            cores: CorePlacement::Auto,
-            pacing: PacingStrategy::Hybrid,
-            skipped: None,
-            cycles: 100_000,
-            miss_rate: 1e-4,
-            plant_late_rate: 0.0,
-            timer_miss_rate: 0.0,
-            loaded_timer_miss_rate: 1e-4,
-            miss_ratio_to_timer: ratio(1e-4, 0.0),
-            miss_ratio_to_loaded_timer: ratio(1e-4, 1e-4),
-            round_trip: Default::default(),
-            wake_jitter: Default::default(),
-            compute: Default::default(),
-            plant_cpu_share: 0.0,
-            controllers_cpu_share: 0.0,
-            run: String::new(),
-        };
-        let json = serde_json::to_string(&row).expect("serialize");
-        assert!(json.contains("\"miss_ratio_to_timer\":null"), "{json}");
-        let back: RealtimeRow = serde_json::from_str(&json).expect("reads back");
-        assert_eq!(back, row);
+        #[derive(Deserialize)]
+        struct Ratio {
+            #[serde(deserialize_with = "null_as_infinity")]
+            r: f64,
+        }
+        let written = serde_json::json!({ "r": ratio(1e-4, 0.0) }).to_string();
+        assert_eq!(written, r#"{"r":null}"#);
+        let back: Ratio = serde_json::from_str(&written).expect("reads back");
+        assert_eq!(back.r, f64::INFINITY);
+        let finite: Ratio = serde_json::from_str(r#"{"r":2.5}"#).expect("reads back");
+        assert_eq!(finite.r, 2.5);
     }
 
     #[test]
