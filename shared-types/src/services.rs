@@ -47,9 +47,9 @@ pub fn state_buffer(rate_hz: f64) -> usize {
 }
 /// Real time starts once every controller has answered cycle 0, or after this long. That first
 /// exchange opens the controllers' last iceoryx2 connections and touches pages and code for
-/// the first time (a page fault costs about 30 us on the project's VM): timed, it cost a
-/// session its first 1 to 7 deadlines, every joint's, at any rate. A controller that does not
-/// answer within it misses cycle 0 as it would any other.
+/// the first time (a page fault costs about 30 us on the project's VM): timed, it cost most
+/// sessions at 10 kHz their first 1 to 7 deadlines. A controller that does not answer within
+/// it misses cycle 0 as it would any other.
 pub const FIRST_EXCHANGE_TIMEOUT: Duration = Duration::from_millis(100);
 /// Longest a blocking wait of a loop lasts before it re-checks its stop flag and clock.
 pub const WAIT_SLICE: Duration = Duration::from_millis(50);
