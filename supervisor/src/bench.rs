@@ -526,18 +526,13 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             .iter()
             .filter(|y| (y.rate_hz as u64, y.topology, y.wait, y.cores) == key)
             .collect();
-        let per_round: Vec<String> = same.iter().map(|y| pct(y.miss_rate)).collect();
-        let miss = median(&same.iter().map(|y| y.miss_rate).collect::<Vec<_>>());
-        let timer = median(&same.iter().map(|y| y.timer_miss_rate).collect::<Vec<_>>());
+        let column = |f: fn(&RealtimeRow) -> f64| same.iter().map(|y| f(y)).collect::<Vec<_>>();
+        let (misses, timers) = (column(|y| y.miss_rate), column(|y| y.timer_miss_rate));
+        let per_round: Vec<String> = misses.iter().map(|m| pct(*m)).collect();
+        let (miss, timer) = (median(&misses), median(&timers));
         // The rounds are of equal length, so the means are the pooled rates.
-        let miss_mean = mean(&same.iter().map(|y| y.miss_rate).collect::<Vec<_>>());
-        let timer_mean = mean(&same.iter().map(|y| y.timer_miss_rate).collect::<Vec<_>>());
-        let loaded = median(
-            &same
-                .iter()
-                .map(|y| y.loaded_timer_miss_rate)
-                .collect::<Vec<_>>(),
-        );
+        let (miss_mean, timer_mean) = (mean(&misses), mean(&timers));
+        let loaded = median(&column(|y| y.loaded_timer_miss_rate));
         t.row([
             x.rate_hz.to_string(),
             format!("{:?}", x.topology),

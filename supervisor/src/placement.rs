@@ -274,6 +274,11 @@ mod tests {
         move |core| (!taken.contains(&core)).then_some(CoreClaim { _file: None })
     }
 
+    /// What auto (or the session's named placement) gives `text` on two free cores.
+    fn on_two_free_cores(text: &str) -> Placement {
+        choose(&session(text), &[0, 1], machine(&[])).0
+    }
+
     #[test]
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
         let (p, held) = choose(&session(""), &[0, 1], machine(&[]));
@@ -285,11 +290,7 @@ mod tests {
         assert!(!p.named && !p.shares_core_with_another_session && held.is_some());
         // Above 2 kHz per joint: hybrid, and everyone polls and yields.
         for rate in ["2500.0", "10000.0"] {
-            let (p, _) = choose(
-                &session(&format!("mode = \"realtime\"\nrate_hz = {rate}")),
-                &[0, 1],
-                machine(&[]),
-            );
+            let p = on_two_free_cores(&format!("mode = \"realtime\"\nrate_hz = {rate}"));
             assert_eq!(p.pacing, PacingStrategy::Hybrid, "{rate}");
             assert!(p.reason.contains("poll and yield"), "{}", p.reason);
             // It spins less of each period than a plant whose readers block.
@@ -299,7 +300,7 @@ mod tests {
         // A budget the session names is kept, and so is its own pacing's default budget.
         for extra in ["spin_budget_us = 35.0", "pacing = \"hybrid\""] {
             let text = format!("mode = \"realtime\"\nrate_hz = 10000.0\n[realtime]\n{extra}");
-            let (p, _) = choose(&session(&text), &[0, 1], machine(&[]));
+            let p = on_two_free_cores(&text);
             assert_eq!(
                 (p.pacing, p.spin_budget_us),
                 (PacingStrategy::Hybrid, None),
@@ -307,39 +308,25 @@ mod tests {
             );
         }
         // Spin pacing has no budget to choose.
-        assert_eq!(
-            choose(&session(""), &[0, 1], machine(&[])).0.spin_budget_us,
-            None
-        );
-        let (p, _) = choose(&session("rate_hz = 2000.0"), &[0, 1], machine(&[]));
+        assert_eq!(on_two_free_cores("").spin_budget_us, None);
+        let p = on_two_free_cores("rate_hz = 2000.0");
         assert_eq!(p.pacing, PacingStrategy::Spin);
         // One controller process: the plant spins and wakes it.
-        let (p, _) = choose(
-            &session("rate_hz = 10000.0\ntopology = \"single\""),
-            &[0, 1],
-            machine(&[]),
-        );
+        let p = on_two_free_cores("rate_hz = 10000.0\ntopology = \"single\"");
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Spin)
         );
         // With a link the plant spins and notifies each sample, which wakes the link's sender.
-        let (p, _) = choose(
-            &session("mode = \"realtime\"\nrate_hz = 10000.0\n[link]\nkind = \"zenoh\""),
-            &[0, 1],
-            machine(&[]),
-        );
+        let p =
+            on_two_free_cores("mode = \"realtime\"\nrate_hz = 10000.0\n[link]\nkind = \"zenoh\"");
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Spin)
         );
         assert!(p.reason.contains("link"), "{}", p.reason);
         // A pacing the session names is kept.
-        let (p, _) = choose(
-            &session("[realtime]\npacing = \"spin\""),
-            &[0, 1],
-            machine(&[]),
-        );
+        let p = on_two_free_cores("[realtime]\npacing = \"spin\"");
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Spin)
@@ -366,17 +353,13 @@ mod tests {
         let (p, _) = choose(&session(""), &[0], machine(&[]));
         assert_eq!(p.cores, CorePlacement::Any);
         assert!(p.reason.contains("1 core"), "{}", p.reason);
-        let (p, _) = choose(
-            &session("[realtime]\nwait = \"spin\""),
-            &[0, 1],
-            machine(&[]),
-        );
+        let p = on_two_free_cores("[realtime]\nwait = \"spin\"");
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Any, PacingStrategy::Spin)
         );
         // SCHED_FIFO: shared, paced by hybrid (a spinning FIFO plant is throttled).
-        let (p, _) = choose(&session("[realtime]\nrt = true"), &[0, 1], machine(&[]));
+        let p = on_two_free_cores("[realtime]\nrt = true");
         assert_eq!(
             (p.cores, p.pacing),
             (CorePlacement::Shared, PacingStrategy::Hybrid)
