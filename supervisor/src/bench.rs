@@ -28,7 +28,8 @@ pub struct BenchPlan {
     pub rt: bool,
     /// Core placements to measure.
     pub cores: Vec<CorePlacement>,
-    /// Rounds of the real-time matrix, each with its own timer baselines (at least 1).
+    /// Rounds of the real-time matrix (at least 1): each session bracketed by its own bare
+    /// timer, and each round with its own loaded timer.
     pub rounds: usize,
     /// Nice value of every process measured.
     pub nice: i32,
@@ -61,7 +62,8 @@ pub struct RealtimeRow {
     /// before any IPC: what the machine cost, where the rest is what the stack did.
     #[serde(default)]
     pub plant_late_rate: f64,
-    /// The bare timer loop's miss rate at the same rate, pacing and core.
+    /// The bare timer loop's miss rate at the same rate, pacing and core, run for half the
+    /// session's duration just before it and half just after, pooled.
     pub timer_miss_rate: f64,
     /// The same with one busy thread beside it, the CPU demand of a spinning controller.
     pub loaded_timer_miss_rate: f64,
@@ -127,6 +129,36 @@ pub struct TimerRow {
     pub slipped_periods: u64,
     /// Wake-up lateness (ns).
     pub wake_jitter: LatencySummary,
+    /// Periods timed.
+    #[serde(default)]
+    pub cycles: u64,
+    /// Periods whose wake-up came after the deadline.
+    #[serde(default)]
+    pub deadline_misses: u64,
+    /// The session this timer brackets, and on which side; none for a round's loaded timer.
+    #[serde(default)]
+    pub brackets: Option<Bracket>,
+}
+
+/// Where a bare timer ran beside the session it is the floor of: the machine's episodes of
+/// late wake-ups last from a second to minutes here, so a timer measured 10-30 s away can
+/// miss the session's episode, or catch one the session did not have.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Bracket {
+    /// The session's run, by its name in the bench directory.
+    pub session: String,
+    /// Before or after it.
+    pub side: Side,
+}
+
+/// One side of a session.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    /// Just before the session starts.
+    Before,
+    /// Just after it ends.
+    After,
 }
 
 /// Why a combination is not run, if it is not: validation refuses it, or it cannot work here.
@@ -217,6 +249,7 @@ fn timer_baseline(
     dir: &Path,
     round: usize,
     busy_threads: usize,
+    brackets: Option<Bracket>,
 ) -> Result<TimerRow, RunError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let path = dir.join(shared_types::run_dir::TIMER_SESSION_FILE);
@@ -251,6 +284,9 @@ fn timer_baseline(
         miss_rate: baseline.miss_rate(),
         slipped_periods: baseline.slipped_periods,
         wake_jitter: baseline.wake_jitter,
+        cycles: baseline.cycles,
+        deadline_misses: baseline.deadline_misses,
+        brackets,
     })
 }
 
@@ -302,14 +338,11 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             let base = realtime_config(rate, plan);
             for cfg in combinations(&base, &plan.cores) {
                 let skipped = skip_reason(&cfg);
-                let (t, loaded) = if skipped.is_some() {
-                    (None, None)
-                } else {
-                    // Baseline 2, once per round, rate, pacing and placement: the bare timer loop.
-                    (
-                        Some(timer_for(&mut timer, &cfg, &plan.dir, round, 0)?),
-                        Some(timer_for(&mut timer, &cfg, &plan.dir, round, 1)?),
-                    )
+                // The bare timer loop beside a busy thread, once per round, rate, pacing and
+                // placement.
+                let loaded = match skipped {
+                    Some(_) => None,
+                    None => Some(loaded_timer_for(&mut timer, &cfg, &plan.dir, round)?),
                 };
                 let mut row = RealtimeRow {
                     round,
@@ -322,7 +355,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     cycles: 0,
                     miss_rate: 0.0,
                     plant_late_rate: 0.0,
-                    timer_miss_rate: t.unwrap_or(0.0),
+                    timer_miss_rate: 0.0,
                     loaded_timer_miss_rate: loaded.unwrap_or(0.0),
                     miss_ratio_to_timer: 0.0,
                     miss_ratio_to_loaded_timer: 0.0,
@@ -335,8 +368,15 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                 };
                 if row.skipped.is_none() {
                     let name = format!("rt_{}hz_{}_round{round}", rate as u64, label(&cfg));
+                    // Baseline 2: the bare timer loop just before and just after the session.
+                    let mut bracket =
+                        |side| bracketing_timer(&mut timer, &cfg, &plan.dir, round, &name, side);
+                    let before = bracket(Side::Before)?;
                     shared_types::errln!("bench: {name} ...");
                     let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
+                    let after = bracket(Side::After)?;
+                    row.timer_miss_rate = (before.deadline_misses + after.deadline_misses) as f64
+                        / (before.cycles + after.cycles).max(1) as f64;
                     let s = &o.summary;
                     let wall = s.wall_s.max(1e-9);
                     row.cycles = s.cycles_run;
@@ -374,14 +414,13 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
     Ok(report)
 }
 
-/// The bare timer loop's miss rate for `cfg`'s rate, pacing and placement, measured the first
-/// time it is asked for.
-fn timer_for(
+/// The miss rate of the bare timer loop beside one busy thread, for `cfg`'s rate, pacing and
+/// placement, measured the first time a round asks for it.
+fn loaded_timer_for(
     timer: &mut Vec<TimerRow>,
     cfg: &SessionConfig,
     dir: &Path,
     round: usize,
-    busy_threads: usize,
 ) -> Result<f64, RunError> {
     // The default's timer is that of what auto chooses here.
     let cfg = &timer_config(cfg);
@@ -392,20 +431,44 @@ fn timer_for(
             && t.pacing == pacing
             && t.cores == cores
             && t.round == round
-            && t.busy_threads == busy_threads
+            && t.brackets.is_none()
     }) {
         return Ok(t.miss_rate);
     }
     let name = format!(
-        "timer_{}hz_{pacing:?}_{cores:?}_busy{busy_threads}_round{round}",
+        "timer_{}hz_{pacing:?}_{cores:?}_busy1_round{round}",
         cfg.rate_hz as u64
     )
     .to_lowercase();
     shared_types::errln!("bench: {name} ...");
-    let row = timer_baseline(cfg, &dir.join(name), round, busy_threads)?;
+    let row = timer_baseline(cfg, &dir.join(name), round, 1, None)?;
     let rate = row.miss_rate;
     timer.push(row);
     Ok(rate)
+}
+
+/// The bare timer loop for half of session `session`'s duration, on one `side` of it.
+fn bracketing_timer(
+    timer: &mut Vec<TimerRow>,
+    cfg: &SessionConfig,
+    dir: &Path,
+    round: usize,
+    session: &str,
+    side: Side,
+) -> Result<TimerRow, RunError> {
+    let cfg = SessionConfig {
+        duration_s: cfg.duration_s / 2.0,
+        ..timer_config(cfg)
+    };
+    let name = format!("timer_{session}_{side:?}").to_lowercase();
+    shared_types::errln!("bench: {name} ...");
+    let brackets = Bracket {
+        session: session.to_string(),
+        side,
+    };
+    let row = timer_baseline(&cfg, &dir.join(name), round, 0, Some(brackets))?;
+    timer.push(row.clone());
+    Ok(row)
 }
 
 /// The bare timer's session for `cfg`: resolved as the supervisor resolves it, and pacing by
@@ -482,6 +545,28 @@ fn ratio(stack: f64, baseline: f64) -> f64 {
         f64::INFINITY
     } else {
         1.0
+    }
+}
+
+/// A session's timer: the pooled rate, and the misses before and after it.
+fn timer_cell(r: &BenchReport, x: &RealtimeRow) -> String {
+    let session = Path::new(&x.run).file_name().map(|n| n.to_string_lossy());
+    let misses = |side| {
+        r.timer
+            .iter()
+            .find(|t| {
+                t.brackets.as_ref().is_some_and(|b| {
+                    b.side == side && Some(b.session.as_str()) == session.as_deref()
+                })
+            })
+            .map(|t| t.deadline_misses)
+    };
+    match (misses(Side::Before), misses(Side::After)) {
+        (Some(before), Some(after)) => {
+            format!("{} ({before} / {after})", pct(x.timer_miss_rate))
+        }
+        // A bench of an earlier build measured one timer per round.
+        _ => pct(x.timer_miss_rate),
     }
 }
 
@@ -592,7 +677,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, measured in the same round; where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, run just before the session and just after it, for half its duration each, and pooled (the machine's episodes of late wake-ups come and go within seconds here, so a timer measured further away can miss the session's, or catch one of its own); where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same for the whole duration, once per round, with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
     let mut t = Table::new(
         [
             "round",
@@ -603,7 +688,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             "pacing",
             "miss rate",
             "plant late",
-            "timer",
+            "timer (misses before / after)",
             "ratio",
             "loaded timer",
             "ratio",
@@ -630,7 +715,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             format!("{:?}", x.pacing),
             pct(x.miss_rate),
             pct(x.plant_late_rate),
-            pct(x.timer_miss_rate),
+            timer_cell(r, x),
             format!("{:.2}", x.miss_ratio_to_timer),
             pct(x.loaded_timer_miss_rate),
             format!("{:.2}", x.miss_ratio_to_loaded_timer),

@@ -69,13 +69,43 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
             2
         );
     }
-    // The bare timer: once per round, idle and beside a busy thread, on the shared core.
+    // The bare timer: half the session's duration just before each session and half just
+    // after, pooled into its row; and once per round beside a busy thread. All on the shared
+    // core.
     let timer = r["timer"].as_array().expect("timer");
-    assert_eq!(timer.len(), 4, "{timer:?}");
+    assert_eq!(timer.len(), 2 * (2 * 2 + 1), "{timer:?}");
     for t in timer {
         assert_eq!(t["cores"], "shared");
         assert_eq!(t["pacing"], "spin");
-        assert_eq!(t["wake_jitter"]["count"].as_u64(), Some(100));
+        let (cycles, busy) = match t["brackets"].is_null() {
+            true => (100, 1),
+            false => (50, 0),
+        };
+        assert_eq!(t["busy_threads"].as_u64(), Some(busy), "{t}");
+        assert_eq!(t["cycles"].as_u64(), Some(cycles), "{t}");
+        assert_eq!(t["wake_jitter"]["count"].as_u64(), Some(cycles), "{t}");
+    }
+    for x in rt.iter().filter(|x| x["skipped"].is_null()) {
+        let run = x["run"].as_str().expect("run");
+        let session = run.rsplit('/').next().expect("name");
+        let halves: Vec<&Value> = timer
+            .iter()
+            .filter(|t| t["brackets"]["session"] == session)
+            .collect();
+        let sides: Vec<&str> = halves
+            .iter()
+            .map(|t| t["brackets"]["side"].as_str().expect("side"))
+            .collect();
+        assert_eq!(sides, ["before", "after"], "{session}");
+        let misses: u64 = halves
+            .iter()
+            .map(|t| t["deadline_misses"].as_u64().expect("misses"))
+            .sum();
+        assert_eq!(
+            x["timer_miss_rate"].as_f64(),
+            Some(misses as f64 / 100.0),
+            "{x}"
+        );
     }
     let md = std::fs::read_to_string(dir.join("bench.md")).expect("bench.md");
     assert!(md.contains("## Over the rounds"), "{md}");
