@@ -485,8 +485,11 @@ pub struct RealtimeConfig {
     /// writes the one it chose into the run's session.toml).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub shared_core: Option<usize>,
-    /// Ask for SCHED_FIFO and mlockall (granted only where permitted).
-    pub rt: bool,
+    /// Ask for SCHED_FIFO and mlockall (granted only where permitted). Unset, `cores =
+    /// "auto"` chooses (the run's session.toml then says what), and any other placement runs
+    /// without.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rt: Option<bool>,
     /// SCHED_FIFO priority when `rt` is on (1-99).
     pub rt_priority: i32,
     /// Nice value of the plant and controllers (-20 to 19; below 0 needs CAP_SYS_NICE or
@@ -1008,6 +1011,11 @@ impl Handoff {
 pub const DEFAULT_SPIN_BUDGET_US: f64 = 50.0;
 
 impl RealtimeConfig {
+    /// Whether the processes ask for SCHED_FIFO: `rt` as set, or as auto resolved it.
+    pub fn sched_fifo(&self) -> bool {
+        self.rt == Some(true)
+    }
+
     /// The hybrid spin budget (ns), rounded: plant and controllers use this one value.
     pub fn spin_budget_ns(&self) -> u64 {
         (self.spin_budget_us.unwrap_or(DEFAULT_SPIN_BUDGET_US) * 1e3).round() as u64
@@ -1046,7 +1054,7 @@ impl Default for RealtimeConfig {
             pacing: None,
             cores: CorePlacement::Auto,
             shared_core: None,
-            rt: false,
+            rt: None,
             rt_priority: 80,
             nice: 0,
         }
@@ -1274,7 +1282,7 @@ impl SessionConfig {
         match (self.mode, rt.wait, rt.cores, rt.pacing()) {
             (_, WaitStrategy::Spin, _, _) => Handoff::Spun,
             // Not under SCHED_FIFO: processes that never sleep are throttled by the kernel.
-            (Mode::Lockstep, WaitStrategy::Event, CorePlacement::Shared, _) if !rt.rt => {
+            (Mode::Lockstep, WaitStrategy::Event, CorePlacement::Shared, _) if !rt.sched_fifo() => {
                 Handoff::Yielded
             }
             (
@@ -1282,7 +1290,7 @@ impl SessionConfig {
                 WaitStrategy::Event,
                 CorePlacement::Shared,
                 PacingStrategy::Hybrid,
-            ) if !rt.rt => Handoff::Yielded,
+            ) if !rt.sched_fifo() => Handoff::Yielded,
             (Mode::Realtime, _, _, PacingStrategy::Spin) => Handoff::SamplesNotified,
             _ => Handoff::Notified,
         }
@@ -1443,7 +1451,7 @@ impl SessionConfig {
                 "must be from 0 to 1e6 us",
             )?;
         }
-        if rt.rt && rt.wait == WaitStrategy::Spin {
+        if rt.sched_fifo() && rt.wait == WaitStrategy::Spin {
             return Err(ConfigError::invalid(
                 "realtime.wait",
                 "\"spin\"",
@@ -1457,7 +1465,7 @@ impl SessionConfig {
                 "cannot be combined with realtime.cores = \"shared\": every process is on one core, where a reader that spins holds the core its writer needs; use \"event\"",
             ));
         }
-        if rt.rt && rt.pacing() == PacingStrategy::Spin {
+        if rt.sched_fifo() && rt.pacing() == PacingStrategy::Spin {
             return Err(ConfigError::invalid(
                 "realtime.pacing",
                 "\"spin\"",

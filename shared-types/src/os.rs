@@ -301,7 +301,7 @@ pub fn online_cores() -> usize {
 /// Applies the real-time setup of `cfg`: timer slack always, pinning to `core % online` if
 /// given, the nice value, and SCHED_FIFO with mlockall if `cfg.rt`.
 pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) -> Grants {
-    let (rt, priority) = (cfg.rt, cfg.rt_priority);
+    let (rt, priority) = (cfg.sched_fifo(), cfg.rt_priority);
     // SAFETY: prctl with PR_SET_TIMERSLACK takes an integer and touches no memory of ours.
     let slack_ok =
         unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0;
@@ -346,6 +346,15 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
         }
     }
     g
+}
+
+/// Whether this process may run at SCHED_FIFO `priority` (capability, RLIMIT_RTPRIO, or the
+/// cgroup's real-time budget): asked of a short-lived thread, so the caller keeps its own
+/// policy. The processes a supervisor starts have its credentials and cgroup.
+pub fn sched_fifo_permitted(priority: libc::c_int) -> bool {
+    std::thread::spawn(move || set_scheduler(libc::SCHED_FIFO, priority).is_ok())
+        .join()
+        .unwrap_or(false)
 }
 
 /// Sets the calling thread's scheduling policy (threads it spawns later inherit it).
@@ -563,6 +572,15 @@ mod tests {
         assert_eq!(mask(), before);
     }
 
+    /// Asking whether SCHED_FIFO is permitted leaves the asking thread's policy as it was.
+    #[test]
+    fn the_sched_fifo_probe_leaves_the_caller_as_it_was() {
+        // SAFETY: plain queries of the calling thread's policy.
+        let before = unsafe { libc::sched_getscheduler(0) };
+        let _ = sched_fifo_permitted(1);
+        assert_eq!(unsafe { libc::sched_getscheduler(0) }, before);
+    }
+
     /// A thread spawned by a loop pinned to its core inherits only that core; a background
     /// one must still leave it, for the cores the process had.
     #[test]
@@ -570,7 +588,7 @@ mod tests {
         let launched = mask();
         let core = highest_allowed_core();
         let cfg = crate::config::RealtimeConfig {
-            rt: false,
+            rt: Some(false),
             nice: 0,
             ..Default::default()
         };

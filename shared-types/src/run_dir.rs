@@ -610,6 +610,10 @@ pub struct Placement {
     /// The hybrid spin budget auto chose (us); absent where the session's own applies.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub spin_budget_us: Option<f64>,
+    /// Whether the processes ask for SCHED_FIFO (the session's `rt`, or auto's choice;
+    /// absent from runs made before auto chose it).
+    #[serde(default)]
+    pub sched_fifo: bool,
 }
 
 #[cfg(test)]

@@ -52,6 +52,9 @@ pub struct RealtimeRow {
     pub cores: CorePlacement,
     /// The plant's pacing.
     pub pacing: PacingStrategy,
+    /// Whether the processes asked for SCHED_FIFO (`--rt`, or auto's choice).
+    #[serde(default)]
+    pub sched_fifo: bool,
     /// Why it was not run, if it was not.
     pub skipped: Option<String>,
     /// Cycles run.
@@ -118,6 +121,9 @@ pub struct TimerRow {
     pub pacing: PacingStrategy,
     /// Where it ran: pinned to the plant's core, or not.
     pub cores: CorePlacement,
+    /// Whether it asked for SCHED_FIFO, as the plant of its session does.
+    #[serde(default)]
+    pub sched_fifo: bool,
     /// Round of the matrix (0-based).
     pub round: usize,
     /// Busy threads beside it (off its core when it is pinned).
@@ -187,7 +193,8 @@ fn skip_reason(cfg: &SessionConfig) -> Option<String> {
 pub struct BenchReport {
     /// The machine, as Linux describes it.
     pub machine: String,
-    /// Whether SCHED_FIFO was asked for.
+    /// Whether SCHED_FIFO was asked for every session (`--rt`); otherwise each placement
+    /// decides, and each row says what it got.
     pub rt: bool,
     /// Nice value asked for.
     #[serde(default)]
@@ -279,6 +286,7 @@ fn timer_baseline(
         rate_hz: cfg.rate_hz,
         pacing: cfg.realtime.pacing(),
         cores: cfg.realtime.cores,
+        sched_fifo: cfg.realtime.sched_fifo(),
         round,
         busy_threads,
         miss_rate: baseline.miss_rate(),
@@ -351,6 +359,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     wait: cfg.realtime.wait,
                     cores: cfg.realtime.cores,
                     pacing: resolved(&cfg).realtime.pacing(),
+                    sched_fifo: resolved(&cfg).realtime.sched_fifo(),
                     skipped,
                     cycles: 0,
                     miss_rate: 0.0,
@@ -426,18 +435,21 @@ fn loaded_timer_for(
     let cfg = &timer_config(cfg);
     let pacing = cfg.realtime.pacing();
     let cores = cfg.realtime.cores;
+    let fifo = cfg.realtime.sched_fifo();
     if let Some(t) = timer.iter().find(|t| {
         t.rate_hz == cfg.rate_hz
             && t.pacing == pacing
             && t.cores == cores
+            && t.sched_fifo == fifo
             && t.round == round
             && t.brackets.is_none()
     }) {
         return Ok(t.miss_rate);
     }
     let name = format!(
-        "timer_{}hz_{pacing:?}_{cores:?}_busy1_round{round}",
-        cfg.rate_hz as u64
+        "timer_{}hz_{pacing:?}{}_{cores:?}_busy1_round{round}",
+        cfg.rate_hz as u64,
+        if fifo { "_fifo" } else { "" }
     )
     .to_lowercase();
     shared_types::errln!("bench: {name} ...");
@@ -502,7 +514,8 @@ fn realtime_config(rate_hz: f64, plan: &BenchPlan) -> SessionConfig {
         duration_s: plan.duration_s,
         ..Default::default()
     };
-    cfg.realtime.rt = plan.rt;
+    // Without --rt each placement decides (auto asks for SCHED_FIFO where it helps).
+    cfg.realtime.rt = plan.rt.then_some(true);
     cfg.realtime.nice = plan.nice;
     cfg
 }
@@ -644,7 +657,12 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
 /// The tables as markdown (also what the terminal shows).
 pub fn render_markdown(r: &BenchReport) -> String {
     let mut o = String::new();
-    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO asked: {}; nice {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.rt, r.nice, r.duration_s);
+    let fifo = if r.rt {
+        "asked of every session"
+    } else {
+        "where the placement asks for it (pacing \"FIFO\")"
+    };
+    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO: {fifo}; nice {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.nice, r.duration_s);
     let _ = writeln!(
         o,
         "## Lockstep throughput (5 s at 10 kHz, 50,000 cycles)\n\nIn-process loop, no IPC (baseline): {:.3} s wall, {:.0} cycles/s.\n",
@@ -712,7 +730,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             format!("{:?}", x.topology),
             format!("{:?}", x.wait),
             format!("{:?}", x.cores),
-            format!("{:?}", x.pacing),
+            format!("{:?}{}", x.pacing, if x.sched_fifo { ", FIFO" } else { "" }),
             pct(x.miss_rate),
             pct(x.plant_late_rate),
             timer_cell(r, x),

@@ -225,9 +225,12 @@ pub struct RunArgs {
     /// Which cores the processes run on.
     #[arg(long, value_enum)]
     pub cores: Option<CorePlacement>,
-    /// Ask for SCHED_FIFO and mlockall.
-    #[arg(long)]
+    /// Ask for SCHED_FIFO and mlockall (default: auto's choice, the report says it).
+    #[arg(long, conflicts_with = "no_rt")]
     pub rt: bool,
+    /// Run at SCHED_OTHER, whatever auto would choose.
+    #[arg(long)]
+    pub no_rt: bool,
     /// Nice value of the plant and controllers (-20 to 19).
     #[arg(long, allow_negative_numbers = true)]
     pub nice: Option<i32>,
@@ -475,7 +478,10 @@ impl RunArgs {
             cfg.realtime.wait = w;
         }
         if self.rt {
-            cfg.realtime.rt = true;
+            cfg.realtime.rt = Some(true);
+        }
+        if self.no_rt {
+            cfg.realtime.rt = Some(false);
         }
         if let Some(p) = self.pacing {
             cfg.realtime.pacing = Some(p);

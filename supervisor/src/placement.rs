@@ -10,7 +10,9 @@
 //! per-joint plant by hybrid, so that its three controllers poll and yield instead of being
 //! woken one by one (`Handoff::Yielded`: round trip p50 15-22 us instead of 34-37,
 //! `docs/bench/yield-ab.md`), and a single controller's plant by spin, whose one wake-up a
-//! cycle is cheaper than polling (p50 14-16 us against 20-22).
+//! cycle is cheaper than polling (p50 14-16 us against 20-22). At 2 kHz and below it asks
+//! for SCHED_FIFO where the machine grants it, so that the kernel's own work on the core
+//! cannot preempt the session ([`FIFO_FROM_PERIOD_NS`]).
 
 use shared_types::config::{
     CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
@@ -28,6 +30,21 @@ use std::path::PathBuf;
 /// spinning plant's worst of 10 rounds that day was 1 (`docs/bench/yield-ab.md`). Only the
 /// two ends were measured.
 pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
+
+/// In real time at this period (ns) or longer, auto asks for SCHED_FIFO where the machine
+/// grants it. A plant at SCHED_OTHER, spinning or not, is preempted by the kernel's work items
+/// on its core for a tick or more: `perf` saw kworker run 4.0 then 1.8 ms over a spinning
+/// plant, netfilter's conntrack `gc_worker` 7-10 ms once a minute and the balloon's page
+/// reporting 1-3 ms every 15 s, each a burst of 4-16 late cycles at 1 kHz. A FIFO plant and
+/// controllers that sleep between cycles leave the core's idle time to that work, which
+/// cannot preempt them. In three alternating 60 s sessions at 1 kHz per joint the default
+/// missed 16, 5 and 4 of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us
+/// against 36-40 us, far inside the 900 us deadline); with one controller process 17 and 8
+/// against 0 and 0 (p50 36-44 against 15-16 us; `docs/bench/fifo-ab.md`). Below it,
+/// where everyone polls and yields, a FIFO plant would be notified instead (woken round trips
+/// out of the 90 us deadline at 10 kHz), so auto keeps SCHED_OTHER there. Of the rates from
+/// 1 to 2 kHz only 1 kHz was measured.
+pub const FIFO_FROM_PERIOD_NS: u64 = YIELDED_BELOW_PERIOD_NS;
 
 /// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).
 /// With 50 us the plant held about 80 % of the core, more than its fair share beside three
@@ -51,7 +68,8 @@ pub struct CoreClaim {
 /// one (the bench measures each choice's bare timer before its session runs).
 pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
     let allowed = shared_types::os::allowed_cores();
-    choose(cfg, &allowed, |_| Some(CoreClaim { _file: None })).0
+    let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
+    choose(cfg, &allowed, fifo, |_| Some(CoreClaim { _file: None })).0
 }
 
 /// Tries to claim `core` for this session without waiting.
@@ -70,17 +88,20 @@ pub fn claim(core: usize) -> Option<CoreClaim> {
 }
 
 /// Resolves the placement of session `cfg` on a machine where the supervisor may use
-/// `allowed` (ascending), claiming its core with `claim`. A named placement is kept as named
-/// (a `shared` one gets the highest allowed core unless it names one); `auto` picks `shared`
-/// on the highest core that no other session holds, leaving the lowest allowed core to the
-/// rest of the machine.
+/// `allowed` (ascending) and may (`fifo_permitted`) or may not run at SCHED_FIFO, claiming
+/// its core with `claim`. A named placement is kept as named (a `shared` one gets the highest
+/// allowed core unless it names one), with SCHED_FIFO only if the session asks for it; `auto`
+/// picks `shared` on the highest core that no other session holds, leaving the lowest allowed
+/// core to the rest of the machine, and SCHED_FIFO as [`FIFO_FROM_PERIOD_NS`] says.
 pub fn choose(
     cfg: &SessionConfig,
     allowed: &[usize],
+    fifo_permitted: bool,
     mut claim: impl FnMut(usize) -> Option<CoreClaim>,
 ) -> (Placement, Option<CoreClaim>) {
     let rt = &cfg.realtime;
     let highest = allowed.last().copied().unwrap_or(0);
+    let named_fifo = rt.sched_fifo();
     let placement = |cores, shared_core, pacing, named, shares, reason: String| Placement {
         cores,
         shared_core,
@@ -90,6 +111,7 @@ pub fn choose(
         reason,
         handoff: None,
         spin_budget_us: None,
+        sched_fifo: named_fifo,
     };
     let resolved_pacing = |cores| {
         RealtimeConfig {
@@ -154,8 +176,26 @@ pub fn choose(
         LinkKind::None => Some(cfg.topology),
         LinkKind::Zenoh => None,
     };
+    // SCHED_FIFO: as the session names it, or auto's choice.
+    let fifo_helps = cfg.mode == Mode::Realtime
+        && topology.is_some()
+        && cfg.period_ns() >= FIFO_FROM_PERIOD_NS
+        && rt.pacing != Some(PacingStrategy::Spin);
+    let (fifo, fifo_why) = match rt.rt {
+        Some(true) => (true, "; SCHED_FIFO, as the session asks"),
+        Some(false) => (false, ""),
+        None if fifo_helps && fifo_permitted => (
+            true,
+            "; SCHED_FIFO, so that the kernel's work on the core (its kworkers, for milliseconds at a time) cannot preempt the plant or its controllers",
+        ),
+        None if fifo_helps => (
+            false,
+            "; SCHED_OTHER: SCHED_FIFO, which keeps the kernel's work on the core from preempting the plant, is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO)",
+        ),
+        None => (false, ""),
+    };
     // Whether auto's pacing makes everyone poll and yield (`Handoff::Yielded`).
-    let (pacing, yields, why) = match (rt.pacing, rt.rt, topology) {
+    let (pacing, yields, why) = match (rt.pacing, fifo, topology) {
         (Some(p), _, _) => (p, false, "as the session names it"),
         (None, false, None) => (
             PacingStrategy::Spin,
@@ -165,7 +205,7 @@ pub fn choose(
         (None, true, _) => (
             PacingStrategy::Hybrid,
             false,
-            "since a SCHED_FIFO plant that spins is throttled",
+            "since a SCHED_FIFO plant that spins is throttled by the kernel",
         ),
         (None, false, Some(Topology::PerJoint)) if cfg.period_ns() < YIELDED_BELOW_PERIOD_NS => (
             PacingStrategy::Hybrid,
@@ -191,10 +231,14 @@ pub fn choose(
     // Lockstep does not pace.
     let paces = match cfg.mode {
         Mode::Lockstep => String::new(),
-        Mode::Realtime => format!("; the plant paces by {}{spins} {why}", pacing_name(pacing)),
+        Mode::Realtime => format!(
+            "{fifo_why}; the plant paces by {}{spins} {why}",
+            pacing_name(pacing)
+        ),
     };
     let placement = |cores, shared_core, pacing, named, shares, reason: String| Placement {
         spin_budget_us,
+        sched_fifo: fifo,
         ..placement(cores, shared_core, pacing, named, shares, reason)
     };
     // Highest first, leaving the lowest allowed core to the supervisor and the rest.
@@ -238,6 +282,7 @@ pub fn apply(p: &Placement, cfg: &mut SessionConfig) {
     cfg.realtime.cores = p.cores;
     cfg.realtime.shared_core = p.shared_core;
     cfg.realtime.pacing = Some(p.pacing);
+    cfg.realtime.rt = Some(p.sched_fifo);
     if p.spin_budget_us.is_some() {
         cfg.realtime.spin_budget_us = p.spin_budget_us;
     }
@@ -274,14 +319,15 @@ mod tests {
         move |core| (!taken.contains(&core)).then_some(CoreClaim { _file: None })
     }
 
-    /// What auto (or the session's named placement) gives `text` on two free cores.
+    /// What auto (or the session's named placement) gives `text` on two free cores, where
+    /// SCHED_FIFO is permitted.
     fn on_two_free_cores(text: &str) -> Placement {
-        choose(&session(text), &[0, 1], machine(&[])).0
+        choose(&session(text), &[0, 1], true, machine(&[])).0
     }
 
     #[test]
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
-        let (p, held) = choose(&session(""), &[0, 1], machine(&[]));
+        let (p, held) = choose(&session(""), &[0, 1], true, machine(&[]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
         // Lockstep, the default mode, does not pace, so the reason does not speak of it.
         assert!(!p.reason.contains("paces"), "{}", p.reason);
@@ -332,17 +378,73 @@ mod tests {
             (CorePlacement::Shared, PacingStrategy::Spin)
         );
         // Four cores, the top one taken: the next one down.
-        let (p, _) = choose(&session(""), &[0, 1, 2, 3], machine(&[3]));
+        let (p, _) = choose(&session(""), &[0, 1, 2, 3], true, machine(&[3]));
         assert_eq!(p.shared_core, Some(2));
         // A cpuset of cores 4-7: the highest allowed, not "online - 1".
-        let (p, _) = choose(&session(""), &[4, 5, 6, 7], machine(&[]));
+        let (p, _) = choose(&session(""), &[4, 5, 6, 7], true, machine(&[]));
         assert_eq!(p.shared_core, Some(7));
+    }
+
+    #[test]
+    fn auto_asks_for_sched_fifo_in_real_time_at_2_khz_and_below_where_permitted() {
+        let fifo =
+            |text: &str, permitted| choose(&session(text), &[0, 1], permitted, machine(&[])).0;
+        for topology in ["per-joint", "single"] {
+            for rate in ["1000.0", "2000.0"] {
+                let text =
+                    format!("mode = \"realtime\"\nrate_hz = {rate}\ntopology = \"{topology}\"");
+                let p = fifo(&text, true);
+                assert!(p.sched_fifo, "{text}");
+                // A FIFO plant that spun would be throttled: it paces by hybrid.
+                assert_eq!(p.pacing, PacingStrategy::Hybrid, "{text}");
+                assert!(p.reason.contains("SCHED_FIFO, so that"), "{}", p.reason);
+                // Where it is not permitted: SCHED_OTHER, spinning, and the report says why.
+                let p = fifo(&text, false);
+                assert!(!p.sched_fifo, "{text}");
+                assert_eq!(p.pacing, PacingStrategy::Spin, "{text}");
+                assert!(p.reason.contains("not permitted"), "{}", p.reason);
+            }
+        }
+        // Above 2 kHz everyone polls and yields, at SCHED_OTHER; lockstep does not pace.
+        for text in [
+            "mode = \"realtime\"\nrate_hz = 10000.0",
+            "mode = \"realtime\"\nrate_hz = 2500.0",
+            "mode = \"lockstep\"",
+            "mode = \"realtime\"\nrate_hz = 1000.0\n[link]\nkind = \"zenoh\"",
+        ] {
+            let p = fifo(text, true);
+            assert!(!p.sched_fifo, "{text}");
+            assert!(!p.reason.contains("SCHED_FIFO"), "{}", p.reason);
+        }
+        // What the session says is kept: rt = false, a spinning plant, or a named placement.
+        for text in [
+            "mode = \"realtime\"\n[realtime]\nrt = false",
+            "mode = \"realtime\"\n[realtime]\npacing = \"spin\"",
+            "mode = \"realtime\"\n[realtime]\ncores = \"any\"",
+            "mode = \"realtime\"\n[realtime]\ncores = \"shared\"",
+        ] {
+            let p = fifo(text, true);
+            assert!(!p.sched_fifo, "{text}");
+        }
+        // rt = true is kept at 10 kHz too.
+        let p = fifo(
+            "mode = \"realtime\"\nrate_hz = 10000.0\n[realtime]\nrt = true",
+            false,
+        );
+        assert!(p.sched_fifo);
+        // What auto chose reaches the processes through the session file.
+        let mut cfg = session("mode = \"realtime\"");
+        apply(&fifo("mode = \"realtime\"", true), &mut cfg);
+        assert_eq!(cfg.realtime.rt, Some(true));
+        assert!(cfg.validate().is_ok());
+        let again = SessionConfig::from_toml_str(&cfg.to_toml_string(), "again").expect("valid");
+        assert_eq!(again.realtime.rt, Some(true));
     }
 
     #[test]
     fn auto_says_when_sessions_must_share() {
         // Two cores, and another session on core 1: core 0 stays for the machine.
-        let (p, held) = choose(&session(""), &[0, 1], machine(&[1]));
+        let (p, held) = choose(&session(""), &[0, 1], true, machine(&[1]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
         assert!(p.shares_core_with_another_session && held.is_none());
         assert!(p.reason.contains("share"), "{}", p.reason);
@@ -350,7 +452,7 @@ mod tests {
 
     #[test]
     fn auto_falls_back_to_any_where_sharing_cannot_work() {
-        let (p, _) = choose(&session(""), &[0], machine(&[]));
+        let (p, _) = choose(&session(""), &[0], true, machine(&[]));
         assert_eq!(p.cores, CorePlacement::Any);
         assert!(p.reason.contains("1 core"), "{}", p.reason);
         let p = on_two_free_cores("[realtime]\nwait = \"spin\"");
@@ -372,13 +474,14 @@ mod tests {
             ("[realtime]\ncores = \"any\"", CorePlacement::Any),
             ("[realtime]\ncores = \"split\"", CorePlacement::Split),
         ] {
-            let (p, held) = choose(&session(text), &[0, 1], machine(&[]));
+            let (p, held) = choose(&session(text), &[0, 1], true, machine(&[]));
             assert_eq!((p.cores, p.shared_core, p.named), (cores, None, true));
             assert!(held.is_none());
         }
         let (p, _) = choose(
             &session("[realtime]\ncores = \"shared\"\nshared_core = 0"),
             &[0, 1],
+            true,
             machine(&[0]),
         );
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(0)));

@@ -375,7 +375,8 @@ pub fn run_session_replaying(
             )));
         }
     }
-    let (placement, _claim) = placement::choose(&cfg, &allowed, placement::claim);
+    let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
+    let (placement, _claim) = placement::choose(&cfg, &allowed, fifo, placement::claim);
     placement::apply(&placement, &mut cfg);
     let placement = placement::Placement {
         handoff: Some(cfg.handoff()),
