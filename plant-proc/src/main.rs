@@ -4,10 +4,10 @@ use clap::{Parser, Subcommand};
 use plant_proc::output::{plant_result, write_run, TraceWriter};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
-use shared_types::config::CorePlacement;
+use shared_types::config::{CorePlacement, Mode};
 use shared_types::console::print_then;
 use shared_types::files::WriteError;
-use shared_types::os::setup_realtime;
+use shared_types::os::{setup_realtime, CoreKeeper};
 use shared_types::run_dir::{TimerBaseline, TRACE_FILE};
 use shared_types::SessionConfig;
 use std::path::PathBuf;
@@ -132,7 +132,10 @@ fn main() -> ExitCode {
                     })
                 })
                 .collect();
-            let grants = setup_realtime(core, &cfg.realtime);
+            let mut grants = setup_realtime(core, &cfg.realtime);
+            // As beside the plant: the timer waits as the plant does.
+            let keeper = CoreKeeper::beside(&grants, cfg.realtime.pacing());
+            grants.core_keeper = keeper.is_some();
             let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
             let count = plant_proc::run_loop::timer_baseline(
                 &pacing,
@@ -141,6 +144,7 @@ fn main() -> ExitCode {
                 &stop,
             );
             stop.store(true, Ordering::Relaxed);
+            drop(keeper);
             let busy_threads = busy.len();
             for b in busy {
                 let _ = b.join();
@@ -266,7 +270,13 @@ fn run_plant(
             return ExitCode::FAILURE;
         }
     };
-    let grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
+    let mut grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
+    // Only real time sleeps between periods.
+    // Lives until the session ends.
+    let keeper = (cfg.mode == Mode::Realtime)
+        .then(|| CoreKeeper::beside(&grants, cfg.realtime.pacing()))
+        .flatten();
+    grants.core_keeper = keeper.is_some();
     let mut session = PlantSession::new(cfg);
     if let Some(states) = playback {
         if let Err(n) = session.play_back(states) {

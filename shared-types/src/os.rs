@@ -283,6 +283,9 @@ pub struct Grants {
     /// The nice value set, when one other than 0 was asked for and granted.
     #[serde(default)]
     pub nice: Option<i32>,
+    /// Whether a [`CoreKeeper`] kept the pinned core busy between periods.
+    #[serde(default)]
+    pub core_keeper: bool,
     /// Why something asked for was refused.
     pub refused: Vec<String>,
 }
@@ -480,6 +483,59 @@ pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
     core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c))
 }
 
+/// A SCHED_IDLE thread that spins on a SCHED_FIFO loop's core while the loop sleeps between
+/// periods, for as long as it lives. On this VM an idle vCPU is woken late by the host now and
+/// then: a FIFO plant pacing by hybrid on an idle core woke up to 1.6-2.3 ms late (`perf`:
+/// swapper ran all the while), and in alternating 30 s sessions at 1 kHz its wake-up lateness
+/// reached 315-2183 us (p99.9 14-47 us) against 31-441 us (p99.9 0) beside a spinner
+/// (`docs/bench/fifo-ab.md`). Any task preempts a SCHED_IDLE one at once, so it holds back
+/// neither the FIFO processes nor the kernel's work, which then runs in its place.
+#[derive(Debug)]
+pub struct CoreKeeper {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl CoreKeeper {
+    /// Starts one where a loop with `grants` would leave its core idle between periods: pinned,
+    /// at SCHED_FIFO, and not pacing by spin.
+    pub fn beside(grants: &Grants, pacing: crate::config::PacingStrategy) -> Option<Self> {
+        let core = grants.pinned_core?;
+        if !grants.sched_fifo || pacing == crate::config::PacingStrategy::Spin {
+            return None;
+        }
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = std::sync::Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("core-keeper".into())
+            .spawn(move || {
+                // It inherits SCHED_FIFO: a FIFO spinner would starve the core, so it stops
+                // unless it could leave it (the loop's thread is not preempted meanwhile, being
+                // FIFO at the same priority).
+                if set_scheduler(libc::SCHED_IDLE, 0).is_err() || !core_affinity_set(core) {
+                    return;
+                }
+                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::hint::spin_loop();
+                }
+            })
+            .ok()?;
+        Some(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for CoreKeeper {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -570,6 +626,74 @@ mod tests {
             }
         }
         assert_eq!(mask(), before);
+    }
+
+    /// The threads of this process named `name`: (tid, policy, allowed cores).
+    fn threads_named(name: &str) -> Vec<(i32, i32, String)> {
+        let mut out = Vec::new();
+        for task in std::fs::read_dir("/proc/self/task")
+            .expect("tasks")
+            .flatten()
+        {
+            let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+            if comm.trim() != name {
+                continue;
+            }
+            let tid: i32 = task.file_name().to_string_lossy().parse().expect("tid");
+            // SAFETY: a plain query of a thread's policy.
+            let policy = unsafe { libc::sched_getscheduler(tid) };
+            let status = std::fs::read_to_string(task.path().join("status")).unwrap_or_default();
+            let cores = status
+                .lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+                .unwrap_or("")
+                .trim()
+                .to_string();
+            out.push((tid, policy, cores));
+        }
+        out
+    }
+
+    /// A keeper runs only beside a pinned FIFO loop that sleeps, at SCHED_IDLE on its core,
+    /// and is gone once dropped.
+    #[test]
+    fn a_core_keeper_spins_at_sched_idle_on_a_sleeping_fifo_loops_core_while_it_lives() {
+        use crate::config::PacingStrategy;
+        let core = highest_allowed_core();
+        let fifo = Grants {
+            pinned_core: Some(core),
+            sched_fifo: true,
+            ..Default::default()
+        };
+        assert!(CoreKeeper::beside(&fifo, PacingStrategy::Spin).is_none());
+        let other = Grants {
+            sched_fifo: false,
+            ..fifo.clone()
+        };
+        assert!(CoreKeeper::beside(&other, PacingStrategy::Hybrid).is_none());
+        let unpinned = Grants {
+            pinned_core: None,
+            ..fifo.clone()
+        };
+        assert!(CoreKeeper::beside(&unpinned, PacingStrategy::Sleep).is_none());
+        let keeper = CoreKeeper::beside(&fifo, PacingStrategy::Hybrid).expect("a keeper");
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        let seen = loop {
+            let t = threads_named("core-keeper");
+            if t.iter().any(|(_, p, _)| *p == libc::SCHED_IDLE)
+                || std::time::Instant::now() > deadline
+            {
+                break t;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        };
+        assert!(
+            seen.iter()
+                .any(|(_, p, c)| *p == libc::SCHED_IDLE && *c == core.to_string()),
+            "{seen:?} (core {core})"
+        );
+        drop(keeper);
+        assert!(threads_named("core-keeper").is_empty());
     }
 
     /// Asking whether SCHED_FIFO is permitted leaves the asking thread's policy as it was.

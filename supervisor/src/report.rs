@@ -271,6 +271,9 @@ fn grants_text(g: &Grants) -> String {
     if let Some(n) = g.nice {
         parts.push(format!("nice {n}"));
     }
+    if g.core_keeper {
+        parts.push("core kept busy by a SCHED_IDLE spinner".into());
+    }
     for r in &g.refused {
         parts.push(format!("refused: {r}"));
     }

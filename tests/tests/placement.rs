@@ -66,6 +66,67 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
 }
 
 #[test]
+fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_and_no_rt_refuses_it() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("placement-fifo");
+    let allowed = shared_types::os::allowed_cores();
+    let permitted = shared_types::os::sched_fifo_permitted(80);
+    let run = |name: &str, extra: &[&str]| {
+        let out_dir = dir.join(name);
+        let mut args = vec!["run", "--mode", "realtime", "--duration-s", "0.5"];
+        args.extend_from_slice(extra);
+        let out_arg = out_dir.display().to_string();
+        args.extend(["--out", out_arg.as_str()]);
+        let out = supervisor(&args);
+        assert_exit(&out, 0);
+        (summary(&out_dir), out_dir)
+    };
+    let (s, out_dir) = run("auto", &[]);
+    let p = placement(&s);
+    let plant = &s["grants"]["plant"];
+    let controllers = s["grants"]["controllers"].as_array().expect("controllers");
+    if allowed.len() >= 2 && permitted {
+        assert_eq!(p["sched_fifo"], true, "{p}");
+        assert_eq!(
+            (&p["pacing"], &p["handoff"]),
+            (&"hybrid".into(), &"notified".into()),
+            "{p}"
+        );
+        assert_eq!(
+            (&plant["sched_fifo"], &plant["core_keeper"]),
+            (&true.into(), &true.into()),
+            "{plant}"
+        );
+        for c in controllers {
+            assert_eq!(c["grants"]["sched_fifo"], true, "{c}");
+        }
+        let toml = std::fs::read_to_string(out_dir.join("session.toml")).expect("session.toml");
+        assert!(toml.contains("rt = true"), "{toml}");
+    } else if allowed.len() >= 2 {
+        assert_eq!(p["sched_fifo"], false, "{p}");
+        assert!(
+            p["reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("not permitted")),
+            "{p}"
+        );
+    }
+    // --no-rt: the spinning SCHED_OTHER plant, which keeps its core busy itself.
+    let (s, _) = run("no-rt", &["--no-rt"]);
+    let p = placement(&s);
+    assert_eq!(p["sched_fifo"], false, "{p}");
+    let plant = &s["grants"]["plant"];
+    assert_eq!(
+        (&plant["sched_fifo"], &plant["core_keeper"]),
+        (&false.into(), &false.into()),
+        "{plant}"
+    );
+    if allowed.len() >= 2 {
+        assert_eq!(p["pacing"], "spin", "{p}");
+    }
+}
+
+#[test]
 fn two_sessions_started_together_get_a_core_each_or_are_told_they_share() {
     let _g = ipc_lock();
     let dir = scratch_dir("placement-two");
