@@ -575,40 +575,46 @@ pub fn half_made_segment_of_a_killed_plant(dir: &Path) -> String {
     let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let cfg = dir.join("session.toml");
     std::fs::write(&cfg, "duration_s = 60\n").expect("write session file");
-    let session = format!("halfseg{}x{n}", std::process::id());
-    let mut plant = Command::new(bin("plant-proc"))
-        .args(["run", "--session", &session, "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.join(format!("plant{n}")))
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start plant");
-    let maps = format!("/proc/{}/maps", plant.id());
-    let start = std::time::Instant::now();
-    let segment = loop {
-        let mapped = std::fs::read_to_string(&maps)
-            .unwrap_or_default()
-            .lines()
-            .filter_map(|l| l.split_whitespace().nth(5).map(str::to_string))
-            .find(|p| p.starts_with("/dev/shm/iox2_") && p.ends_with(".dynamic"));
-        if let Some(p) = mapped {
-            break p;
+    // A segment the plant has mapped may be another's, which it is cleaning up (a dead node
+    // an earlier test left): gone by the time it is opened, so a new plant is tried.
+    let half_made = (0..5).find_map(|attempt| {
+        let session = format!("halfseg{}x{n}a{attempt}", std::process::id());
+        let mut plant = Command::new(bin("plant-proc"))
+            .args(["run", "--session", &session, "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(dir.join(format!("plant{n}-{attempt}")))
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start plant");
+        let maps = format!("/proc/{}/maps", plant.id());
+        let start = std::time::Instant::now();
+        let segment = loop {
+            let mapped = std::fs::read_to_string(&maps)
+                .unwrap_or_default()
+                .lines()
+                .filter_map(|l| l.split_whitespace().nth(5).map(str::to_string))
+                .find(|p| p.starts_with("/dev/shm/iox2_") && p.ends_with(".dynamic"));
+            if let Some(p) = mapped {
+                break p;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(30),
+                "the plant mapped no service segment in 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let _ = plant.kill();
+        let _ = plant.wait();
+        match std::fs::OpenOptions::new().write(true).open(&segment) {
+            Ok(f) => Some((f, segment)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+            Err(e) => panic!("open the dead plant's segment {segment}: {e}"),
         }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the plant mapped no service segment in 30 s"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let _ = plant.kill();
-    let _ = plant.wait();
-    let half_made = std::fs::OpenOptions::new()
-        .write(true)
-        .open(&segment)
-        .expect("open the dead plant's segment");
+    });
+    let (half_made, segment) = half_made.expect("a dead plant's segment in 5 tries");
     half_made.set_len(0).expect("truncate");
     half_made
         .set_permissions(std::fs::Permissions::from_mode(0o200))
