@@ -40,7 +40,9 @@ pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 /// cannot preempt them. In three alternating 60 s sessions at 1 kHz per joint the default
 /// missed 16, 5 and 4 of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us
 /// against 36-40 us, far inside the 900 us deadline); with one controller process 17 and 8
-/// against 0 and 0 (p50 36-44 against 15-16 us; `docs/bench/fifo-ab.md`). Below it,
+/// against 0 and 0 (p50 36-44 against 15-16 us; `docs/bench/fifo-ab.md`). The core, which
+/// such a session would leave idle between cycles, is kept busy by a SCHED_IDLE spinner
+/// (`shared_types::os::CoreKeeper`), since the host wakes an idle vCPU late. Below it,
 /// where everyone polls and yields, a FIFO plant would be notified instead (woken round trips
 /// out of the 90 us deadline at 10 kHz), so auto keeps SCHED_OTHER there. Of the rates from
 /// 1 to 2 kHz only 1 kHz was measured.
