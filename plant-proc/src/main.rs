@@ -271,8 +271,7 @@ fn run_plant(
         }
     };
     let mut grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
-    // Only real time sleeps between periods.
-    // Lives until the session ends.
+    // Only real time sleeps between periods; the keeper lives until the session ends.
     let keeper = (cfg.mode == Mode::Realtime)
         .then(|| CoreKeeper::beside(&grants, cfg.realtime.pacing()))
         .flatten();

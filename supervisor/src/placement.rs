@@ -37,8 +37,8 @@ pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 /// plant, netfilter's conntrack `gc_worker` 7-10 ms once a minute and the balloon's page
 /// reporting 1-3 ms every 15 s, each a burst of 4-16 late cycles at 1 kHz. A FIFO plant and
 /// controllers that sleep between cycles leave the core's idle time to that work, which
-/// cannot preempt them. In three alternating 60 s sessions at 1 kHz per joint the default
-/// missed 16, 5 and 4 of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us
+/// cannot preempt them. In three alternating 60 s sessions at 1 kHz per joint the spinning
+/// SCHED_OTHER plant missed 16, 5 and 4 of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us
 /// against 36-40 us, far inside the 900 us deadline); with one controller process 17 and 8
 /// against 0 and 0 (p50 36-44 against 15-16 us; `docs/bench/fifo-ab.md`). The core, which
 /// such a session would leave idle between cycles, is kept busy by a SCHED_IDLE spinner
@@ -407,19 +407,14 @@ mod tests {
                 assert!(p.reason.contains("not permitted"), "{}", p.reason);
             }
         }
-        // Above 2 kHz everyone polls and yields, at SCHED_OTHER; lockstep does not pace.
+        // Above 2 kHz everyone polls and yields, at SCHED_OTHER; lockstep does not pace, nor
+        // is a link's sender woken at FIFO. And what the session says is kept: rt = false, a
+        // spinning plant, or a named placement.
         for text in [
             "mode = \"realtime\"\nrate_hz = 10000.0",
             "mode = \"realtime\"\nrate_hz = 2500.0",
             "mode = \"lockstep\"",
             "mode = \"realtime\"\nrate_hz = 1000.0\n[link]\nkind = \"zenoh\"",
-        ] {
-            let p = fifo(text, true);
-            assert!(!p.sched_fifo, "{text}");
-            assert!(!p.reason.contains("SCHED_FIFO"), "{}", p.reason);
-        }
-        // What the session says is kept: rt = false, a spinning plant, or a named placement.
-        for text in [
             "mode = \"realtime\"\n[realtime]\nrt = false",
             "mode = \"realtime\"\n[realtime]\npacing = \"spin\"",
             "mode = \"realtime\"\n[realtime]\ncores = \"any\"",
@@ -427,6 +422,7 @@ mod tests {
         ] {
             let p = fifo(text, true);
             assert!(!p.sched_fifo, "{text}");
+            assert!(!p.reason.contains("SCHED_FIFO"), "{}", p.reason);
         }
         // rt = true is kept at 10 kHz too.
         let p = fifo(
