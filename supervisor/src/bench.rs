@@ -352,14 +352,15 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     Some(_) => None,
                     None => Some(loaded_timer_for(&mut timer, &cfg, &plan.dir, round)?),
                 };
+                let chosen = resolved(&cfg).realtime;
                 let mut row = RealtimeRow {
                     round,
                     rate_hz: rate,
                     topology: cfg.topology,
                     wait: cfg.realtime.wait,
                     cores: cfg.realtime.cores,
-                    pacing: resolved(&cfg).realtime.pacing(),
-                    sched_fifo: resolved(&cfg).realtime.sched_fifo(),
+                    pacing: chosen.pacing(),
+                    sched_fifo: chosen.sched_fifo(),
                     skipped,
                     cycles: 0,
                     miss_rate: 0.0,

@@ -31,21 +31,20 @@ use std::path::PathBuf;
 /// two ends were measured.
 pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 
-/// In real time at this period (ns) or longer, auto asks for SCHED_FIFO where the machine
-/// grants it. A plant at SCHED_OTHER, spinning or not, is preempted by the kernel's work items
-/// on its core for a tick or more: `perf` saw kworker run 4.0 then 1.8 ms over a spinning
-/// plant, netfilter's conntrack `gc_worker` 7-10 ms once a minute and the balloon's page
-/// reporting 1-3 ms every 15 s, each a burst of 4-16 late cycles at 1 kHz. A FIFO plant and
-/// controllers that sleep between cycles leave the core's idle time to that work, which
-/// cannot preempt them. In three alternating 60 s sessions at 1 kHz per joint the spinning
-/// SCHED_OTHER plant missed 16, 5 and 4 of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us
-/// against 36-40 us, far inside the 900 us deadline); with one controller process 17 and 8
-/// against 0 and 0 (p50 36-44 against 15-16 us; `docs/bench/fifo-ab.md`). The core, which
-/// such a session would leave idle between cycles, is kept busy by a SCHED_IDLE spinner
-/// (`shared_types::os::CoreKeeper`), since the host wakes an idle vCPU late. Below it,
-/// where everyone polls and yields, a FIFO plant would be notified instead (woken round trips
-/// out of the 90 us deadline at 10 kHz), so auto keeps SCHED_OTHER there. Of the rates from
-/// 1 to 2 kHz only 1 kHz was measured.
+/// In real time at this period (ns) or longer, auto asks for SCHED_FIFO where the machine grants
+/// it. A plant at SCHED_OTHER, spinning or not, is preempted by the kernel's work items on its core
+/// for a tick or more: `perf` saw kworker run 4.0 then 1.8 ms over a spinning plant, netfilter's
+/// conntrack `gc_worker` 7-10 ms once a minute and the balloon's page reporting 1-3 ms every 15 s:
+/// bursts of late cycles, 4-17 in a 60 s session at 1 kHz. A FIFO plant and controllers that sleep
+/// between cycles leave the core's idle time to that work, which cannot preempt them. In three
+/// alternating 60 s sessions at 1 kHz per joint the spinning SCHED_OTHER plant missed 16, 5 and 4
+/// of 60,000 cycles, and FIFO 0, 3 and 0 (round trip p50 51-77 us against 36-40 us, far inside the
+/// 900 us deadline); with one controller process 17 and 8 against 0 and 0 (p50 36-44 against 15-16
+/// us; `docs/bench/fifo-ab.md`). The core, which such a session would leave idle between cycles, is
+/// kept busy by a SCHED_IDLE spinner (`shared_types::os::CoreKeeper`), since the host wakes an idle
+/// vCPU late. Below it, where everyone polls and yields, a FIFO plant would be notified instead
+/// (woken round trips out of the 90 us deadline at 10 kHz), so auto keeps SCHED_OTHER there. Of the
+/// rates from 1 to 2 kHz only 1 kHz was measured.
 pub const FIFO_FROM_PERIOD_NS: u64 = YIELDED_BELOW_PERIOD_NS;
 
 /// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).

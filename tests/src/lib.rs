@@ -575,8 +575,9 @@ pub fn half_made_segment_of_a_killed_plant(dir: &Path) -> String {
     let n = MADE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let cfg = dir.join("session.toml");
     std::fs::write(&cfg, "duration_s = 60\n").expect("write session file");
-    // A segment the plant has mapped may be another's, which it is cleaning up (a dead node
-    // an earlier test left): gone by the time it is opened, so a new plant is tried.
+    // The segment found may be gone by the time it is opened (seen once in a full suite; most
+    // likely another dead node's, which the plant's start-up cleanup removes), so a new plant
+    // is tried.
     let half_made = (0..5).find_map(|attempt| {
         let session = format!("halfseg{}x{n}a{attempt}", std::process::id());
         let mut plant = Command::new(bin("plant-proc"))
