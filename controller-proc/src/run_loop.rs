@@ -299,6 +299,43 @@ struct Server<'a> {
     answered: Option<u64>,
 }
 
+/// When the plant's next sample is due, for a controller that sleeps until then
+/// ([`Handoff::Clocked`]). The plant publishes cycle k at its epoch + k periods plus its own
+/// lateness, so the earliest offset seen estimates the epoch, and one late publish does not
+/// move the next wake-up; an offset a period or more later means the plant's schedule
+/// slipped (after a stall), and it becomes the estimate.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+struct SampleClock {
+    /// The plant's estimated epoch: when cycle 0 was due (CLOCK_MONOTONIC ns).
+    epoch_ns: Option<u64>,
+    /// The last cycle observed.
+    cycle: u64,
+}
+
+impl SampleClock {
+    /// Takes sample `s` of a plant with period `period_ns`; one published past its deadline
+    /// says nothing of the schedule.
+    fn observe(&mut self, s: &PlantSample, period_ns: u64) {
+        if s.flags & SAMPLE_LATE != 0 {
+            return;
+        }
+        let offset = s
+            .published_ns
+            .saturating_sub(s.cycle.saturating_mul(period_ns));
+        self.epoch_ns = match self.epoch_ns {
+            Some(e) if offset >= e && offset < e + period_ns => Some(e),
+            _ => Some(offset),
+        };
+        self.cycle = s.cycle;
+    }
+
+    /// When the sample after the last observed is due (ns); `None` before the first.
+    fn next_due_ns(self, period_ns: u64) -> Option<u64> {
+        self.epoch_ns
+            .map(|e| e + (self.cycle + 1).saturating_mul(period_ns))
+    }
+}
+
 impl Server<'_> {
     /// Answers samples until the session ends; returns how it ended.
     fn serve(
@@ -308,6 +345,7 @@ impl Server<'_> {
     ) -> Result<Ending, TransportError> {
         let mut pending = first;
         let mut last_published_ns = 0u64;
+        let mut clock = SampleClock::default();
         // Wake-ups since the last sample that brought none.
         let mut spurious = 0u32;
         loop {
@@ -330,10 +368,11 @@ impl Server<'_> {
                     return Ok(end);
                 }
                 last_published_ns = p.published_ns;
+                clock.observe(&p, self.opts.period_ns);
                 spurious = 0;
                 continue;
             }
-            if self.wait(last_published_ns, spurious)? {
+            if self.wait(last_published_ns, clock, spurious)? {
                 spurious += 1;
             }
         }
@@ -341,7 +380,12 @@ impl Server<'_> {
 
     /// Waits for the next sample as the strategy says; true when a notification came (the
     /// caller counts it as spurious if no sample follows). No wait is unbounded.
-    fn wait(&self, last_published_ns: u64, spurious: u32) -> Result<bool, TransportError> {
+    fn wait(
+        &self,
+        last_published_ns: u64,
+        clock: SampleClock,
+        spurious: u32,
+    ) -> Result<bool, TransportError> {
         let opts = self.opts;
         let now = monotonic_ns();
         if spurious > SPURIOUS_LIMIT && opts.wait != WaitStrategy::Spin {
@@ -352,6 +396,25 @@ impl Server<'_> {
             };
             sleep_until_ns(now + step);
             self.ports.samples.drain();
+            return Ok(false);
+        }
+        if opts.handoff == Handoff::Clocked {
+            // Nobody notifies: sleep until half the spin budget before the next sample is
+            // due, then poll, yielding the core to the plant (both at SCHED_FIFO); for at
+            // most a period, after which (the plant late, stalled or gone) look in steps, as
+            // a FIFO task that never sleeps is throttled by the kernel.
+            if let Some(due) = clock.next_due_ns(opts.period_ns) {
+                let wake = due.saturating_sub(opts.spin_budget_ns / 2);
+                if now < wake {
+                    sleep_until_ns(wake);
+                    return Ok(false);
+                }
+                if now < due + opts.period_ns {
+                    std::thread::yield_now();
+                    return Ok(false);
+                }
+            }
+            sleep_until_ns(now + (opts.period_ns / FLOOD_STEPS_PER_PERIOD).max(1));
             return Ok(false);
         }
         if opts.handoff == Handoff::Yielded {
@@ -475,5 +538,43 @@ impl Server<'_> {
             self.ports.notify()?;
         }
         Ok(None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(cycle: u64, published_ns: u64, flags: u32) -> PlantSample {
+        PlantSample {
+            cycle,
+            published_ns,
+            flags,
+            ..PlantSample::default()
+        }
+    }
+
+    #[test]
+    fn the_sample_clock_keeps_the_earliest_epoch_and_follows_a_slip() {
+        let period = 100_000;
+        let mut clock = SampleClock::default();
+        assert_eq!(clock.next_due_ns(period), None);
+        // Cycle 10 published 3 us after its start at 1 ms + 10 periods.
+        clock.observe(&sample(10, 1_000_000 + 10 * period + 3_000, 0), period);
+        assert_eq!(clock.next_due_ns(period), Some(1_003_000 + 11 * period));
+        // A publish 40 us late does not move the next one's due time; an earlier one does.
+        clock.observe(&sample(11, 1_000_000 + 11 * period + 40_000, 0), period);
+        assert_eq!(clock.next_due_ns(period), Some(1_003_000 + 12 * period));
+        clock.observe(&sample(12, 1_000_000 + 12 * period + 1_000, 0), period);
+        assert_eq!(clock.next_due_ns(period), Some(1_001_000 + 13 * period));
+        // Published past its deadline: ignored.
+        clock.observe(
+            &sample(13, 1_000_000 + 13 * period + 95_000, SAMPLE_LATE),
+            period,
+        );
+        assert_eq!(clock.next_due_ns(period), Some(1_001_000 + 13 * period));
+        // The schedule slipped by 2.5 periods: the new offset is the estimate.
+        clock.observe(&sample(14, 1_250_000 + 14 * period + 2_000, 0), period);
+        assert_eq!(clock.next_due_ns(period), Some(1_252_000 + 15 * period));
     }
 }

@@ -887,7 +887,16 @@ impl<'a> Cycles<'a> {
                 // under CPU steal). No controller notifies it, so it does not read its
                 // listener: iceoryx2 sends a listener one datagram until it reads, so what
                 // others notify meanwhile (a handshake, a flood) piles up nowhere.
-                (Handoff::SamplesNotified | Handoff::Yielded, _) => std::thread::yield_now(),
+                // At SCHED_FIFO a yield lets only FIFO tasks run, and a FIFO task that never
+                // sleeps is throttled by the kernel: past half the deadline with a command
+                // missing (its controller stalled, late or gone), the plant looks in steps.
+                (Handoff::Clocked, _) if now - cycle.published_ns > self.pacing.deadline_ns / 2 => {
+                    let step = (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1);
+                    sleep_until_ns(wake_by.min(now + step));
+                }
+                (Handoff::SamplesNotified | Handoff::Yielded | Handoff::Clocked, _) => {
+                    std::thread::yield_now()
+                }
                 _ if cycle.spurious > SPURIOUS_LIMIT => {
                     let step = if self.realtime {
                         (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1)

@@ -967,9 +967,24 @@ pub enum Handoff {
     /// pacing; a plant that spun to its period start instead would wait for their fair share
     /// of the core (measured: more misses, not fewer).
     Yielded,
+    /// Real time at SCHED_FIFO on a shared core, with a plant that paces by hybrid, at a period
+    /// below [`CLOCKED_BELOW_PERIOD_NS`]: nobody notifies. The controllers sleep on the clock
+    /// until just before each sample is due and then poll, yielding the core, as the plant
+    /// does for their commands; SCHED_FIFO keeps the kernel's work on the core from preempting
+    /// any of them, and sleeping between cycles keeps them far below the kernel's limit on
+    /// real-time tasks (a FIFO task that never sleeps would be throttled). Woken round trips,
+    /// the other way to leave the core between cycles, do not fit 90 us: notified at FIFO, round
+    /// trip p50 42-44 us at 10 kHz and a 53 ms stall, most likely the kernel throttling FIFO
+    /// (`docs/bench/fifo-ab.md`).
+    Clocked,
     /// wait = "spin": nobody notifies; each side polls, spinning.
     Spun,
 }
+
+/// Below this period (ns), real time at SCHED_FIFO on a shared core hands over by the clock
+/// ([`Handoff::Clocked`]); at it and above, where the notified round trip is far inside the
+/// deadline (1 kHz: p50 45-78 us of 900), each side notifies the other.
+pub const CLOCKED_BELOW_PERIOD_NS: u64 = 500_000;
 
 impl Handoff {
     /// Whether the plant notifies each sample's readers; where it does not, a reader that
@@ -1001,6 +1016,9 @@ impl Handoff {
             }
             Handoff::Yielded => {
                 "yielded: nobody notifies; the plant and the controllers poll, each yielding the shared core to the others"
+            }
+            Handoff::Clocked => {
+                "clocked: nobody notifies; the controllers sleep until each sample is due, then poll as the plant does for their commands, yielding the shared core"
             }
             Handoff::Spun => "spun: nobody notifies; each side polls, spinning",
         }
@@ -1291,6 +1309,12 @@ impl SessionConfig {
                 CorePlacement::Shared,
                 PacingStrategy::Hybrid,
             ) if !rt.sched_fifo() => Handoff::Yielded,
+            (
+                Mode::Realtime,
+                WaitStrategy::Event,
+                CorePlacement::Shared,
+                PacingStrategy::Hybrid,
+            ) if self.period_ns() < CLOCKED_BELOW_PERIOD_NS => Handoff::Clocked,
             (Mode::Realtime, _, _, PacingStrategy::Spin) => Handoff::SamplesNotified,
             _ => Handoff::Notified,
         }
@@ -2014,6 +2038,17 @@ mod tests {
                 Handoff::Notified,
                 "{extra}"
             );
+        }
+        // Under SCHED_FIFO at 2.5 kHz and above, nobody notifies: the controllers sleep until
+        // each sample is due.
+        for rate in ["2500.0", "10000.0"] {
+            let text = format!(
+                "mode = \"realtime\"\nrate_hz = {rate}\n[realtime]\ncores = \"shared\"\npacing = \"hybrid\"\nrt = true"
+            );
+            let clocked = handoff(&text);
+            assert_eq!(clocked, Handoff::Clocked, "{rate}");
+            assert!(!clocked.samples_notified() && !clocked.commands_notified());
+            assert!(!clocked.controllers_batched(true) && !clocked.controllers_batched(false));
         }
         assert_eq!(
             handoff(&format!("{realtime}pacing = \"spin\"")),

@@ -42,9 +42,11 @@ pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 /// 900 us deadline); with one controller process 17 and 8 against 0 and 0 (p50 36-44 against 15-16
 /// us; `docs/bench/fifo-ab.md`). The core, which such a session would leave idle between cycles, is
 /// kept busy by a SCHED_IDLE spinner (`shared_types::os::CoreKeeper`), since the host wakes an idle
-/// vCPU late. Below it, where everyone polls and yields, a FIFO plant would be notified instead
-/// (woken round trips out of the 90 us deadline at 10 kHz), so auto keeps SCHED_OTHER there. Of the
-/// rates from 1 to 2 kHz only 1 kHz was measured.
+/// vCPU late. Below it auto keeps SCHED_OTHER, where everyone polls and yields: at FIFO there
+/// the controllers sleep until each sample is due (`Handoff::Clocked`, what `rt = true` gets), and
+/// in six alternating 5 s sessions at 10 kHz per joint that missed 1, 17, 24, 0, 2 and 63 of 50,000
+/// cycles, nearly all the FIFO plant's own late starts, against 0, 1, 5, 0, 0 and 0 for auto's
+/// choice (`docs/bench/fifo-ab.md`). Of the rates from 1 to 2 kHz only 1 kHz was measured.
 pub const FIFO_FROM_PERIOD_NS: u64 = YIELDED_BELOW_PERIOD_NS;
 
 /// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).

@@ -102,6 +102,23 @@ fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_and_no_rt_
         }
         let toml = std::fs::read_to_string(out_dir.join("session.toml")).expect("session.toml");
         assert!(toml.contains("rt = true"), "{toml}");
+        // --rt at 10 kHz: nobody notifies, the FIFO controllers sleep until each sample is
+        // due and answer it. (How many deadlines it keeps is the bench's to measure; a
+        // controller that slept through its samples would answer none of them.)
+        let (s, _) = run("rt-10khz", &["--rt", "--rate-hz", "10000"]);
+        let p = placement(&s);
+        assert_eq!(
+            (&p["sched_fifo"], &p["pacing"], &p["handoff"]),
+            (&true.into(), &"hybrid".into(), &"clocked".into()),
+            "{p}"
+        );
+        assert_eq!(s["grants"]["plant"]["core_keeper"], true, "{s}");
+        let cycles = s["cycles"].as_u64().expect("cycles");
+        let misses = s["deadline_misses"].as_u64().expect("misses");
+        assert!(
+            cycles == 5000 && misses < cycles / 2,
+            "{misses} of {cycles} missed"
+        );
     } else if allowed.len() >= 2 {
         assert_eq!(p["sched_fifo"], false, "{p}");
         assert!(
