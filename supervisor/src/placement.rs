@@ -10,7 +10,7 @@
 //! per-joint plant by hybrid, so that its three controllers poll and yield instead of being
 //! woken one by one (`Handoff::Yielded`: round trip p50 15-22 us instead of 34-37,
 //! `docs/bench/yield-ab.md`), and a single controller's plant by spin, whose one wake-up a
-//! cycle is cheaper than polling (p50 14-16 us against 20-22). At 2 kHz and below it asks
+//! cycle is cheaper than polling (p50 14-16 us against 20-22). At 1 kHz and below it asks
 //! for SCHED_FIFO where the machine grants it, so that the kernel's own work on the core
 //! cannot preempt the session ([`FIFO_FROM_PERIOD_NS`]).
 
@@ -42,12 +42,15 @@ pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 /// 900 us deadline); with one controller process 17 and 8 against 0 and 0 (p50 36-44 against 15-16
 /// us; `docs/bench/fifo-ab.md`). The core, which such a session would leave idle between cycles, is
 /// kept busy by a SCHED_IDLE spinner (`shared_types::os::CoreKeeper`), since the host wakes an idle
-/// vCPU late. Below it auto keeps SCHED_OTHER, where everyone polls and yields: at FIFO there
-/// the controllers sleep until each sample is due (`Handoff::Clocked`, what `rt = true` gets), and
-/// in six alternating 5 s sessions at 10 kHz per joint that missed 1, 17, 24, 0, 2 and 63 of 50,000
-/// cycles, nearly all the FIFO plant's own late starts, against 0, 1, 5, 0, 0 and 0 for auto's
-/// choice (`docs/bench/fifo-ab.md`). Of the rates from 1 to 2 kHz only 1 kHz was measured.
-pub const FIFO_FROM_PERIOD_NS: u64 = YIELDED_BELOW_PERIOD_NS;
+/// vCPU late. Below it auto keeps SCHED_OTHER. At 2 kHz (450 us deadline) FIFO lost: in seven
+/// alternating 10 s pairs per joint it missed 137 of 140,000 cycles (one pair 128) against 3 for
+/// the spinning SCHED_OTHER plant, at a round trip p50 of 43-83 us against 35-80. At 10 kHz, where
+/// everyone polls and yields, FIFO controllers sleep until each sample is due
+/// (`Handoff::Clocked`, what `rt = true` gets), and in six alternating 5 s sessions per joint that
+/// missed 1, 17, 24, 0, 2 and 63 of 50,000 cycles, nearly all the FIFO plant's own late starts,
+/// against 0, 1, 5, 0, 0 and 0 for auto's choice (`docs/bench/fifo-ab.md`). Between 1 and 2 kHz
+/// nothing was measured.
+pub const FIFO_FROM_PERIOD_NS: u64 = 1_000_000;
 
 /// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).
 /// With 50 us the plant held about 80 % of the core, more than its fair share beside three
@@ -389,11 +392,11 @@ mod tests {
     }
 
     #[test]
-    fn auto_asks_for_sched_fifo_in_real_time_at_2_khz_and_below_where_permitted() {
+    fn auto_asks_for_sched_fifo_in_real_time_at_1_khz_and_below_where_permitted() {
         let fifo =
             |text: &str, permitted| choose(&session(text), &[0, 1], permitted, machine(&[])).0;
         for topology in ["per-joint", "single"] {
-            for rate in ["1000.0", "2000.0"] {
+            for rate in ["1000.0", "250.0"] {
                 let text =
                     format!("mode = \"realtime\"\nrate_hz = {rate}\ntopology = \"{topology}\"");
                 let p = fifo(&text, true);
@@ -408,12 +411,15 @@ mod tests {
                 assert!(p.reason.contains("not permitted"), "{}", p.reason);
             }
         }
-        // Above 2 kHz everyone polls and yields, at SCHED_OTHER; lockstep does not pace, nor
+        // Above 1 kHz SCHED_OTHER: at 2 kHz the plant spins and wakes the controllers, above it
+        // everyone polls and yields; lockstep does not pace, nor
         // is a link's sender woken at FIFO. And what the session says is kept: rt = false, a
         // spinning plant, or a named placement.
         for text in [
             "mode = \"realtime\"\nrate_hz = 10000.0",
             "mode = \"realtime\"\nrate_hz = 2500.0",
+            "mode = \"realtime\"\nrate_hz = 2000.0",
+            "mode = \"realtime\"\nrate_hz = 2000.0\ntopology = \"single\"",
             "mode = \"lockstep\"",
             "mode = \"realtime\"\nrate_hz = 1000.0\n[link]\nkind = \"zenoh\"",
             "mode = \"realtime\"\n[realtime]\nrt = false",
