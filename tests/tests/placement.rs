@@ -66,7 +66,7 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
 }
 
 #[test]
-fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_and_no_rt_refuses_it() {
+fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_rt_runs_10_khz_clocked_and_no_rt_refuses_it() {
     let _g = ipc_lock();
     let dir = scratch_dir("placement-fifo");
     let allowed = shared_types::os::allowed_cores();
@@ -119,6 +119,42 @@ fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_and_no_rt_
             cycles == 5000 && misses < cycles / 2,
             "{misses} of {cycles} missed"
         );
+        // A stalled and a killed controller: each side looks in steps while its peer is
+        // silent, the restarted controller finds the plant's schedule again, and every joint
+        // tracks once more before the end.
+        let faults = dir.join("rt-10khz-faults");
+        let out = supervisor(&[
+            "run",
+            "--mode",
+            "realtime",
+            "--rt",
+            "--rate-hz",
+            "10000",
+            "--duration-s",
+            "1.5",
+            "--controller-stall",
+            "2@0.3+0.2",
+            "--kill-controller",
+            "3@0.8",
+            "--out",
+            &faults.display().to_string(),
+        ]);
+        assert_exit(&out, 0);
+        let s = summary(&faults);
+        assert_eq!(placement(&s)["handoff"], "clocked", "{s}");
+        let events = s["faults"].as_array().expect("faults");
+        let restart = events
+            .iter()
+            .find(|e| e["event"] == "controller_restart")
+            .unwrap_or_else(|| panic!("no restart in {events:?}"));
+        assert_eq!(restart["resumed"], true, "{restart}");
+        for joint in [2, 3] {
+            let watchdog = events
+                .iter()
+                .find(|e| e["event"] == "watchdog" && e["joint"] == joint)
+                .unwrap_or_else(|| panic!("no watchdog of joint {joint} in {events:?}"));
+            assert!(watchdog["tracking_at_s"].as_f64().is_some(), "{watchdog}");
+        }
     } else if allowed.len() >= 2 {
         assert_eq!(p["sched_fifo"], false, "{p}");
         assert!(
