@@ -412,9 +412,9 @@ mod tests {
             }
         }
         // Above 1 kHz SCHED_OTHER: at 2 kHz the plant spins and wakes the controllers, above it
-        // everyone polls and yields; lockstep does not pace, nor
-        // is a link's sender woken at FIFO. And what the session says is kept: rt = false, a
-        // spinning plant, or a named placement.
+        // everyone polls and yields. Lockstep does not pace, nor is a link's sender woken at
+        // FIFO. And what the session says is kept: rt = false, a spinning plant, or a named
+        // placement.
         for text in [
             "mode = \"realtime\"\nrate_hz = 10000.0",
             "mode = \"realtime\"\nrate_hz = 2500.0",
