@@ -66,14 +66,17 @@ fn auto_is_chosen_and_said_and_a_named_placement_is_kept() {
 }
 
 #[test]
-fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_rt_runs_10_khz_clocked_and_no_rt_refuses_it() {
+fn fifo_by_default_at_1_khz_clocked_under_rt_at_10_khz_and_refused_under_no_rt() {
     let _g = ipc_lock();
     let dir = scratch_dir("placement-fifo");
     let allowed = shared_types::os::allowed_cores();
     let permitted = shared_types::os::sched_fifo_permitted(80);
     let run = |name: &str, extra: &[&str]| {
         let out_dir = dir.join(name);
-        let mut args = vec!["run", "--mode", "realtime", "--duration-s", "0.5"];
+        let mut args = vec!["run", "--mode", "realtime"];
+        if !extra.contains(&"--duration-s") {
+            args.extend(["--duration-s", "0.5"]);
+        }
         args.extend_from_slice(extra);
         let out_arg = out_dir.display().to_string();
         args.extend(["--out", out_arg.as_str()]);
@@ -122,25 +125,20 @@ fn auto_runs_1_khz_at_sched_fifo_beside_a_core_keeper_where_permitted_rt_runs_10
         // A stalled and a killed controller: each side looks in steps while its peer is
         // silent, the restarted controller finds the plant's schedule again, and every joint
         // tracks once more before the end.
-        let faults = dir.join("rt-10khz-faults");
-        let out = supervisor(&[
-            "run",
-            "--mode",
-            "realtime",
-            "--rt",
-            "--rate-hz",
-            "10000",
-            "--duration-s",
-            "1.5",
-            "--controller-stall",
-            "2@0.3+0.2",
-            "--kill-controller",
-            "3@0.8",
-            "--out",
-            &faults.display().to_string(),
-        ]);
-        assert_exit(&out, 0);
-        let s = summary(&faults);
+        let (s, _) = run(
+            "rt-10khz-faults",
+            &[
+                "--rt",
+                "--rate-hz",
+                "10000",
+                "--duration-s",
+                "1.5",
+                "--controller-stall",
+                "2@0.3+0.2",
+                "--kill-controller",
+                "3@0.8",
+            ],
+        );
         assert_eq!(placement(&s)["handoff"], "clocked", "{s}");
         let events = s["faults"].as_array().expect("faults");
         let restart = events
