@@ -95,12 +95,43 @@ pub enum TraceError {
     },
 }
 
+/// Where the whole rows of a plant's trace end, if its last row is cut short: the plant ends
+/// every row with a newline, but a write is not atomic against SIGKILL (Linux stops it at a
+/// page), so a plant killed while it wrote can leave a row cut anywhere, even inside its
+/// last number. `None` for a file that ends in a newline, and for any other CSV (the first
+/// line is not the plant's header), which is read as it is.
+fn plant_rows_end(file: &std::fs::File) -> std::io::Result<Option<u64>> {
+    use std::os::unix::fs::FileExt;
+    let len = file.metadata()?.len();
+    let mut last = [0u8; 1];
+    if len == 0 || (file.read_at(&mut last, len - 1)? == 1 && last[0] == b'\n') {
+        return Ok(None);
+    }
+    let header = shared_types::trace::header().join(",");
+    let mut first = vec![0u8; header.len() + 2];
+    let n = file.read_at(&mut first, 0)?;
+    let first = &first[..n];
+    let line = first.split(|b| *b == b'\n').next().unwrap_or(first);
+    if line.strip_suffix(b"\r").unwrap_or(line) != header.as_bytes() {
+        return Ok(None);
+    }
+    // The cut row is at most a row long.
+    let window = MAX_ROW_BYTES.min(len);
+    let mut tail = vec![0u8; window as usize];
+    let n = file.read_at(&mut tail, len - window)?;
+    Ok(tail[..n]
+        .iter()
+        .rposition(|b| *b == b'\n')
+        .map(|i| len - window + i as u64 + 1))
+}
+
 /// A trace held column by column.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Trace {
     /// The header row's names, in file order.
     pub header: Vec<String>,
     columns: Vec<Vec<f64>>,
+    cut_row: bool,
 }
 
 impl Trace {
@@ -111,7 +142,18 @@ impl Trace {
             path: path.to_path_buf(),
             source,
         };
-        let file = open_regular(path, TRACE_FILE_CAP)?;
+        let mut file = open_regular(path, TRACE_FILE_CAP)?;
+        let io_err = |e| TraceError::Csv {
+            path: path.to_path_buf(),
+            source: csv::Error::from(e),
+        };
+        let cut_row = match plant_rows_end(file.get_ref()).map_err(io_err)? {
+            Some(end) => {
+                file.set_limit(end);
+                true
+            }
+            None => false,
+        };
         // Blank lines are no records to the csv reader; row lengths are checked here, to say
         // which row is ragged.
         let mut records = csv::ReaderBuilder::new()
@@ -160,7 +202,17 @@ impl Trace {
                 col.push(value);
             }
         }
-        Ok(Trace { header, columns })
+        Ok(Trace {
+            header,
+            columns,
+            cut_row,
+        })
+    }
+
+    /// Whether the file ended in a row cut short, left out: the plant that wrote it was
+    /// killed in the middle of a write.
+    pub fn cut_row(&self) -> bool {
+        self.cut_row
     }
 
     /// Builds a trace from named columns of equal length (for tools and tests).
@@ -179,6 +231,7 @@ impl Trace {
         Some(Trace {
             header,
             columns: data,
+            cut_row: false,
         })
     }
 
@@ -244,6 +297,33 @@ mod tests {
         assert!(!t.is_empty());
         assert_eq!(t.column("e1_rad"), Some(&[1e-5, -2.0][..]));
         assert_eq!(t.column("nope"), None);
+    }
+
+    #[test]
+    fn a_plant_trace_cut_by_a_kill_reads_up_to_its_last_whole_row() {
+        let header = shared_types::trace::header();
+        let row = |t: f64| {
+            std::iter::once(t.to_string())
+                .chain((1..header.len()).map(|i| format!("{}", i as f64 * 1.25e-3)))
+                .collect::<Vec<_>>()
+                .join(",")
+        };
+        let whole = format!("{}\n{}\n{}\n", header.join(","), row(0.0), row(0.001));
+        let third = row(0.002);
+        // Cut among the fields, and inside the last number (every field there, one wrong).
+        for cut in [third.len() / 2, third.len() - 2] {
+            let p = write("cut.csv", &format!("{whole}{}", &third[..cut]));
+            let t = Trace::read(&p).unwrap();
+            assert_eq!((t.len(), t.cut_row()), (2, true), "cut at {cut}");
+            assert_eq!(t.column("t_s"), Some(&[0.0, 0.001][..]));
+        }
+        let p = write("whole.csv", &whole);
+        let t = Trace::read(&p).unwrap();
+        assert_eq!((t.len(), t.cut_row()), (2, false));
+        // Any other CSV is read as it is, its last line too.
+        let p = write("other.csv", "t_s,e1_rad\n0,1\n0.1,2");
+        let t = Trace::read(&p).unwrap();
+        assert_eq!((t.len(), t.cut_row()), (2, false));
     }
 
     #[test]

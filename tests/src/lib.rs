@@ -182,8 +182,29 @@ pub fn assert_undisturbed(s: &Value, reference: &[shared_types::run_dir::JointFi
 /// trace.csv of a run directory: the header and the rows, each field as written. Every row
 /// must also read back as the shared row type, as any reader gets it.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    read_trace(dir, false)
+}
+
+/// [`trace`] of a run whose plant was SIGKILLed: a write is not atomic against SIGKILL, so
+/// the file may end in a row cut short (shorter than a row, with no newline), which is left
+/// out, as `supervisor`'s trace reader leaves it out.
+pub fn trace_up_to_a_kill(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    read_trace(dir, true)
+}
+
+fn read_trace(dir: &Path, killed: bool) -> (Vec<String>, Vec<Vec<String>>) {
     let path = dir.join(shared_types::run_dir::TRACE_FILE);
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut text =
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    if killed && !text.ends_with('\n') {
+        let end = text.rfind('\n').map_or(0, |i| i + 1);
+        assert!(
+            text.len() - end < 2048,
+            "{}: a cut row longer than a row",
+            path.display()
+        );
+        text.truncate(end);
+    }
     let mut records = csv::ReaderBuilder::new()
         .has_headers(false)
         .from_reader(text.as_bytes())

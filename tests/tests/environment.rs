@@ -432,9 +432,10 @@ fn a_plant_killed_mid_run_leaves_its_trace_up_to_the_kill() {
         .spawn()
         .expect("start supervisor");
     let trace_path = run.join("trace.csv");
+    // Whole rows only: the writer's row in flight may be half on disk.
     let rows_on_disk = || {
         std::fs::read_to_string(&trace_path)
-            .map(|t| t.lines().count().saturating_sub(1))
+            .map(|t| t.matches('\n').count().saturating_sub(1))
             .unwrap_or(0)
     };
     let start = std::time::Instant::now();
@@ -461,7 +462,7 @@ fn a_plant_killed_mid_run_leaves_its_trace_up_to_the_kill() {
         "only {before_kill} trace rows on disk after {:?} of a real-time session",
         start.elapsed()
     );
-    let (header, rows) = trace(&run);
+    let (header, rows) = trace_up_to_a_kill(&run);
     assert!(
         rows.len() >= before_kill,
         "{} rows after the kill",
