@@ -149,7 +149,8 @@ impl Trace {
         };
         let cut_row = match plant_rows_end(file.get_ref()).map_err(io_err)? {
             Some(end) => {
-                file.set_limit(end);
+                // Never past the cap the file was opened with.
+                file.set_limit(end.min(file.limit()));
                 true
             }
             None => false,
