@@ -151,6 +151,10 @@ impl Trace {
             Some(end) => {
                 // Never past the cap the file was opened with.
                 file.set_limit(end.min(file.limit()));
+                shared_types::errln!(
+                    "{}: its last row was cut short (the plant was killed while writing it) and is left out",
+                    path.display()
+                );
                 true
             }
             None => false,
