@@ -134,8 +134,7 @@ fn main() -> ExitCode {
                 .collect();
             let mut grants = setup_realtime(core, &cfg.realtime);
             // As beside the plant: the timer waits as the plant does.
-            let keeper = CoreKeeper::beside(&grants, cfg.realtime.pacing());
-            grants.core_keeper = keeper.is_some();
+            let keeper = CoreKeeper::beside(&mut grants, cfg.realtime.pacing());
             let pacing = Pacing::from_config(&cfg, Duration::from_secs(10));
             let count = plant_proc::run_loop::timer_baseline(
                 &pacing,
@@ -272,10 +271,9 @@ fn run_plant(
     };
     let mut grants = setup_realtime(cfg.realtime.core(false), &cfg.realtime);
     // Only real time sleeps between periods; the keeper lives until the session ends.
-    let keeper = (cfg.mode == Mode::Realtime)
-        .then(|| CoreKeeper::beside(&grants, cfg.realtime.pacing()))
+    let _keeper = (cfg.mode == Mode::Realtime)
+        .then(|| CoreKeeper::beside(&mut grants, cfg.realtime.pacing()))
         .flatten();
-    grants.core_keeper = keeper.is_some();
     let mut session = PlantSession::new(cfg);
     if let Some(states) = playback {
         if let Err(n) = session.play_back(states) {

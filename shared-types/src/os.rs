@@ -498,8 +498,14 @@ pub struct CoreKeeper {
 
 impl CoreKeeper {
     /// Starts one where a loop with `grants` would leave its core idle between periods: pinned,
-    /// at SCHED_FIFO, and not pacing by spin.
-    pub fn beside(grants: &Grants, pacing: crate::config::PacingStrategy) -> Option<Self> {
+    /// at SCHED_FIFO, and not pacing by spin; `grants.core_keeper` says whether it did.
+    pub fn beside(grants: &mut Grants, pacing: crate::config::PacingStrategy) -> Option<Self> {
+        let keeper = Self::start(grants, pacing);
+        grants.core_keeper = keeper.is_some();
+        keeper
+    }
+
+    fn start(grants: &Grants, pacing: crate::config::PacingStrategy) -> Option<Self> {
         let core = grants.pinned_core?;
         if !grants.sched_fifo || pacing == crate::config::PacingStrategy::Spin {
             return None;
@@ -665,18 +671,20 @@ mod tests {
             sched_fifo: true,
             ..Default::default()
         };
-        assert!(CoreKeeper::beside(&fifo, PacingStrategy::Spin).is_none());
-        let other = Grants {
+        assert!(CoreKeeper::beside(&mut fifo.clone(), PacingStrategy::Spin).is_none());
+        let mut other = Grants {
             sched_fifo: false,
             ..fifo.clone()
         };
-        assert!(CoreKeeper::beside(&other, PacingStrategy::Hybrid).is_none());
-        let unpinned = Grants {
+        assert!(CoreKeeper::beside(&mut other, PacingStrategy::Hybrid).is_none());
+        let mut unpinned = Grants {
             pinned_core: None,
             ..fifo.clone()
         };
-        assert!(CoreKeeper::beside(&unpinned, PacingStrategy::Sleep).is_none());
-        let keeper = CoreKeeper::beside(&fifo, PacingStrategy::Hybrid).expect("a keeper");
+        assert!(CoreKeeper::beside(&mut unpinned, PacingStrategy::Sleep).is_none());
+        let mut granted = fifo.clone();
+        let keeper = CoreKeeper::beside(&mut granted, PacingStrategy::Hybrid).expect("a keeper");
+        assert!(granted.core_keeper);
         let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
         let seen = loop {
             let t = threads_named("core-keeper");

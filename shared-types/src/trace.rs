@@ -9,6 +9,40 @@ use serde::ser::{Error as _, SerializeTuple};
 use serde::{Deserialize, Serialize, Serializer};
 use std::fmt::Write as _;
 
+/// Most bytes of one trace row: t_s and 19 numbers per joint (58), each at most 25
+/// characters in shortest exact form with its comma, is under 1.5 KiB.
+pub const MAX_ROW_BYTES: u64 = 2048;
+
+/// Where the whole rows of a plant's trace end, if its last row is cut short: the plant ends
+/// every row with a newline, but a write is not atomic against SIGKILL (Linux stops it at a
+/// page), so a plant killed while it wrote can leave a row cut anywhere, even inside its
+/// last number. `None` for a file that ends in a newline, and for any other CSV (the first
+/// line is not the plant's header), which is read as it is.
+pub fn whole_rows_end(file: &std::fs::File) -> std::io::Result<Option<u64>> {
+    use std::os::unix::fs::FileExt;
+    let len = file.metadata()?.len();
+    let mut last = [0u8; 1];
+    if len == 0 || (file.read_at(&mut last, len - 1)? == 1 && last[0] == b'\n') {
+        return Ok(None);
+    }
+    let header = header().join(",");
+    let mut first = vec![0u8; header.len() + 2];
+    let n = file.read_at(&mut first, 0)?;
+    let first = &first[..n];
+    let line = first.split(|b| *b == b'\n').next().unwrap_or(first);
+    if line.strip_suffix(b"\r").unwrap_or(line) != header.as_bytes() {
+        return Ok(None);
+    }
+    // The cut row is at most a row long.
+    let window = MAX_ROW_BYTES.min(len);
+    let mut tail = vec![0u8; window as usize];
+    let n = file.read_at(&mut tail, len - window)?;
+    Ok(tail[..n]
+        .iter()
+        .rposition(|b| *b == b'\n')
+        .map(|i| len - window + i as u64 + 1))
+}
+
 /// One sample k of the trace: t_k, and per joint the state, the command and the estimates.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TraceRecord {

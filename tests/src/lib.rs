@@ -185,9 +185,8 @@ pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     read_trace(dir, false)
 }
 
-/// [`trace`] of a run whose plant was SIGKILLed: a write is not atomic against SIGKILL, so
-/// the file may end in a row cut short (shorter than a row, with no newline), which is left
-/// out, as `supervisor`'s trace reader leaves it out.
+/// [`trace`] of a run whose plant was SIGKILLed: a row the kill cut short is left out, by the
+/// rule `supervisor`'s trace reader follows ([`shared_types::trace::whole_rows_end`]).
 pub fn trace_up_to_a_kill(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     read_trace(dir, true)
 }
@@ -196,14 +195,13 @@ fn read_trace(dir: &Path, killed: bool) -> (Vec<String>, Vec<Vec<String>>) {
     let path = dir.join(shared_types::run_dir::TRACE_FILE);
     let mut text =
         std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    if killed && !text.ends_with('\n') {
-        let end = text.rfind('\n').map_or(0, |i| i + 1);
-        assert!(
-            text.len() - end < 2048,
-            "{}: a cut row longer than a row",
-            path.display()
-        );
-        text.truncate(end);
+    if killed {
+        let file = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let end = shared_types::trace::whole_rows_end(&file)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        if let Some(end) = end {
+            text.truncate(end as usize);
+        }
     }
     let mut records = csv::ReaderBuilder::new()
         .has_headers(false)
