@@ -14,6 +14,7 @@ use shared_types::run_dir::{
 };
 use shared_types::timing::{read_timing, CycleTiming, TimingError};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
@@ -435,14 +436,20 @@ fn compare_traces(
     recorded: &Path,
     replayed: &Path,
 ) -> Result<(u64, Option<Difference>), ReplayError> {
-    let open = |p: &Path| {
-        csv::Reader::from_path(p).map_err(|source| ReplayError::Trace {
+    // Only whole rows: a recording whose plant was killed mid-row ends where its last whole
+    // row does, as every reader of a trace reads it, so it differs by a missing row, not by
+    // a number cut short.
+    let open = |p: &Path| -> Result<csv::Reader<std::io::Take<std::fs::File>>, ReplayError> {
+        let err = |e: std::io::Error| ReplayError::Trace {
             path: p.to_path_buf(),
-            source,
-        })
+            source: csv::Error::from(e),
+        };
+        let file = std::fs::File::open(p).map_err(err)?;
+        let end = shared_types::trace::whole_rows_end(&file).map_err(err)?;
+        Ok(csv::Reader::from_reader(file.take(end.unwrap_or(u64::MAX))))
     };
     let (mut a, mut b) = (open(recorded)?, open(replayed)?);
-    let header = |r: &mut csv::Reader<std::fs::File>, p: &Path| {
+    let header = |r: &mut csv::Reader<std::io::Take<std::fs::File>>, p: &Path| {
         r.headers().cloned().map_err(|source| ReplayError::Trace {
             path: p.to_path_buf(),
             source,
@@ -584,5 +591,27 @@ mod tests {
             (1, "t_s", "")
         );
         assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
+    }
+
+    #[test]
+    fn a_recording_cut_mid_row_differs_by_the_missing_row() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
+        let header = shared_types::trace::header().join(",");
+        let row = vec!["0.5"; shared_types::trace::header().len()].join(",");
+        std::fs::write(&a, format!("{header}\n{row}\n{row}\n0.")).expect("write");
+        std::fs::write(&b, format!("{header}\n{row}\n{row}\n{row}\n")).expect("write");
+        let (rows, d) = compare_traces(&a, &b).expect("compare");
+        let d = d.expect("the missing row");
+        assert_eq!(
+            (
+                rows,
+                d.cycle,
+                d.field.as_str(),
+                d.recorded.as_str(),
+                d.replayed.as_str()
+            ),
+            (2, 2, "t_s", "", "0.5")
+        );
     }
 }
