@@ -1118,7 +1118,7 @@ impl<'a> Cycles<'a> {
 /// The plant's schedule rule: a loop `slip_after` periods or more behind its schedule stood
 /// still (SIGSTOP, its vCPU taken away), and moves its schedule on by the periods it lost
 /// instead of running them late. The periods to slip at `now` (0: none).
-fn periods_to_slip(now: u64, period_start: u64, period: u64, slip_after: u32) -> u64 {
+pub fn periods_to_slip(now: u64, period_start: u64, period: u64, slip_after: u32) -> u64 {
     let behind = now.saturating_sub(period_start) / period;
     if behind >= u64::from(slip_after) {
         behind + 1
@@ -1178,7 +1178,7 @@ pub fn timer_baseline(
 
 /// Sleeps, spins, or both, until the absolute time `t_ns`.
 #[inline]
-fn wait_until(t_ns: u64, pacing: &Pacing) {
+pub fn wait_until(t_ns: u64, pacing: &Pacing) {
     match pacing.pacing {
         PacingStrategy::Sleep => sleep_until_ns(t_ns),
         PacingStrategy::Hybrid => {

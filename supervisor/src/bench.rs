@@ -3,7 +3,7 @@
 //! without IPC) and a bare timer loop with the plant's period and deadline (the misses the
 //! machine itself causes). The stack is reported against both as ratios.
 
-use crate::inprocess::run_in_process;
+use crate::inprocess::{run_in_process, run_in_process_realtime, InProcessRealtime};
 use crate::report::us;
 use crate::run::{io_err, run_session, RunError};
 use crate::stats::{mean, median};
@@ -77,6 +77,13 @@ pub struct RealtimeRow {
     /// miss_rate / loaded_timer_miss_rate.
     #[serde(deserialize_with = "null_as_infinity")]
     pub miss_ratio_to_loaded_timer: f64,
+    /// The closed loop in one process in real time, with the timer's pacing, core and
+    /// schedule (once per round and rate): the misses of the work itself, without IPC.
+    #[serde(default)]
+    pub in_process_miss_rate: f64,
+    /// miss_rate / in_process_miss_rate.
+    #[serde(default, deserialize_with = "null_as_infinity")]
+    pub miss_ratio_to_in_process: f64,
     /// Round trip (ns).
     pub round_trip: LatencySummary,
     /// Plant wake-up lateness (ns).
@@ -110,6 +117,23 @@ pub struct LockstepRow {
     pub ratio_to_in_process: f64,
     /// Round trip (ns).
     pub round_trip: LatencySummary,
+}
+
+/// The closed loop in one process in real time, at one rate, pacing and placement.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InProcessRealtimeRow {
+    /// Rate (Hz).
+    pub rate_hz: f64,
+    /// How it waited for each period (the bare timer's).
+    pub pacing: PacingStrategy,
+    /// Where it ran.
+    pub cores: CorePlacement,
+    /// Whether it asked for SCHED_FIFO.
+    pub sched_fifo: bool,
+    /// Round of the matrix (0-based).
+    pub round: usize,
+    /// What it measured.
+    pub measured: InProcessRealtime,
 }
 
 /// The bare timer loop at one rate and wait strategy.
@@ -211,6 +235,9 @@ pub struct BenchReport {
     pub timer: Vec<TimerRow>,
     /// Real-time matrix.
     pub realtime: Vec<RealtimeRow>,
+    /// The in-process loop in real time.
+    #[serde(default)]
+    pub in_process_realtime: Vec<InProcessRealtimeRow>,
 }
 
 const TOPOLOGIES: [Topology; 2] = [Topology::PerJoint, Topology::Single];
@@ -340,6 +367,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         });
     }
     let mut timer: Vec<TimerRow> = Vec::new();
+    let mut in_process = Vec::new();
     let mut realtime = Vec::new();
     for round in 0..plan.rounds.max(1) {
         for &rate in &plan.rates_hz {
@@ -348,9 +376,12 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                 let skipped = skip_reason(&cfg);
                 // The bare timer loop beside a busy thread, once per round, rate, pacing and
                 // placement.
-                let loaded = match skipped {
-                    Some(_) => None,
-                    None => Some(loaded_timer_for(&mut timer, &cfg, &plan.dir, round)?),
+                let (loaded, work) = match skipped {
+                    Some(_) => (None, None),
+                    None => (
+                        Some(loaded_timer_for(&mut timer, &cfg, &plan.dir, round)?),
+                        Some(in_process_for(&mut in_process, &cfg, round, stop)?),
+                    ),
                 };
                 let chosen = resolved(&cfg).realtime;
                 let mut row = RealtimeRow {
@@ -369,6 +400,8 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     loaded_timer_miss_rate: loaded.unwrap_or(0.0),
                     miss_ratio_to_timer: 0.0,
                     miss_ratio_to_loaded_timer: 0.0,
+                    in_process_miss_rate: work.unwrap_or(0.0),
+                    miss_ratio_to_in_process: 0.0,
                     round_trip: Default::default(),
                     wake_jitter: Default::default(),
                     compute: Default::default(),
@@ -395,6 +428,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
                     row.miss_ratio_to_loaded_timer =
                         ratio(row.miss_rate, row.loaded_timer_miss_rate);
+                    row.miss_ratio_to_in_process = ratio(row.miss_rate, row.in_process_miss_rate);
                     row.round_trip = s.latency_ns.round_trip;
                     row.wake_jitter = s.latency_ns.wake_jitter;
                     row.compute = s.latency_ns.controller_compute;
@@ -417,6 +451,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         lockstep,
         timer,
         realtime,
+        in_process_realtime: in_process,
     };
     shared_types::files::write_json(&plan.dir.join("bench.json"), &report)?;
     let md_path = plan.dir.join("bench.md");
@@ -457,6 +492,55 @@ fn loaded_timer_for(
     let row = timer_baseline(cfg, &dir.join(name), round, 1, None)?;
     let rate = row.miss_rate;
     timer.push(row);
+    Ok(rate)
+}
+
+/// The miss rate of the closed loop in one process in real time for half of `cfg`'s duration,
+/// with the bare timer's rate, pacing and placement, measured the first time a round asks for
+/// it; on a thread of its own, which it pins and schedules as the plant's.
+fn in_process_for(
+    rows: &mut Vec<InProcessRealtimeRow>,
+    cfg: &SessionConfig,
+    round: usize,
+    stop: &AtomicBool,
+) -> Result<f64, RunError> {
+    let cfg = SessionConfig {
+        duration_s: cfg.duration_s / 2.0,
+        ..timer_config(cfg)
+    };
+    let (pacing, cores, fifo) = (
+        cfg.realtime.pacing(),
+        cfg.realtime.cores,
+        cfg.realtime.sched_fifo(),
+    );
+    if let Some(row) = rows.iter().find(|x| {
+        x.rate_hz == cfg.rate_hz
+            && x.pacing == pacing
+            && x.cores == cores
+            && x.sched_fifo == fifo
+            && x.round == round
+    }) {
+        return Ok(row.measured.miss_rate());
+    }
+    shared_types::errln!(
+        "bench: in-process real time at {} Hz ({pacing:?}{}) ...",
+        cfg.rate_hz,
+        if fifo { ", FIFO" } else { "" }
+    );
+    let measured = std::thread::scope(|s| {
+        s.spawn(|| run_in_process_realtime(&cfg, stop))
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    })?;
+    let rate = measured.miss_rate();
+    rows.push(InProcessRealtimeRow {
+        rate_hz: cfg.rate_hz,
+        pacing,
+        cores,
+        sched_fifo: fifo,
+        round,
+        measured,
+    });
     Ok(rate)
 }
 
@@ -588,6 +672,59 @@ fn pct(x: f64) -> String {
     format!("{:.3} %", x * 100.0)
 }
 
+/// The in-process real-time runs: how often the work itself missed, and how long it took.
+fn render_in_process(o: &mut String, r: &BenchReport) {
+    if r.in_process_realtime.is_empty() {
+        return;
+    }
+    let mut t = Table::new(
+        [
+            "round",
+            "rate (Hz)",
+            "cores",
+            "pacing",
+            "cycles",
+            "misses",
+            "late starts",
+            "slipped",
+            "wake p99 (us)",
+            "commands p50",
+            "p99 (us)",
+            "period work p50",
+            "p99",
+            "p99.9",
+            "max (us)",
+        ]
+        .map(Column::markdown)
+        .into(),
+    );
+    for x in &r.in_process_realtime {
+        let m = &x.measured;
+        t.row([
+            (x.round + 1).to_string(),
+            x.rate_hz.to_string(),
+            format!("{:?}", x.cores),
+            format!("{:?}{}", x.pacing, if x.sched_fifo { ", FIFO" } else { "" }),
+            m.cycles.to_string(),
+            format!("{} ({})", m.deadline_misses, pct(m.miss_rate())),
+            m.late_starts.to_string(),
+            m.slipped_periods.to_string(),
+            us(m.wake_jitter.p99),
+            us(m.to_commands.p50),
+            us(m.to_commands.p99),
+            us(m.period_work.p50),
+            us(m.period_work.p99),
+            us(m.period_work.p99_9),
+            us(m.period_work.max),
+        ]);
+    }
+    let _ = write!(
+        o,
+        "\n## In-process real time\n\nThe closed loop in one thread (no IPC), as the in-process column above. Misses: commands ready at or after the deadline; late starts: the part of them whose period began late (what the bare timer counts); period work: from the period's start to the next state integrated.\n\n{}",
+        t.markdown()
+    );
+}
+
 /// With more than one round: each combination's miss rates over the rounds, their median, and
 /// the median of the same rounds' timer baselines.
 fn render_rounds(o: &mut String, r: &BenchReport) {
@@ -610,6 +747,8 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             "ratio of means",
             "loaded timer median",
             "ratio",
+            "in-process mean",
+            "ratio of means",
         ]
         .map(Column::markdown)
         .into(),
@@ -632,6 +771,7 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
         // The rounds are of equal length, so the means are the pooled rates.
         let (miss_mean, timer_mean) = (mean(&misses), mean(&timers));
         let loaded = median(&column(|y| y.loaded_timer_miss_rate));
+        let work_mean = mean(&column(|y| y.in_process_miss_rate));
         t.row([
             x.rate_hz.to_string(),
             format!("{:?}", x.topology),
@@ -646,6 +786,8 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
             format!("{:.2}", ratio(miss_mean, timer_mean)),
             pct(loaded),
             format!("{:.2}", ratio(miss, loaded)),
+            pct(work_mean),
+            format!("{:.2}", ratio(miss_mean, work_mean)),
         ]);
     }
     let _ = write!(
@@ -696,7 +838,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, run just before the session and just after it, for half its duration each, and pooled (the machine's episodes of late wake-ups come and go within seconds here, so a timer measured further away can miss the session's, or catch one of its own); where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same for the whole duration, once per round, with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them).\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, run just before the session and just after it, for half its duration each, and pooled (the machine's episodes of late wake-ups come and go within seconds here, so a timer measured further away can miss the session's, or catch one of its own); where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same for the whole duration, once per round, with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them). In-process: the closed loop in one thread, paced, pinned and scheduled as the timer is, for half the duration, once per round: the plant's sample, every joint's update and the integration in each period, with no IPC; ratio = stack / in-process. Where the in-process loop misses as often as the stack, the period's work (not the separate processes) is what exposes the loop to the machine's stalls.\n");
     let mut t = Table::new(
         [
             "round",
@@ -710,6 +852,8 @@ pub fn render_markdown(r: &BenchReport) -> String {
             "timer (misses before / after)",
             "ratio",
             "loaded timer",
+            "ratio",
+            "in-process",
             "ratio",
             "RTT p50",
             "p99",
@@ -738,6 +882,8 @@ pub fn render_markdown(r: &BenchReport) -> String {
             format!("{:.2}", x.miss_ratio_to_timer),
             pct(x.loaded_timer_miss_rate),
             format!("{:.2}", x.miss_ratio_to_loaded_timer),
+            pct(x.in_process_miss_rate),
+            format!("{:.2}", x.miss_ratio_to_in_process),
             us(x.round_trip.p50),
             us(x.round_trip.p99),
             us(x.round_trip.p99_9),
@@ -750,6 +896,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
+    render_in_process(&mut o, r);
     render_rounds(&mut o, r);
     let mut skipped: Vec<String> = Vec::new();
     for x in &r.realtime {
@@ -828,5 +975,42 @@ mod tests {
                 "{text}"
             );
         }
+    }
+
+    /// The in-process baseline runs every period of its half of the session in real time,
+    /// once per round and placement, and the bench's tables show it.
+    #[test]
+    fn the_in_process_baseline_runs_every_period_once_per_round() {
+        let cfg = session("mode = \"realtime\"\nrate_hz = 1000.0\nduration_s = 0.4\n");
+        let stop = AtomicBool::new(false);
+        let mut rows = Vec::new();
+        let rate = in_process_for(&mut rows, &cfg, 0, &stop).expect("runs");
+        assert_eq!(rows.len(), 1);
+        let m = &rows[0].measured;
+        assert_eq!(m.cycles, 200, "half of 0.4 s at 1 kHz");
+        assert_eq!(rate, m.miss_rate());
+        assert!(m.late_starts <= m.deadline_misses);
+        assert!(m.to_commands.p50 > 0 && m.to_commands.p50 <= m.period_work.p50);
+        // The same round asks again: measured once.
+        assert_eq!(
+            in_process_for(&mut rows, &cfg, 0, &stop).expect("cached"),
+            rate
+        );
+        assert_eq!(rows.len(), 1);
+        let report = BenchReport {
+            machine: "test".into(),
+            rt: false,
+            nice: 0,
+            duration_s: 0.4,
+            in_process_cycles_per_s: 0.0,
+            in_process_wall_s: 0.0,
+            lockstep: Vec::new(),
+            timer: Vec::new(),
+            realtime: Vec::new(),
+            in_process_realtime: rows,
+        };
+        let md = render_markdown(&report);
+        assert!(md.contains("## In-process real time"), "{md}");
+        assert!(md.contains("| 200 |"), "{md}");
     }
 }
