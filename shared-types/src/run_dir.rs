@@ -48,6 +48,10 @@ pub const CONTROLLER_COMPUTE_HIST: &str = "controller_compute.hist";
 pub const SUMMARY_FILE: &str = "summary.json";
 /// The markdown report.
 pub const REPORT_FILE: &str = "report.md";
+/// A bench's results (`supervisor bench`).
+pub const BENCH_FILE: &str = "bench.json";
+/// A bench's tables (markdown).
+pub const BENCH_REPORT_FILE: &str = "bench.md";
 /// A bench run's timer baseline session file.
 pub const TIMER_SESSION_FILE: &str = "timer.toml";
 

@@ -11,7 +11,7 @@ use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{CorePlacement, Handoff, Mode, PacingStrategy, Topology, WaitStrategy};
 use shared_types::latency::LatencySummary;
-use shared_types::run_dir::TimerBaseline;
+use shared_types::run_dir::{self, TimerBaseline};
 use shared_types::SessionConfig;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -453,8 +453,8 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         realtime,
         in_process_realtime: in_process,
     };
-    shared_types::files::write_json(&plan.dir.join("bench.json"), &report)?;
-    let md_path = plan.dir.join("bench.md");
+    shared_types::files::write_json(&plan.dir.join(run_dir::BENCH_FILE), &report)?;
+    let md_path = plan.dir.join(run_dir::BENCH_REPORT_FILE);
     std::fs::write(&md_path, render_markdown(&report)).map_err(io_err(&md_path))?;
     Ok(report)
 }
@@ -795,6 +795,13 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
         "\n## Over the rounds\n\nMean: every round's cycles pooled. Where a round misses a few cycles, the ratio of means is the steadier one: a round in which the timer missed 0 or 1 decides the ratio of medians.\n\n{}",
         t.markdown()
     );
+}
+
+/// A finished bench's tables again, rendered by this build from the bench's `bench.json`
+/// (so a bench of an earlier build shows the columns it measured in today's layout).
+pub fn report_again(dir: &Path) -> Result<String, run_dir::ResultError> {
+    let report: BenchReport = run_dir::read_result(&dir.join(run_dir::BENCH_FILE))?;
+    Ok(render_markdown(&report))
 }
 
 /// The tables as markdown (also what the terminal shows).

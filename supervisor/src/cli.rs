@@ -33,9 +33,10 @@ pub struct Cli {
 pub enum Command {
     /// Run a control session across plant and controller processes.
     Run(RunArgs),
-    /// Print a finished run's report again (its report.md).
+    /// Print a finished run's report again (its report.md), or a bench's tables from its
+    /// bench.json.
     Report {
-        /// Run directory (holds summary.json and report.md).
+        /// Run directory (holds summary.json and report.md), or a bench's `--out`.
         run_dir: PathBuf,
     },
     /// Run the paper's three simulations and compare every figure it quotes with ours.

@@ -2,7 +2,7 @@
 
 use clap::Parser;
 use shared_types::console::print_then;
-use shared_types::run_dir::{REPORT_FILE, RUN_FILE};
+use shared_types::run_dir::{BENCH_FILE, REPORT_FILE, RUN_FILE};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -25,6 +25,15 @@ fn main() -> ExitCode {
     };
     match cli.command.unwrap_or(Command::Run(cli.run)) {
         Command::Run(args) => run(&args),
+        Command::Report { run_dir } if run_dir.join(BENCH_FILE).is_file() => {
+            match supervisor::bench::report_again(&run_dir) {
+                Ok(text) => print_then("supervisor", &text, ExitCode::SUCCESS),
+                Err(e) => {
+                    shared_types::errln!("supervisor: {e}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Report { run_dir } => {
             let path = run_dir.join(REPORT_FILE);
             match shared_types::input::read_text(&path, RUN_FILE) {

@@ -2,6 +2,7 @@
 //! for what the report must hold (never for how fast anything was).
 
 use serde_json::Value;
+use shared_types::run_dir::{BENCH_FILE, BENCH_REPORT_FILE};
 use stack_tests::*;
 
 #[test]
@@ -26,7 +27,7 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
     ]);
     assert_exit(&out, 0);
     let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("bench.json")).expect("bench.json"))
+        serde_json::from_str(&std::fs::read_to_string(dir.join(BENCH_FILE)).expect("bench.json"))
             .expect("json");
     // Lockstep: the shared placement runs event waits only, both topologies, 50,000 cycles.
     let lockstep = r["lockstep"].as_array().expect("lockstep");
@@ -107,9 +108,35 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
             "{x}"
         );
     }
-    let md = std::fs::read_to_string(dir.join("bench.md")).expect("bench.md");
+    // The closed loop in one process in real time: once per round, as the timer is placed
+    // (both topologies share it), for half the duration; every session's row quotes it.
+    let in_process = r["in_process_realtime"].as_array().expect("in-process");
+    assert_eq!(in_process.len(), 2, "{in_process:?}");
+    for (round, p) in in_process.iter().enumerate() {
+        assert_eq!(p["round"].as_u64(), Some(round as u64), "{p}");
+        assert_eq!(
+            (&p["cores"], &p["pacing"]),
+            (&"shared".into(), &"spin".into())
+        );
+        let m = &p["measured"];
+        assert_eq!(m["cycles"].as_u64(), Some(50), "{p}");
+        assert_eq!(m["period_work"]["count"].as_u64(), Some(50), "{p}");
+        let rate = m["deadline_misses"].as_f64().expect("misses") / 50.0;
+        for x in rt
+            .iter()
+            .filter(|x| x["round"] == round && x["skipped"].is_null())
+        {
+            assert_eq!(x["in_process_miss_rate"].as_f64(), Some(rate), "{x}");
+        }
+    }
+    let md = std::fs::read_to_string(dir.join(BENCH_REPORT_FILE)).expect("bench.md");
     assert!(md.contains("## Over the rounds"), "{md}");
+    assert!(md.contains("## In-process real time"), "{md}");
     assert!(md.contains("Not run"), "{md}");
+    // `supervisor report` renders the same tables again from bench.json.
+    let again = supervisor(&["report", &out_dir]);
+    assert_exit(&again, 0);
+    assert_eq!(String::from_utf8_lossy(&again.stdout).trim(), md.trim());
     let after = iceoryx2_resources();
     let new: Vec<_> = after.difference(&before).collect();
     assert!(new.is_empty(), "iceoryx2 resources left behind: {new:?}");
