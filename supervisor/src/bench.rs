@@ -523,9 +523,9 @@ fn in_process_for(
         return Ok(row.measured.miss_rate());
     }
     shared_types::errln!(
-        "bench: in-process real time at {} Hz ({pacing:?}{}) ...",
+        "bench: in-process real time at {} Hz ({}) ...",
         cfg.rate_hz,
-        if fifo { ", FIFO" } else { "" }
+        pacing_cell(pacing, fifo)
     );
     let measured = std::thread::scope(|s| {
         s.spawn(|| run_in_process_realtime(&cfg, stop))
@@ -668,6 +668,11 @@ fn timer_cell(r: &BenchReport, x: &RealtimeRow) -> String {
     }
 }
 
+/// How a loop waited, and whether at SCHED_FIFO.
+fn pacing_cell(pacing: PacingStrategy, sched_fifo: bool) -> String {
+    format!("{pacing:?}{}", if sched_fifo { ", FIFO" } else { "" })
+}
+
 fn pct(x: f64) -> String {
     format!("{:.3} %", x * 100.0)
 }
@@ -704,7 +709,7 @@ fn render_in_process(o: &mut String, r: &BenchReport) {
             (x.round + 1).to_string(),
             x.rate_hz.to_string(),
             format!("{:?}", x.cores),
-            format!("{:?}{}", x.pacing, if x.sched_fifo { ", FIFO" } else { "" }),
+            pacing_cell(x.pacing, x.sched_fifo),
             m.cycles.to_string(),
             format!("{} ({})", m.deadline_misses, pct(m.miss_rate())),
             m.late_starts.to_string(),
@@ -882,7 +887,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             format!("{:?}", x.topology),
             format!("{:?}", x.wait),
             format!("{:?}", x.cores),
-            format!("{:?}{}", x.pacing, if x.sched_fifo { ", FIFO" } else { "" }),
+            pacing_cell(x.pacing, x.sched_fifo),
             pct(x.miss_rate),
             pct(x.plant_late_rate),
             timer_cell(r, x),
