@@ -51,6 +51,10 @@ enum Command {
         /// Lockstep: seconds to wait for a command before failing.
         #[arg(long, default_value_t = 10.0)]
         command_timeout_s: f64,
+        /// Start the cycles only once the supervisor subscribes to the samples: it times the
+        /// session's kill faults by them.
+        #[arg(long)]
+        await_supervisor: bool,
         /// A lockstep replay: the recorded run's timing.csv, imposed cycle by cycle.
         #[arg(long)]
         replay_timing: Option<PathBuf>,
@@ -171,6 +175,7 @@ fn main() -> ExitCode {
             out,
             handshake_timeout_s,
             command_timeout_s,
+            await_supervisor,
             replay_timing,
             playback_trace,
         } => {
@@ -194,8 +199,11 @@ fn main() -> ExitCode {
                 &cfg,
                 &session,
                 &out,
-                handshake_timeout_s,
-                command_timeout_s,
+                Waits {
+                    handshake_s: handshake_timeout_s,
+                    command_s: command_timeout_s,
+                    await_supervisor,
+                },
                 replay.as_deref(),
                 playback,
             )
@@ -253,12 +261,22 @@ fn load_states(path: &std::path::Path) -> Result<Vec<plant_proc::plant::State>, 
         })
 }
 
+/// What the plant waits for: its controllers (and the supervisor, when it follows), then each
+/// lockstep command.
+struct Waits {
+    /// Seconds for every controller to connect.
+    handshake_s: f64,
+    /// Lockstep: seconds for a command.
+    command_s: f64,
+    /// Whether the supervisor's subscription to the samples must exist before the cycles.
+    await_supervisor: bool,
+}
+
 fn run_plant(
     cfg: &SessionConfig,
     session_id: &str,
     out: &std::path::Path,
-    hs_s: f64,
-    cmd_s: f64,
+    waits: Waits,
     replay: Option<&[shared_types::timing::CycleTiming]>,
     playback: Option<Vec<plant_proc::plant::State>>,
 ) -> ExitCode {
@@ -291,7 +309,7 @@ fn run_plant(
             return ExitCode::FAILURE;
         }
     };
-    let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(cmd_s));
+    let pacing = Pacing::from_config(cfg, Duration::from_secs_f64(waits.command_s));
     let trace = std::fs::create_dir_all(out)
         .map_err(WriteError::at(out))
         .and_then(|_| {
@@ -306,8 +324,15 @@ fn run_plant(
     };
     let mut responder = Responder::new(cfg.link.remote_mask());
     let mut refused = 0;
-    let hs = Duration::from_secs_f64(hs_s);
-    let (report, error) = match handshake(&ports, &mut responder, hs, &stop, &mut refused) {
+    let hs = Duration::from_secs_f64(waits.handshake_s);
+    let (report, error) = match handshake(
+        &ports,
+        &mut responder,
+        hs,
+        waits.await_supervisor,
+        &stop,
+        &mut refused,
+    ) {
         Ok(_) => {
             let (report, outcome) = run(
                 &mut session,

@@ -45,6 +45,12 @@ pub enum PlantLoopError {
         /// How long the plant waited (s).
         timeout_s: f64,
     },
+    /// The supervisor, which times the kill faults by the samples, never subscribed to them.
+    #[error("the supervisor did not subscribe to the samples within {timeout_s} s (it times the session's kill faults by them)")]
+    SupervisorAbsent {
+        /// How long the plant waited (s).
+        timeout_s: f64,
+    },
     /// In lockstep a joint's command did not come at all.
     #[error("no command from joints {missing:?} for cycle {cycle} within {timeout_s} s (controller dead or stalled)")]
     CommandTimeout {
@@ -173,7 +179,7 @@ pub struct PlantPorts {
     resume: Publisher<ipc::Service, JointResume, ()>,
     loans: Cell<u64>,
     _resume: services::ResumeService,
-    _state: services::StateService,
+    state: services::StateService,
     command: services::CommandService,
     _state_event: services::EventService,
     _command_event: services::EventService,
@@ -214,7 +220,7 @@ impl PlantPorts {
             commands: EventWait::new(&command_event)?,
             publisher: services::publisher(&state)?,
             notifier: services::notifier(&state_event)?,
-            _state: state,
+            state,
             command,
             _state_event: state_event,
             _command_event: command_event,
@@ -245,6 +251,27 @@ impl PlantPorts {
             .send_copy(msg)
             .map(|_| ())
             .map_err(|e| TransportError::new("send resume", e))
+    }
+
+    /// Whether this process's parent (the supervisor) subscribes to the samples, by
+    /// iceoryx2's own registry of the service.
+    fn parent_subscribed(&self) -> bool {
+        let parent = std::os::unix::process::parent_id();
+        let mut found = false;
+        self.state.dynamic_config().list_subscribers(|s| {
+            found = s
+                .node_id
+                .pid::<ipc::Service>()
+                .ok()
+                .map(|p| p.value() as u32)
+                == Some(parent);
+            if found {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        found
     }
 
     /// The process id of the node that owns command publisher `id`, from iceoryx2's own
@@ -454,18 +481,23 @@ enum Bind {
 /// then, so no sample is lost); returns early, false, on a stop request. Only a trusted
 /// controller's handshake counts, so a spoofed Ready cannot start the plant before the real
 /// controllers subscribe. A Rejoin (a controller restarted before the first cycle) is
-/// answered in the cycles, where it repeats.
+/// answered in the cycles, where it repeats. With `await_supervisor` it also waits for the
+/// supervisor's subscription to the samples: the supervisor injects the kill faults when the
+/// samples reach their time, and a lockstep session can reach it before a late subscriber
+/// sees a single sample (a replay then waits forever for the kill's successor).
 pub fn handshake(
     ports: &PlantPorts,
     responder: &mut Responder,
     timeout: Duration,
+    await_supervisor: bool,
     stop: &AtomicBool,
     refused: &mut u64,
 ) -> Result<bool, PlantLoopError> {
     let all = (1u32 << JOINTS) - 1;
     let mut ready = 0u32;
     let start = monotonic_ns();
-    while ready != all {
+    let followed = || !await_supervisor || ports.parent_subscribed();
+    while ready != all || !followed() {
         if stop.load(Ordering::Relaxed) {
             return Ok(false);
         }
@@ -486,13 +518,18 @@ pub fn handshake(
                 Bind::Refused => *refused += 1,
             }
         }
-        if ready == all {
+        if ready == all && followed() {
             break;
         }
         if monotonic_ns() - start > timeout.as_nanos() as u64 {
-            return Err(PlantLoopError::Handshake {
-                missing: missing_joints(ready, all),
-                timeout_s: timeout.as_secs_f64(),
+            let timeout_s = timeout.as_secs_f64();
+            return Err(if ready == all {
+                PlantLoopError::SupervisorAbsent { timeout_s }
+            } else {
+                PlantLoopError::Handshake {
+                    missing: missing_joints(ready, all),
+                    timeout_s,
+                }
             });
         }
         ports

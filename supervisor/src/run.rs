@@ -401,6 +401,7 @@ pub fn run_session_replaying(
         replay_timing: replaying.timing.map(Path::to_path_buf),
         playback_trace: replaying.playback_trace.map(Path::to_path_buf),
         join_timeout_s: (!cfg.link.remote_joints.is_empty()).then_some(cfg.link.join_timeout_s),
+        times_kills: times_kills(cfg),
     };
 
     // The supervisor's own wake-ups stay off the core the session shares.
@@ -584,6 +585,9 @@ struct Launcher {
     playback_trace: Option<PathBuf>,
     /// How long the plant waits for remote joints to join, when there are any (s).
     join_timeout_s: Option<f64>,
+    /// Whether the supervisor times kill faults by the samples, so that the plant must not
+    /// start its cycles before the supervisor subscribes.
+    times_kills: bool,
 }
 
 impl Launcher {
@@ -608,6 +612,9 @@ impl Launcher {
         if let Some(s) = self.join_timeout_s {
             args.push("--handshake-timeout-s".into());
             args.push(s.to_string());
+        }
+        if self.times_kills {
+            args.push("--await-supervisor".into());
         }
         launch::spawn(
             "plant",
@@ -638,6 +645,14 @@ fn controller_label(joints: &[usize]) -> String {
     )
 }
 
+/// Whether the session has kill faults, which the supervisor injects when the samples it
+/// follows reach their time.
+fn times_kills(cfg: &SessionConfig) -> bool {
+    cfg.faults
+        .iter()
+        .any(|f| matches!(f, FaultConfig::KillController { .. }))
+}
+
 /// Watches the children until the plant ends: injects process faults, restarts dead
 /// controllers (a bounded number of times); returns what went wrong, if anything.
 fn watch(
@@ -649,11 +664,12 @@ fn watch(
     progress: bool,
     stop: &AtomicBool,
 ) -> Option<Failure> {
-    let needs_time = cfg
-        .faults
-        .iter()
-        .any(|f| matches!(f, FaultConfig::KillController { .. }));
-    let mut view = ProgressView::new(&launcher.session, cfg, progress, progress || needs_time);
+    let mut view = ProgressView::new(
+        &launcher.session,
+        cfg,
+        progress,
+        progress || launcher.times_kills,
+    );
     let mut kills: Vec<(usize, f64)> = cfg
         .faults
         .iter()

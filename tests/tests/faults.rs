@@ -406,6 +406,100 @@ fn plant_rejects_bad_commands_from_a_rogue_publisher() {
     assert_undisturbed(&s, &reference);
 }
 
+/// A plant told to await the supervisor (as the supervisor tells it when it times kill faults
+/// by the samples) starts its cycles only once its parent, here this test, subscribes to them,
+/// and without that subscription says so and ends. Otherwise a lockstep session can reach a
+/// kill's time before a late subscriber sees one sample: the kill never lands, and a replay
+/// waits for the kill's successor until its command timeout (seen once in CI).
+#[test]
+fn a_plant_that_awaits_the_supervisor_starts_only_once_it_follows_the_samples() {
+    use shared_types::messages::SAMPLE_FINAL;
+    use std::process::{Command, Stdio};
+    let _g = ipc_lock();
+    let dir = scratch_dir("await");
+    let cfg = dir.join("session.toml");
+    std::fs::write(&cfg, "duration_s = 0.04\n").expect("write session file");
+    for follow in [true, false] {
+        let session = format!("await{}x{}", std::process::id(), follow as u8);
+        let out = dir.join(format!("run-{follow}"));
+        let plant = Command::new(bin("plant-proc"))
+            .args(["run", "--session", &session, "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(["--await-supervisor", "--handshake-timeout-s", "3"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start plant");
+        let mut controllers: Vec<_> = (1..=3)
+            .map(|j| {
+                Command::new(bin("controller-proc"))
+                    .args(["--session", &session, "--config"])
+                    .arg(&cfg)
+                    .args(["--joint", &j.to_string(), "--out"])
+                    .arg(&out)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .spawn()
+                    .expect("start controller")
+            })
+            .collect();
+        // Long enough for every controller to connect: the 40 cycles would be over by then.
+        std::thread::sleep(Duration::from_secs(1));
+        if follow {
+            let node = services::create_node("await-test").expect("node");
+            let names = ServiceNames::new(&session);
+            let state = services::state_service(&node, &names, Role::Open(Duration::from_secs(5)))
+                .expect("open the state service");
+            let sub = services::subscriber_with_buffer(&state, services::state_buffer(1000.0))
+                .expect("subscriber");
+            let mut cycles = Vec::new();
+            let until = Instant::now() + Duration::from_secs(20);
+            while cycles
+                .last()
+                .is_none_or(|(_, flags)| flags & SAMPLE_FINAL == 0)
+            {
+                assert!(
+                    Instant::now() < until,
+                    "no final sample in 20 s: {cycles:?}"
+                );
+                match sub.receive().expect("receive") {
+                    Some(s) => cycles.push((s.cycle, s.flags)),
+                    None => std::thread::sleep(Duration::from_millis(1)),
+                }
+            }
+            let got: Vec<u64> = cycles.iter().map(|(k, _)| *k).collect();
+            assert_eq!(
+                got,
+                (0..=40).collect::<Vec<u64>>(),
+                "the samples a late subscriber saw"
+            );
+            let done = plant.wait_with_output().expect("wait for the plant");
+            assert!(
+                done.status.success(),
+                "{}",
+                String::from_utf8_lossy(&done.stderr)
+            );
+            for c in controllers.iter_mut() {
+                assert!(c.wait().expect("wait for a controller").success());
+            }
+        } else {
+            let done = plant.wait_with_output().expect("wait for the plant");
+            let stderr = String::from_utf8_lossy(&done.stderr);
+            assert_eq!(done.status.code(), Some(1), "{stderr}");
+            assert!(
+                stderr.contains("the supervisor did not subscribe to the samples within 3 s"),
+                "{stderr}"
+            );
+            for c in controllers.iter_mut() {
+                assert_eq!(unsafe { libc::kill(c.id() as i32, libc::SIGTERM) }, 0);
+                c.wait().expect("wait for a controller");
+            }
+        }
+    }
+}
+
 /// F4: after a 0.3 s outage at 1 kHz the whole arm tracks again, deterministically. The
 /// outage is imposed by a replay: a lockstep recording whose timing says joint 2's controller
 /// computed none of 300 samples, held by the plant meanwhile, as a real-time stall records
