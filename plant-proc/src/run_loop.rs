@@ -496,8 +496,7 @@ pub fn handshake(
     let all = (1u32 << JOINTS) - 1;
     let mut ready = 0u32;
     let start = monotonic_ns();
-    let followed = || !await_supervisor || ports.parent_subscribed();
-    while ready != all || !followed() {
+    loop {
         if stop.load(Ordering::Relaxed) {
             return Ok(false);
         }
@@ -518,7 +517,7 @@ pub fn handshake(
                 Bind::Refused => *refused += 1,
             }
         }
-        if ready == all && followed() {
+        if ready == all && (!await_supervisor || ports.parent_subscribed()) {
             break;
         }
         if monotonic_ns() - start > timeout.as_nanos() as u64 {

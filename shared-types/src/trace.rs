@@ -43,6 +43,16 @@ pub fn whole_rows_end(file: &std::fs::File) -> std::io::Result<Option<u64>> {
         .map(|i| len - window + i as u64 + 1))
 }
 
+/// Limits `file` to its whole rows ([`whole_rows_end`]), never past the limit it already has;
+/// returns whether a cut row was left out.
+pub fn limit_to_whole_rows(file: &mut std::io::Take<std::fs::File>) -> std::io::Result<bool> {
+    let end = whole_rows_end(file.get_ref())?;
+    if let Some(end) = end {
+        file.set_limit(end.min(file.limit()));
+    }
+    Ok(end.is_some())
+}
+
 /// One sample k of the trace: t_k, and per joint the state, the command and the estimates.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct TraceRecord {

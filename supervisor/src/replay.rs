@@ -444,9 +444,9 @@ fn compare_traces(
             path: p.to_path_buf(),
             source: csv::Error::from(e),
         };
-        let file = std::fs::File::open(p).map_err(err)?;
-        let end = shared_types::trace::whole_rows_end(&file).map_err(err)?;
-        Ok(csv::Reader::from_reader(file.take(end.unwrap_or(u64::MAX))))
+        let mut file = std::fs::File::open(p).map_err(err)?.take(u64::MAX);
+        shared_types::trace::limit_to_whole_rows(&mut file).map_err(err)?;
+        Ok(csv::Reader::from_reader(file))
     };
     let (mut a, mut b) = (open(recorded)?, open(replayed)?);
     let header = |r: &mut csv::Reader<std::io::Take<std::fs::File>>, p: &Path| {

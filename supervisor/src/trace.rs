@@ -8,7 +8,7 @@
 
 use shared_types::config::MAX_CYCLES;
 use shared_types::input::{open_regular, FileCap, ReadError};
-use shared_types::trace::{whole_rows_end, MAX_ROW_BYTES};
+use shared_types::trace::{limit_to_whole_rows, MAX_ROW_BYTES};
 use std::path::{Path, PathBuf};
 
 /// A trace: the header and the MAX_CYCLES + 1 samples of the longest session.
@@ -114,18 +114,13 @@ impl Trace {
             path: path.to_path_buf(),
             source: csv::Error::from(e),
         };
-        let cut_row = match whole_rows_end(file.get_ref()).map_err(io_err)? {
-            Some(end) => {
-                // Never past the cap the file was opened with.
-                file.set_limit(end.min(file.limit()));
-                shared_types::errln!(
-                    "{}: its last row was cut short (the plant was killed while writing it) and is left out",
-                    path.display()
-                );
-                true
-            }
-            None => false,
-        };
+        let cut_row = limit_to_whole_rows(&mut file).map_err(io_err)?;
+        if cut_row {
+            shared_types::errln!(
+                "{}: its last row was cut short (the plant was killed while writing it) and is left out",
+                path.display()
+            );
+        }
         // Blank lines are no records to the csv reader; row lengths are checked here, to say
         // which row is ragged.
         let mut records = csv::ReaderBuilder::new()

@@ -125,7 +125,8 @@ fn fifo_by_default_at_1_khz_clocked_under_rt_at_10_khz_and_refused_under_no_rt()
         // A stalled and a killed controller: each side looks in steps while its peer is
         // silent, the restarted controller finds the plant's schedule again, and every joint
         // tracks once more before the end. The 1.7 s after the kill leave room for a restart
-        // on a busy host: one took 480 ms here, and 0.7 s were then too few to track again.
+        // on a busy host: in one CI run joint 3's watchdog cleared 473 ms after the kill, and
+        // 0.7 s were then too few to track again.
         let (s, _) = run(
             "rt-10khz-faults",
             &[
