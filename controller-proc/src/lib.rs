@@ -54,7 +54,6 @@ pub enum Estimator {
     None,
 }
 
-/// One joint's decentralised controller: desired trajectory, voltage law and estimator.
 /// A recovery reference after an outage: the joint re-enters the desired trajectory from
 /// where it is, instead of being thrown at it.
 ///
@@ -106,6 +105,7 @@ impl Reentry {
     }
 }
 
+/// One joint's decentralised controller: desired trajectory, voltage law and estimator.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JointController {
     /// 0-based joint index.
@@ -118,18 +118,10 @@ pub struct JointController {
     pub estimator: Estimator,
     /// The recovery reference in force after an outage, if any.
     pub reentry: Option<Reentry>,
-    /// Re-entry time (s) when sustained saturation (a limit cycle) starts a re-entry too;
-    /// `None` runs the paper's law alone.
-    pub limit_cycle_reentry_s: Option<f64>,
+    /// The limit-cycle breaker; `None` runs the paper's law alone.
+    pub limit_cycle: Option<LimitCycleBreaker>,
     /// Saturation of the last 64 commands, newest in bit 0.
     pub recent_saturation: u64,
-    /// Re-entries started by sustained saturation.
-    pub limit_cycle_reentries: u64,
-    /// Adaptive parameters at the last two 64-sample marks with no saturation in the 64
-    /// commands before them (older, newer): what a limit-cycle re-entry restores. The older
-    /// one, because the adaptation is already pumping the parameters apart in the samples
-    /// before the first saturation.
-    pub tracking_parameters: ([f64; RULES], [f64; RULES]),
     /// Updates since the start, for the 64-sample marks.
     pub updates: u64,
     /// The NAFC's shape during recovery; `None` for other controllers or when turned off.
@@ -141,9 +133,98 @@ pub struct JointController {
 /// since the last mark" is that one word at zero.
 pub const MARK_SAMPLES: u64 = u64::BITS as u64;
 
-/// Saturated commands among the last 64 that mark a limit cycle: a tracking NAFC saturates
-/// on none (the clean runs here: 0 of 5000), the +/-40 V limit cycle on about half.
+/// Saturated commands among the last 64 that make a saturating window: a tracking NAFC
+/// saturates on none (the clean runs here: 0 of 5000), the +/-40 V limit cycle on about half.
 pub const LIMIT_CYCLE_SATURATED: u32 = 16;
+
+/// How long saturating windows must follow each other before they are a limit cycle (s). A
+/// start transient from q0 = 0 at 10 kHz saturates in two windows (13 ms) and decays; the
+/// paper's law's limit cycles at 1-5 kHz saturate in every window for seconds. 0.2 s is also
+/// 1 % of a 5 s run's samples at 25 % saturation, so it fires in no run the campaign's
+/// verdict calls tracking.
+pub const LIMIT_CYCLE_PERSIST_S: f64 = 0.2;
+
+/// A saturating span whose latest window's peak |e| has fallen below this share of the
+/// span's largest is a transient that decays, not a limit cycle.
+pub const LIMIT_CYCLE_UNDECAYED: f64 = 0.5;
+
+/// Tells a sustained limit cycle at +/-u_max (saturation in every window, |e| not decaying)
+/// from a start transient (saturation that decays), and breaks only the former: the
+/// parameters go back to the mean of the last ones that tracked and the joint re-enters the
+/// trajectory from where it is, with its adaptation frozen. It acts at the 64-sample marks
+/// only, so until it fires the commands are the paper's law to the bit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LimitCycleBreaker {
+    /// Re-entry time after a break (s).
+    pub reentry_s: f64,
+    /// Consecutive saturating windows that make [`LIMIT_CYCLE_PERSIST_S`] at this rate.
+    windows_needed: u32,
+    /// Peak |e| in the window under way (rad).
+    window_peak_error_rad: f64,
+    /// Saturating windows in a row so far.
+    saturating_windows: u32,
+    /// Largest window peak |e| of that span (rad).
+    span_peak_error_rad: f64,
+    /// Adaptive parameters at the last two marks with no saturation in the 64 commands
+    /// before them (older, newer): what a break restores. The older one, because the
+    /// adaptation is already pumping the parameters apart in the samples before the first
+    /// saturation.
+    tracking_parameters: ([f64; RULES], [f64; RULES]),
+    /// Breaks so far.
+    pub reentries: u64,
+}
+
+impl LimitCycleBreaker {
+    /// A breaker for a controller sampling at `rate_hz`, re-entering over `reentry_s`.
+    pub fn new(reentry_s: f64, rate_hz: f64) -> Self {
+        let windows = (LIMIT_CYCLE_PERSIST_S * rate_hz / MARK_SAMPLES as f64).ceil();
+        Self {
+            reentry_s,
+            windows_needed: (windows as u32).max(1),
+            window_peak_error_rad: 0.0,
+            saturating_windows: 0,
+            span_peak_error_rad: 0.0,
+            tracking_parameters: ([0.0; RULES], [0.0; RULES]),
+            reentries: 0,
+        }
+    }
+
+    /// Follows one sample's tracking error (rad).
+    #[inline]
+    pub fn observe(&mut self, e_rad: f64) {
+        self.window_peak_error_rad = self.window_peak_error_rad.max(e_rad.abs());
+    }
+
+    /// Closes a window at a mark, given the saturation of its 64 commands and the adaptive
+    /// parameters now; returns the parameters to restore when the window completes a
+    /// sustained limit cycle.
+    #[inline]
+    pub fn mark(&mut self, saturation: u64, params: &[f64; RULES]) -> Option<[f64; RULES]> {
+        let peak = std::mem::take(&mut self.window_peak_error_rad);
+        if saturation == 0 {
+            self.tracking_parameters = (self.tracking_parameters.1, *params);
+        }
+        if saturation.count_ones() < LIMIT_CYCLE_SATURATED {
+            self.saturating_windows = 0;
+            self.span_peak_error_rad = 0.0;
+            return None;
+        }
+        self.saturating_windows += 1;
+        self.span_peak_error_rad = self.span_peak_error_rad.max(peak);
+        let sustained = self.saturating_windows >= self.windows_needed
+            && peak >= LIMIT_CYCLE_UNDECAYED * self.span_peak_error_rad;
+        if !sustained {
+            return None;
+        }
+        self.saturating_windows = 0;
+        self.span_peak_error_rad = 0.0;
+        self.reentries += 1;
+        // Every rule gets the mean of the last parameters that tracked: F^ then no longer
+        // switches with the sign of edot, which is what drives the cycle.
+        let mean = self.tracking_parameters.0.iter().sum::<f64>() / RULES as f64;
+        Some([mean; RULES])
+    }
+}
 
 impl JointController {
     /// The controller the session configures for `joint` (0-based).
@@ -172,11 +253,9 @@ impl JointController {
             law: VoltageLaw { nominal, kp: c.kp },
             estimator,
             reentry: None,
-            limit_cycle_reentry_s: (c.limit_cycle_reentry && c.reentry_s > 0.0)
-                .then_some(c.reentry_s),
+            limit_cycle: (c.limit_cycle_reentry && c.reentry_s > 0.0)
+                .then(|| LimitCycleBreaker::new(c.reentry_s, cfg.rate_hz)),
             recent_saturation: 0,
-            limit_cycle_reentries: 0,
-            tracking_parameters: ([0.0; RULES], [0.0; RULES]),
             updates: 0,
             shape_guard: (c.shape_guard && c.kind == ControllerKind::Nafc)
                 .then(ShapeGuard::default),
@@ -223,22 +302,21 @@ impl JointController {
                 g.project(&mut n.params);
             }
         }
-        if let Some(d) = self.limit_cycle_reentry_s {
-            if self.updates.is_multiple_of(MARK_SAMPLES) && self.recent_saturation == 0 {
-                self.tracking_parameters = (self.tracking_parameters.1, self.adaptive_parameters());
-            }
-            if self.recent_saturation.count_ones() >= LIMIT_CYCLE_SATURATED {
-                // Caught in the limit cycle: the parameters it pumped apart go back to the
-                // last ones that tracked, and the joint starts again from where it is, in
-                // the small-error regime where the law tracks.
-                // Every rule gets the mean of the last parameters that tracked: F^ then no
-                // longer switches with the sign of edot, which is what drives the cycle.
-                let good = self.tracking_parameters.0;
-                let mean = good.iter().sum::<f64>() / RULES as f64;
-                self.restore_adaptive_parameters(&[mean; RULES]);
-                self.begin_reentry(s, d, false);
-                self.recent_saturation = 0;
-                self.limit_cycle_reentries += 1;
+        if let Some(b) = &mut self.limit_cycle {
+            b.observe(err.e);
+            if self.updates.is_multiple_of(MARK_SAMPLES) {
+                let params = match &self.estimator {
+                    Estimator::Nafc(n) => n.params,
+                    _ => [0.0; RULES],
+                };
+                if let Some(good) = b.mark(self.recent_saturation, &params) {
+                    // Caught in a limit cycle: the joint starts again from where it is, in the
+                    // small-error regime where the law tracks.
+                    let reentry_s = b.reentry_s;
+                    self.restore_adaptive_parameters(&good);
+                    self.begin_reentry(s, reentry_s, false);
+                    self.recent_saturation = 0;
+                }
             }
         }
         JointOutput {
@@ -249,8 +327,6 @@ impl JointController {
         }
     }
 
-    /// The NAFC's adaptive parameters p^ (V), zeros for other controllers; sent with every
-    /// command so a restarted controller can resume.
     /// The reference the law tracks at sample time `t`: q_d, or q_d - delta during a
     /// re-entry.
     #[inline]
@@ -286,6 +362,8 @@ impl JointController {
         });
     }
 
+    /// The NAFC's adaptive parameters p^ (V), zeros for other controllers; sent with every
+    /// command so a restarted controller can resume.
     pub fn adaptive_parameters(&self) -> [f64; RULES] {
         match &self.estimator {
             Estimator::Nafc(n) => n.params,
@@ -293,7 +371,6 @@ impl JointController {
         }
     }
 
-    /// Resumes a NAFC from parameters published by a predecessor; ignored by other controllers.
     /// Takes over the parameters a predecessor learned; returns false, keeping its own, when
     /// any is non-finite (a record the plant should never have kept).
     pub fn restore_adaptive_parameters(&mut self, params: &[f64; RULES]) -> bool {
@@ -411,6 +488,30 @@ mod tests {
             let numeric = (r.offset(t + h).0 - r.offset(t - h).0) / (2.0 * h);
             assert!((numeric - r.offset(t).1).abs() < 1e-6, "t = {t}");
         }
+    }
+
+    #[test]
+    fn the_breaker_fires_on_sustained_saturation_only_and_not_on_a_decaying_transient() {
+        // 1 kHz: 0.2 s of saturating windows is 4 windows of 64 samples.
+        let mut b = LimitCycleBreaker::new(0.2, 1000.0);
+        let half = u64::MAX >> 32;
+        let p = [0.5; RULES];
+        // A transient: saturating windows whose peak |e| halves each window.
+        for w in 0..8 {
+            b.observe(1e-3 / f64::powi(2.0, w));
+            assert_eq!(b.mark(half, &p), None, "window {w}");
+        }
+        // A window under 16 of 64 ends a span; then one that does not decay: the fourth
+        // saturating window breaks it, with the mean of the last tracking parameters.
+        b.observe(1e-3);
+        assert_eq!(b.mark(0xF, &p), None);
+        for w in 0..3 {
+            b.observe(1e-3);
+            assert_eq!(b.mark(half, &p), None, "window {w}");
+        }
+        b.observe(9e-4);
+        assert_eq!(b.mark(half, &p), Some([0.0; RULES]));
+        assert_eq!(b.reentries, 1);
     }
 
     #[test]

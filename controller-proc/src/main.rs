@@ -141,7 +141,10 @@ fn main() -> ExitCode {
         stalled: report.stalled,
         stalls: report.stalls,
         reentries: report.reentries,
-        limit_cycle_reentries: controllers.iter().map(|c| c.limit_cycle_reentries).sum(),
+        limit_cycle_reentries: controllers
+            .iter()
+            .filter_map(|c| c.limit_cycle.map(|b| b.reentries))
+            .sum(),
         shape_projections: controllers
             .iter()
             .filter_map(|c| c.shape_guard.map(|g| g.projections))

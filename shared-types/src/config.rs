@@ -425,8 +425,9 @@ pub struct ControllerConfig {
     /// controller answered), the time over which its joints re-enter the desired trajectory
     /// from where they are (s); 0 turns re-entry off.
     pub reentry_s: f64,
-    /// Whether sustained saturation (16 of the last 64 commands at +/-u_max: a limit cycle)
-    /// also starts a re-entry; off, the paper's law runs alone (as `compare` does).
+    /// Whether a sustained limit cycle (16 of each 64 commands at +/-u_max for 0.2 s, |e| not
+    /// decaying) also starts a re-entry; a start transient does not. Off, the paper's law
+    /// runs alone (as `compare` does).
     pub limit_cycle_reentry: bool,
     /// Whether, while the plant flags recovery from an outage, the NAFC keeps the shape of F^
     /// over edot that it last learned while tracking (within half of it); off, the paper's

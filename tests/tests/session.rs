@@ -135,6 +135,50 @@ fn lockstep_default_session_reproduces_in_process_and_reference_figures() {
     assert_nothing_left(&before, &s);
 }
 
+/// The default session from q0 = 0 at 10 kHz is the paper's law to the bit, through the real
+/// processes: its saturated start transient (50 commands on joint 2 in the first 30 ms) is not
+/// a limit cycle, and the breaker that fired on it 13 times leaves it alone.
+#[test]
+fn default_session_from_q0_zero_at_10khz_is_the_law_alone_to_the_bit() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("q0_zero_law");
+    let start = "rate_hz = 10000.0\nduration_s = 0.5\n[plant]\ninitial_q_rad = [0.0, 0.0, 0.0]\n";
+    let alone = format!("{start}[controller]\nlimit_cycle_reentry = false\nshape_guard = false\n");
+    let mut columns = Vec::new();
+    for (name, text) in [("default", start.to_string()), ("alone", alone)] {
+        let file = dir.join(format!("{name}.toml"));
+        std::fs::write(&file, text).expect("write session");
+        let out = dir.join(name);
+        run_ok(&out, &[&file.display().to_string()]);
+        let (header, rows) = trace(&out);
+        let wanted: Vec<usize> = (0..header.len())
+            .filter(|&i| header[i].starts_with('v') || header[i].starts_with("f_hat"))
+            .collect();
+        assert_eq!(wanted.len(), 6, "{header:?}");
+        let saturated = header
+            .iter()
+            .position(|h| h == "saturated2")
+            .expect("saturated2");
+        columns.push((
+            rows.iter()
+                .map(|r| wanted.iter().map(|&i| r[i].clone()).collect::<Vec<_>>())
+                .collect::<Vec<_>>(),
+            rows.iter()
+                .filter(|r| r[saturated] == "1" || r[saturated] == "true")
+                .count(),
+        ));
+    }
+    assert!(
+        columns[1].1 > 0,
+        "the start transient no longer saturates joint 2"
+    );
+    assert_eq!(columns[0].0.len(), 5001);
+    assert!(
+        columns[0] == columns[1],
+        "the default's commands differ from the law alone's"
+    );
+}
+
 /// SPEC §4: a real-time run gives exactly the lockstep numbers up to its first deadline miss
 /// (all of them when nothing misses); a miss holds the previous command and is counted.
 #[test]
