@@ -11,10 +11,12 @@ pub struct MotorBank {
 }
 
 impl MotorBank {
-    /// Rotor inertia reflected to the joint, diag(J/r) (kg m^2 per unit gear ratio, eq. 6).
+    /// Rotor inertia reflected to the joint side, diag(J/r^2) (kg m^2): eq. (6)'s row j
+    /// divided by r_j, which keeps the coupled system symmetric when the gear ratios differ.
     pub fn reflected_inertia(&self) -> Matrix3<f64> {
         Matrix3::from_diagonal(&Vector3::from_fn(|j, _| {
-            self.motors[j].rotor_inertia_kg_m2 / self.motors[j].gear_ratio
+            let m = &self.motors[j];
+            m.rotor_inertia_kg_m2 / (m.gear_ratio * m.gear_ratio)
         }))
     }
 

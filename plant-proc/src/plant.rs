@@ -85,15 +85,12 @@ impl Plant {
     pub fn derivative(&self, z: &State, v: &Vector3<f64>, phi: &Vector3<f64>) -> State {
         let (q, qd, ia) = split(z);
         let (d, n) = self.arm.mass_matrix_and_nonlinear_effects(&q, &qd);
-        let mut a = self.reflected_inertia;
-        for r in 0..3 {
-            for c in 0..3 {
-                a[(r, c)] += self.gear[r] * d[(r, c)];
-            }
-        }
+        // Row j of (J r^-1 + r D) is divided by r_j: with gear ratios that differ, r D is not
+        // symmetric, and Cholesky (which reads one triangle) would solve another system.
+        let a = self.reflected_inertia + d;
         let load = n + self.viscous_friction.component_mul(&qd);
-        let rhs = self.motors.drive_torque(&ia, &qd) - self.gear.component_mul(&load);
-        // A is symmetric positive definite (D is, J/r > 0), so Cholesky always succeeds on a
+        let rhs = self.motors.drive_torque(&ia, &qd).component_div(&self.gear) - load;
+        // A is symmetric positive definite (D is, J/r^2 > 0), so Cholesky always succeeds on a
         // physical state; a non-finite state falls back to NaN, which the caller reports.
         let qdd = a
             .cholesky()
@@ -170,6 +167,33 @@ mod tests {
         // (J/r) qdd + r tau_arm(q, qd, qdd) = Km Ia - (B/r) qd
         let tau = p.arm.inverse_dynamics(&q, &qd, &qdd);
         for j in 0..3 {
+            let lhs = 0.0002 / r * qdd[j] + r * tau[j];
+            let rhs = 0.26 * ia[j] - 0.001 / r * qd[j];
+            assert!((lhs - rhs).abs() < 1e-9, "joint {j}: {lhs} vs {rhs}");
+        }
+    }
+
+    /// Each joint's own gear ratio: eq. (6) holds row by row (r D alone is not symmetric).
+    #[test]
+    fn joint_acceleration_solves_the_coupled_equation_with_unequal_gears() {
+        let base = plant();
+        let gears = [0.017, 0.0166, 0.0248];
+        let mut motors = base.motors;
+        for (m, r) in motors.motors.iter_mut().zip(gears) {
+            m.gear_ratio = r;
+        }
+        let p = Plant::new(base.arm.clone(), motors, Vector3::zeros(), base.step_s);
+        let z = join(
+            &Vector3::new(0.3, 0.9, -0.4),
+            &Vector3::new(0.2, -0.5, 1.1),
+            &Vector3::new(1.0, 20.0, 5.0),
+        );
+        let dz = p.derivative(&z, &Vector3::zeros(), &Vector3::zeros());
+        let (q, qd, ia) = split(&z);
+        let qdd = dz.fixed_rows::<3>(3).into_owned();
+        let tau = p.arm.inverse_dynamics(&q, &qd, &qdd);
+        for j in 0..3 {
+            let r = gears[j];
             let lhs = 0.0002 / r * qdd[j] + r * tau[j];
             let rhs = 0.26 * ia[j] - 0.001 / r * qd[j];
             assert!((lhs - rhs).abs() < 1e-9, "joint {j}: {lhs} vs {rhs}");
