@@ -9,10 +9,10 @@ pub mod run_loop;
 pub mod voltage_law;
 
 use fuzzy::{FuzzyEstimator, RULES};
-use nafc::{Nafc, ShapeGuard};
+use nafc::{Nafc, RobustLaw, ShapeGuard};
 use rnc::Rnc;
-use shared_types::config::ControllerKind;
-use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
+use shared_types::config::{Adaptation, ControllerKind};
+use shared_types::{DesiredTrajectory, JointReference, SessionConfig, PAPER_MOTOR};
 use voltage_law::{TrackingError, VoltageLaw};
 
 /// The sampled state of one joint at t_k.
@@ -230,7 +230,7 @@ impl JointController {
     /// The controller the session configures for `joint` (0-based).
     pub fn from_config(cfg: &SessionConfig, joint: usize) -> Self {
         let c = &cfg.controller;
-        let nominal = NominalModel::new(&PAPER_MOTOR, c.estimate_ratio);
+        let nominal = c.nominal_model();
         let estimator = match c.kind {
             ControllerKind::Nafc => {
                 // alpha = gamma kp r^ / kb^ (eq. 43)
@@ -238,7 +238,22 @@ impl JointController {
                 let kb_hat = c.estimate_ratio * PAPER_MOTOR.back_emf_v_s_per_rad;
                 let alpha = c.nafc.gamma * c.kp * r_hat / kb_hat;
                 let fuzzy = FuzzyEstimator::new(c.nafc.k1, c.nafc.k2, c.nafc.sigma);
-                Estimator::Nafc(Nafc::new(fuzzy, alpha, cfg.period_s()))
+                Estimator::Nafc(match c.nafc.adaptation {
+                    Adaptation::Paper => Nafc::new(fuzzy, alpha, cfg.period_s()),
+                    Adaptation::Robust => {
+                        let r = &c.nafc.robust;
+                        // The per-sample step of the reference rate, and the derivative
+                        // action's bound in proportion to the rate (a sampled loop tolerates
+                        // derivative gain in proportion to 1/Ts).
+                        let mut n = Nafc::new(fuzzy, alpha, 1.0 / r.reference_rate_hz);
+                        n.robust = Some(RobustLaw {
+                            dead_zone_rad_s: r.dead_zone_rad_s,
+                            shape_bound_v: r.shape_bound_v * cfg.rate_hz / r.reference_rate_hz,
+                            projection_boundary: r.projection_boundary,
+                        });
+                        n
+                    }
+                })
             }
             ControllerKind::Rnc => Estimator::Rnc(Rnc::new(c.rnc.delay_s, cfg.rate_hz)),
             ControllerKind::None => Estimator::None,

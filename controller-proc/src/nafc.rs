@@ -13,6 +13,37 @@ pub struct Nafc {
     pub params: [f64; RULES],
     /// Adaptation rate Ts * alpha, with alpha = gamma kp r^ / kb^ (eq. 43).
     step_gain: f64,
+    /// The robust modifications of eq. (41); `None` adapts as the paper does.
+    pub robust: Option<RobustLaw>,
+}
+
+/// The robust-adaptive modifications of eq. (41) (Ioannou and Sun, ch. 8; docs/model.md):
+/// a dead zone on s, and each rule row's odd and even parts over edot (the derivative action
+/// F^ learns, which eq. (41) grows by about the integral of edot^2 whenever the joint
+/// oscillates) kept within a bound by a smooth projection. The rows' levels, which carry the
+/// load and the disturbance, adapt as in eq. (41).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustLaw {
+    /// No adaptation while |s| is below this (rad/s).
+    pub dead_zone_rad_s: f64,
+    /// Bound on each row's odd and even parts (V).
+    pub shape_bound_v: f64,
+    /// Boundary layer epsilon of the projection (a share of the bound).
+    pub projection_boundary: f64,
+}
+
+/// The smooth projection of a scalar parameter `theta` bounded by `bound` (Lavretsky and
+/// Wise's operator): the update `y` is bent toward zero as theta crosses the boundary layer
+/// 1/sqrt(1 + eps) to 1 of the bound while it points outward, and passes unchanged inward.
+#[inline]
+fn project(theta: f64, y: f64, bound: f64, eps: f64) -> f64 {
+    let b2 = bound * bound;
+    let f = ((1.0 + eps) * theta * theta - b2) / (eps * b2);
+    if f > 0.0 && theta * y > 0.0 {
+        y * (1.0 - f.min(1.0))
+    } else {
+        y
+    }
 }
 
 impl Nafc {
@@ -22,6 +53,7 @@ impl Nafc {
             fuzzy,
             params: [0.0; RULES],
             step_gain: period_s * alpha,
+            robust: None,
         }
     }
 
@@ -37,7 +69,34 @@ impl Nafc {
     /// sample; `zeta` is this sample's, from [`Nafc::estimate`].
     #[inline]
     pub fn adapt(&mut self, zeta: &Memberships, err: &TrackingError) {
-        zeta.add_scaled_basis(self.step_gain * err.s, &mut self.params);
+        match self.robust {
+            None => zeta.add_scaled_basis(self.step_gain * err.s, &mut self.params),
+            Some(r) => self.adapt_robustly(&r, zeta, err.s),
+        }
+    }
+
+    /// Eq. (41) with [`RobustLaw`]'s dead zone and projection; each row's (level, odd,
+    /// even) update is eq. (41)'s, the odd and even parts' projected.
+    #[inline]
+    fn adapt_robustly(&mut self, r: &RobustLaw, zeta: &Memberships, s: f64) {
+        let s = s - s.clamp(-r.dead_zone_rad_s, r.dead_zone_rad_s);
+        let gs = self.step_gain * s * zeta.scale;
+        let (bound, eps) = (r.shape_bound_v, r.projection_boundary);
+        for row in 0..3 {
+            let ga = gs * zeta.x1[row];
+            let y = zeta.x2.map(|b| ga * b);
+            let p = &mut self.params[3 * row..3 * row + 3];
+            let (odd, even) = ((p[2] - p[0]) / 2.0, (p[2] + p[0]) / 2.0 - p[1]);
+            let d_odd = project(odd, (y[2] - y[0]) / 2.0, bound, eps);
+            let d_even = project(even, (y[2] + y[0]) / 2.0 - y[1], bound, eps);
+            // A step may overshoot the layer's outer edge; the bound itself holds.
+            let odd = (odd + d_odd).clamp(-bound, bound);
+            let even = (even + d_even).clamp(-bound, bound);
+            let level = p[1] + y[1];
+            p[0] = level + even - odd;
+            p[1] = level;
+            p[2] = level + even + odd;
+        }
     }
 }
 
@@ -139,6 +198,44 @@ mod tests {
     fn params(z: f64, odd: f64, even: f64) -> [f64; RULES] {
         let row = [z + even - odd, z, z + even + odd];
         [row, row, row].concat().try_into().expect("nine")
+    }
+
+    #[test]
+    fn the_projection_bends_outward_updates_in_its_layer_and_holds_the_bound() {
+        // Inside the layer's inner edge, and inward anywhere: unchanged.
+        assert_eq!(project(0.5, 0.3, 1.0, 0.1), 0.3);
+        assert_eq!(project(0.99, -0.3, 1.0, 0.1), -0.3);
+        // At the bound an outward update is stopped; halfway through the layer, halved.
+        assert_eq!(project(1.0, 0.3, 1.0, 0.1), 0.0);
+        let mid = (1.05f64 / 1.1).sqrt();
+        assert!((project(mid, 0.3, 1.0, 0.1) - 0.15).abs() < 1e-12);
+        // A robust NAFC driven on and on by a positive s keeps each row's odd and even parts
+        // within the bound, while its levels move freely.
+        let f = FuzzyEstimator::new(1.0, 1000.0, 3.0);
+        let mut n = Nafc::new(f, 1e5, 1e-3);
+        n.robust = Some(RobustLaw {
+            dead_zone_rad_s: 0.0,
+            shape_bound_v: 2.0,
+            projection_boundary: 0.1,
+        });
+        for k in 0..10_000 {
+            let edot = if k % 2 == 0 { 3e-3 } else { -3e-3 };
+            let err = TrackingError {
+                e: 1e-4,
+                edot,
+                s: edot.abs() + 1e-2,
+            };
+            let (_, z) = n.estimate(&err);
+            n.adapt(&z, &err);
+        }
+        for row in 0..3 {
+            let (odd, even) = shape(&n.params, row);
+            assert!(
+                odd.abs() <= 2.0 && even.abs() <= 2.0,
+                "row {row}: {odd} {even}"
+            );
+        }
+        assert!(n.params[4] > 100.0, "the level adapts: {:?}", n.params);
     }
 
     #[test]

@@ -9,7 +9,7 @@ use nalgebra::Vector3;
 use shared_types::config::SafeAction;
 use shared_types::messages::ADAPTIVE_PARAMETERS;
 use shared_types::run_dir::JointFigures;
-use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS, PAPER_MOTOR};
+use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS};
 
 /// The plant state published at sample k.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -130,7 +130,7 @@ impl PlantSession {
             recovery_cycles: (cfg.plant.recovery_s * cfg.rate_hz).round() as u64,
             plant,
             trajectory: DesiredTrajectory::from_config(cfg),
-            nominal: NominalModel::new(&PAPER_MOTOR, cfg.controller.estimate_ratio),
+            nominal: cfg.controller.nominal_model(),
             disturbances: DisturbanceSchedule::from_config(cfg),
             rate_hz: cfg.rate_hz,
             cycles,

@@ -3,7 +3,7 @@
 
 use crate::arm::PAPER_LINKS;
 use crate::input::{elide, read_text, ReadError, SESSION_FILE};
-use crate::{MotorParams, JOINTS, PAPER_MOTOR};
+use crate::{MotorParams, NominalModel, JOINTS, PAPER_MOTOR};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -146,6 +146,20 @@ pub enum ControllerKind {
     Rnc,
     /// F^ = 0: the nominal law alone.
     None,
+}
+
+/// How the NAFC adapts its fuzzy estimator (`controller.nafc.adaptation`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum Adaptation {
+    /// Eq. (41) as the paper gives it.
+    #[default]
+    Paper,
+    /// Eq. (41) with robust-adaptive modifications (`[controller.nafc.robust]`,
+    /// docs/model.md): a dead zone, the estimate's shape over edot projected onto a bounded
+    /// set, and the per-sample step of a reference rate.
+    Robust,
 }
 
 /// How a process waits for the next sample or command in real time.
@@ -451,6 +465,31 @@ pub struct NafcConfig {
     pub k2: f64,
     /// Width of the Gaussian membership functions.
     pub sigma: f64,
+    /// Eq. (41) as printed, or with the robust modifications of `robust`.
+    pub adaptation: Adaptation,
+    /// `[controller.nafc.robust]`: used when `adaptation = "robust"`.
+    pub robust: RobustAdaptationConfig,
+}
+
+/// `[controller.nafc.robust]`: the robust-adaptive modifications of eq. (41) (docs/model.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobustAdaptationConfig {
+    /// Dead zone on s = edot + kp e: no adaptation while |s| is below it (rad/s).
+    pub dead_zone_rad_s: f64,
+    /// Bound on each rule row's odd and even parts over edot at `reference_rate_hz` (V),
+    /// scaled with the rate: the derivative action the estimate may learn.
+    pub shape_bound_v: f64,
+    /// Boundary layer of the smooth projection, a share of the bound: the projection starts
+    /// to bend the update at 1/sqrt(1 + this) of the bound.
+    pub projection_boundary: f64,
+    /// Rate at which gamma is the paper's (Hz): the per-sample step Ts alpha is held at its
+    /// value there, and the shape bound scales with rate / this.
+    pub reference_rate_hz: f64,
+    /// Share of R^ that the law feeds back as R^ Ia: the current loop is damped only while
+    /// the true R exceeds the fed-back resistance by kp L (docs/model.md), so a margin
+    /// below 1 keeps it damped for motors whose R is below the nameplate.
+    pub resistance_margin: f64,
 }
 
 /// `[controller.rnc]`.
@@ -813,6 +852,7 @@ display_as_in_session_file!(
     Mode,
     Topology,
     ControllerKind,
+    Adaptation,
     WaitStrategy,
     PacingStrategy,
     CorePlacement,
@@ -923,6 +963,33 @@ impl Default for NafcConfig {
             k1: 1.0,
             k2: 1000.0,
             sigma: 3.0,
+            adaptation: Adaptation::Paper,
+            robust: RobustAdaptationConfig::default(),
+        }
+    }
+}
+
+impl ControllerConfig {
+    /// The nominal model (eq. 11) the voltage law uses and the plant reports F through:
+    /// the nameplate times `estimate_ratio`, with R^ times the robust law's
+    /// `resistance_margin` when the NAFC adapts robustly.
+    pub fn nominal_model(&self) -> NominalModel {
+        let mut m = NominalModel::new(&PAPER_MOTOR, self.estimate_ratio);
+        if self.kind == ControllerKind::Nafc && self.nafc.adaptation == Adaptation::Robust {
+            m.resistance_ohm *= self.nafc.robust.resistance_margin;
+        }
+        m
+    }
+}
+
+impl Default for RobustAdaptationConfig {
+    fn default() -> Self {
+        Self {
+            dead_zone_rad_s: 0.0,
+            shape_bound_v: 40.0,
+            projection_boundary: 0.1,
+            reference_rate_hz: 10_000.0,
+            resistance_margin: 0.65,
         }
     }
 }
@@ -1125,6 +1192,13 @@ fn number(value: f64) -> String {
 }
 
 /// A numeric rule: the predicate and how to say it.
+/// Widest dead zone on s the robust adaptation takes (rad/s): 1 rad/s is already e = 1e-2 rad
+/// at kp = 100, five times the campaign's tracking bound.
+const MAX_DEAD_ZONE_RAD_S: f64 = 1.0;
+
+/// Largest bound on F^'s shape over edot (V): ten times the supply.
+const MAX_SHAPE_BOUND_V: f64 = 400.0;
+
 fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<(), ConfigError> {
     if value.is_finite() && ok {
         Ok(())
@@ -1443,6 +1517,37 @@ impl SessionConfig {
             c.nafc.sigma,
             c.nafc.sigma >= 0.04,
             "must be at least 0.04 (exp(1/sigma^2) must stay representable)",
+        )?;
+        let r = &c.nafc.robust;
+        check(
+            "controller.nafc.robust.dead_zone_rad_s",
+            r.dead_zone_rad_s,
+            (0.0..=MAX_DEAD_ZONE_RAD_S).contains(&r.dead_zone_rad_s),
+            &format!("must be from 0 (off) to {MAX_DEAD_ZONE_RAD_S} rad/s: a wider dead zone stops the adaptation at errors the arm cannot afford"),
+        )?;
+        check(
+            "controller.nafc.robust.shape_bound_v",
+            r.shape_bound_v,
+            r.shape_bound_v > 0.0 && r.shape_bound_v <= MAX_SHAPE_BOUND_V,
+            &format!("must be greater than 0 and at most {MAX_SHAPE_BOUND_V} V"),
+        )?;
+        check(
+            "controller.nafc.robust.projection_boundary",
+            r.projection_boundary,
+            r.projection_boundary > 0.0 && r.projection_boundary <= 1.0,
+            "must be greater than 0 and at most 1 (a share of the bound)",
+        )?;
+        check(
+            "controller.nafc.robust.reference_rate_hz",
+            r.reference_rate_hz,
+            r.reference_rate_hz > 0.0 && r.reference_rate_hz <= MAX_RATE_HZ,
+            &format!("must be greater than 0 and at most {MAX_RATE_HZ} Hz"),
+        )?;
+        check(
+            "controller.nafc.robust.resistance_margin",
+            r.resistance_margin,
+            r.resistance_margin > 0.0 && r.resistance_margin <= 1.0,
+            "must be greater than 0 and at most 1 (the share of R^ fed back)",
         )?;
         check(
             "controller.rnc.delay_s",
@@ -1924,6 +2029,63 @@ mod tests {
         assert_eq!(cfg.plant.motors.motor(0), PAPER_MOTOR);
         let text = cfg.to_toml_string();
         assert_eq!(parse(&text).expect("round trip"), cfg, "{text}");
+    }
+
+    #[test]
+    fn robust_adaptation_keys_are_checked_by_name() {
+        for (text, key) in [
+            (
+                "[controller.nafc.robust]\ndead_zone_rad_s = -1e-3",
+                "controller.nafc.robust.dead_zone_rad_s",
+            ),
+            (
+                "[controller.nafc.robust]\ndead_zone_rad_s = 5.0",
+                "controller.nafc.robust.dead_zone_rad_s",
+            ),
+            (
+                "[controller.nafc.robust]\nshape_bound_v = 0.0",
+                "controller.nafc.robust.shape_bound_v",
+            ),
+            (
+                "[controller.nafc.robust]\nshape_bound_v = inf",
+                "controller.nafc.robust.shape_bound_v",
+            ),
+            (
+                "[controller.nafc.robust]\nprojection_boundary = 2.0",
+                "controller.nafc.robust.projection_boundary",
+            ),
+            (
+                "[controller.nafc.robust]\nreference_rate_hz = 0.0",
+                "controller.nafc.robust.reference_rate_hz",
+            ),
+            (
+                "[controller.nafc.robust]\nresistance_margin = 1.5",
+                "controller.nafc.robust.resistance_margin",
+            ),
+            (
+                "[controller.nafc.robust]\nresistance_margin = nan",
+                "controller.nafc.robust.resistance_margin",
+            ),
+        ] {
+            assert_eq!(invalid_key(text), key, "{text}");
+        }
+        // An unknown value or key is a parse error that names the key.
+        for (text, key) in [
+            (
+                "[controller.nafc]\nadaptation = \"fast\"",
+                "controller.nafc.adaptation",
+            ),
+            ("[controller.nafc.robust]\nmargin = 0.5", "margin"),
+        ] {
+            match parse(text) {
+                Err(ConfigError::Parse { message, .. }) => {
+                    assert!(message.contains(key), "{message}")
+                }
+                other => panic!("expected a parse error for {text:?}, got {other:?}"),
+            }
+        }
+        let cfg = parse("[controller.nafc]\nadaptation = \"robust\"").expect("robust");
+        assert_eq!(cfg.controller.nafc.adaptation, Adaptation::Robust);
     }
 
     #[test]

@@ -2,8 +2,8 @@
 
 use clap::{Args, Parser, Subcommand};
 use shared_types::config::{
-    ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode, PacingStrategy,
-    Topology, WaitStrategy,
+    Adaptation, ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode,
+    PacingStrategy, Topology, WaitStrategy,
 };
 use shared_types::{ConfigError, SessionConfig};
 use std::path::PathBuf;
@@ -197,6 +197,9 @@ pub struct RunArgs {
     /// Controller kind.
     #[arg(long, value_enum)]
     pub controller: Option<ControllerKind>,
+    /// How the NAFC adapts: eq. (41) as printed, or with the robust modifications.
+    #[arg(long, value_enum)]
+    pub adaptation: Option<Adaptation>,
     /// A step disturbance JOINT:VOLTS@SECONDS (joint 1-3 or "all"); repeatable.
     #[arg(long, value_name = "JOINT:VOLTS@SECONDS")]
     pub step_disturbance: Vec<String>,
@@ -468,6 +471,9 @@ impl RunArgs {
         }
         if let Some(d) = self.duration_s {
             cfg.duration_s = d;
+        }
+        if let Some(a) = self.adaptation {
+            cfg.controller.nafc.adaptation = a;
         }
         if let Some(c) = self.controller {
             cfg.controller.kind = c;

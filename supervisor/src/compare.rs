@@ -8,7 +8,9 @@ use crate::run::{io_err, run_session, RunError};
 use crate::table::{Column, Table};
 use crate::trace::Trace;
 use serde::{Deserialize, Serialize};
-use shared_types::config::{AllJoints, ControllerKind, FaultConfig, JointSelector, Mode};
+use shared_types::config::{
+    Adaptation, AllJoints, ControllerKind, FaultConfig, JointSelector, Mode,
+};
 use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::SessionConfig;
 use std::fmt::Write as _;
@@ -37,28 +39,46 @@ pub enum Start {
 struct Scenario {
     name: &'static str,
     controller: ControllerKind,
+    adaptation: Adaptation,
     step: bool,
 }
 
-const SCENARIOS: [Scenario; 4] = [
+/// The paper's four runs, and the NAFC's two with the robust adaptation beside them.
+const SCENARIOS: [Scenario; 6] = [
     Scenario {
         name: "sim1_nafc",
         controller: ControllerKind::Nafc,
+        adaptation: Adaptation::Paper,
         step: false,
     },
     Scenario {
         name: "sim2_rnc",
         controller: ControllerKind::Rnc,
+        adaptation: Adaptation::Paper,
         step: false,
     },
     Scenario {
         name: "sim3_nafc_step",
         controller: ControllerKind::Nafc,
+        adaptation: Adaptation::Paper,
         step: true,
     },
     Scenario {
         name: "sim3_rnc_step",
         controller: ControllerKind::Rnc,
+        adaptation: Adaptation::Paper,
+        step: true,
+    },
+    Scenario {
+        name: "sim1_nafc_robust",
+        controller: ControllerKind::Nafc,
+        adaptation: Adaptation::Robust,
+        step: false,
+    },
+    Scenario {
+        name: "sim3_nafc_robust_step",
+        controller: ControllerKind::Nafc,
+        adaptation: Adaptation::Robust,
         step: true,
     },
 ];
@@ -136,6 +156,7 @@ fn scenario_config(s: &Scenario, rate_hz: f64, start: Start) -> SessionConfig {
         ..Default::default()
     };
     cfg.controller.kind = s.controller;
+    cfg.controller.nafc.adaptation = s.adaptation;
     // The paper's law alone: no re-entry out of a limit cycle, which would hide it.
     cfg.controller.limit_cycle_reentry = false;
     if start == Start::Literal {
@@ -266,6 +287,22 @@ pub fn run_compare(
         sim2.1.joints[j].figures.mean_abs_error_rad,
         sim2,
     );
+    let sim1b = find("sim1_nafc_robust");
+    let sim3b = find("sim3_nafc_robust_step");
+    row(
+        "sim1 NAFC robust: max |e| joint 2",
+        "rad",
+        2.6e-5,
+        sim1b.1.joints[j].figures.max_abs_error_rad,
+        sim1b,
+    );
+    row(
+        "sim1 NAFC robust: mean |e| joint 2",
+        "rad",
+        3.4e-6,
+        sim1b.1.joints[j].figures.mean_abs_error_rad,
+        sim1b,
+    );
     let step_nafc = max_error_from(&sim3n.2, PAPER_JOINT, STEP_AT_S)?;
     let step_rnc = max_error_from(&sim3r.2, PAPER_JOINT, STEP_AT_S)?;
     row(
@@ -281,6 +318,13 @@ pub fn run_compare(
         1.2e-4,
         step_rnc,
         sim3r,
+    );
+    row(
+        "sim3 NAFC robust: max |e| joint 2 under the 2 V step",
+        "rad",
+        6.5e-4,
+        max_error_from(&sim3b.2, PAPER_JOINT, STEP_AT_S)?,
+        sim3b,
     );
     // Fig. 10: NAFC against RNC on joint 2 under the step.
     let load = |p: &Path| Trace::read(&p.join(shared_types::run_dir::TRACE_FILE));
