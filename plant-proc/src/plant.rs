@@ -182,7 +182,7 @@ mod tests {
         for (m, r) in motors.motors.iter_mut().zip(gears) {
             m.gear_ratio = r;
         }
-        let p = Plant::new(base.arm.clone(), motors, Vector3::zeros(), base.step_s);
+        let p = Plant::new(base.arm, motors, Vector3::zeros(), base.step_s);
         let z = join(
             &Vector3::new(0.3, 0.9, -0.4),
             &Vector3::new(0.2, -0.5, 1.1),

@@ -478,6 +478,26 @@ pub const BAD_INPUTS: &[BadInput] = &[
         is_file: true,
         needles: &["link.zenoh_config", "/nonexistent/nafc.json5"],
     },
+    BadInput {
+        input: "[controller.nafc]\nadaptation = \"fast\"",
+        is_file: true,
+        needles: &["controller.nafc.adaptation", "fast", "paper", "robust"],
+    },
+    BadInput {
+        input: "--adaptation fast",
+        is_file: false,
+        needles: &["--adaptation", "fast", "paper, robust"],
+    },
+    BadInput {
+        input: "[controller.nafc.robust]\nresistance_margin = 1.5",
+        is_file: true,
+        needles: &["controller.nafc.robust.resistance_margin", "1.5", "at most 1"],
+    },
+    BadInput {
+        input: "[controller.nafc.robust]\nshape_bound_v = 0.0",
+        is_file: true,
+        needles: &["controller.nafc.robust.shape_bound_v", "greater than 0"],
+    },
 ];
 
 /// The first line of a message, with the scratch directory replaced so the table is stable.

@@ -154,16 +154,18 @@ fn one_machine_two_shards_and_a_resume_write_the_same_csv() {
     }
     let md = read(&one.join("campaign.md"));
     for needle in [
-        "| nafc | 6 |",
-        "| rnc | 5 |",
-        "| none | 5 |",
-        "worst-nafc-1.toml",
+        "| nafc 1000 | 2 |",
+        "| robust 1000 | 2 |",
+        "| robust 10000 | 2 |",
+        "| rnc 10000 | 2 |",
+        "| none 1000 | 2 |",
+        "worst-robust_1000-1.toml",
     ] {
         assert!(md.contains(needle), "campaign.md lacks {needle:?}:\n{md}");
     }
 
-    // The worst NAFC run, re-run from its session file through the real processes.
-    let worst = one.join("worst-nafc-1.toml");
+    // The worst robust NAFC run, re-run from its session file through the real processes.
+    let worst = one.join("worst-robust_1000-1.toml");
     let header = read(&worst);
     let run: u64 = header
         .split(", run ")
