@@ -41,7 +41,7 @@ struct Cli {
     #[arg(long)]
     resume: bool,
     /// Seconds to wait for the plant's services.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = shared_types::config::parse_wait_s)]
     open_timeout_s: f64,
 }
 

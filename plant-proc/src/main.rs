@@ -46,10 +46,10 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Seconds to wait for every controller to connect.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = shared_types::config::parse_wait_s)]
         handshake_timeout_s: f64,
         /// Lockstep: seconds to wait for a command before failing.
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, value_parser = shared_types::config::parse_wait_s)]
         command_timeout_s: f64,
         /// Start the cycles only once the supervisor subscribes to the samples: it times the
         /// session's kill faults by them.

@@ -1209,6 +1209,27 @@ fn check(key: &str, value: f64, ok: bool, rule: &str) -> Result<(), ConfigError>
     }
 }
 
+/// The longest wait a timeout of the stack may name (s): a day. A longer one is a mistake,
+/// and `Duration` cannot hold 1e300 s at all.
+pub const MAX_WAIT_S: f64 = 86_400.0;
+
+/// Checks the timeout `value` (s) named by `key`: greater than 0 and at most [`MAX_WAIT_S`].
+pub fn validate_wait_s(key: &str, value: f64) -> Result<(), ConfigError> {
+    check(
+        key,
+        value,
+        value > 0.0 && value <= MAX_WAIT_S,
+        &format!("must be greater than 0 and at most {MAX_WAIT_S} s (a day)"),
+    )
+}
+
+/// A timeout flag's value (s), for clap: a number [`validate_wait_s`] accepts.
+pub fn parse_wait_s(text: &str) -> Result<f64, String> {
+    let value: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    validate_wait_s("the timeout", value).map_err(|e| e.to_string())?;
+    Ok(value)
+}
+
 fn positive(key: &str, value: f64) -> Result<(), ConfigError> {
     check(key, value, value > 0.0, "must be greater than 0")
 }
@@ -1674,7 +1695,7 @@ impl SessionConfig {
     /// fail the session when they run out, so they are refused before it starts.
     fn validate_link(&self) -> Result<(), ConfigError> {
         let link = &self.link;
-        positive("link.join_timeout_s", link.join_timeout_s)?;
+        validate_wait_s("link.join_timeout_s", link.join_timeout_s)?;
         if link.kind == LinkKind::None {
             if let Some(p) = &link.zenoh_config {
                 return Err(ConfigError::invalid(

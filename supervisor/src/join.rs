@@ -128,12 +128,8 @@ pub fn check(req: &JoinRequest) -> Result<(), JoinError> {
         shared_types::config::validate_domain("--domain", d)
             .map_err(|e| JoinError::BadInput(e.to_string()))?;
     }
-    if !(req.timeout_s.is_finite() && req.timeout_s > 0.0) {
-        return Err(JoinError::BadInput(format!(
-            "invalid --timeout-s = {}: must be greater than 0",
-            req.timeout_s
-        )));
-    }
+    shared_types::config::validate_wait_s("--timeout-s", req.timeout_s)
+        .map_err(|e| JoinError::BadInput(e.to_string()))?;
     if let Some(p) = &req.link.config {
         crate::link::zenoh_config(Some(p)).map_err(|e| JoinError::BadInput(e.to_string()))?;
     }

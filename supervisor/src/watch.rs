@@ -413,18 +413,15 @@ pub fn watch(req: &WatchRequest, stop: &AtomicBool) -> Result<WatchReport, Watch
         shared_types::config::validate_domain("--domain", d)
             .map_err(|e| WatchError::BadInput(e.to_string()))?;
     }
-    for (flag, v) in [
-        ("--seconds", req.seconds),
-        ("--timeout-s", Some(req.timeout_s)),
-    ] {
-        if let Some(v) = v {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(WatchError::BadInput(format!(
-                    "invalid {flag} = {v}: must be greater than 0"
-                )));
-            }
+    if let Some(v) = req.seconds {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(WatchError::BadInput(format!(
+                "invalid --seconds = {v}: must be greater than 0"
+            )));
         }
     }
+    shared_types::config::validate_wait_s("--timeout-s", req.timeout_s)
+        .map_err(|e| WatchError::BadInput(e.to_string()))?;
     if let Some(p) = req.link.as_ref().and_then(|l| l.config.as_ref()) {
         crate::link::zenoh_config(Some(p)).map_err(|e| WatchError::BadInput(e.to_string()))?;
     }

@@ -498,6 +498,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         is_file: true,
         needles: &["controller.nafc.robust.shape_bound_v", "greater than 0"],
     },
+    BadInput {
+        input: "[link]\njoin_timeout_s = 1e300",
+        is_file: true,
+        needles: &["link.join_timeout_s", "1e300", "at most 86400 s"],
+    },
 ];
 
 /// The first line of a message, with the scratch directory replaced so the table is stable.

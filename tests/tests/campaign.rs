@@ -246,7 +246,43 @@ fn bad_campaigns_exit_2_before_anything_runs() {
         ("[base]\nduration_s = 0.01\n", &["--jobs", "0"], &["--jobs", "at least 1"]),
         ("[base]\nduration_s = 0.01\n", &["--duration-s", "-1"], &["--duration-s", "-1", "greater than 0"]),
     ];
-    for (i, (text, flags, needles)) in cases.iter().enumerate() {
+    // 8 axes of 256 values: 2^64 cells, which wrapped to 0 and divided by it.
+    let keys = [
+        "rate_hz",
+        "duration_s",
+        "controller.estimate_ratio",
+        "controller.nafc.gamma",
+        "controller.nafc.sigma",
+        "plant.integration_step_s",
+        "trajectory.time_s",
+        "realtime.nice",
+    ];
+    let values: Vec<String> = (1..=256).map(|v| format!("{v}.0")).collect();
+    let huge_grid: String = keys
+        .iter()
+        .map(|k| {
+            format!(
+                "[[grid]]\nkey = \"{k}\"\nvalues = [{}]\n",
+                values.join(", ")
+            )
+        })
+        .collect();
+    let more: Vec<(&str, &[&str], &[&str])> = vec![
+        (&huge_grid, &[], &["grid", "256 x 256 x 256 x 256 x 256 x 256 x 256 x 256", "more than 10000000 cells"]),
+        // The second axis would set every run's kind, whatever the first one's label says.
+        (
+            "[[grid]]\nkey = \"controller\"\nlabels = [\"nafc\", \"rnc\"]\nvalues = [{ kind = \"nafc\" }, { kind = \"rnc\" }]\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\"]\n",
+            &[],
+            &["grid[1].key", "controller.kind", "grid[0].key `controller`", "override"],
+        ),
+        ("[[grid]]\nkey = \"rate_hz\"\nvalues = [1000.0]\n[[grid]]\nkey = \"rate_hz\"\nvalues = [2000.0]\n", &[], &["grid[1].key", "rate_hz", "grid[0].key `rate_hz`"]),
+        (
+            "[campaign]\nruns = 2\n[[grid]]\nkey = \"plant.motors.resistance_ohm[1]\"\nvalues = [1.5, 1.7]\n[[vary]]\nkey = \"plant.motors.resistance_ohm\"\nuniform_percent = 5\n",
+            &[],
+            &["vary[0].key", "would override grid[0].key `plant.motors.resistance_ohm[1]`"],
+        ),
+    ];
+    for (i, (text, flags, needles)) in cases.iter().chain(&more).enumerate() {
         let file = scratch.join(format!("bad{i}.toml"));
         std::fs::write(&file, text).expect("write");
         let out_dir = scratch.join(format!("out{i}"));
@@ -265,6 +301,60 @@ fn bad_campaigns_exit_2_before_anything_runs() {
             "case {i}: {} was created",
             out_dir.display()
         );
+    }
+
+    // A FIFO or a device in a campaign's directory is refused, never opened: reading one
+    // would block for ever or fill the memory.
+    let small = scratch.join("small.toml");
+    std::fs::write(&small, "[base]\nduration_s = 0.01\n").expect("write");
+    for (file, target, kind) in [
+        ("manifest.json", None, "a named pipe (FIFO)"),
+        ("runs.csv", None, "a named pipe (FIFO)"),
+        ("runs.csv", Some("/dev/zero"), "a character device"),
+    ] {
+        let dir = scratch.join(format!("special-{file}-{}", target.is_some()));
+        if file == "manifest.json" {
+            std::fs::create_dir_all(&dir).expect("mkdir");
+        } else {
+            // A finished campaign whose journal is swapped: its resume reads the journal.
+            let out = campaign(&[
+                small.to_str().expect("utf-8"),
+                "--out",
+                dir.to_str().expect("utf-8"),
+            ]);
+            assert_exit(&out, 0);
+        }
+        let path = dir.join(file);
+        let _ = std::fs::remove_file(&path);
+        match target {
+            Some(t) => std::os::unix::fs::symlink(t, &path).expect("symlink"),
+            None => {
+                let c = std::ffi::CString::new(path.to_str().expect("utf-8")).expect("path");
+                // SAFETY: mkfifo on a NUL-terminated path we own.
+                assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+            }
+        }
+        let mut cmd = std::process::Command::new(bin("supervisor"));
+        cmd.args(["campaign", small.to_str().expect("utf-8"), "--out"])
+            .arg(&dir);
+        let out = output_within(&mut cmd, std::time::Duration::from_secs(60));
+        assert_exit(&out, 2);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(file) && stderr.contains(kind),
+            "{file}: {stderr}"
+        );
+        if file == "runs.csv" {
+            let mut cmd = std::process::Command::new(bin("supervisor"));
+            cmd.args(["campaign", "merge"])
+                .arg(&dir)
+                .arg("--out")
+                .arg(dir.join("merged"));
+            let out = output_within(&mut cmd, std::time::Duration::from_secs(60));
+            assert_exit(&out, 2);
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            assert!(stderr.contains(kind), "merge of {file}: {stderr}");
+        }
     }
 
     // Another campaign's directory is refused, and so is an unfinished merge.

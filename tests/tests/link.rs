@@ -305,7 +305,7 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
     let dir = scratch_dir("link_bad_input");
     let out_dir = dir.join("never");
     let out_arg = out_dir.display().to_string();
-    let cases: [(&[&str], &str); 5] = [
+    let cases: [(&[&str], &str); 7] = [
         (
             &["join", "abc", "--joint", "2", "--link", "none"],
             "--link = none",
@@ -326,6 +326,24 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
         ),
         (&["watch", "abc", "--domain", "a b"], "--domain"),
         (&["watch", "abc", "--seconds", "0"], "--seconds = 0"),
+        // A wait beyond a day is refused, not a panic converting it to a Duration.
+        (
+            &["watch", "abc", "--timeout-s", "1e300"],
+            "--timeout-s = 1e300: must be greater than 0 and at most 86400 s",
+        ),
+        (
+            &[
+                "join",
+                "abc",
+                "--joint",
+                "2",
+                "--link",
+                "zenoh",
+                "--timeout-s",
+                "1e300",
+            ],
+            "--timeout-s = 1e300: must be greater than 0 and at most 86400 s",
+        ),
     ];
     for (args, needle) in cases {
         let mut all = args.to_vec();

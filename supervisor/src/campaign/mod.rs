@@ -202,6 +202,13 @@ pub struct Manifest {
     pub shard: Shard,
 }
 
+/// A manifest holds the campaign file's text (at most [`spec::CAMPAIGN_FILE`]) and a few
+/// figures.
+const MANIFEST_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "campaign manifest",
+    max_bytes: 2 * spec::CAMPAIGN_FILE.max_bytes,
+};
+
 impl Manifest {
     fn same_campaign(&self, other: &Manifest) -> bool {
         Manifest {
@@ -218,7 +225,7 @@ impl Manifest {
         if !path.exists() {
             return Ok(None);
         }
-        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+        let text = shared_types::input::read_text(&path, MANIFEST_FILE).map_err(SpecError::from)?;
         serde_json::from_str(&text).map(Some).map_err(|e| {
             CampaignError::BadInput(format!(
                 "{}: not a campaign manifest of this version: {e}",

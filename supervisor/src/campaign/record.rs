@@ -205,6 +205,9 @@ pub enum RowsError {
         #[source]
         source: std::io::Error,
     },
+    /// The file is not a regular file or is larger than this campaign's rows can be.
+    #[error(transparent)]
+    Read(#[from] shared_types::input::ReadError),
     /// The file is not this campaign's rows.
     #[error("{}: line {line}: {message}", path.display())]
     Bad {
@@ -217,14 +220,39 @@ pub enum RowsError {
     },
 }
 
+/// The most bytes a file of `c`'s rows holds: a header and a row per run, every field at
+/// most [`MAX_NUMBER_BYTES`] long with its comma, or a grid's longest label; a FIFO, a device or a larger file is refused
+/// before it is read, so a stray `/dev/zero` cannot fill the memory.
+fn rows_cap(c: &Campaign) -> shared_types::input::FileCap {
+    let columns = header(c).len() as u64;
+    // A label is quoted with its quotes doubled at worst.
+    let labels: u64 = c
+        .grid
+        .iter()
+        .map(|g| {
+            g.labels
+                .iter()
+                .map(|l| 2 * l.len() as u64 + 2)
+                .max()
+                .unwrap_or(0)
+        })
+        .sum();
+    let row = columns * MAX_NUMBER_BYTES + labels;
+    shared_types::input::FileCap {
+        what: "file of campaign rows",
+        max_bytes: c.runs.saturating_add(1).saturating_mul(row),
+    }
+}
+
+/// The longest field a row holds but a label: an f64 in Rust's shortest form
+/// ("-1.2345678901234567e-300", 24 bytes) or a column's name, with room to spare.
+const MAX_NUMBER_BYTES: u64 = 64;
+
 /// Reads the rows of `path` (a journal or a `campaign.csv`) back into records. A last line
 /// without its newline is what a kill mid-write leaves; it is dropped, and `complete` says
 /// how many bytes of the file are whole rows.
 pub fn read_rows(c: &Campaign, path: &Path) -> Result<(Vec<RunRecord>, u64), RowsError> {
-    let bytes = std::fs::read(path).map_err(|source| RowsError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = shared_types::input::read_bytes(path, rows_cap(c))?;
     let complete = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
     let bad = |line: u64, message: String| RowsError::Bad {
         path: path.to_path_buf(),

@@ -205,6 +205,13 @@ impl KeyPath {
         })
     }
 
+    /// Whether setting one of the two keys sets (part of) the other: one is the other or a
+    /// table or array that holds it.
+    fn overlaps(&self, other: &KeyPath) -> bool {
+        let n = self.segments.len().min(other.segments.len());
+        self.segments[..n] == other.segments[..n]
+    }
+
     fn child(&self, index: usize) -> Self {
         let mut segments = self.segments.clone();
         segments.push(Segment::Index(index));
@@ -480,6 +487,20 @@ impl Campaign {
                     "is not a key of the session (see `supervisor run`'s session file)",
                 ));
             }
+            if let Some((j, earlier)) = grid
+                .iter()
+                .enumerate()
+                .find(|(_, e): &(usize, &GridAxis)| e.key.overlaps(&key))
+            {
+                return Err(invalid(
+                    &format!("{name}.key"),
+                    &g.key,
+                    &format!(
+                        "sets what grid[{j}].key `{}` sets as well: the later axis would override the earlier one",
+                        earlier.key
+                    ),
+                ));
+            }
             if g.values.is_empty() {
                 return Err(invalid(
                     &format!("{name}.values"),
@@ -531,11 +552,20 @@ impl Campaign {
                     "is not a session key (dotted names, [i] for an element)",
                 )
             })?;
-            if grid.iter().any(|g| g.key.text == key.text) {
+            // Draws are set after the grid, so a draw inside a grid's table refines it (a
+            // gamma drawn for each controller of a grid), but one over a grid key erases it.
+            if let Some((j, g)) = grid
+                .iter()
+                .enumerate()
+                .find(|(_, g)| g.key.segments.starts_with(&key.segments))
+            {
                 return Err(invalid(
                     &format!("{name}.key"),
                     &v.key,
-                    "is also a [[grid]] key",
+                    &format!(
+                        "would override grid[{j}].key `{}`: each run's draw replaces the grid's value",
+                        g.key
+                    ),
                 ));
             }
             let Some(value) = key.get(&base_value) else {
@@ -562,7 +592,21 @@ impl Campaign {
             }
         }
 
-        let cells: u64 = grid.iter().map(|g| g.values.len() as u64).product();
+        let cells = grid
+            .iter()
+            .try_fold(1u64, |n, g| n.checked_mul(g.values.len() as u64))
+            .filter(|&n| n <= MAX_RUNS)
+            .ok_or_else(|| {
+                invalid(
+                    "grid",
+                    &grid
+                        .iter()
+                        .map(|g| g.values.len().to_string())
+                        .collect::<Vec<_>>()
+                        .join(" x "),
+                    &format!("crosses into more than {MAX_RUNS} cells, the most runs a campaign may plan"),
+                )
+            })?;
         let runs = match overrides.runs.or(s.runs) {
             Some(r) => r,
             None if dims.is_empty() => cells,
