@@ -397,3 +397,55 @@ fn bad_campaigns_exit_2_before_anything_runs() {
         "{out:?}"
     );
 }
+
+#[test]
+fn a_second_campaign_in_a_busy_directory_is_refused_naming_the_first() {
+    let scratch = scratch_dir("campaign-lock");
+    let file = scratch.join("lock.toml");
+    std::fs::write(
+        &file,
+        "[campaign]\nruns = 8\ncheck_processes_every = 0\n[base]\nduration_s = 1.0\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"none\"]\n",
+    )
+    .expect("write");
+    let out_dir = scratch.join("out");
+    let args = [
+        "campaign",
+        file.to_str().expect("utf-8"),
+        "--out",
+        out_dir.to_str().expect("utf-8"),
+    ];
+    let mut first = Command::new(bin("supervisor"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start the first campaign");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !out_dir.join("manifest.json").exists() {
+        assert!(
+            Instant::now() < deadline,
+            "the first campaign wrote no manifest"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Both at once would each run every run; the second is refused while the first works.
+    let second = supervisor(&args[..]);
+    assert_exit(&second, 2);
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        stderr.contains(&format!("in use by pid {}", first.id())),
+        "{stderr}"
+    );
+    assert!(
+        first.wait().expect("wait").success(),
+        "the first campaign failed"
+    );
+    // Once it is over, the directory is the campaign's again: a rerun finds every run done once.
+    assert_exit(&supervisor(&args[..]), 0);
+    assert_eq!(
+        journal_rows(&out_dir),
+        8,
+        "{}",
+        read(&out_dir.join("runs.csv"))
+    );
+}

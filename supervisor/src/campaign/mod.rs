@@ -20,6 +20,9 @@ use std::time::Instant;
 /// The campaign's identity and shard, written before the first run (what a resume and a
 /// merge check).
 pub const MANIFEST_JSON: &str = "manifest.json";
+/// Held (flock) by the campaign that works in the directory, with its pid: a second one at
+/// the same time would run every run again and leave a journal that cannot be resumed.
+pub const LOCK_FILE: &str = "campaign.lock";
 /// What a finished campaign (or shard) measured: speed, checks, verdicts.
 pub const CAMPAIGN_JSON: &str = "campaign.json";
 /// Run directories of the multi-process checks that disagreed (kept to look at).
@@ -318,11 +321,61 @@ pub struct Outcome {
     pub dir: PathBuf,
 }
 
+/// The campaign's hold on its directory ([`LOCK_FILE`]); the kernel drops it when the
+/// process ends, however it ends.
+struct DirLock {
+    _file: std::fs::File,
+}
+
+impl DirLock {
+    /// Takes `dir`'s lock without waiting, or says which process holds it.
+    fn take(dir: &Path) -> Result<Self, CampaignError> {
+        use std::io::Write;
+        use std::os::fd::AsRawFd;
+        use std::os::unix::fs::OpenOptionsExt;
+        let path = dir.join(LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
+            .open(&path)
+            .map_err(io_err(&path))?;
+        // SAFETY: flock on a descriptor we own; LOCK_NB never blocks.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let holder = shared_types::input::read_text(&path, LOCK_CAP)
+                .ok()
+                .and_then(|t| t.trim().parse::<u32>().ok())
+                .map_or_else(|| "another process".to_string(), |pid| format!("pid {pid}"));
+            return Err(CampaignError::BadInput(format!(
+                "invalid --out = {}: it is in use by {holder}, a campaign working in it now; wait for it or give another directory",
+                dir.display()
+            )));
+        }
+        file.set_len(0)
+            .and_then(|_| writeln!(file, "{}", std::process::id()))
+            .map_err(io_err(&path))?;
+        Ok(Self { _file: file })
+    }
+}
+
+/// A lock file holds a pid.
+const LOCK_CAP: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "campaign lock",
+    max_bytes: 64,
+};
+
 /// Checks and prepares `dir` for `manifest`: a new or empty directory, or one holding the same
-/// campaign's shard (a resume).
-fn prepare_dir(dir: &Path, manifest: &Manifest) -> Result<(), CampaignError> {
+/// campaign's shard (a resume); the directory is this process's ([`DirLock`]) until it ends.
+fn prepare_dir(dir: &Path, manifest: &Manifest) -> Result<DirLock, CampaignError> {
+    if !dir.join(MANIFEST_JSON).exists() && !only_a_lock(dir) {
+        check_run_dir(dir).map_err(|e| CampaignError::BadInput(e.to_string()))?;
+    }
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let lock = DirLock::take(dir)?;
     match Manifest::read(dir)? {
-        Some(found) if found == *manifest => Ok(()),
+        Some(found) if found == *manifest => Ok(lock),
         Some(found) if found.same_campaign(manifest) => Err(CampaignError::BadInput(format!(
             "invalid --out = {}: it holds shard {}/{} of this campaign, not {}/{}",
             dir.display(),
@@ -335,12 +388,24 @@ fn prepare_dir(dir: &Path, manifest: &Manifest) -> Result<(), CampaignError> {
             "invalid --out = {}: it holds another campaign (its file, run count, duration or stack version differ); give a new directory",
             dir.display()
         ))),
-        None => {
-            check_run_dir(dir).map_err(|e| CampaignError::BadInput(e.to_string()))?;
-            std::fs::create_dir_all(dir).map_err(io_err(dir))?;
-            manifest.write(dir)
+        None if only_a_lock(dir) => {
+            manifest.write(dir)?;
+            Ok(lock)
         }
+        None => Err(CampaignError::BadInput(format!(
+            "invalid --out = {}: the run directory must be new or empty, so runs never mix",
+            dir.display()
+        ))),
     }
+}
+
+/// Whether `dir` holds nothing but a lock file: a campaign that ended before its manifest.
+fn only_a_lock(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|entries| {
+        entries
+            .filter_map(Result::ok)
+            .all(|e| e.file_name() == LOCK_FILE)
+    })
 }
 
 /// Why that many workers: the cores the supervisor may run on.
@@ -381,7 +446,7 @@ pub fn run_campaign(
         duration_s: c.overrides.duration_s,
         shard: opts.shard,
     };
-    prepare_dir(&opts.out, &manifest)?;
+    let _lock = prepare_dir(&opts.out, &manifest)?;
     let (mut journal, done) = Journal::open(c, &opts.out)?;
     let mut records: BTreeMap<u64, RunRecord> = BTreeMap::new();
     for r in done {
