@@ -15,12 +15,15 @@ mkdir -p "$OUT"
 md="$OUT/link.md"
 j() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
-# The session id of a run that writes its live session file under /tmp/nafc_stack/sessions.
+# The session id of a run that writes its live session file in the user's folder
+# (shared_types::user_files).
+users_folder=${XDG_RUNTIME_DIR:+$XDG_RUNTIME_DIR/nafc_stack}
+users_folder=${users_folder:-/tmp/nafc_stack-$(id -u)}
 session_in() {
   local domain=$1 i
   for i in $(seq 1 300); do
     local f
-    f=$(ls /tmp/nafc_stack/sessions/"$domain"/ 2>/dev/null | head -1 || true)
+    f=$(ls "$users_folder"/sessions/"$domain"/ 2>/dev/null | head -1 || true)
     if [ -n "$f" ]; then echo "${f%.toml}"; return; fi
     sleep 0.02
   done

@@ -19,6 +19,7 @@ pub mod services;
 pub mod timing;
 pub mod trace;
 pub mod trajectory;
+pub mod user_files;
 
 pub use config::{ConfigError, SessionConfig};
 pub use motor::{MotorParams, NominalModel, PAPER_MOTOR};

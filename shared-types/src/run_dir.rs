@@ -17,16 +17,22 @@ use std::path::{Path, PathBuf};
 /// The session file as the supervisor wrote it for its children.
 pub const SESSION_FILE: &str = "session.toml";
 
-/// Where the supervisor keeps a copy of each running session's file, by domain, so that a
-/// local `supervisor watch` can follow the session's trajectory; removed when the run ends.
-pub const LIVE_SESSIONS_DIR: &str = "/tmp/nafc_stack/sessions";
-
 /// The live copy of `session`'s file in `domain` (`.default` for iceoryx2's default
-/// domain: no domain name has a dot).
-pub fn live_session_file(domain: Option<&str>, session: &str) -> PathBuf {
-    PathBuf::from(LIVE_SESSIONS_DIR)
-        .join(domain.unwrap_or(".default"))
-        .join(format!("{session}.toml"))
+/// domain: no domain name has a dot), in this user's folder, which is made or checked
+/// ([`crate::user_files`]): the supervisor keeps a copy of each running session's file there
+/// so that a local `supervisor watch` can follow the session's trajectory, and removes it
+/// when the run ends.
+pub fn live_session_file(
+    domain: Option<&str>,
+    session: &str,
+) -> Result<PathBuf, crate::user_files::UserDirError> {
+    Ok(live_sessions_dir(domain)?.join(format!("{session}.toml")))
+}
+
+/// The folder of `domain`'s live session files ([`live_session_file`]), made or checked.
+pub fn live_sessions_dir(domain: Option<&str>) -> Result<PathBuf, crate::user_files::UserDirError> {
+    let sub = Path::new(crate::user_files::SESSIONS).join(domain.unwrap_or(".default"));
+    crate::user_files::private_dir(&sub)
 }
 /// The plant's result ([`PlantResult`]).
 pub const PLANT_RESULT_FILE: &str = "plant.json";

@@ -130,6 +130,8 @@ pub fn check(req: &JoinRequest) -> Result<(), JoinError> {
     }
     shared_types::config::validate_wait_s("--timeout-s", req.timeout_s)
         .map_err(|e| JoinError::BadInput(e.to_string()))?;
+    // The cores this user's sessions hold are read from this user's folder.
+    placement::claim_dir().map_err(|e| JoinError::BadInput(e.to_string()))?;
     if let Some(p) = &req.link.config {
         crate::link::zenoh_config(Some(p)).map_err(|e| JoinError::BadInput(e.to_string()))?;
     }

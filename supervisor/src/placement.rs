@@ -18,10 +18,11 @@ use shared_types::config::{
     CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
 };
 pub use shared_types::run_dir::Placement;
+use shared_types::user_files::{open_private, private_dir, UserDirError, CORES};
 use shared_types::SessionConfig;
 use std::fs::File;
 use std::os::fd::AsRawFd;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Per joint, auto makes the processes poll and yield (hybrid pacing) below this period
 /// (ns), above 2 kHz. At 10 kHz that took the woken round trip's tail (p99.9 75-118 us in the sessions of `docs/bench/yield-ab.md`) out
@@ -60,10 +61,6 @@ pub const FIFO_FROM_PERIOD_NS: u64 = 1_000_000;
 /// (`docs/bench/yield-ab.md`).
 pub const YIELDED_SPIN_BUDGET_US: f64 = 20.0;
 
-/// Where the per-core claims live: one lock file per core, held (flock) by the supervisor
-/// of the session on it for as long as it runs; the kernel drops a dead supervisor's lock.
-pub const CLAIM_DIR: &str = "/tmp/nafc_stack/cores";
-
 /// A held claim on a core; dropping it releases the core.
 #[derive(Debug)]
 pub struct CoreClaim {
@@ -78,16 +75,18 @@ pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
     choose(cfg, &allowed, fifo, |_| Some(CoreClaim { _file: None })).0
 }
 
+/// The per-core claims' folder, checked: one lock file per core, held (flock) by the
+/// supervisor of the session on it for as long as it runs; the kernel drops a dead
+/// supervisor's lock. Claims are per user ([`shared_types::user_files`]): another user can
+/// neither hold this user's cores nor plant a link where the lock is made.
+pub fn claim_dir() -> Result<PathBuf, UserDirError> {
+    private_dir(Path::new(CORES))
+}
+
 /// Tries to claim `core` for this session without waiting.
 pub fn claim(core: usize) -> Option<CoreClaim> {
-    let dir = PathBuf::from(CLAIM_DIR);
-    std::fs::create_dir_all(&dir).ok()?;
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(dir.join(format!("cpu{core}.lock")))
-        .ok()?;
+    let dir = claim_dir().ok()?;
+    let file = open_private(&dir.join(format!("cpu{core}.lock")), false).ok()?;
     // SAFETY: flock on a descriptor we own; LOCK_NB never blocks.
     let locked = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
     locked.then_some(CoreClaim { _file: Some(file) })

@@ -361,6 +361,11 @@ pub fn run_session_replaying(
     if let Some(p) = &cfg.link.zenoh_config {
         crate::link::zenoh_config(Some(p)).map_err(|e| RunError::BadInput(e.to_string()))?;
     }
+    // This user's folders for the core claims and the live session file: made, or refused
+    // before anything starts if someone else could change them.
+    placement::claim_dir()
+        .and_then(|_| run_dir::live_sessions_dir(cfg.domain.as_deref()))
+        .map_err(|e| RunError::BadInput(e.to_string()))?;
     // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
     services::cleanup_dead_nodes();
     // The placement is chosen here, from the supervisor's own mask and the cores other
@@ -531,12 +536,16 @@ struct LiveSessionFile(Option<PathBuf>);
 
 impl LiveSessionFile {
     fn write(domain: Option<&str>, session: &str, toml: &str) -> Self {
-        let path = run_dir::live_session_file(domain, session);
-        let written = path
-            .parent()
-            .is_some_and(|dir| std::fs::create_dir_all(dir).is_ok())
-            && std::fs::write(&path, toml).is_ok();
-        Self(written.then_some(path))
+        use std::io::Write;
+        // A new file (the session id is new), never through a link.
+        let written = run_dir::live_session_file(domain, session)
+            .ok()
+            .filter(|path| {
+                shared_types::user_files::open_private(path, true)
+                    .and_then(|mut f| f.write_all(toml.as_bytes()))
+                    .is_ok()
+            });
+        Self(written)
     }
 }
 

@@ -267,11 +267,9 @@ fn open(
                 .subscriber_max_buffer_size();
             let state = services::subscriber_with_buffer(&state_svc, buffer)?;
             let commands = services::subscriber(&command_svc)?;
-            let cfg = SessionConfig::from_file(&shared_types::run_dir::live_session_file(
-                req.domain.as_deref(),
-                &req.session,
-            ))
-            .ok();
+            let cfg = shared_types::run_dir::live_session_file(req.domain.as_deref(), &req.session)
+                .ok()
+                .and_then(|p| SessionConfig::from_file(&p).ok());
             Ok((
                 Source::Local {
                     state,

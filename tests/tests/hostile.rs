@@ -431,3 +431,90 @@ fn a_killed_replacement_still_shows_that_it_resumed() {
         assert_eq!(r["resumed"], true, "{r}");
     }
 }
+
+/// The stack's folder outside a run directory (core claims, live session files) is this
+/// user's own: a link, a folder open to others or another user's folder in its place is
+/// refused with exit 2 before anything starts, and a link planted where a core's lock goes
+/// is not followed. XDG_RUNTIME_DIR moves the folder into the test's scratch directory.
+#[test]
+fn the_stack_s_folder_is_this_user_s_and_follows_no_link() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("user_files");
+    let xdg = dir.join("xdg");
+    std::fs::create_dir(&xdg).expect("mkdir");
+    let root = xdg.join("nafc_stack");
+    let victim = dir.join("victim");
+    std::fs::create_dir(&victim).expect("mkdir");
+    let run = |name: &str| {
+        let out = dir.join(name);
+        let o = Command::new(bin("supervisor"))
+            .env("XDG_RUNTIME_DIR", &xdg)
+            .args(["run", "--duration-s", "0.2", "--out"])
+            .arg(&out)
+            .output()
+            .expect("start supervisor");
+        (o, out)
+    };
+    let refused = |name: &str, needle: &str| {
+        let (o, out) = run(name);
+        assert_exit(&o, 2);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(&root.display().to_string()) && err.contains(needle),
+            "{name}: {err}"
+        );
+        assert!(!out.exists(), "{name}: a run directory was made");
+    };
+
+    std::os::unix::fs::symlink(&victim, &root).expect("symlink");
+    refused("link", "is a symbolic link");
+    std::fs::remove_file(&root).expect("rm");
+
+    std::fs::create_dir(&root).expect("mkdir");
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).expect("chmod");
+    refused("open", "is open to other users (mode 777, must be 700)");
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o700)).expect("chmod");
+
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        std::os::unix::fs::chown(&root, Some(65534), Some(65534)).expect("chown");
+        refused("theirs", "belongs to uid 65534, not to this user (uid 0)");
+        std::os::unix::fs::chown(&root, Some(0), Some(0)).expect("chown");
+    } else {
+        eprintln!("not root: the case of another user's folder needs chown, and is left out");
+    }
+
+    // A lock file for every core is a link to the victim's folder: none is followed.
+    std::fs::create_dir(root.join("cores")).expect("mkdir");
+    std::fs::set_permissions(root.join("cores"), std::fs::Permissions::from_mode(0o700))
+        .expect("chmod");
+    let cores = shared_types::os::online_cores();
+    for c in 0..cores {
+        std::os::unix::fs::symlink(
+            victim.join(format!("cpu{c}")),
+            root.join(format!("cores/cpu{c}.lock")),
+        )
+        .expect("symlink");
+    }
+    let (o, _) = run("planted");
+    assert_exit(&o, 0);
+    assert_eq!(
+        std::fs::read_dir(&victim).expect("ls").count(),
+        0,
+        "a planted link was followed"
+    );
+    for sub in ["", "cores", "sessions", "sessions/.default"] {
+        let meta = std::fs::symlink_metadata(root.join(sub)).expect("stat");
+        assert_eq!(meta.mode() & 0o777, 0o700, "{sub}");
+    }
+    assert!(
+        std::fs::read_dir(root.join("sessions/.default"))
+            .expect("ls")
+            .next()
+            .is_none(),
+        "the live session file outlived its run"
+    );
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
