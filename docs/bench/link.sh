@@ -13,6 +13,9 @@ B=examples/link/hostb.json5
 ROUNDS=${ROUNDS:-3}
 mkdir -p "$OUT"
 md="$OUT/link.md"
+# Both "hosts" hold the link's secret (a session with a remote joint needs one).
+secret="$OUT/link.secret"
+(umask 077 && head -c 32 /dev/urandom | base64 > "$secret")
 j() { python3 -c "import json,sys; d=json.load(open(sys.argv[1])); print(eval(sys.argv[2]))" "$@"; }
 
 # The session id of a run that writes its live session file in the user's folder
@@ -92,10 +95,10 @@ for r in $(seq 1 "$ROUNDS"); do
         $S run --mode realtime --rate-hz $rate --duration-s 5 --out "$d" --json >/dev/null 2>&1
         lat="-"
       else
-        $S run --mode realtime --rate-hz $rate --duration-s 5 --domain hosta --link zenoh=$A --remote-joint 2 --out "$d" --json >/dev/null 2>&1 &
+        $S run --mode realtime --rate-hz $rate --duration-s 5 --domain hosta --link zenoh=$A --remote-joint 2 --link-secret "$secret" --out "$d" --json >/dev/null 2>&1 &
         pid=$!
         sid=$(session_in hosta)
-        $S join "$sid" --joint 2 --domain hostb --link zenoh=$B --out "$d-join" --json > "$d.join.json"
+        $S join "$sid" --joint 2 --domain hostb --link zenoh=$B --link-secret "$secret" --out "$d-join" --json > "$d.join.json"
         wait $pid
         lat=$(j "$d.join.json" "'%.1f' % (d['latency_ns']['p50']/1e3)")
       fi

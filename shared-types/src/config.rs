@@ -277,6 +277,12 @@ pub struct LinkConfig {
     pub remote_joints: Vec<usize>,
     /// How long the plant waits for the remote joints' controllers to join (s).
     pub join_timeout_s: f64,
+    /// The file of the secret that authenticates every frame on the link (0600, this
+    /// user's, at least 32 bytes; [`crate::link::LinkSecret`]); host B's `join` reads its own
+    /// copy. A session with remote joints needs it, unless `insecure`.
+    pub secret_file: Option<PathBuf>,
+    /// Remote joints without a secret: anyone who reaches the link can drive them.
+    pub insecure: bool,
 }
 
 impl LinkConfig {
@@ -297,6 +303,8 @@ impl Default for LinkConfig {
             zenoh_config: None,
             remote_joints: Vec::new(),
             join_timeout_s: 60.0,
+            secret_file: None,
+            insecure: false,
         }
     }
 }
@@ -1725,6 +1733,27 @@ impl SessionConfig {
             if std::mem::replace(&mut seen[j - 1], true) {
                 return Err(ConfigError::invalid(key, j, "is listed twice"));
             }
+        }
+        if link.insecure && link.secret_file.is_some() {
+            return Err(ConfigError::invalid(
+                "link.insecure",
+                true,
+                "cannot be combined with link.secret_file: with a secret, every frame is authenticated",
+            ));
+        }
+        if let (LinkKind::None, Some(p)) = (link.kind, &link.secret_file) {
+            return Err(ConfigError::invalid(
+                "link.secret_file",
+                p.display(),
+                "needs link.kind = \"zenoh\"",
+            ));
+        }
+        if !link.remote_joints.is_empty() && link.secret_file.is_none() && !link.insecure {
+            return Err(ConfigError::invalid(
+                "link.remote_joints",
+                format!("{:?}", link.remote_joints),
+                "needs link.secret_file (--link-secret FILE, the same secret as the joining host's): without it anyone who reaches the link can take the joint over (set link.insecure = true to accept that)",
+            ));
         }
         if !link.remote_joints.is_empty() && self.topology != Topology::PerJoint {
             return Err(ConfigError::invalid(

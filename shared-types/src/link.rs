@@ -292,6 +292,243 @@ pub fn decode_resume(bytes: &[u8]) -> Option<(FrameHeader, JointResume)> {
     Some((header, m))
 }
 
+/// Bytes a sealed frame carries after the frame: the sender's counter (u64) and the tag
+/// (HMAC-SHA256).
+pub const SEAL_BYTES: usize = 8 + 32;
+/// Fewest bytes a link secret may hold: the key of HMAC-SHA256 is as strong as its 32 bytes.
+pub const MIN_SECRET_BYTES: usize = 32;
+/// A link secret file: a key, a few hundred bytes at most; 4 KiB bounds a mistake.
+pub const SECRET_FILE: crate::input::FileCap = crate::input::FileCap {
+    what: "link secret (link.secret_file)",
+    max_bytes: 4096,
+};
+/// What the tag covers before the session id and the frame: the purpose and the layout.
+const TAG_DOMAIN: &[u8] = b"nafc_stack link frame v1\0";
+
+/// Why a link secret file is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum SecretError {
+    /// It cannot be read (missing, not a regular file, too large).
+    #[error(transparent)]
+    Read(#[from] crate::input::ReadError),
+    /// It is not a secret: others may read it, or it is too short.
+    #[error("refusing link secret (link.secret_file) {path}: {why}")]
+    Unsafe {
+        /// The file, elided.
+        path: String,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+/// The secret both hosts of a session read from a file the user made (0600, theirs): the
+/// key of the MAC every frame on the link carries, so that a peer without it can neither
+/// drive a joint nor feed a remote controller a state.
+#[derive(Clone)]
+pub struct LinkSecret {
+    key: std::sync::Arc<[u8]>,
+}
+
+impl std::fmt::Debug for LinkSecret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("LinkSecret(..)")
+    }
+}
+
+impl LinkSecret {
+    /// The secret in `path`: its bytes without trailing white space, at least
+    /// [`MIN_SECRET_BYTES`], from a regular file of this user's that nobody else may read.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, SecretError> {
+        use std::os::unix::fs::MetadataExt;
+        let shown = crate::input::elide(&path.display().to_string());
+        let unsafe_because = |why: String| SecretError::Unsafe {
+            path: shown.clone(),
+            why,
+        };
+        let bytes = crate::input::read_bytes(path, SECRET_FILE)?;
+        let meta = std::fs::metadata(path).map_err(|source| crate::input::ReadError::Io {
+            what: SECRET_FILE.what,
+            path: shown.clone(),
+            source,
+        })?;
+        let mode = meta.mode() & 0o777;
+        if mode & 0o077 != 0 {
+            return Err(unsafe_because(format!(
+                "other users may read or change it (mode {mode:03o}); make it 600 (chmod 600)"
+            )));
+        }
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        if meta.uid() != me {
+            return Err(unsafe_because(format!(
+                "it belongs to uid {}, not to this user (uid {me})",
+                meta.uid()
+            )));
+        }
+        let end = bytes
+            .iter()
+            .rposition(|b| !b.is_ascii_whitespace())
+            .map_or(0, |i| i + 1);
+        if end < MIN_SECRET_BYTES {
+            return Err(unsafe_because(format!(
+                "it holds {end} bytes, fewer than the {MIN_SECRET_BYTES} a key needs (e.g. `head -c 32 /dev/urandom | base64 > FILE`)"
+            )));
+        }
+        Ok(Self {
+            key: bytes[..end].into(),
+        })
+    }
+
+    fn mac(&self, session: &[u8], frame: &[u8], counter: u64) -> hmac::Hmac<sha2::Sha256> {
+        use hmac::Mac;
+        // HMAC takes a key of any length; new_from_slice cannot fail for it.
+        let mut mac = <hmac::Hmac<sha2::Sha256> as Mac>::new_from_slice(&self.key)
+            .unwrap_or_else(|_| unreachable!("HMAC accepts every key length"));
+        mac.update(TAG_DOMAIN);
+        mac.update(&(session.len() as u64).to_le_bytes());
+        mac.update(session);
+        mac.update(frame);
+        mac.update(&counter.to_le_bytes());
+        mac
+    }
+}
+
+/// Seals one sender's frames: each gets the next counter (from the sender's start on
+/// CLOCK_REALTIME, so a restarted sender goes on above its predecessor) and the tag over the
+/// session id, the frame and the counter. Without a secret (`link.insecure`), frames go as
+/// they are.
+#[derive(Debug)]
+pub struct Sealer {
+    secret: Option<LinkSecret>,
+    session: Vec<u8>,
+    counter: u64,
+}
+
+impl Sealer {
+    /// The sealer of `session`'s frames with `secret`.
+    pub fn new(secret: Option<LinkSecret>, session: &str) -> Self {
+        Self {
+            secret,
+            session: session.as_bytes().to_vec(),
+            counter: crate::os::realtime_ns(),
+        }
+    }
+
+    /// `frame`, sealed.
+    pub fn seal(&mut self, frame: &[u8]) -> Vec<u8> {
+        use hmac::Mac;
+        let Some(secret) = &self.secret else {
+            return frame.to_vec();
+        };
+        self.counter += 1;
+        let tag = secret.mac(&self.session, frame, self.counter).finalize();
+        let mut out = Vec::with_capacity(frame.len() + SEAL_BYTES);
+        out.extend_from_slice(frame);
+        out.extend_from_slice(&self.counter.to_le_bytes());
+        out.extend_from_slice(&tag.into_bytes());
+        out
+    }
+}
+
+/// Why a frame was refused before it was decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refused {
+    /// No valid tag of this session's secret (or no seal at all).
+    Forged,
+    /// A valid tag on a counter not above the last accepted on its lane: a replay.
+    Replayed,
+}
+
+/// Checks one receiver's frames: the tag, and (per lane, a joint say) a counter above the
+/// last accepted, so that a recorded frame sent again is refused. Without a secret, frames
+/// are taken as they are, and a sealed one has its seal cut off unchecked (a read-only view).
+#[derive(Debug)]
+pub struct Opener {
+    secret: Option<LinkSecret>,
+    session: Vec<u8>,
+    last: [u64; JOINTS],
+}
+
+impl Opener {
+    /// The opener of `session`'s frames with `secret`.
+    pub fn new(secret: Option<LinkSecret>, session: &str) -> Self {
+        Self {
+            secret,
+            session: session.as_bytes().to_vec(),
+            last: [0; JOINTS],
+        }
+    }
+
+    /// The frame inside `bytes`, if its tag is good and its counter is above the last one
+    /// accepted on lane `lane(frame)` (taken modulo the lanes); the counter is then the lane's.
+    pub fn open<'a>(
+        &mut self,
+        bytes: &'a [u8],
+        lane: impl FnOnce(&[u8]) -> usize,
+    ) -> Result<&'a [u8], Refused> {
+        let frame = self.verify(bytes).ok_or(Refused::Forged)?;
+        if self.secret.is_none() {
+            return Ok(frame);
+        }
+        let counter = u64::from_le_bytes(
+            bytes[frame.len()..frame.len() + 8]
+                .try_into()
+                .map_err(|_| Refused::Forged)?,
+        );
+        let last = &mut self.last[lane(frame) % JOINTS];
+        if counter <= *last {
+            return Err(Refused::Replayed);
+        }
+        *last = counter;
+        Ok(frame)
+    }
+}
+
+impl Opener {
+    /// The frame inside `bytes` if its tag is good, whatever its counter: for frames whose
+    /// own contents order them (a state's cycle), and for a read-only view.
+    pub fn verify<'a>(&self, bytes: &'a [u8]) -> Option<&'a [u8]> {
+        use hmac::Mac;
+        let sealed_len = frame_len(bytes).map(|n| n + SEAL_BYTES);
+        let Some(secret) = &self.secret else {
+            return Some(match sealed_len {
+                Some(n) if bytes.len() == n => &bytes[..n - SEAL_BYTES],
+                _ => bytes,
+            });
+        };
+        if sealed_len != Some(bytes.len()) {
+            return None;
+        }
+        let (frame, seal) = bytes.split_at(bytes.len() - SEAL_BYTES);
+        let (counter, tag) = seal.split_at(8);
+        let counter = u64::from_le_bytes(counter.try_into().ok()?);
+        secret
+            .mac(&self.session, frame, counter)
+            .verify_slice(tag)
+            .ok()?;
+        Some(frame)
+    }
+}
+
+/// The length of the frame that `bytes` starts with, from its header's kind.
+fn frame_len(bytes: &[u8]) -> Option<usize> {
+    let kind = u16::from_le_bytes(bytes.get(6..8)?.try_into().ok()?);
+    match kind {
+        k if k == FrameKind::State as u16 => Some(STATE_FRAME_BYTES),
+        k if k == FrameKind::Command as u16 => Some(COMMAND_FRAME_BYTES),
+        k if k == FrameKind::Resume as u16 => Some(RESUME_FRAME_BYTES),
+        _ => None,
+    }
+}
+
+/// The joint a command or resume frame is for (its lane in an [`Opener`]).
+pub fn frame_joint(frame: &[u8]) -> usize {
+    frame
+        .get(HEADER_BYTES + 8..HEADER_BYTES + 12)
+        .and_then(|b| b.try_into().ok())
+        .map_or(0, |b| u32::from_le_bytes(b) as usize)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -373,5 +610,63 @@ mod tests {
         assert!(decode_state(&bad).is_none());
         // A state frame is not a command frame.
         assert!(decode_command(&frame).is_none());
+    }
+
+    fn secret(text: &str) -> LinkSecret {
+        let f = tempfile::NamedTempFile::new().expect("temp file");
+        std::fs::write(f.path(), text).expect("write");
+        LinkSecret::from_file(f.path()).expect("a 0600 secret of 32 bytes or more")
+    }
+
+    #[test]
+    fn a_sealed_frame_opens_once_and_only_with_its_secret_and_session() {
+        let key = secret("0123456789abcdef0123456789abcdef\n");
+        let frame = encode_command(&JointCommand::ready(1, 42), &FrameHeader::default());
+        let mut sealer = Sealer::new(Some(key.clone()), "s1");
+        let sealed = sealer.seal(&frame);
+        assert_eq!(sealed.len(), COMMAND_FRAME_BYTES + SEAL_BYTES);
+
+        let mut a = Opener::new(Some(key.clone()), "s1");
+        assert_eq!(a.open(&sealed, frame_joint), Ok(&frame[..]));
+        assert_eq!(a.open(&sealed, frame_joint), Err(Refused::Replayed));
+        let next = sealer.seal(&frame);
+        assert_eq!(a.open(&next, frame_joint), Ok(&frame[..]));
+
+        // Another session, another secret, a flipped bit, a bare frame: all forged.
+        let mut other_session = Opener::new(Some(key.clone()), "s2");
+        assert_eq!(
+            other_session.open(&sealed, frame_joint),
+            Err(Refused::Forged)
+        );
+        let mut other_key = Opener::new(Some(secret("fedcba9876543210fedcba9876543210")), "s1");
+        assert_eq!(other_key.open(&sealed, frame_joint), Err(Refused::Forged));
+        for at in [0, 30, COMMAND_FRAME_BYTES + 3, sealed.len() - 1] {
+            let mut tampered = sealer.seal(&frame);
+            tampered[at] ^= 1;
+            assert_eq!(
+                a.open(&tampered, frame_joint),
+                Err(Refused::Forged),
+                "byte {at}"
+            );
+        }
+        assert_eq!(a.open(&frame, frame_joint), Err(Refused::Forged));
+
+        // Without a secret the seal is cut off unchecked, for a read-only view.
+        let view = Opener::new(None, "s1");
+        assert_eq!(view.verify(&sealed), Some(&frame[..]));
+        assert_eq!(view.verify(&frame), Some(&frame[..]));
+    }
+
+    #[test]
+    fn a_secret_others_may_read_or_a_short_one_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let f = tempfile::NamedTempFile::new().expect("temp file");
+        std::fs::write(f.path(), "short\n").expect("write");
+        let e = LinkSecret::from_file(f.path()).expect_err("5 bytes");
+        assert!(e.to_string().contains("holds 5 bytes"), "{e}");
+        std::fs::write(f.path(), "0123456789abcdef0123456789abcdef").expect("write");
+        std::fs::set_permissions(f.path(), std::fs::Permissions::from_mode(0o640)).expect("chmod");
+        let e = LinkSecret::from_file(f.path()).expect_err("mode 640");
+        assert!(e.to_string().contains("mode 640"), "{e}");
     }
 }

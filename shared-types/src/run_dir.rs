@@ -510,6 +510,16 @@ pub struct LinkStats {
     /// Remote messages refused on arrival: malformed frames, another joint, non-finite
     /// values, or a command for another cycle than the current one.
     pub remote_refused: u64,
+    /// Whether every frame carried and was checked for the session secret's tag
+    /// (`link.secret_file`); false under `link.insecure`.
+    #[serde(default)]
+    pub authenticated: bool,
+    /// Remote frames refused before they were read: no valid tag of the session's secret.
+    #[serde(default)]
+    pub remote_forged: u64,
+    /// Remote frames with a valid tag refused as replays (a counter not above the last).
+    #[serde(default)]
+    pub remote_replayed: u64,
 }
 
 /// What the plant kept out: messages from publishers no handshake bound, handshakes from

@@ -97,6 +97,10 @@ pub struct WatchArgs {
     /// Watch over the network link instead: `zenoh` or `zenoh=CONFIG.json5`.
     #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
     pub link: Option<LinkSpec>,
+    /// The link's secret (the session's `link.secret_file`): frames without its tag are
+    /// dropped. Without it, the view shows sealed frames unchecked.
+    #[arg(long, value_name = "FILE", requires = "link")]
+    pub link_secret: Option<PathBuf>,
     /// Stop after S seconds from the first sample (default: when the session ends).
     #[arg(long, value_name = "S")]
     pub seconds: Option<f64>,
@@ -122,6 +126,12 @@ pub struct JoinArgs {
     /// The link to the plant's host: `zenoh` or `zenoh=CONFIG.json5`.
     #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
     pub link: LinkSpec,
+    /// The link's secret, the same as host A's `link.secret_file` (0600, this user's).
+    #[arg(long, value_name = "FILE")]
+    pub link_secret: Option<PathBuf>,
+    /// Join without a secret, as host A's `link.insecure = true` does.
+    #[arg(long, conflicts_with = "link_secret")]
+    pub link_insecure: bool,
     /// Run directory for the controller's files (default runs/<time>-<session>-joint<J>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -255,6 +265,10 @@ pub struct RunArgs {
     /// over the link (`link.remote_joints`); repeatable.
     #[arg(long, value_name = "JOINT")]
     pub remote_joint: Vec<usize>,
+    /// The secret that authenticates the link's frames (`link.secret_file`): a file of at
+    /// least 32 bytes, mode 0600, that the joining host holds too.
+    #[arg(long, value_name = "FILE")]
+    pub link_secret: Option<PathBuf>,
 }
 
 /// A `--link` value: which link, and its configuration file.
@@ -264,6 +278,10 @@ pub struct LinkSpec {
     pub kind: LinkKind,
     /// Its configuration file, if one was given.
     pub config: Option<PathBuf>,
+    /// The secret's file (`--link-secret`), if one was given.
+    pub secret: Option<PathBuf>,
+    /// No secret, knowingly (`--link-insecure`).
+    pub insecure: bool,
 }
 
 /// Parses `none`, `zenoh` or `zenoh=PATH`.
@@ -282,7 +300,12 @@ pub fn parse_link(s: &str) -> Result<LinkSpec, String> {
             ))
         }
     };
-    Ok(LinkSpec { kind, config })
+    Ok(LinkSpec {
+        kind,
+        config,
+        secret: None,
+        insecure: false,
+    })
 }
 
 /// `supervisor compare`.
@@ -509,6 +532,9 @@ impl RunArgs {
         if !self.remote_joint.is_empty() {
             cfg.link.remote_joints = self.remote_joint.clone();
         }
+        if let Some(f) = &self.link_secret {
+            cfg.link.secret_file = Some(f.clone());
+        }
         let flags: [(&Vec<String>, FaultFlagParser); 5] = [
             (&self.step_disturbance, parse_step_disturbance),
             (&self.sensor_noise, parse_sensor_noise),
@@ -542,6 +568,7 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
         "domain" if a.domain.is_some() => "--domain",
         "link.zenoh_config" if a.link.is_some() => "--link",
         k if k.starts_with("link.remote_joints") && !a.remote_joint.is_empty() => "--remote-joint",
+        "link.secret_file" if a.link_secret.is_some() => "--link-secret",
         k if k.starts_with("fault[") => return fault_flag(k, a),
         _ => return None,
     };

@@ -16,7 +16,7 @@ use crate::run::{check_run_dir, io_err, utc_now_label, RunError};
 use serde::Serialize;
 use shared_types::config::{LinkConfig, LinkKind};
 use shared_types::latency::{self, LatencySummary};
-use shared_types::link::{self, FrameHeader, LinkKeys};
+use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Sealer};
 use shared_types::messages::{SAMPLE_FINAL, SAMPLE_INTERRUPTED};
 use shared_types::os::{realtime_ns, OffCore};
 use shared_types::run_dir::{self as run_dir_files, SESSION_FILE};
@@ -155,6 +155,13 @@ struct Counts {
 /// directory.
 pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinError> {
     check(req)?;
+    let secret = req
+        .link
+        .secret
+        .as_deref()
+        .map(LinkSecret::from_file)
+        .transpose()
+        .map_err(|e| JoinError::BadInput(e.to_string()))?;
     services::select_domain(req.domain.as_deref())?;
     let z = open_zenoh(req.link.config.as_deref())?;
     let keys = LinkKeys::new(&req.session);
@@ -175,6 +182,23 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
             "invalid --joint = {}: session {} runs that joint's controller on its own host (its link.remote_joints = {:?})",
             req.joint, req.session, remote.link.remote_joints
         )));
+    }
+    // Both hosts seal their frames with the secret, or neither does (knowingly).
+    match (&secret, remote.link.insecure) {
+        (Some(_), false) => {}
+        (None, true) if req.link.insecure => {}
+        (None, false) => {
+            return Err(JoinError::BadInput(format!(
+                "session {} authenticates its link (link.secret_file on its host): give --link-secret FILE with the same secret",
+                req.session
+            )))
+        }
+        (_, true) => {
+            return Err(JoinError::BadInput(format!(
+                "session {} runs its link without a secret (link.insecure = true on its host): join it only knowingly, with --link-insecure and no --link-secret",
+                req.session
+            )))
+        }
     }
     // This host's own session file: the same session, in this host's domain. Its one
     // controller waits on events with no plant of its own to share a core with, so it runs
@@ -234,14 +258,18 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
     };
     let spawn_err = |e| TransportError::new("start bridge thread", e);
     let (name, session, zi, counts_in, halt_in) = bridge("join-in");
+    let (opener, sealer) = (
+        Opener::new(secret.clone(), &req.session),
+        Sealer::new(secret, &req.session),
+    );
     let latencies = std::thread::Builder::new()
         .name(name)
-        .spawn(move || bridge_in(&session, buffer, &zi, &counts_in, &halt_in))
+        .spawn(move || bridge_in(&session, buffer, &zi, &counts_in, &halt_in, opener))
         .map_err(spawn_err)?;
     let (name, session, zo, counts_out, halt_out) = bridge("join-out");
     let outbound = std::thread::Builder::new()
         .name(name)
-        .spawn(move || bridge_out(&session, &zo, &counts_out, &halt_out))
+        .spawn(move || bridge_out(&session, &zo, &counts_out, &halt_out, sealer))
         .map_err(spawn_err)?;
 
     let exe = launch::executable("controller-proc").map_err(RunError::from)?;
@@ -321,6 +349,7 @@ fn bridge_in(
     z: &zenoh::Session,
     counts: &Counts,
     halt: &AtomicBool,
+    mut opener: Opener,
 ) -> Result<LatencySummary, JoinError> {
     let names = ServiceNames::new(session);
     let keys = LinkKeys::new(session);
@@ -346,7 +375,9 @@ fn bridge_in(
     let mut last: Option<u64> = None;
     while !halt.load(Ordering::Relaxed) {
         while let Ok(Some(r)) = resumes.try_recv() {
-            match link::decode_resume(&r.payload().to_bytes()) {
+            let bytes = r.payload().to_bytes();
+            let frame = opener.open(&bytes, link::frame_joint).ok();
+            match frame.and_then(link::decode_resume) {
                 Some((_, m)) => resume_publisher
                     .send_copy(m)
                     .map(|_| ())
@@ -360,7 +391,10 @@ fn bridge_in(
             continue;
         };
         let arrived = realtime_ns();
-        let Some((header, s)) = link::decode_state(&frame.payload().to_bytes()) else {
+        let bytes = frame.payload().to_bytes();
+        // A state's cycle orders it (the controller answers only A's current one), so only
+        // its tag is checked, not its counter.
+        let Some((header, s)) = opener.verify(&bytes).and_then(link::decode_state) else {
             counts.malformed.fetch_add(1, Ordering::Relaxed);
             continue;
         };
@@ -395,6 +429,7 @@ fn bridge_out(
     z: &zenoh::Session,
     counts: &Counts,
     halt: &AtomicBool,
+    mut sealer: Sealer,
 ) -> Result<(), JoinError> {
     let names = ServiceNames::new(session);
     let keys = LinkKeys::new(session);
@@ -418,7 +453,7 @@ fn bridge_out(
                 plant_wall_ns: 0,
             };
             if out
-                .put(link::encode_command(&c, &header).to_vec())
+                .put(sealer.seal(&link::encode_command(&c, &header)))
                 .wait()
                 .is_ok()
             {

@@ -15,7 +15,7 @@
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ipc;
 use shared_types::config::LinkKind;
-use shared_types::link::{self, FrameHeader, LinkKeys};
+use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Refused, Sealer};
 use shared_types::messages::{CommandKind, JointCommand, SAMPLE_FINAL, SAMPLE_INTERRUPTED};
 use shared_types::os::{monotonic_ns, realtime_ns, sleep_until_ns};
 use shared_types::run_dir::LinkStats;
@@ -236,7 +236,8 @@ struct Latest {
 pub struct LinkHost {
     stop: Arc<AtomicBool>,
     outbound: Option<JoinHandle<Result<LinkStats, LinkError>>>,
-    inbound: Option<JoinHandle<Result<(u64, u64), LinkError>>>,
+    inbound: Option<JoinHandle<Result<InboundCounts, LinkError>>>,
+    authenticated: bool,
     _session_file: zenoh::query::Queryable<()>,
     _alive: zenoh::liveliness::LivelinessToken,
     zenoh: zenoh::Session,
@@ -249,6 +250,7 @@ impl LinkHost {
         session: &str,
         cfg: &SessionConfig,
         session_toml: String,
+        secret: Option<LinkSecret>,
     ) -> Result<Option<Self>, LinkError> {
         if cfg.link.kind == LinkKind::None {
             return Ok(None);
@@ -280,9 +282,10 @@ impl LinkHost {
                 Arc::clone(&latest),
             );
             let rate_hz = cfg.rate_hz;
+            let sealer = Sealer::new(secret.clone(), &session);
             std::thread::Builder::new()
                 .name("link-out".into())
-                .spawn(move || outbound(&session, rate_hz, pace_ns, &z, &stop, &latest))
+                .spawn(move || outbound(&session, rate_hz, pace_ns, &z, &stop, &latest, sealer))
                 .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))?
         };
         let remote = cfg.link.remote_mask();
@@ -294,9 +297,10 @@ impl LinkHost {
                     Arc::clone(&stop),
                     Arc::clone(&latest),
                 );
+                let opener = Opener::new(secret.clone(), &session);
                 std::thread::Builder::new()
                     .name("link-in".into())
-                    .spawn(move || inbound(&session, remote, &z, &stop, &latest))
+                    .spawn(move || inbound(&session, remote, &z, &stop, &latest, opener))
                     .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))
             })
             .transpose()?;
@@ -304,6 +308,7 @@ impl LinkHost {
             stop,
             outbound: Some(outbound),
             inbound,
+            authenticated: secret.is_some(),
             _session_file: session_file,
             _alive: alive,
             zenoh: z,
@@ -328,10 +333,13 @@ impl LinkHost {
             _ => LinkStats::default(),
         };
         if let Some(Ok(r)) = self.inbound.take().map(JoinHandle::join) {
-            let (accepted, refused) = r?;
-            stats.remote_accepted = accepted;
-            stats.remote_refused = refused;
+            let counts = r?;
+            stats.remote_accepted = counts.accepted;
+            stats.remote_refused = counts.refused;
+            stats.remote_forged = counts.forged;
+            stats.remote_replayed = counts.replayed;
         }
+        stats.authenticated = self.authenticated;
         stats.kind = "zenoh".into();
         // Frames in flight get out before the session closes.
         let _ = self.zenoh.close().wait();
@@ -382,6 +390,7 @@ fn outbound(
     z: &zenoh::Session,
     stop: &AtomicBool,
     latest: &Latest,
+    mut sealer: Sealer,
 ) -> Result<LinkStats, LinkError> {
     let mut stats = LinkStats::default();
     let names = ServiceNames::new(session);
@@ -418,7 +427,7 @@ fn outbound(
     let mut last_cycle: Option<u64> = None;
     let mut ended = false;
     let mut put = |publisher: &zenoh::pubsub::Publisher<'static>, frame: &[u8], sent: &mut u64| {
-        match publisher.put(frame.to_vec()).wait() {
+        match publisher.put(sealer.seal(frame)).wait() {
             Ok(()) => *sent += 1,
             Err(_) => stats.put_errors += 1,
         }
@@ -499,16 +508,26 @@ pub fn admit_remote(bytes: &[u8], remote: u32, current_cycle: Option<u64>) -> Op
     }
 }
 
-/// The inbound thread: remote joints' commands and handshakes, checked, into the plant's
-/// command service as this process's own (the plant binds remote joints to the supervisor).
-/// Returns (accepted, refused).
+/// What the inbound thread let through and kept out.
+#[derive(Debug, Default, Clone, Copy)]
+struct InboundCounts {
+    accepted: u64,
+    refused: u64,
+    forged: u64,
+    replayed: u64,
+}
+
+/// The inbound thread: remote joints' commands and handshakes, their tags checked
+/// (`opener`) and then their contents, into the plant's command service as this process's
+/// own (the plant binds remote joints to the supervisor).
 fn inbound(
     session: &str,
     remote: u32,
     z: &zenoh::Session,
     stop: &AtomicBool,
     latest: &Latest,
-) -> Result<(u64, u64), LinkError> {
+    mut opener: Opener,
+) -> Result<InboundCounts, LinkError> {
     let names = ServiceNames::new(session);
     let keys = LinkKeys::new(session);
     let node = services::create_node(&format!("link-in-{session}"))?;
@@ -516,7 +535,7 @@ fn inbound(
         services::command_service(&node, &names, role)
     })?
     else {
-        return Ok((0, 0));
+        return Ok(InboundCounts::default());
     };
     // One publisher per remote controller process and joint: the plant binds a joint to a
     // publisher, so a restarted controller on host B (a new pid) must reach it through a
@@ -536,7 +555,7 @@ fn inbound(
         std::thread::sleep(Duration::from_millis(1));
     }
     let pid = std::process::id();
-    let (mut accepted, mut refused) = (0, 0);
+    let mut n = InboundCounts::default();
     while !stop.load(Ordering::Relaxed) {
         let sample = match inbox.recv_timeout(POLL_SLICE) {
             Ok(Some(s)) => s,
@@ -547,8 +566,20 @@ fn inbound(
             .any
             .load(Ordering::Acquire)
             .then(|| latest.cycle.load(Ordering::Acquire));
-        let Some(mut c) = admit_remote(&sample.payload().to_bytes(), remote, current) else {
-            refused += 1;
+        let bytes = sample.payload().to_bytes();
+        let frame = match opener.open(&bytes, link::frame_joint) {
+            Ok(f) => f,
+            Err(Refused::Forged) => {
+                n.forged += 1;
+                continue;
+            }
+            Err(Refused::Replayed) => {
+                n.replayed += 1;
+                continue;
+            }
+        };
+        let Some(mut c) = admit_remote(frame, remote, current) else {
+            n.refused += 1;
             continue;
         };
         let j = c.joint as usize;
@@ -559,7 +590,7 @@ fn inbound(
             _ if handshake => publishers[j] = Some((c.pid, services::publisher(&command)?)),
             // Voltages from a process that has not (or no longer) said Ready.
             _ => {
-                refused += 1;
+                n.refused += 1;
                 continue;
             }
         }
@@ -573,9 +604,9 @@ fn inbound(
         notifier
             .notify()
             .map_err(|e| TransportError::new("link: notify remote command", e))?;
-        accepted += 1;
+        n.accepted += 1;
     }
-    Ok((accepted, refused))
+    Ok(n)
 }
 
 #[cfg(test)]

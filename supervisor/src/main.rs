@@ -120,7 +120,10 @@ fn watch(args: &supervisor::cli::WatchArgs) -> ExitCode {
     let req = supervisor::watch::WatchRequest {
         session: args.session.clone(),
         domain: args.domain.clone(),
-        link: args.link.clone(),
+        link: args.link.clone().map(|l| supervisor::cli::LinkSpec {
+            secret: args.link_secret.clone(),
+            ..l
+        }),
         seconds: args.seconds,
         timeout_s: args.timeout_s,
         json: args.json,
@@ -154,7 +157,11 @@ fn join(args: &supervisor::cli::JoinArgs) -> ExitCode {
         session: args.session.clone(),
         joint: args.joint,
         domain: args.domain.clone(),
-        link: args.link.clone(),
+        link: supervisor::cli::LinkSpec {
+            secret: args.link_secret.clone(),
+            insecure: args.link_insecure,
+            ..args.link.clone()
+        },
         out: args.out.clone(),
         timeout_s: args.timeout_s,
     };

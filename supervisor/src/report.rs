@@ -129,6 +129,14 @@ fn placement_lines(s: &Summary) -> Vec<String> {
                 "remote joints {:?}: {} messages passed to the plant, {} refused on arrival (late, malformed or not theirs)",
                 s.remote_joints, l.remote_accepted, l.remote_refused
             ));
+            lines.push(if l.authenticated {
+                format!(
+                    "link authenticated (link.secret_file, HMAC-SHA256): {} remote frames refused without a valid tag, {} as replays",
+                    l.remote_forged, l.remote_replayed
+                )
+            } else {
+                "WARNING: link not authenticated (link.insecure = true): anyone who reaches the link can drive the remote joints".to_string()
+            });
         }
     }
     if p.shares_core_with_another_session {

@@ -361,6 +361,13 @@ pub fn run_session_replaying(
     if let Some(p) = &cfg.link.zenoh_config {
         crate::link::zenoh_config(Some(p)).map_err(|e| RunError::BadInput(e.to_string()))?;
     }
+    let secret = cfg
+        .link
+        .secret_file
+        .as_deref()
+        .map(shared_types::link::LinkSecret::from_file)
+        .transpose()
+        .map_err(|e| RunError::BadInput(e.to_string()))?;
     // This user's folders for the core claims and the live session file: made, or refused
     // before anything starts if someone else could change them.
     placement::claim_dir()
@@ -434,7 +441,7 @@ pub fn run_session_replaying(
     }
 
     // The link after the children, as the supervisor's own node: nothing leaks into them.
-    let link = match LinkHost::start(&session, cfg, session_toml) {
+    let link = match LinkHost::start(&session, cfg, session_toml, secret) {
         Ok(l) => l,
         Err(e) => {
             plant.kill();

@@ -22,6 +22,7 @@ use shared_types::{SessionConfig, JOINTS};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -186,6 +187,16 @@ fn open(
 ) -> Result<(Source, Option<SessionConfig>), WatchError> {
     match &req.link {
         Some(spec) if spec.kind == LinkKind::Zenoh => {
+            let secret = spec
+                .secret
+                .as_deref()
+                .map(shared_types::link::LinkSecret::from_file)
+                .transpose()
+                .map_err(|e| WatchError::BadInput(e.to_string()))?;
+            // With the secret, frames without its tag are dropped; without, sealed frames
+            // are shown unchecked (a view acts on nothing).
+            let state_opener = Arc::new(shared_types::link::Opener::new(secret, &req.session));
+            let command_opener = Arc::clone(&state_opener);
             let z = open_zenoh(spec.config.as_deref())?;
             let keys = LinkKeys::new(&req.session);
             // Bounded: a view that cannot keep up drops frames here, never upstream.
@@ -195,7 +206,8 @@ fn open(
                 .declare_subscriber(keys.state())
                 .callback(move |sample| {
                     let arrived = realtime_ns();
-                    if let Some((h, s)) = link::decode_state(&sample.payload().to_bytes()) {
+                    let bytes = sample.payload().to_bytes();
+                    if let Some((h, s)) = state_opener.verify(&bytes).and_then(link::decode_state) {
                         let _ = state_tx
                             .try_send(Arrival::State(s, arrived.saturating_sub(h.plant_wall_ns)));
                     }
@@ -205,7 +217,10 @@ fn open(
             let commands = z
                 .declare_subscriber(keys.command())
                 .callback(move |sample| {
-                    if let Some((_, c)) = link::decode_command(&sample.payload().to_bytes()) {
+                    let bytes = sample.payload().to_bytes();
+                    if let Some((_, c)) =
+                        command_opener.verify(&bytes).and_then(link::decode_command)
+                    {
                         let _ = tx.try_send(Arrival::Command(c));
                     }
                 })

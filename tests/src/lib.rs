@@ -503,6 +503,26 @@ pub const BAD_INPUTS: &[BadInput] = &[
         is_file: true,
         needles: &["link.join_timeout_s", "1e300", "at most 86400 s"],
     },
+    BadInput {
+        input: "[link]\nkind = \"zenoh\"\nremote_joints = [2]",
+        is_file: true,
+        needles: &["link.remote_joints", "needs link.secret_file", "link.insecure = true"],
+    },
+    BadInput {
+        input: "[link]\nkind = \"zenoh\"\nremote_joints = [2]\nsecret_file = \"/etc/passwd\"",
+        is_file: true,
+        needles: &["link secret", "/etc/passwd", "mode 644", "chmod 600"],
+    },
+    BadInput {
+        input: "[link]\nkind = \"zenoh\"\nremote_joints = [2]\nsecret_file = \"/nonexistent/link.secret\"",
+        is_file: true,
+        needles: &["link secret", "/nonexistent/link.secret", "No such file"],
+    },
+    BadInput {
+        input: "[link]\nkind = \"zenoh\"\ninsecure = true\nsecret_file = \"/etc/passwd\"",
+        is_file: true,
+        needles: &["link.insecure", "cannot be combined with link.secret_file"],
+    },
 ];
 
 /// The first line of a message, with the scratch directory replaced so the table is stable.

@@ -44,7 +44,32 @@ fn zenoh_configs_on(dir: &Path, address: &str) -> (PathBuf, PathBuf) {
         format!("{{ mode: \"peer\", connect: {{ endpoints: [\"tcp/{address}:{port}\"] }}, {scouting} }}"),
     )
     .expect("write B");
+    write_secret(&link_secret_of(&a));
     (a, b)
+}
+
+/// The link secret beside a host's Zenoh config: both hosts of a test hold the same one.
+fn link_secret_of(config: &Path) -> PathBuf {
+    config.with_file_name("link.secret")
+}
+
+/// A fresh 0600 secret of 48 random bytes (as base64 would give 36), from /dev/urandom.
+fn write_secret(path: &Path) {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut key = [0u8; 48];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut key))
+        .expect("urandom");
+    let text: String = key.iter().map(|b| format!("{b:02x}")).collect();
+    std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(true)
+        .write(true)
+        .mode(0o600)
+        .open(path)
+        .and_then(|mut f| std::io::Write::write_all(&mut f, text.as_bytes()))
+        .expect("write the secret");
 }
 
 /// A test domain: fixed names, so that iceoryx2's one management segment per domain (16
@@ -92,12 +117,14 @@ fn on_host_a(mut args: Vec<String>, domain: &str, link: Option<&Path>) -> Vec<St
     args.extend(["--domain".to_string(), domain.to_string()]);
     if let Some(c) = link {
         args.push(format!("--link=zenoh={}", c.display()));
+        args.push(format!("--link-secret={}", link_secret_of(c).display()));
     }
     args
 }
 
 /// `supervisor watch SESSION` on host B (`domain`, Zenoh config `link`) for `seconds`.
 fn watch_args(session: &str, domain: &str, link: &Path, seconds: &str) -> Vec<String> {
+    let secret = format!("--link-secret={}", link_secret_of(link).display());
     let link = format!("--link=zenoh={}", link.display());
     [
         "watch",
@@ -105,6 +132,7 @@ fn watch_args(session: &str, domain: &str, link: &Path, seconds: &str) -> Vec<St
         "--domain",
         domain,
         &link,
+        &secret,
         "--seconds",
         seconds,
         "--json",
@@ -116,10 +144,12 @@ fn watch_args(session: &str, domain: &str, link: &Path, seconds: &str) -> Vec<St
 /// `supervisor join SESSION --joint 2` on host B (`domain`, Zenoh config `link`), its
 /// controller's files in `out`.
 fn join_args(session: &str, domain: &str, link: &Path, out: &Path) -> Vec<String> {
+    let secret = format!("--link-secret={}", link_secret_of(link).display());
     let link = format!("--link=zenoh={}", link.display());
     let out = out.display().to_string();
     [
-        "join", session, "--joint", "2", "--domain", domain, "--json", &link, "--out", &out,
+        "join", session, "--joint", "2", "--domain", domain, "--json", &link, &secret, "--out",
+        &out,
     ]
     .map(String::from)
     .to_vec()
@@ -305,7 +335,7 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
     let dir = scratch_dir("link_bad_input");
     let out_dir = dir.join("never");
     let out_arg = out_dir.display().to_string();
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 8] = [
         (
             &["join", "abc", "--joint", "2", "--link", "none"],
             "--link = none",
@@ -326,6 +356,19 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
         ),
         (&["watch", "abc", "--domain", "a b"], "--domain"),
         (&["watch", "abc", "--seconds", "0"], "--seconds = 0"),
+        (
+            &[
+                "join",
+                "abc",
+                "--joint",
+                "2",
+                "--link",
+                "zenoh",
+                "--link-secret",
+                "/etc/passwd",
+            ],
+            "refusing link secret (link.secret_file) /etc/passwd: other users may read or change it (mode 644)",
+        ),
         // A wait beyond a day is refused, not a panic converting it to a Duration.
         (
             &["watch", "abc", "--timeout-s", "1e300"],
@@ -607,4 +650,139 @@ fn two_hosts_in_network_namespaces_over_a_veth_link() {
     }
     // As the same joint local at 100 Hz (9.4e-2 rad): the move outruns a 100 Hz NAFC alike.
     assert!(e2 < 0.2, "max |e2| {e2}");
+}
+
+/// The G1 attack of issue 30, against a session with a secret. A third Zenoh peer that knows
+/// the session id sends Rejoins for joint 2 with fresh pids, then -13.37 V for every sample
+/// it sees, each both bare and under a made-up seal, and sends the legitimate controller's
+/// own sealed frames again. Host A refuses every one before reading it: the lockstep run is
+/// the local run bit for bit, the controller on host B keeps its joint to the end, and the
+/// summary counts the forged and the replayed frames.
+#[test]
+fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
+    use shared_types::link::{self, FrameHeader, LinkKeys, Opener};
+    use shared_types::messages::JointCommand;
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    use zenoh::Wait;
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("link_attack");
+    let (a, b) = zenoh_configs(&dir);
+    let args = || run_args("lockstep", "0.5", &["--rate-hz", "1000"]);
+    let local_dir = dir.join("local");
+    let mut local = args();
+    local.extend(["--out".into(), local_dir.display().to_string()]);
+    assert_exit(
+        &supervisor(&local.iter().map(String::as_str).collect::<Vec<_>>()),
+        0,
+    );
+    let (hosta, hostb) = (domain("xa"), domain("xb"));
+    let remote_dir = dir.join("remote");
+    let mut remote_args = args();
+    remote_args.extend(["--remote-joint".into(), "2".into()]);
+    let (run, session) = start_host_a(&on_host_a(remote_args, &hosta, Some(&a)), &remote_dir);
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let attacker = {
+        let (stop, sent, session, b) = (
+            Arc::clone(&stop),
+            Arc::clone(&sent),
+            session.clone(),
+            b.clone(),
+        );
+        std::thread::spawn(move || {
+            let cfg = zenoh::Config::from_file(&b).expect("B's config");
+            let z = zenoh::open(cfg)
+                .wait()
+                .expect("the stranger's Zenoh session");
+            let keys = LinkKeys::new(&session);
+            let out = z
+                .declare_publisher(keys.remote_command())
+                .wait()
+                .expect("publisher");
+            let states = z
+                .declare_subscriber(keys.state())
+                .with(zenoh::handlers::FifoChannel::new(4096))
+                .wait()
+                .expect("subscribe to samples");
+            let overheard = z
+                .declare_subscriber(keys.remote_command())
+                // Not its own frames, which it would send again for ever.
+                .allowed_origin(zenoh::sample::Locality::Remote)
+                .with(zenoh::handlers::FifoChannel::new(4096))
+                .wait()
+                .expect("subscribe to the controller's frames");
+            let view = Opener::new(None, &session);
+            let send = |frame: &[u8]| {
+                let mut sealed = frame.to_vec();
+                sealed.extend_from_slice(&[0x5a; link::SEAL_BYTES]);
+                for f in [frame.to_vec(), sealed] {
+                    if out.put(f).wait().is_ok() {
+                        sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            };
+            let mut pid = 4_000_000;
+            while !stop.load(Ordering::Relaxed) {
+                while let Ok(Some(frame)) = overheard.try_recv() {
+                    let bytes = frame.payload().to_bytes();
+                    if out.put(bytes.to_vec()).wait().is_ok() {
+                        sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+                let Ok(Some(frame)) = states.recv_timeout(Duration::from_millis(5)) else {
+                    continue;
+                };
+                let bytes = frame.payload().to_bytes();
+                let Some((_, s)) = view.verify(&bytes).and_then(link::decode_state) else {
+                    continue;
+                };
+                pid += 1;
+                let rejoin = JointCommand::rejoin(1, pid, s.cycle);
+                send(&link::encode_command(&rejoin, &FrameHeader::default()));
+                let mut v = JointCommand::ready(1, pid);
+                v.kind = shared_types::messages::CommandKind::Voltage as u32;
+                v.cycle = s.cycle;
+                v.voltage_v = -13.37;
+                send(&link::encode_command(&v, &FrameHeader::default()));
+            }
+        })
+    };
+
+    let joined = Command::new(bin("supervisor"))
+        .args(join_args(&session, &hostb, &b, &dir.join("join")))
+        .output()
+        .expect("join");
+    stop.store(true, Ordering::Relaxed);
+    attacker.join().expect("the stranger's thread");
+    assert_exit(&joined, 0);
+    let j = json(&joined.stdout);
+    assert_eq!(j["session_state"], "ended", "{j}");
+    assert_eq!(u(&j, "restarts"), 0, "{j}");
+    let s = ended(run, &remote_dir);
+    let l = &s["link"];
+    eprintln!(
+        "the stranger sent {} frames; host A: {l}",
+        sent.load(Ordering::Relaxed)
+    );
+    assert_eq!(l["authenticated"], true, "{l}");
+    assert!(
+        sent.load(Ordering::Relaxed) > 1000,
+        "the stranger sent too little to tell"
+    );
+    assert!(u(l, "remote_forged") > 1000, "{l}");
+    assert!(u(l, "remote_replayed") > 0, "{l}");
+    let (h1, rows1) = trace(&local_dir);
+    let (h2, rows2) = trace(&remote_dir);
+    assert_eq!(h1, h2);
+    assert_eq!(rows1.len(), rows2.len());
+    for (k, (r1, r2)) in rows1.iter().zip(&rows2).enumerate() {
+        assert_eq!(
+            r1, r2,
+            "row {k} differs: the stranger's frames reached the plant"
+        );
+    }
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
