@@ -179,10 +179,24 @@ pub fn spawn(label: &str, exe: &Path, args: &[String], log: &Path) -> Result<Pro
     }
     let mut child = cmd.spawn().map_err(err)?;
     let tail = Arc::new(Mutex::new(Vec::new()));
-    let copier = child.stderr.take().map(|pipe| {
-        let tail = Arc::clone(&tail);
-        std::thread::spawn(move || copy_stderr(pipe, log_file, &tail))
-    });
+    let copier = match child.stderr.take() {
+        Some(pipe) => {
+            let tail = Arc::clone(&tail);
+            let copy = std::thread::Builder::new()
+                .name("stderr-copy".into())
+                .spawn(move || copy_stderr(pipe, log_file, &tail));
+            match copy {
+                Ok(handle) => Some(handle),
+                // A process limit: a child nobody reads would block on its full pipe.
+                Err(e) => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    return Err(err(e));
+                }
+            }
+        }
+        None => None,
+    };
     Ok(Process {
         label: label.to_string(),
         log: log.to_path_buf(),

@@ -244,6 +244,7 @@ fn bad_campaigns_exit_2_before_anything_runs() {
         ("[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"pid\"]\n", &[], &["run 1", "controller.kind", "pid"]),
         ("[base]\nduration_s = 0.01\n", &["--shard", "2/2"], &["--shard", "2/2", "I < N"]),
         ("[base]\nduration_s = 0.01\n", &["--jobs", "0"], &["--jobs", "at least 1"]),
+        ("[base]\nduration_s = 0.01\n", &["--jobs", "5000"], &["--jobs = 5000", "at most 1024"]),
         ("[base]\nduration_s = 0.01\n", &["--duration-s", "-1"], &["--duration-s", "-1", "greater than 0"]),
     ];
     // 8 axes of 256 values: 2^64 cells, which wrapped to 0 and divided by it.
@@ -448,4 +449,67 @@ fn a_second_campaign_in_a_busy_directory_is_refused_naming_the_first() {
         "{}",
         read(&out_dir.join("runs.csv"))
     );
+}
+
+/// Under a process limit (`ulimit -u`, a container's pids.max) the pool starts the workers
+/// the system allows and says so, instead of a panic ("failed to spawn thread"). The limit
+/// binds an unprivileged user only, so this runs the campaign as `nobody` (setpriv), which
+/// needs root; elsewhere it says why it is left out.
+#[test]
+fn a_process_limit_gives_fewer_workers_said_in_the_report() {
+    use std::os::unix::fs::PermissionsExt;
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: running as another user under a process limit needs root");
+        return;
+    }
+    let scratch = scratch_dir("campaign-nproc");
+    let open = std::fs::Permissions::from_mode(0o777);
+    std::fs::set_permissions(&*scratch, open.clone()).expect("chmod");
+    let file = scratch.join("nproc.toml");
+    std::fs::write(
+        &file,
+        "[campaign]\nruns = 40\ncheck_processes_every = 0\n[base]\nduration_s = 0.05\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"none\"]\n",
+    )
+    .expect("write");
+    std::fs::set_permissions(&file, open).expect("chmod");
+    // The limit counts every thread of the user: those `nobody` runs already, and 4 more
+    // (the supervisor's main thread and the first few of the eight workers).
+    let theirs: usize = std::fs::read_dir("/proc")
+        .expect("/proc")
+        .filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("status")).ok())
+        .filter(|st| {
+            st.lines()
+                .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(1) == Some("65534"))
+        })
+        .filter_map(|st| {
+            st.lines()
+                .find_map(|l| l.strip_prefix("Threads:"))
+                .and_then(|n| n.trim().parse::<usize>().ok())
+        })
+        .sum();
+    let out_dir = scratch.join("out");
+    let out = output_within(
+        Command::new("setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg("prlimit")
+            .arg(format!("--nproc={}", theirs + 4))
+            .arg(bin("supervisor"))
+            .args([
+                "campaign",
+                file.to_str().expect("utf-8"),
+                "--jobs",
+                "8",
+                "--out",
+            ])
+            .arg(&out_dir),
+        Duration::from_secs(120),
+    );
+    assert_exit(&out, 0);
+    let md = read(&out_dir.join("campaign.md"));
+    assert!(
+        md.contains("worker threads (Resource temporarily unavailable"),
+        "campaign.md does not say the pool was cut: {md}"
+    );
+    assert_eq!(journal_rows(&out_dir), 40, "every run done once");
 }

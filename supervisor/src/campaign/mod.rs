@@ -56,6 +56,9 @@ pub enum CampaignError {
         #[source]
         source: std::io::Error,
     },
+    /// Not even one worker thread could be started (a process limit).
+    #[error("cannot start a worker thread: {0}")]
+    Spawn(#[source] std::io::Error),
     /// A multi-process check could not run.
     #[error("run {run} through the processes: {source}")]
     Processes {
@@ -409,6 +412,9 @@ fn only_a_lock(dir: &Path) -> bool {
 }
 
 /// Why that many workers: the cores the supervisor may run on.
+/// Most worker threads a campaign starts.
+pub const MAX_JOBS: usize = 1024;
+
 fn jobs(requested: Option<usize>) -> (usize, String) {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     match requested {
@@ -432,10 +438,10 @@ pub fn run_campaign(
     for &r in &mine {
         c.session(&c.plan(r))?;
     }
-    if opts.jobs == Some(0) {
-        return Err(CampaignError::BadInput(
-            "invalid --jobs = 0: must be at least 1".into(),
-        ));
+    if let Some(n) = opts.jobs.filter(|&n| n == 0 || n > MAX_JOBS) {
+        return Err(CampaignError::BadInput(format!(
+            "invalid --jobs = {n}: must be at least 1 and at most {MAX_JOBS} (a run takes a core; more workers than cores only share them)"
+        )));
     }
     let manifest = Manifest {
         format: FORMAT,
@@ -463,7 +469,7 @@ pub fn run_campaign(
         .copied()
         .filter(|r| !records.contains_key(r))
         .collect();
-    let (jobs, jobs_reason) = jobs(opts.jobs);
+    let (mut jobs, mut jobs_reason) = jobs(opts.jobs);
     if !records.is_empty() {
         shared_types::errln!(
             "campaign: resuming in {}: {} of {} runs done",
@@ -495,10 +501,12 @@ pub fn run_campaign(
     let mut failure = None;
     std::thread::scope(|s| {
         let (tx, rx) = std::sync::mpsc::channel::<Result<RunRecord, CampaignError>>();
-        for _ in 0..jobs.min(pool.len()) {
+        let wanted = jobs.min(pool.len());
+        let mut started = 0;
+        for _ in 0..wanted {
             let tx = tx.clone();
             let next = &next;
-            s.spawn(move || loop {
+            let worker = std::thread::Builder::new().spawn_scoped(s, move || loop {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
@@ -508,6 +516,21 @@ pub fn run_campaign(
                     break;
                 }
             });
+            match worker {
+                Ok(_) => started += 1,
+                // A process limit (ulimit -u, a container's pids.max): fewer workers, said.
+                Err(e) if started > 0 => {
+                    jobs_reason = format!(
+                        "{jobs_reason}; the system started only {started} of {wanted} worker threads ({e})"
+                    );
+                    jobs = started;
+                    break;
+                }
+                Err(e) => {
+                    failure = Some(CampaignError::Spawn(e));
+                    break;
+                }
+            }
         }
         drop(tx);
         for result in rx {
