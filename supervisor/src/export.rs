@@ -121,6 +121,7 @@ fn recorder(path: &Path, types: &ServiceTypes, service: &str) -> Result<Recorder
 
 /// Writes `run`'s state and command streams into `out` (a new or empty directory).
 pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
+    crate::run::check_outside(run, out)?;
     for file in [SESSION_FILE, TRACE_FILE, TIMING_FILE, SUMMARY_FILE] {
         if !run.join(file).is_file() {
             return Err(ExportError::NotExportable {

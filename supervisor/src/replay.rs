@@ -342,6 +342,9 @@ pub fn replay(
         dir: recorded.to_path_buf(),
         why,
     };
+    if let Some(o) = &out {
+        crate::run::check_outside(recorded, o)?;
+    }
     for file in [SESSION_FILE, TIMING_FILE, TRACE_FILE, PLANT_RESULT_FILE] {
         if !recorded.join(file).is_file() {
             return Err(not(format!(

@@ -185,6 +185,31 @@ pub enum SummaryError {
 
 /// Refuses a run directory that already holds files (a run never mixes with an older one), or
 /// that names, or lies under, something other than a directory.
+/// Refuses an `--out` inside the run directory `recorded` (a replay's or an export's
+/// source, which is never written to), however either is spelled (`.`, `..`, links).
+pub fn check_outside(recorded: &Path, out: &Path) -> Result<(), RunError> {
+    let Ok(source) = recorded.canonicalize() else {
+        return Ok(());
+    };
+    // The nearest part of `out` that exists, resolved, and the rest as given.
+    let absolute = std::path::absolute(out).unwrap_or_else(|_| out.to_path_buf());
+    let resolved = absolute
+        .ancestors()
+        .find_map(|a| {
+            let rest = absolute.strip_prefix(a).ok()?;
+            a.canonicalize().ok().map(|c| c.join(rest))
+        })
+        .unwrap_or(absolute);
+    if resolved.starts_with(&source) {
+        return Err(RunError::BadInput(format!(
+            "invalid --out = {}: it is inside the recording {}, which is never written to; give a directory outside it",
+            shared_types::input::elide(&out.display().to_string()),
+            shared_types::input::elide(&recorded.display().to_string())
+        )));
+    }
+    Ok(())
+}
+
 pub fn check_run_dir(dir: &Path) -> Result<(), RunError> {
     // The nearest part of the path that exists must be a directory.
     if let Some((existing, meta)) = dir

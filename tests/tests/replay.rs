@@ -125,6 +125,32 @@ fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
             .any(|f| f["event"] == "controller_restart"),
         "the replay killed and restarted joint 3's controller: {replay_summary}"
     );
+    // An --out inside the recording, however spelled, is refused before anything runs.
+    let inside = recorded.join("x");
+    let dotted = recorded
+        .join("..")
+        .join(recorded.file_name().expect("name"))
+        .join("e");
+    for args in [
+        vec![
+            "replay".to_string(),
+            s(&recorded),
+            "--out".into(),
+            s(&inside),
+        ],
+        vec![
+            "export".to_string(),
+            s(&recorded),
+            "--iox2".into(),
+            "--out".into(),
+            s(&dotted),
+        ],
+    ] {
+        let out = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert_exit(&out, 2);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("is inside the recording"), "{args:?}: {err}");
+    }
     assert_eq!(
         listing(&recorded),
         before,
