@@ -1238,6 +1238,47 @@ pub fn parse_wait_s(text: &str) -> Result<f64, String> {
     Ok(value)
 }
 
+/// Largest adaptation gain gamma: 5000 times the paper's (the gamma x rate campaign maps up
+/// to 2e5).
+pub const MAX_GAMMA: f64 = 1e7;
+
+/// How far a centre of mass may be from its joint (m), scaled: about 6 times the arm's reach.
+pub const MAX_COM_M: f64 = 10.0;
+
+/// How far a plant constant may be from the paper's: three decades either way. Beyond it
+/// the plant is not the paper's arm any more (its DH geometry stays the paper's), and values
+/// like 1e300 overflow the dynamics, or pass as a run with max |e| = 0.
+pub const PLANT_DECADES: f64 = 1e3;
+
+/// Checks a plant constant against the paper's value `paper` ([`PLANT_DECADES`]).
+fn near_paper(key: &str, value: f64, paper: f64, unit: &str) -> Result<(), ConfigError> {
+    let (lo, hi) = (paper / PLANT_DECADES, paper * PLANT_DECADES);
+    check(
+        key,
+        value,
+        (lo..=hi).contains(&value),
+        &format!(
+            "must be from {} to {}{unit}, within a factor of {PLANT_DECADES} of the paper's {} (a plant further off is not the paper's arm, whose geometry this stack keeps)",
+            number(lo),
+            number(hi),
+            number(paper)
+        ),
+    )
+}
+
+/// Checks a scale factor on a plant constant: within [`PLANT_DECADES`] of 1.
+fn near_one(key: &str, value: f64) -> Result<(), ConfigError> {
+    check(
+        key,
+        value,
+        (1.0 / PLANT_DECADES..=PLANT_DECADES).contains(&value),
+        &format!(
+            "must be from {} to {PLANT_DECADES}: a factor on the paper's value, which a plant keeps within three decades",
+            number(1.0 / PLANT_DECADES)
+        ),
+    )
+}
+
 fn positive(key: &str, value: f64) -> Result<(), ConfigError> {
     check(key, value, value > 0.0, "must be greater than 0")
 }
@@ -1471,6 +1512,14 @@ impl SessionConfig {
             ));
         }
         finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;
+        for (j, q) in self.plant.initial_q_rad.iter().enumerate() {
+            check(
+                &format!("plant.initial_q_rad[{j}]"),
+                *q,
+                q.abs() <= std::f64::consts::TAU,
+                "must be from -2 pi to 2 pi rad: one turn either way is every pose of a revolute joint, and at 1e300 rad q keeps no digit of the motion",
+            )?;
+        }
         let h = self.plant.integration_step_s;
         positive("plant.integration_step_s", h)?;
         if whole(self.period_s() / h).is_none_or(|n| n > MAX_SUBSTEPS) {
@@ -1536,8 +1585,8 @@ impl SessionConfig {
         check(
             "controller.nafc.gamma",
             c.nafc.gamma,
-            c.nafc.gamma >= 0.0,
-            "must be 0 or more",
+            (0.0..=MAX_GAMMA).contains(&c.nafc.gamma),
+            &format!("must be from 0 to {MAX_GAMMA} (the paper's is 2000; beyond it the parameters' per-sample step overflows, and the controller dies on its first NaN)"),
         )?;
         positive("controller.nafc.k1", c.nafc.k1)?;
         positive("controller.nafc.k2", c.nafc.k2)?;
@@ -1800,13 +1849,25 @@ impl LinksConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         for i in 0..JOINTS {
             let key = |name: &str| format!("plant.links.{name}[{i}]");
+            let paper = &crate::arm::PAPER_LINKS[i];
             positive(&key("mass_kg"), self.mass_kg[i])?;
-            positive(&key("mass_scale"), self.mass_scale[i])?;
-            positive(&key("com_scale"), self.com_scale[i])?;
-            positive(&key("inertia_scale"), self.inertia_scale[i])?;
+            near_paper(&key("mass_kg"), self.mass_kg[i], paper.mass_kg, " kg")?;
+            near_one(&key("mass_scale"), self.mass_scale[i])?;
+            near_one(&key("com_scale"), self.com_scale[i])?;
+            near_one(&key("inertia_scale"), self.inertia_scale[i])?;
             finite_array(&key("com_m"), &self.com_m[i])?;
+            for (a, c) in self.com_m(i).iter().enumerate() {
+                check(
+                    &format!("{}[{a}]", key("com_m")),
+                    *c,
+                    c.abs() <= MAX_COM_M,
+                    &format!("must be within {MAX_COM_M} m of the joint (scaled): the arm reaches {TOOL_REACH_M:.2} m"),
+                )?;
+            }
             for (a, moment) in self.inertia_kg_m2[i].iter().enumerate() {
-                positive(&format!("{}[{a}]", key("inertia_kg_m2")), *moment)?;
+                let k = format!("{}[{a}]", key("inertia_kg_m2"));
+                positive(&k, *moment)?;
+                near_paper(&k, *moment, paper.inertia_kg_m2[a], " kg m^2")?;
             }
             // Principal moments of a real body obey the triangle inequality; a tensor that
             // breaks it has a negative mass somewhere and the mass matrix can lose definiteness.
@@ -1838,6 +1899,37 @@ impl MotorsConfig {
             positive(&key("back_emf_v_s_per_rad"), self.back_emf_v_s_per_rad[j])?;
             positive(&key("rotor_inertia_kg_m2"), self.rotor_inertia_kg_m2[j])?;
             positive(&key("gear_ratio"), self.gear_ratio[j])?;
+            let m = crate::PAPER_MOTOR;
+            for (name, v, paper, unit) in [
+                (
+                    "resistance_ohm",
+                    self.resistance_ohm[j],
+                    m.resistance_ohm,
+                    " Ohm",
+                ),
+                ("inductance_h", self.inductance_h[j], m.inductance_h, " H"),
+                (
+                    "torque_constant_n_m_per_a",
+                    self.torque_constant_n_m_per_a[j],
+                    m.torque_constant_n_m_per_a,
+                    " N m/A",
+                ),
+                (
+                    "back_emf_v_s_per_rad",
+                    self.back_emf_v_s_per_rad[j],
+                    m.back_emf_v_s_per_rad,
+                    " V s/rad",
+                ),
+                (
+                    "rotor_inertia_kg_m2",
+                    self.rotor_inertia_kg_m2[j],
+                    m.rotor_inertia_kg_m2,
+                    " kg m^2",
+                ),
+                ("gear_ratio", self.gear_ratio[j], m.gear_ratio, ""),
+            ] {
+                near_paper(&key(name), v, paper, unit)?;
+            }
             let b = self.damping_n_m_s_per_rad[j];
             check(
                 &key("damping_n_m_s_per_rad"),

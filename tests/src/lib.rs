@@ -523,6 +523,31 @@ pub const BAD_INPUTS: &[BadInput] = &[
         is_file: true,
         needles: &["link.insecure", "cannot be combined with link.secret_file"],
     },
+    BadInput {
+        input: "[controller.nafc]\ngamma = 1e308",
+        is_file: true,
+        needles: &["controller.nafc.gamma", "1e308", "from 0 to 10000000"],
+    },
+    BadInput {
+        input: "[plant.links]\ncom_scale = [1.0, 1e300, 1.0]",
+        is_file: true,
+        needles: &["plant.links.com_scale[1]", "1e300", "from 0.001 to 1000"],
+    },
+    BadInput {
+        input: "[plant.links]\nmass_kg = [1e300, 18.18, 10.99]",
+        is_file: true,
+        needles: &["plant.links.mass_kg[0]", "1e300", "within a factor of 1000"],
+    },
+    BadInput {
+        input: "[plant.motors]\ngear_ratio = [0.02, 1e30, 0.02]",
+        is_file: true,
+        needles: &["plant.motors.gear_ratio[1]", "1e30", "within a factor of 1000"],
+    },
+    BadInput {
+        input: "[plant]\ninitial_q_rad = [0.0, 1e300, 0.0]",
+        is_file: true,
+        needles: &["plant.initial_q_rad[1]", "1e300", "from -2 pi to 2 pi rad"],
+    },
 ];
 
 /// The first line of a message, with the scratch directory replaced so the table is stable.
