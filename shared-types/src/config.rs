@@ -1852,8 +1852,11 @@ impl LinksConfig {
             let paper = &crate::arm::PAPER_LINKS[i];
             positive(&key("mass_kg"), self.mass_kg[i])?;
             near_paper(&key("mass_kg"), self.mass_kg[i], paper.mass_kg, " kg")?;
+            positive(&key("mass_scale"), self.mass_scale[i])?;
             near_one(&key("mass_scale"), self.mass_scale[i])?;
+            positive(&key("com_scale"), self.com_scale[i])?;
             near_one(&key("com_scale"), self.com_scale[i])?;
+            positive(&key("inertia_scale"), self.inertia_scale[i])?;
             near_one(&key("inertia_scale"), self.inertia_scale[i])?;
             finite_array(&key("com_m"), &self.com_m[i])?;
             for (a, c) in self.com_m(i).iter().enumerate() {

@@ -155,6 +155,29 @@ fn join_args(session: &str, domain: &str, link: &Path, out: &Path) -> Vec<String
     .to_vec()
 }
 
+/// `args` run on this host alone into `dir/local`, which it returns: the reference a remote
+/// joint's run must equal.
+fn local_run(dir: &Path, mut args: Vec<String>) -> PathBuf {
+    let out = dir.join("local");
+    args.extend(["--out".into(), out.display().to_string()]);
+    assert_exit(
+        &supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>()),
+        0,
+    );
+    out
+}
+
+/// The two runs' traces are the same, row for row and bit for bit.
+fn assert_same_trace(local: &Path, remote: &Path) {
+    let (h1, rows1) = trace(local);
+    let (h2, rows2) = trace(remote);
+    assert_eq!(h1, h2);
+    assert_eq!(rows1.len(), rows2.len());
+    for (k, (r1, r2)) in rows1.iter().zip(&rows2).enumerate() {
+        assert_eq!(r1, r2, "row {k} differs");
+    }
+}
+
 /// Waits for host A's session to end successfully and reads its summary.
 fn ended(mut run: std::process::Child, run_dir: &Path) -> Value {
     let status = run.wait().expect("session");
@@ -290,16 +313,10 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
     let before = iceoryx2_resources();
     let dir = scratch_dir("remote_joint");
     let (a, b) = zenoh_configs(&dir);
-    let local_dir = dir.join("local");
     let remote_dir = dir.join("remote");
     let join_dir = dir.join("join");
     let args = || run_args("lockstep", "0.5", &["--rate-hz", "1000"]);
-    let local = {
-        let mut v = args();
-        v.extend(["--out".into(), local_dir.display().to_string()]);
-        supervisor(&v.iter().map(String::as_str).collect::<Vec<_>>())
-    };
-    assert_exit(&local, 0);
+    let local_dir = local_run(&dir, args());
     let hosta = domain("ra");
     let hostb = domain("rb");
     let mut remote_args = args();
@@ -319,13 +336,7 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
     assert_eq!(s["grants"]["controllers"].as_array().map(Vec::len), Some(2));
     assert!(u(&s["link"], "remote_accepted") >= 500, "{}", s["link"]);
     // The controller on host B is the same code on the same samples: the same trace.
-    let (h1, rows1) = trace(&local_dir);
-    let (h2, rows2) = trace(&remote_dir);
-    assert_eq!(h1, h2);
-    assert_eq!(rows1.len(), rows2.len());
-    for (k, (r1, r2)) in rows1.iter().zip(&rows2).enumerate() {
-        assert_eq!(r1, r2, "row {k} differs");
-    }
+    assert_same_trace(&local_dir, &remote_dir);
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
 
@@ -670,13 +681,7 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
     let dir = scratch_dir("link_attack");
     let (a, b) = zenoh_configs(&dir);
     let args = || run_args("lockstep", "0.5", &["--rate-hz", "1000"]);
-    let local_dir = dir.join("local");
-    let mut local = args();
-    local.extend(["--out".into(), local_dir.display().to_string()]);
-    assert_exit(
-        &supervisor(&local.iter().map(String::as_str).collect::<Vec<_>>()),
-        0,
-    );
+    let local_dir = local_run(&dir, args());
     let (hosta, hostb) = (domain("xa"), domain("xb"));
     let remote_dir = dir.join("remote");
     let mut remote_args = args();
@@ -685,6 +690,7 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
 
     let stop = Arc::new(AtomicBool::new(false));
     let sent = Arc::new(AtomicU64::new(0));
+    let (ready_tx, ready) = std::sync::mpsc::channel();
     let attacker = {
         let (stop, sent, session, b) = (
             Arc::clone(&stop),
@@ -714,6 +720,16 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
                 .with(zenoh::handlers::FifoChannel::new(4096))
                 .wait()
                 .expect("subscribe to the controller's frames");
+            // Host A answers the session-file query once its link is up: from then on the
+            // stranger hears every sample (the plant starts only when joint 2 joins).
+            while z
+                .get(keys.session_file())
+                .wait()
+                .ok()
+                .and_then(|replies| replies.recv_timeout(Duration::from_secs(1)).ok().flatten())
+                .is_none()
+            {}
+            let _ = ready_tx.send(());
             let view = Opener::new(None, &session);
             let send = |frame: &[u8]| {
                 let mut sealed = frame.to_vec();
@@ -751,6 +767,9 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
         })
     };
 
+    ready
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the stranger reached host A's link");
     let joined = Command::new(bin("supervisor"))
         .args(join_args(&session, &hostb, &b, &dir.join("join")))
         .output()
@@ -774,15 +793,7 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
     );
     assert!(u(l, "remote_forged") > 1000, "{l}");
     assert!(u(l, "remote_replayed") > 0, "{l}");
-    let (h1, rows1) = trace(&local_dir);
-    let (h2, rows2) = trace(&remote_dir);
-    assert_eq!(h1, h2);
-    assert_eq!(rows1.len(), rows2.len());
-    for (k, (r1, r2)) in rows1.iter().zip(&rows2).enumerate() {
-        assert_eq!(
-            r1, r2,
-            "row {k} differs: the stranger's frames reached the plant"
-        );
-    }
+    // Any stranger's frame that reached the plant would change a row.
+    assert_same_trace(&local_dir, &remote_dir);
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
