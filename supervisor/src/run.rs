@@ -183,8 +183,6 @@ pub enum SummaryError {
     Write(#[from] WriteError),
 }
 
-/// Refuses a run directory that already holds files (a run never mixes with an older one), or
-/// that names, or lies under, something other than a directory.
 /// Refuses an `--out` inside the run directory `recorded` (a replay's or an export's
 /// source, which is never written to), however either is spelled (`.`, `..`, links).
 pub fn check_outside(recorded: &Path, out: &Path) -> Result<(), RunError> {
@@ -210,6 +208,8 @@ pub fn check_outside(recorded: &Path, out: &Path) -> Result<(), RunError> {
     Ok(())
 }
 
+/// Refuses a run directory that already holds files (a run never mixes with an older one), or
+/// that names, or lies under, something other than a directory.
 pub fn check_run_dir(dir: &Path) -> Result<(), RunError> {
     // The nearest part of the path that exists must be a directory.
     if let Some((existing, meta)) = dir

@@ -411,10 +411,10 @@ fn only_a_lock(dir: &Path) -> bool {
     })
 }
 
-/// Why that many workers: the cores the supervisor may run on.
 /// Most worker threads a campaign starts.
 pub const MAX_JOBS: usize = 1024;
 
+/// Why that many workers: the cores the supervisor may run on.
 fn jobs(requested: Option<usize>) -> (usize, String) {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     match requested {
