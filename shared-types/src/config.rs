@@ -2032,6 +2032,24 @@ impl FaultConfig {
     }
 }
 
+/// Hex digits of a session id (`supervisor run` makes them from the clock and its pid).
+pub const SESSION_ID_DIGITS: usize = 12;
+
+/// Checks a session id given by a user (`watch`, `join`): exactly what `run` makes, so that
+/// no wildcard (`*`, `**`) or separator of a Zenoh key or an iceoryx2 service name can reach
+/// another session's streams.
+pub fn validate_session_id(key: &str, id: &str) -> Result<(), ConfigError> {
+    if id.len() == SESSION_ID_DIGITS && id.bytes().all(|b| b.is_ascii_hexdigit()) {
+        Ok(())
+    } else {
+        Err(ConfigError::invalid(
+            key,
+            format!("{id:?}"),
+            format!("must be a session id, {SESSION_ID_DIGITS} hex digits as `supervisor run` prints it (`supervisor sessions` lists them)"),
+        ))
+    }
+}
+
 /// Checks an iceoryx2 domain name: it becomes part of file names, so it is 1 to
 /// [`MAX_DOMAIN_CHARS`] ASCII letters, digits, `-` or `_`.
 pub fn validate_domain(key: &str, name: &str) -> Result<(), ConfigError> {

@@ -111,6 +111,8 @@ impl JoinError {
 
 /// Checks a request before anything starts.
 pub fn check(req: &JoinRequest) -> Result<(), JoinError> {
+    shared_types::config::validate_session_id("SESSION", &req.session)
+        .map_err(|e| JoinError::BadInput(e.to_string()))?;
     if req.link.kind != LinkKind::Zenoh {
         return Err(JoinError::BadInput(
             "invalid --link = none: joining a session on another host needs --link zenoh[=CONFIG]"

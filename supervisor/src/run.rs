@@ -256,9 +256,11 @@ pub fn new_session_id() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
+    let digits = shared_types::config::SESSION_ID_DIGITS;
+    let mask = (1u64 << (4 * digits)) - 1;
     format!(
-        "{:012x}",
-        (nanos ^ ((std::process::id() as u64) << 40)) & 0xffff_ffff_ffff
+        "{:0digits$x}",
+        (nanos ^ ((std::process::id() as u64) << 40)) & mask
     )
 }
 

@@ -422,6 +422,8 @@ impl Tally {
 /// Follows the session until it ends, `seconds` pass (from its first sample), `stop` is set
 /// or (live view) `q` is pressed.
 pub fn watch(req: &WatchRequest, stop: &AtomicBool) -> Result<WatchReport, WatchError> {
+    shared_types::config::validate_session_id("SESSION", &req.session)
+        .map_err(|e| WatchError::BadInput(e.to_string()))?;
     if let Some(d) = &req.domain {
         shared_types::config::validate_domain("--domain", d)
             .map_err(|e| WatchError::BadInput(e.to_string()))?;

@@ -304,10 +304,38 @@ fn bad_campaigns_exit_2_before_anything_runs() {
         );
     }
 
-    // A FIFO or a device in a campaign's directory is refused, never opened: reading one
-    // would block for ever or fill the memory.
+    // Slurm's variables, wrong: named as Slurm's, before anything runs.
     let small = scratch.join("small.toml");
     std::fs::write(&small, "[base]\nduration_s = 0.01\n").expect("write");
+    for (vars, needle) in [
+        (
+            &[("SLURM_ARRAY_TASK_ID", "3")][..],
+            "SLURM_ARRAY_TASK_ID is set without SLURM_ARRAY_TASK_COUNT",
+        ),
+        (
+            &[
+                ("SLURM_ARRAY_TASK_ID", "0"),
+                ("SLURM_ARRAY_TASK_MIN", "1"),
+                ("SLURM_ARRAY_TASK_COUNT", "4"),
+            ][..],
+            "SLURM_ARRAY_TASK_ID = 0 is below SLURM_ARRAY_TASK_MIN = 1",
+        ),
+    ] {
+        let out_dir = scratch.join("slurm-out");
+        let out = Command::new(bin("supervisor"))
+            .args(["campaign", small.to_str().expect("utf-8"), "--out"])
+            .arg(&out_dir)
+            .envs(vars.iter().copied())
+            .output()
+            .expect("start supervisor");
+        assert_exit(&out, 2);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(needle), "{vars:?}: {stderr}");
+        assert!(!out_dir.exists(), "{vars:?}: a directory was made");
+    }
+
+    // A FIFO or a device in a campaign's directory is refused, never opened: reading one
+    // would block for ever or fill the memory.
     for (file, target, kind) in [
         ("manifest.json", None, "a named pipe (FIFO)"),
         ("runs.csv", None, "a named pipe (FIFO)"),

@@ -346,31 +346,40 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
     let dir = scratch_dir("link_bad_input");
     let out_dir = dir.join("never");
     let out_arg = out_dir.display().to_string();
-    let cases: [(&[&str], &str); 8] = [
+    let cases: [(&[&str], &str); 10] = [
         (
-            &["join", "abc", "--joint", "2", "--link", "none"],
+            &["join", "0123456789ab", "--joint", "2", "--link", "none"],
             "--link = none",
         ),
         (
-            &["join", "abc", "--joint", "5", "--link", "zenoh"],
+            &["join", "0123456789ab", "--joint", "5", "--link", "zenoh"],
             "--joint = 5",
         ),
         (
             &[
                 "join",
-                "abc",
+                "0123456789ab",
                 "--joint",
                 "2",
                 "--link=zenoh=/nonexistent/b.json5",
             ],
             "/nonexistent/b.json5",
         ),
-        (&["watch", "abc", "--domain", "a b"], "--domain"),
-        (&["watch", "abc", "--seconds", "0"], "--seconds = 0"),
+        (&["watch", "0123456789ab", "--domain", "a b"], "--domain"),
+        (&["watch", "0123456789ab", "--seconds", "0"], "--seconds = 0"),
+        // A wildcard as the session would subscribe to every session's streams.
+        (
+            &["watch", "**", "--link", "zenoh"],
+            "invalid SESSION = \"**\": must be a session id, 12 hex digits",
+        ),
+        (
+            &["join", "a/*", "--joint", "2", "--link", "zenoh"],
+            "invalid SESSION = \"a/*\": must be a session id",
+        ),
         (
             &[
                 "join",
-                "abc",
+                "0123456789ab",
                 "--joint",
                 "2",
                 "--link",
@@ -382,13 +391,13 @@ fn bad_watch_and_join_input_exits_2_before_anything_starts() {
         ),
         // A wait beyond a day is refused, not a panic converting it to a Duration.
         (
-            &["watch", "abc", "--timeout-s", "1e300"],
+            &["watch", "0123456789ab", "--timeout-s", "1e300"],
             "--timeout-s = 1e300: must be greater than 0 and at most 86400 s",
         ),
         (
             &[
                 "join",
-                "abc",
+                "0123456789ab",
                 "--joint",
                 "2",
                 "--link",

@@ -154,29 +154,40 @@ impl Shard {
                 .parse::<u64>()
                 .map_err(|_| bad(format!("{what} {s:?} is not a whole number")))
         };
-        let env_index = || -> Result<Option<(u64, Option<u64>)>, String> {
+        // The index, the count where the scheduler gives one, and what to give otherwise.
+        type FromEnv = (u64, Option<u64>, &'static str);
+        let env_index = || -> Result<Option<FromEnv>, String> {
             if let Some(id) = env("SLURM_ARRAY_TASK_ID") {
                 let id = number(&id, "SLURM_ARRAY_TASK_ID")?;
                 let min = env("SLURM_ARRAY_TASK_MIN")
                     .map(|m| number(&m, "SLURM_ARRAY_TASK_MIN"))
                     .transpose()?
                     .unwrap_or(0);
+                if id < min {
+                    return Err(bad(format!(
+                        "SLURM_ARRAY_TASK_ID = {id} is below SLURM_ARRAY_TASK_MIN = {min}: not a task of this array"
+                    )));
+                }
                 let n = env("SLURM_ARRAY_TASK_COUNT")
                     .map(|n| number(&n, "SLURM_ARRAY_TASK_COUNT"))
                     .transpose()?;
-                return Ok(Some((id.saturating_sub(min), n)));
+                return Ok(Some((id - min, n, "SLURM_ARRAY_TASK_ID is set without SLURM_ARRAY_TASK_COUNT: give --shard /N with N the array's task count")));
             }
             if let Some(id) = env("JOB_COMPLETION_INDEX") {
-                return Ok(Some((number(&id, "JOB_COMPLETION_INDEX")?, None)));
+                return Ok(Some((
+                    number(&id, "JOB_COMPLETION_INDEX")?,
+                    None,
+                    "JOB_COMPLETION_INDEX is set: give --shard /N with N the Job's completions",
+                )));
             }
             Ok(None)
         };
         let (index, count) = match (index, count) {
             (Some(i), Some(n)) => (number(i, "I")?, number(n, "N")?),
             (None, n) => match (env_index()?, n) {
-                (Some((i, _)), Some(n)) => (i, number(n, "N")?),
-                (Some((i, Some(n))), None) => (i, n),
-                (Some(_), None) => return Err("JOB_COMPLETION_INDEX is set: give --shard /N with N the Job's completions".into()),
+                (Some((i, _, _)), Some(n)) => (i, number(n, "N")?),
+                (Some((i, Some(n), _)), None) => (i, n),
+                (Some((_, None, what_to_give)), None) => return Err(what_to_give.into()),
                 (None, Some(_)) => return Err(bad("no shard index: give I, or run under Slurm (SLURM_ARRAY_TASK_ID) or a Kubernetes Indexed Job (JOB_COMPLETION_INDEX)".into())),
                 (None, None) => return Ok(Shard::WHOLE),
             },
@@ -852,6 +863,20 @@ mod tests {
         assert!(Shard::parse(None, env(&k8s))
             .unwrap_err()
             .contains("--shard /N"));
+        // Slurm without its count names Slurm's variable, and an id below the array's first
+        // is no task of it (it became shard 0).
+        let e = Shard::parse(None, env(&[("SLURM_ARRAY_TASK_ID", "3")])).expect_err("no count");
+        assert!(
+            e.contains("SLURM_ARRAY_TASK_COUNT") && !e.contains("JOB_COMPLETION_INDEX"),
+            "{e}"
+        );
+        let below = [
+            ("SLURM_ARRAY_TASK_ID", "0"),
+            ("SLURM_ARRAY_TASK_MIN", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ];
+        let e = Shard::parse(None, env(&below)).expect_err("below the first task");
+        assert!(e.contains("below SLURM_ARRAY_TASK_MIN = 1"), "{e}");
         for bad in ["4/4", "1/0", "x/2", "3", "/2"] {
             let e = Shard::parse(Some(bad), env(&[])).expect_err(bad);
             assert!(e.contains("--shard"), "{bad}: {e}");
