@@ -541,3 +541,47 @@ fn a_process_limit_gives_fewer_workers_said_in_the_report() {
     );
     assert_eq!(journal_rows(&out_dir), 40, "every run done once");
 }
+
+/// A full disk under the journal is a failure of the machine, exit 1, not bad input (exit
+/// 2, as it was). The disk is a 200 KiB tmpfs, which needs root to mount; elsewhere the test
+/// says why it is left out.
+#[test]
+fn a_full_disk_under_the_journal_exits_1_naming_the_file() {
+    struct Mounted(PathBuf);
+    impl Drop for Mounted {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let scratch = scratch_dir("campaign-enospc");
+    let disk = scratch.join("disk");
+    std::fs::create_dir(&disk).expect("mkdir");
+    let mounted = Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=200k", "tmpfs"])
+        .arg(&disk)
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !mounted {
+        eprintln!("cannot mount a small tmpfs here (it needs root): the full disk is left out");
+        return;
+    }
+    let _mounted = Mounted(disk.clone());
+    let file = scratch.join("fill.toml");
+    std::fs::write(
+        &file,
+        "[campaign]\nruns = 2000\ncheck_processes_every = 0\n[base]\nduration_s = 0.002\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"none\"]\n",
+    )
+    .expect("write");
+    let out = campaign(&[
+        file.to_str().expect("utf-8"),
+        "--out",
+        disk.join("c").to_str().expect("utf-8"),
+    ]);
+    assert_exit(&out, 1);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("runs.csv: No space left on device"),
+        "{stderr}"
+    );
+}

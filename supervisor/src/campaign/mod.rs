@@ -98,6 +98,7 @@ impl CampaignError {
     /// 2 for bad input (nothing ran), 130 for an interruption, else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
+            CampaignError::Rows(RowsError::Io { .. }) => 1,
             CampaignError::Spec(_) | CampaignError::BadInput(_) | CampaignError::Rows(_) => 2,
             CampaignError::Interrupted { .. } => 130,
             _ => 1,

@@ -196,7 +196,7 @@ pub fn row(c: &Campaign, r: &RunRecord) -> Vec<String> {
 /// Why a file of rows could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum RowsError {
-    /// Reading or writing failed.
+    /// Writing failed (a full disk, say): the input was fine, so not bad input.
     #[error("{}: {source}", path.display())]
     Io {
         /// The file.
