@@ -387,6 +387,31 @@ pub fn replay(
             "its {PLANT_RESULT_FILE} records {resumes} controller restart(s) but its {TIMING_FILE} {rejoins} (was it modified?)"
         )));
     }
+    // What would fail only after the whole replay fails here, before anything runs.
+    let max = cfg.supervisor.max_restarts as usize;
+    for j in 0..JOINTS {
+        let n = timing.iter().filter(|t| t.rejoined(j)).count();
+        if n > max {
+            return Err(not(format!(
+                "its {TIMING_FILE} records {n} restart(s) of joint {}'s controller, more than its supervisor.max_restarts = {max} allows (was it modified?)",
+                j + 1
+            )));
+        }
+    }
+    let trace = crate::trace::Trace::read(&recorded.join(TRACE_FILE))
+        .map_err(|e| not(format!("its {TRACE_FILE} cannot be read back: {e}")))?;
+    if controllers_only {
+        // The plant publishes these values: a NaN would reach the controllers as a state.
+        for name in &trace.header {
+            let column = trace.column(name).unwrap_or_default();
+            if let Some(k) = column.iter().position(|v| !v.is_finite()) {
+                return Err(not(format!(
+                    "its {TRACE_FILE} has {} in column {name} at row {k}, which --controllers-only would publish as a state",
+                    column[k]
+                )));
+            }
+        }
+    }
     let session = match counterfactual {
         // Controllers only: the recorded samples, to this session's controllers.
         Some(cf) if controllers_only => {

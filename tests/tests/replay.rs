@@ -184,6 +184,63 @@ fn a_realtime_run_with_every_fault_kind_replays_bit_for_bit() {
         "{stdout}"
     );
 
+    // What would fail only after the whole replay is found first, exit 2, nothing run: a
+    // ragged trace row, more restarts than the session allows, a NaN under
+    // --controllers-only.
+    let ragged = scratch.join("ragged");
+    copy_dir(&recorded, &ragged);
+    let text = read(&ragged.join(TRACE_FILE));
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let cut = lines[100].rfind(',').expect("a comma");
+    lines[100].truncate(cut);
+    std::fs::write(ragged.join(TRACE_FILE), lines.join("\n") + "\n").expect("write");
+    let nan = scratch.join("nan");
+    copy_dir(&recorded, &nan);
+    let mut rows: Vec<TraceRecord> = trace::records(read(&nan.join(TRACE_FILE)).as_bytes())
+        .collect::<Result<_, _>>()
+        .expect("trace rows");
+    rows[700].joints[0].qd_rad_s = f64::NAN;
+    let mut w = trace::writer(Vec::new());
+    w.write_record(trace::header()).expect("header");
+    for r in &rows {
+        w.serialize(r).expect("row");
+    }
+    std::fs::write(nan.join(TRACE_FILE), w.into_inner().expect("flush")).expect("write");
+    let strict = scratch.join("strict");
+    copy_dir(&recorded, &strict);
+    let mut cfg = shared_types::SessionConfig::from_file(&strict.join("session.toml"))
+        .expect("the recording's session");
+    cfg.supervisor.max_restarts = 0;
+    cfg.faults
+        .retain(|f| !matches!(f, shared_types::config::FaultConfig::KillController { .. }));
+    std::fs::write(strict.join("session.toml"), cfg.to_toml_string()).expect("write");
+    for (dir, extra, needle) in [
+        (
+            &ragged,
+            None,
+            "trace.csv:101: 57 fields, but the header has 58 (ragged row)",
+        ),
+        (
+            &strict,
+            None,
+            "more than its supervisor.max_restarts = 0 allows",
+        ),
+        (
+            &nan,
+            Some("--controllers-only"),
+            "has NaN in column qd1_rad_s at row 700",
+        ),
+    ] {
+        let out_dir = scratch.join("never");
+        let mut args = vec!["replay".to_string(), s(dir), "--out".into(), s(&out_dir)];
+        args.extend(extra.map(String::from));
+        let out = supervisor(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert_exit(&out, 2);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{}: {err}", dir.display());
+        assert!(!out_dir.exists(), "{}: the replay ran", dir.display());
+    }
+
     // A counterfactual: no estimator under the same timing faults, beside the recording and
     // the same session without them; the kill lands on the recorded cycles again.
     let cf = scratch.join("counterfactual");
