@@ -2032,7 +2032,7 @@ impl FaultConfig {
     }
 }
 
-/// Hex digits of a session id (`supervisor run` makes them from the clock and its pid).
+/// Hex digits of a session id (`supervisor run` draws them from the OS's random source).
 pub const SESSION_ID_DIGITS: usize = 12;
 
 /// Checks a session id given by a user (`watch`, `join`): exactly what `run` makes, so that

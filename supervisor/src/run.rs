@@ -250,18 +250,13 @@ pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> RunError + '
     }
 }
 
-/// A session id unique on this machine: time and pid, in hex.
+/// A session id: 48 bits from the OS's random source, in hex. Time and pid made ids another
+/// user could guess, and so create the session's iceoryx2 services first (in the shared
+/// /tmp/iceoryx2), which makes the session fail.
 pub fn new_session_id() -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
     let digits = shared_types::config::SESSION_ID_DIGITS;
     let mask = (1u64 << (4 * digits)) - 1;
-    format!(
-        "{:0digits$x}",
-        (nanos ^ ((std::process::id() as u64) << 40)) & mask
-    )
+    format!("{:0digits$x}", rand::random::<u64>() & mask)
 }
 
 /// The current UTC time as a file name can hold it, to the second: `2026-12-15T12-00-04Z`.
@@ -1228,6 +1223,15 @@ fn fault_reports(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn session_ids_are_what_watch_accepts_and_do_not_repeat() {
+        let ids: std::collections::BTreeSet<String> = (0..1000).map(|_| new_session_id()).collect();
+        assert_eq!(ids.len(), 1000, "an id came twice");
+        for id in &ids {
+            shared_types::config::validate_session_id("SESSION", id).expect("a valid id");
+        }
+    }
 
     #[test]
     fn utc_labels_are_readable_and_sort_by_time() {
