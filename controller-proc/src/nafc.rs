@@ -85,17 +85,15 @@ impl Nafc {
         for row in 0..3 {
             let ga = gs * zeta.x1[row];
             let y = zeta.x2.map(|b| ga * b);
-            let p = &mut self.params[3 * row..3 * row + 3];
-            let (odd, even) = ((p[2] - p[0]) / 2.0, (p[2] + p[0]) / 2.0 - p[1]);
-            let d_odd = project(odd, (y[2] - y[0]) / 2.0, bound, eps);
-            let d_even = project(even, (y[2] + y[0]) / 2.0 - y[1], bound, eps);
+            let (odd, even) = shape(&self.params, row);
+            let (y_odd, y_even) = parts(y);
+            let d_odd = project(odd, y_odd, bound, eps);
+            let d_even = project(even, y_even, bound, eps);
             // A step may overshoot the layer's outer edge; the bound itself holds.
             let odd = (odd + d_odd).clamp(-bound, bound);
             let even = (even + d_even).clamp(-bound, bound);
-            let level = p[1] + y[1];
-            p[0] = level + even - odd;
-            p[1] = level;
-            p[2] = level + even + odd;
+            let level = self.params[3 * row + 1] + y[1];
+            self.params[3 * row..3 * row + 3].copy_from_slice(&row_of(level, odd, even));
         }
     }
 }
@@ -137,11 +135,22 @@ pub struct ShapeGuard {
     pub projections: u64,
 }
 
+/// A rule row's (odd, even) parts over the edot sets N, Z, P (V).
+#[inline]
+fn parts([n, z, pos]: [f64; 3]) -> (f64, f64) {
+    ((pos - n) / 2.0, (pos + n) / 2.0 - z)
+}
+
+/// The row (N, Z, P) of level Z with these odd and even parts: [`parts`] undone.
+#[inline]
+fn row_of(level: f64, odd: f64, even: f64) -> [f64; 3] {
+    [level + even - odd, level, level + even + odd]
+}
+
 /// Each row's (odd, even) parts of p^ over the edot sets (V).
 #[inline]
 fn shape(p: &[f64; RULES], row: usize) -> (f64, f64) {
-    let (n, z, pos) = (p[3 * row], p[3 * row + 1], p[3 * row + 2]);
-    ((pos - n) / 2.0, (pos + n) / 2.0 - z)
+    parts([p[3 * row], p[3 * row + 1], p[3 * row + 2]])
 }
 
 impl ShapeGuard {
@@ -177,8 +186,7 @@ impl ShapeGuard {
             let even_c = even.clamp(even_s - half_width, even_s + half_width);
             if odd_c != odd || even_c != even {
                 let z = p[3 * row + 1];
-                p[3 * row] = z + even_c - odd_c;
-                p[3 * row + 2] = z + even_c + odd_c;
+                p[3 * row..3 * row + 3].copy_from_slice(&row_of(z, odd_c, even_c));
                 moved = true;
             }
         }

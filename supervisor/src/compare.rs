@@ -43,6 +43,14 @@ struct Scenario {
     step: bool,
 }
 
+/// Sim 1, NAFC: max |e| of joint 2 (rad); the paper's figures (SPEC §5) here are shared by
+/// its NAFC rows and the robust rows beside them.
+const PAPER_SIM1_MAX_E_RAD: f64 = 2.6e-5;
+/// Sim 1, NAFC: mean |e| of joint 2 (rad).
+const PAPER_SIM1_MEAN_E_RAD: f64 = 3.4e-6;
+/// Sim 3, NAFC: max |e| of joint 2 under the 2 V step (rad).
+const PAPER_SIM3_NAFC_STEP_MAX_E_RAD: f64 = 6.5e-4;
+
 /// The paper's four runs, and the NAFC's two with the robust adaptation beside them.
 const SCENARIOS: [Scenario; 6] = [
     Scenario {
@@ -246,14 +254,14 @@ pub fn run_compare(
     row(
         "sim1 NAFC: max |e| joint 2",
         "rad",
-        2.6e-5,
+        PAPER_SIM1_MAX_E_RAD,
         sim1.1.joints[j].figures.max_abs_error_rad,
         sim1,
     );
     row(
         "sim1 NAFC: mean |e| joint 2",
         "rad",
-        3.4e-6,
+        PAPER_SIM1_MEAN_E_RAD,
         sim1.1.joints[j].figures.mean_abs_error_rad,
         sim1,
     );
@@ -292,14 +300,14 @@ pub fn run_compare(
     row(
         "sim1 NAFC robust: max |e| joint 2",
         "rad",
-        2.6e-5,
+        PAPER_SIM1_MAX_E_RAD,
         sim1b.1.joints[j].figures.max_abs_error_rad,
         sim1b,
     );
     row(
         "sim1 NAFC robust: mean |e| joint 2",
         "rad",
-        3.4e-6,
+        PAPER_SIM1_MEAN_E_RAD,
         sim1b.1.joints[j].figures.mean_abs_error_rad,
         sim1b,
     );
@@ -308,7 +316,7 @@ pub fn run_compare(
     row(
         "sim3 NAFC: max |e| joint 2 under the 2 V step",
         "rad",
-        6.5e-4,
+        PAPER_SIM3_NAFC_STEP_MAX_E_RAD,
         step_nafc,
         sim3n,
     );
@@ -322,7 +330,7 @@ pub fn run_compare(
     row(
         "sim3 NAFC robust: max |e| joint 2 under the 2 V step",
         "rad",
-        6.5e-4,
+        PAPER_SIM3_NAFC_STEP_MAX_E_RAD,
         max_error_from(&sim3b.2, PAPER_JOINT, STEP_AT_S)?,
         sim3b,
     );
