@@ -304,6 +304,12 @@ pub const SECRET_FILE: crate::input::FileCap = crate::input::FileCap {
 };
 /// What the tag covers before the session id and the frame: the purpose and the layout.
 const TAG_DOMAIN: &[u8] = b"nafc_stack link frame v1\0";
+/// The same for the session file host A answers with: a tag of one purpose never passes
+/// for the other's.
+const DOCUMENT_DOMAIN: &[u8] = b"nafc_stack session file v1\0";
+/// The last line of a sealed session file: a TOML comment, so a reader without the secret
+/// (a read-only watch) parses the file as it is; the tag follows in hex.
+const DOCUMENT_SEAL_LINE: &str = "# nafc_stack link seal ";
 
 /// Why a link secret file is refused.
 #[derive(Debug, thiserror::Error)]
@@ -380,11 +386,21 @@ impl LinkSecret {
     }
 
     fn mac(&self, session: &[u8], frame: &[u8], counter: u64) -> hmac::Hmac<sha2::Sha256> {
+        self.mac_of(TAG_DOMAIN, session, frame, counter)
+    }
+
+    fn mac_of(
+        &self,
+        domain: &[u8],
+        session: &[u8],
+        frame: &[u8],
+        counter: u64,
+    ) -> hmac::Hmac<sha2::Sha256> {
         use hmac::Mac;
         // HMAC takes a key of any length; new_from_slice cannot fail for it.
         let mut mac = <hmac::Hmac<sha2::Sha256> as Mac>::new_from_slice(&self.key)
             .unwrap_or_else(|_| unreachable!("HMAC accepts every key length"));
-        mac.update(TAG_DOMAIN);
+        mac.update(domain);
         mac.update(&(session.len() as u64).to_le_bytes());
         mac.update(session);
         mac.update(frame);
@@ -430,6 +446,55 @@ impl Sealer {
     }
 }
 
+/// Host A's session file, sealed with `secret` for `session` (as it is without one): a
+/// joining host configures its controller from it, so a stranger's answer to the query must
+/// not pass for it. The tag is a last comment line, over the session id and the text before.
+pub fn seal_session_file(secret: Option<&LinkSecret>, session: &str, text: &str) -> String {
+    use hmac::Mac;
+    let Some(secret) = secret else {
+        return text.to_string();
+    };
+    let mut body = text.to_string();
+    if !body.ends_with('\n') {
+        body.push('\n');
+    }
+    let tag = secret.mac_of(DOCUMENT_DOMAIN, session.as_bytes(), body.as_bytes(), 0);
+    let hex: String = tag
+        .finalize()
+        .into_bytes()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    format!("{body}{DOCUMENT_SEAL_LINE}{hex}\n")
+}
+
+/// The session file in a reply sealed by [`seal_session_file`], if its tag is good; without
+/// a secret, the reply as it is (its seal line is a comment).
+pub fn open_session_file<'a>(
+    secret: Option<&LinkSecret>,
+    session: &str,
+    reply: &'a str,
+) -> Option<&'a str> {
+    use hmac::Mac;
+    let Some(secret) = secret else {
+        return Some(reply);
+    };
+    let at = reply.strip_suffix('\n')?.rfind('\n')? + 1;
+    let (body, seal) = reply.split_at(at);
+    let hex = seal.strip_prefix(DOCUMENT_SEAL_LINE)?.trim_end();
+    if hex.len() != 64 || !hex.is_ascii() {
+        return None;
+    }
+    let tag = (0..32)
+        .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok())
+        .collect::<Option<Vec<u8>>>()?;
+    secret
+        .mac_of(DOCUMENT_DOMAIN, session.as_bytes(), body.as_bytes(), 0)
+        .verify_slice(&tag)
+        .ok()?;
+    Some(body)
+}
+
 /// Why a frame was refused before it was decoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refused {
@@ -466,15 +531,10 @@ impl Opener {
         bytes: &'a [u8],
         lane: impl FnOnce(&[u8]) -> usize,
     ) -> Result<&'a [u8], Refused> {
-        let frame = self.verify(bytes).ok_or(Refused::Forged)?;
+        let (frame, counter) = self.authentic(bytes).ok_or(Refused::Forged)?;
         if self.secret.is_none() {
             return Ok(frame);
         }
-        let counter = u64::from_le_bytes(
-            bytes[frame.len()..frame.len() + 8]
-                .try_into()
-                .map_err(|_| Refused::Forged)?,
-        );
         let last = &mut self.last[lane(frame) % JOINTS];
         if counter <= *last {
             return Err(Refused::Replayed);
@@ -488,12 +548,18 @@ impl Opener {
     /// The frame inside `bytes` if its tag is good, whatever its counter: for frames whose
     /// own contents order them (a state's cycle), and for a read-only view.
     pub fn verify<'a>(&self, bytes: &'a [u8]) -> Option<&'a [u8]> {
+        self.authentic(bytes).map(|(frame, _)| frame)
+    }
+
+    /// The frame inside `bytes` and its sender's counter if its tag is good (the counter is
+    /// 0 without a secret): for a receiver that orders frames per sender itself.
+    pub fn authentic<'a>(&self, bytes: &'a [u8]) -> Option<(&'a [u8], u64)> {
         use hmac::Mac;
         let sealed_len = frame_len(bytes).map(|n| n + SEAL_BYTES);
         let Some(secret) = &self.secret else {
             return Some(match sealed_len {
-                Some(n) if bytes.len() == n => &bytes[..n - SEAL_BYTES],
-                _ => bytes,
+                Some(n) if bytes.len() == n => (&bytes[..n - SEAL_BYTES], 0),
+                _ => (bytes, 0),
             });
         };
         if sealed_len != Some(bytes.len()) {
@@ -506,7 +572,12 @@ impl Opener {
             .mac(&self.session, frame, counter)
             .verify_slice(tag)
             .ok()?;
-        Some(frame)
+        Some((frame, counter))
+    }
+
+    /// Whether frames are checked against a secret (else every frame passes unordered).
+    pub fn authenticates(&self) -> bool {
+        self.secret.is_some()
     }
 }
 
@@ -655,6 +726,25 @@ mod tests {
         let view = Opener::new(None, "s1");
         assert_eq!(view.verify(&sealed), Some(&frame[..]));
         assert_eq!(view.verify(&frame), Some(&frame[..]));
+    }
+
+    #[test]
+    fn a_sealed_session_file_opens_only_with_its_secret_and_session() {
+        let key = secret("0123456789abcdef0123456789abcdef\n");
+        let text = "rate_hz = 1000\n";
+        let sealed = seal_session_file(Some(&key), "s1", text);
+        assert_eq!(open_session_file(Some(&key), "s1", &sealed), Some(text));
+        assert_eq!(open_session_file(Some(&key), "s2", &sealed), None);
+        let other = secret("fedcba9876543210fedcba9876543210");
+        assert_eq!(open_session_file(Some(&other), "s1", &sealed), None);
+        let edited = sealed.replace("1000", "9000");
+        assert_eq!(open_session_file(Some(&key), "s1", &edited), None);
+        assert_eq!(open_session_file(Some(&key), "s1", text), None);
+        assert_eq!(open_session_file(Some(&key), "s1", ""), None);
+        // A read-only view without the secret reads it as TOML, the seal a comment.
+        let view = open_session_file(None, "s1", &sealed).expect("as it is");
+        let parsed: toml::Table = toml::from_str(view).expect("TOML");
+        assert_eq!(parsed["rate_hz"].as_integer(), Some(1000));
     }
 
     #[test]

@@ -520,6 +520,34 @@ pub struct LinkStats {
     /// Remote frames with a valid tag refused as replays (a counter not above the last).
     #[serde(default)]
     pub remote_replayed: u64,
+    /// Handshakes of another controller process for a remote joint whose bound controller
+    /// was still heard from: refused, the joint stays with the controller it has.
+    #[serde(default)]
+    pub refused_takeovers: u64,
+    /// Remote joints that passed to a new controller process after their bound one fell
+    /// silent (the first [`MAX_TAKEOVERS`]).
+    #[serde(default)]
+    pub takeovers: Vec<Takeover>,
+}
+
+/// Takeovers a run's summary lists at most: each needs its predecessor silent for the
+/// takeover time, so more than this in one run is a fault worth reading in the log.
+pub const MAX_TAKEOVERS: usize = 64;
+
+/// A remote joint passing from one controller process to another (its restart on the
+/// joining host, or another joining host after the first fell silent).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Takeover {
+    /// The joint (1-based).
+    pub joint: usize,
+    /// The cycle host A had reached.
+    pub cycle: u64,
+    /// The process the joint was bound to (its host's pid).
+    pub old_pid: u32,
+    /// The process it is bound to now.
+    pub new_pid: u32,
+    /// How long the old one had been silent (ms).
+    pub silent_ms: u64,
 }
 
 /// What the plant kept out: messages from publishers no handshake bound, handshakes from

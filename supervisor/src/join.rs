@@ -171,6 +171,7 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
         &z,
         &keys,
         &req.session,
+        secret.as_ref(),
         Duration::from_secs_f64(req.timeout_s),
         stop,
     )

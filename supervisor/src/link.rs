@@ -15,10 +15,10 @@
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ipc;
 use shared_types::config::LinkKind;
-use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Refused, Sealer};
+use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Sealer};
 use shared_types::messages::{CommandKind, JointCommand, SAMPLE_FINAL, SAMPLE_INTERRUPTED};
 use shared_types::os::{monotonic_ns, realtime_ns, sleep_until_ns};
-use shared_types::run_dir::LinkStats;
+use shared_types::run_dir::{LinkStats, Takeover, MAX_TAKEOVERS};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
 use shared_types::{SessionConfig, JOINTS};
 use std::path::{Path, PathBuf};
@@ -164,11 +164,13 @@ pub enum FetchError {
     Link(#[from] LinkError),
 }
 
-/// Asks host A's link for the session's file until `timeout` or `stop`.
+/// Asks host A's link for the session's file until `timeout` or `stop`; with `secret`, a
+/// reply without its tag (a stranger's answer) is passed over.
 pub fn fetch_session_file(
     z: &zenoh::Session,
     keys: &LinkKeys,
     session: &str,
+    secret: Option<&LinkSecret>,
     timeout: Duration,
     stop: &AtomicBool,
 ) -> Result<SessionConfig, FetchError> {
@@ -180,13 +182,20 @@ pub fn fetch_session_file(
             .wait()
             .map_err(LinkError::zenoh_err("ask for the session file"))?;
         while let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result() {
-                let text = String::from_utf8_lossy(&sample.payload().to_bytes()).to_string();
-                return Ok(SessionConfig::from_toml_str(
-                    &text,
-                    &format!("session {session} (from the link)"),
-                )?);
-            }
+            let Ok(sample) = reply.result() else {
+                continue;
+            };
+            let bytes = sample.payload().to_bytes();
+            let Some(text) = std::str::from_utf8(&bytes)
+                .ok()
+                .and_then(|t| link::open_session_file(secret, session, t))
+            else {
+                continue;
+            };
+            return Ok(SessionConfig::from_toml_str(
+                text,
+                &format!("session {session} (from the link)"),
+            )?);
         }
         std::thread::sleep(Duration::from_millis(100));
     }
@@ -258,6 +267,7 @@ impl LinkHost {
         let z = open_zenoh(cfg.link.zenoh_config.as_deref())?;
         let keys = LinkKeys::new(session);
         let reply_key = keys.session_file();
+        let session_toml = link::seal_session_file(secret.as_ref(), session, &session_toml);
         let session_file = z
             .declare_queryable(keys.session_file())
             .callback(move |q| {
@@ -289,6 +299,7 @@ impl LinkHost {
                 .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))?
         };
         let remote = cfg.link.remote_mask();
+        let takeover = takeover_after(cfg);
         let inbound = (remote != 0)
             .then(|| {
                 let (session, z, stop, latest) = (
@@ -300,7 +311,7 @@ impl LinkHost {
                 let opener = Opener::new(secret.clone(), &session);
                 std::thread::Builder::new()
                     .name("link-in".into())
-                    .spawn(move || inbound(&session, remote, &z, &stop, &latest, opener))
+                    .spawn(move || inbound(&session, remote, takeover, &z, &stop, &latest, opener))
                     .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))
             })
             .transpose()?;
@@ -338,6 +349,8 @@ impl LinkHost {
             stats.remote_refused = counts.refused;
             stats.remote_forged = counts.forged;
             stats.remote_replayed = counts.replayed;
+            stats.refused_takeovers = counts.refused_takeovers;
+            stats.takeovers = counts.takeovers;
         }
         stats.authenticated = self.authenticated;
         stats.kind = "zenoh".into();
@@ -509,13 +522,43 @@ pub fn admit_remote(bytes: &[u8], remote: u32, current_cycle: Option<u64>) -> Op
 }
 
 /// What the inbound thread let through and kept out.
-#[derive(Debug, Default, Clone, Copy)]
+#[derive(Debug, Default, Clone)]
 struct InboundCounts {
     accepted: u64,
     refused: u64,
     forged: u64,
     replayed: u64,
+    refused_takeovers: u64,
+    takeovers: Vec<Takeover>,
 }
+
+/// Shortest silence of a remote joint's bound controller before another process may take
+/// the joint: lockstep cycles can pass much faster than their period, and a network pause
+/// of a live controller must not pass for its death.
+const TAKEOVER_FLOOR: Duration = Duration::from_millis(50);
+
+/// How long a remote joint's bound controller must have been silent before a handshake of
+/// another process takes the joint over: the plant's watchdog time
+/// (`plant.watchdog_periods` periods), and at least [`TAKEOVER_FLOOR`].
+pub fn takeover_after(cfg: &SessionConfig) -> Duration {
+    let watchdog = Duration::from_secs_f64(f64::from(cfg.plant.watchdog_periods) / cfg.rate_hz);
+    watchdog.max(TAKEOVER_FLOOR)
+}
+
+/// A remote joint's controller process as host A knows it.
+struct Bound {
+    /// Its pid on its host, from the handshake that bound it.
+    pid: u32,
+    /// The port its messages reach the plant through.
+    publisher: CommandPublisher,
+    /// When a message of it last came.
+    heard: Instant,
+    /// The counter of its last frame: an older one is a replay.
+    counter: u64,
+}
+
+/// Former controller processes of a joint whose frames host A still recognises as replays.
+const RETIRED: usize = 8;
 
 /// The inbound thread: remote joints' commands and handshakes, their tags checked
 /// (`opener`) and then their contents, into the plant's command service as this process's
@@ -523,10 +566,11 @@ struct InboundCounts {
 fn inbound(
     session: &str,
     remote: u32,
+    takeover_after: Duration,
     z: &zenoh::Session,
     stop: &AtomicBool,
     latest: &Latest,
-    mut opener: Opener,
+    opener: Opener,
 ) -> Result<InboundCounts, LinkError> {
     let names = ServiceNames::new(session);
     let keys = LinkKeys::new(session);
@@ -539,8 +583,11 @@ fn inbound(
     };
     // One publisher per remote controller process and joint: the plant binds a joint to a
     // publisher, so a restarted controller on host B (a new pid) must reach it through a
-    // new one, to be answered with the joint's record as a local one would be.
-    let mut publishers: [Option<(u32, CommandPublisher)>; JOINTS] = std::array::from_fn(|_| None);
+    // new one, to be answered with the joint's record as a local one would be. The joint
+    // stays with the process that completed its handshake while that one is heard from.
+    let mut bound: [Option<Bound>; JOINTS] = std::array::from_fn(|_| None);
+    // The processes each joint was bound to before, with their last counters.
+    let mut retired = [[(0u32, u64::MAX); RETIRED]; JOINTS];
     let command_event =
         services::event_service(&node, &names.command_event(), Role::Open(OPEN_TIMEOUT))?;
     let notifier = services::notifier(&command_event)?;
@@ -567,16 +614,11 @@ fn inbound(
             .load(Ordering::Acquire)
             .then(|| latest.cycle.load(Ordering::Acquire));
         let bytes = sample.payload().to_bytes();
-        let frame = match opener.open(&bytes, link::frame_joint) {
-            Ok(f) => f,
-            Err(Refused::Forged) => {
-                n.forged += 1;
-                continue;
-            }
-            Err(Refused::Replayed) => {
-                n.replayed += 1;
-                continue;
-            }
+        // Ordered per sender below, not per joint: two senders' counters (two joining
+        // hosts, their clocks apart) say nothing about each other.
+        let Some((frame, counter)) = opener.authentic(&bytes) else {
+            n.forged += 1;
+            continue;
         };
         let Some(mut c) = admit_remote(frame, remote, current) else {
             n.refused += 1;
@@ -584,17 +626,62 @@ fn inbound(
         };
         let j = c.joint as usize;
         let handshake = c.kind() != Some(CommandKind::Voltage);
-        match &publishers[j] {
-            Some((remote_pid, _)) if *remote_pid == c.pid => {}
+        let now = Instant::now();
+        let ordered = opener.authenticates();
+        let slot = &mut bound[j];
+        let replayed = match slot {
+            Some(b) if b.pid == c.pid => ordered && counter <= b.counter,
+            _ => {
+                ordered
+                    && retired[j]
+                        .iter()
+                        .any(|&(p, last)| p == c.pid && counter <= last)
+            }
+        };
+        if replayed {
+            n.replayed += 1;
+            continue;
+        }
+        match slot {
+            Some(b) if b.pid == c.pid => {
+                b.heard = now;
+                b.counter = counter;
+            }
+            // Another process while the bound one still speaks: not a restart of it.
+            Some(b) if handshake && now.duration_since(b.heard) < takeover_after => {
+                n.refused_takeovers += 1;
+                continue;
+            }
             // A new controller process announces itself: a new port for it.
-            _ if handshake => publishers[j] = Some((c.pid, services::publisher(&command)?)),
+            _ if handshake => {
+                if let Some(old) = slot.as_ref() {
+                    // Its frames, sent again, must not bind the joint back to it.
+                    retired[j].rotate_right(1);
+                    retired[j][0] = (old.pid, old.counter);
+                    if n.takeovers.len() < MAX_TAKEOVERS {
+                        n.takeovers.push(Takeover {
+                            joint: j + 1,
+                            cycle: current.unwrap_or(0),
+                            old_pid: old.pid,
+                            new_pid: c.pid,
+                            silent_ms: now.duration_since(old.heard).as_millis() as u64,
+                        });
+                    }
+                }
+                *slot = Some(Bound {
+                    pid: c.pid,
+                    publisher: services::publisher(&command)?,
+                    heard: now,
+                    counter,
+                });
+            }
             // Voltages from a process that has not (or no longer) said Ready.
             _ => {
                 n.refused += 1;
                 continue;
             }
         }
-        let Some((_, publisher)) = &publishers[j] else {
+        let Some(Bound { publisher, .. }) = slot.as_ref() else {
             continue;
         };
         c.pid = pid;

@@ -137,6 +137,18 @@ fn placement_lines(s: &Summary) -> Vec<String> {
             } else {
                 "WARNING: link not authenticated (link.insecure = true): anyone who reaches the link can drive the remote joints".to_string()
             });
+            if l.refused_takeovers > 0 {
+                lines.push(format!(
+                    "{} handshakes of another controller process refused: each remote joint stayed with the controller it was bound to while that one was heard from",
+                    l.refused_takeovers
+                ));
+            }
+            for t in &l.takeovers {
+                lines.push(format!(
+                    "takeover: joint {} passed from process {} to process {} at cycle {}, after {} ms of silence",
+                    t.joint, t.old_pid, t.new_pid, t.cycle, t.silent_ms
+                ));
+            }
         }
     }
     if p.shares_core_with_another_session {

@@ -195,7 +195,10 @@ fn open(
                 .map_err(|e| WatchError::BadInput(e.to_string()))?;
             // With the secret, frames without its tag are dropped; without, sealed frames
             // are shown unchecked (a view acts on nothing).
-            let state_opener = Arc::new(shared_types::link::Opener::new(secret, &req.session));
+            let state_opener = Arc::new(shared_types::link::Opener::new(
+                secret.clone(),
+                &req.session,
+            ));
             let command_opener = Arc::clone(&state_opener);
             let z = open_zenoh(spec.config.as_deref())?;
             let keys = LinkKeys::new(&req.session);
@@ -230,6 +233,7 @@ fn open(
                 &z,
                 &keys,
                 &req.session,
+                secret.as_ref(),
                 Duration::from_secs_f64(req.timeout_s),
                 stop,
             ) {

@@ -473,6 +473,13 @@ fn a_remote_controller_killed_on_host_b_is_restarted_there_and_resumes() {
     assert_eq!(s["cycles_run"], 3000);
     // The replacement resumed from the plant's record, which crossed the link.
     assert!(u(&s["link"], "resume_frames") >= 1, "{}", s["link"]);
+    // It took the joint over only once the killed one had fallen silent, and the summary
+    // names both.
+    let takeovers = s["link"]["takeovers"].as_array().expect("takeovers");
+    assert_eq!(takeovers.len(), 1, "{}", s["link"]);
+    assert_eq!(takeovers[0]["joint"], 2);
+    assert_eq!(takeovers[0]["old_pid"], victim);
+    assert!(u(&takeovers[0], "silent_ms") >= 50, "{}", takeovers[0]);
     let resumed = std::fs::read_dir(&join_dir)
         .expect("join dir")
         .flatten()
@@ -804,5 +811,52 @@ fn a_stranger_on_the_link_cannot_take_over_an_authenticated_joint() {
     assert!(u(l, "remote_replayed") > 0, "{l}");
     // Any stranger's frame that reached the plant would change a row.
     assert_same_trace(&local_dir, &remote_dir);
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+#[test]
+fn a_second_joining_host_cannot_take_a_bound_joint() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("second_join");
+    let (a, b) = zenoh_configs(&dir);
+    let args = || run_args("lockstep", "1", &["--rate-hz", "1000"]);
+    let local_dir = local_run(&dir, args());
+    let mut remote_args = args();
+    remote_args.extend(["--remote-joint".into(), "2".into()]);
+    let run_dir = dir.join("remote");
+    let (run, session) = start_host_a(&on_host_a(remote_args, &domain("sa"), Some(&a)), &run_dir);
+    let first = Command::new(bin("supervisor"))
+        .args(join_args(&session, &domain("sb"), &b, &dir.join("join1")))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("first join");
+    // Once the first joined controller runs, a second host joins the same joint with the
+    // same secret: it holds the key, but the joint is taken.
+    let started = std::time::Instant::now();
+    while stack_tests::child_pids(first.id()).is_empty() {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no controller under join"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let second = Command::new(bin("supervisor"))
+        .args(join_args(&session, &domain("sc"), &b, &dir.join("join2")))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("second join");
+    let first = first.wait_with_output().expect("first join ends");
+    let _second = second.wait_with_output().expect("second join ends");
+    assert_exit(&first, 0);
+    let s = ended(run, &run_dir);
+    let l = &s["link"];
+    assert!(u(l, "refused_takeovers") >= 1, "{l}");
+    assert_eq!(l["takeovers"], serde_json::json!([]), "{l}");
+    // The first host's controller drove joint 2 throughout: the local run, bit for bit.
+    assert_same_trace(&local_dir, &run_dir);
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
