@@ -270,7 +270,8 @@ pub enum LinkKind {
 pub struct LinkConfig {
     /// Which link, if any.
     pub kind: LinkKind,
-    /// A Zenoh configuration file (JSON5), read at launch; Zenoh's defaults without one.
+    /// A Zenoh configuration file (JSON5), read at launch; without one the link stays on
+    /// this machine's loopback, with scouting off.
     pub zenoh_config: Option<PathBuf>,
     /// Joints (1-based) whose controllers run on another host and reach the plant over the
     /// link (`supervisor join`); the supervisor starts no local controller for them.

@@ -510,6 +510,9 @@ pub struct LinkStats {
     /// Remote messages refused on arrival: malformed frames, another joint, non-finite
     /// values, or a command for another cycle than the current one.
     pub remote_refused: u64,
+    /// The locators host A's link listened on (Zenoh's, `tcp/127.0.0.1:PORT` say).
+    #[serde(default)]
+    pub listening: Vec<String>,
     /// Whether every frame carried and was checked for the session secret's tag
     /// (`link.secret_file`); false under `link.insecure`.
     #[serde(default)]

@@ -10,7 +10,10 @@
 
 use crate::cli::LinkSpec;
 use crate::launch::{self, controller_args, describe};
-use crate::link::{fetch_session_file, frame_publisher, open_zenoh, FetchError, LinkError, Stream};
+use crate::link::{
+    fetch_session_file, frame_publisher, open_peer_zenoh, FetchError, LinkError, Stream,
+    LOOPBACK_HINT,
+};
 use crate::placement;
 use crate::run::{check_run_dir, io_err, utc_now_label, RunError};
 use serde::Serialize;
@@ -81,12 +84,14 @@ pub enum JoinError {
     #[error("{0}")]
     BadInput(String),
     /// The session did not appear on the link in time (exit 1).
-    #[error("session {session} did not appear on the link within {timeout_s} s")]
+    #[error("session {session} did not appear on the link within {timeout_s} s{hint}")]
     NotFound {
         /// The session.
         session: String,
         /// How long was waited.
         timeout_s: f64,
+        /// Where it was looked for, when that is not obvious.
+        hint: &'static str,
     },
     /// The link failed.
     #[error(transparent)]
@@ -135,7 +140,7 @@ pub fn check(req: &JoinRequest) -> Result<(), JoinError> {
     // The cores this user's sessions hold are read from this user's folder.
     placement::claim_dir().map_err(|e| JoinError::BadInput(e.to_string()))?;
     if let Some(p) = &req.link.config {
-        crate::link::zenoh_config(Some(p)).map_err(|e| JoinError::BadInput(e.to_string()))?;
+        crate::link::zenoh_config(p).map_err(|e| JoinError::BadInput(e.to_string()))?;
     }
     Ok(())
 }
@@ -165,7 +170,14 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
         .transpose()
         .map_err(|e| JoinError::BadInput(e.to_string()))?;
     services::select_domain(req.domain.as_deref())?;
-    let z = open_zenoh(req.link.config.as_deref())?;
+    let timeout = Duration::from_secs_f64(req.timeout_s);
+    let Some(z) = open_peer_zenoh(req.link.config.as_deref(), &req.session, timeout, stop)? else {
+        return Err(JoinError::NotFound {
+            session: req.session.clone(),
+            timeout_s: req.timeout_s,
+            hint: LOOPBACK_HINT,
+        });
+    };
     let keys = LinkKeys::new(&req.session);
     let remote = fetch_session_file(
         &z,
@@ -176,7 +188,11 @@ pub fn join(req: &JoinRequest, stop: &AtomicBool) -> Result<JoinReport, JoinErro
         stop,
     )
     .map_err(|e| match e {
-        FetchError::NotFound { session, timeout_s } => JoinError::NotFound { session, timeout_s },
+        FetchError::NotFound { session, timeout_s } => JoinError::NotFound {
+            session,
+            timeout_s,
+            hint: "",
+        },
         FetchError::Invalid(e) => JoinError::BadInput(e.to_string()),
         FetchError::Link(e) => JoinError::Link(e),
     })?;

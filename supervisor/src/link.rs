@@ -74,11 +74,8 @@ const ZENOH_CONFIG_FILE: shared_types::input::FileCap = shared_types::input::Fil
     max_bytes: 1 << 20,
 };
 
-/// Reads a Zenoh configuration file (JSON5), or Zenoh's defaults without one.
-pub fn zenoh_config(path: Option<&Path>) -> Result<zenoh::Config, LinkError> {
-    let Some(p) = path else {
-        return Ok(zenoh::Config::default());
-    };
+/// Reads a Zenoh configuration file (JSON5).
+pub fn zenoh_config(p: &Path) -> Result<zenoh::Config, LinkError> {
     let text = shared_types::input::read_text(p, ZENOH_CONFIG_FILE)?;
     zenoh::Config::from_json5(&text).map_err(|source| {
         // Zenoh's messages end with the Rust source line they came from.
@@ -96,9 +93,183 @@ pub fn zenoh_config(path: Option<&Path>) -> Result<zenoh::Config, LinkError> {
     })
 }
 
-/// Opens a Zenoh session with the configuration at `path` (Zenoh's defaults without one).
-pub fn open_zenoh(path: Option<&Path>) -> Result<zenoh::Session, LinkError> {
-    zenoh::open(zenoh_config(path)?)
+/// Zenoh's configuration when the user gave no file: a peer on loopback only, with
+/// multicast and gossip scouting off, so that nobody beyond this machine finds or reaches
+/// the session. Host A listens on `listen`; the other side connects to the locators host A
+/// wrote down ([`LoopbackFile`]) and listens nowhere.
+fn loopback_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, LinkError> {
+    let mut cfg = zenoh::Config::default();
+    let set = |cfg: &mut zenoh::Config, key: &str, value: String| {
+        cfg.insert_json5(key, &value)
+            .map_err(LinkError::zenoh_err(format!(
+                "set {key} in the loopback configuration"
+            )))
+    };
+    set(&mut cfg, "mode", "\"peer\"".into())?;
+    set(&mut cfg, "listen/endpoints", json_list(listen))?;
+    set(&mut cfg, "connect/endpoints", json_list(connect))?;
+    set(&mut cfg, "scouting/multicast/enabled", "false".into())?;
+    set(&mut cfg, "scouting/gossip/enabled", "false".into())?;
+    Ok(cfg)
+}
+
+/// Tries of a loopback port for host A: one the system just gave out can be taken by
+/// another process before Zenoh binds it.
+const LOOPBACK_TRIES: usize = 8;
+
+/// A TCP port free on loopback now (bound, then released for Zenoh to take).
+fn free_loopback_port() -> std::io::Result<u16> {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|i| format!("{i:?}")).collect();
+    format!("[{}]", quoted.join(", "))
+}
+
+/// The locators host A's link listens on when it runs without a Zenoh config file, in this
+/// user's folder ([`shared_types::user_files`]): how `join` and `watch` on this machine,
+/// without a file either, find it. Removed when the link ends.
+pub struct LoopbackFile(PathBuf);
+
+/// The loopback files' folder in the user's folder.
+const LOOPBACK_FILES: &str = "links";
+
+impl LoopbackFile {
+    /// Where session `session`'s locators are written.
+    fn path(session: &str) -> Result<PathBuf, shared_types::user_files::UserDirError> {
+        Ok(
+            shared_types::user_files::private_dir(Path::new(LOOPBACK_FILES))?
+                .join(format!("{session}.locators")),
+        )
+    }
+
+    /// Writes `locators`, where host A listens for `session`.
+    fn write(locators: &[String], session: &str) -> Result<Self, LinkError> {
+        use std::io::Write;
+        let path = Self::path(session).map_err(|e| {
+            LinkError::Transport(TransportError::new("write the link's locators", e))
+        })?;
+        let text: String = locators.iter().map(|l| format!("{l}\n")).collect();
+        shared_types::user_files::open_private(&path, true)
+            .and_then(|mut f| f.write_all(text.as_bytes()))
+            .map_err(|e| {
+                LinkError::Transport(TransportError::new(
+                    format!("write the link's locators to {}", path.display()),
+                    e,
+                ))
+            })?;
+        Ok(Self(path))
+    }
+
+    /// The locators of `session` on this machine, waiting for them until `timeout` or
+    /// `stop` (then `None`).
+    fn read(session: &str, timeout: Duration, stop: &AtomicBool) -> Option<Vec<String>> {
+        let path = Self::path(session).ok()?;
+        let until = Instant::now() + timeout;
+        loop {
+            let cap = shared_types::input::FileCap {
+                what: "link locators",
+                max_bytes: 1 << 16,
+            };
+            if let Ok(text) = shared_types::input::read_text(&path, cap) {
+                let locators: Vec<String> = text.lines().map(str::to_string).collect();
+                if !locators.is_empty() {
+                    return Some(locators);
+                }
+            }
+            if Instant::now() >= until || stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for LoopbackFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+/// Opens host A's Zenoh session for `session`: with the configuration at `path`, or on
+/// loopback only ([`loopback_config`]), its locators then written down for this machine's
+/// `join` and `watch`. Says where it listens, as far as it knows (a file's endpoints).
+pub fn open_host_zenoh(
+    path: Option<&Path>,
+    session: &str,
+) -> Result<(zenoh::Session, Vec<String>, Option<LoopbackFile>), LinkError> {
+    if let Some(p) = path {
+        let cfg = zenoh_config(p)?;
+        let listening = cfg
+            .get_json("listen/endpoints")
+            .ok()
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+            .map(|v| listening_of(&v))
+            .unwrap_or_default();
+        return Ok((open_with(cfg)?, listening, None));
+    }
+    let mut last = None;
+    for _ in 0..LOOPBACK_TRIES {
+        let port = free_loopback_port().map_err(|e| {
+            LinkError::Transport(TransportError::new("find a free loopback port", e))
+        })?;
+        let listen = vec![format!("tcp/127.0.0.1:{port}")];
+        match open_with(loopback_config(&listen, &[])?) {
+            Ok(z) => {
+                let file = LoopbackFile::write(&listen, session)?;
+                return Ok((z, listen, Some(file)));
+            }
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| {
+        LinkError::Transport(TransportError::new("listen on loopback", "no port"))
+    }))
+}
+
+/// The endpoints of a Zenoh `listen/endpoints` value: a list, or a map by mode of lists.
+fn listening_of(v: &serde_json::Value) -> Vec<String> {
+    let list = match v {
+        serde_json::Value::Object(by_mode) => by_mode.get("peer").cloned().unwrap_or_default(),
+        other => other.clone(),
+    };
+    list.as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|e| e.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Opens the Zenoh session of a host that follows `session` (`join`, `watch`): with the
+/// configuration at `path`, or connected to the session's loopback locators on this
+/// machine, waited for until `timeout` or `stop` (then `None`).
+pub fn open_peer_zenoh(
+    path: Option<&Path>,
+    session: &str,
+    timeout: Duration,
+    stop: &AtomicBool,
+) -> Result<Option<zenoh::Session>, LinkError> {
+    let cfg = match path {
+        Some(p) => zenoh_config(p)?,
+        None => match LoopbackFile::read(session, timeout, stop) {
+            Some(locators) => loopback_config(&[], &locators)?,
+            None => return Ok(None),
+        },
+    };
+    open_with(cfg).map(Some)
+}
+
+/// Where a follower without a Zenoh config file looks for a session, for its not-found
+/// message.
+pub const LOOPBACK_HINT: &str = " on this machine's loopback (without --link zenoh=CONFIG the link stays on loopback: host A's run and this command both need a Zenoh config file to cross hosts)";
+
+fn open_with(cfg: zenoh::Config) -> Result<zenoh::Session, LinkError> {
+    zenoh::open(cfg)
         .wait()
         .map_err(LinkError::zenoh_err("open session"))
 }
@@ -247,6 +418,8 @@ pub struct LinkHost {
     outbound: Option<JoinHandle<Result<LinkStats, LinkError>>>,
     inbound: Option<JoinHandle<Result<InboundCounts, LinkError>>>,
     authenticated: bool,
+    listening: Vec<String>,
+    _loopback: Option<LoopbackFile>,
     _session_file: zenoh::query::Queryable<()>,
     _alive: zenoh::liveliness::LivelinessToken,
     zenoh: zenoh::Session,
@@ -264,7 +437,7 @@ impl LinkHost {
         if cfg.link.kind == LinkKind::None {
             return Ok(None);
         }
-        let z = open_zenoh(cfg.link.zenoh_config.as_deref())?;
+        let (z, listening, loopback) = open_host_zenoh(cfg.link.zenoh_config.as_deref(), session)?;
         let keys = LinkKeys::new(session);
         let reply_key = keys.session_file();
         let session_toml = link::seal_session_file(secret.as_ref(), session, &session_toml);
@@ -320,6 +493,8 @@ impl LinkHost {
             outbound: Some(outbound),
             inbound,
             authenticated: secret.is_some(),
+            listening,
+            _loopback: loopback,
             _session_file: session_file,
             _alive: alive,
             zenoh: z,
@@ -353,6 +528,7 @@ impl LinkHost {
             stats.takeovers = counts.takeovers;
         }
         stats.authenticated = self.authenticated;
+        stats.listening = std::mem::take(&mut self.listening);
         stats.kind = "zenoh".into();
         // Frames in flight get out before the session closes.
         let _ = self.zenoh.close().wait();

@@ -124,6 +124,14 @@ fn placement_lines(s: &Summary) -> Vec<String> {
             l.put_errors,
             l.samples_lost,
         ));
+        lines.push(format!(
+            "link listening on {}",
+            if l.listening.is_empty() {
+                "what its Zenoh config file says".to_string()
+            } else {
+                l.listening.join(", ")
+            }
+        ));
         if !s.remote_joints.is_empty() {
             lines.push(format!(
                 "remote joints {:?}: {} messages passed to the plant, {} refused on arrival (late, malformed or not theirs)",

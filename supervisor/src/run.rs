@@ -381,7 +381,7 @@ pub fn run_session_replaying(
     services::select_domain(cfg.domain.as_deref())
         .map_err(|e| RunError::BadInput(e.to_string()))?;
     if let Some(p) = &cfg.link.zenoh_config {
-        crate::link::zenoh_config(Some(p)).map_err(|e| RunError::BadInput(e.to_string()))?;
+        crate::link::zenoh_config(p).map_err(|e| RunError::BadInput(e.to_string()))?;
     }
     let secret = cfg
         .link

@@ -7,7 +7,7 @@
 //! of the plant's publish on host A.
 
 use crate::cli::LinkSpec;
-use crate::link::{open_zenoh, LinkError};
+use crate::link::{open_peer_zenoh, LinkError};
 use serde::Serialize;
 use shared_types::config::LinkKind;
 use shared_types::latency::{self, LatencySummary};
@@ -200,7 +200,15 @@ fn open(
                 &req.session,
             ));
             let command_opener = Arc::clone(&state_opener);
-            let z = open_zenoh(spec.config.as_deref())?;
+            let timeout = Duration::from_secs_f64(req.timeout_s);
+            let Some(z) = open_peer_zenoh(spec.config.as_deref(), &req.session, timeout, stop)?
+            else {
+                return Err(WatchError::NotFound {
+                    session: req.session.clone(),
+                    timeout_s: req.timeout_s,
+                    hint: crate::link::LOOPBACK_HINT.into(),
+                });
+            };
             let keys = LinkKeys::new(&req.session);
             // Bounded: a view that cannot keep up drops frames here, never upstream.
             let (tx, inbox) = mpsc::sync_channel::<Arrival>(1 << 16);
@@ -442,7 +450,7 @@ pub fn watch(req: &WatchRequest, stop: &AtomicBool) -> Result<WatchReport, Watch
     shared_types::config::validate_wait_s("--timeout-s", req.timeout_s)
         .map_err(|e| WatchError::BadInput(e.to_string()))?;
     if let Some(p) = req.link.as_ref().and_then(|l| l.config.as_ref()) {
-        crate::link::zenoh_config(Some(p)).map_err(|e| WatchError::BadInput(e.to_string()))?;
+        crate::link::zenoh_config(p).map_err(|e| WatchError::BadInput(e.to_string()))?;
     }
     let (mut source, cfg) = open(req, stop)?;
     let source_name = match source {

@@ -860,3 +860,124 @@ fn a_second_joining_host_cannot_take_a_bound_joint() {
     assert_same_trace(&local_dir, &run_dir);
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
+
+/// The sockets process `pid` holds, as (protocol, state, local address in /proc's hex)
+/// from /proc/net: its TCP listeners and any UDP socket (Zenoh's scouting uses UDP).
+fn sockets_of(pid: u32) -> Vec<(String, String, String)> {
+    let inodes: std::collections::HashSet<String> = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .expect("fds")
+        .flatten()
+        .filter_map(|e| std::fs::read_link(e.path()).ok())
+        .filter_map(|l| {
+            let l = l.to_string_lossy().to_string();
+            l.strip_prefix("socket:[")
+                .and_then(|r| r.strip_suffix(']'))
+                .map(String::from)
+        })
+        .collect();
+    let mut out = Vec::new();
+    for proto in ["tcp", "tcp6", "udp", "udp6"] {
+        let text = std::fs::read_to_string(format!("/proc/{pid}/net/{proto}")).unwrap_or_default();
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.len() > 9 && inodes.contains(f[9]) {
+                out.push((proto.to_string(), f[3].to_string(), f[1].to_string()));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn without_a_zenoh_config_the_link_stays_on_loopback_and_same_user_peers_find_it() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("loopback_link");
+    let secret = dir.join("link.secret");
+    write_secret(&secret);
+    let secret_flag = format!("--link-secret={}", secret.display());
+    let args = || run_args("lockstep", "1", &["--rate-hz", "1000"]);
+    let local_dir = local_run(&dir, args());
+    let mut remote_args = args();
+    remote_args.extend(
+        [
+            "--remote-joint",
+            "2",
+            "--link",
+            "zenoh",
+            &secret_flag,
+            "--domain",
+        ]
+        .map(String::from),
+    );
+    remote_args.push(domain("la"));
+    let run_dir = dir.join("remote");
+    let (run, session) = start_host_a(&remote_args, &run_dir);
+    // Host A's listeners, before anyone joins: loopback only, and no UDP (no scouting).
+    let started = std::time::Instant::now();
+    let sockets = loop {
+        let s = sockets_of(run.id());
+        if s.iter().any(|(_, state, _)| state == "0A") {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "host A never listened: {s:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    for (proto, state, local) in &sockets {
+        assert!(
+            !proto.starts_with("udp"),
+            "a UDP socket {local} (scouting?) in {sockets:?}"
+        );
+        if state == "0A" {
+            assert!(
+                local.starts_with("0100007F:"),
+                "listening beyond loopback: {proto} {local} in {sockets:?}"
+            );
+        }
+    }
+    let join_dir = dir.join("join").display().to_string();
+    let join = supervisor(&[
+        "join",
+        &session,
+        "--joint",
+        "2",
+        "--domain",
+        &domain("lb"),
+        "--json",
+        "--link",
+        "zenoh",
+        &secret_flag,
+        "--out",
+        &join_dir,
+    ]);
+    assert_exit(&join, 0);
+    let s = ended(run, &run_dir);
+    let listening = s["link"]["listening"].as_array().expect("listening");
+    assert_eq!(listening.len(), 1, "{}", s["link"]);
+    assert!(
+        listening[0]
+            .as_str()
+            .is_some_and(|l| l.starts_with("tcp/127.0.0.1:")),
+        "{}",
+        s["link"]
+    );
+    assert_same_trace(&local_dir, &run_dir);
+    // A follower of a session nobody serves here is told where it looked.
+    let lost = supervisor(&[
+        "watch",
+        "0123456789ab",
+        "--link",
+        "zenoh",
+        "--timeout-s",
+        "0.3",
+        "--seconds",
+        "1",
+    ]);
+    assert_exit(&lost, 1);
+    let err = String::from_utf8_lossy(&lost.stderr);
+    assert!(err.contains("loopback"), "{err}");
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
