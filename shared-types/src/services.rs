@@ -121,6 +121,31 @@ impl ServiceNames {
     }
 }
 
+impl ServiceNames {
+    /// Whether every service of the session exists now (the plant has created them), as
+    /// iceoryx2's own registry says; an error reading it is taken as not yet.
+    pub fn all_exist(&self) -> bool {
+        use iceoryx2::service::messaging_pattern::MessagingPattern;
+        before_iceoryx2(iceoryx2_config());
+        let pub_sub = [self.state(), self.command(), self.resume()];
+        let events = [self.state_event(), self.command_event()];
+        let exists = |name: &str, pattern| {
+            service_name(name).is_ok_and(|n| {
+                <ipc::Service as iceoryx2::service::Service>::does_exist(
+                    &n,
+                    iceoryx2_config(),
+                    pattern,
+                )
+                .unwrap_or(false)
+            })
+        };
+        pub_sub
+            .iter()
+            .all(|n| exists(n, MessagingPattern::PublishSubscribe))
+            && events.iter().all(|n| exists(n, MessagingPattern::Event))
+    }
+}
+
 /// Whether a process creates the session's services (the plant) or opens them (the others).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {

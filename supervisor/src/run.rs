@@ -425,7 +425,6 @@ pub fn run_session_replaying(
     let config_path = run_dir.join(SESSION_FILE);
     let session_toml = cfg.to_toml_string();
     std::fs::write(&config_path, &session_toml).map_err(io_err(&config_path))?;
-    let _live = LiveSessionFile::write(cfg.domain.as_deref(), &session, &session_toml);
     let launcher = Launcher {
         plant_exe: launch::executable("plant-proc")?,
         controller_exe: launch::executable("controller-proc")?,
@@ -436,6 +435,7 @@ pub fn run_session_replaying(
         playback_trace: replaying.playback_trace.map(Path::to_path_buf),
         join_timeout_s: (!cfg.link.remote_joints.is_empty()).then_some(cfg.link.join_timeout_s),
         times_kills: times_kills(cfg),
+        live: LiveSessionFile::new(cfg.domain.as_deref(), &session, &session_toml),
     };
 
     // The supervisor's own wake-ups stay off the core the session shares.
@@ -559,28 +559,50 @@ pub fn run_session_replaying(
     }
 }
 
-/// The live copy of a running session's file ([`run_dir::live_session_file`]), removed when
-/// the run ends; a copy that cannot be written only costs a local watch its error column.
-struct LiveSessionFile(Option<PathBuf>);
+/// The live copy of a running session's file ([`run_dir::live_session_file`]), written
+/// once the plant has created the session's services (written before, it would tell another
+/// process the session id in time to create them first and make the session fail), and
+/// removed when the run ends; a copy that cannot be written only costs a local watch its
+/// error column.
+struct LiveSessionFile {
+    domain: Option<String>,
+    names: ServiceNames,
+    toml: String,
+    /// Set once the services exist: where the file was written, if it could be.
+    written: std::cell::OnceCell<Option<PathBuf>>,
+}
 
 impl LiveSessionFile {
-    fn write(domain: Option<&str>, session: &str, toml: &str) -> Self {
+    fn new(domain: Option<&str>, session: &str, toml: &str) -> Self {
+        Self {
+            domain: domain.map(String::from),
+            names: ServiceNames::new(session),
+            toml: toml.to_string(),
+            written: std::cell::OnceCell::new(),
+        }
+    }
+
+    /// Writes the file if the services exist now and it was not written yet.
+    fn update(&self) {
         use std::io::Write;
+        if self.written.get().is_some() || !self.names.all_exist() {
+            return;
+        }
         // A new file (the session id is new), never through a link.
-        let written = run_dir::live_session_file(domain, session)
+        let written = run_dir::live_session_file(self.domain.as_deref(), &self.names.session)
             .ok()
             .filter(|path| {
                 shared_types::user_files::open_private(path, true)
-                    .and_then(|mut f| f.write_all(toml.as_bytes()))
+                    .and_then(|mut f| f.write_all(self.toml.as_bytes()))
                     .is_ok()
             });
-        Self(written)
+        let _ = self.written.set(written);
     }
 }
 
 impl Drop for LiveSessionFile {
     fn drop(&mut self) {
-        if let Some(p) = &self.0 {
+        if let Some(Some(p)) = self.written.get() {
             let _ = std::fs::remove_file(p);
         }
     }
@@ -626,6 +648,8 @@ struct Launcher {
     /// Whether the supervisor times kill faults by the samples, so that the plant must not
     /// start its cycles before the supervisor subscribes.
     times_kills: bool,
+    /// The live copy of the session file, written once the plant's services exist.
+    live: LiveSessionFile,
 }
 
 impl Launcher {
@@ -740,6 +764,7 @@ fn watch(
             terminate_at = Some(Instant::now());
         }
         let seen_t = view.update();
+        launcher.live.update();
         let now_t = seen_t.unwrap_or(0.0);
         // Fault injection: kill a joint's controller once the session reaches the time. Not
         // before the first sample: simulated time starts there, and a process killed while

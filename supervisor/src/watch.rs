@@ -179,6 +179,9 @@ impl Source {
     }
 }
 
+/// How long a local watch waits for the live session file once the services exist.
+const LIVE_FILE_WAIT: Duration = Duration::from_millis(500);
+
 /// Opens the session's streams: locally, waiting for its services; over the link, its
 /// frames (which arrive once the session is there).
 fn open(
@@ -294,9 +297,18 @@ fn open(
                 .subscriber_max_buffer_size();
             let state = services::subscriber_with_buffer(&state_svc, buffer)?;
             let commands = services::subscriber(&command_svc)?;
-            let cfg = shared_types::run_dir::live_session_file(req.domain.as_deref(), &req.session)
-                .ok()
-                .and_then(|p| SessionConfig::from_file(&p).ok());
+            // The supervisor writes it within its watch period of the services appearing.
+            let until = Instant::now() + LIVE_FILE_WAIT;
+            let cfg = loop {
+                let cfg =
+                    shared_types::run_dir::live_session_file(req.domain.as_deref(), &req.session)
+                        .ok()
+                        .and_then(|p| SessionConfig::from_file(&p).ok());
+                if cfg.is_some() || Instant::now() >= until {
+                    break cfg;
+                }
+                std::thread::sleep(Duration::from_millis(10));
+            };
             Ok((
                 Source::Local {
                     state,

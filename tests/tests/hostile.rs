@@ -518,3 +518,59 @@ fn the_stack_s_folder_is_this_user_s_and_follows_no_link() {
     );
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
+
+/// G12: a process of the same user watches the live sessions folder and, the moment a
+/// session's file appears, tries to create that session's sample service first. The file
+/// appears only once the plant has made every service, so the squatter finds them taken and
+/// the session runs to its end.
+#[test]
+fn the_live_session_file_appears_only_once_the_services_exist() {
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("live_file_race");
+    let xdg = dir.join("xdg");
+    std::fs::create_dir(&xdg).expect("mkdir");
+    let sessions = xdg.join("nafc_stack/sessions/.default");
+    let out = dir.join("run");
+    let mut child = Command::new(bin("supervisor"))
+        .env("XDG_RUNTIME_DIR", &xdg)
+        .args(["run", "--duration-s", "0.3", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start supervisor");
+    let started = Instant::now();
+    let session = loop {
+        let found = std::fs::read_dir(&sessions).ok().and_then(|d| {
+            d.flatten().find_map(|e| {
+                e.file_name()
+                    .to_string_lossy()
+                    .strip_suffix(".toml")
+                    .map(String::from)
+            })
+        });
+        if let Some(s) = found {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30)
+                && child.try_wait().expect("wait").is_none(),
+            "no live session file appeared"
+        );
+        std::thread::yield_now();
+    };
+    let node = services::create_node("squatter").expect("node");
+    let squatted = services::state_service(&node, &ServiceNames::new(&session), Role::Create);
+    assert!(
+        squatted.is_err(),
+        "the live file named session {session} before its sample service existed"
+    );
+    drop(squatted);
+    drop(node);
+    let status = finish(&mut child, Duration::from_secs(60));
+    assert!(status.success(), "{status}");
+    assert_eq!(summary(&out)["cycles_run"].as_u64(), Some(300));
+    services::cleanup_dead_nodes();
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
