@@ -93,9 +93,18 @@ impl ConfigError {
     ) -> Self {
         Self::Invalid {
             key: key.into(),
-            value: elide(&value.to_string()),
+            value: elide(&short_number(value.to_string())),
             rule: rule.into(),
         }
+    }
+}
+
+/// `text`, or the number it is as [`number`] writes it when Rust's `Display` wrote it out
+/// in full (1e300 has 301 digits, 1e-300 as many zeros).
+fn short_number(text: String) -> String {
+    match text.parse::<f64>() {
+        Ok(x) if x.is_finite() && text.len() > 20 => number(x),
+        _ => text,
     }
 }
 
@@ -1500,8 +1509,9 @@ impl SessionConfig {
                 "duration_s",
                 number(self.duration_s),
                 format!(
-                    "must be a whole number of control periods at rate_hz = {} (gives {cycles} cycles)",
-                    self.rate_hz
+                    "must be a whole number of control periods at rate_hz = {} (gives {} cycles)",
+                    self.rate_hz,
+                    number(cycles)
                 ),
             ));
         };
@@ -2628,6 +2638,13 @@ mod tests {
         }
         let e = ConfigError::invalid("k", huge, "rule").to_string();
         assert!(e.len() < 200, "{e}");
+        // Numbers too large or too small for a plain decimal come out as Rust reads them.
+        let e = ConfigError::invalid("k", 1e300, "rule").to_string();
+        assert_eq!(e, "invalid k = 1e300: rule");
+        let e = ConfigError::invalid("k", -2.5e-300, "rule").to_string();
+        assert_eq!(e, "invalid k = -2.5e-300: rule");
+        let e = ConfigError::invalid("k", 0.001, "rule").to_string();
+        assert_eq!(e, "invalid k = 0.001: rule");
     }
 
     #[test]

@@ -324,6 +324,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["duration_s", "-2"],
     },
     BadInput {
+        input: "--duration-s 1e-300",
+        is_file: false,
+        needles: &["duration_s", "1e-300", "gives 1e-297 cycles"],
+    },
+    BadInput {
         input: "rate_hz = nan",
         is_file: true,
         needles: &["rate_hz", "NaN", "finite"],
