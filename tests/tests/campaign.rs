@@ -227,11 +227,8 @@ fn every_run_goes_through_the_processes_with_the_flag() {
         !out_dir.join("processes").exists(),
         "matching runs leave no run directory"
     );
-    assert_eq!(
-        iceoryx2_resources(),
-        before,
-        "the checks left shared memory behind"
-    );
+    // What another test's session held meanwhile may be gone; nothing new may be left.
+    assert_nothing_left(&before);
 }
 
 #[test]
@@ -425,6 +422,33 @@ fn bad_campaigns_exit_2_before_anything_runs() {
         String::from_utf8_lossy(&out.stderr).contains("runs.csv: line 2"),
         "{out:?}"
     );
+    // A finished campaign whose verdict was edited against its own metrics: merge refuses it.
+    let c = scratch.join("c.toml");
+    std::fs::write(&c, "[base]\nduration_s = 0.05\n[[grid]]\nkey = \"controller.kind\"\nvalues = [\"nafc\", \"none\"]\n").expect("write");
+    let c_out = scratch.join("c-out");
+    let co = c_out.to_str().expect("utf-8");
+    assert_exit(&campaign(&[c.to_str().expect("utf-8"), "--out", co]), 0);
+    let journal = c_out.join("runs.csv");
+    let text = read(&journal);
+    let edited = if text.contains(",tracks,") {
+        text.replacen(",tracks,", ",off_track,", 1)
+    } else {
+        text.replacen(",off_track,", ",tracks,", 1)
+    };
+    assert_ne!(edited, text, "no verdict to edit in {text}");
+    std::fs::write(&journal, edited).expect("write");
+    let out = campaign(&[
+        "merge",
+        co,
+        "--out",
+        scratch.join("c-merged").to_str().expect("utf-8"),
+    ]);
+    assert_exit(&out, 2);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("disagrees with its own metrics"),
+        "{stderr}"
+    );
 }
 
 #[test]
@@ -584,4 +608,43 @@ fn a_full_disk_under_the_journal_exits_1_naming_the_file() {
         stderr.contains("runs.csv: No space left on device"),
         "{stderr}"
     );
+}
+
+#[test]
+fn a_campaign_of_a_million_runs_says_what_it_does_and_stops_when_asked() {
+    use std::io::BufRead;
+    let scratch = scratch_dir("campaign-large");
+    let file = scratch.join("large.toml");
+    std::fs::write(&file, "[campaign]\nruns = 1000000\n[base]\nduration_s = 0.001\n[[vary]]\nkey = \"plant.motors.resistance_ohm\"\nuniform_percent = 20\n").expect("write");
+    let mut child = std::process::Command::new(bin("supervisor"))
+        .args(["campaign", file.to_str().expect("utf-8"), "--out"])
+        .arg(scratch.join("out"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("campaign");
+    let stderr = child.stderr.take().expect("stderr");
+    let first = std::io::BufReader::new(stderr)
+        .lines()
+        .next()
+        .and_then(Result::ok)
+        .unwrap_or_default();
+    assert!(
+        first.contains("checking the sessions of 1000000 runs"),
+        "first line: {first:?}"
+    );
+    // SAFETY: kill(2) on the campaign this test started.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    let began = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            began.elapsed() < std::time::Duration::from_secs(10),
+            "SIGTERM did not stop the check"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(130), "{status}");
 }

@@ -446,8 +446,21 @@ pub fn run_campaign(
     stop: &AtomicBool,
 ) -> Result<Outcome, CampaignError> {
     let mine: Vec<u64> = (0..c.runs).filter(|&r| opts.shard.holds(r)).collect();
-    // Every run's session is checked before any runs: a bad draw is bad input.
-    for &r in &mine {
+    // Every run's session is checked before any runs: a bad draw is bad input. Tens of
+    // thousands a second: a large campaign says so rather than stay silent for minutes.
+    if mine.len() >= LARGE_CAMPAIGN {
+        shared_types::errln!(
+            "campaign: checking the sessions of {} runs before any starts",
+            mine.len()
+        );
+    }
+    for (i, &r) in mine.iter().enumerate() {
+        if i % 4096 == 0 && stop.load(Ordering::Relaxed) {
+            return Err(CampaignError::Interrupted {
+                done: 0,
+                total: mine.len() as u64,
+            });
+        }
         c.session(&c.plan(r))?;
     }
     if let Some(n) = opts.jobs.filter(|&n| n == 0 || n > MAX_JOBS) {
@@ -508,6 +521,18 @@ pub fn run_campaign(
         append(rec, &mut records)?;
     }
     let pool = &pending[calibration..];
+    if !single_run_s.is_empty() {
+        let expected_s =
+            crate::stats::median(&single_run_s) * pool.len() as f64 / jobs.max(1) as f64;
+        if expected_s > LONG_CAMPAIGN_S {
+            shared_types::errln!(
+                "campaign: {} runs to go at {:.3} s each on {jobs} worker(s): about {} of wall time; Ctrl-C stops it, and the same command resumes it",
+                pool.len(),
+                crate::stats::median(&single_run_s),
+                human_duration(expected_s)
+            );
+        }
+    }
     let next = AtomicUsize::new(0);
     let began = Instant::now();
     let mut failure = None;
@@ -605,6 +630,21 @@ pub fn run_campaign(
         speed,
         checked,
     )
+}
+
+/// Runs from which a campaign says that it checks its sessions before any starts.
+const LARGE_CAMPAIGN: usize = 100_000;
+
+/// Expected wall time (s) from which a campaign says how long it will take.
+const LONG_CAMPAIGN_S: f64 = 600.0;
+
+/// `s` seconds as hours and minutes, or minutes and seconds.
+fn human_duration(s: f64) -> String {
+    let total = s.round() as u64;
+    match total {
+        t if t >= 3600 => format!("{} h {:02} min", t / 3600, (t % 3600) / 60),
+        t => format!("{} min {:02} s", t / 60, t % 60),
+    }
 }
 
 fn progress_bar(show: bool, total: u64, done: u64) -> indicatif::ProgressBar {

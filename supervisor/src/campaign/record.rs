@@ -125,15 +125,8 @@ impl RunRecord {
         });
         let verdict = if diverged {
             Verdict::Diverged
-        } else if figures.iter().any(|f| f.in_limit_cycle(cycles_run)) {
-            Verdict::LimitCycle
-        } else if joints
-            .iter()
-            .all(|j| j.max_abs_error_rad <= tracks_max_error_rad)
-        {
-            Verdict::Tracks
         } else {
-            Verdict::OffTrack
+            verdict_of(&joints, tracks_max_error_rad)
         };
         Self {
             plan,
@@ -152,6 +145,24 @@ impl RunRecord {
             .iter()
             .map(|j| j.max_abs_error_rad)
             .fold(0.0, f64::max)
+    }
+}
+
+/// The verdict of a run that did not diverge, from its joints' metrics: a journal row's
+/// verdict must be this, so that an edited one is found.
+fn verdict_of(joints: &[JointMetrics; JOINTS], tracks_max_error_rad: f64) -> Verdict {
+    if joints
+        .iter()
+        .any(|j| j.saturated_share > shared_types::run_dir::LIMIT_CYCLE_SHARE)
+    {
+        Verdict::LimitCycle
+    } else if joints
+        .iter()
+        .all(|j| j.max_abs_error_rad <= tracks_max_error_rad)
+    {
+        Verdict::Tracks
+    } else {
+        Verdict::OffTrack
     }
 }
 
@@ -352,6 +363,14 @@ fn parse_row(c: &Campaign, rec: &csv::StringRecord) -> Result<RunRecord, String>
         *m = JointMetrics::from_values(v);
     }
     let cycles_run = int(next("cycles_run")?, "cycles_run")?;
+    let measured = verdict_of(&joints, c.settings.tracks_max_error_rad);
+    if verdict != Verdict::Diverged && verdict != measured {
+        return Err(format!(
+            "run {run}'s verdict = {} disagrees with its own metrics, which say {} (was the file edited?)",
+            verdict.name(),
+            measured.name()
+        ));
+    }
     Ok(RunRecord {
         plan,
         verdict,
