@@ -7,6 +7,8 @@ Change both sides together.
 """
 
 import ctypes
+import os
+from typing import Optional
 
 #: Number of joints of the arm (shared_types::JOINTS).
 JOINTS = 3
@@ -81,18 +83,33 @@ class JointCommand(ctypes.Structure):
 WIRE_TYPES = {"PlantSample": PlantSample, "JointCommand": JointCommand}
 
 
-#: Where domains other than iceoryx2's default keep their files (services::DOMAIN_ROOT).
-DOMAIN_ROOT = "/tmp/iceoryx2/domains"
+#: The folder of the user's folder that holds iceoryx2's root paths (services::IOX2_FOLDER).
+IOX2_FOLDER = "iox2"
 
 
-def domain_prefix(domain: str) -> str:
-    """iceoryx2's file prefix in `domain` (services::domain_config)."""
-    return f"iox2_{domain}_"
+def user_root() -> str:
+    """The stack's folder of this user (shared_types::user_files::user_root):
+    `$XDG_RUNTIME_DIR/nafc_stack` when that is an absolute path, else `/tmp/nafc_stack-<euid>`."""
+    xdg = os.environ.get("XDG_RUNTIME_DIR", "")
+    if xdg.startswith("/"):
+        return os.path.join(xdg, "nafc_stack")
+    return f"/tmp/nafc_stack-{os.geteuid()}"
 
 
-def domain_root(domain: str) -> str:
-    """iceoryx2's root path in `domain` (services::domain_config)."""
-    return f"{DOMAIN_ROOT}/{domain}/"
+def domain_folder(domain: Optional[str]) -> str:
+    """`domain`'s iceoryx2 folder within the user's folder (services::domain_folder)."""
+    return IOX2_FOLDER if domain is None else f"{IOX2_FOLDER}/domains/{domain}"
+
+
+def domain_prefix(domain: Optional[str]) -> str:
+    """iceoryx2's file prefix of `domain` for this user (services::domain_prefix)."""
+    uid = os.geteuid()
+    return f"iox2_u{uid}_" if domain is None else f"iox2_u{uid}_{domain}_"
+
+
+def domain_root(domain: Optional[str]) -> str:
+    """iceoryx2's root path of `domain` (services::domain_config)."""
+    return f"{user_root()}/{domain_folder(domain)}/"
 
 
 def service_names(session: str) -> dict:

@@ -99,7 +99,7 @@ def _remove_half_made_segments(domain: Optional[str]) -> int:
     (iceoryx2's "not yet initialised") that no process holds open or mapped is one nobody will
     finish. Returns how many were removed.
     """
-    prefix = messages.domain_prefix(domain) if domain else "iox2_"
+    prefix = messages.domain_prefix(domain)
     uid = os.geteuid()
     try:
         names = os.listdir(_SHM_DIR)
@@ -536,17 +536,48 @@ def _loop(state_svc, state_sub, command_sub, view, csv, stop, out, tty, quiet,
         time.sleep(poll_s)
 
 
+def _private_dirs(domain: Optional[str]) -> None:
+    """Makes the user's folder and `domain`'s iceoryx2 folder in it 0700, level by level, or
+    refuses one that is a link, another user's or open to others (user_files::private_dir):
+    iceoryx2 would otherwise make them with its own, looser modes, which the stack refuses."""
+    path = messages.user_root()
+    parts = messages.domain_folder(domain).split("/")
+    for level in [None] + parts:
+        if level is not None:
+            path = os.path.join(path, level)
+        try:
+            os.mkdir(path, 0o700)
+        except FileExistsError:
+            pass
+        except OSError as e:
+            raise MonitorError(f"cannot use the stack's folder {path}: {e}") from e
+        st = os.lstat(path)
+        why = None
+        if stat.S_ISLNK(st.st_mode):
+            why = "is a symbolic link"
+        elif not stat.S_ISDIR(st.st_mode):
+            why = "is not a directory"
+        elif st.st_uid != os.geteuid():
+            why = f"belongs to uid {st.st_uid}, not to this user (uid {os.geteuid()})"
+        elif st.st_mode & 0o077:
+            why = f"is open to other users (mode {st.st_mode & 0o777:03o}, must be 700)"
+        if why:
+            raise MonitorError(
+                f"refusing the stack's folder {path}: it {why}; remove it (or set XDG_RUNTIME_DIR to a folder of yours)"
+            )
+
+
 def _config(iox2, domain: Optional[str]):
     """iceoryx2's configuration of `domain`, as the stack builds it (services::domain_config):
-    the defaults, with the domain's own prefix and root path."""
+    the defaults, with this user's prefix and root path for the domain, made or checked."""
+    if domain is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", domain):
+        raise MonitorError(
+            f"invalid --domain = {domain!r}: must be 1 to 32 ASCII letters, digits, '-' or '_'"
+        )
+    _private_dirs(domain)
     config = iox2.config.default()
-    if domain is not None:
-        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", domain):
-            raise MonitorError(
-                f"invalid --domain = {domain!r}: must be 1 to 32 ASCII letters, digits, '-' or '_'"
-            )
-        config.global_cfg.prefix = iox2.FileName.new(messages.domain_prefix(domain))
-        config.global_cfg.root_path = iox2.Path.new(messages.domain_root(domain))
+    config.global_cfg.prefix = iox2.FileName.new(messages.domain_prefix(domain))
+    config.global_cfg.root_path = iox2.Path.new(messages.domain_root(domain))
     return config
 
 

@@ -126,7 +126,9 @@ impl ServiceNames {
     /// iceoryx2's own registry says; an error reading it is taken as not yet.
     pub fn all_exist(&self) -> bool {
         use iceoryx2::service::messaging_pattern::MessagingPattern;
-        before_iceoryx2(iceoryx2_config());
+        if before_iceoryx2(iceoryx2_config()).is_err() {
+            return false;
+        }
         let pub_sub = [self.state(), self.command(), self.resume()];
         let events = [self.state_event(), self.command_event()];
         let exists = |name: &str, pattern| {
@@ -165,26 +167,65 @@ pub fn iceoryx2_config() -> &'static Config {
 
 static CONFIG: OnceLock<Config> = OnceLock::new();
 
-/// Where the domains other than iceoryx2's default keep their files, one folder each.
-pub const DOMAIN_ROOT: &str = "/tmp/iceoryx2/domains";
+/// The folder of the user's folder ([`crate::user_files`]) that holds iceoryx2's root
+/// paths: this user's sessions' node and service files are there, where no other user can
+/// reach, block or delete them (a shared `/tmp/iceoryx2` let whoever made it first do all
+/// three, and locked everyone else out).
+pub const IOX2_FOLDER: &str = "iox2";
+
+/// The folder of `domain`'s iceoryx2 files within the user's folder: [`IOX2_FOLDER`] for
+/// the default domain, `IOX2_FOLDER/domains/<domain>` for the others.
+pub fn domain_folder(domain: Option<&str>) -> PathBuf {
+    let base = PathBuf::from(IOX2_FOLDER);
+    match domain {
+        None => base,
+        Some(d) => base.join("domains").join(d),
+    }
+}
+
+/// iceoryx2's file prefix of `domain` for this user: `iox2_u<euid>_` (and `<domain>_` after
+/// it), so that shared memory in `/dev/shm`, which every user shares, never clashes with
+/// another user's, nor one domain's with another's.
+pub fn domain_prefix(domain: Option<&str>) -> String {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::geteuid() };
+    match domain {
+        None => format!("iox2_u{uid}_"),
+        Some(d) => format!("iox2_u{uid}_{d}_"),
+    }
+}
 
 /// iceoryx2's configuration of `domain` (validated with
-/// [`crate::config::validate_domain`]): its defaults, with the file prefix
-/// `iox2_<domain>_` and the root path `DOMAIN_ROOT/<domain>/`, so that nothing, neither a
-/// service, a node nor a shared-memory file, is seen from another domain. `None` is the
-/// default domain (prefix `iox2_`, root `/tmp/iceoryx2/`).
+/// [`crate::config::validate_domain`]): its defaults, with this user's file prefix
+/// ([`domain_prefix`]) and the root path [`domain_folder`] in the user's folder, so that
+/// nothing, neither a service, a node nor a shared-memory file, is seen from another domain
+/// or another user. `None` is the default domain.
 pub fn domain_config(domain: Option<&str>) -> Config {
     let mut cfg = Config::default();
-    if let Some(d) = domain {
-        // Both are checked names: ASCII letters, digits, '-' and '_'.
-        if let Ok(prefix) = FileName::new(format!("iox2_{d}_").as_bytes()) {
-            cfg.global.prefix = prefix;
-        }
-        if let Ok(root) = iceoryx2::prelude::Path::new(format!("{DOMAIN_ROOT}/{d}/").as_bytes()) {
-            cfg.global.set_root_path(&root);
-        }
+    let root = crate::user_files::user_root().join(domain_folder(domain));
+    // Both are checked names: ASCII letters, digits, '-' and '_' (and the user's folder).
+    if let Ok(prefix) = FileName::new(domain_prefix(domain).as_bytes()) {
+        cfg.global.prefix = prefix;
+    }
+    if let Ok(root) = iceoryx2::prelude::Path::new(format!("{}/", root.display()).as_bytes()) {
+        cfg.global.set_root_path(&root);
     }
     cfg
+}
+
+/// The settings that put iceoryx2's own tools (the `iox2` CLI, another program) in the
+/// stack's `domain` for this user: a `config/iceoryx2.toml` of the directory they run in,
+/// with the prefix and root path of [`domain_config`] (the rest stays iceoryx2's default).
+pub fn iceoryx2_toml(domain: Option<&str>) -> String {
+    let cfg = domain_config(domain);
+    format!(
+        "# iceoryx2 settings of the nafc stack's domain {} for uid {}: save as config/iceoryx2.toml\n# in the directory where iox2 runs.\n[global]\nroot-path = {:?}\nprefix = {:?}\n",
+        domain.unwrap_or("(default)"),
+        // SAFETY: geteuid has no preconditions and cannot fail.
+        unsafe { libc::geteuid() },
+        cfg.global.root_path().to_string(),
+        cfg.global.prefix.to_string(),
+    )
 }
 
 /// Puts this process in `domain` (none: the default one). It must come before the process's
@@ -207,7 +248,7 @@ pub fn select_domain(domain: Option<&str>) -> Result<(), TransportError> {
 
 /// A node of this stack; iceoryx2's own signal handling is off, the processes handle signals.
 pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
-    before_iceoryx2(iceoryx2_config());
+    before_iceoryx2(iceoryx2_config())?;
     let node_name: NodeName = name
         .try_into()
         .map_err(|e| TransportError::new(format!("node name {name:?}"), e))?;
@@ -220,12 +261,50 @@ pub fn create_node(name: &str) -> Result<Node<ipc::Service>, TransportError> {
 }
 
 /// What comes before the stack asks iceoryx2 to make a node or to list nodes or services:
-/// its log is quiet (it warns on stderr that it found no config file, which is expected
-/// here; `IOX2_LOG_LEVEL` still overrides), and the half-made segments that would hang
-/// those calls are gone ([`remove_half_made_segments`]).
-fn before_iceoryx2(cfg: &Config) {
+/// the root path is made 0700 in the user's folder, or refused if someone else could change
+/// it; iceoryx2's log is quiet (it warns on stderr that it found no config file, which is
+/// expected here; `IOX2_LOG_LEVEL` still overrides), and the half-made segments that would
+/// hang those calls are gone ([`remove_half_made_segments`]).
+fn before_iceoryx2(cfg: &Config) -> Result<(), TransportError> {
     set_log_level_from_env_or(LogLevel::Error);
+    prepare_folder(cfg).map_err(|e| TransportError::new("prepare iceoryx2's folder", e))?;
     remove_half_made_segments(cfg);
+    Ok(())
+}
+
+/// Longest path a Unix socket may have (`sun_path` holds 108 bytes with its terminating
+/// zero): iceoryx2's event listeners are sockets in the root path.
+const SOCKET_PATH_MAX: usize = 107;
+
+/// Digits of the ids iceoryx2 names a socket by: a `UniqueSystemId` as a u128 whose top 32
+/// bits are the process's count of ids made so far, so 32 digits hold a process's first
+/// 1,262 ids (a session's processes make a few dozen each).
+const SOCKET_ID_DIGITS: usize = 32;
+
+/// Makes (0700) or checks this process's iceoryx2 root path in the user's folder, and that
+/// iceoryx2's sockets fit in it: a long `$XDG_RUNTIME_DIR` or domain name would otherwise
+/// fail later, in the plant, as "create listener: ResourceCreationFailed".
+pub fn prepare_iceoryx2_folder() -> Result<PathBuf, crate::user_files::UserDirError> {
+    prepare_folder(iceoryx2_config())
+}
+
+fn prepare_folder(cfg: &Config) -> Result<PathBuf, crate::user_files::UserDirError> {
+    let root = PathBuf::from(cfg.global.root_path().to_string());
+    let socket = root.as_os_str().len()
+        + cfg.global.prefix.to_string().len()
+        + SOCKET_ID_DIGITS
+        + ".event".len();
+    if socket > SOCKET_PATH_MAX {
+        return Err(crate::user_files::UserDirError::TooLong {
+            path: root,
+            bytes: socket,
+            max: SOCKET_PATH_MAX,
+        });
+    }
+    match root.strip_prefix(crate::user_files::user_root()) {
+        Ok(sub) => crate::user_files::private_dir(sub),
+        Err(_) => Ok(root),
+    }
 }
 
 fn service_name(name: &str) -> Result<ServiceName, TransportError> {
@@ -516,7 +595,10 @@ pub fn listener(svc: &EventService) -> Result<Listener<ipc::Service>, TransportE
 /// state) iceoryx2 never reports, so those go by [`remove_orphaned_nodes`].
 pub fn cleanup_dead_nodes() -> (usize, usize) {
     let cfg = iceoryx2_config();
-    before_iceoryx2(cfg);
+    if before_iceoryx2(cfg).is_err() {
+        // Not this user's folder: nothing of this user's is in it to clean.
+        return (0, 0);
+    }
     let mut cleaned = 0;
     let mut failed = HashSet::new();
     let mut alive = HashSet::new();
@@ -702,7 +784,7 @@ pub struct LiveSession {
 
 /// The sessions whose sample service exists now, from iceoryx2's own service list.
 pub fn live_sessions() -> Result<Vec<LiveSession>, TransportError> {
-    before_iceoryx2(iceoryx2_config());
+    before_iceoryx2(iceoryx2_config())?;
     let mut out = Vec::new();
     let prefix = format!("{SERVICE_PREFIX}/");
     <ipc::Service as iceoryx2::service::Service>::list(iceoryx2_config(), |details| {

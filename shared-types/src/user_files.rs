@@ -28,6 +28,16 @@ pub enum UserDirError {
         #[source]
         source: std::io::Error,
     },
+    /// Its path is too long for the Unix sockets that go in it.
+    #[error("cannot use the stack's folder {}: with the names of iceoryx2's sockets in it, its paths take {bytes} bytes, more than the {max} a Unix socket may have; set XDG_RUNTIME_DIR to a shorter folder, or use a shorter --domain", path.display())]
+    TooLong {
+        /// The folder.
+        path: PathBuf,
+        /// Bytes of its longest socket path.
+        bytes: usize,
+        /// Most a socket path may hold.
+        max: usize,
+    },
     /// It exists but is not safe to use: someone else could change what the stack writes.
     #[error("refusing the stack's folder {}: it {why}; remove it (or set XDG_RUNTIME_DIR to a folder of yours)", path.display())]
     Unsafe {

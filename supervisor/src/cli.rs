@@ -47,6 +47,13 @@ pub enum Command {
         #[arg(long, value_name = "NAME")]
         domain: Option<String>,
     },
+    /// Print the iceoryx2 settings (root path, file prefix) of a domain of this user's, for
+    /// iceoryx2's own tools: save as `config/iceoryx2.toml` where `iox2` runs.
+    Iceoryx2Config {
+        /// The iceoryx2 domain (default: the stack's default domain).
+        #[arg(long, value_name = "NAME")]
+        domain: Option<String>,
+    },
     /// Watch a running session live: per joint q, e, v, F^ and saturation, the rate, the
     /// misses and the latencies; on this host over iceoryx2, or from another over the link.
     Watch(WatchArgs),

@@ -77,6 +77,16 @@ fn main() -> ExitCode {
         }
         Command::Watch(args) => watch(&args),
         Command::Join(args) => join(&args),
+        Command::Iceoryx2Config { domain } => {
+            if let Some(d) = domain.as_deref() {
+                if let Err(e) = shared_types::config::validate_domain("--domain", d) {
+                    shared_types::errln!("supervisor: {e}");
+                    return ExitCode::from(2);
+                }
+            }
+            let text = shared_types::services::iceoryx2_toml(domain.as_deref());
+            print_then("supervisor", &text, ExitCode::SUCCESS)
+        }
         Command::Sessions { domain } => match sessions_in(domain.as_deref()) {
             Ok(list) if list.is_empty() => {
                 print_then("supervisor", "no live session\n", ExitCode::SUCCESS)

@@ -394,9 +394,12 @@ pub fn run_session_replaying(
     // before anything starts if someone else could change them.
     placement::claim_dir()
         .and_then(|_| run_dir::live_sessions_dir(cfg.domain.as_deref()))
+        .and_then(|_| services::prepare_iceoryx2_folder())
         .map_err(|e| RunError::BadInput(e.to_string()))?;
-    // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first.
+    // What dead sessions (a SIGKILLed supervisor, say) left in shared memory goes first,
+    // and then their live session files.
     services::cleanup_dead_nodes();
+    remove_stale_live_files(cfg.domain.as_deref());
     // The placement is chosen here, from the supervisor's own mask and the cores other
     // sessions hold, and written down: the children read it from the session file, and
     // inherit the supervisor's mask without the shared core.
@@ -597,6 +600,29 @@ impl LiveSessionFile {
                     .is_ok()
             });
         let _ = self.written.set(written);
+    }
+}
+
+/// Removes the live session files of `domain` whose session no live process serves any
+/// more: a supervisor killed by SIGKILL could not remove its own. (A starting session has no
+/// file yet: it writes it once its services exist.)
+fn remove_stale_live_files(domain: Option<&str>) {
+    let Ok(dir) = run_dir::live_sessions_dir(domain) else {
+        return;
+    };
+    let Ok(live) = services::live_sessions() else {
+        return;
+    };
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if let Some(session) = name.strip_suffix(".toml") {
+            if !live.iter().any(|l| l.session == session && l.alive > 0) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
     }
 }
 

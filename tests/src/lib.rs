@@ -113,14 +113,21 @@ pub fn supervisor_at_nice(args: &[&str], nice: i32) -> Output {
     cmd.output().expect("start supervisor")
 }
 
+/// This user's iceoryx2 root path of the default domain, as the stack sets it.
+pub fn iceoryx2_root() -> PathBuf {
+    shared_types::user_files::user_root().join(shared_types::services::domain_folder(None))
+}
+
 /// The iceoryx2 shared-memory objects and node files present now.
 pub fn iceoryx2_resources() -> BTreeSet<String> {
     let mut out = BTreeSet::new();
-    let mut dirs: Vec<String> = ["/dev/shm", "/tmp/iceoryx2/nodes", "/tmp/iceoryx2/services"]
-        .map(String::from)
-        .to_vec();
+    let root = iceoryx2_root();
+    let mut dirs: Vec<String> = vec!["/dev/shm".to_string()];
+    for sub in ["nodes", "services"] {
+        dirs.push(root.join(sub).display().to_string());
+    }
     // Every other domain's node and service folders.
-    if let Ok(domains) = std::fs::read_dir(shared_types::services::DOMAIN_ROOT) {
+    if let Ok(domains) = std::fs::read_dir(root.join("domains")) {
         for d in domains.flatten() {
             for sub in ["nodes", "services"] {
                 dirs.push(d.path().join(sub).display().to_string());
@@ -144,6 +151,13 @@ pub fn iceoryx2_resources() -> BTreeSet<String> {
         }
     }
     out
+}
+
+/// Nothing of iceoryx2's is here now that was not in `before` (what an earlier test's
+/// killed process left may be cleaned meanwhile, which is no leftover of this one).
+pub fn assert_nothing_left(before: &BTreeSet<String>) {
+    let left: Vec<String> = iceoryx2_resources().difference(before).cloned().collect();
+    assert!(left.is_empty(), "leftovers: {left:?}");
 }
 
 /// Whether process `pid` still exists.
@@ -631,19 +645,19 @@ pub fn cmdline(pid: u32) -> Vec<String> {
         .unwrap_or_default()
 }
 
-/// Entries of iceoryx2's node directory (`/tmp/iceoryx2/nodes`: a node's directory
+/// Entries of iceoryx2's node directory (`nodes` in [`iceoryx2_root`]: a node's directory
 /// `<node id>` and its `iox2_<node id>.node_monitor*` files) whose node was created by one of
 /// `pids`: iceoryx2 puts the creator's pid into the node id.
 pub fn iceoryx2_node_entries_of(pids: &[u32]) -> Vec<String> {
     let mut out = Vec::new();
-    for e in std::fs::read_dir("/tmp/iceoryx2/nodes")
+    for e in std::fs::read_dir(iceoryx2_root().join("nodes"))
         .into_iter()
         .flatten()
         .flatten()
     {
         let name = e.file_name().to_string_lossy().to_string();
         let id = name
-            .strip_prefix("iox2_")
+            .strip_prefix(&shared_types::services::domain_prefix(None))
             .and_then(|n| n.split('.').next())
             .unwrap_or(&name);
         if let Ok(id) = id.parse::<u128>() {

@@ -83,7 +83,7 @@ fn compare_at_10khz_matches_the_reference_and_calls_limit_cycles_so() {
         std::fs::read_to_string(out.join("sim1_nafc/report.md")).expect("report.md")
     );
     assert!(text.contains("## Latency") && text.contains("tracking_error.svg"));
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// The trace has the documented header and one row per sample k = 0..N of summary.json.

@@ -106,5 +106,5 @@ fn every_example_runs_and_writes_its_summary() {
         assert_eq!(configured, cfg.faults.len(), "{name}: {}", s["faults"]);
     }
     eprintln!("every example in {:.1} s", started.elapsed().as_secs_f64());
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }

@@ -89,7 +89,15 @@ fn iox2_republishes_an_exported_state_stream_onto_a_live_service() {
     let svc = services::state_service_with_buffer(&node, &names, Role::Create, 4096)
         .expect("state service");
     let reader = services::subscriber_with_buffer(&svc, 4096).expect("subscriber");
+    // iox2 finds the stack's iceoryx2 settings (this user's root path and prefix) where
+    // `supervisor iceoryx2-config` says to put them.
+    let iox2_cwd = scratch.join("iox2");
+    std::fs::create_dir_all(iox2_cwd.join("config")).expect("mkdir");
+    let settings = supervisor(&["iceoryx2-config"]);
+    assert_exit(&settings, 0);
+    std::fs::write(iox2_cwd.join("config/iceoryx2.toml"), &settings.stdout).expect("write");
     let mut replay = iox2()
+        .current_dir(&iox2_cwd)
         .args(["service", "replay", "--input"])
         .arg(exported.join("state.iox2"))
         .arg(names.state())

@@ -113,7 +113,7 @@ fn stalled_controller_trips_the_watchdog_and_recovers() {
     let cleared = trips[0]["cleared_at_s"].as_f64().expect("it recovered");
     assert!(cleared > t && cleared < 1.5, "cleared at {cleared}");
     assert_eq!(trips[0]["safe_action"], "zero");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// A controller stalls as often as it is told to, in order of time whatever the order of
@@ -138,7 +138,7 @@ fn a_controller_stalls_as_often_as_configured() {
         };
         assert_eq!(c["stalls"].as_u64(), Some(stalls), "{c}");
     }
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// Runs a 1 kHz real-time session of `duration_s` whose joint 2 controller stalls for
@@ -186,7 +186,7 @@ fn real_time_starts_after_the_first_exchange() {
     // The machine's own rare misses may fall anywhere; a timed stall would miss all 30.
     let early = timing[..30].iter().filter(|t| t.held_mask() != 0).count();
     assert!(early < 5, "{early} of the first 30 cycles missed");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// The first exchange is bounded: a controller silent for longer misses cycle 0, and real time
@@ -206,7 +206,7 @@ fn the_first_exchange_waits_no_longer_than_its_bound() {
     // Silent 0.2 s more once real time has started: about 200 periods held.
     let misses = s["joints"][1]["deadline_misses"].as_u64().expect("misses");
     assert!(misses >= 100, "joint 2 missed {misses}");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// A controller restarted after its joint's stall does not stall again: the stalls before
@@ -232,7 +232,7 @@ fn restarted_controller_does_not_repeat_past_stalls() {
         .find(|c| c["pid"].as_u64() == Some(new_pid))
         .expect("the replacement wrote its result");
     assert_eq!(replacement["stalled"], false, "{replacement}");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// Budget of a restart's recovery (kill to the replacement's first accepted command), ms: 10
@@ -293,7 +293,7 @@ fn killed_controller_is_restarted_with_its_state() {
         .find(|c| c["joints"] == serde_json::json!([2]))
         .expect("joint 2");
     assert_eq!(joint2["resumed_joints"], serde_json::json!([2]));
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// A controller killed at t = 0 in lockstep dies as the first samples go out; its replacement
@@ -311,7 +311,7 @@ fn controller_killed_at_the_start_rejoins_and_lockstep_is_unchanged() {
     let r = events(&s, "controller_restart");
     assert_eq!(r.len(), 1, "{}", s["faults"]);
     assert_max_e_is_in_process(&s, text, "kill_at_start");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// The plant defends itself: commands with NaN or infinity, for an unknown joint or for a future

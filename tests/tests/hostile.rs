@@ -442,8 +442,12 @@ fn the_stack_s_folder_is_this_user_s_and_follows_no_link() {
     let _ipc = ipc_lock();
     let before = iceoryx2_resources();
     let dir = scratch_dir("user_files");
-    let xdg = dir.join("xdg");
-    std::fs::create_dir(&xdg).expect("mkdir");
+    // A short folder: iceoryx2's sockets go in it, and a Unix socket's path is short.
+    let short = tempfile::Builder::new()
+        .prefix("nx")
+        .tempdir_in("/tmp")
+        .expect("tempdir");
+    let xdg = short.path().to_path_buf();
     let root = xdg.join("nafc_stack");
     let victim = dir.join("victim");
     std::fs::create_dir(&victim).expect("mkdir");
@@ -528,12 +532,26 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
     let _ipc = ipc_lock();
     let before = iceoryx2_resources();
     let dir = scratch_dir("live_file_race");
-    let xdg = dir.join("xdg");
-    std::fs::create_dir(&xdg).expect("mkdir");
-    let sessions = xdg.join("nafc_stack/sessions/.default");
+    // This user's own folder: the squatter, this process, uses this user's iceoryx2 root.
+    let sessions = shared_types::run_dir::live_sessions_dir(None).expect("sessions folder");
+    let names = || -> std::collections::BTreeSet<String> {
+        std::fs::read_dir(&sessions)
+            .map(|d| {
+                d.flatten()
+                    .filter_map(|e| {
+                        e.file_name()
+                            .to_string_lossy()
+                            .strip_suffix(".toml")
+                            .map(String::from)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let earlier = names();
     let out = dir.join("run");
     let mut child = Command::new(bin("supervisor"))
-        .env("XDG_RUNTIME_DIR", &xdg)
+        .env_remove("XDG_RUNTIME_DIR")
         .args(["run", "--duration-s", "0.3", "--out"])
         .arg(&out)
         .stdout(Stdio::null())
@@ -542,16 +560,8 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
         .expect("start supervisor");
     let started = Instant::now();
     let session = loop {
-        let found = std::fs::read_dir(&sessions).ok().and_then(|d| {
-            d.flatten().find_map(|e| {
-                e.file_name()
-                    .to_string_lossy()
-                    .strip_suffix(".toml")
-                    .map(String::from)
-            })
-        });
-        if let Some(s) = found {
-            break s;
+        if let Some(s) = names().difference(&earlier).next() {
+            break s.clone();
         }
         assert!(
             started.elapsed() < Duration::from_secs(30)
@@ -573,4 +583,251 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
     assert_eq!(summary(&out)["cycles_run"].as_u64(), Some(300));
     services::cleanup_dead_nodes();
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+/// G2: root and another user (nobody, by `setpriv`) run a session each at the same time on
+/// this machine, after the other user planted links where the stack's shared folders used to
+/// be. Each lists and watches its own session and cannot see the other's; no planted link is
+/// followed; each user's folder and iceoryx2 files are its own. Needs root (for `setpriv`).
+#[test]
+fn two_users_run_list_and_watch_their_own_sessions_side_by_side() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: running as another user needs setpriv as root; left out");
+        return;
+    }
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    const OTHER: u32 = 65534;
+    // A folder both users reach: the binaries (copied, so the other user can run them
+    // wherever the checkout lives) and the other user's run directory.
+    let shared = tempfile::Builder::new()
+        .prefix("nafc-stack-tests-two-users-")
+        .tempdir_in("/tmp")
+        .expect("tempdir");
+    std::fs::set_permissions(shared.path(), std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    let bins = shared.path().join("bin");
+    std::fs::create_dir(&bins).expect("mkdir");
+    for exe in ["supervisor", "plant-proc", "controller-proc"] {
+        std::fs::copy(bin(exe), bins.join(exe)).expect("copy binary");
+    }
+    let theirs = shared.path().join("theirs");
+    std::fs::create_dir(&theirs).expect("mkdir");
+    std::os::unix::fs::chown(&theirs, Some(OTHER), Some(OTHER)).expect("chown");
+    let victim = shared.path().join("victim");
+    let as_other = |args: &[&str]| {
+        let mut c = Command::new("setpriv");
+        c.args([
+            &format!("--reuid={OTHER}"),
+            &format!("--regid={OTHER}"),
+            "--clear-groups",
+            "--",
+        ])
+        .arg(bins.join("supervisor"))
+        .args(args)
+        .env_remove("XDG_RUNTIME_DIR")
+        .current_dir(&theirs);
+        c
+    };
+    let as_root = |args: &[&str]| {
+        let mut c = Command::new(bin("supervisor"));
+        c.args(args).env_remove("XDG_RUNTIME_DIR");
+        c
+    };
+    // The other user plants links where the stack's shared folders were: the core locks
+    // and a live session folder under /tmp/nafc_stack (which an older stack of root's may
+    // have left; nothing uses it now).
+    let _ = std::fs::remove_dir_all("/tmp/nafc_stack");
+    let planted = Command::new("setpriv")
+        .args([&format!("--reuid={OTHER}"), &format!("--regid={OTHER}"), "--clear-groups", "--"])
+        .args(["sh", "-c"])
+        .arg(format!(
+            "mkdir -p /tmp/nafc_stack/cores /tmp/nafc_stack/sessions && \
+             for c in 0 1 2 3 4 5 6 7; do ln -sf {v}-cpu$c /tmp/nafc_stack/cores/cpu$c.lock; done && \
+             ln -sfn {v}-sessions /tmp/nafc_stack/sessions/.default",
+            v = victim.display()
+        ))
+        .status()
+        .expect("setpriv");
+    let _cleanup = RemoveOnDrop("/tmp/nafc_stack".into());
+    assert!(
+        planted.success(),
+        "the other user could not plant its links"
+    );
+
+    let root_dir = shared.path().join("root-run");
+    let run = ["run", "--mode", "realtime", "--duration-s", "3", "--out"];
+    let mut root_run = as_root(&run)
+        .arg(&root_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("root's run");
+    let their_dir = theirs.join("run");
+    let mut their_run = as_other(&run)
+        .arg(&their_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the other user's run");
+    let root_session = session_of(&mut root_run);
+    let their_session = session_of(&mut their_run);
+    let listed = |c: &mut Command| {
+        let o = c.output().expect("sessions");
+        assert_exit(&o, 0);
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    let watch = |c: &mut Command| c.output().expect("watch");
+    // Both are listed to their own user only, once each session's services exist.
+    let started = Instant::now();
+    loop {
+        let mine = listed(&mut as_root(&["sessions"]));
+        let other = listed(&mut as_other(&["sessions"]));
+        assert!(
+            !mine.contains(&their_session),
+            "root sees {their_session}: {mine}"
+        );
+        assert!(
+            !other.contains(&root_session),
+            "the other user sees {root_session}: {other}"
+        );
+        if mine.contains(&root_session) && other.contains(&their_session) {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "root: {mine}; other: {other}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let seconds = ["--seconds", "0.5", "--timeout-s", "2", "--json"];
+    let w = watch(as_root(&["watch", &root_session]).args(seconds));
+    assert_exit(&w, 0);
+    let w = watch(as_other(&["watch", &their_session]).args(seconds));
+    assert_exit(&w, 0);
+    let w = watch(as_root(&["watch", &their_session]).args(seconds));
+    assert_exit(&w, 1);
+    let w = watch(as_other(&["watch", &root_session]).args(seconds));
+    assert_exit(&w, 1);
+    let root_status = finish(&mut root_run, Duration::from_secs(60));
+    let their_status = finish(&mut their_run, Duration::from_secs(60));
+    let mut their_err = String::new();
+    if let Some(mut e) = their_run.stderr.take() {
+        use std::io::Read;
+        let _ = e.read_to_string(&mut their_err);
+    }
+    assert!(root_status.success(), "root's run: {root_status}");
+    assert!(
+        their_status.success(),
+        "the other user's run: {their_status}: {their_err}"
+    );
+    assert_eq!(summary(&root_dir)["cycles_run"].as_u64(), Some(3000));
+    assert_eq!(summary(&their_dir)["cycles_run"].as_u64(), Some(3000));
+    // No planted link was followed: nothing was made where they point.
+    let followed: Vec<_> = std::fs::read_dir(shared.path())
+        .expect("ls")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("victim"))
+        .map(|e| e.path())
+        .collect();
+    assert!(followed.is_empty(), "followed: {followed:?}");
+    // Each user's folder is its own, closed to the other, with its iceoryx2 files in it.
+    let other_root = Path::new("/tmp").join(format!("nafc_stack-{OTHER}"));
+    let meta = std::fs::symlink_metadata(&other_root).expect("the other user's folder");
+    assert_eq!((meta.uid(), meta.mode() & 0o777), (OTHER, 0o700));
+    let other_iox2 = other_root.join(shared_types::services::IOX2_FOLDER);
+    for sub in ["nodes", "services"] {
+        let left: Vec<_> = std::fs::read_dir(other_iox2.join(sub))
+            .map(|d| d.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default();
+        assert!(left.is_empty(), "the other user's session left {left:?}");
+    }
+    assert!(iceoryx2_resources().is_subset(&before), "leftovers");
+}
+
+/// Removes a folder tree when dropped (a test's planted files, outside its scratch folder).
+struct RemoveOnDrop(std::path::PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// G13: the live session file a SIGKILLed supervisor could not remove goes at the next run;
+/// a running session's stays.
+#[test]
+fn a_killed_supervisor_s_live_session_file_goes_at_the_next_run() {
+    let _ipc = ipc_lock();
+    let dir = scratch_dir("stale_live_file");
+    // A short folder: iceoryx2's sockets go in it, and a Unix socket's path is short.
+    let short = tempfile::Builder::new()
+        .prefix("nx")
+        .tempdir_in("/tmp")
+        .expect("tempdir");
+    let xdg = short.path().to_path_buf();
+    // A folder too long for them is refused before anything starts.
+    let long = dir.join("x".repeat(60));
+    std::fs::create_dir(&long).expect("mkdir");
+    let refused = Command::new(bin("supervisor"))
+        .env("XDG_RUNTIME_DIR", &long)
+        .args(["run", "--duration-s", "0.1", "--out"])
+        .arg(dir.join("long"))
+        .output()
+        .expect("run");
+    assert_exit(&refused, 2);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        err.contains("more than the 107 a Unix socket may have"),
+        "{err}"
+    );
+    let run = |name: &str, duration: &str, mode: &str| {
+        Command::new(bin("supervisor"))
+            .env("XDG_RUNTIME_DIR", &xdg)
+            .args(["run", "--mode", mode, "--duration-s", duration, "--out"])
+            .arg(dir.join(name))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start supervisor")
+    };
+    let sessions = xdg.join("nafc_stack/sessions/.default");
+    let live_files = || -> Vec<String> {
+        std::fs::read_dir(&sessions)
+            .map(|d| {
+                d.flatten()
+                    .map(|e| e.file_name().to_string_lossy().to_string())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let mut killed = run("killed", "30", "realtime");
+    let session = session_of(&mut killed);
+    let started = Instant::now();
+    while !live_files().contains(&format!("{session}.toml")) {
+        assert!(started.elapsed() < Duration::from_secs(30), "no live file");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SIGKILL the supervisor and its children, as an OOM killer would.
+    let mut group = vec![killed.id()];
+    group.extend(child_pids(killed.id()));
+    for pid in group {
+        // SAFETY: kill(2) on processes this test started.
+        unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
+    }
+    let _ = killed.wait();
+    assert!(
+        live_files().contains(&format!("{session}.toml")),
+        "nothing to clean"
+    );
+    let next = Command::new(bin("supervisor"))
+        .env("XDG_RUNTIME_DIR", &xdg)
+        .args(["run", "--duration-s", "0.3", "--out"])
+        .arg(dir.join("next"))
+        .output()
+        .expect("next run");
+    assert_exit(&next, 0);
+    assert!(live_files().is_empty(), "left: {:?}", live_files());
+    services::cleanup_dead_nodes();
 }

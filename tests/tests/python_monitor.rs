@@ -461,15 +461,31 @@ fn assert_session_ok(status: ExitStatus, run: &Path) -> Value {
     s
 }
 
-/// The iceoryx2 node directories of process `pid` (their `iox2_node.details` name it).
+/// iceoryx2's folder `sub` of the default domain, as a path and as the prefix of its
+/// entries in `iceoryx2_resources()`.
+fn iceoryx2_dir(sub: &str) -> (PathBuf, String) {
+    let dir = stack_tests::iceoryx2_root().join(sub);
+    let prefix = format!("{}/", dir.display());
+    (dir, prefix)
+}
+
+/// The file in a node's directory that names the node and its process.
+fn node_details() -> String {
+    format!(
+        "{}node.details",
+        shared_types::services::domain_prefix(None)
+    )
+}
+
+/// The iceoryx2 node directories of process `pid` (their details file names it).
 fn iceoryx2_nodes_of(pid: u32) -> Vec<PathBuf> {
     let mut out = Vec::new();
-    for e in std::fs::read_dir("/tmp/iceoryx2/nodes")
+    for e in std::fs::read_dir(iceoryx2_dir("nodes").0)
         .into_iter()
         .flatten()
         .flatten()
     {
-        let details = read(&e.path().join("iox2_node.details"));
+        let details = read(&e.path().join(node_details()));
         if details
             .lines()
             .any(|l| l.replace(' ', "") == format!("process={pid}"))
@@ -485,19 +501,16 @@ fn iceoryx2_nodes_of(pid: u32) -> Vec<PathBuf> {
 fn owner_of(resource: &str) -> Option<String> {
     let path = Path::new(resource);
     let name = path.file_name()?.to_string_lossy().to_string();
-    let text = if resource.starts_with("/tmp/iceoryx2/services/") {
+    let (nodes, nodes_prefix) = iceoryx2_dir("nodes");
+    let text = if resource.starts_with(&iceoryx2_dir("services").1) {
         read(path)
-    } else if resource.starts_with("/tmp/iceoryx2/nodes/") {
-        // `<node id>` (a directory) or `iox2_<node id>.node_monitor*`.
+    } else if resource.starts_with(&nodes_prefix) {
+        // `<node id>` (a directory) or `<prefix><node id>.node_monitor*`.
         let id = name
-            .strip_prefix("iox2_")
+            .strip_prefix(&shared_types::services::domain_prefix(None))
             .and_then(|n| n.split('.').next())
             .unwrap_or(&name);
-        read(
-            &Path::new("/tmp/iceoryx2/nodes")
-                .join(id)
-                .join("iox2_node.details"),
-        )
+        read(&nodes.join(id).join(node_details()))
     } else {
         return None;
     };
@@ -514,7 +527,7 @@ fn live_sessions() -> BTreeSet<String> {
     let prefix = format!("{SERVICE_PREFIX}/");
     iceoryx2_resources()
         .iter()
-        .filter(|r| r.starts_with("/tmp/iceoryx2/services/"))
+        .filter(|r| r.starts_with(&iceoryx2_dir("services").1))
         .filter_map(|r| owner_of(r))
         .filter_map(|n| {
             n.strip_prefix(&prefix)

@@ -56,7 +56,7 @@ fn bad_input_exits_2_before_any_process_starts() {
             out.status.code().unwrap_or(-1)
         ));
     }
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
     let readme_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md");
     let readme = std::fs::read_to_string(readme_path).expect("README.md");
     let (begin, end) = (
@@ -185,7 +185,7 @@ fn special_oversized_and_huge_inputs_are_refused() {
         &["--out", &file, "existing file"],
     );
     assert!(!out_dir.exists(), "a run directory was created");
-    assert_eq!(iceoryx2_resources(), before);
+    assert_nothing_left(&before);
 }
 
 /// SIGINT (Ctrl-C) stops every child, writes what ran with `interrupted`, and leaves nothing.
