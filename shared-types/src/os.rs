@@ -405,6 +405,86 @@ fn cores_in(set: &libc::cpu_set_t) -> impl Iterator<Item = usize> + '_ {
     (0..libc::CPU_SETSIZE as usize).filter(move |&c| unsafe { libc::CPU_ISSET(c, set) })
 }
 
+/// The share of `cores`' time (0 to 1) that went to work other than idling over `window`,
+/// less what the processes named `ours` ran meanwhile, from /proc: before a session starts,
+/// what the rest of the machine takes of them. `None` where /proc/stat does not say.
+pub fn cpu_busy_share(cores: &[usize], window: std::time::Duration, ours: &[&str]) -> Option<f64> {
+    let (before, ours_before) = (core_times()?, ticks_of(ours));
+    std::thread::sleep(window);
+    let (after, ours_after) = (core_times()?, ticks_of(ours));
+    let (mut total, mut idle) = (0u64, 0u64);
+    for &c in cores {
+        let (t0, i0) = before.get(c).copied().flatten()?;
+        let (t1, i1) = after.get(c).copied().flatten()?;
+        total += t1.saturating_sub(t0);
+        idle += i1.saturating_sub(i0);
+    }
+    // What the named processes ran meanwhile is not other work (wherever it ran: at most
+    // it understates the rest).
+    let busy = total
+        .saturating_sub(idle)
+        .saturating_sub(ours_after.saturating_sub(ours_before));
+    (total > 0).then(|| busy as f64 / total as f64)
+}
+
+/// CPU time (user and system, in ticks) of every process whose name (`comm`) is one of
+/// `names`, from /proc.
+fn ticks_of(names: &[&str]) -> u64 {
+    if names.is_empty() {
+        return 0;
+    }
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return 0;
+    };
+    let mut sum = 0;
+    for e in dir.flatten() {
+        let name = e.file_name();
+        if !name.to_string_lossy().bytes().all(|b| b.is_ascii_digit()) {
+            continue;
+        }
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        // "pid (comm) state ppid ...": comm may hold spaces, so split at the last ')'.
+        let Some((head, rest)) = stat.rsplit_once(')') else {
+            continue;
+        };
+        let comm = head.split_once('(').map_or("", |(_, c)| c);
+        if !names.contains(&comm) {
+            continue;
+        }
+        // After the state: utime and stime are fields 14 and 15 of the line (11 and 12 here).
+        let f: Vec<&str> = rest.split_whitespace().collect();
+        let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+        sum += ticks(11) + ticks(12);
+    }
+    sum
+}
+
+/// Per core (by index), its total and idle (idle + iowait) times from /proc/stat, in ticks.
+fn core_times() -> Option<Vec<Option<(u64, u64)>>> {
+    let text = std::fs::read_to_string("/proc/stat").ok()?;
+    let mut out: Vec<Option<(u64, u64)>> = Vec::new();
+    for line in text.lines() {
+        let Some(rest) = line.strip_prefix("cpu") else {
+            continue;
+        };
+        let mut fields = rest.split_whitespace();
+        let Some(Ok(core)) = fields.next().map(str::parse::<usize>) else {
+            continue;
+        };
+        let v: Vec<u64> = fields.take(8).filter_map(|f| f.parse().ok()).collect();
+        if v.len() < 5 {
+            continue;
+        }
+        if out.len() <= core {
+            out.resize(core + 1, None);
+        }
+        out[core] = Some((v.iter().sum(), v[3] + v[4]));
+    }
+    Some(out)
+}
+
 /// The cores the calling thread may run on, ascending (its affinity mask: a cpuset's say).
 pub fn allowed_cores() -> Vec<usize> {
     affinity()
@@ -466,21 +546,29 @@ fn core_affinity_set(id: usize) -> bool {
     core_affinity::set_for_current(core_affinity::CoreId { id })
 }
 
-/// Makes the calling thread a background one beside a real-time loop: SCHED_IDLE (it may have
-/// inherited SCHED_FIFO and a negative nice value from the process), and off the loop's `core`
-/// while the returned guard lives, when the loop is pinned: on the other cores the process was
+/// Makes the calling thread a background one beside a real-time loop, off the loop's `core`
+/// while the returned guard lives when the loop is pinned: on the other cores the process was
 /// launched with, not on the pinned core it inherited (where the plant's trace writer took the
-/// spinning plant's core for ms at a time, 1 % misses at 1 kHz). SCHED_IDLE, the least weight
-/// there is; under EEVDF even that does not keep it from a core that a woken task may not
-/// take yet, so a background thread must also work in short bursts (the trace writer yields
-/// every few rows).
+/// spinning plant's core for ms at a time, 1 % misses at 1 kHz). Moved off, it is an ordinary
+/// thread there (SCHED_OTHER, nice 0; it may have inherited SCHED_FIFO and a negative nice
+/// value from the process): at SCHED_IDLE, beside a busy loop on the other core, the trace
+/// writer got almost no time, and a 1 s lockstep session waited 37 s for it to write the
+/// trace. Where it shares the loop's core, it is SCHED_IDLE at nice 19, the least weight there
+/// is; under EEVDF even that does not keep it from a core that a woken task may not take yet,
+/// so a background thread must also work in short bursts (the trace writer yields every few
+/// rows).
 pub fn background_thread(core: Option<usize>) -> Option<OffCore> {
-    if set_scheduler(libc::SCHED_IDLE, 0).is_err() {
+    let off = core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c));
+    let (policy, nice) = match &off {
+        Some(o) if o.moved() => (libc::SCHED_OTHER, 0),
+        _ => (libc::SCHED_IDLE, 19),
+    };
+    if set_scheduler(policy, 0).is_err() {
         let _ = set_scheduler(libc::SCHED_OTHER, 0);
     }
     // SAFETY: setpriority takes plain values; 0 is the calling thread on Linux.
-    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) };
-    core.map(|c| OffCore::within(LAUNCH_MASK.get().copied(), c))
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    off
 }
 
 /// A SCHED_IDLE thread that spins on a SCHED_FIFO loop's core while the loop sleeps between
@@ -729,10 +817,18 @@ mod tests {
             assert_eq!(grants.pinned_core, Some(core));
             assert_eq!(mask(), vec![core]);
             std::thread::spawn(move || {
-                let _off = background_thread(Some(core));
+                let off = background_thread(Some(core));
                 // SAFETY: a plain query of the calling thread's policy.
                 let policy = unsafe { libc::sched_getscheduler(0) };
-                assert_eq!(policy, libc::SCHED_IDLE, "the least weight there is");
+                let expected = if off.as_ref().is_some_and(OffCore::moved) {
+                    libc::SCHED_OTHER
+                } else {
+                    libc::SCHED_IDLE
+                };
+                assert_eq!(
+                    policy, expected,
+                    "ordinary off the loop's core, least on it"
+                );
                 mask()
             })
             .join()

@@ -5,7 +5,7 @@
 
 use crate::inprocess::{run_in_process, run_in_process_realtime, InProcessRealtime};
 use crate::report::us;
-use crate::run::{io_err, run_session, RunError};
+use crate::run::{io_err, run_session, RunError, TimerBaselineError};
 use crate::stats::{mean, median};
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
@@ -262,20 +262,6 @@ fn machine() -> String {
         shared_types::os::online_cores(),
         kernel.trim()
     )
-}
-
-/// Why the timer baseline could not be measured.
-#[derive(Debug, thiserror::Error)]
-pub enum TimerBaselineError {
-    /// plant-proc could not be started.
-    #[error("timer baseline: cannot start plant-proc: {0}")]
-    Spawn(#[source] std::io::Error),
-    /// plant-proc failed.
-    #[error("timer baseline: {0}")]
-    Failed(String),
-    /// What it printed is not a timer baseline.
-    #[error("timer baseline: {0}")]
-    Output(#[source] shared_types::run_dir::ResultError),
 }
 
 fn timer_baseline(

@@ -12,7 +12,8 @@
 //! `docs/bench/yield-ab.md`), and a single controller's plant by spin, whose one wake-up a
 //! cycle is cheaper than polling (p50 14-16 us against 20-22). At 1 kHz and below it asks
 //! for SCHED_FIFO where the machine grants it, so that the kernel's own work on the core
-//! cannot preempt the session ([`FIFO_FROM_PERIOD_NS`]).
+//! cannot preempt the session ([`FIFO_FROM_PERIOD_NS`]), and at every rate and in lockstep
+//! when other work keeps the allowed cores busy before the start ([`BUSY_SHARE`]).
 
 use shared_types::config::{
     CorePlacement, LinkKind, Mode, PacingStrategy, RealtimeConfig, Topology, WaitStrategy,
@@ -23,6 +24,7 @@ use shared_types::SessionConfig;
 use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 /// Per joint, auto makes the processes poll and yield (hybrid pacing) below this period
 /// (ns), above 2 kHz. At 10 kHz that took the woken round trip's tail (p99.9 75-118 us in the sessions of `docs/bench/yield-ab.md`) out
@@ -53,6 +55,22 @@ pub const YIELDED_BELOW_PERIOD_NS: u64 = 500_000;
 /// nothing was measured.
 pub const FIFO_FROM_PERIOD_NS: u64 = 1_000_000;
 
+/// Share of the allowed cores' time that other work takes before a session starts from
+/// which auto asks for SCHED_FIFO at every rate and in lockstep. Beside two busy loops, one
+/// per core, SCHED_OTHER stretched a 5 s session at 10 kHz to 128 s of wall time with 48 %
+/// of the deadlines missed, and 50,000 lockstep cycles to 73 s; SCHED_FIFO missed 0.02-0.04 %
+/// in 12 s and took 10 s (quiet: 1.6-1.7 s; README, "Beside other work"). A quarter is a
+/// build or a busy loop, not a desktop.
+pub const BUSY_SHARE: f64 = 0.25;
+
+/// The stack's own processes, whose work is not "other work" to [`BUSY_SHARE`]: a session
+/// started beside another of ours shares a core with it at SCHED_OTHER, as on a quiet
+/// machine, rather than taking the core from it.
+pub const STACK: &[&str] = &["supervisor", "plant-proc", "controller-proc"];
+
+/// How long the supervisor looks at the allowed cores before choosing ([`BUSY_SHARE`]).
+pub const BUSY_PROBE: Duration = Duration::from_millis(50);
+
 /// The spin budget auto gives a plant that paces by hybrid among yielding controllers (us).
 /// With 50 us the plant held about 80 % of the core, more than its fair share beside three
 /// yielders, and once in a while the kernel kept it waiting after its wake-up while a
@@ -67,12 +85,15 @@ pub struct CoreClaim {
     _file: Option<File>,
 }
 
-/// What auto chooses on a machine where no other session holds a core, without claiming
+/// What auto chooses on a quiet machine where no other session holds a core, without claiming
 /// one (the bench measures each choice's bare timer before its session runs).
 pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
     let allowed = shared_types::os::allowed_cores();
     let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
-    choose(cfg, &allowed, fifo, |_| Some(CoreClaim { _file: None })).0
+    choose(cfg, &allowed, fifo, None, |_| {
+        Some(CoreClaim { _file: None })
+    })
+    .0
 }
 
 /// The per-core claims' folder, checked: one lock file per core, held (flock) by the
@@ -102,6 +123,7 @@ pub fn choose(
     cfg: &SessionConfig,
     allowed: &[usize],
     fifo_permitted: bool,
+    busy: Option<f64>,
     mut claim: impl FnMut(usize) -> Option<CoreClaim>,
 ) -> (Placement, Option<CoreClaim>) {
     let rt = &cfg.realtime;
@@ -181,23 +203,51 @@ pub fn choose(
         LinkKind::None => Some(cfg.topology),
         LinkKind::Zenoh => None,
     };
-    // SCHED_FIFO: as the session names it, or auto's choice.
-    let fifo_helps = cfg.mode == Mode::Realtime
-        && topology.is_some()
-        && cfg.period_ns() >= FIFO_FROM_PERIOD_NS
-        && rt.pacing != Some(PacingStrategy::Spin);
+    // SCHED_FIFO: as the session names it, or auto's choice: at long periods in real time,
+    // and at every rate and in lockstep on a machine that other work keeps busy.
+    // Highest first, leaving the lowest allowed core to the supervisor and the rest. Claimed
+    // before the policy: a session that shares its core with another of ours must not take
+    // it over at SCHED_FIFO (the busy work it saw may be that session), so "busy" counts only
+    // for a core of its own.
+    let candidates = &allowed[1..];
+    let claimed = candidates
+        .iter()
+        .rev()
+        .find_map(|&core| claim(core).map(|held| (core, held)));
+    let busy = busy
+        .filter(|&b| b >= BUSY_SHARE)
+        .filter(|_| claimed.is_some());
+    let fifo_helps = topology.is_some()
+        && rt.pacing != Some(PacingStrategy::Spin)
+        && ((cfg.mode == Mode::Realtime && cfg.period_ns() >= FIFO_FROM_PERIOD_NS)
+            || busy.is_some());
+    let busy_said = busy.map_or(String::new(), |b| {
+        format!(
+            "other work took {:.0} % of the allowed cores in the {} ms before the start",
+            100.0 * b,
+            BUSY_PROBE.as_millis()
+        )
+    });
     let (fifo, fifo_why) = match rt.rt {
-        Some(true) => (true, "; SCHED_FIFO, as the session asks"),
-        Some(false) => (false, ""),
+        Some(true) => (true, "; SCHED_FIFO, as the session asks".to_string()),
+        Some(false) => (false, String::new()),
+        None if fifo_helps && fifo_permitted && busy.is_some() => (
+            true,
+            format!("; SCHED_FIFO, since {busy_said}: at SCHED_OTHER the session would get only its fair share of the core beside that work"),
+        ),
         None if fifo_helps && fifo_permitted => (
             true,
-            "; SCHED_FIFO, so that the kernel's work on the core (its kworkers, for milliseconds at a time) cannot preempt the plant or its controllers",
+            "; SCHED_FIFO, so that the kernel's work on the core (its kworkers, for milliseconds at a time) cannot preempt the plant or its controllers".to_string(),
+        ),
+        None if fifo_helps && busy.is_some() => (
+            false,
+            format!("; SCHED_OTHER: {busy_said}, and SCHED_FIFO, which would put the session ahead of it, is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO): expect missed deadlines, and a lockstep session slowed to its share of the core"),
         ),
         None if fifo_helps => (
             false,
-            "; SCHED_OTHER: SCHED_FIFO, which keeps the kernel's work on the core from preempting the plant, is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO)",
+            "; SCHED_OTHER: SCHED_FIFO, which keeps the kernel's work on the core from preempting the plant, is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO)".to_string(),
         ),
-        None => (false, ""),
+        None => (false, String::new()),
     };
     // Whether auto's pacing makes everyone poll and yield (`Handoff::Yielded`).
     let (pacing, yields, why) = match (rt.pacing, fifo, topology) {
@@ -235,7 +285,7 @@ pub fn choose(
     let spins = spin_budget_us.map_or(String::new(), |b| format!(", spinning the last {b} us,"));
     // Lockstep does not pace.
     let paces = match cfg.mode {
-        Mode::Lockstep => String::new(),
+        Mode::Lockstep => fifo_why,
         Mode::Realtime => format!(
             "{fifo_why}; the plant paces by {}{spins} {why}",
             pacing_name(pacing)
@@ -246,25 +296,21 @@ pub fn choose(
         sched_fifo: fifo,
         ..placement(cores, shared_core, pacing, named, shares, reason)
     };
-    // Highest first, leaving the lowest allowed core to the supervisor and the rest.
-    let candidates = &allowed[1..];
-    for &core in candidates.iter().rev() {
-        if let Some(held) = claim(core) {
-            let reason = format!(
-                "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}), the supervisor keeps off it{paces}"
-            );
-            return (
-                placement(
-                    CorePlacement::Shared,
-                    Some(core),
-                    pacing,
-                    false,
-                    false,
-                    reason,
-                ),
-                Some(held),
-            );
-        }
+    if let Some((core, held)) = claimed {
+        let reason = format!(
+            "auto: shared on core {core}, the highest allowed core no other session holds (of {allowed:?}), the supervisor keeps off it{paces}"
+        );
+        return (
+            placement(
+                CorePlacement::Shared,
+                Some(core),
+                pacing,
+                false,
+                false,
+                reason,
+            ),
+            Some(held),
+        );
     }
     let reason = format!(
         "auto: shared on core {highest}, which another live session holds: every allowed core but one ({allowed:?}) is taken, so the sessions share it and each may miss more deadlines{paces}"
@@ -327,12 +373,12 @@ mod tests {
     /// What auto (or the session's named placement) gives `text` on two free cores, where
     /// SCHED_FIFO is permitted.
     fn on_two_free_cores(text: &str) -> Placement {
-        choose(&session(text), &[0, 1], true, machine(&[])).0
+        choose(&session(text), &[0, 1], true, None, machine(&[])).0
     }
 
     #[test]
     fn auto_shares_the_highest_free_core_and_leaves_the_lowest_to_the_machine() {
-        let (p, held) = choose(&session(""), &[0, 1], true, machine(&[]));
+        let (p, held) = choose(&session(""), &[0, 1], true, None, machine(&[]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
         // Lockstep, the default mode, does not pace, so the reason does not speak of it.
         assert!(!p.reason.contains("paces"), "{}", p.reason);
@@ -383,17 +429,18 @@ mod tests {
             (CorePlacement::Shared, PacingStrategy::Spin)
         );
         // Four cores, the top one taken: the next one down.
-        let (p, _) = choose(&session(""), &[0, 1, 2, 3], true, machine(&[3]));
+        let (p, _) = choose(&session(""), &[0, 1, 2, 3], true, None, machine(&[3]));
         assert_eq!(p.shared_core, Some(2));
         // A cpuset of cores 4-7: the highest allowed, not "online - 1".
-        let (p, _) = choose(&session(""), &[4, 5, 6, 7], true, machine(&[]));
+        let (p, _) = choose(&session(""), &[4, 5, 6, 7], true, None, machine(&[]));
         assert_eq!(p.shared_core, Some(7));
     }
 
     #[test]
     fn auto_asks_for_sched_fifo_in_real_time_at_1_khz_and_below_where_permitted() {
-        let fifo =
-            |text: &str, permitted| choose(&session(text), &[0, 1], permitted, machine(&[])).0;
+        let fifo = |text: &str, permitted| {
+            choose(&session(text), &[0, 1], permitted, None, machine(&[])).0
+        };
         for topology in ["per-joint", "single"] {
             for rate in ["1000.0", "250.0"] {
                 let text =
@@ -446,9 +493,44 @@ mod tests {
     }
 
     #[test]
+    fn auto_asks_for_sched_fifo_at_every_rate_and_in_lockstep_on_a_busy_machine() {
+        let pick = |text: &str, permitted, busy| {
+            choose(&session(text), &[0, 1], permitted, busy, machine(&[])).0
+        };
+        for text in [
+            "",
+            "mode = \"realtime\"\nrate_hz = 10000",
+            "mode = \"realtime\"\nrate_hz = 2000",
+        ] {
+            let quiet = pick(text, true, Some(0.0));
+            assert!(!quiet.sched_fifo, "{text}: {}", quiet.reason);
+            let busy = pick(text, true, Some(0.9));
+            assert!(busy.sched_fifo, "{text}: {}", busy.reason);
+            assert!(
+                busy.reason.contains("other work took 90 %"),
+                "{}",
+                busy.reason
+            );
+            let refused = pick(text, false, Some(0.9));
+            assert!(!refused.sched_fifo);
+            assert!(
+                refused.reason.contains("is not permitted here"),
+                "{}",
+                refused.reason
+            );
+        }
+        // Sharing its core with another session of ours, it keeps the quiet choice: the
+        // work it saw may be that session's.
+        let shared = choose(&session(""), &[0, 1], true, Some(0.9), machine(&[1])).0;
+        assert!(shared.shares_core_with_another_session && !shared.sched_fifo);
+        // A session that names its policy keeps it, busy or not.
+        assert!(!pick("[realtime]\nrt = false", true, Some(0.9)).sched_fifo);
+    }
+
+    #[test]
     fn auto_says_when_sessions_must_share() {
         // Two cores, and another session on core 1: core 0 stays for the machine.
-        let (p, held) = choose(&session(""), &[0, 1], true, machine(&[1]));
+        let (p, held) = choose(&session(""), &[0, 1], true, None, machine(&[1]));
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(1)));
         assert!(p.shares_core_with_another_session && held.is_none());
         assert!(p.reason.contains("share"), "{}", p.reason);
@@ -456,7 +538,7 @@ mod tests {
 
     #[test]
     fn auto_falls_back_to_any_where_sharing_cannot_work() {
-        let (p, _) = choose(&session(""), &[0], true, machine(&[]));
+        let (p, _) = choose(&session(""), &[0], true, None, machine(&[]));
         assert_eq!(p.cores, CorePlacement::Any);
         assert!(p.reason.contains("1 core"), "{}", p.reason);
         let p = on_two_free_cores("[realtime]\nwait = \"spin\"");
@@ -478,7 +560,7 @@ mod tests {
             ("[realtime]\ncores = \"any\"", CorePlacement::Any),
             ("[realtime]\ncores = \"split\"", CorePlacement::Split),
         ] {
-            let (p, held) = choose(&session(text), &[0, 1], true, machine(&[]));
+            let (p, held) = choose(&session(text), &[0, 1], true, None, machine(&[]));
             assert_eq!((p.cores, p.shared_core, p.named), (cores, None, true));
             assert!(held.is_none());
         }
@@ -486,6 +568,7 @@ mod tests {
             &session("[realtime]\ncores = \"shared\"\nshared_core = 0"),
             &[0, 1],
             true,
+            None,
             machine(&[0]),
         );
         assert_eq!((p.cores, p.shared_core), (CorePlacement::Shared, Some(0)));

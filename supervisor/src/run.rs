@@ -30,6 +30,20 @@ use std::process::ExitStatus;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+/// Why the timer baseline could not be measured.
+#[derive(Debug, thiserror::Error)]
+pub enum TimerBaselineError {
+    /// plant-proc could not be started.
+    #[error("timer baseline: cannot start plant-proc: {0}")]
+    Spawn(#[source] std::io::Error),
+    /// plant-proc failed.
+    #[error("timer baseline: {0}")]
+    Failed(String),
+    /// What it printed is not a timer baseline.
+    #[error("timer baseline: {0}")]
+    Output(#[source] shared_types::run_dir::ResultError),
+}
+
 /// Why a session could not run to its end.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -75,7 +89,7 @@ pub enum RunError {
     InProcess(#[from] plant_proc::session::SessionError),
     /// The timer baseline could not be measured.
     #[error(transparent)]
-    TimerBaseline(#[from] crate::bench::TimerBaselineError),
+    TimerBaseline(#[from] TimerBaselineError),
     /// The user asked for something that cannot be done; nothing was started.
     #[error("{0}")]
     BadInput(String),
@@ -413,7 +427,14 @@ pub fn run_session_replaying(
         }
     }
     let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
-    let (placement, _claim) = placement::choose(&cfg, &allowed, fifo, placement::claim);
+    // Whether other work keeps the allowed cores busy: only auto's choice of SCHED_FIFO
+    // asks, so a session that names its policy does not wait for the look.
+    let busy = (cfg.realtime.rt.is_none() && cfg.realtime.cores == CorePlacement::Auto)
+        .then(|| {
+            shared_types::os::cpu_busy_share(&allowed, placement::BUSY_PROBE, placement::STACK)
+        })
+        .flatten();
+    let (placement, _claim) = placement::choose(&cfg, &allowed, fifo, busy, placement::claim);
     placement::apply(&placement, &mut cfg);
     let placement = placement::Placement {
         handoff: Some(cfg.handoff()),

@@ -280,3 +280,81 @@ fn a_shared_core_the_machine_lacks_is_refused_at_launch() {
     assert!(stderr.contains("realtime.shared_core = 1000"), "{stderr}");
     assert!(!run.exists(), "a run directory was made");
 }
+
+/// Busy loops, one per allowed core, at nice 0, for as long as the value lives.
+struct BusyLoops(Vec<std::process::Child>);
+
+impl BusyLoops {
+    fn start(cores: &[usize]) -> Self {
+        let loops = cores
+            .iter()
+            .map(|c| {
+                Command::new("taskset")
+                    .args(["-c", &c.to_string(), "sh", "-c", "while :; do :; done"])
+                    .stdout(Stdio::null())
+                    .spawn()
+                    .expect("taskset (util-linux)")
+            })
+            .collect();
+        // Long enough for the supervisor's look at the cores to see them.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        Self(loops)
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Beside a busy loop on every allowed core, auto asks for SCHED_FIFO in real time at 10 kHz
+/// and in lockstep (where the machine permits it; else it says what it could not get), says
+/// why, and the session ends in a bounded time: the trace writer, off the session's core,
+/// is not starved by the loops either. How well it holds is the bench's (issue 31's table).
+#[test]
+fn beside_busy_loops_auto_asks_for_sched_fifo_and_the_session_ends() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("placement-busy");
+    let allowed = shared_types::os::allowed_cores();
+    let permitted = shared_types::os::sched_fifo_permitted(80);
+    let _busy = BusyLoops::start(&allowed);
+    for (name, args) in [
+        ("rt10k", ["--mode", "realtime", "--rate-hz", "10000"]),
+        ("lockstep", ["--mode", "lockstep", "--rate-hz", "10000"]),
+    ] {
+        let out_dir = dir.join(name);
+        let began = std::time::Instant::now();
+        let mut all = vec!["run", "--duration-s", "1"];
+        all.extend(args);
+        let out_arg = out_dir.display().to_string();
+        all.extend(["--out", out_arg.as_str()]);
+        let out = supervisor(&all);
+        let wall = began.elapsed();
+        assert_exit(&out, 0);
+        let s = summary(&out_dir);
+        let p = placement(&s);
+        let reason = p["reason"].as_str().unwrap_or_default();
+        assert!(reason.contains("other work took"), "{name}: {reason}");
+        if allowed.len() >= 2 {
+            assert_eq!(p["sched_fifo"], permitted, "{name}: {p}");
+            if !permitted {
+                assert!(reason.contains("is not permitted here"), "{name}: {reason}");
+            }
+        }
+        assert_eq!(s["cycles_run"], 10000, "{name}");
+        eprintln!(
+            "{name} beside busy loops: {:.2} s of wall time for 1 s",
+            wall.as_secs_f64()
+        );
+        // A bound that catches a session stretched fiftyfold (the trace writer starved), not
+        // a performance target.
+        assert!(
+            wall < std::time::Duration::from_secs(30),
+            "{name}: {wall:?}"
+        );
+    }
+}
