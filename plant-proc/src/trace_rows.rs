@@ -4,7 +4,7 @@
 //! store: no allocation, lock or I/O; the writer reads only published rows (single producer,
 //! single consumer).
 
-use crate::session::TraceRow;
+use crate::row::TraceRow;
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
