@@ -233,8 +233,8 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     let (_, events) = fault_reports(s);
     if !events.is_empty() {
         let _ = writeln!(o, "\nfaults:");
-        for f in events {
-            let _ = writeln!(o, "  {}", fault_text(f));
+        for line in fault_lines(&events) {
+            let _ = writeln!(o, "  {line}");
         }
     }
     for (k, (who, granted)) in granted(s).iter().enumerate() {
@@ -318,6 +318,51 @@ fn tracking_text(tracking_at_s: Option<f64>, since_s: Option<f64>) -> String {
         (Some(t), None) => format!("recovered: every joint tracking again at {t:.4} s"),
         (None, _) => "NOT recovered: the joints did not track again before the run ended".into(),
     }
+}
+
+/// Plant stalls a report lists one by one; more are summed in one line (a machine busy with
+/// other work stalled a 2 s session some 9,000 times, a line each).
+const STALLS_LISTED: usize = 3;
+
+/// The lines of `events`: each event's, except that beyond [`STALLS_LISTED`] plant stalls
+/// the rest are summed (every one stays in summary.json's `faults`).
+fn fault_lines(events: &[&FaultReport]) -> Vec<String> {
+    let stalls: Vec<(u64, f64)> = events
+        .iter()
+        .filter_map(|f| match f {
+            FaultReport::PlantStall {
+                periods,
+                duration_ms,
+                ..
+            } => Some((*periods, *duration_ms)),
+            _ => None,
+        })
+        .collect();
+    let mut lines = Vec::new();
+    let mut listed = 0;
+    for f in events {
+        let stall = matches!(f, FaultReport::PlantStall { .. });
+        if stall && stalls.len() > STALLS_LISTED {
+            if listed < STALLS_LISTED - 1 {
+                lines.push(fault_text(f));
+            }
+            listed += 1;
+            continue;
+        }
+        lines.push(fault_text(f));
+    }
+    if stalls.len() > STALLS_LISTED {
+        let total_ms: f64 = stalls.iter().map(|s| s.1).sum();
+        let longest_ms = stalls.iter().map(|s| s.1).fold(0.0, f64::max);
+        let slipped: u64 = stalls.iter().map(|s| s.0).sum();
+        lines.push(format!(
+            "plant stood still {} times in all (the first {} above, every one in summary.json's faults): {:.1} ms in total, the longest {longest_ms:.1} ms; the schedule slipped {slipped} periods in all",
+            stalls.len(),
+            STALLS_LISTED - 1,
+            total_ms,
+        ));
+    }
+    lines
 }
 
 fn fault_text(f: &FaultReport) -> String {
@@ -414,8 +459,11 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     let (configured, events) = fault_reports(s);
     if !s.faults.is_empty() {
         let _ = writeln!(o, "\n## Faults\n");
-        for f in configured.iter().chain(events.iter()) {
+        for f in &configured {
             let _ = writeln!(o, "- {}", fault_text(f));
+        }
+        for line in fault_lines(&events) {
+            let _ = writeln!(o, "- {line}");
         }
     }
     let _ = writeln!(o, "\n## Granted\n");
@@ -436,6 +484,28 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
 mod tests {
     use super::*;
     use shared_types::run_dir::JointFigures;
+
+    #[test]
+    fn many_plant_stalls_are_summed_in_one_line() {
+        let stall = |at_s: f64, ms: f64| FaultReport::PlantStall {
+            at_s,
+            periods: 10,
+            duration_ms: ms,
+            tracking_at_s: None,
+        };
+        let few: Vec<FaultReport> = (0..3).map(|k| stall(k as f64, 1.0)).collect();
+        assert_eq!(fault_lines(&few.iter().collect::<Vec<_>>()).len(), 3);
+        let many: Vec<FaultReport> = (0..9000).map(|k| stall(k as f64, 1.5)).collect();
+        let lines = fault_lines(&many.iter().collect::<Vec<_>>());
+        assert_eq!(lines.len(), 3, "{lines:?}");
+        assert!(
+            lines[2].starts_with("plant stood still 9000 times in all")
+                && lines[2].contains("13500.0 ms in total, the longest 1.5 ms")
+                && lines[2].contains("slipped 90000 periods"),
+            "{}",
+            lines[2]
+        );
+    }
 
     /// The per-joint table prints what both reports printed by hand before [`Table`].
     #[test]
