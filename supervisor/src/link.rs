@@ -9,7 +9,7 @@
 //! put that waits for room on a busy network delays frames, and a network slower than that
 //! for longer loses them at this subscriber: never a plant deadline.
 //!
-//! Zenoh 1.9 is used directly rather than iceoryx2's link crates: the README gives the
+//! Zenoh 1.9 is used directly rather than iceoryx2's link crates: `docs/across-hosts.md` gives the
 //! measurements behind that choice.
 
 use iceoryx2::port::publisher::Publisher;
@@ -125,14 +125,20 @@ fn free_loopback_port() -> std::io::Result<u16> {
 }
 
 fn json_list(items: &[String]) -> String {
-    let quoted: Vec<String> = items.iter().map(|i| format!("{i:?}")).collect();
-    format!("[{}]", quoted.join(", "))
+    // A list of strings always serializes.
+    serde_json::to_string(items).unwrap_or_else(|_| "[]".into())
 }
 
 /// The locators host A's link listens on when it runs without a Zenoh config file, in this
 /// user's folder ([`shared_types::user_files`]): how `join` and `watch` on this machine,
 /// without a file either, find it. Removed when the link ends.
 pub struct LoopbackFile(PathBuf);
+
+/// A loopback file: a few locators, one per line.
+const LOCATORS_FILE: shared_types::input::FileCap = shared_types::input::FileCap {
+    what: "link locators",
+    max_bytes: 1 << 16,
+};
 
 /// The loopback files' folder in the user's folder.
 const LOOPBACK_FILES: &str = "links";
@@ -170,11 +176,7 @@ impl LoopbackFile {
         let path = Self::path(session).ok()?;
         let until = Instant::now() + timeout;
         loop {
-            let cap = shared_types::input::FileCap {
-                what: "link locators",
-                max_bytes: 1 << 16,
-            };
-            if let Ok(text) = shared_types::input::read_text(&path, cap) {
+            if let Ok(text) = shared_types::input::read_text(&path, LOCATORS_FILE) {
                 let locators: Vec<String> = text.lines().map(str::to_string).collect();
                 if !locators.is_empty() {
                     return Some(locators);

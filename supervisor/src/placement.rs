@@ -1,7 +1,7 @@
 //! Where a session's processes run: `cores = "auto"` resolved at launch, and a claim on the
 //! chosen core that other sessions on the machine see.
 //!
-//! Measured on this project's 2-vCPU machine (README, `docs/bench`): every session process
+//! Measured on this project's 2-vCPU machine (`docs/performance.md`, `docs/bench`): every session process
 //! on one core (`shared`) is the best placement at every rate and topology, in lockstep and
 //! in real time: the core never idles, so a reader is reached by a context switch instead of
 //! a 20-50 us interrupt into an idle vCPU, and the other cores are left to the rest of the
@@ -59,7 +59,7 @@ pub const FIFO_FROM_PERIOD_NS: u64 = 1_000_000;
 /// which auto asks for SCHED_FIFO at every rate and in lockstep. Beside two busy loops, one
 /// per core, SCHED_OTHER stretched a 5 s session at 10 kHz to 128 s of wall time with 48 %
 /// of the deadlines missed, and 50,000 lockstep cycles to 73 s; SCHED_FIFO missed 0.02-0.04 %
-/// in 12 s and took 10 s (quiet: 1.6-1.7 s; README, "Beside other work"). A quarter is a
+/// in 12 s and took 10 s (quiet: 1.6-1.7 s; `docs/how-it-works.md`, "Beside other work"). A quarter is a
 /// build or a busy loop, not a desktop.
 pub const BUSY_SHARE: f64 = 0.25;
 

@@ -284,7 +284,7 @@ pub fn assert_exit(out: &Output, code: i32) {
     );
 }
 
-/// One bad input the supervisor must refuse: the README's table is generated from these.
+/// One bad input the supervisor must refuse: docs/bad-input.md's table is generated from these.
 #[derive(Debug, Clone)]
 pub struct BadInput {
     /// What the user gave: flags, or the session file's text.
@@ -295,7 +295,7 @@ pub struct BadInput {
     pub needles: &'static [&'static str],
 }
 
-/// Every bad-input case of the tests, in the README's order.
+/// Every bad-input case of the tests, in docs/bad-input.md's order.
 pub const BAD_INPUTS: &[BadInput] = &[
     BadInput {
         input: "ratehz = 1000.0",

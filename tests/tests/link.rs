@@ -342,7 +342,7 @@ fn a_remote_joint_in_lockstep_gives_the_local_run_bit_for_bit() {
 
 #[test]
 fn bad_watch_and_join_input_exits_2_before_anything_starts() {
-    // `supervisor run`'s link keys are among the README's bad-input cases (shutdown.rs).
+    // `supervisor run`'s link keys are among docs/bad-input.md's cases (shutdown.rs).
     let dir = scratch_dir("link_bad_input");
     let out_dir = dir.join("never");
     let out_arg = out_dir.display().to_string();

@@ -5,8 +5,8 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Bad input is refused with exit code 2 and a message naming the key, the value and the
-/// rule, before any process starts (no run directory, nothing in shared memory). The README's
-/// table of these cases is generated here: `UPDATE_README=1 cargo test ...` rewrites it.
+/// rule, before any process starts (no run directory, nothing in shared memory). The
+/// table of these cases in docs/bad-input.md is generated here: `UPDATE_README=1 cargo test ...` rewrites it.
 #[test]
 fn bad_input_exits_2_before_any_process_starts() {
     let _g = ipc_lock();
@@ -57,23 +57,23 @@ fn bad_input_exits_2_before_any_process_starts() {
         ));
     }
     assert_nothing_left(&before);
-    let readme_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md");
-    let readme = std::fs::read_to_string(readme_path).expect("README.md");
+    let readme_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/bad-input.md");
+    let readme = std::fs::read_to_string(readme_path).expect("docs/bad-input.md");
     let (begin, end) = (
         "<!-- bad-input-table:begin -->\n",
         "<!-- bad-input-table:end -->",
     );
     let (Some(b), Some(e)) = (readme.find(begin), readme.find(end)) else {
-        panic!("README.md has no {begin:?} ... {end:?} section")
+        panic!("docs/bad-input.md has no {begin:?} ... {end:?} section")
     };
     let current = &readme[b + begin.len()..e];
     if std::env::var_os("UPDATE_README").is_some() {
         let updated = format!("{}{table}{}", &readme[..b + begin.len()], &readme[e..]);
-        std::fs::write(readme_path, updated).expect("write README.md");
+        std::fs::write(readme_path, updated).expect("write docs/bad-input.md");
     } else {
         assert_eq!(
             current, table,
-            "README.md's bad-input table is stale: rerun with UPDATE_README=1"
+            "docs/bad-input.md's table is stale: rerun with UPDATE_README=1"
         );
     }
 }
