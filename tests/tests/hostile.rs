@@ -550,9 +550,10 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
     };
     let earlier = names();
     let out = dir.join("run");
+    // The child keeps this process's environment, so both find the same folder; the session
+    // lasts long enough for the squatter to try on a busy machine.
     let mut child = Command::new(bin("supervisor"))
-        .env_remove("XDG_RUNTIME_DIR")
-        .args(["run", "--duration-s", "0.3", "--out"])
+        .args(["run", "--duration-s", "2", "--out"])
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -580,7 +581,7 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
     drop(node);
     let status = finish(&mut child, Duration::from_secs(60));
     assert!(status.success(), "{status}");
-    assert_eq!(summary(&out)["cycles_run"].as_u64(), Some(300));
+    assert_eq!(summary(&out)["cycles_run"].as_u64(), Some(2000));
     services::cleanup_dead_nodes();
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
