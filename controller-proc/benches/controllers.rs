@@ -9,7 +9,7 @@ use controller_proc::fuzzy::{FuzzyEstimator, RULES};
 use controller_proc::voltage_law::VoltageLaw;
 use controller_proc::{JointController, JointOutput, JointSample};
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use shared_types::config::ControllerKind;
+use shared_types::config::{Adaptation, ControllerKind};
 use shared_types::{DesiredTrajectory, JointReference, NominalModel, SessionConfig, PAPER_MOTOR};
 use std::time::Duration;
 
@@ -162,6 +162,23 @@ fn nafc_update(c: &mut Criterion) {
     // so the estimator never drifts away from the regime the sequence describes.
     group.bench_function("factorised", |b| {
         let mut ctl = JointController::from_config(&cfg, JOINT);
+        let mut k = 0;
+        b.iter(|| {
+            if k == SAMPLES {
+                k = 0;
+                ctl.restore_adaptive_parameters(&[0.0; RULES]);
+            }
+            let out = ctl.update(black_box(&input[k]));
+            k += 1;
+            black_box(out)
+        })
+    });
+    // The robust law (issue 29: within 1.5 times the paper's law): the same, plus the
+    // projection and the online identification of the motor behind the current feedback.
+    let mut robust = cfg.clone();
+    robust.controller.nafc.adaptation = Adaptation::Robust;
+    group.bench_function("robust", |b| {
+        let mut ctl = JointController::from_config(&robust, JOINT);
         let mut k = 0;
         b.iter(|| {
             if k == SAMPLES {

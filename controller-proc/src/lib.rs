@@ -2,12 +2,14 @@
 //! baseline behind one interface. A controller sees only its own joint's sample; it never
 //! needs the manipulator's dynamics, which is the paper's point.
 
+pub mod damping;
 pub mod fuzzy;
 pub mod nafc;
 pub mod rnc;
 pub mod run_loop;
 pub mod voltage_law;
 
+use damping::{DampedFeedback, ElectricalIdentifier};
 use fuzzy::{FuzzyEstimator, RULES};
 use nafc::{Nafc, RobustLaw, ShapeGuard};
 use rnc::Rnc;
@@ -126,6 +128,9 @@ pub struct JointController {
     pub updates: u64,
     /// The NAFC's shape during recovery; `None` for other controllers or when turned off.
     pub shape_guard: Option<ShapeGuard>,
+    /// The robust law's current feedback, from the motor identified online; `None` feeds
+    /// back R^ Ia as eq. (16) does.
+    pub damping: Option<DampedFeedback>,
 }
 
 /// Samples between a controller's marks (the limit-cycle breaker's tracking parameters, the
@@ -246,11 +251,11 @@ impl JointController {
                         // action's bound in proportion to the rate (a sampled loop tolerates
                         // derivative gain in proportion to 1/Ts).
                         let mut n = Nafc::new(fuzzy, alpha, 1.0 / r.reference_rate_hz);
-                        n.robust = Some(RobustLaw {
-                            dead_zone_rad_s: r.dead_zone_rad_s,
-                            shape_bound_v: r.shape_bound_v * cfg.rate_hz / r.reference_rate_hz,
-                            projection_boundary: r.projection_boundary,
-                        });
+                        n.robust = Some(RobustLaw::new(
+                            r.dead_zone_rad_s,
+                            r.shape_bound_v * cfg.rate_hz / r.reference_rate_hz,
+                            r.projection_boundary,
+                        ));
                         n
                     }
                 })
@@ -274,6 +279,22 @@ impl JointController {
             updates: 0,
             shape_guard: (c.shape_guard && c.kind == ControllerKind::Nafc)
                 .then(ShapeGuard::default),
+            damping: (c.kind == ControllerKind::Nafc && c.nafc.adaptation == Adaptation::Robust)
+                .then(|| {
+                    let r = &c.nafc.robust;
+                    let l_hat = c.estimate_ratio * PAPER_MOTOR.inductance_h;
+                    DampedFeedback::new(
+                        ElectricalIdentifier::new(
+                            nominal.resistance_ohm,
+                            l_hat,
+                            nominal.back_emf_over_gear_v_s_per_rad,
+                            cfg.period_s(),
+                        ),
+                        nominal.resistance_ohm,
+                        r.min_resistance_share * nominal.resistance_ohm,
+                        r.damping_factor_at(cfg.rate_hz) * c.kp,
+                    )
+                }),
         }
     }
 
@@ -290,8 +311,19 @@ impl JointController {
             Estimator::Rnc(r) => (r.estimate(), None),
             Estimator::None => (0.0, None),
         };
+        // The robust law feeds back R_fb Ia: in eq. (16)'s terms, F^ less (R^ - R_fb) Ia.
+        let f_hat = match &mut self.damping {
+            Some(d) => {
+                let r_fb = d.observe(s.t_s, s.ia_a, s.qd_rad_s, !s.recovering);
+                f_hat - (d.nominal_ohm - r_fb) * s.ia_a
+            }
+            None => f_hat,
+        };
         let u = self.law.command(s.ia_a, qd_d, err.e, f_hat);
         let sat = self.law.saturate(u);
+        if let Some(d) = &mut self.damping {
+            d.identifier.applied(sat.v);
+        }
         let f_hat = if sat.saturated {
             self.law.implied_estimate(sat.v, s.ia_a, s.qd_rad_s)
         } else {
@@ -311,17 +343,17 @@ impl JointController {
         self.updates += 1;
         if let (Some(g), Estimator::Nafc(n)) = (&mut self.shape_guard, &mut self.estimator) {
             if self.updates.is_multiple_of(MARK_SAMPLES) {
-                g.mark(&n.params, self.recent_saturation == 0, s.recovering);
+                g.mark(n.params(), self.recent_saturation == 0, s.recovering);
             }
             if s.recovering {
-                g.project(&mut n.params);
+                g.project(n.params_mut());
             }
         }
         if let Some(b) = &mut self.limit_cycle {
             b.observe(err.e);
             if self.updates.is_multiple_of(MARK_SAMPLES) {
                 let params = match &self.estimator {
-                    Estimator::Nafc(n) => n.params,
+                    Estimator::Nafc(n) => *n.params(),
                     _ => [0.0; RULES],
                 };
                 if let Some(good) = b.mark(self.recent_saturation, &params) {
@@ -381,7 +413,7 @@ impl JointController {
     /// command so a restarted controller can resume.
     pub fn adaptive_parameters(&self) -> [f64; RULES] {
         match &self.estimator {
-            Estimator::Nafc(n) => n.params,
+            Estimator::Nafc(n) => *n.params(),
             _ => [0.0; RULES],
         }
     }
@@ -393,7 +425,7 @@ impl JointController {
             return false;
         }
         if let Estimator::Nafc(n) = &mut self.estimator {
-            n.params = *params;
+            *n.params_mut() = *params;
         }
         true
     }

@@ -9,8 +9,12 @@ use crate::voltage_law::TrackingError;
 pub struct Nafc {
     /// The fuzzy basis.
     pub fuzzy: FuzzyEstimator,
-    /// Adaptive consequents p^ (V), one per rule; p^(0) = 0.
-    pub params: [f64; RULES],
+    /// Adaptive consequents p^ (V), one per rule; p^(0) = 0. Changed from outside only
+    /// through [`Nafc::params_mut`].
+    params: [f64; RULES],
+    /// The robust law's headroom (V): how far every rule row's odd and even parts may still
+    /// move before one could reach the projection's layer; negative when unknown.
+    headroom_v: f64,
     /// Adaptation rate Ts * alpha, with alpha = gamma kp r^ / kb^ (eq. 43).
     step_gain: f64,
     /// The robust modifications of eq. (41); `None` adapts as the paper does.
@@ -30,6 +34,22 @@ pub struct RobustLaw {
     pub shape_bound_v: f64,
     /// Boundary layer epsilon of the projection (a share of the bound).
     pub projection_boundary: f64,
+    /// The layer's inner edge, bound / sqrt(1 + eps) (V): inside it the projection passes
+    /// every update.
+    inner_edge_v: f64,
+}
+
+impl RobustLaw {
+    /// The modifications with dead zone `dead_zone_rad_s`, bound `shape_bound_v` and boundary
+    /// layer `projection_boundary`.
+    pub fn new(dead_zone_rad_s: f64, shape_bound_v: f64, projection_boundary: f64) -> Self {
+        Self {
+            dead_zone_rad_s,
+            shape_bound_v,
+            projection_boundary,
+            inner_edge_v: shape_bound_v / (1.0 + projection_boundary).sqrt(),
+        }
+    }
 }
 
 /// The smooth projection of a scalar parameter `theta` bounded by `bound` (Lavretsky and
@@ -38,9 +58,10 @@ pub struct RobustLaw {
 #[inline]
 fn project(theta: f64, y: f64, bound: f64, eps: f64) -> f64 {
     let b2 = bound * bound;
-    let f = ((1.0 + eps) * theta * theta - b2) / (eps * b2);
-    if f > 0.0 && theta * y > 0.0 {
-        y * (1.0 - f.min(1.0))
+    let outside = (1.0 + eps) * theta * theta - b2;
+    // Inside the layer's inner edge (the common case) nothing is divided.
+    if outside > 0.0 && theta * y > 0.0 {
+        y * (1.0 - (outside / (eps * b2)).min(1.0))
     } else {
         y
     }
@@ -52,9 +73,24 @@ impl Nafc {
         Self {
             fuzzy,
             params: [0.0; RULES],
+            headroom_v: -1.0,
             step_gain: period_s * alpha,
             robust: None,
         }
+    }
+
+    /// The adaptive consequents p^ (V).
+    #[inline]
+    pub fn params(&self) -> &[f64; RULES] {
+        &self.params
+    }
+
+    /// p^ to change from outside (a restart's handover, the shape guard, the limit-cycle
+    /// breaker); the robust law then measures its headroom again.
+    #[inline]
+    pub fn params_mut(&mut self) -> &mut [f64; RULES] {
+        self.headroom_v = -1.0;
+        &mut self.params
     }
 
     /// F^ = p^ . zeta (eq. 22) at this sample's errors (V), with zeta (factorised) for
@@ -80,8 +116,20 @@ impl Nafc {
     #[inline]
     fn adapt_robustly(&mut self, r: &RobustLaw, zeta: &Memberships, s: f64) {
         let s = s - s.clamp(-r.dead_zone_rad_s, r.dead_zone_rad_s);
-        let gs = self.step_gain * s * zeta.scale;
+        // The normalised basis sums to 1, so no row's odd or even part moves by more than
+        // |Ts alpha s| (counted twice, a margin for rounding). While the moves add up to less
+        // than the headroom, every part stays inside the layer's inner edge, where the
+        // projection passes the update unchanged: eq. (41)'s step, at eq. (41)'s cost.
+        let g = self.step_gain * s;
+        let most = 2.0 * g.abs();
+        if most < self.headroom_v {
+            self.headroom_v -= most;
+            zeta.add_scaled_basis(g, &mut self.params);
+            return;
+        }
+        let gs = g * zeta.scale;
         let (bound, eps) = (r.shape_bound_v, r.projection_boundary);
+        let mut largest = 0.0f64;
         for row in 0..3 {
             let ga = gs * zeta.x1[row];
             let y = zeta.x2.map(|b| ga * b);
@@ -94,7 +142,9 @@ impl Nafc {
             let even = (even + d_even).clamp(-bound, bound);
             let level = self.params[3 * row + 1] + y[1];
             self.params[3 * row..3 * row + 3].copy_from_slice(&row_of(level, odd, even));
+            largest = largest.max(odd.abs()).max(even.abs());
         }
+        self.headroom_v = r.inner_edge_v - largest;
     }
 }
 
@@ -221,11 +271,7 @@ mod tests {
         // within the bound, while its levels move freely.
         let f = FuzzyEstimator::new(1.0, 1000.0, 3.0);
         let mut n = Nafc::new(f, 1e5, 1e-3);
-        n.robust = Some(RobustLaw {
-            dead_zone_rad_s: 0.0,
-            shape_bound_v: 2.0,
-            projection_boundary: 0.1,
-        });
+        n.robust = Some(RobustLaw::new(0.0, 2.0, 0.1));
         for k in 0..10_000 {
             let edot = if k % 2 == 0 { 3e-3 } else { -3e-3 };
             let err = TrackingError {
@@ -244,6 +290,37 @@ mod tests {
             );
         }
         assert!(n.params[4] > 100.0, "the level adapts: {:?}", n.params);
+    }
+
+    #[test]
+    fn inside_the_headroom_the_robust_step_is_the_projected_one() {
+        let f = FuzzyEstimator::new(1.0, 1000.0, 3.0);
+        let mut fast = Nafc::new(f, 1e5, 1e-4);
+        fast.robust = Some(RobustLaw::new(0.0, 0.5, 0.1));
+        let mut full = fast;
+        let mut took_fast = 0;
+        for k in 0..20_000 {
+            let t = k as f64 * 1e-4;
+            let err = TrackingError {
+                e: 1e-4 * (3.0 * t).sin(),
+                edot: 3e-3 * (40.0 * t).sin(),
+                s: 1e-3 * (40.0 * t).sin() + 2e-4,
+            };
+            let (_, z) = fast.estimate(&err);
+            took_fast += u32::from(fast.headroom_v > 0.0);
+            fast.adapt(&z, &err);
+            // The full path every time: headroom unknown.
+            full.params_mut();
+            full.adapt(&z, &err);
+        }
+        assert!(took_fast > 1000, "{took_fast}");
+        for (a, b) in fast.params.iter().zip(&full.params) {
+            assert!((a - b).abs() <= 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        for row in 0..3 {
+            let (odd, even) = shape(&fast.params, row);
+            assert!(odd.abs() <= 0.5 && even.abs() <= 0.5);
+        }
     }
 
     #[test]

@@ -12,6 +12,9 @@ use std::path::{Path, PathBuf};
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// Most control cycles one session may run: the trace is preallocated, so this bounds its memory.
 pub const MAX_CYCLES: u64 = 1_000_000;
+/// Largest `controller.nafc.robust.damping_factor`: beyond it R_fb is at its floor for any
+/// motor near the nameplate.
+pub const MAX_DAMPING_FACTOR: f64 = 100.0;
 /// Most RK4 steps per control period.
 pub const MAX_SUBSTEPS: u64 = 100_000;
 /// Shortest deadline a real-time period may have (s): below the wake-up latency of any
@@ -504,10 +507,15 @@ pub struct RobustAdaptationConfig {
     /// Rate at which gamma is the paper's (Hz): the per-sample step Ts alpha is held at its
     /// value there, and the shape bound scales with rate / this.
     pub reference_rate_hz: f64,
-    /// Share of R^ that the law feeds back as R^ Ia: the current loop is damped only while
-    /// the true R exceeds the fed-back resistance by kp L (docs/model.md), so a margin
-    /// below 1 keeps it damped for motors whose R is below the nameplate.
-    pub resistance_margin: f64,
+    /// c at `reference_rate_hz`: the law feeds back R_fb Ia with R_fb = R - c kp L of the
+    /// motor it identifies online (at most R^), since the current loop is damped only while
+    /// the true R exceeds the fed-back resistance by about kp L (docs/model.md).
+    pub damping_factor: f64,
+    /// Added to c per decade of rate below `reference_rate_hz` (taken off above it): the
+    /// sampled loop needs more damping at lower rates.
+    pub damping_factor_per_decade: f64,
+    /// The least R_fb, a share of R^: a floor under the identified feedback.
+    pub min_resistance_share: f64,
 }
 
 /// `[controller.rnc]`.
@@ -989,14 +997,18 @@ impl Default for NafcConfig {
 
 impl ControllerConfig {
     /// The nominal model (eq. 11) the voltage law uses and the plant reports F through:
-    /// the nameplate times `estimate_ratio`, with R^ times the robust law's
-    /// `resistance_margin` when the NAFC adapts robustly.
+    /// the nameplate times `estimate_ratio`.
     pub fn nominal_model(&self) -> NominalModel {
-        let mut m = NominalModel::new(&PAPER_MOTOR, self.estimate_ratio);
-        if self.kind == ControllerKind::Nafc && self.nafc.adaptation == Adaptation::Robust {
-            m.resistance_ohm *= self.nafc.robust.resistance_margin;
-        }
-        m
+        NominalModel::new(&PAPER_MOTOR, self.estimate_ratio)
+    }
+}
+
+impl RobustAdaptationConfig {
+    /// c at `rate_hz`: `damping_factor` plus `damping_factor_per_decade` per decade below
+    /// `reference_rate_hz`, never below 0.
+    pub fn damping_factor_at(&self, rate_hz: f64) -> f64 {
+        let decades_below = (self.reference_rate_hz / rate_hz).log10();
+        (self.damping_factor + self.damping_factor_per_decade * decades_below).max(0.0)
     }
 }
 
@@ -1007,7 +1019,9 @@ impl Default for RobustAdaptationConfig {
             shape_bound_v: 40.0,
             projection_boundary: 0.1,
             reference_rate_hz: 10_000.0,
-            resistance_margin: 0.65,
+            damping_factor: 3.0,
+            damping_factor_per_decade: 1.0,
+            min_resistance_share: 0.25,
         }
     }
 }
@@ -1633,10 +1647,22 @@ impl SessionConfig {
             &format!("must be greater than 0 and at most {MAX_RATE_HZ} Hz"),
         )?;
         check(
-            "controller.nafc.robust.resistance_margin",
-            r.resistance_margin,
-            r.resistance_margin > 0.0 && r.resistance_margin <= 1.0,
-            "must be greater than 0 and at most 1 (the share of R^ fed back)",
+            "controller.nafc.robust.damping_factor",
+            r.damping_factor,
+            (0.0..=MAX_DAMPING_FACTOR).contains(&r.damping_factor),
+            &format!("must be at least 0 and at most {MAX_DAMPING_FACTOR} (R_fb = R - c kp L)"),
+        )?;
+        check(
+            "controller.nafc.robust.damping_factor_per_decade",
+            r.damping_factor_per_decade,
+            (0.0..=MAX_DAMPING_FACTOR).contains(&r.damping_factor_per_decade),
+            &format!("must be at least 0 and at most {MAX_DAMPING_FACTOR}"),
+        )?;
+        check(
+            "controller.nafc.robust.min_resistance_share",
+            r.min_resistance_share,
+            r.min_resistance_share > 0.0 && r.min_resistance_share <= 1.0,
+            "must be greater than 0 and at most 1 (the least share of R^ fed back)",
         )?;
         check(
             "controller.rnc.delay_s",
@@ -2233,12 +2259,12 @@ mod tests {
                 "controller.nafc.robust.reference_rate_hz",
             ),
             (
-                "[controller.nafc.robust]\nresistance_margin = 1.5",
-                "controller.nafc.robust.resistance_margin",
+                "[controller.nafc.robust]\nmin_resistance_share = 1.5",
+                "controller.nafc.robust.min_resistance_share",
             ),
             (
-                "[controller.nafc.robust]\nresistance_margin = nan",
-                "controller.nafc.robust.resistance_margin",
+                "[controller.nafc.robust]\ndamping_factor = nan",
+                "controller.nafc.robust.damping_factor",
             ),
         ] {
             assert_eq!(invalid_key(text), key, "{text}");

@@ -789,6 +789,11 @@ mod tests {
             "{seen:?} (core {core})"
         );
         drop(keeper);
+        // The thread is joined; its /proc entry may outlive the join by a moment.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while !threads_named("core-keeper").is_empty() && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
         assert!(threads_named("core-keeper").is_empty());
     }
 

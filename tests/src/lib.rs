@@ -508,9 +508,9 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["--adaptation", "fast", "paper, robust"],
     },
     BadInput {
-        input: "[controller.nafc.robust]\nresistance_margin = 1.5",
+        input: "[controller.nafc.robust]\nmin_resistance_share = 1.5",
         is_file: true,
-        needles: &["controller.nafc.robust.resistance_margin", "1.5", "at most 1"],
+        needles: &["controller.nafc.robust.min_resistance_share", "1.5", "at most 1"],
     },
     BadInput {
         input: "[controller.nafc.robust]\nshape_bound_v = 0.0",

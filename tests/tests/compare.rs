@@ -53,6 +53,20 @@ fn compare_at_10khz_matches_the_reference_and_calls_limit_cycles_so() {
         "tracks",
         "NAFC handles the step at 10 kHz"
     );
+    // Issue 29: on the paper's plant the robust law stays within 10 % of the paper's law.
+    for (paper, robust) in [
+        ("sim1 NAFC: max |e|", "sim1 NAFC robust: max |e|"),
+        ("sim1 NAFC: mean |e|", "sim1 NAFC robust: mean |e|"),
+        ("sim3 NAFC: max |e|", "sim3 NAFC robust: max |e|"),
+    ] {
+        let of = |p: &str| row(&report, p)["ours"].as_f64().expect("number");
+        let (p, r) = (of(paper), of(robust));
+        assert!(
+            (r - p).abs() <= 0.1 * p,
+            "{robust}: {r:e} against the paper's law's {p:e}"
+        );
+        assert_eq!(row(&report, robust)["verdict"]["state"], "tracks");
+    }
     for ratio in report["rows"]
         .as_array()
         .expect("rows")
@@ -83,6 +97,36 @@ fn compare_at_10khz_matches_the_reference_and_calls_limit_cycles_so() {
         std::fs::read_to_string(out.join("sim1_nafc/report.md")).expect("report.md")
     );
     assert!(text.contains("## Latency") && text.contains("tracking_error.svg"));
+    assert_nothing_left(&before);
+}
+
+/// At 1 kHz the paper's law limit-cycles under the 2 V step on the paper's plant; the robust
+/// law, with the identified current feedback, tracks it without saturating (issue 29).
+#[test]
+fn at_1khz_under_the_step_the_robust_law_tracks_where_the_paper_s_law_limit_cycles() {
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let out = scratch_dir("compare1k").join("cmp");
+    let result = supervisor(&[
+        "compare",
+        "--json",
+        "--rate-hz",
+        "1000",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_exit(&result, 0);
+    let report: Value = serde_json::from_slice(&result.stdout).expect("JSON on stdout");
+    let paper = &row(&report, "sim3 NAFC: max |e|")["verdict"];
+    assert_eq!(paper["state"], "limit_cycle", "{paper}");
+    let robust = &row(&report, "sim3 NAFC robust: max |e|")["verdict"];
+    assert_eq!(robust["state"], "tracks", "{robust}");
+    for j in summary(&out.join("sim3_nafc_robust_step"))["joints"]
+        .as_array()
+        .expect("joints")
+    {
+        assert_eq!(j["saturated_samples"].as_u64(), Some(0), "{j}");
+    }
     assert_nothing_left(&before);
 }
 
