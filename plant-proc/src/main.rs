@@ -1,7 +1,7 @@
 //! plant-proc: the simulated arm as a process of a control session, and a model checker.
 
 use clap::{Parser, Subcommand};
-use plant_proc::output::{plant_result, write_run, TraceWriter};
+use plant_proc::output::{plant_result, trace_ring_rows, write_run, TraceWriter};
 use plant_proc::run_loop::{handshake, run, Pacing, PlantPorts, Responder};
 use plant_proc::session::PlantSession;
 use shared_types::config::{CorePlacement, Mode};
@@ -292,7 +292,7 @@ fn run_plant(
     let _keeper = (cfg.mode == Mode::Realtime)
         .then(|| CoreKeeper::beside(&mut grants, cfg.realtime.pacing()))
         .flatten();
-    let mut session = PlantSession::new(cfg);
+    let mut session = PlantSession::with_trace_ring(cfg, trace_ring_rows(cfg.rate_hz));
     if let Some(states) = playback {
         if let Err(n) = session.play_back(states) {
             shared_types::errln!(

@@ -67,7 +67,22 @@ pub fn plant_result(
         iceoryx2_loans: report.map_or(0, |r| r.iceoryx2_loans),
         cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
         first_exchange_ns: report.map_or(0, |r| r.first_exchange_ns),
+        trace_rows_dropped: session.trace_rows_dropped(),
+        max_rss_kib: shared_types::os::max_rss_kib(),
     }
+}
+
+/// Seconds of rows the trace's ring holds between the loop and the writer, at the least
+/// [`TRACE_RING_MIN_ROWS`]: how long the writer may fall behind before a real-time row is
+/// dropped (a lockstep loop waits instead).
+pub const TRACE_RING_S: f64 = 4.0;
+/// The fewest rows in the ring (25 MB of rows): a lockstep session of up to this many
+/// cycles never waits on the writer.
+pub const TRACE_RING_MIN_ROWS: usize = 1 << 16;
+
+/// The ring's rows at `rate_hz`.
+pub fn trace_ring_rows(rate_hz: f64) -> usize {
+    TRACE_RING_MIN_ROWS.max((TRACE_RING_S * rate_hz) as usize)
 }
 
 /// How often the trace writer appends the rows recorded since its last pass: what a plant
@@ -126,7 +141,7 @@ impl TraceWriter {
         csv.write_record(trace::header())
             .map_err(|e| err(e.into()))?;
         csv.flush().map_err(&err)?;
-        let reader = session.trace_reader();
+        let mut reader = session.trace_reader();
         let nominal = session.nominal;
         let stop = Arc::new(AtomicBool::new(false));
         let path = path.to_path_buf();
@@ -140,7 +155,8 @@ impl TraceWriter {
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
                     let _ = ready_tx.send(());
-                    append_rows(&mut csv, &reader, &nominal, &stop).map_err(WriteError::at(&path))
+                    append_rows(&mut csv, &mut reader, &nominal, &stop)
+                        .map_err(WriteError::at(&path))
                 })
                 .map_err(&err)?
         };
@@ -209,7 +225,7 @@ impl std::io::Write for WholeRows {
 
 fn append_rows(
     csv: &mut csv::Writer<WholeRows>,
-    reader: &TraceReader,
+    reader: &mut TraceReader,
     nominal: &NominalModel,
     stop: &AtomicBool,
 ) -> std::io::Result<usize> {
@@ -217,10 +233,11 @@ fn append_rows(
     loop {
         // Read the stop flag before the rows: once it is set, every row is published.
         let last = stop.load(Ordering::Acquire);
-        let rows = reader.rows();
-        for (i, r) in rows[written..].iter().enumerate() {
+        let mut i = 0;
+        written += reader.take(|r| {
             csv.serialize(trace_record(nominal, r))?;
-            if i % YIELD_EVERY_ROWS == YIELD_EVERY_ROWS - 1 {
+            i += 1;
+            if i % YIELD_EVERY_ROWS == 0 {
                 // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
                 // EEVDF picks even an idle-policy thread while a woken one has no lag left:
                 // a whole pass (100 rows at 1 kHz, 1 ms of formatting) then kept a remote
@@ -228,15 +245,18 @@ fn append_rows(
                 // bursts that yield let them in within tens of microseconds.
                 std::thread::yield_now();
             }
-        }
+            Ok::<(), std::io::Error>(())
+        })?;
         csv.flush()?;
-        written = rows.len();
         if last {
             // The writer flushed its sink above; the rows reach the disk here.
             csv.get_ref().file.sync_data()?;
             return Ok(written);
         }
-        std::thread::sleep(TRACE_FLUSH_PERIOD);
+        // A ring more than half full is taken again at once: the loop may be waiting on it.
+        if !reader.filling() {
+            std::thread::sleep(TRACE_FLUSH_PERIOD);
+        }
     }
 }
 

@@ -5,8 +5,9 @@
 use crate::faults::{payload_from_config, DisturbanceSchedule, PayloadChange, SensorNoise};
 use crate::plant::{split, Plant, State};
 pub use crate::row::{AppliedCommand, Sample, TraceRow};
-use crate::trace_rows::{TraceReader, TraceRows};
+use crate::trace_rows::{TraceReader, TraceRows, WhenFull};
 use nalgebra::Vector3;
+use shared_types::config::Mode;
 use shared_types::config::SafeAction;
 use shared_types::run_dir::JointFigures;
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS};
@@ -18,6 +19,19 @@ struct FineStats {
     abs_error_integral: f64,
     max_abs_estimation_error: f64,
     max_abs_estimation_error_after_0p5: f64,
+}
+
+/// Sample-grid figures of one joint, taken as each row is recorded, so that they cover the
+/// whole session whatever the trace's ring still holds.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct SampleStats {
+    max_abs_error: f64,
+    /// Trapezoidal integral of |e| over the samples so far (rad s).
+    abs_error_integral: f64,
+    /// |e| and t of the last row (rad, s).
+    last: Option<(f64, f64)>,
+    max_abs_voltage: f64,
+    saturated_samples: u64,
 }
 
 /// Why the plant stopped a session.
@@ -65,6 +79,7 @@ pub struct PlantSession {
     state: State,
     cycle: u64,
     fine: [FineStats; JOINTS],
+    sampled: [SampleStats; JOINTS],
     last_command: AppliedCommand,
     trace: TraceRows,
     /// Playback: the recorded states t_0..t_N the session steps through instead of
@@ -73,14 +88,30 @@ pub struct PlantSession {
 }
 
 impl PlantSession {
-    /// A session at rest at q0, with its trace preallocated for N + 1 rows.
+    /// A session at rest at q0, with its whole trace (N + 1 rows) kept in memory.
     pub fn new(cfg: &SessionConfig) -> Self {
+        Self::with_trace(cfg, TraceRows::with_capacity(cfg.cycles() as usize + 1))
+    }
+
+    /// A session whose trace passes through a ring of at most `slots` rows to a writer
+    /// ([`PlantSession::trace_reader`]): the memory a long session takes stays that of the
+    /// ring. A full ring makes a lockstep loop wait for the writer and a real-time one drop
+    /// the row ([`PlantSession::trace_rows_dropped`]).
+    pub fn with_trace_ring(cfg: &SessionConfig, slots: usize) -> Self {
+        let when_full = match cfg.mode {
+            Mode::Lockstep => WhenFull::Wait,
+            Mode::Realtime => WhenFull::Drop,
+        };
+        let slots = slots.min(cfg.cycles() as usize + 1);
+        Self::with_trace(cfg, TraceRows::ring(slots, when_full))
+    }
+
+    fn with_trace(cfg: &SessionConfig, trace: TraceRows) -> Self {
         let cycles = cfg.cycles();
         let plant = Plant::from_config(cfg);
-        // Every page of the trace is touched now: a first touch in the loop is a page fault,
-        // and on a VM the host may take milliseconds to back it (measured: the source of most
-        // 10 kHz deadline misses before this).
-        let trace = TraceRows::with_capacity(cycles as usize + 1);
+        // Every slot of the trace was touched as it was made: a first touch in the loop is a
+        // page fault, and on a VM the host may take milliseconds to back it (measured: the
+        // source of most 10 kHz deadline misses before this).
         Self {
             payload: payload_from_config(cfg, &plant.arm),
             noise: SensorNoise::from_config(cfg),
@@ -97,6 +128,7 @@ impl PlantSession {
             state: Plant::rest_state(&cfg.plant.initial_q_rad),
             cycle: 0,
             fine: [FineStats::default(); JOINTS],
+            sampled: [SampleStats::default(); JOINTS],
             last_command: AppliedCommand::default(),
             trace,
             playback: None,
@@ -210,6 +242,19 @@ impl PlantSession {
     fn record_row(&mut self, command: &AppliedCommand) {
         let sample = self.sample();
         let q_desired_rad = std::array::from_fn(|j| self.trajectory.desired(j, sample.t_s).0);
+        for (j, f) in self.sampled.iter_mut().enumerate() {
+            let e = (q_desired_rad[j] - sample.q_rad[j]).abs();
+            f.max_abs_error = f.max_abs_error.max(e);
+            if let Some((ep, tp)) = f.last {
+                f.abs_error_integral += 0.5 * (e + ep) * (sample.t_s - tp);
+            }
+            f.last = Some((e, sample.t_s));
+            // The final row (t_N) holds the last command again; it is not one more sample.
+            if sample.cycle < self.cycles {
+                f.max_abs_voltage = f.max_abs_voltage.max(command.voltage_v[j].abs());
+                f.saturated_samples += u64::from(command.saturated[j]);
+            }
+        }
         self.trace.push(TraceRow {
             sample,
             q_desired_rad,
@@ -248,9 +293,14 @@ impl PlantSession {
         }
     }
 
-    /// The recorded rows, k = 0..N once done.
-    pub fn trace(&self) -> &[TraceRow] {
+    /// The recorded rows, k = 0..N once done; `None` once a ring wrapped over them.
+    pub fn trace(&self) -> Option<&[TraceRow]> {
         self.trace.as_slice()
+    }
+
+    /// Rows a real-time ring dropped because the writer had not taken the older ones.
+    pub fn trace_rows_dropped(&self) -> u64 {
+        self.trace.dropped()
     }
 
     /// The trace as another thread may read it while the session runs.
@@ -271,22 +321,11 @@ impl PlantSession {
                     .max_abs_estimation_error_after_0p5,
                 ..Default::default()
             };
-            let rows = self.trace.as_slice();
-            let mut integral = 0.0;
-            for (i, r) in rows.iter().enumerate() {
-                let e = (r.q_desired_rad[j] - r.sample.q_rad[j]).abs();
-                out.max_abs_error_rad = out.max_abs_error_rad.max(e);
-                if i > 0 {
-                    let prev = &rows[i - 1];
-                    let ep = (prev.q_desired_rad[j] - prev.sample.q_rad[j]).abs();
-                    integral += 0.5 * (e + ep) * (r.sample.t_s - prev.sample.t_s);
-                }
-                if (r.sample.cycle) < self.cycles.min(self.cycle) {
-                    out.max_abs_voltage_v = out.max_abs_voltage_v.max(r.command.voltage_v[j].abs());
-                    out.saturated_samples += r.command.saturated[j] as u64;
-                }
-            }
-            out.mean_abs_error_rad = integral / duration.max(f64::MIN_POSITIVE);
+            let f = &self.sampled[j];
+            out.max_abs_error_rad = f.max_abs_error;
+            out.max_abs_voltage_v = f.max_abs_voltage;
+            out.saturated_samples = f.saturated_samples;
+            out.mean_abs_error_rad = f.abs_error_integral / duration.max(f64::MIN_POSITIVE);
             out
         })
     }

@@ -37,5 +37,8 @@ fn a_whole_session_of_periods_allocates_nothing() {
         after - before,
         session.cycles()
     );
-    assert_eq!(session.trace().len() as u64, session.cycles() + 1);
+    assert_eq!(
+        session.trace().expect("whole").len() as u64,
+        session.cycles() + 1
+    );
 }

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 
 /// Highest control rate a session accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 20_000.0;
-/// Most control cycles one session may run: the trace is preallocated, so this bounds its memory.
+/// Most control cycles one session may run: the plant's per-cycle timing record, the report's
+/// plots and a replay still hold the whole run in memory (the trace itself passes through a ring).
 pub const MAX_CYCLES: u64 = 1_000_000;
 /// Largest `controller.nafc.robust.damping_factor`: beyond it R_fb is at its floor for any
 /// motor near the nameplate.
@@ -1533,7 +1534,7 @@ impl SessionConfig {
             return Err(ConfigError::invalid(
                 "duration_s",
                 number(self.duration_s),
-                format!("gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES} (the trace is preallocated)", self.rate_hz),
+                format!("gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES} (the report and replay hold the whole run in memory)", self.rate_hz),
             ));
         }
         finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;

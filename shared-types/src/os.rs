@@ -266,6 +266,17 @@ pub fn cpu_time_s() -> f64 {
     tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
+/// This process's peak resident memory so far (KiB; 0 if the kernel does not say).
+pub fn max_rss_kib() -> u64 {
+    // SAFETY: getrusage fills the struct we own.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
+        return 0;
+    }
+    // Linux gives ru_maxrss in KiB.
+    u64::try_from(ru.ru_maxrss).unwrap_or(0)
+}
+
 /// What a process asked for and what it got.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Grants {

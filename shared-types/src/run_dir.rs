@@ -313,6 +313,13 @@ pub struct PlantResult {
     /// Real time: how long cycle 0, the untimed first exchange, took (ns); 0 in lockstep.
     #[serde(default)]
     pub first_exchange_ns: u64,
+    /// Real time: trace rows dropped because the writer had fallen a whole ring behind (the
+    /// figures still count every sample).
+    #[serde(default)]
+    pub trace_rows_dropped: u64,
+    /// The plant process's peak resident memory (KiB), at the end of the session.
+    #[serde(default)]
+    pub max_rss_kib: u64,
 }
 
 /// How the session ended for a controller process.
@@ -488,6 +495,14 @@ pub struct Summary {
     /// took (ns); 0 in lockstep.
     #[serde(default)]
     pub first_exchange_ns: u64,
+    /// Real time: trace rows the plant dropped because its writer had fallen a whole ring
+    /// behind; trace.csv lacks them, the figures do not.
+    #[serde(default)]
+    pub trace_rows_dropped: u64,
+    /// The plant process's peak resident memory (KiB): bounded by its trace ring, whatever
+    /// the session's length.
+    #[serde(default)]
+    pub plant_max_rss_kib: u64,
 }
 
 /// What a session's network link carried (`supervisor run --link`), from host A's side.

@@ -229,6 +229,13 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             r.commands, r.handshakes, r.spurious_wakeups, r.events_dropped
         );
     }
+    if s.trace_rows_dropped > 0 {
+        let _ = writeln!(
+            o,
+            "trace: {} rows not written: the plant's writer fell a whole ring behind (the figures count every sample)",
+            s.trace_rows_dropped
+        );
+    }
     let _ = write!(o, "\n{}", latency_table(&s.latency_ns).text());
     let (_, events) = fault_reports(s);
     if !events.is_empty() {

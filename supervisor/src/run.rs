@@ -1171,6 +1171,8 @@ fn summarise(
         domain: cfg.domain.clone(),
         remote_joints: cfg.link.remote_joints.clone(),
         first_exchange_ns: p.first_exchange_ns,
+        trace_rows_dropped: p.trace_rows_dropped,
+        plant_max_rss_kib: p.max_rss_kib,
     }
 }
 

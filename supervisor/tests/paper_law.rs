@@ -38,6 +38,7 @@ fn law_alone(cfg: &SessionConfig) -> SessionConfig {
 
 fn commands_bits(s: &PlantSession) -> Vec<[u64; 6]> {
     s.trace()
+        .expect("the whole trace")
         .iter()
         .map(|r| {
             let v = r.command.voltage_v.map(f64::to_bits);

@@ -130,7 +130,7 @@ fn check_case(name: &str) {
             "{name} joint {j}"
         );
     }
-    let trace = session.trace();
+    let trace = session.trace().expect("the whole trace");
     for s in case["samples"].as_array().expect("samples") {
         let t = num(s, "t");
         let k = (t * cfg.rate_hz).round() as usize;

@@ -313,6 +313,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["line 1", "column"],
     },
     BadInput {
+        input: "--duration-s 36000 --rate-hz 10000",
+        is_file: false,
+        needles: &["duration_s", "360000000 cycles", "at most 1000000"],
+    },
+    BadInput {
         input: "--rate-hz 0",
         is_file: false,
         needles: &["rate_hz", "0", "greater than 0"],

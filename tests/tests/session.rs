@@ -380,3 +380,49 @@ fn running_session_is_announced_and_listed() {
         "a finished session is still listed"
     );
 }
+
+/// Issue 35: the plant's trace passes through a ring to its writer, so its memory is the
+/// ring's whatever the session's length. 600,000 cycles (60 s at 10 kHz, in lockstep) take no
+/// more of the plant's memory than 100,000, where the whole trace in memory took 234 MB; the
+/// lockstep loop waits for the writer, so every row is in trace.csv in order, and a replay
+/// of the run through the processes reproduces it bit for bit.
+#[test]
+fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("long_ring");
+    let mut peak_kib = Vec::new();
+    for seconds in ["10", "60"] {
+        let out = dir.join(format!("run{seconds}"));
+        let s = run_ok(&out, &["--duration-s", seconds, "--rate-hz", "10000"]);
+        assert_eq!(
+            s["trace_rows_dropped"].as_u64(),
+            Some(0),
+            "lockstep drops nothing"
+        );
+        peak_kib.push(s["plant_max_rss_kib"].as_u64().expect("plant_max_rss_kib"));
+    }
+    let (short, long) = (peak_kib[0], peak_kib[1]);
+    assert!(short > 0, "the plant reports its memory");
+    assert!(
+        long <= short + short / 5 && long < 96 * 1024,
+        "the plant's peak memory grew with the session: {short} KiB for 100,000 cycles, {long} KiB for 600,000"
+    );
+    let long_run = dir.join("run60");
+    let file = std::fs::File::open(long_run.join(run_dir::TRACE_FILE)).expect("trace.csv");
+    let mut rows = 0u64;
+    let mut last_t = f64::NEG_INFINITY;
+    for line in std::io::BufRead::lines(std::io::BufReader::new(file)).skip(1) {
+        let line = line.expect("a line");
+        let t: f64 = line
+            .split(',')
+            .next()
+            .and_then(|x| x.parse().ok())
+            .expect("t_s");
+        assert!(t > last_t, "row {rows} out of order: {t} after {last_t}");
+        last_t = t;
+        rows += 1;
+    }
+    assert_eq!(rows, 600_001);
+    let replay = supervisor(&["replay", &long_run.display().to_string()]);
+    assert_exit(&replay, 0);
+}
