@@ -423,6 +423,11 @@ fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
         rows += 1;
     }
     assert_eq!(rows, 600_001);
-    let replay = supervisor(&["replay", &long_run.display().to_string()]);
+    let replay = supervisor(&[
+        "replay",
+        &long_run.display().to_string(),
+        "--out",
+        &dir.join("replay").display().to_string(),
+    ]);
     assert_exit(&replay, 0);
 }
