@@ -445,6 +445,9 @@ pub struct TrajectoryConfig {
     pub travel_rad: [f64; JOINTS],
     /// Duration of the move T (s).
     pub time_s: f64,
+    /// Whether the move goes back and forth for as long as the session runs (period 2T)
+    /// instead of holding at q0 + travel after T.
+    pub repeat: bool,
 }
 
 /// `[controller]`.
@@ -964,6 +967,7 @@ impl Default for TrajectoryConfig {
             shape: TrajectoryShape::Cosine,
             travel_rad: [2.0; JOINTS],
             time_s: 5.0,
+            repeat: false,
         }
     }
 }

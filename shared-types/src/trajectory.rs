@@ -4,7 +4,8 @@ use crate::config::{SessionConfig, TrajectoryShape};
 use crate::JOINTS;
 use std::f64::consts::PI;
 
-/// The desired trajectory q_d(t), qd_d(t) of every joint; both hold at q0 + travel after `time_s`.
+/// The desired trajectory q_d(t), qd_d(t) of every joint: it holds at q0 + travel after
+/// `time_s`, or with `repeat` goes back to q0 over the next `time_s` and so on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DesiredTrajectory {
     /// Shape of the move.
@@ -15,6 +16,8 @@ pub struct DesiredTrajectory {
     pub travel_rad: [f64; JOINTS],
     /// Duration of the move T (s).
     pub time_s: f64,
+    /// Back and forth with period 2T instead of holding after T.
+    pub repeat: bool,
 }
 
 impl DesiredTrajectory {
@@ -25,6 +28,7 @@ impl DesiredTrajectory {
             start_rad: cfg.plant.initial_q_rad,
             travel_rad: cfg.trajectory.travel_rad,
             time_s: cfg.trajectory.time_s,
+            repeat: cfg.trajectory.repeat,
         }
     }
 
@@ -34,11 +38,12 @@ impl DesiredTrajectory {
         let q0 = self.start_rad[joint];
         let travel = self.travel_rad[joint];
         let tt = self.time_s;
-        if t >= tt {
+        if t >= tt && !self.repeat {
             return (q0 + travel, 0.0);
         }
         let t = t.max(0.0);
         match self.shape {
+            // Periodic by itself: back to q0 at 2T.
             TrajectoryShape::Cosine => {
                 let w = PI * t / tt;
                 (
@@ -46,8 +51,24 @@ impl DesiredTrajectory {
                     travel * PI / (2.0 * tt) * w.sin(),
                 )
             }
-            TrajectoryShape::Quintic => quintic(q0, travel, tt, t),
+            TrajectoryShape::Quintic => quintic_back_and_forth(q0, travel, tt, t),
         }
+    }
+}
+
+/// The quintic move at any `t` >= 0 of a back-and-forth with period 2 `tt`: forth over
+/// [0, tt), back over [tt, 2 tt), and so on (at rest at each turn, so it stays smooth).
+#[inline]
+fn quintic_back_and_forth(q0: f64, travel: f64, tt: f64, t: f64) -> (f64, f64) {
+    if t < tt {
+        return quintic(q0, travel, tt, t);
+    }
+    let phase = t % (2.0 * tt);
+    if phase < tt {
+        quintic(q0, travel, tt, phase)
+    } else {
+        let (q, qd) = quintic(q0, travel, tt, phase - tt);
+        (2.0 * q0 + travel - q, -qd)
     }
 }
 
@@ -86,6 +107,8 @@ pub struct JointReference {
     travel_rad: f64,
     /// T (s).
     time_s: f64,
+    /// Back and forth instead of holding after T.
+    repeat: bool,
     /// Phase rate pi / T (rad/s).
     omega: f64,
     /// Velocity amplitude travel pi / (2 T) (rad/s).
@@ -120,6 +143,7 @@ impl JointReference {
             end_rad: trajectory.start_rad[joint] + travel,
             travel_rad: travel,
             time_s: tt,
+            repeat: trajectory.repeat,
             omega,
             velocity_amplitude: travel * PI / (2.0 * tt),
             period_s,
@@ -133,7 +157,7 @@ impl JointReference {
     /// Desired position (rad) and velocity (rad/s) at sample time `t` (s).
     #[inline(always)]
     pub fn at(&mut self, t: f64) -> (f64, f64) {
-        if t >= self.time_s {
+        if t >= self.time_s && !self.repeat {
             return (self.end_rad, 0.0);
         }
         let t = t.max(0.0);
@@ -159,7 +183,9 @@ impl JointReference {
                 self.cosine(ca * cj - sa * sj, sa * cj + ca * sj)
             }
             // No trigonometry to save: the exact trajectory's own arithmetic.
-            TrajectoryShape::Quintic => quintic(self.start_rad, self.travel_rad, self.time_s, t),
+            TrajectoryShape::Quintic => {
+                quintic_back_and_forth(self.start_rad, self.travel_rad, self.time_s, t)
+            }
         }
     }
 
@@ -201,6 +227,45 @@ mod tests {
             start_rad: [0.0, 1.0, -1.0],
             travel_rad: [2.0, 2.0, -0.5],
             time_s: 5.0,
+            repeat: false,
+        }
+    }
+
+    #[test]
+    fn a_repeated_move_goes_back_and_forth_smoothly() {
+        for shape in [TrajectoryShape::Cosine, TrajectoryShape::Quintic] {
+            let tr = DesiredTrajectory {
+                repeat: true,
+                ..traj(shape)
+            };
+            for j in 0..JOINTS {
+                let (q0, travel) = (tr.start_rad[j], tr.travel_rad[j]);
+                for (t, q_want) in [
+                    (5.0, q0 + travel),
+                    (10.0, q0),
+                    (15.0, q0 + travel),
+                    (20.0, q0),
+                ] {
+                    let (q, qd) = tr.desired(j, t);
+                    assert!(
+                        (q - q_want).abs() < 1e-12 && qd.abs() < 1e-12,
+                        "{shape:?} {t}: {q} {qd}"
+                    );
+                }
+                // Back mirrors forth, and the velocity is the position's derivative throughout.
+                for i in 1..200 {
+                    let x = i as f64 * 0.0249;
+                    let (fwd, v_fwd) = tr.desired(j, 5.0 - x);
+                    let (back, v_back) = tr.desired(j, 5.0 + x);
+                    assert!((fwd - back).abs() < 1e-12 && (v_fwd + v_back).abs() < 1e-12);
+                    let t = 3.0 + i as f64 * 0.061;
+                    let h = 1e-6;
+                    let (qp, _) = tr.desired(j, t + h);
+                    let (qm, _) = tr.desired(j, t - h);
+                    let (_, qd) = tr.desired(j, t);
+                    assert!(((qp - qm) / (2.0 * h) - qd).abs() < 1e-6, "{shape:?} t={t}");
+                }
+            }
         }
     }
 
@@ -241,13 +306,23 @@ mod tests {
     /// starting afresh mid-run gives bit-identical values to seeing every sample.
     #[test]
     fn joint_reference_follows_the_exact_trajectory_and_depends_on_the_sample_alone() {
-        for shape in [TrajectoryShape::Cosine, TrajectoryShape::Quintic] {
-            let tr = traj(shape);
+        for (shape, repeat) in [
+            (TrajectoryShape::Cosine, false),
+            (TrajectoryShape::Quintic, false),
+            (TrajectoryShape::Cosine, true),
+            (TrajectoryShape::Quintic, true),
+        ] {
+            let tr = DesiredTrajectory {
+                repeat,
+                ..traj(shape)
+            };
             for rate_hz in [1000.0, 10_000.0] {
                 for j in 0..JOINTS {
                     let mut every = JointReference::new(&tr, j, 1.0 / rate_hz);
                     let mut gappy = JointReference::new(&tr, j, 1.0 / rate_hz);
-                    let cycles = (6.0 * rate_hz) as u64;
+                    // Past two turns of a repeated move.
+                    let seconds = if repeat { 12.0 } else { 6.0 };
+                    let cycles = (seconds * rate_hz) as u64;
                     let mut worst = (0.0f64, 0.0f64);
                     for k in 0..cycles {
                         let t = k as f64 / rate_hz;
@@ -268,8 +343,10 @@ mod tests {
                             "{shape:?} {rate_hz} Hz joint {j} k {k}"
                         );
                     }
+                    // A few ulps of the phase, which grows with a repeated move's time.
+                    let bound = if repeat { 6e-15 } else { 2e-15 };
                     assert!(
-                        worst.0 <= 2e-15 && worst.1 <= 2e-15,
+                        worst.0 <= bound && worst.1 <= bound,
                         "{shape:?} {rate_hz} Hz joint {j}: worst errors {worst:?}"
                     );
                     // Between samples it is the exact trajectory.

@@ -252,6 +252,9 @@ pub struct RunArgs {
     /// Run at SCHED_OTHER, whatever auto would choose.
     #[arg(long)]
     pub no_rt: bool,
+    /// The move goes back and forth for as long as the session runs (trajectory.repeat).
+    #[arg(long)]
+    pub repeat: bool,
     /// Nice value of the plant and controllers (-20 to 19).
     #[arg(long, allow_negative_numbers = true)]
     pub nice: Option<i32>,
@@ -516,6 +519,9 @@ impl RunArgs {
         }
         if self.rt {
             cfg.realtime.rt = Some(true);
+        }
+        if self.repeat {
+            cfg.trajectory.repeat = true;
         }
         if self.no_rt {
             cfg.realtime.rt = Some(false);

@@ -431,3 +431,30 @@ fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
     ]);
     assert_exit(&replay, 0);
 }
+
+/// Issue 35: `--repeat` keeps the arm moving for the whole session: the move goes back to q0
+/// at 2T = 10 s and out again, through the real processes, and the controllers, which compute
+/// the reference from the sample time alone, track it all the way.
+#[test]
+fn a_repeated_move_goes_back_and_forth_for_the_whole_session() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("repeat");
+    let s = run_ok(
+        &dir,
+        &["--duration-s", "12", "--rate-hz", "1000", "--repeat"],
+    );
+    for j in 0..3 {
+        assert!(max_e(&s, j) < 2e-3, "joint {}: {}", j + 1, max_e(&s, j));
+    }
+    let (header, rows) = trace(&dir);
+    let col = |name: &str| header.iter().position(|h| h == name).expect(name);
+    let (q1, q1_d) = (col("q1_rad"), col("q1_desired_rad"));
+    let at = |t: usize, c: usize| -> f64 { rows[t * 1000][c].parse().expect("number") };
+    // Out by 2 rad at 5 s, back at 10 s, on the way out again at 12 s.
+    assert!((at(5, q1_d) - 2.0).abs() < 1e-12);
+    assert!(at(10, q1_d).abs() < 1e-12);
+    assert!(at(12, q1_d) > 0.5);
+    for t in [5, 10, 12] {
+        assert!((at(t, q1) - at(t, q1_d)).abs() < 2e-3, "t = {t} s");
+    }
+}
