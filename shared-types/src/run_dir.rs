@@ -499,6 +499,12 @@ pub struct Summary {
     /// behind; trace.csv lacks them, the figures do not.
     #[serde(default)]
     pub trace_rows_dropped: u64,
+    /// The plant's stalls, summed.
+    #[serde(default)]
+    pub stalls: StallSummary,
+    /// Real time: how much of its rate the run kept; `None` in lockstep.
+    #[serde(default)]
+    pub pace: Option<Pace>,
     /// The plant process's peak resident memory (KiB): bounded by its trace ring, whatever
     /// the session's length.
     #[serde(default)]
@@ -652,6 +658,63 @@ pub enum FaultReport {
         /// When every joint tracked again, if it did before the end (s).
         tracking_at_s: Option<f64>,
     },
+}
+
+/// The plant's stalls of a run summed ([`Summary::stalls`]): every one is also in
+/// [`Summary::faults`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StallSummary {
+    /// How many times the plant stood still.
+    pub count: u64,
+    /// Wall time it stood still in all (ms).
+    pub total_ms: f64,
+    /// The longest stall (ms).
+    pub longest_ms: f64,
+    /// Periods the schedule slipped in all.
+    pub slipped_periods: u64,
+}
+
+impl StallSummary {
+    /// The stalls among `faults`.
+    pub fn of<'a>(faults: impl IntoIterator<Item = &'a FaultReport>) -> Self {
+        faults.into_iter().fold(Self::default(), |mut s, f| {
+            if let FaultReport::PlantStall {
+                periods,
+                duration_ms,
+                ..
+            } = f
+            {
+                s.count += 1;
+                s.total_ms += duration_ms;
+                s.longest_ms = s.longest_ms.max(*duration_ms);
+                s.slipped_periods += periods;
+            }
+            s
+        })
+    }
+}
+
+/// A real-time run's pace ([`Summary::pace`]): how much of its rate it kept.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Pace {
+    /// Cycles per wall second over the rate: 1 when the run kept its rate.
+    pub rate_share: f64,
+    /// Wall time over the simulated time of the cycles that ran.
+    pub stretch: f64,
+}
+
+/// Below this share of its rate a real-time run is reported as having fallen behind.
+pub const PACE_WARNING_SHARE: f64 = 0.95;
+
+impl Pace {
+    /// The pace of `cycles` cycles at `rate_hz` in `wall_s` of wall time; `None` when none ran.
+    pub fn of(cycles: u64, rate_hz: f64, wall_s: f64) -> Option<Self> {
+        let simulated_s = cycles as f64 / rate_hz;
+        (cycles > 0 && wall_s > 0.0).then(|| Self {
+            rate_share: simulated_s / wall_s,
+            stretch: wall_s / simulated_s,
+        })
+    }
 }
 
 /// Where the processes ran ([`Summary::placement`]): what was chosen, and why.

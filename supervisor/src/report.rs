@@ -5,8 +5,8 @@ use shared_types::os::Grants;
 // The summary's types live with the run directory's other files; the supervisor's modules
 // name them from here too.
 use crate::table::{Column, Table};
-use shared_types::run_dir::JointResult;
 pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
+use shared_types::run_dir::{JointResult, StallSummary, PACE_WARNING_SHARE};
 use std::fmt::Write as _;
 
 /// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
@@ -221,6 +221,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     if let Some(t) = first_exchange_text(s) {
         let _ = writeln!(o, "{t}");
     }
+    if let Some(t) = pace_warning(s) {
+        let _ = writeln!(o, "{t}");
+    }
     if s.refused.any() {
         let r = &s.refused;
         let _ = writeln!(
@@ -270,6 +273,23 @@ fn first_exchange_text(s: &Summary) -> Option<String> {
 }
 
 /// ", N with the plant itself late" where the plant was stalled past a deadline.
+/// A real-time run that kept less than [`PACE_WARNING_SHARE`] of its rate, said in one line.
+fn pace_warning(s: &Summary) -> Option<String> {
+    let p = s.pace?;
+    (p.rate_share < PACE_WARNING_SHARE).then(|| {
+        format!(
+            "warning: the session fell behind its rate: it ran at {:.0} % of {} Hz, {:.2} s of cycles in {:.2} s of wall time ({:.2} times); the plant stood still {} times, {:.1} ms in all",
+            p.rate_share * 100.0,
+            s.rate_hz,
+            s.cycles_run as f64 / s.rate_hz,
+            s.wall_s,
+            p.stretch,
+            s.stalls.count,
+            s.stalls.total_ms,
+        )
+    })
+}
+
 fn plant_late_text(s: &Summary) -> String {
     match s.plant_late_cycles {
         0 => String::new(),
@@ -334,22 +354,13 @@ const STALLS_LISTED: usize = 3;
 /// The lines of `events`: each event's, except that beyond [`STALLS_LISTED`] plant stalls
 /// the rest are summed (every one stays in summary.json's `faults`).
 fn fault_lines(events: &[&FaultReport]) -> Vec<String> {
-    let stalls: Vec<(u64, f64)> = events
-        .iter()
-        .filter_map(|f| match f {
-            FaultReport::PlantStall {
-                periods,
-                duration_ms,
-                ..
-            } => Some((*periods, *duration_ms)),
-            _ => None,
-        })
-        .collect();
+    let stalls = StallSummary::of(events.iter().copied());
+    let summed = stalls.count > STALLS_LISTED as u64;
     let mut lines = Vec::new();
     let mut listed = 0;
     for f in events {
         let stall = matches!(f, FaultReport::PlantStall { .. });
-        if stall && stalls.len() > STALLS_LISTED {
+        if stall && summed {
             if listed < STALLS_LISTED - 1 {
                 lines.push(fault_text(f));
             }
@@ -358,15 +369,14 @@ fn fault_lines(events: &[&FaultReport]) -> Vec<String> {
         }
         lines.push(fault_text(f));
     }
-    if stalls.len() > STALLS_LISTED {
-        let total_ms: f64 = stalls.iter().map(|s| s.1).sum();
-        let longest_ms = stalls.iter().map(|s| s.1).fold(0.0, f64::max);
-        let slipped: u64 = stalls.iter().map(|s| s.0).sum();
+    if summed {
         lines.push(format!(
-            "plant stood still {} times in all (the first {} above, every one in summary.json's faults): {:.1} ms in total, the longest {longest_ms:.1} ms; the schedule slipped {slipped} periods in all",
-            stalls.len(),
+            "plant stood still {} times in all (the first {} above, every one in summary.json's faults; the sums in its stalls): {:.1} ms in total, the longest {:.1} ms; the schedule slipped {} periods in all",
+            stalls.count,
             STALLS_LISTED - 1,
-            total_ms,
+            stalls.total_ms,
+            stalls.longest_ms,
+            stalls.slipped_periods,
         ));
     }
     lines
@@ -461,6 +471,16 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     if let Some(t) = first_exchange_text(s) {
         let _ = writeln!(o, "{t}.\n");
     }
+    if let Some(t) = pace_warning(s) {
+        let _ = writeln!(o, "**{t}.**\n");
+    }
+    if s.trace_rows_dropped > 0 {
+        let _ = writeln!(
+            o,
+            "**Trace: {} rows not written**: the plant's writer fell a whole ring behind (the figures count every sample).\n",
+            s.trace_rows_dropped
+        );
+    }
     let _ = writeln!(o, "## Latency (us)\n");
     let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());
     let (configured, events) = fault_reports(s);
@@ -491,6 +511,37 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
 mod tests {
     use super::*;
     use shared_types::run_dir::JointFigures;
+
+    #[test]
+    fn a_run_below_its_rate_says_so_in_one_line() {
+        let mut s: Summary = serde_json::from_value(serde_json::json!({
+            "session_id": "x", "mode": "realtime", "rate_hz": 10000.0, "cycles": 20000,
+            "cycles_run": 20000, "deadline_misses": 0, "wall_s": 3.03, "cycles_per_s": 6600.0,
+            "interrupted": false, "error": null, "controller": "nafc", "topology": "per-joint",
+            "wait": "event", "rejected_commands": 0, "late_commands": 0, "clamped_commands": 0,
+            "joints": [], "latency_ns": serde_json::to_value(Latencies::default()).expect("json"),
+            "grants": serde_json::to_value(ProcessGrants::default()).expect("json"),
+            "faults": [], "plant_cpu_s": 1.0,
+        }))
+        .expect("a summary");
+        assert_eq!(
+            pace_warning(&s),
+            None,
+            "no pace: lockstep, or an old summary"
+        );
+        s.pace = shared_types::run_dir::Pace::of(20_000, 10_000.0, 3.03);
+        s.stalls.count = 320;
+        s.stalls.total_ms = 1010.0;
+        let w = pace_warning(&s).expect("a warning");
+        assert!(
+            w.contains("66 % of 10000 Hz")
+                && w.contains("2.00 s of cycles in 3.03 s")
+                && w.contains("320 times"),
+            "{w}"
+        );
+        s.pace = shared_types::run_dir::Pace::of(20_000, 10_000.0, 2.01);
+        assert_eq!(pace_warning(&s), None, "within 5 % of the rate");
+    }
 
     #[test]
     fn many_plant_stalls_are_summed_in_one_line() {

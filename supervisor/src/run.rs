@@ -16,9 +16,9 @@ use shared_types::input::ReadError;
 use shared_types::latency::{self, HistogramError, LatencySummary};
 use shared_types::os::{monotonic_ns, OffCore};
 use shared_types::run_dir::{
-    self, ControllerFiles, ControllerResult, PlantEventKind, PlantResult, ResultError,
-    CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST, RUN_FILE, SESSION_FILE,
-    SUMMARY_FILE, TRACE_FILE, WAKE_JITTER_HIST,
+    self, ControllerFiles, ControllerResult, Pace, PlantEventKind, PlantResult, ResultError,
+    StallSummary, CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST, RUN_FILE,
+    SESSION_FILE, SUMMARY_FILE, TRACE_FILE, WAKE_JITTER_HIST,
 };
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::trace::{JointColumn, TIME_COLUMN};
@@ -1164,7 +1164,6 @@ fn summarise(
             plant: p.grants,
             controllers: results.controllers,
         },
-        faults,
         plant_cpu_s: p.cpu_s,
         placement: None,
         link: None,
@@ -1173,6 +1172,11 @@ fn summarise(
         first_exchange_ns: p.first_exchange_ns,
         trace_rows_dropped: p.trace_rows_dropped,
         plant_max_rss_kib: p.max_rss_kib,
+        stalls: StallSummary::of(&faults),
+        pace: (cfg.mode == Mode::Realtime)
+            .then(|| Pace::of(p.cycles_run, cfg.rate_hz, p.wall_s))
+            .flatten(),
+        faults,
     }
 }
 

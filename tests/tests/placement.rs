@@ -346,9 +346,30 @@ fn beside_busy_loops_auto_asks_for_sched_fifo_and_the_session_ends() {
             }
         }
         assert_eq!(s["cycles_run"], 10000, "{name}");
+        // What the run kept of its rate, and its stalls summed, are in summary.json (a pace
+        // only in real time); the stall count agrees with the faults it sums.
+        let stalls = s["faults"]
+            .as_array()
+            .expect("faults")
+            .iter()
+            .filter(|f| f["event"] == "plant_stall")
+            .count() as u64;
+        assert_eq!(
+            s["stalls"]["count"].as_u64(),
+            Some(stalls),
+            "{name}: {}",
+            s["stalls"]
+        );
+        let share = s["pace"]["rate_share"].as_f64();
+        if name.starts_with("rt") {
+            assert!(share.is_some_and(|x| x > 0.0), "{name}: {}", s["pace"]);
+        } else {
+            assert_eq!(s["pace"], Value::Null, "{name}");
+        }
         eprintln!(
-            "{name} beside busy loops: {:.2} s of wall time for 1 s",
-            wall.as_secs_f64()
+            "{name} beside busy loops: {:.2} s of wall time for 1 s, {:?} of its rate",
+            wall.as_secs_f64(),
+            share
         );
         // A bound that catches a session stretched fiftyfold (the trace writer starved), not
         // a performance target.
