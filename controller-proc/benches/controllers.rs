@@ -159,37 +159,26 @@ fn nafc_update(c: &mut Criterion) {
     let mut group = c.benchmark_group("nafc_update");
 
     // p^ is reset to 0 each time the sequence wraps (one store of 9 values per 1024 updates),
-    // so the estimator never drifts away from the regime the sequence describes.
-    group.bench_function("factorised", |b| {
-        let mut ctl = JointController::from_config(&cfg, JOINT);
-        let mut k = 0;
-        b.iter(|| {
-            if k == SAMPLES {
-                k = 0;
-                ctl.restore_adaptive_parameters(&[0.0; RULES]);
-            }
-            let out = ctl.update(black_box(&input[k]));
-            k += 1;
-            black_box(out)
-        })
-    });
-    // The robust law (issue 29: within 1.5 times the paper's law): the same, plus the
+    // so the estimator never drifts away from the regime the sequence describes. Beside the
+    // paper's law, the robust law (issue 29: within 1.5 times its cost): the same, plus the
     // projection and the online identification of the motor behind the current feedback.
     let mut robust = cfg.clone();
     robust.controller.nafc.adaptation = Adaptation::Robust;
-    group.bench_function("robust", |b| {
-        let mut ctl = JointController::from_config(&robust, JOINT);
-        let mut k = 0;
-        b.iter(|| {
-            if k == SAMPLES {
-                k = 0;
-                ctl.restore_adaptive_parameters(&[0.0; RULES]);
-            }
-            let out = ctl.update(black_box(&input[k]));
-            k += 1;
-            black_box(out)
-        })
-    });
+    for (name, session) in [("factorised", &cfg), ("robust", &robust)] {
+        group.bench_function(name, |b| {
+            let mut ctl = JointController::from_config(session, JOINT);
+            let mut k = 0;
+            b.iter(|| {
+                if k == SAMPLES {
+                    k = 0;
+                    ctl.restore_adaptive_parameters(&[0.0; RULES]);
+                }
+                let out = ctl.update(black_box(&input[k]));
+                k += 1;
+                black_box(out)
+            })
+        });
+    }
     group.bench_function("literal_eq22", |b| {
         let mut ctl = LiteralNafc::from_config(&cfg);
         let mut k = 0;
