@@ -33,8 +33,55 @@ pub struct BenchPlan {
     pub rounds: usize,
     /// Nice value of every process measured.
     pub nice: i32,
+    /// Busy loops beside every measurement (other work on the machine), one per allowed core
+    /// in turn; 0 for none.
+    pub load: usize,
     /// Where the runs go.
     pub dir: PathBuf,
+}
+
+/// Busy processes (`sh` spinning at nice 0), each pinned to one core: other work on the
+/// machine, beside which the bench measures. They die with the supervisor however it ends.
+struct BusyLoad(Vec<std::process::Child>);
+
+impl BusyLoad {
+    /// `n` loops on `cores` in turn.
+    fn start(n: usize, cores: &[usize]) -> Result<Self, RunError> {
+        use std::os::unix::process::CommandExt;
+        let mut load = Self(Vec::with_capacity(n));
+        for core in cores.iter().copied().cycle().take(n) {
+            let mut cmd = std::process::Command::new("sh");
+            cmd.args(["-c", "while :; do :; done"])
+                .stdin(std::process::Stdio::null())
+                .stdout(std::process::Stdio::null())
+                .stderr(std::process::Stdio::null());
+            // SAFETY: only async-signal-safe calls between fork and exec.
+            unsafe {
+                cmd.pre_exec(move || {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                    if libc::getppid() == 1 {
+                        libc::_exit(1);
+                    }
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::CPU_SET(core, &mut set);
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+                    Ok(())
+                });
+            }
+            let child = cmd.spawn().map_err(io_err(Path::new("sh")))?;
+            load.0.push(child);
+        }
+        Ok(load)
+    }
+}
+
+impl Drop for BusyLoad {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
 /// One real-time combination in one round.
@@ -223,6 +270,9 @@ pub struct BenchReport {
     /// Nice value asked for.
     #[serde(default)]
     pub nice: i32,
+    /// Busy loops that ran beside every measurement, and their cores.
+    #[serde(default)]
+    pub load_cores: Vec<usize>,
     /// Seconds per real-time run.
     pub duration_s: f64,
     /// In-process lockstep baseline: 5 s at 10 kHz, cycles per second.
@@ -321,6 +371,17 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             .map_err(|e| RunError::BadInput(e.to_string()))?;
     }
     std::fs::create_dir_all(&plan.dir).map_err(io_err(&plan.dir))?;
+    let allowed = shared_types::os::allowed_cores();
+    let load_cores: Vec<usize> = allowed.iter().copied().cycle().take(plan.load).collect();
+    let _load = BusyLoad::start(plan.load, &allowed)?;
+    if plan.load > 0 {
+        shared_types::errln!(
+            "bench: beside {} busy loops (nice 0) on cores {load_cores:?}",
+            plan.load
+        );
+        // Long enough for auto's look at the cores (50 ms) to see them.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+    }
     // Baseline 1: the in-process loop, 5 s at 10 kHz.
     let mut lock_cfg = SessionConfig {
         rate_hz: 10_000.0,
@@ -431,6 +492,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
         machine: machine(),
         rt: plan.rt,
         nice: plan.nice,
+        load_cores,
         duration_s: plan.duration_s,
         in_process_cycles_per_s: in_cps,
         in_process_wall_s: in_wall,
@@ -803,7 +865,14 @@ pub fn render_markdown(r: &BenchReport) -> String {
     } else {
         "where the placement asks for it (pacing \"FIFO\")"
     };
-    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO: {fifo}; nice {}. Real-time runs of {} s each; NAFC, default session otherwise.\n", r.machine, r.nice, r.duration_s);
+    let load = match r.load_cores.len() {
+        0 => "nothing beside it".to_string(),
+        n => format!(
+            "beside {n} busy loops (nice 0) on cores {:?}, every baseline too",
+            r.load_cores
+        ),
+    };
+    let _ = writeln!(o, "# supervisor bench\n\nMachine: {}. SCHED_FIFO: {fifo}; nice {}. Real-time runs of {} s each; NAFC, default session otherwise; {load}.\n", r.machine, r.nice, r.duration_s);
     let _ = writeln!(
         o,
         "## Lockstep throughput (5 s at 10 kHz, 50,000 cycles)\n\nIn-process loop, no IPC (baseline): {:.3} s wall, {:.0} cycles/s.\n",
@@ -999,6 +1068,7 @@ mod tests {
             machine: "test".into(),
             rt: false,
             nice: 0,
+            load_cores: Vec::new(),
             duration_s: 0.4,
             in_process_cycles_per_s: 0.0,
             in_process_wall_s: 0.0,

@@ -362,6 +362,10 @@ pub struct BenchArgs {
     /// Nice value of the plant and controllers, and of the timer baselines (-20 to 19).
     #[arg(long, allow_negative_numbers = true, default_value_t = 0)]
     pub nice: i32,
+    /// Busy loops to run beside every measurement, one per allowed core in turn (other work
+    /// on the machine); `--load` alone: one per allowed core.
+    #[arg(long, num_args = 0..=1, value_parser = clap::value_parser!(u32).range(0..=64))]
+    pub load: Option<Option<u32>>,
     /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,

@@ -309,6 +309,11 @@ fn bench(args: &BenchArgs) -> ExitCode {
         cores: first_of_each(args.cores.iter().copied()),
         rounds: args.rounds as usize,
         nice: args.nice,
+        load: match args.load {
+            None => 0,
+            Some(None) => shared_types::os::allowed_cores().len(),
+            Some(Some(n)) => n as usize,
+        },
         dir: args.out.clone().unwrap_or_else(|| default_dir("bench")),
     };
     match supervisor::bench::run_bench(&plan, &stop) {

@@ -141,3 +141,46 @@ fn bench_measures_every_combination_against_its_own_baselines_per_round() {
     let new: Vec<_> = after.difference(&before).collect();
     assert!(new.is_empty(), "iceoryx2 resources left behind: {new:?}");
 }
+
+/// Issue 31: `bench --load N` measures beside N busy loops (other work on the machine), says
+/// so in bench.json and bench.md, and leaves none of them behind.
+#[test]
+fn bench_with_load_runs_beside_busy_loops_and_ends_them() {
+    let _g = ipc_lock();
+    let scratch = scratch_dir("bench_load");
+    let dir = scratch.join("out");
+    let out = supervisor(&[
+        "bench",
+        "--load",
+        "1",
+        "--rates-hz",
+        "1000",
+        "--duration-s",
+        "0.1",
+        "--cores",
+        "auto",
+        "--out",
+        &dir.display().to_string(),
+    ]);
+    assert_exit(&out, 0);
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(BENCH_FILE)).expect("bench.json"))
+            .expect("json");
+    assert_eq!(
+        r["load_cores"].as_array().map(Vec::len),
+        Some(1),
+        "{}",
+        r["load_cores"]
+    );
+    let md = std::fs::read_to_string(dir.join(BENCH_REPORT_FILE)).expect("bench.md");
+    assert!(md.contains("beside 1 busy loops"), "{md}");
+    let left: Vec<u32> = std::fs::read_dir("/proc")
+        .expect("/proc")
+        .flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse().ok())
+        .filter(|&pid| cmdline(pid).iter().any(|a| a == "while :; do :; done"))
+        .collect();
+    assert!(left.is_empty(), "busy loops left running: {left:?}");
+    let bad = supervisor(&["bench", "--load", "65"]);
+    assert_exit(&bad, 2);
+}
