@@ -93,8 +93,7 @@ impl ElectricalIdentifier {
         self.since_update += 1;
         let mut updated = false;
         if self.chain == 2 && self.since_update >= SAMPLES_PER_UPDATE {
-            let ([i1, i2], [q1, q2], [v1, v2]) = (self.ia_a, self.qd_rad_s, self.v);
-            let _ = q1;
+            let ([i1, i2], [_, q2], [v1, v2]) = (self.ia_a, self.qd_rad_s, self.v);
             // Periods 2->1 and 1->now, each v = R Ia + Lambda dIa + (Kb/r) qd_mid + phi.
             let phi = [i1 - i2, (ia_a - i1) - (i1 - i2), 0.5 * (qd_rad_s - q2)];
             updated = self.update(phi, v1 - v2);

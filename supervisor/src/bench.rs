@@ -41,15 +41,22 @@ pub struct BenchPlan {
 }
 
 /// Busy processes (`sh` spinning at nice 0), each pinned to one core: other work on the
-/// machine, beside which the bench measures. They die with the supervisor however it ends.
-struct BusyLoad(Vec<std::process::Child>);
+/// machine, beside which the bench measures. They die with the supervisor however it ends,
+/// and when the value is dropped.
+pub struct BusyLoad {
+    children: Vec<std::process::Child>,
+    cores: Vec<usize>,
+}
 
 impl BusyLoad {
     /// `n` loops on `cores` in turn.
-    fn start(n: usize, cores: &[usize]) -> Result<Self, RunError> {
+    pub fn start(n: usize, cores: &[usize]) -> Result<Self, RunError> {
         use std::os::unix::process::CommandExt;
-        let mut load = Self(Vec::with_capacity(n));
-        for core in cores.iter().copied().cycle().take(n) {
+        let mut load = Self {
+            children: Vec::with_capacity(n),
+            cores: cores.iter().copied().cycle().take(n).collect(),
+        };
+        for core in load.cores.clone() {
             let mut cmd = std::process::Command::new("sh");
             cmd.args(["-c", "while :; do :; done"])
                 .stdin(std::process::Stdio::null())
@@ -69,15 +76,20 @@ impl BusyLoad {
                 });
             }
             let child = cmd.spawn().map_err(io_err(Path::new("sh")))?;
-            load.0.push(child);
+            load.children.push(child);
         }
         Ok(load)
+    }
+
+    /// The core of each loop.
+    pub fn cores(&self) -> &[usize] {
+        &self.cores
     }
 }
 
 impl Drop for BusyLoad {
     fn drop(&mut self) {
-        for c in &mut self.0 {
+        for c in &mut self.children {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -371,9 +383,8 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             .map_err(|e| RunError::BadInput(e.to_string()))?;
     }
     std::fs::create_dir_all(&plan.dir).map_err(io_err(&plan.dir))?;
-    let allowed = shared_types::os::allowed_cores();
-    let load_cores: Vec<usize> = allowed.iter().copied().cycle().take(plan.load).collect();
-    let _load = BusyLoad::start(plan.load, &allowed)?;
+    let load = BusyLoad::start(plan.load, &shared_types::os::allowed_cores())?;
+    let load_cores = load.cores().to_vec();
     if plan.load > 0 {
         shared_types::errln!(
             "bench: beside {} busy loops (nice 0) on cores {load_cores:?}",

@@ -4,6 +4,7 @@
 use serde_json::Value;
 use stack_tests::*;
 use std::process::{Command, Stdio};
+use supervisor::bench::BusyLoad;
 
 fn placement(s: &Value) -> &Value {
     &s["placement"]
@@ -281,34 +282,12 @@ fn a_shared_core_the_machine_lacks_is_refused_at_launch() {
     assert!(!run.exists(), "a run directory was made");
 }
 
-/// Busy loops, one per allowed core, at nice 0, for as long as the value lives.
-struct BusyLoops(Vec<std::process::Child>);
-
-impl BusyLoops {
-    fn start(cores: &[usize]) -> Self {
-        let loops = cores
-            .iter()
-            .map(|c| {
-                Command::new("taskset")
-                    .args(["-c", &c.to_string(), "sh", "-c", "while :; do :; done"])
-                    .stdout(Stdio::null())
-                    .spawn()
-                    .expect("taskset (util-linux)")
-            })
-            .collect();
-        // Long enough for the supervisor's look at the cores to see them.
-        std::thread::sleep(std::time::Duration::from_millis(300));
-        Self(loops)
-    }
-}
-
-impl Drop for BusyLoops {
-    fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
+/// Busy loops, one per allowed core, at nice 0, for as long as the value lives: the bench's
+/// own (`bench --load`), given the time for the supervisor's look at the cores to see them.
+fn busy_loops(cores: &[usize]) -> BusyLoad {
+    let load = BusyLoad::start(cores.len(), cores).expect("busy loops");
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    load
 }
 
 /// Beside a busy loop on every allowed core, auto asks for SCHED_FIFO in real time at 10 kHz
@@ -321,7 +300,7 @@ fn beside_busy_loops_auto_asks_for_sched_fifo_and_the_session_ends() {
     let dir = scratch_dir("placement-busy");
     let allowed = shared_types::os::allowed_cores();
     let permitted = shared_types::os::sched_fifo_permitted(80);
-    let _busy = BusyLoops::start(&allowed);
+    let _busy = busy_loops(&allowed);
     for (name, args) in [
         ("rt10k", ["--mode", "realtime", "--rate-hz", "10000"]),
         ("lockstep", ["--mode", "lockstep", "--rate-hz", "10000"]),
