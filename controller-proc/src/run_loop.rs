@@ -401,8 +401,9 @@ impl Server<'_> {
         if opts.handoff == Handoff::Clocked {
             // Nobody notifies: sleep until half the spin budget before the next sample is
             // due, then poll, yielding the core to the plant (both at SCHED_FIFO); for at
-            // most a period, after which (the plant late, stalled or gone) look in steps, as
-            // a FIFO task that never sleeps is throttled by the kernel.
+            // most a period, after which (the plant late, stalled or gone) look in steps
+            // that leave the core to the plant (`BLOCKING_SLEEP_NS`), as a FIFO task that
+            // never sleeps is throttled by the kernel.
             if let Some(due) = clock.next_due_ns(opts.period_ns) {
                 let wake = due.saturating_sub(opts.spin_budget_ns / 2);
                 if now < wake {
@@ -414,7 +415,8 @@ impl Server<'_> {
                     return Ok(false);
                 }
             }
-            sleep_until_ns(now + (opts.period_ns / FLOOD_STEPS_PER_PERIOD).max(1));
+            let step = (opts.period_ns / FLOOD_STEPS_PER_PERIOD).max(1);
+            shared_types::os::yield_then_sleep(now, step, u64::MAX);
             return Ok(false);
         }
         if opts.handoff == Handoff::Yielded {

@@ -925,10 +925,11 @@ impl<'a> Cycles<'a> {
                 // others notify meanwhile (a handshake, a flood) piles up nowhere.
                 // At SCHED_FIFO a yield lets only FIFO tasks run, and a FIFO task that never
                 // sleeps is throttled by the kernel: past half the deadline with a command
-                // missing (its controller stalled, late or gone), the plant looks in steps.
+                // missing (its controller stalled, late or gone), the plant looks in steps
+                // that leave the core to its controllers (`BLOCKING_SLEEP_NS`).
                 (Handoff::Clocked, _) if now - cycle.published_ns > self.pacing.deadline_ns / 2 => {
                     let step = (self.pacing.deadline_ns / FLOOD_STEPS_PER_DEADLINE).max(1);
-                    sleep_until_ns(wake_by.min(now + step));
+                    shared_types::os::yield_then_sleep(now, step, wake_by);
                 }
                 (Handoff::SamplesNotified | Handoff::Yielded | Handoff::Clocked, _) => {
                     std::thread::yield_now()

@@ -27,6 +27,24 @@ pub fn realtime_ns() -> u64 {
     clock_ns(libc::CLOCK_REALTIME)
 }
 
+/// The shortest sleep (ns) that leaves the core to another task at the same SCHED_FIFO
+/// priority. A shorter one ends before the sleeper leaves the core, so the sleeper keeps it:
+/// on this VM a FIFO thread sleeping 6 or 10 us in a loop held a same-priority thread that
+/// was waiting for the core off it for up to 108 and 17 ms, one sleeping 15 or 25 us for at
+/// most 0.36 ms. At 10 kHz a plant and its controllers that polled in steps of a
+/// sixteenth of the period (6 us) starved each other for 20-160 ms beside other work.
+pub const BLOCKING_SLEEP_NS: u64 = 25_000;
+
+/// Gives the core to the next runnable task of this one's priority, then sleeps for `step_ns`
+/// but at least [`BLOCKING_SLEEP_NS`] from `now_ns`, and never past `limit_ns`: how a
+/// SCHED_FIFO process that shares its core with the peer it waits for polls, since a yield
+/// alone never lets the core idle (and the kernel's fair server then takes it back from
+/// every FIFO task for tens of ms), and a short sleep alone keeps the core from the peer.
+pub fn yield_then_sleep(now_ns: u64, step_ns: u64, limit_ns: u64) {
+    std::thread::yield_now();
+    sleep_until_ns(limit_ns.min(now_ns + step_ns.max(BLOCKING_SLEEP_NS)));
+}
+
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute, so periods do not drift).
 #[inline]
 pub fn sleep_until_ns(deadline_ns: u64) {

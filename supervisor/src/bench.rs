@@ -479,6 +479,11 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     row.timer_miss_rate = (before.deadline_misses + after.deadline_misses) as f64
                         / (before.cycles + after.cycles).max(1) as f64;
                     let s = &o.summary;
+                    // What the session got, which its own look at the cores chose.
+                    if let Some(p) = &s.placement {
+                        row.pacing = p.pacing;
+                        row.sched_fifo = p.sched_fifo;
+                    }
                     let wall = s.wall_s.max(1e-9);
                     row.cycles = s.cycles_run;
                     row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;

@@ -85,15 +85,26 @@ pub struct CoreClaim {
     _file: Option<File>,
 }
 
-/// What auto chooses on a quiet machine where no other session holds a core, without claiming
-/// one (the bench measures each choice's bare timer before its session runs).
+/// What auto chooses here now, where no other session holds a core, without claiming one
+/// (the bench measures each choice's bare timer before its session runs): with the same look
+/// at the cores as a session's start ([`busy_share`]), so a bench beside other work times
+/// what its sessions will get there.
 pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
     let allowed = shared_types::os::allowed_cores();
     let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
-    choose(cfg, &allowed, fifo, None, |_| {
+    choose(cfg, &allowed, fifo, busy_share(cfg, &allowed), |_| {
         Some(CoreClaim { _file: None })
     })
     .0
+}
+
+/// The share of the `allowed` cores' time other work takes before session `cfg` starts
+/// ([`BUSY_SHARE`]): looked at only where auto chooses the policy, so a session that names
+/// its policy or placement does not wait for the look.
+pub fn busy_share(cfg: &SessionConfig, allowed: &[usize]) -> Option<f64> {
+    (cfg.realtime.rt.is_none() && cfg.realtime.cores == CorePlacement::Auto)
+        .then(|| shared_types::os::cpu_busy_share(allowed, BUSY_PROBE, STACK))
+        .flatten()
 }
 
 /// The per-core claims' folder, checked: one lock file per core, held (flock) by the

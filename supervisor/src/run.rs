@@ -427,13 +427,7 @@ pub fn run_session_replaying(
         }
     }
     let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
-    // Whether other work keeps the allowed cores busy: only auto's choice of SCHED_FIFO
-    // asks, so a session that names its policy does not wait for the look.
-    let busy = (cfg.realtime.rt.is_none() && cfg.realtime.cores == CorePlacement::Auto)
-        .then(|| {
-            shared_types::os::cpu_busy_share(&allowed, placement::BUSY_PROBE, placement::STACK)
-        })
-        .flatten();
+    let busy = placement::busy_share(&cfg, &allowed);
     let (placement, _claim) = placement::choose(&cfg, &allowed, fifo, busy, placement::claim);
     placement::apply(&placement, &mut cfg);
     let placement = placement::Placement {
