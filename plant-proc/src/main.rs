@@ -313,7 +313,13 @@ fn run_plant(
     let trace = std::fs::create_dir_all(out)
         .map_err(WriteError::at(out))
         .and_then(|_| {
-            TraceWriter::start(&session, &out.join(TRACE_FILE), cfg.realtime.core(false))
+            let yields = !cfg.link.remote_joints.is_empty();
+            TraceWriter::start(
+                &session,
+                &out.join(TRACE_FILE),
+                cfg.realtime.core(false),
+                yields,
+            )
         });
     let trace = match trace {
         Ok(t) => t,

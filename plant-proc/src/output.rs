@@ -124,11 +124,14 @@ pub struct TraceWriter {
 
 impl TraceWriter {
     /// Creates `path` with the header and starts the thread; `core` is the loop's, which
-    /// the thread keeps off (it runs at the lowest priority).
+    /// the thread keeps off (it runs at the lowest priority). With `yields`, a session with
+    /// remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to the link's
+    /// threads.
     pub fn start(
         session: &PlantSession,
         path: &Path,
         core: Option<usize>,
+        yields: bool,
     ) -> Result<Self, WriteError> {
         let err = WriteError::at(path);
         let file = std::fs::File::create(path).map_err(&err)?;
@@ -155,7 +158,7 @@ impl TraceWriter {
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
                     let _ = ready_tx.send(());
-                    append_rows(&mut csv, &mut reader, &nominal, &stop)
+                    append_rows(&mut csv, &mut reader, &nominal, &stop, yields)
                         .map_err(WriteError::at(&path))
                 })
                 .map_err(&err)?
@@ -178,7 +181,10 @@ impl TraceWriter {
     }
 }
 
-/// Rows the writer formats between two yields of its core (about 50 us of work).
+/// Rows the writer formats between two yields of its core (about 50 us of work), where it
+/// yields. Beside a busy loop every yield hands the core to the loop for its whole slice:
+/// a writer that yielded every 8 rows got 3 % of its core and wrote a 5 s session's trace
+/// 4.7 s after the session ended, so it yields only for a link's threads.
 const YIELD_EVERY_ROWS: usize = 8;
 /// Bytes of rows the writer collects before it writes them out.
 const TRACE_CHUNK_BYTES: usize = 64 * 1024;
@@ -228,6 +234,7 @@ fn append_rows(
     reader: &mut TraceReader,
     nominal: &NominalModel,
     stop: &AtomicBool,
+    yields: bool,
 ) -> std::io::Result<usize> {
     let mut written = 0;
     loop {
@@ -237,7 +244,7 @@ fn append_rows(
         written += reader.take(|r| {
             csv.serialize(trace_record(nominal, r))?;
             i += 1;
-            if i % YIELD_EVERY_ROWS == 0 {
+            if yields && i % YIELD_EVERY_ROWS == 0 {
                 // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
                 // EEVDF picks even an idle-policy thread while a woken one has no lag left:
                 // a whole pass (100 rows at 1 kHz, 1 ms of formatting) then kept a remote

@@ -124,6 +124,10 @@ pub struct RealtimeRow {
     /// before any IPC: what the machine cost, where the rest is what the stack did.
     #[serde(default)]
     pub plant_late_rate: f64,
+    /// Wall time over the simulated time of the cycles run (1 when the session kept its
+    /// rate; `Summary::pace`).
+    #[serde(default)]
+    pub stretch: f64,
     /// The bare timer loop's miss rate at the same rate, pacing and core, run for half the
     /// session's duration just before it and half just after, pooled.
     pub timer_miss_rate: f64,
@@ -454,6 +458,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     cycles: 0,
                     miss_rate: 0.0,
                     plant_late_rate: 0.0,
+                    stretch: 0.0,
                     timer_miss_rate: 0.0,
                     loaded_timer_miss_rate: loaded.unwrap_or(0.0),
                     miss_ratio_to_timer: 0.0,
@@ -488,6 +493,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     row.cycles = s.cycles_run;
                     row.miss_rate = s.deadline_misses as f64 / s.cycles_run.max(1) as f64;
                     row.plant_late_rate = s.plant_late_cycles as f64 / s.cycles_run.max(1) as f64;
+                    row.stretch = s.pace.map_or(0.0, |p| p.stretch);
                     row.miss_ratio_to_timer = ratio(row.miss_rate, row.timer_miss_rate);
                     row.miss_ratio_to_loaded_timer =
                         ratio(row.miss_rate, row.loaded_timer_miss_rate);
@@ -921,7 +927,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
         ]);
     }
     let _ = write!(o, "{}", t.markdown());
-    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, run just before the session and just after it, for half its duration each, and pooled (the machine's episodes of late wake-ups come and go within seconds here, so a timer measured further away can miss the session's, or catch one of its own); where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same for the whole duration, once per round, with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them). In-process: the closed loop in one thread, paced, pinned and scheduled as the timer is, for half the duration, once per round: the plant's sample, every joint's update and the integration in each period, with no IPC; ratio = stack / in-process. Where the in-process loop misses as often as the stack, the period's work (not the separate processes) is what exposes the loop to the machine's stalls.\n");
+    let _ = writeln!(o, "\n## Real time\n\nMiss rate: cycles in which a command missed its deadline (90 % of the period). Plant late: the part of them the plant itself began late, stalled before it sent the sample (the machine's share; the rest is the stack's). Stretch: the session's wall time over the simulated time of its cycles (1.000 when it kept its rate). Timer: a bare loop with the plant's period, deadline, pacing, core and schedule (after a stall of the watchdog's periods it slips, as the plant's does, instead of counting each lost period), no work, no IPC, run just before the session and just after it, for half its duration each, and pooled (the machine's episodes of late wake-ups come and go within seconds here, so a timer measured further away can miss the session's, or catch one of its own); where the processes poll and yield (handoff yielded), whose core never idles, the timer spins instead of pacing by hybrid on an idle core; ratio = stack / timer. Loaded timer: the same for the whole duration, once per round, with one busy thread beside it, off the timer's core when that is pinned (the CPU demand of a spinning controller, or of other work on the machine; with both vCPUs busy the host preempts them). In-process: the closed loop in one thread, paced, pinned and scheduled as the timer is, for half the duration, once per round: the plant's sample, every joint's update and the integration in each period, with no IPC; ratio = stack / in-process. Where the in-process loop misses as often as the stack, the period's work (not the separate processes) is what exposes the loop to the machine's stalls.\n");
     let mut t = Table::new(
         [
             "round",
@@ -932,6 +938,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             "pacing",
             "miss rate",
             "plant late",
+            "stretch",
             "timer (misses before / after)",
             "ratio",
             "loaded timer",
@@ -961,6 +968,7 @@ pub fn render_markdown(r: &BenchReport) -> String {
             pacing_cell(x.pacing, x.sched_fifo),
             pct(x.miss_rate),
             pct(x.plant_late_rate),
+            format!("{:.3}", x.stretch),
             timer_cell(r, x),
             format!("{:.2}", x.miss_ratio_to_timer),
             pct(x.loaded_timer_miss_rate),
