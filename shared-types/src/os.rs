@@ -369,15 +369,51 @@ pub fn setup_realtime(core: Option<usize>, cfg: &crate::config::RealtimeConfig) 
             Ok(()) => g.sched_fifo = true,
             Err(e) => g.refused.push(format!("SCHED_FIFO {priority}: {e}")),
         }
-        // SAFETY: mlockall takes flags only.
-        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
-            g.memory_locked = true;
-        } else {
-            g.refused
-                .push(format!("mlockall: {}", std::io::Error::last_os_error()));
+        match memory_lock_limit() {
+            Some(limit) => g.refused.push(format!(
+                "mlockall: this process may lock only {} KiB (RLIMIT_MEMLOCK, no CAP_IPC_LOCK), and with every future mapping locked an allocation or a stack growing past that would fail",
+                limit / 1024
+            )),
+            // SAFETY: mlockall takes flags only.
+            None if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 => {
+                g.memory_locked = true;
+            }
+            None => g
+                .refused
+                .push(format!("mlockall: {}", std::io::Error::last_os_error())),
         }
     }
     g
+}
+
+/// The bytes this process may lock, where that is bounded: RLIMIT_MEMLOCK without
+/// CAP_IPC_LOCK. `mlockall(MCL_FUTURE)` under such a limit succeeds while the process is
+/// small, and then its later mappings fail: an unprivileged `--rt` plant (8 MiB) died of
+/// SIGSEGV when its stack could not grow. `None` where locking all memory is permitted.
+pub fn memory_lock_limit() -> Option<u64> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes the struct we own.
+    let limited = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) } == 0
+        && lim.rlim_cur != libc::RLIM_INFINITY;
+    (limited && !has_effective_capability(CAP_IPC_LOCK)).then_some(lim.rlim_cur)
+}
+
+/// CAP_IPC_LOCK's bit in the capability sets.
+const CAP_IPC_LOCK: u32 = 14;
+
+/// Whether the process holds capability `bit` in its effective set (`/proc/self/status`).
+fn has_effective_capability(bit: u32) -> bool {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("CapEff:"))
+                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+        })
+        .is_some_and(|caps| caps & (1 << bit) != 0)
 }
 
 /// Whether this process may run at SCHED_FIFO `priority` (capability, RLIMIT_RTPRIO, or the

@@ -436,24 +436,25 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
             let base = realtime_config(rate, plan);
             for cfg in combinations(&base, &plan.cores) {
                 let skipped = skip_reason(&cfg);
+                // What the session will get here; its baselines run so.
+                let chosen = placed(&cfg);
                 // The bare timer loop beside a busy thread, once per round, rate, pacing and
                 // placement.
                 let (loaded, work) = match skipped {
                     Some(_) => (None, None),
                     None => (
-                        Some(loaded_timer_for(&mut timer, &cfg, &plan.dir, round)?),
-                        Some(in_process_for(&mut in_process, &cfg, round, stop)?),
+                        Some(loaded_timer_for(&mut timer, &chosen, &plan.dir, round)?),
+                        Some(in_process_for(&mut in_process, &chosen, round, stop)?),
                     ),
                 };
-                let chosen = resolved(&cfg).realtime;
                 let mut row = RealtimeRow {
                     round,
                     rate_hz: rate,
                     topology: cfg.topology,
                     wait: cfg.realtime.wait,
                     cores: cfg.realtime.cores,
-                    pacing: chosen.pacing(),
-                    sched_fifo: chosen.sched_fifo(),
+                    pacing: chosen.realtime.pacing(),
+                    sched_fifo: chosen.realtime.sched_fifo(),
                     skipped,
                     cycles: 0,
                     miss_rate: 0.0,
@@ -476,7 +477,7 @@ pub fn run_bench(plan: &BenchPlan, stop: &AtomicBool) -> Result<BenchReport, Run
                     let name = format!("rt_{}hz_{}_round{round}", rate as u64, label(&cfg));
                     // Baseline 2: the bare timer loop just before and just after the session.
                     let mut bracket =
-                        |side| bracketing_timer(&mut timer, &cfg, &plan.dir, round, &name, side);
+                        |side| bracketing_timer(&mut timer, &chosen, &plan.dir, round, &name, side);
                     let before = bracket(Side::Before)?;
                     shared_types::errln!("bench: {name} ...");
                     let o = run_session(&cfg, Some(plan.dir.join(&name)), false, stop)?;
@@ -651,12 +652,23 @@ fn timer_config(cfg: &SessionConfig) -> SessionConfig {
     cfg
 }
 
-/// `cfg` with its placement resolved as the supervisor resolves it on this machine (`auto`
-/// chosen, `shared` given its core); the session itself is run unresolved, so its report
-/// says what it chose.
+/// `cfg` with its placement resolved as the supervisor resolves it on this machine when it is
+/// quiet (`auto` chosen, `shared` given its core); the session itself is run unresolved, so
+/// its report says what it chose. A resolved session resolves to itself.
 fn resolved(cfg: &SessionConfig) -> SessionConfig {
+    resolved_with(cfg, None)
+}
+
+/// `cfg` resolved as a session started now would be, with the same look at the cores
+/// (`placement::busy_share`): beside other work its baselines then run as its session will.
+fn placed(cfg: &SessionConfig) -> SessionConfig {
+    let allowed = shared_types::os::allowed_cores();
+    resolved_with(cfg, crate::placement::busy_share(cfg, &allowed))
+}
+
+fn resolved_with(cfg: &SessionConfig, busy: Option<f64>) -> SessionConfig {
     let mut cfg = cfg.clone();
-    let p = crate::placement::resolve_unclaimed(&cfg);
+    let p = crate::placement::resolve_unclaimed(&cfg, busy);
     crate::placement::apply(&p, &mut cfg);
     cfg
 }

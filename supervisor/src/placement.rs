@@ -85,14 +85,13 @@ pub struct CoreClaim {
     _file: Option<File>,
 }
 
-/// What auto chooses here now, where no other session holds a core, without claiming one
-/// (the bench measures each choice's bare timer before its session runs): with the same look
-/// at the cores as a session's start ([`busy_share`]), so a bench beside other work times
-/// what its sessions will get there.
-pub fn resolve_unclaimed(cfg: &SessionConfig) -> Placement {
+/// What auto chooses here where no other session holds a core and other work takes `busy`
+/// of the cores ([`busy_share`]; `None`, a quiet machine), without claiming one: the bench
+/// measures each choice's bare timer before its session runs.
+pub fn resolve_unclaimed(cfg: &SessionConfig, busy: Option<f64>) -> Placement {
     let allowed = shared_types::os::allowed_cores();
     let fifo = shared_types::os::sched_fifo_permitted(cfg.realtime.rt_priority);
-    choose(cfg, &allowed, fifo, busy_share(cfg, &allowed), |_| {
+    choose(cfg, &allowed, fifo, busy, |_| {
         Some(CoreClaim { _file: None })
     })
     .0
@@ -240,7 +239,11 @@ pub fn choose(
         )
     });
     let (fifo, fifo_why) = match rt.rt {
-        Some(true) => (true, "; SCHED_FIFO, as the session asks".to_string()),
+        Some(true) if fifo_permitted => (true, "; SCHED_FIFO, as the session asks".to_string()),
+        Some(true) => (
+            true,
+            "; SCHED_FIFO, as the session asks, which is not permitted here (CAP_SYS_NICE or RLIMIT_RTPRIO): the processes will run at SCHED_OTHER, and their grants say what was refused".to_string(),
+        ),
         Some(false) => (false, String::new()),
         None if fifo_helps && fifo_permitted && busy.is_some() => (
             true,

@@ -358,3 +358,96 @@ fn beside_busy_loops_auto_asks_for_sched_fifo_and_the_session_ends() {
         );
     }
 }
+
+/// Without the permissions (another user, by `setpriv`: no CAP_SYS_NICE or CAP_IPC_LOCK, and
+/// root's RLIMIT_RTPRIO and RLIMIT_MEMLOCK, 0 and 8 MiB here) a session beside busy loops still
+/// runs, by auto's choice or asking for SCHED_FIFO (`--rt`), and its report says what it could
+/// not get: the placement line, and each refusal in `granted:`. An `--rt` plant that locked
+/// every future mapping under the 8 MiB limit died of SIGSEGV. Needs root (for `setpriv`).
+#[test]
+fn without_the_permissions_a_session_still_runs_and_says_what_was_refused() {
+    use std::os::unix::fs::PermissionsExt;
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("not root: running as another user needs setpriv as root; left out");
+        return;
+    }
+    let _g = ipc_lock();
+    const OTHER: u32 = 65534;
+    // A folder the other user reaches: the binaries and its run directories.
+    let shared = tempfile::Builder::new()
+        .prefix("nafc-stack-tests-unprivileged-")
+        .tempdir_in("/tmp")
+        .expect("tempdir");
+    std::fs::set_permissions(shared.path(), std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    let bins = shared.path().join("bin");
+    std::fs::create_dir(&bins).expect("mkdir");
+    for exe in ["supervisor", "plant-proc", "controller-proc"] {
+        std::fs::copy(bin(exe), bins.join(exe)).expect("copy binary");
+    }
+    let theirs = shared.path().join("theirs");
+    std::fs::create_dir(&theirs).expect("mkdir");
+    std::os::unix::fs::chown(&theirs, Some(OTHER), Some(OTHER)).expect("chown");
+    let _busy = busy_loops(&shared_types::os::allowed_cores());
+    for (name, extra) in [("auto", None), ("rt", Some("--rt"))] {
+        let out_dir = theirs.join(name);
+        let mut c = Command::new("setpriv");
+        c.args([
+            &format!("--reuid={OTHER}"),
+            &format!("--regid={OTHER}"),
+            "--clear-groups",
+            "--",
+        ])
+        .arg(bins.join("supervisor"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "1",
+        ])
+        .args(extra)
+        .arg("--out")
+        .arg(&out_dir)
+        .env_remove("XDG_RUNTIME_DIR")
+        .current_dir(&theirs)
+        .stdin(Stdio::null());
+        let out = output_within(&mut c, std::time::Duration::from_secs(120));
+        assert_exit(&out, 0);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let s = summary(&out_dir);
+        assert_eq!(s["cycles_run"], 1000, "{name}");
+        let plant = &s["grants"]["plant"];
+        let refused: Vec<&str> = plant["refused"]
+            .as_array()
+            .expect("refused")
+            .iter()
+            .filter_map(Value::as_str)
+            .collect();
+        let reason = s["placement"]["reason"].as_str().unwrap_or_default();
+        if plant["sched_fifo"] == false {
+            assert!(reason.contains("is not permitted here"), "{name}: {reason}");
+            if extra.is_some() {
+                assert!(
+                    refused.iter().any(|r| r.starts_with("SCHED_FIFO")),
+                    "{name}: {refused:?}"
+                );
+            }
+        }
+        if extra.is_some() && plant["memory_locked"] == false {
+            assert!(
+                refused.iter().any(|r| r.starts_with("mlockall")),
+                "{name}: {refused:?}"
+            );
+        }
+        for r in &refused {
+            assert!(
+                stdout.contains(&format!("refused: {r}")),
+                "{name}: {stdout}"
+            );
+        }
+        eprintln!("{name} as another user beside busy loops: refused {refused:?}");
+    }
+}
