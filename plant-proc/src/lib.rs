@@ -7,4 +7,5 @@ pub mod plant;
 pub mod row;
 pub mod run_loop;
 pub mod session;
+pub mod timing_log;
 pub mod trace_rows;

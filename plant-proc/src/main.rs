@@ -8,7 +8,7 @@ use shared_types::config::{CorePlacement, Mode};
 use shared_types::console::print_then;
 use shared_types::files::WriteError;
 use shared_types::os::{setup_realtime, CoreKeeper};
-use shared_types::run_dir::{TimerBaseline, TRACE_FILE};
+use shared_types::run_dir::TimerBaseline;
 use shared_types::SessionConfig;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -316,7 +316,7 @@ fn run_plant(
             let yields = !cfg.link.remote_joints.is_empty();
             TraceWriter::start(
                 &session,
-                &out.join(TRACE_FILE),
+                out,
                 cfg.realtime.core(false),
                 yields,
             )

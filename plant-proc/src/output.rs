@@ -4,6 +4,7 @@
 
 use crate::run_loop::LoopReport;
 use crate::session::{PlantSession, TraceRow};
+use crate::timing_log::TimedCycle;
 use crate::trace_rows::TraceReader;
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
@@ -12,6 +13,7 @@ use shared_types::run_dir::{
     JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TIMING_FILE, TRACE_FILE,
     WAKE_JITTER_HIST,
 };
+use shared_types::timing::TimingCsv;
 use shared_types::trace::{self, TraceJoint, TraceRecord};
 use shared_types::NominalModel;
 use shared_types::JOINTS;
@@ -123,16 +125,25 @@ pub struct TraceWriter {
 }
 
 impl TraceWriter {
-    /// Creates `path` with the header and starts the thread; `core` is the loop's, which
-    /// the thread keeps off (it runs at the lowest priority). With `yields`, a session with
-    /// remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to the link's
-    /// threads.
+    /// Creates `TRACE_FILE` and `TIMING_FILE` in `dir` with their headers and starts the
+    /// thread that writes the session's rows and timing faults to them; `core` is the
+    /// loop's, which the thread keeps off (it runs at the lowest priority). With `yields`, a
+    /// session with remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to
+    /// the link's threads.
     pub fn start(
         session: &PlantSession,
-        path: &Path,
+        dir: &Path,
         core: Option<usize>,
         yields: bool,
     ) -> Result<Self, WriteError> {
+        let timing_path = dir.join(TIMING_FILE);
+        let mut timing = std::fs::File::create(&timing_path)
+            .map_err(csv::Error::from)
+            .and_then(TimingCsv::new)
+            .and_then(|mut t| t.flush().map(|_| t))
+            .map_err(|e| WriteError::at(&timing_path)(e.into()))?;
+        let mut faults = session.timing_reader();
+        let path = &dir.join(TRACE_FILE);
         let err = WriteError::at(path);
         let file = std::fs::File::create(path).map_err(&err)?;
         // Everything the writer needs is allocated here, before the loop's allocations are
@@ -147,7 +158,7 @@ impl TraceWriter {
         let mut reader = session.trace_reader();
         let nominal = session.nominal;
         let stop = Arc::new(AtomicBool::new(false));
-        let path = path.to_path_buf();
+        let dir = dir.to_path_buf();
         // The thread says when it is set up, so that whatever its start allocates is done
         // before the loop's allocations are counted.
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
@@ -158,8 +169,12 @@ impl TraceWriter {
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
                     let _ = ready_tx.send(());
-                    append_rows(&mut csv, &mut reader, &nominal, &stop, yields)
-                        .map_err(WriteError::at(&path))
+                    let mut out = Sinks {
+                        csv: &mut csv,
+                        timing: &mut timing,
+                    };
+                    append_rows(&mut out, &mut reader, &mut faults, &nominal, &stop, yields)
+                        .map_err(|(file, e)| WriteError::at(&dir.join(file))(e))
                 })
                 .map_err(&err)?
         };
@@ -229,39 +244,62 @@ impl std::io::Write for WholeRows {
     }
 }
 
+/// Where the writer thread writes: the trace and the timing faults.
+struct Sinks<'a> {
+    csv: &'a mut csv::Writer<WholeRows>,
+    timing: &'a mut TimingCsv<std::fs::File>,
+}
+
+/// Writes rows and timing faults as the loop publishes them, until `stop` and both rings are
+/// empty; the rows written, or the file that failed and why.
 fn append_rows(
-    csv: &mut csv::Writer<WholeRows>,
+    out: &mut Sinks,
     reader: &mut TraceReader,
+    faults: &mut TraceReader<TimedCycle>,
     nominal: &NominalModel,
     stop: &AtomicBool,
     yields: bool,
-) -> std::io::Result<usize> {
+) -> Result<usize, (&'static str, std::io::Error)> {
+    let trace_err = |e: std::io::Error| (TRACE_FILE, e);
+    let timing_err = |e: csv::Error| (TIMING_FILE, std::io::Error::from(e));
     let mut written = 0;
     loop {
         // Read the stop flag before the rows: once it is set, every row is published.
         let last = stop.load(Ordering::Acquire);
         let mut i = 0;
-        written += reader.take(|r| {
-            csv.serialize(trace_record(nominal, r))?;
-            i += 1;
-            if yields && i % YIELD_EVERY_ROWS == 0 {
-                // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
-                // EEVDF picks even an idle-policy thread while a woken one has no lag left:
-                // a whole pass (100 rows at 1 kHz, 1 ms of formatting) then kept a remote
-                // joint's link threads waiting for 1 ms, one missed deadline per pass. Short
-                // bursts that yield let them in within tens of microseconds.
-                std::thread::yield_now();
-            }
-            Ok::<(), std::io::Error>(())
-        })?;
-        csv.flush()?;
+        let csv = &mut *out.csv;
+        written += reader
+            .take(|r| {
+                csv.serialize(trace_record(nominal, r))?;
+                i += 1;
+                if yields && i % YIELD_EVERY_ROWS == 0 {
+                    // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
+                    // EEVDF picks even an idle-policy thread while a woken one has no lag left:
+                    // a whole pass (100 rows at 1 kHz, 1 ms of formatting) then kept a remote
+                    // joint's link threads waiting for 1 ms, one missed deadline per pass. Short
+                    // bursts that yield let them in within tens of microseconds.
+                    std::thread::yield_now();
+                }
+                Ok::<(), std::io::Error>(())
+            })
+            .map_err(trace_err)?;
+        csv.flush().map_err(trace_err)?;
+        let timing = &mut *out.timing;
+        faults
+            .take(|f| timing.write(f.cycle, f.timing))
+            .map_err(timing_err)?;
+        timing.flush().map_err(timing_err)?;
         if last {
-            // The writer flushed its sink above; the rows reach the disk here.
-            csv.get_ref().file.sync_data()?;
+            // The writer flushed its sinks above; the rows reach the disk here.
+            csv.get_ref().file.sync_data().map_err(trace_err)?;
+            timing
+                .get_ref()
+                .sync_data()
+                .map_err(|e| (TIMING_FILE, e))?;
             return Ok(written);
         }
         // A ring more than half full is taken again at once: the loop may be waiting on it.
-        if !reader.filling() {
+        if !reader.filling() && !faults.filling() {
             std::thread::sleep(TRACE_FLUSH_PERIOD);
         }
     }
@@ -283,10 +321,6 @@ pub fn write_run(
         &dir.join(WAKE_JITTER_HIST),
         latency::serialize(wake_lateness),
     )?;
-    if let Some(r) = report {
-        let ran = (r.cycles_run as usize).min(r.timing.len());
-        shared_types::timing::write_timing(&dir.join(TIMING_FILE), &r.timing[..ran])?;
-    }
     files::write_json(&dir.join(PLANT_RESULT_FILE), result)
 }
 

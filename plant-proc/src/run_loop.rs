@@ -124,8 +124,6 @@ pub struct LoopReport {
     /// Samples loaned from iceoryx2 during the cycles: iceoryx2 0.10 allocates one small `Rc`
     /// per loan, so a loop that allocates nothing itself shows as many allocations as loans.
     pub iceoryx2_loans: u64,
-    /// Per cycle: who computed it, what was held, whether the plant was late (preallocated).
-    pub timing: Vec<CycleTiming>,
 }
 
 /// Most events a run records; the list is allocated before the first cycle.
@@ -577,7 +575,6 @@ pub fn run(
         iceoryx2_loans: 0,
         cycle0_ns: 0,
         first_exchange_ns: 0,
-        timing: vec![CycleTiming::EMPTY; session.cycles() as usize],
     };
     let connected = ports.connect_all().map_err(PlantLoopError::from);
     let wall_start = monotonic_ns();
@@ -588,6 +585,7 @@ pub fn run(
         cycles.replay = replay;
         cycles.run()
     });
+    session.timing_mut().finish(report.cycles_run);
     report.wall_s = (monotonic_ns() - wall_start) as f64 * 1e-9;
     report.loop_allocations = allocations() - allocations_before;
     report.iceoryx2_loans = ports.loans.get() - loans_before;
@@ -727,6 +725,12 @@ impl<'a> Cycles<'a> {
         }
     }
 
+    /// Cycle `k`'s timing while it is open to changes (`TimingLog`).
+    #[inline]
+    fn timing(&mut self, k: u64) -> Option<&mut CycleTiming> {
+        self.session.timing_mut().at(k)
+    }
+
     fn run(&mut self) -> Result<(), PlantLoopError> {
         while !self.session.is_done() {
             if self.stop.load(Ordering::Relaxed) {
@@ -734,6 +738,7 @@ impl<'a> Cycles<'a> {
                 break;
             }
             let k = self.session.cycle();
+            self.session.timing_mut().begin(k);
             let mut period_start = self.start_ns + k * self.pacing.period_ns;
             if self.realtime {
                 period_start = self.start_period(k, period_start);
@@ -799,7 +804,9 @@ impl<'a> Cycles<'a> {
                 // The recording held these joints: their commands came after the deadline.
                 self.mark_misses(&mut cycle.command, ALL & !held, true, &cycle.sample);
             }
-            self.report.timing[k as usize].set_held(&cycle.command.held);
+            if let Some(t) = self.timing(k) {
+                t.set_held(&cycle.command.held);
+            }
             self.report.last_round_trip_ns = if cycle.got == ALL {
                 let rtt = cycle.last_received_ns - cycle.published_ns;
                 if !first_exchange {
@@ -861,9 +868,10 @@ impl<'a> Cycles<'a> {
         // controller's watchdog moves for it.
         self.mark_misses(&mut command, 0, false, sample);
         self.report.skipped_samples += 1;
-        let timing = &mut self.report.timing[sample.cycle as usize];
-        timing.set_plant_late();
-        timing.set_held(&command.held);
+        if let Some(t) = self.timing(sample.cycle) {
+            t.set_plant_late();
+            t.set_held(&command.held);
+        }
         self.session.advance(&command)?;
         self.report.cycles_run += 1;
         Ok(())
@@ -974,7 +982,9 @@ impl<'a> Cycles<'a> {
                 {
                     // A replay: computed as in the recording, and late as there.
                     cycle.got |= 1 << joint;
-                    self.report.timing[cycle.k as usize].set_computed(joint);
+                    if let Some(t) = self.timing(cycle.k) {
+                        t.set_computed(joint);
+                    }
                     self.report.late_commands += 1;
                 }
                 Verdict::Accept {
@@ -988,7 +998,7 @@ impl<'a> Cycles<'a> {
                 Verdict::Late => {
                     let joint = msg.joint as usize;
                     if self.responder.bound(joint, from) {
-                        if let Some(t) = self.report.timing.get_mut(msg.cycle as usize) {
+                        if let Some(t) = self.timing(msg.cycle) {
                             t.set_computed(joint);
                         }
                     }
@@ -1011,7 +1021,9 @@ impl<'a> Cycles<'a> {
         clamped: bool,
     ) {
         cycle.got |= 1 << joint;
-        self.report.timing[cycle.k as usize].set_computed(joint);
+        if let Some(t) = self.timing(cycle.k) {
+            t.set_computed(joint);
+        }
         let now = monotonic_ns();
         let link = self.responder.joints[joint];
         if link.pid != msg.pid {
@@ -1059,7 +1071,9 @@ impl<'a> Cycles<'a> {
             Bind::New(j) => {
                 if rejoin {
                     cycle.rebind &= !(1 << j);
-                    self.report.timing[cycle.k as usize].set_rejoined(j);
+                    if let Some(t) = self.timing(cycle.k) {
+                        t.set_rejoined(j);
+                    }
                 }
                 j
             }

@@ -5,6 +5,7 @@
 use crate::faults::{payload_from_config, DisturbanceSchedule, PayloadChange, SensorNoise};
 use crate::plant::{split, Plant, State};
 pub use crate::row::{AppliedCommand, Sample, TraceRow};
+use crate::timing_log::{TimedCycle, TimingLog, TIMING_RING_FAULTS, TIMING_WINDOW_CYCLES};
 use crate::trace_rows::{TraceReader, TraceRows, WhenFull};
 use nalgebra::Vector3;
 use shared_types::config::Mode;
@@ -82,6 +83,8 @@ pub struct PlantSession {
     sampled: [SampleStats; JOINTS],
     last_command: AppliedCommand,
     trace: TraceRows,
+    /// The loop's timing faults on their way to `timing.csv`.
+    timing: TimingLog,
     /// Playback: the recorded states t_0..t_N the session steps through instead of
     /// integrating (a controllers-only replay feeds the controllers a recorded run's samples).
     playback: Option<Vec<State>>,
@@ -90,7 +93,12 @@ pub struct PlantSession {
 impl PlantSession {
     /// A session at rest at q0, with its whole trace (N + 1 rows) kept in memory.
     pub fn new(cfg: &SessionConfig) -> Self {
-        Self::with_trace(cfg, TraceRows::with_capacity(cfg.cycles() as usize + 1))
+        let timing = TimingLog::new(1, 1, WhenFull::Drop);
+        Self::with_trace(
+            cfg,
+            TraceRows::with_capacity(cfg.cycles() as usize + 1),
+            timing,
+        )
     }
 
     /// A session whose trace passes through a ring of at most `slots` rows to a writer
@@ -103,10 +111,12 @@ impl PlantSession {
             Mode::Realtime => WhenFull::Drop,
         };
         let slots = slots.min(cfg.cycles() as usize + 1);
-        Self::with_trace(cfg, TraceRows::ring(slots, when_full))
+        let window = TIMING_WINDOW_CYCLES.min(cfg.cycles() as usize + 1);
+        let timing = TimingLog::new(window, TIMING_RING_FAULTS, when_full);
+        Self::with_trace(cfg, TraceRows::ring(slots, when_full), timing)
     }
 
-    fn with_trace(cfg: &SessionConfig, trace: TraceRows) -> Self {
+    fn with_trace(cfg: &SessionConfig, trace: TraceRows, timing: TimingLog) -> Self {
         let cycles = cfg.cycles();
         let plant = Plant::from_config(cfg);
         // Every slot of the trace was touched as it was made: a first touch in the loop is a
@@ -131,6 +141,7 @@ impl PlantSession {
             sampled: [SampleStats::default(); JOINTS],
             last_command: AppliedCommand::default(),
             trace,
+            timing,
             playback: None,
         }
     }
@@ -306,6 +317,22 @@ impl PlantSession {
     /// The trace as another thread may read it while the session runs.
     pub fn trace_reader(&self) -> TraceReader {
         self.trace.reader()
+    }
+
+    /// The loop's record of each cycle's timing faults ([`TimingLog`]).
+    pub fn timing_mut(&mut self) -> &mut TimingLog {
+        &mut self.timing
+    }
+
+    /// The closed cycles' timing faults as another thread may read them.
+    pub fn timing_reader(&self) -> TraceReader<TimedCycle> {
+        self.timing.reader()
+    }
+
+    /// Timing faults a real-time ring dropped because the writer had not taken the older
+    /// ones.
+    pub fn timing_faults_dropped(&self) -> u64 {
+        self.timing.dropped()
     }
 
     /// Per-joint figures over what has run.

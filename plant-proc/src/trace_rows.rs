@@ -12,8 +12,8 @@ use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 
-struct Shared {
-    slots: Box<[UnsafeCell<TraceRow>]>,
+struct Shared<T> {
+    slots: Box<[UnsafeCell<T>]>,
     /// Rows published so far; row n sits in slot n % slots.len().
     len: AtomicUsize,
     /// Rows the reader has taken: their slots may be written again.
@@ -28,9 +28,9 @@ struct Shared {
 // that the reader may be reading; it then publishes the row with a Release store. The one
 // reader (`TraceReader`, not Clone) reads only rows below an Acquire load of `len` and at or
 // above `taken`, and moves `taken` past them with a Release store once it has read them.
-unsafe impl Sync for Shared {}
-// SAFETY: TraceRow is plain data; see Sync.
-unsafe impl Send for Shared {}
+unsafe impl<T: Send> Sync for Shared<T> {}
+// SAFETY: the rows are plain data (Copy); see Sync.
+unsafe impl<T: Send> Send for Shared<T> {}
 
 /// What the loop does with a row when the ring is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,20 +41,21 @@ pub enum WhenFull {
     Drop,
 }
 
-/// The trace rows of one session, in preallocated slots: the writer side.
-pub struct TraceRows {
-    shared: Arc<Shared>,
+/// The trace rows of one session, in preallocated slots: the writer side. Any plain record
+/// passes the same way (the plant's timing faults, `T` = a cycle and its timing).
+pub struct TraceRows<T = TraceRow> {
+    shared: Arc<Shared<T>>,
     when_full: WhenFull,
     /// Rows dropped because the ring was full.
     dropped: u64,
 }
 
 /// The reading side, for the thread that writes the rows out.
-pub struct TraceReader {
-    shared: Arc<Shared>,
+pub struct TraceReader<T = TraceRow> {
+    shared: Arc<Shared<T>>,
 }
 
-impl TraceRows {
+impl<T: Copy + Default> TraceRows<T> {
     /// Room for `capacity` rows that are never written over: the whole trace of a session of
     /// at most `capacity` rows stays readable ([`TraceRows::as_slice`]).
     pub fn with_capacity(capacity: usize) -> Self {
@@ -65,7 +66,7 @@ impl TraceRows {
     /// the loop is a page fault, and on a VM the host may take milliseconds to back it.
     pub fn ring(slots: usize, when_full: WhenFull) -> Self {
         let slots = (0..slots.max(1))
-            .map(|_| UnsafeCell::new(TraceRow::default()))
+            .map(|_| UnsafeCell::new(T::default()))
             .collect();
         Self {
             shared: Arc::new(Shared {
@@ -82,7 +83,7 @@ impl TraceRows {
     /// Appends a row and publishes it; false (and the row counted as dropped) when the ring
     /// is full and the loop may not wait, or nobody empties it.
     #[inline]
-    pub fn push(&mut self, row: TraceRow) -> bool {
+    pub fn push(&mut self, row: T) -> bool {
         let shared = &*self.shared;
         let len = shared.len.load(Ordering::Relaxed);
         let slots = shared.slots.len();
@@ -107,13 +108,13 @@ impl TraceRows {
 
     /// Every row recorded so far, while none has been written over (the ring has not
     /// wrapped); `None` after.
-    pub fn as_slice(&self) -> Option<&[TraceRow]> {
+    pub fn as_slice(&self) -> Option<&[T]> {
         let len = self.shared.len.load(Ordering::Acquire);
         let slots = &self.shared.slots;
         (len <= slots.len()).then(|| {
             // SAFETY: UnsafeCell<T> has T's layout, and rows below `len` are not written
             // again while the ring has not wrapped (this writer is the only one).
-            unsafe { std::slice::from_raw_parts(slots.as_ptr().cast::<TraceRow>(), len) }
+            unsafe { std::slice::from_raw_parts(slots.as_ptr().cast::<T>(), len) }
         })
     }
 
@@ -124,7 +125,7 @@ impl TraceRows {
 
     /// The reading side, for the thread that writes the rows out; one per trace. While it
     /// lives, a full lockstep ring waits for it.
-    pub fn reader(&self) -> TraceReader {
+    pub fn reader(&self) -> TraceReader<T> {
         self.shared.reading.store(true, Ordering::Release);
         TraceReader {
             shared: Arc::clone(&self.shared),
@@ -135,13 +136,10 @@ impl TraceRows {
 /// Rows taken between two moves of `taken`, so a waiting loop goes on within a pass.
 const TAKE_BATCH: usize = 256;
 
-impl TraceReader {
+impl<T> TraceReader<T> {
     /// Hands every published row not yet taken to `each`, in order, and frees their slots;
     /// the number of rows taken. It stops at the first error, with that row not taken.
-    pub fn take<E>(
-        &mut self,
-        mut each: impl FnMut(&TraceRow) -> Result<(), E>,
-    ) -> Result<usize, E> {
+    pub fn take<E>(&mut self, mut each: impl FnMut(&T) -> Result<(), E>) -> Result<usize, E> {
         let shared = &*self.shared;
         let len = shared.len.load(Ordering::Acquire);
         let from = shared.taken.load(Ordering::Relaxed);
@@ -169,14 +167,14 @@ impl TraceReader {
     }
 }
 
-impl Drop for TraceReader {
+impl<T> Drop for TraceReader<T> {
     /// Nobody empties the ring any more: a waiting loop stops waiting.
     fn drop(&mut self) {
         self.shared.reading.store(false, Ordering::Release);
     }
 }
 
-impl Clone for TraceRows {
+impl<T: Copy + Default> Clone for TraceRows<T> {
     /// A copy with its own slots, so that each copy keeps a single writer: the rows not yet
     /// written over, and the count of those dropped.
     fn clone(&self) -> Self {
@@ -193,7 +191,7 @@ impl Clone for TraceRows {
     }
 }
 
-impl std::fmt::Debug for TraceRows {
+impl<T> std::fmt::Debug for TraceRows<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TraceRows")
             .field("len", &self.shared.len.load(Ordering::Acquire))

@@ -15,6 +15,13 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CycleTiming(u16);
 
+impl Default for CycleTiming {
+    /// Nothing recorded yet ([`CycleTiming::EMPTY`]).
+    fn default() -> Self {
+        Self::EMPTY
+    }
+}
+
 const HELD_SHIFT: u32 = 3;
 const PLANT_LATE: u16 = 1 << 6;
 const REJOINED_SHIFT: u32 = 7;
@@ -135,19 +142,66 @@ const HEADER: [&str; 1 + FLAGS] = [
 ];
 const _: () = assert!(JOINTS == 3, "the header names three joints");
 
+/// `timing.csv` as it is written, a cycle at a time: the header, then one row of 0/1 flags
+/// per cycle that was not [`CycleTiming::NOMINAL`], in order.
+pub struct TimingCsv<W: std::io::Write> {
+    csv: csv::Writer<W>,
+}
+
+impl<W: std::io::Write> TimingCsv<W> {
+    /// Writes the header to `sink`.
+    pub fn new(sink: W) -> Result<Self, csv::Error> {
+        let mut csv = csv::Writer::from_writer(sink);
+        csv.write_record(HEADER)?;
+        Ok(Self { csv })
+    }
+
+    /// Cycle `k`'s row, unless it was nominal.
+    pub fn write(&mut self, k: u64, t: CycleTiming) -> Result<(), csv::Error> {
+        if t == CycleTiming::NOMINAL {
+            return Ok(());
+        }
+        let mut cycle = [0u8; 20];
+        let flags = t.flags().map(|b| if b { "1" } else { "0" });
+        self.csv
+            .write_record(std::iter::once(decimal(k, &mut cycle)).chain(flags))
+    }
+
+    /// Writes out what it holds.
+    pub fn flush(&mut self) -> Result<(), csv::Error> {
+        Ok(self.csv.flush()?)
+    }
+
+    /// The sink, for a final sync.
+    pub fn get_ref(&self) -> &W {
+        self.csv.get_ref()
+    }
+}
+
+/// `k` in decimal, in `buf` (no allocation: the plant's writer thread runs beside the loop,
+/// whose allocations are counted).
+fn decimal(mut k: u64, buf: &mut [u8; 20]) -> &str {
+    let mut i = buf.len();
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (k % 10) as u8;
+        k /= 10;
+        if k == 0 {
+            break;
+        }
+    }
+    // The bytes are ASCII digits.
+    std::str::from_utf8(&buf[i..]).unwrap_or("0")
+}
+
 /// Writes the cycles that were not [`CycleTiming::NOMINAL`] to `path` (a CSV of 0/1 flags).
 pub fn write_timing(path: &Path, timing: &[CycleTiming]) -> Result<(), crate::files::WriteError> {
     let write = || -> Result<(), csv::Error> {
-        let mut w = csv::Writer::from_path(path)?;
-        w.write_record(HEADER)?;
+        let mut w = TimingCsv::new(std::fs::File::create(path)?)?;
         for (k, t) in timing.iter().enumerate() {
-            if *t == CycleTiming::NOMINAL {
-                continue;
-            }
-            let flags = t.flags().map(|b| if b { "1" } else { "0" });
-            w.write_record(std::iter::once(k.to_string().as_str()).chain(flags))?;
+            w.write(k as u64, *t)?;
         }
-        Ok(w.flush()?)
+        w.flush()
     };
     write().map_err(|e| crate::files::WriteError::at(path)(e.into()))
 }
