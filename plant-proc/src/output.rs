@@ -292,10 +292,7 @@ fn append_rows(
         if last {
             // The writer flushed its sinks above; the rows reach the disk here.
             csv.get_ref().file.sync_data().map_err(trace_err)?;
-            timing
-                .get_ref()
-                .sync_data()
-                .map_err(|e| (TIMING_FILE, e))?;
+            timing.get_ref().sync_data().map_err(|e| (TIMING_FILE, e))?;
             return Ok(written);
         }
         // A ring more than half full is taken again at once: the loop may be waiting on it.

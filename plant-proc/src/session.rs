@@ -8,8 +8,8 @@ pub use crate::row::{AppliedCommand, Sample, TraceRow};
 use crate::timing_log::{TimedCycle, TimingLog, TIMING_RING_FAULTS, TIMING_WINDOW_CYCLES};
 use crate::trace_rows::{TraceReader, TraceRows, WhenFull};
 use nalgebra::Vector3;
-use shared_types::config::Mode;
 use shared_types::config::SafeAction;
+use shared_types::config::{Mode, TraceConfig};
 use shared_types::run_dir::JointFigures;
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS};
 
@@ -83,6 +83,8 @@ pub struct PlantSession {
     sampled: [SampleStats; JOINTS],
     last_command: AppliedCommand,
     trace: TraceRows,
+    /// Which samples the trace keeps (`trace.every`).
+    trace_rows: TraceConfig,
     /// The loop's timing faults on their way to `timing.csv`.
     timing: TimingLog,
     /// Playback: the recorded states t_0..t_N the session steps through instead of
@@ -90,15 +92,22 @@ pub struct PlantSession {
     playback: Option<Vec<State>>,
 }
 
+/// The longest trace an in-process session keeps (rows): that of a 100 s session at 10 kHz.
+pub const IN_MEMORY_TRACE_ROWS: usize = 1_000_001;
+
 impl PlantSession {
-    /// A session at rest at q0, with its whole trace (N + 1 rows) kept in memory.
+    /// A session at rest at q0, with its whole trace (N + 1 rows) kept in memory up to
+    /// [`IN_MEMORY_TRACE_ROWS`] rows; a longer one keeps only its figures
+    /// ([`PlantSession::trace`] is then `None`), so an in-process run's memory stays bounded.
     pub fn new(cfg: &SessionConfig) -> Self {
         let timing = TimingLog::new(1, 1, WhenFull::Drop);
-        Self::with_trace(
-            cfg,
-            TraceRows::with_capacity(cfg.cycles() as usize + 1),
-            timing,
-        )
+        let rows = cfg.cycles() as usize + 1;
+        let trace = if rows <= IN_MEMORY_TRACE_ROWS {
+            TraceRows::with_capacity(rows)
+        } else {
+            TraceRows::ring(1, WhenFull::Drop)
+        };
+        Self::with_trace(cfg, trace, timing)
     }
 
     /// A session whose trace passes through a ring of at most `slots` rows to a writer
@@ -141,6 +150,7 @@ impl PlantSession {
             sampled: [SampleStats::default(); JOINTS],
             last_command: AppliedCommand::default(),
             trace,
+            trace_rows: cfg.trace.clone(),
             timing,
             playback: None,
         }
@@ -266,11 +276,13 @@ impl PlantSession {
                 f.saturated_samples += u64::from(command.saturated[j]);
             }
         }
-        self.trace.push(TraceRow {
-            sample,
-            q_desired_rad,
-            command: *command,
-        });
+        if self.trace_rows.keeps(sample.cycle, self.cycles) {
+            self.trace.push(TraceRow {
+                sample,
+                q_desired_rad,
+                command: *command,
+            });
+        }
     }
 
     #[inline]

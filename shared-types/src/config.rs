@@ -10,9 +10,11 @@ use std::path::{Path, PathBuf};
 
 /// Highest control rate a session accepts (Hz).
 pub const MAX_RATE_HZ: f64 = 20_000.0;
-/// Most control cycles one session may run: the plant's per-cycle timing record, the report's
-/// plots and a replay still hold the whole run in memory (the trace itself passes through a ring).
-pub const MAX_CYCLES: u64 = 1_000_000;
+/// Most control cycles one session may run: 11.6 days at 10 kHz, 116 days at 1 kHz. A bound on
+/// a session's length, not on memory: the plant's trace and timing pass through rings, so its
+/// memory does not grow with the session, and the report's plots read at most
+/// `PLOT_ROWS` of a trace.
+pub const MAX_CYCLES: u64 = 10_000_000_000;
 /// Largest `controller.nafc.robust.damping_factor`: beyond it R_fb is at its floor for any
 /// motor near the nameplate.
 pub const MAX_DAMPING_FACTOR: f64 = 100.0;
@@ -258,6 +260,8 @@ pub struct SessionConfig {
     pub domain: Option<String>,
     /// `[link]`: the session seen, and joined, from other hosts.
     pub link: LinkConfig,
+    /// `[trace]`: which samples the run's trace keeps.
+    pub trace: TraceConfig,
 }
 
 /// Characters a domain name may have at most: it becomes part of every shared-memory file
@@ -850,6 +854,34 @@ pub enum SafeAction {
     Zero,
 }
 
+/// The sparsest trace a session may ask for (`trace.every`): a row a million samples.
+pub const MAX_TRACE_EVERY: u64 = 1_000_000;
+
+/// `[trace]`: which samples `trace.csv` keeps. The figures, histograms and `timing.csv`
+/// stay full-rate whatever it keeps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TraceConfig {
+    /// Every how many samples a row is written: 1 writes each one; N writes samples 0, N,
+    /// 2N, ... and the last (a trace of a long session costs 1/N of the disk and the writer).
+    pub every: u64,
+}
+
+impl Default for TraceConfig {
+    fn default() -> Self {
+        Self { every: 1 }
+    }
+}
+
+impl TraceConfig {
+    /// Whether sample `k` of a session of `cycles` cycles (samples 0..=cycles) has a row.
+    #[inline]
+    #[allow(clippy::manual_is_multiple_of)] // rust-version 1.85
+    pub fn keeps(&self, k: u64, cycles: u64) -> bool {
+        k % self.every.max(1) == 0 || k == cycles
+    }
+}
+
 /// `[supervisor]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -914,6 +946,7 @@ impl Default for SessionConfig {
             faults: Vec::new(),
             domain: None,
             link: LinkConfig::default(),
+            trace: TraceConfig::default(),
         }
     }
 }
@@ -1538,7 +1571,18 @@ impl SessionConfig {
             return Err(ConfigError::invalid(
                 "duration_s",
                 number(self.duration_s),
-                format!("gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES} (the report and replay hold the whole run in memory)", self.rate_hz),
+                format!(
+                    "gives {n} cycles at rate_hz = {}; at most {MAX_CYCLES}",
+                    self.rate_hz
+                ),
+            ));
+        }
+        let every = self.trace.every;
+        if !(1..=MAX_TRACE_EVERY).contains(&every) {
+            return Err(ConfigError::invalid(
+                "trace.every",
+                every.to_string(),
+                format!("must be from 1 (every sample) to {MAX_TRACE_EVERY}"),
             ));
         }
         finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;

@@ -4,6 +4,11 @@ use crate::config::{SessionConfig, TrajectoryShape};
 use crate::JOINTS;
 use std::f64::consts::PI;
 
+/// How near a time must be to k periods (relative to the period) to be sample k: above the
+/// rounding of t = k / rate for the longest session (2.2e-16 k, 2.2e-6 at 1e10 cycles),
+/// and far below a substep.
+const SAMPLE_TIME_TOLERANCE: f64 = 1e-5;
+
 /// The desired trajectory q_d(t), qd_d(t) of every joint: it holds at q0 + travel after
 /// `time_s`, or with `repeat` goes back to q0 over the next `time_s` and so on.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -163,10 +168,12 @@ impl JointReference {
         let t = t.max(0.0);
         match self.shape {
             TrajectoryShape::Cosine => {
-                // t = k / rate carries an error of ulp(t) <= 2.2e-10 Ts for the at most
-                // MAX_CYCLES = 1e6 samples of a session, well inside this tolerance.
+                // t = k / rate carries an error of ulp(t) <= 2.2e-16 k Ts: 2.2e-6 Ts at the
+                // MAX_CYCLES = 1e10 samples of the longest session, inside this tolerance,
+                // and any other time is at least a substep away.
                 #[allow(clippy::manual_is_multiple_of)] // rust-version 1.85
-                if (t - self.last_t - self.period_s).abs() <= 1e-9 * self.period_s {
+                if (t - self.last_t - self.period_s).abs() <= SAMPLE_TIME_TOLERANCE * self.period_s
+                {
                     self.k += 1;
                     if self.k % REANCHOR_SAMPLES == 0 {
                         self.set_anchor();
@@ -208,7 +215,7 @@ impl JointReference {
     #[cold]
     fn seek(&mut self, t: f64) -> bool {
         let k = (t / self.period_s).round();
-        if (t - k * self.period_s).abs() > 1e-9 * self.period_s {
+        if (t - k * self.period_s).abs() > SAMPLE_TIME_TOLERANCE * self.period_s {
             return false;
         }
         self.k = k as u64;

@@ -255,6 +255,9 @@ pub struct RunArgs {
     /// The move goes back and forth for as long as the session runs (trajectory.repeat).
     #[arg(long)]
     pub repeat: bool,
+    /// Write every Nth sample to trace.csv (trace.every); the figures stay full-rate.
+    #[arg(long, value_name = "N")]
+    pub trace_every: Option<u64>,
     /// Nice value of the plant and controllers (-20 to 19).
     #[arg(long, allow_negative_numbers = true)]
     pub nice: Option<i32>,
@@ -527,6 +530,9 @@ impl RunArgs {
         if self.repeat {
             cfg.trajectory.repeat = true;
         }
+        if let Some(n) = self.trace_every {
+            cfg.trace.every = n;
+        }
         if self.no_rt {
             cfg.realtime.rt = Some(false);
         }
@@ -582,6 +588,7 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
     let flag = match key {
         "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
         "duration_s" if a.duration_s.is_some() => "--duration-s",
+        "trace.every" if a.trace_every.is_some() => "--trace-every",
         "domain" if a.domain.is_some() => "--domain",
         "link.zenoh_config" if a.link.is_some() => "--link",
         k if k.starts_with("link.remote_joints") && !a.remote_joint.is_empty() => "--remote-joint",

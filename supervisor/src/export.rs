@@ -131,6 +131,15 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
         }
     }
     let cfg = SessionConfig::from_file(&run.join(SESSION_FILE))?;
+    if cfg.trace.every != 1 {
+        return Err(ExportError::NotExportable {
+            dir: run.to_path_buf(),
+            why: format!(
+                "its {TRACE_FILE} keeps every {}th sample only (trace.every), and the wire carried every one",
+                cfg.trace.every
+            ),
+        });
+    }
     let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
     let timing = read_timing(&run.join(TIMING_FILE), cfg.cycles())?;
     let trace = crate::trace::Trace::read(&run.join(TRACE_FILE))?;

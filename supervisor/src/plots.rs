@@ -827,6 +827,10 @@ pub fn run_histograms(run_dir: &Path) -> Result<Vec<(String, PathBuf)>, PlotErro
     Ok(out)
 }
 
+/// The most rows of a trace the run's plots draw (every row of a session of up to 10 s at
+/// 10 kHz; evenly spaced ones of a longer one).
+pub const PLOT_ROWS: usize = 100_001;
+
 /// Every plot that applies to a run directory, written into it: from `trace.csv` (if
 /// present) the tracking error, voltages, and for joint 2 the uncertainty and (when
 /// any is non-zero, i.e. NAFC ran) the adaptive parameters; and the latency
@@ -835,7 +839,7 @@ pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let mut out = Vec::new();
     let trace_path = run_dir.join(shared_types::run_dir::TRACE_FILE);
     if trace_path.is_file() {
-        let trace = Trace::read(&trace_path)?;
+        let trace = Trace::read_at_most(&trace_path, PLOT_ROWS)?;
         if !trace.is_empty() {
             out.push(tracking_error(&trace, run_dir)?);
             out.push(voltages(&trace, run_dir)?);

@@ -398,7 +398,16 @@ pub fn replay(
             )));
         }
     }
-    let trace = crate::trace::Trace::read(&recorded.join(TRACE_FILE))
+    if controllers_only && cfg.trace.every != 1 {
+        return Err(not(format!(
+            "--controllers-only plays every recorded state back, and its {TRACE_FILE} keeps every {}th sample only (trace.every)",
+            cfg.trace.every
+        )));
+    }
+    // Every row is checked; only a controllers-only replay, which plays the states back,
+    // needs them all in memory.
+    let keep = if controllers_only { usize::MAX } else { 2 };
+    let trace = crate::trace::Trace::read_at_most(&recorded.join(TRACE_FILE), keep)
         .map_err(|e| not(format!("its {TRACE_FILE} cannot be read back: {e}")))?;
     if controllers_only {
         // The plant publishes these values: a NaN would reach the controllers as a state.

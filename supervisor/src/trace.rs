@@ -105,6 +105,15 @@ impl Trace {
     /// Reads a trace CSV. Blank lines are skipped; every other line must have as many
     /// fields as the header, each a number as Rust's `f64` parser reads it.
     pub fn read(path: &Path) -> Result<Trace, TraceError> {
+        Self::read_at_most(path, usize::MAX)
+    }
+
+    /// Reads a trace CSV as [`Trace::read`] does, checking every row, but keeps at most
+    /// `max_rows` (at least 2) of them, evenly spaced: rows 0, s, 2 s, ... with the stride s
+    /// doubled whenever they would exceed it. A long session's plots read its trace so,
+    /// in memory that does not grow with the session.
+    pub fn read_at_most(path: &Path, max_rows: usize) -> Result<Trace, TraceError> {
+        let max_rows = max_rows.max(2);
         let csv_err = |source| TraceError::Csv {
             path: path.to_path_buf(),
             source,
@@ -147,6 +156,7 @@ impl Trace {
         }
 
         let mut columns: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+        let (mut stride, mut row) = (1usize, 0usize);
         for record in records {
             let record = record.map_err(csv_err)?;
             let line = line_of(&record);
@@ -158,6 +168,8 @@ impl Trace {
                     found: record.len(),
                 });
             }
+            let kept = row % stride == 0;
+            row += 1;
             for (i, (text, col)) in record.iter().zip(&mut columns).enumerate() {
                 let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
                     path: path.to_path_buf(),
@@ -166,7 +178,20 @@ impl Trace {
                     name: header[i].clone(),
                     text: text.to_string(),
                 })?;
-                col.push(value);
+                if kept {
+                    col.push(value);
+                }
+            }
+            if columns.first().is_some_and(|c| c.len() > max_rows) {
+                // Every other kept row goes: rows 0, 2 s, 4 s, ... stay.
+                for col in &mut columns {
+                    let mut i = 0;
+                    col.retain(|_| {
+                        i += 1;
+                        i % 2 == 1
+                    });
+                }
+                stride *= 2;
             }
         }
         Ok(Trace {
@@ -233,6 +258,30 @@ impl Trace {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn at_most_keeps_evenly_spaced_rows_and_checks_every_one() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = dir.path().join("trace.csv");
+        let mut text = String::from("t_s,x\n");
+        for k in 0..100 {
+            text.push_str(&format!("{k},{}\n", 2 * k));
+        }
+        std::fs::write(&p, &text).expect("write");
+        let t = Trace::read_at_most(&p, 10).expect("read");
+        assert!(t.len() <= 10 && t.len() >= 5, "{}", t.len());
+        let ts = t.column("t_s").expect("t_s");
+        let stride = ts[1] - ts[0];
+        assert!(ts.windows(2).all(|w| w[1] - w[0] == stride), "{ts:?}");
+        assert_eq!(ts[0], 0.0);
+        assert_eq!(Trace::read(&p).expect("read").len(), 100);
+        text.push_str("100,oops\n");
+        std::fs::write(&p, &text).expect("write");
+        assert!(matches!(
+            Trace::read_at_most(&p, 10),
+            Err(TraceError::BadNumber { line: 102, .. })
+        ));
+    }
 
     /// A file named `name` in a directory of its own, both removed when dropped.
     struct TempFile {

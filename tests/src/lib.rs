@@ -313,9 +313,14 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["line 1", "column"],
     },
     BadInput {
-        input: "--duration-s 36000 --rate-hz 10000",
+        input: "--duration-s 2000000 --rate-hz 10000",
         is_file: false,
-        needles: &["duration_s", "360000000 cycles", "at most 1000000"],
+        needles: &["duration_s", "20000000000 cycles", "at most 10000000000"],
+    },
+    BadInput {
+        input: "--trace-every 0",
+        is_file: false,
+        needles: &["--trace-every (trace.every)", "must be from 1"],
     },
     BadInput {
         input: "--rate-hz 0",

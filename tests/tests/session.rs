@@ -381,19 +381,31 @@ fn running_session_is_announced_and_listed() {
     );
 }
 
-/// Issue 35: the plant's trace passes through a ring to its writer, so its memory is the
-/// ring's whatever the session's length. 600,000 cycles (60 s at 10 kHz, in lockstep) take no
-/// more of the plant's memory than 100,000, where the whole trace in memory took 234 MB; the
-/// lockstep loop waits for the writer, so every row is in trace.csv in order, and a replay
-/// of the run through the processes reproduces it bit for bit.
+/// Issue 35: a session past the 1,000,000 cycles a session was once capped at. The plant's
+/// trace and timing pass through rings to its writer, so its memory is the rings' whatever the
+/// session's length: 1,100,000 cycles (110 s at 10 kHz, in lockstep) take no more of the
+/// plant's memory than 100,000, where the whole trace in memory took 234 MB for 600,000. The
+/// long run keeps every 100th sample in its trace (`--trace-every`, 11,001 rows in order),
+/// its figures come from every sample, and a replay of it through the processes reproduces
+/// its trace bit for bit.
 #[test]
-fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
+fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
     let _g = ipc_lock();
     let dir = scratch_dir("long_ring");
     let mut peak_kib = Vec::new();
-    for seconds in ["10", "60"] {
+    for (seconds, every) in [("10", "1"), ("110", "100")] {
         let out = dir.join(format!("run{seconds}"));
-        let s = run_ok(&out, &["--duration-s", seconds, "--rate-hz", "10000"]);
+        let s = run_ok(
+            &out,
+            &[
+                "--duration-s",
+                seconds,
+                "--rate-hz",
+                "10000",
+                "--trace-every",
+                every,
+            ],
+        );
         assert_eq!(
             s["trace_rows_dropped"].as_u64(),
             Some(0),
@@ -404,13 +416,14 @@ fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
     let (short, long) = (peak_kib[0], peak_kib[1]);
     assert!(short > 0, "the plant reports its memory");
     assert!(
-        long <= short + short / 5 && long < 96 * 1024,
-        "the plant's peak memory grew with the session: {short} KiB for 100,000 cycles, {long} KiB for 600,000"
+        long <= short + short / 10 && long < 64 * 1024,
+        "the plant's peak memory grew with the session: {short} KiB for 100,000 cycles, {long} KiB for 1,100,000"
     );
-    let long_run = dir.join("run60");
+    let long_run = dir.join("run110");
+    let s = summary(&long_run);
+    assert_eq!(s["cycles_run"], 1_100_000);
     let file = std::fs::File::open(long_run.join(run_dir::TRACE_FILE)).expect("trace.csv");
     let mut rows = 0u64;
-    let mut last_t = f64::NEG_INFINITY;
     for line in std::io::BufRead::lines(std::io::BufReader::new(file)).skip(1) {
         let line = line.expect("a line");
         let t: f64 = line
@@ -418,11 +431,14 @@ fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
             .next()
             .and_then(|x| x.parse().ok())
             .expect("t_s");
-        assert!(t > last_t, "row {rows} out of order: {t} after {last_t}");
-        last_t = t;
+        assert!(
+            (t - rows as f64 * 0.01).abs() < 1e-9,
+            "row {rows} is not sample {}: t = {t}",
+            rows * 100
+        );
         rows += 1;
     }
-    assert_eq!(rows, 600_001);
+    assert_eq!(rows, 11_001);
     let replay = supervisor(&[
         "replay",
         &long_run.display().to_string(),
@@ -430,6 +446,13 @@ fn a_long_session_keeps_the_plant_s_memory_to_its_trace_ring() {
         &dir.join("replay").display().to_string(),
     ]);
     assert_exit(&replay, 0);
+    let report: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("replay").join(run_dir::REPLAY_FILE))
+            .expect("replay.json"),
+    )
+    .expect("json");
+    assert_eq!(report["identical"], true, "{report}");
+    assert_eq!(report["rows_compared"], 11_001, "{report}");
 }
 
 /// Issue 35: `--repeat` keeps the arm moving for the whole session: the move goes back to q0
