@@ -209,8 +209,12 @@ pub struct RunArgs {
     #[arg(long, allow_negative_numbers = true)]
     pub rate_hz: Option<f64>,
     /// Simulated duration (s).
-    #[arg(long, allow_negative_numbers = true)]
+    #[arg(long, allow_negative_numbers = true, conflicts_with = "until_stopped")]
     pub duration_s: Option<f64>,
+    /// Run until Ctrl-C or SIGTERM ends the session (exit 130, everything written), or for
+    /// the longest a session may run (MAX_CYCLES cycles); `--repeat` keeps the arm moving.
+    #[arg(long)]
+    pub until_stopped: bool,
     /// Controller kind.
     #[arg(long, value_enum)]
     pub controller: Option<ControllerKind>,
@@ -511,6 +515,9 @@ impl RunArgs {
         }
         if let Some(d) = self.duration_s {
             cfg.duration_s = d;
+        }
+        if self.until_stopped && cfg.rate_hz > 0.0 {
+            cfg.duration_s = shared_types::config::MAX_CYCLES as f64 / cfg.rate_hz;
         }
         if let Some(a) = self.adaptation {
             cfg.controller.nafc.adaptation = a;

@@ -194,21 +194,21 @@ fn interrupt_stops_children_and_writes_what_ran() {
     let _g = ipc_lock();
     let before = iceoryx2_resources();
     // A signal to the supervisor alone (`kill`), and to its whole process group, as a
-    // terminal's Ctrl-C sends it to every child too.
-    for whole_group in [false, true] {
-        let dir = scratch_dir(&format!("interrupt_{whole_group}"));
+    // terminal's Ctrl-C sends it to every child too; and SIGTERM to a real-time session that
+    // runs until it is stopped (issue 35).
+    let lockstep: &[&str] = &["--duration-s", "60", "--rate-hz", "10000"];
+    let until_stopped: &[&str] = &["--until-stopped", "--mode", "realtime", "--repeat"];
+    for (whole_group, args, signal) in [
+        (false, lockstep, libc::SIGINT),
+        (true, lockstep, libc::SIGINT),
+        (false, until_stopped, libc::SIGTERM),
+    ] {
+        let dir = scratch_dir(&format!("interrupt_{whole_group}_{signal}"));
         let mut cmd = Command::new(bin("supervisor"));
-        cmd.args([
-            "run",
-            "--out",
-            &dir.display().to_string(),
-            "--duration-s",
-            "60",
-            "--rate-hz",
-            "10000",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
+        cmd.args(["run", "--out", &dir.display().to_string()])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
         if whole_group {
             std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         }
@@ -232,7 +232,7 @@ fn interrupt_stops_children_and_writes_what_ran() {
             child.id() as libc::pid_t
         };
         // SAFETY: signalling our own child (or its process group).
-        unsafe { libc::kill(target, libc::SIGINT) };
+        unsafe { libc::kill(target, signal) };
         let out = child.wait_with_output().expect("wait");
         assert_exit(&out, 130);
         let s = summary(&dir);
