@@ -313,7 +313,7 @@ const WAITS: [WaitStrategy; 3] = [
     WaitStrategy::Spin,
 ];
 
-fn machine() -> String {
+pub(crate) fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
         .and_then(|t| {

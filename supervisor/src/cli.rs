@@ -376,6 +376,17 @@ pub struct BenchArgs {
     /// Directory for the runs and bench.json / bench.md (default runs/bench-<time>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Instead of the matrix, soak: one default real-time session of this many seconds,
+    /// with latency and misses per minute, memory over time and the trace's bytes per hour
+    /// (soak.json, soak.md, soak_latency.svg, soak_memory.svg).
+    #[arg(long, value_name = "SECONDS")]
+    pub soak: Option<f64>,
+    /// The soak session's rate (Hz).
+    #[arg(long, default_value_t = 10_000.0, requires = "soak")]
+    pub soak_rate_hz: f64,
+    /// The soak session's trace.every: a row of trace.csv every N samples.
+    #[arg(long, default_value_t = 1, requires = "soak")]
+    pub trace_every: u64,
 }
 
 /// Turns one fault flag's value into the fault.

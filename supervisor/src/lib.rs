@@ -16,6 +16,7 @@ pub mod recovery;
 pub mod replay;
 pub mod report;
 pub mod run;
+pub mod soak;
 pub mod stats;
 mod table;
 pub mod trace;

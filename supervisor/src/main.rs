@@ -302,6 +302,30 @@ fn bench(args: &BenchArgs) -> ExitCode {
         }
         out
     }
+    if let Some(duration_s) = args.soak {
+        let plan = supervisor::soak::SoakPlan {
+            duration_s,
+            rate_hz: args.soak_rate_hz,
+            trace_every: args.trace_every,
+            dir: args.out.clone().unwrap_or_else(|| default_dir("soak")),
+        };
+        return match supervisor::soak::soak(&plan, &stop) {
+            Ok(report) => {
+                let text = format!(
+                    "{}
+soak.json, soak.md and the plots in {}
+",
+                    supervisor::soak::render_markdown(&report),
+                    plan.dir.display()
+                );
+                print_then("supervisor", &text, ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                shared_types::errln!("supervisor: {e}");
+                ExitCode::from(e.exit_code())
+            }
+        };
+    }
     let plan = supervisor::bench::BenchPlan {
         rates_hz: first_of_each(args.rates_hz.iter().copied()),
         duration_s: args.duration_s,

@@ -868,6 +868,138 @@ pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     Ok(out)
 }
 
+/// The soak's latency over time: `soak_latency.svg`.
+pub const SOAK_LATENCY_SVG: &str = "soak_latency.svg";
+/// The soak's memory over time: `soak_memory.svg`.
+pub const SOAK_MEMORY_SVG: &str = "soak_memory.svg";
+
+/// A soak's plots in `out_dir`: per window, the round trip's maximum, p99.9 and median (us,
+/// log scale, as the OSADL latency plots draw cyclictest's) above the deadlines missed; and
+/// the plant's and the controllers' resident memory and the trace's size over wall time.
+pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    let minutes: Vec<f64> = r
+        .windows
+        .iter()
+        .map(|w| w.window as f64 * crate::soak::WINDOW_S / 60.0)
+        .collect();
+    let log_us = |ns: u64| (ns.max(1) as f64 / 1e3).log10();
+    let series = |label: &str, y: Vec<f64>, color| Series {
+        label: label.into(),
+        points: minutes.iter().copied().zip(y).collect(),
+        color,
+        width: 2,
+        dashed: false,
+    };
+    let latency = Panel {
+        caption: format!("Round trip per {:.0} s window", crate::soak::WINDOW_S),
+        x_desc: "session time (min)".into(),
+        y_desc: "round trip (us)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Log10,
+        x_range: None,
+        y_include: vec![],
+        series: vec![
+            series(
+                "max",
+                r.windows
+                    .iter()
+                    .map(|w| log_us(w.round_trip_max_ns))
+                    .collect(),
+                PALETTE[0],
+            ),
+            series(
+                "p99.9",
+                r.windows
+                    .iter()
+                    .map(|w| log_us(w.round_trip_p99_9_ns))
+                    .collect(),
+                PALETTE[1],
+            ),
+            series(
+                "p50",
+                r.windows
+                    .iter()
+                    .map(|w| log_us(w.round_trip_p50_ns))
+                    .collect(),
+                PALETTE[2],
+            ),
+        ],
+    };
+    let misses = Panel {
+        caption: "Deadlines missed per window".into(),
+        x_desc: "session time (min)".into(),
+        y_desc: "misses".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![0.0],
+        series: vec![series(
+            "misses",
+            r.windows.iter().map(|w| w.misses as f64).collect(),
+            PALETTE[3],
+        )],
+    };
+    let wall: Vec<f64> = r.memory.iter().map(|m| m.wall_s / 60.0).collect();
+    let mem = |label: &str, y: Vec<f64>, color| Series {
+        label: label.into(),
+        points: wall.iter().copied().zip(y).collect(),
+        color,
+        width: 2,
+        dashed: false,
+    };
+    let memory = Panel {
+        caption: "Resident memory".into(),
+        x_desc: "wall time (min)".into(),
+        y_desc: "RSS (MB)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![0.0],
+        series: vec![
+            mem(
+                "plant",
+                r.memory
+                    .iter()
+                    .map(|m| m.plant_rss_kib as f64 / 1024.0)
+                    .collect(),
+                PALETTE[0],
+            ),
+            mem(
+                "controllers (all)",
+                r.memory
+                    .iter()
+                    .map(|m| m.controllers_rss_kib as f64 / 1024.0)
+                    .collect(),
+                PALETTE[1],
+            ),
+        ],
+    };
+    let trace = Panel {
+        caption: "Trace written".into(),
+        x_desc: "wall time (min)".into(),
+        y_desc: "trace (MB)".into(),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Linear,
+        x_range: None,
+        y_include: vec![0.0],
+        series: vec![mem(
+            "trace.csv",
+            r.memory
+                .iter()
+                .map(|m| m.trace_bytes as f64 / 1e6)
+                .collect(),
+            PALETTE[2],
+        )],
+    };
+    if r.windows.is_empty() || r.memory.is_empty() {
+        return Err(PlotError::NoData("soak".into()));
+    }
+    Ok(vec![
+        write_svg(&out_dir.join(SOAK_LATENCY_SVG), None, &[latency, misses])?,
+        write_svg(&out_dir.join(SOAK_MEMORY_SVG), None, &[memory, trace])?,
+    ])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

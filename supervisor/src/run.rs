@@ -99,6 +99,9 @@ pub enum RunError {
     /// The network link could not be set up.
     #[error(transparent)]
     Link(#[from] LinkError),
+    /// A plot could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] crate::plots::PlotError),
 }
 
 impl RunError {

@@ -184,3 +184,63 @@ fn bench_with_load_runs_beside_busy_loops_and_ends_them() {
     let bad = supervisor(&["bench", "--load", "65"]);
     assert_exit(&bad, 2);
 }
+
+/// Issue 35: `bench --soak` runs one real-time session for its duration, watched from beside
+/// it through the real processes: its windows saw every sample and count every miss the
+/// session's summary does, memory and the trace's size are sampled over time, and the plots
+/// are drawn. A soak whose trace would not fit on its disk is refused before anything starts.
+#[test]
+fn soak_watches_one_session_for_its_duration() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("soak");
+    let out = dir.join("soak");
+    let o = supervisor(&[
+        "bench",
+        "--soak",
+        "6",
+        "--soak-rate-hz",
+        "1000",
+        "--trace-every",
+        "10",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_exit(&o, 0);
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("soak.json")).expect("soak.json"))
+            .expect("json");
+    assert_eq!(r["cycles"], 6000, "{r}");
+    let session = summary(&out.join("session"));
+    let windows = r["windows"].as_array().expect("windows");
+    assert_eq!(windows.len(), 1, "{r}");
+    let seen = windows[0]["samples_seen"].as_u64().expect("seen");
+    assert!(seen > 5000, "the observer saw {seen} of 6001 samples");
+    let misses: u64 = windows
+        .iter()
+        .map(|w| w["misses"].as_u64().unwrap_or(0))
+        .sum();
+    assert_eq!(Some(misses), session["deadline_misses"].as_u64(), "{r}");
+    assert!(windows[0]["round_trip_max_ns"].as_u64() > Some(0), "{r}");
+    let memory = r["memory"].as_array().expect("memory");
+    assert!(memory.len() >= 2, "{r}");
+    assert!(
+        memory.iter().any(|m| m["plant_rss_kib"].as_u64() > Some(0)),
+        "{r}"
+    );
+    assert!(r["trace_bytes"].as_u64() > Some(0), "{r}");
+    for f in ["soak.md", "soak_latency.svg", "soak_memory.svg"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let refused = dir.join("too-big");
+    let o = supervisor(&[
+        "bench",
+        "--soak",
+        "1000000",
+        "--out",
+        &refused.display().to_string(),
+    ]);
+    assert_exit(&o, 2);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("--trace-every"), "{stderr}");
+    assert!(!refused.exists(), "the soak made its directory");
+}
