@@ -314,7 +314,7 @@ fn run_plant(
         .map_err(WriteError::at(out))
         .and_then(|_| {
             let yields = !cfg.link.remote_joints.is_empty();
-            TraceWriter::start(&session, out, cfg.realtime.core(false), yields)
+            TraceWriter::start(&session, &cfg.trace, out, cfg.realtime.core(false), yields)
         });
     let trace = match trace {
         Ok(t) => t,

@@ -6,18 +6,22 @@ use crate::run_loop::LoopReport;
 use crate::session::{PlantSession, TraceRow};
 use crate::timing_log::TimedCycle;
 use crate::trace_rows::TraceReader;
+use shared_types::config::TraceConfig;
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::os::Grants;
 use shared_types::run_dir::{
-    JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TIMING_FILE, TRACE_FILE,
-    WAKE_JITTER_HIST,
+    trace_part_name, JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TIMING_FILE,
+    TRACE_FILE, TRACE_PART_NAME, WAKE_JITTER_HIST,
 };
 use shared_types::timing::TimingCsv;
 use shared_types::trace::{self, TraceJoint, TraceRecord};
 use shared_types::NominalModel;
 use shared_types::JOINTS;
+use std::cell::{Cell, RefCell};
+use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -70,6 +74,7 @@ pub fn plant_result(
         cycle0_ns: report.map_or(0, |r| r.cycle0_ns),
         first_exchange_ns: report.map_or(0, |r| r.first_exchange_ns),
         trace_rows_dropped: session.trace_rows_dropped(),
+        timing_faults_dropped: session.timing_faults_dropped(),
         max_rss_kib: shared_types::os::max_rss_kib(),
     }
 }
@@ -125,13 +130,15 @@ pub struct TraceWriter {
 }
 
 impl TraceWriter {
-    /// Creates `TRACE_FILE` and `TIMING_FILE` in `dir` with their headers and starts the
-    /// thread that writes the session's rows and timing faults to them; `core` is the
-    /// loop's, which the thread keeps off (it runs at the lowest priority). With `yields`, a
-    /// session with remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to
-    /// the link's threads.
+    /// Creates `TRACE_FILE` (or, with `trace.rotate_mb` or `trace.rotate_s`, the first part
+    /// of a split trace) and `TIMING_FILE` in `dir` with their headers and starts the thread
+    /// that writes the session's rows and timing faults to them; `core` is the loop's, which
+    /// the thread keeps off (it runs at the lowest priority). With `yields`, a session with
+    /// remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to the link's
+    /// threads.
     pub fn start(
         session: &PlantSession,
+        cfg: &TraceConfig,
         dir: &Path,
         core: Option<usize>,
         yields: bool,
@@ -143,18 +150,33 @@ impl TraceWriter {
             .and_then(|mut t| t.flush().map(|_| t))
             .map_err(|e| WriteError::at(&timing_path)(e.into()))?;
         let mut faults = session.timing_reader();
-        let path = &dir.join(TRACE_FILE);
+        let mut name = [0u8; TRACE_PART_NAME.len()];
+        let path = &if cfg.rotates() {
+            dir.join(trace_part_name(0, &mut name))
+        } else {
+            dir.join(TRACE_FILE)
+        };
         let err = WriteError::at(path);
-        let file = std::fs::File::create(path).map_err(&err)?;
-        // Everything the writer needs is allocated here, before the loop's allocations are
-        // counted (the count covers every thread of the process).
-        let mut csv = csv::WriterBuilder::new()
-            .has_headers(false)
-            .buffer_capacity(CSV_BUFFER_BYTES)
-            .from_writer(WholeRows::new(file));
-        csv.write_record(trace::header())
-            .map_err(|e| err(e.into()))?;
-        csv.flush().map_err(&err)?;
+        let mut header = trace::header().join(",").into_bytes();
+        header.push(b'\n');
+        let mut file = std::fs::File::create(path).map_err(&err)?;
+        file.write_all(&header).map_err(&err)?;
+        let rotation = cfg.rotates().then(|| Rotation {
+            limit_bytes: if cfg.rotate_mb > 0.0 {
+                (cfg.rotate_mb * 1e6) as u64
+            } else {
+                u64::MAX
+            },
+            period_s: cfg.rotate_s,
+            part: 0,
+            part_t0_s: 0.0,
+            // Room for every part's name, so that naming one allocates nothing.
+            path: {
+                let mut p = PathBuf::with_capacity(path.as_os_str().len() + 64);
+                p.push(path);
+                p
+            },
+        });
         let mut reader = session.trace_reader();
         let nominal = session.nominal;
         let stop = Arc::new(AtomicBool::new(false));
@@ -168,11 +190,8 @@ impl TraceWriter {
                 .name("trace-writer".into())
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
+                    let mut out = Sinks::new(file, header, rotation, &mut timing);
                     let _ = ready_tx.send(());
-                    let mut out = Sinks {
-                        csv: &mut csv,
-                        timing: &mut timing,
-                    };
                     append_rows(&mut out, &mut reader, &mut faults, &nominal, &stop, yields)
                         .map_err(|(file, e)| WriteError::at(&dir.join(file))(e))
                 })
@@ -210,26 +229,21 @@ const CSV_BUFFER_BYTES: usize = 32 * 1024;
 /// The file end of the csv writer: it writes out only whole rows (up to the last newline)
 /// once it holds a chunk, and everything on `flush`, which the writer calls at the end of
 /// each pass, when every row is whole. Its buffer never grows, so writing allocates nothing.
+/// The file is shared with [`Sinks`], which moves it on to the next part of a split trace,
+/// and so is the count of the bytes the part has taken.
 struct WholeRows {
-    file: std::fs::File,
+    file: Rc<RefCell<std::fs::File>>,
+    bytes: Rc<Cell<u64>>,
     pending: Vec<u8>,
-}
-
-impl WholeRows {
-    fn new(file: std::fs::File) -> Self {
-        Self {
-            file,
-            pending: Vec::with_capacity(TRACE_CHUNK_BYTES + CSV_BUFFER_BYTES),
-        }
-    }
 }
 
 impl std::io::Write for WholeRows {
     fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.bytes.set(self.bytes.get() + bytes.len() as u64);
         self.pending.extend_from_slice(bytes);
         if self.pending.len() >= TRACE_CHUNK_BYTES {
             if let Some(last) = self.pending.iter().rposition(|b| *b == b'\n') {
-                self.file.write_all(&self.pending[..=last])?;
+                self.file.borrow_mut().write_all(&self.pending[..=last])?;
                 self.pending.copy_within(last + 1.., 0);
                 self.pending.truncate(self.pending.len() - (last + 1));
             }
@@ -238,16 +252,98 @@ impl std::io::Write for WholeRows {
     }
 
     fn flush(&mut self) -> std::io::Result<()> {
-        self.file.write_all(&self.pending)?;
+        self.file.borrow_mut().write_all(&self.pending)?;
         self.pending.clear();
         Ok(())
     }
 }
 
-/// Where the writer thread writes: the trace and the timing faults.
+/// Where a split trace's next part begins.
+struct Rotation {
+    /// Bytes a part may take before the next begins (`u64::MAX`: no limit).
+    limit_bytes: u64,
+    /// Seconds of the session a part may span before the next begins (0: no limit).
+    period_s: f64,
+    /// The current part.
+    part: u32,
+    /// The session time its first row has (s).
+    part_t0_s: f64,
+    /// Its path, made with room for every part's name.
+    path: PathBuf,
+}
+
+/// The last part a split trace may have ([`trace_part_name`]'s five digits); it then grows.
+const LAST_TRACE_PART: u32 = 99_999;
+
+/// Where the writer thread writes: the trace (its current part) and the timing faults.
 struct Sinks<'a> {
-    csv: &'a mut csv::Writer<WholeRows>,
+    csv: csv::Writer<WholeRows>,
+    file: Rc<RefCell<std::fs::File>>,
+    bytes: Rc<Cell<u64>>,
+    header: Vec<u8>,
+    rotation: Option<Rotation>,
     timing: &'a mut TimingCsv<std::fs::File>,
+}
+
+impl<'a> Sinks<'a> {
+    /// Sinks writing the trace to `file`, which holds `header` already.
+    fn new(
+        file: std::fs::File,
+        header: Vec<u8>,
+        rotation: Option<Rotation>,
+        timing: &'a mut TimingCsv<std::fs::File>,
+    ) -> Self {
+        let file = Rc::new(RefCell::new(file));
+        let bytes = Rc::new(Cell::new(header.len() as u64));
+        let csv = csv::WriterBuilder::new()
+            .has_headers(false)
+            .buffer_capacity(CSV_BUFFER_BYTES)
+            .from_writer(WholeRows {
+                file: Rc::clone(&file),
+                bytes: Rc::clone(&bytes),
+                pending: Vec::with_capacity(TRACE_CHUNK_BYTES + CSV_BUFFER_BYTES),
+            });
+        Self {
+            csv,
+            file,
+            bytes,
+            header,
+            rotation,
+            timing,
+        }
+    }
+
+    /// Before the row of session time `t_s`: a split trace whose part is full (or spans its
+    /// seconds) goes on in the next part, each beginning with the header. Allocates nothing.
+    fn before_row(&mut self, t_s: f64) -> std::io::Result<()> {
+        let Some(r) = &mut self.rotation else {
+            return Ok(());
+        };
+        let full = self.bytes.get() >= r.limit_bytes;
+        let spans = r.period_s > 0.0 && t_s >= r.part_t0_s + r.period_s;
+        if !(full || spans) || r.part >= LAST_TRACE_PART {
+            return Ok(());
+        }
+        // Every row so far into the part that ends (the last part is synced at the end; the
+        // page cache keeps the others through the plant's death, and a sync per part would
+        // stall the writer).
+        self.csv.flush()?;
+        let mut file = self.file.borrow_mut();
+        r.part += 1;
+        // Parts of whole periods from t = 0, whatever rows the trace keeps.
+        if r.period_s > 0.0 {
+            while r.part_t0_s + r.period_s <= t_s {
+                r.part_t0_s += r.period_s;
+            }
+        }
+        let mut name = [0u8; TRACE_PART_NAME.len()];
+        r.path.set_file_name(trace_part_name(r.part, &mut name));
+        let mut next = std::fs::File::create(&r.path)?;
+        next.write_all(&self.header)?;
+        *file = next;
+        self.bytes.set(self.header.len() as u64);
+        Ok(())
+    }
 }
 
 /// Writes rows and timing faults as the loop publishes them, until `stop` and both rings are
@@ -260,17 +356,22 @@ fn append_rows(
     stop: &AtomicBool,
     yields: bool,
 ) -> Result<usize, (&'static str, std::io::Error)> {
-    let trace_err = |e: std::io::Error| (TRACE_FILE, e);
+    let trace_name = if out.rotation.is_some() {
+        "trace-NNNNN.csv (a part of the trace)"
+    } else {
+        TRACE_FILE
+    };
+    let trace_err = |e: std::io::Error| (trace_name, e);
     let timing_err = |e: csv::Error| (TIMING_FILE, std::io::Error::from(e));
     let mut written = 0;
     loop {
         // Read the stop flag before the rows: once it is set, every row is published.
         let last = stop.load(Ordering::Acquire);
         let mut i = 0;
-        let csv = &mut *out.csv;
         written += reader
             .take(|r| {
-                csv.serialize(trace_record(nominal, r))?;
+                out.before_row(r.sample.t_s)?;
+                out.csv.serialize(trace_record(nominal, r))?;
                 i += 1;
                 if yields && i % YIELD_EVERY_ROWS == 0 {
                     // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
@@ -283,7 +384,7 @@ fn append_rows(
                 Ok::<(), std::io::Error>(())
             })
             .map_err(trace_err)?;
-        csv.flush().map_err(trace_err)?;
+        out.csv.flush().map_err(trace_err)?;
         let timing = &mut *out.timing;
         faults
             .take(|f| timing.write(f.cycle, f.timing))
@@ -291,7 +392,8 @@ fn append_rows(
         timing.flush().map_err(timing_err)?;
         if last {
             // The writer flushed its sinks above; the rows reach the disk here.
-            csv.get_ref().file.sync_data().map_err(trace_err)?;
+            out.file.borrow().sync_data().map_err(trace_err)?;
+            let timing = &*out.timing;
             timing.get_ref().sync_data().map_err(|e| (TIMING_FILE, e))?;
             return Ok(written);
         }

@@ -865,15 +865,36 @@ pub struct TraceConfig {
     /// Every how many samples a row is written: 1 writes each one; N writes samples 0, N,
     /// 2N, ... and the last (a trace of a long session costs 1/N of the disk and the writer).
     pub every: u64,
+    /// Split the trace into parts of about this many MB (10^6 bytes), as rosbag2 splits a
+    /// bag: `trace-00000.csv`, `trace-00001.csv`, ... each with the header; 0 writes one
+    /// `trace.csv`.
+    pub rotate_mb: f64,
+    /// Split the trace into parts of this many seconds of the session each; 0 does not. With
+    /// `rotate_mb` too, a part ends at whichever comes first.
+    pub rotate_s: f64,
 }
 
 impl Default for TraceConfig {
     fn default() -> Self {
-        Self { every: 1 }
+        Self {
+            every: 1,
+            rotate_mb: 0.0,
+            rotate_s: 0.0,
+        }
     }
 }
 
+/// The smallest trace part `trace.rotate_mb` may ask for (MB), and the largest.
+pub const TRACE_ROTATE_MB: (f64, f64) = (1.0, 1e6);
+/// The shortest trace part `trace.rotate_s` may ask for (s of the session), and the longest.
+pub const TRACE_ROTATE_S: (f64, f64) = (1.0, 1e9);
+
 impl TraceConfig {
+    /// Whether the trace is split into parts.
+    pub fn rotates(&self) -> bool {
+        self.rotate_mb > 0.0 || self.rotate_s > 0.0
+    }
+
     /// Whether sample `k` of a session of `cycles` cycles (samples 0..=cycles) has a row.
     #[inline]
     #[allow(clippy::manual_is_multiple_of)] // rust-version 1.85
@@ -1584,6 +1605,22 @@ impl SessionConfig {
                 every.to_string(),
                 format!("must be from 1 (every sample) to {MAX_TRACE_EVERY}"),
             ));
+        }
+        for (key, value, (lo, hi), unit) in [
+            (
+                "trace.rotate_mb",
+                self.trace.rotate_mb,
+                TRACE_ROTATE_MB,
+                "MB",
+            ),
+            ("trace.rotate_s", self.trace.rotate_s, TRACE_ROTATE_S, "s"),
+        ] {
+            check(
+                key,
+                value,
+                value == 0.0 || (lo..=hi).contains(&value),
+                &format!("must be 0 (one file) or from {lo} to {hi} {unit}"),
+            )?;
         }
         finite_array("plant.initial_q_rad", &self.plant.initial_q_rad)?;
         for (j, q) in self.plant.initial_q_rad.iter().enumerate() {

@@ -38,6 +38,39 @@ pub fn live_sessions_dir(domain: Option<&str>) -> Result<PathBuf, crate::user_fi
 pub const PLANT_RESULT_FILE: &str = "plant.json";
 /// The per-sample trace (CSV, one row per sample k = 0..N).
 pub const TRACE_FILE: &str = "trace.csv";
+/// Part n of a trace split into parts (`trace.rotate_mb`, `trace.rotate_s`) is named this
+/// with n in five digits: `trace-00000.csv`, `trace-00001.csv`, ...
+pub const TRACE_PART_NAME: &str = "trace-00000.csv";
+/// Where the part number starts in [`TRACE_PART_NAME`], and its digits.
+pub const TRACE_PART_DIGITS: std::ops::Range<usize> = 6..11;
+
+/// The name of part `n` of a split trace (n below 100,000), written into `buf` so that a
+/// writer thread beside the loop allocates nothing.
+pub fn trace_part_name(n: u32, buf: &mut [u8; TRACE_PART_NAME.len()]) -> &str {
+    debug_assert!(n < 100_000, "part {n} has more than five digits");
+    buf.copy_from_slice(TRACE_PART_NAME.as_bytes());
+    let mut v = n;
+    for i in TRACE_PART_DIGITS.rev() {
+        buf[i] = b'0' + (v % 10) as u8;
+        v /= 10;
+    }
+    // ASCII throughout.
+    std::str::from_utf8(buf).unwrap_or(TRACE_PART_NAME)
+}
+
+/// A run's trace files in order: its `trace.csv`, or the parts of its split trace (none
+/// when it has neither).
+pub fn trace_files(dir: &Path) -> Vec<PathBuf> {
+    let whole = dir.join(TRACE_FILE);
+    if whole.is_file() {
+        return vec![whole];
+    }
+    let mut buf = [0u8; TRACE_PART_NAME.len()];
+    (0..100_000)
+        .map(|n| dir.join(trace_part_name(n, &mut buf)))
+        .take_while(|p| p.is_file())
+        .collect()
+}
 /// The run's timing faults, one row per cycle that was not nominal ([`crate::timing`]).
 pub const TIMING_FILE: &str = "timing.csv";
 /// A replay's comparison with its recording (`supervisor replay`).
@@ -317,6 +350,10 @@ pub struct PlantResult {
     /// figures still count every sample).
     #[serde(default)]
     pub trace_rows_dropped: u64,
+    /// Real time: timing faults (rows of timing.csv) dropped because the writer had fallen a
+    /// whole ring behind.
+    #[serde(default)]
+    pub timing_faults_dropped: u64,
     /// The plant process's peak resident memory (KiB), at the end of the session.
     #[serde(default)]
     pub max_rss_kib: u64,
@@ -499,6 +536,10 @@ pub struct Summary {
     /// behind; trace.csv lacks them, the figures do not.
     #[serde(default)]
     pub trace_rows_dropped: u64,
+    /// Real time: rows of timing.csv the plant dropped because its writer had fallen a whole
+    /// ring behind (a replay of the run then differs where they were).
+    #[serde(default)]
+    pub timing_faults_dropped: u64,
     /// The plant's stalls, summed.
     #[serde(default)]
     pub stalls: StallSummary,
@@ -748,6 +789,33 @@ pub struct Placement {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn trace_parts_are_named_in_five_digits_and_found_in_order() {
+        let mut buf = [0u8; TRACE_PART_NAME.len()];
+        assert_eq!(trace_part_name(0, &mut buf), "trace-00000.csv");
+        assert_eq!(trace_part_name(12345, &mut buf), "trace-12345.csv");
+        let dir = tempfile::tempdir().expect("tempdir");
+        assert!(trace_files(dir.path()).is_empty());
+        for n in [0, 1, 2, 4] {
+            std::fs::write(dir.path().join(trace_part_name(n, &mut buf)), "t_s\n").expect("part");
+        }
+        let names: Vec<String> = trace_files(dir.path())
+            .iter()
+            .map(|p| {
+                p.file_name()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            })
+            .collect();
+        assert_eq!(
+            names,
+            ["trace-00000.csv", "trace-00001.csv", "trace-00002.csv"]
+        );
+        std::fs::write(dir.path().join(TRACE_FILE), "t_s\n").expect("trace");
+        assert_eq!(trace_files(dir.path()), [dir.path().join(TRACE_FILE)]);
+    }
 
     #[test]
     fn controller_files_are_named_by_joints_and_pid() {

@@ -43,6 +43,16 @@ pub fn whole_rows_end(file: &std::fs::File) -> std::io::Result<Option<u64>> {
         .map(|i| len - window + i as u64 + 1))
 }
 
+/// Whether `file` holds a whole first line (its header): a plant killed as it began a part of
+/// a split trace leaves the part empty or with its header cut short.
+pub fn has_header_line(file: &std::fs::File) -> std::io::Result<bool> {
+    use std::os::unix::fs::FileExt;
+    // A header is far shorter than a row may be.
+    let mut first = vec![0u8; MAX_ROW_BYTES as usize];
+    let n = file.read_at(&mut first, 0)?;
+    Ok(first[..n].contains(&b'\n'))
+}
+
 /// Limits `file` to its whole rows ([`whole_rows_end`]), never past the limit it already has;
 /// returns whether a cut row was left out.
 pub fn limit_to_whole_rows(file: &mut std::io::Take<std::fs::File>) -> std::io::Result<bool> {

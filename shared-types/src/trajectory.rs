@@ -5,9 +5,11 @@ use crate::JOINTS;
 use std::f64::consts::PI;
 
 /// How near a time must be to k periods (relative to the period) to be sample k: above the
-/// rounding of t = k / rate for the longest session (2.2e-16 k, 2.2e-6 at 1e10 cycles),
-/// and far below a substep.
-const SAMPLE_TIME_TOLERANCE: f64 = 1e-5;
+/// rounding of t = k / rate (2.2e-16 k) for the first 4.5e8 samples (12.5 h at 10 kHz), and
+/// far below the shortest substep (1e-5 of a period). Past that a sample time is evaluated
+/// directly, as any other time is (it agrees with the recurrence to rounding), at the cost
+/// of a sine per call.
+const SAMPLE_TIME_TOLERANCE: f64 = 1e-7;
 
 /// The desired trajectory q_d(t), qd_d(t) of every joint: it holds at q0 + travel after
 /// `time_s`, or with `repeat` goes back to q0 over the next `time_s` and so on.
@@ -168,9 +170,8 @@ impl JointReference {
         let t = t.max(0.0);
         match self.shape {
             TrajectoryShape::Cosine => {
-                // t = k / rate carries an error of ulp(t) <= 2.2e-16 k Ts: 2.2e-6 Ts at the
-                // MAX_CYCLES = 1e10 samples of the longest session, inside this tolerance,
-                // and any other time is at least a substep away.
+                // t = k / rate carries an error of ulp(t) <= 2.2e-16 k Ts, inside this
+                // tolerance for 4.5e8 samples; any other time is at least a substep away.
                 #[allow(clippy::manual_is_multiple_of)] // rust-version 1.85
                 if (t - self.last_t - self.period_s).abs() <= SAMPLE_TIME_TOLERANCE * self.period_s
                 {

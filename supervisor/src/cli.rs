@@ -262,6 +262,12 @@ pub struct RunArgs {
     /// Write every Nth sample to trace.csv (trace.every); the figures stay full-rate.
     #[arg(long, value_name = "N")]
     pub trace_every: Option<u64>,
+    /// Split the trace into parts of about this many MB (trace.rotate_mb).
+    #[arg(long, value_name = "MB")]
+    pub trace_rotate_mb: Option<f64>,
+    /// Split the trace into parts of this many seconds of the session (trace.rotate_s).
+    #[arg(long, value_name = "SECONDS")]
+    pub trace_rotate_s: Option<f64>,
     /// Nice value of the plant and controllers (-20 to 19).
     #[arg(long, allow_negative_numbers = true)]
     pub nice: Option<i32>,
@@ -551,6 +557,12 @@ impl RunArgs {
         if let Some(n) = self.trace_every {
             cfg.trace.every = n;
         }
+        if let Some(mb) = self.trace_rotate_mb {
+            cfg.trace.rotate_mb = mb;
+        }
+        if let Some(s) = self.trace_rotate_s {
+            cfg.trace.rotate_s = s;
+        }
         if self.no_rt {
             cfg.realtime.rt = Some(false);
         }
@@ -607,6 +619,8 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
         "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
         "duration_s" if a.duration_s.is_some() => "--duration-s",
         "trace.every" if a.trace_every.is_some() => "--trace-every",
+        "trace.rotate_mb" if a.trace_rotate_mb.is_some() => "--trace-rotate-mb",
+        "trace.rotate_s" if a.trace_rotate_s.is_some() => "--trace-rotate-s",
         "domain" if a.domain.is_some() => "--domain",
         "link.zenoh_config" if a.link.is_some() => "--link",
         k if k.starts_with("link.remote_joints") && !a.remote_joint.is_empty() => "--remote-joint",

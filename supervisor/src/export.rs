@@ -123,7 +123,12 @@ fn recorder(path: &Path, types: &ServiceTypes, service: &str) -> Result<Recorder
 pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
     crate::run::check_outside(run, out)?;
     for file in [SESSION_FILE, TRACE_FILE, TIMING_FILE, SUMMARY_FILE] {
-        if !run.join(file).is_file() {
+        let missing = match file {
+            // Or the parts of a split trace.
+            TRACE_FILE => shared_types::run_dir::trace_files(run).is_empty(),
+            _ => !run.join(file).is_file(),
+        };
+        if missing {
             return Err(ExportError::NotExportable {
                 dir: run.to_path_buf(),
                 why: format!("it has no {file} (not a finished run directory of this version)"),
@@ -142,7 +147,7 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
     }
     let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
     let timing = read_timing(&run.join(TIMING_FILE), cfg.cycles())?;
-    let trace = crate::trace::Trace::read(&run.join(TRACE_FILE))?;
+    let trace = crate::trace::Trace::read_run(run, usize::MAX)?;
     let column = |name: String| {
         trace
             .column(&name)

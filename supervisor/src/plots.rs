@@ -837,9 +837,8 @@ pub const PLOT_ROWS: usize = 100_001;
 /// percentiles of the non-empty histograms. Returns the files written.
 pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let mut out = Vec::new();
-    let trace_path = run_dir.join(shared_types::run_dir::TRACE_FILE);
-    if trace_path.is_file() {
-        let trace = Trace::read_at_most(&trace_path, PLOT_ROWS)?;
+    if !shared_types::run_dir::trace_files(run_dir).is_empty() {
+        let trace = Trace::read_run(run_dir, PLOT_ROWS)?;
         if !trace.is_empty() {
             out.push(tracking_error(&trace, run_dir)?);
             out.push(voltages(&trace, run_dir)?);

@@ -9,8 +9,8 @@ use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
 use shared_types::config::{FaultConfig, JointSelector, Mode};
 use shared_types::run_dir::{
-    read_result, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE, REPLAY_FILE,
-    SESSION_FILE, TIMING_FILE, TRACE_FILE,
+    read_result, trace_files, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE,
+    REPLAY_FILE, SESSION_FILE, TIMING_FILE, TRACE_FILE,
 };
 use shared_types::timing::{read_timing, CycleTiming, TimingError};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
@@ -305,7 +305,7 @@ fn write_counterfactual(r: &CounterfactualReport, dir: &Path) -> Result<(), Repl
         .runs
         .iter()
         .filter_map(|f| {
-            crate::trace::Trace::read(&Path::new(&f.dir).join(TRACE_FILE))
+            crate::trace::Trace::read_run(Path::new(&f.dir), crate::plots::PLOT_ROWS)
                 .ok()
                 .map(|t| (f.run.clone(), t))
         })
@@ -346,7 +346,12 @@ pub fn replay(
         crate::run::check_outside(recorded, o)?;
     }
     for file in [SESSION_FILE, TIMING_FILE, TRACE_FILE, PLANT_RESULT_FILE] {
-        if !recorded.join(file).is_file() {
+        let missing = match file {
+            // Or the parts of a split trace.
+            TRACE_FILE => trace_files(recorded).is_empty(),
+            _ => !recorded.join(file).is_file(),
+        };
+        if missing {
             return Err(not(format!(
                 "it has no {file} (not a finished run directory of this version)"
             )));
@@ -404,10 +409,15 @@ pub fn replay(
             cfg.trace.every
         )));
     }
+    if controllers_only && cfg.trace.rotates() {
+        return Err(not(
+            "--controllers-only plays the recorded states back from one trace.csv, and its trace is split into parts (trace.rotate_mb, trace.rotate_s)".into(),
+        ));
+    }
     // Every row is checked; only a controllers-only replay, which plays the states back,
     // needs them all in memory.
     let keep = if controllers_only { usize::MAX } else { 2 };
-    let trace = crate::trace::Trace::read_at_most(&recorded.join(TRACE_FILE), keep)
+    let trace = crate::trace::Trace::read_run(recorded, keep)
         .map_err(|e| not(format!("its {TRACE_FILE} cannot be read back: {e}")))?;
     if controllers_only {
         // The plant publishes these values: a NaN would reach the controllers as a state.
@@ -448,8 +458,9 @@ pub fn replay(
         },
     )?;
     let first_difference = compare_traces(
-        &recorded.join(TRACE_FILE),
-        &outcome.run_dir.join(TRACE_FILE),
+        &trace_files(recorded),
+        &trace_files(&outcome.run_dir),
+        cfg.rate_hz,
     )?;
     let (rows_compared, first_difference) = first_difference;
     let report = ReplayReport {
@@ -467,49 +478,134 @@ pub fn replay(
     Ok(Replay { report, outcome })
 }
 
-/// Rows compared and the first cell that differs (as text: the trace writes floats
-/// shortest-exact, so equal text is equal bits).
-fn compare_traces(
-    recorded: &Path,
-    replayed: &Path,
-) -> Result<(u64, Option<Difference>), ReplayError> {
-    // Only whole rows: a recording whose plant was killed mid-row ends where its last whole
-    // row does, as every reader of a trace reads it, so it differs by a missing row, not by
-    // a number cut short.
-    let open = |p: &Path| -> Result<csv::Reader<std::io::Take<std::fs::File>>, ReplayError> {
+/// A trace's rows, part after part (a split trace's parts each begin with the header, which
+/// must be the first part's), each file read to its last whole row: a recording whose plant
+/// was killed mid-row ends where its last whole row does, as every reader of a trace reads
+/// it, so it differs by a missing row, not by a number cut short.
+struct TraceRows {
+    paths: Vec<PathBuf>,
+    next: usize,
+    current: Option<(
+        PathBuf,
+        csv::StringRecordsIntoIter<std::io::Take<std::fs::File>>,
+    )>,
+    header: Option<csv::StringRecord>,
+}
+
+impl TraceRows {
+    fn new(paths: &[PathBuf]) -> Self {
+        Self {
+            paths: paths.to_vec(),
+            next: 0,
+            current: None,
+            header: None,
+        }
+    }
+
+    /// Opens the next part, checking its header; false when there is none.
+    fn open_next(&mut self) -> Result<bool, ReplayError> {
+        let Some(p) = self.paths.get(self.next).cloned() else {
+            return Ok(false);
+        };
+        self.next += 1;
         let err = |e: std::io::Error| ReplayError::Trace {
-            path: p.to_path_buf(),
+            path: p.clone(),
             source: csv::Error::from(e),
         };
-        let mut file = std::fs::File::open(p).map_err(err)?.take(u64::MAX);
+        let mut file = std::fs::File::open(&p).map_err(err)?.take(u64::MAX);
+        // A plant killed as it began the last part left it without its whole header: the
+        // trace ends before it.
+        let last = self.next == self.paths.len();
+        if self.header.is_some()
+            && last
+            && !shared_types::trace::has_header_line(file.get_ref()).map_err(err)?
+        {
+            return Ok(false);
+        }
         shared_types::trace::limit_to_whole_rows(&mut file).map_err(err)?;
-        Ok(csv::Reader::from_reader(file))
-    };
-    let (mut a, mut b) = (open(recorded)?, open(replayed)?);
-    let header = |r: &mut csv::Reader<std::io::Take<std::fs::File>>, p: &Path| {
-        r.headers().cloned().map_err(|source| ReplayError::Trace {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
-    let (ha, hb) = (header(&mut a, recorded)?, header(&mut b, replayed)?);
+        let mut reader = csv::Reader::from_reader(file);
+        let h = reader
+            .headers()
+            .cloned()
+            .map_err(|source| ReplayError::Trace {
+                path: p.clone(),
+                source,
+            })?;
+        match &self.header {
+            None => self.header = Some(h),
+            Some(first) if *first == h => {}
+            Some(_) => {
+                return Err(ReplayError::NotReplayable {
+                    dir: p.parent().unwrap_or(&p).to_path_buf(),
+                    why: format!(
+                        "{} has other columns than the trace's first part",
+                        p.display()
+                    ),
+                })
+            }
+        }
+        self.current = Some((p, reader.into_records()));
+        Ok(true)
+    }
+
+    /// The header (of the first part); an error when the trace has no file.
+    fn header(&mut self) -> Result<csv::StringRecord, ReplayError> {
+        if self.header.is_none() && !self.open_next()? {
+            return Err(ReplayError::Trace {
+                path: PathBuf::from(TRACE_FILE),
+                source: csv::Error::from(std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "the run has no trace",
+                )),
+            });
+        }
+        Ok(self.header.clone().unwrap_or_default())
+    }
+
+    /// The next row, across parts.
+    fn next_row(&mut self) -> Result<Option<csv::StringRecord>, ReplayError> {
+        loop {
+            if let Some((p, rows)) = &mut self.current {
+                match rows.next() {
+                    Some(r) => {
+                        return r.map(Some).map_err(|source| ReplayError::Trace {
+                            path: p.clone(),
+                            source,
+                        })
+                    }
+                    None => self.current = None,
+                }
+            }
+            if !self.open_next()? {
+                return Ok(None);
+            }
+        }
+    }
+}
+
+/// Rows compared and the first cell that differs (as text: the trace writes floats
+/// shortest-exact, so equal text is equal bits), between the files of a recorded trace and
+/// of its replay; the difference names the cycle of its row from the row's time at
+/// `rate_hz` (a decimated trace's row k is not cycle k), or the row's number without one.
+fn compare_traces(
+    recorded: &[PathBuf],
+    replayed: &[PathBuf],
+    rate_hz: f64,
+) -> Result<(u64, Option<Difference>), ReplayError> {
+    let (mut a, mut b) = (TraceRows::new(recorded), TraceRows::new(replayed));
+    let (ha, hb) = (a.header()?, b.header()?);
     if ha != hb {
+        let first = recorded
+            .first()
+            .map_or(Path::new(TRACE_FILE), PathBuf::as_path);
         return Err(ReplayError::NotReplayable {
-            dir: recorded.parent().unwrap_or(recorded).to_path_buf(),
+            dir: first.parent().unwrap_or(first).to_path_buf(),
             why: format!("its {TRACE_FILE} has other columns than this version writes"),
         });
     }
-    let mut ra = a.records();
-    let mut rb = b.records();
     let mut k = 0u64;
     loop {
-        let read = |r: Option<Result<csv::StringRecord, csv::Error>>, p: &Path| {
-            r.transpose().map_err(|source| ReplayError::Trace {
-                path: p.to_path_buf(),
-                source,
-            })
-        };
-        let (x, y) = (read(ra.next(), recorded)?, read(rb.next(), replayed)?);
+        let (x, y) = (a.next_row()?, b.next_row()?);
         match (x, y) {
             (None, None) => return Ok((k, None)),
             (x, y) => {
@@ -518,13 +614,22 @@ fn compare_traces(
                     x.unwrap_or_else(|| empty.clone()),
                     y.unwrap_or_else(|| empty.clone()),
                 );
+                let time = ha
+                    .iter()
+                    .position(|h| h == shared_types::trace::TIME_COLUMN);
+                let cycle = |r: &csv::StringRecord| {
+                    time.and_then(|i| r.get(i))
+                        .and_then(|t| t.parse::<f64>().ok())
+                        .filter(|t| t.is_finite() && *t >= 0.0)
+                        .map(|t| (t * rate_hz).round() as u64)
+                };
                 for (i, name) in ha.iter().enumerate() {
                     let (u, v) = (x.get(i).unwrap_or(""), y.get(i).unwrap_or(""));
                     if u != v {
                         return Ok((
                             k,
                             Some(Difference {
-                                cycle: k,
+                                cycle: cycle(&x).or_else(|| cycle(&y)).unwrap_or(k),
                                 joint: shared_types::trace::joint_of(name),
                                 field: name.to_string(),
                                 recorded: u.to_string(),
@@ -611,7 +716,8 @@ mod tests {
         let (a, b) = (dir.path().join("a.csv"), dir.path().join("b.csv"));
         std::fs::write(&a, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,1\n").expect("write");
         std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n0.001,0.25,0\n").expect("write");
-        let (rows, d) = compare_traces(&a, &b).expect("compare");
+        let (rows, d) = compare_traces(std::slice::from_ref(&a), std::slice::from_ref(&b), 1000.0)
+            .expect("compare");
         let d = d.expect("a difference");
         assert_eq!(
             (rows, d.cycle, d.joint, d.field.as_str()),
@@ -622,12 +728,19 @@ mod tests {
             "first difference at cycle 1, joint 2, field held2: recorded 1, replayed 0"
         );
         std::fs::write(&b, "t_s,q1_rad,held2\n0,0.5,0\n").expect("write");
-        let d = compare_traces(&a, &b).expect("compare").1.expect("shorter");
+        let d = compare_traces(std::slice::from_ref(&a), std::slice::from_ref(&b), 1000.0)
+            .expect("compare")
+            .1
+            .expect("shorter");
         assert_eq!(
             (d.cycle, d.field.as_str(), d.replayed.as_str()),
             (1, "t_s", "")
         );
-        assert_eq!(compare_traces(&a, &a).expect("compare"), (2, None));
+        assert_eq!(
+            compare_traces(std::slice::from_ref(&a), std::slice::from_ref(&a), 1000.0)
+                .expect("compare"),
+            (2, None)
+        );
     }
 
     #[test]
@@ -638,7 +751,8 @@ mod tests {
         let row = vec!["0.5"; shared_types::trace::header().len()].join(",");
         std::fs::write(&a, format!("{header}\n{row}\n{row}\n0.")).expect("write");
         std::fs::write(&b, format!("{header}\n{row}\n{row}\n{row}\n")).expect("write");
-        let (rows, d) = compare_traces(&a, &b).expect("compare");
+        let (rows, d) = compare_traces(std::slice::from_ref(&a), std::slice::from_ref(&b), 1000.0)
+            .expect("compare");
         let d = d.expect("the missing row");
         assert_eq!(
             (
@@ -648,7 +762,8 @@ mod tests {
                 d.recorded.as_str(),
                 d.replayed.as_str()
             ),
-            (2, 2, "t_s", "", "0.5")
+            // The cycle is the replayed row's time, 0.5 s, at 1 kHz.
+            (2, 500, "t_s", "", "0.5")
         );
     }
 }

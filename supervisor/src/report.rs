@@ -6,7 +6,7 @@ use shared_types::os::Grants;
 // name them from here too.
 use crate::table::{Column, Table};
 pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
-use shared_types::run_dir::{JointResult, StallSummary, PACE_WARNING_SHARE};
+use shared_types::run_dir::{JointResult, StallSummary, PACE_WARNING_SHARE, TIMING_FILE};
 use std::fmt::Write as _;
 
 /// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
@@ -237,6 +237,13 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             o,
             "trace: {} rows not written: the plant's writer fell a whole ring behind (the figures count every sample)",
             s.trace_rows_dropped
+        );
+    }
+    if s.timing_faults_dropped > 0 {
+        let _ = writeln!(
+            o,
+            "timing: {} faults not written to {TIMING_FILE}: the plant's writer fell a whole ring behind, so a replay differs there",
+            s.timing_faults_dropped
         );
     }
     let _ = write!(o, "\n{}", latency_table(&s.latency_ns).text());
@@ -479,6 +486,13 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
             o,
             "**Trace: {} rows not written**: the plant's writer fell a whole ring behind (the figures count every sample).\n",
             s.trace_rows_dropped
+        );
+    }
+    if s.timing_faults_dropped > 0 {
+        let _ = writeln!(
+            o,
+            "**Timing: {} faults not written to {TIMING_FILE}**: the plant's writer fell a whole ring behind, so a replay differs there.\n",
+            s.timing_faults_dropped
         );
     }
     let _ = writeln!(o, "## Latency (us)\n");

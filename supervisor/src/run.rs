@@ -18,7 +18,7 @@ use shared_types::os::{monotonic_ns, OffCore};
 use shared_types::run_dir::{
     self, ControllerFiles, ControllerResult, Pace, PlantEventKind, PlantResult, ResultError,
     StallSummary, CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST, RUN_FILE,
-    SESSION_FILE, SUMMARY_FILE, TRACE_FILE, WAKE_JITTER_HIST,
+    SESSION_FILE, SUMMARY_FILE, WAKE_JITTER_HIST,
 };
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::trace::{JointColumn, TIME_COLUMN};
@@ -1168,6 +1168,7 @@ fn summarise(
         remote_joints: cfg.link.remote_joints.clone(),
         first_exchange_ns: p.first_exchange_ns,
         trace_rows_dropped: p.trace_rows_dropped,
+        timing_faults_dropped: p.timing_faults_dropped,
         plant_max_rss_kib: p.max_rss_kib,
         stalls: StallSummary::of(&faults),
         pace: (cfg.mode == Mode::Realtime)
@@ -1200,7 +1201,7 @@ fn fault_reports(
             )
         });
     let trace = if outages {
-        Trace::read(&run_dir.join(TRACE_FILE)).ok()
+        Trace::read_run(run_dir, usize::MAX).ok()
     } else {
         None
     };

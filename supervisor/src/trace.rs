@@ -75,6 +75,12 @@ pub enum TraceError {
         /// The column.
         name: String,
     },
+    /// A part of a split trace whose header is not the first part's.
+    #[error("{}: its header is not that of the trace's first part", path.display())]
+    PartHeader {
+        /// The part.
+        path: PathBuf,
+    },
     /// A row has a different number of fields from the header.
     #[error(
         "{}:{line}: {found} fields, but the header has {expected} (ragged row)",
@@ -113,89 +119,132 @@ impl Trace {
     /// doubled whenever they would exceed it. A long session's plots read its trace so,
     /// in memory that does not grow with the session.
     pub fn read_at_most(path: &Path, max_rows: usize) -> Result<Trace, TraceError> {
-        let max_rows = max_rows.max(2);
-        let csv_err = |source| TraceError::Csv {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut file = open_regular(path, TRACE_FILE_CAP)?;
-        let io_err = |e| TraceError::Csv {
-            path: path.to_path_buf(),
-            source: csv::Error::from(e),
-        };
-        let cut_row = limit_to_whole_rows(&mut file).map_err(io_err)?;
-        if cut_row {
-            shared_types::errln!(
-                "{}: its last row was cut short (the plant was killed while writing it) and is left out",
-                path.display()
-            );
-        }
-        // Blank lines are no records to the csv reader; row lengths are checked here, to say
-        // which row is ragged.
-        let mut records = csv::ReaderBuilder::new()
-            .has_headers(false)
-            .flexible(true)
-            .trim(csv::Trim::All)
-            .from_reader(file)
-            .into_records();
-        let first = records.next().ok_or_else(|| TraceError::NoHeader {
-            path: path.to_path_buf(),
-        })?;
-        let first = first.map_err(csv_err)?;
-        let line_of = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line() as usize);
-        let header: Vec<String> = first.iter().map(str::to_string).collect();
-        for (i, name) in header.iter().enumerate() {
-            if header[..i].contains(name) {
-                return Err(TraceError::DuplicateColumn {
-                    path: path.to_path_buf(),
-                    line: line_of(&first),
-                    column: i + 1,
-                    name: name.clone(),
-                });
-            }
-        }
+        Self::read_parts(&[path.to_path_buf()], max_rows)
+    }
 
-        let mut columns: Vec<Vec<f64>> = vec![Vec::new(); header.len()];
+    /// Reads run directory `dir`'s trace as [`Trace::read_at_most`] does: its `trace.csv`,
+    /// or every part of its split trace in order, as one trace.
+    pub fn read_run(dir: &Path, max_rows: usize) -> Result<Trace, TraceError> {
+        let mut files = shared_types::run_dir::trace_files(dir);
+        if files.is_empty() {
+            // The error of the file a run has.
+            files.push(dir.join(shared_types::run_dir::TRACE_FILE));
+        }
+        Self::read_parts(&files, max_rows)
+    }
+
+    /// The parts of one trace, in order, each with the same header, as one trace.
+    fn read_parts(paths: &[PathBuf], max_rows: usize) -> Result<Trace, TraceError> {
+        let max_rows = max_rows.max(2);
+        let mut header: Option<Vec<String>> = None;
+        let mut columns: Vec<Vec<f64>> = Vec::new();
         let (mut stride, mut row) = (1usize, 0usize);
-        for record in records {
-            let record = record.map_err(csv_err)?;
-            let line = line_of(&record);
-            if record.len() != header.len() {
-                return Err(TraceError::Ragged {
-                    path: path.to_path_buf(),
-                    line,
-                    expected: header.len(),
-                    found: record.len(),
-                });
+        let mut cut_row = false;
+        for path in paths {
+            let path = path.as_path();
+            let csv_err = |source| TraceError::Csv {
+                path: path.to_path_buf(),
+                source,
+            };
+            let mut file = open_regular(path, TRACE_FILE_CAP)?;
+            let io_err = |e| TraceError::Csv {
+                path: path.to_path_buf(),
+                source: csv::Error::from(e),
+            };
+            // A plant killed as it began the last part left it without its whole header:
+            // the trace ends before it.
+            let last = Some(path) == paths.last().map(PathBuf::as_path);
+            if header.is_some()
+                && last
+                && !shared_types::trace::has_header_line(file.get_ref()).map_err(io_err)?
+            {
+                break;
             }
-            let kept = row % stride == 0;
-            row += 1;
-            for (i, (text, col)) in record.iter().zip(&mut columns).enumerate() {
-                let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
-                    path: path.to_path_buf(),
-                    line,
-                    column: i + 1,
-                    name: header[i].clone(),
-                    text: text.to_string(),
-                })?;
-                if kept {
-                    col.push(value);
-                }
+            let cut = limit_to_whole_rows(&mut file).map_err(io_err)?;
+            cut_row |= cut;
+            if cut {
+                shared_types::errln!(
+                    "{}: its last row was cut short (the plant was killed while writing it) and is left out",
+                    path.display()
+                );
             }
-            if columns.first().is_some_and(|c| c.len() > max_rows) {
-                // Every other kept row goes: rows 0, 2 s, 4 s, ... stay.
-                for col in &mut columns {
-                    let mut i = 0;
-                    col.retain(|_| {
-                        i += 1;
-                        i % 2 == 1
+            // Blank lines are no records to the csv reader; row lengths are checked here, to
+            // say which row is ragged.
+            let mut records = csv::ReaderBuilder::new()
+                .has_headers(false)
+                .flexible(true)
+                .trim(csv::Trim::All)
+                .from_reader(file)
+                .into_records();
+            let first = records.next().ok_or_else(|| TraceError::NoHeader {
+                path: path.to_path_buf(),
+            })?;
+            let first = first.map_err(csv_err)?;
+            let line_of = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line() as usize);
+            let names: Vec<String> = first.iter().map(str::to_string).collect();
+            for (i, name) in names.iter().enumerate() {
+                if names[..i].contains(name) {
+                    return Err(TraceError::DuplicateColumn {
+                        path: path.to_path_buf(),
+                        line: line_of(&first),
+                        column: i + 1,
+                        name: name.clone(),
                     });
                 }
-                stride *= 2;
+            }
+            match &header {
+                None => {
+                    columns = vec![Vec::new(); names.len()];
+                    header = Some(names);
+                }
+                Some(h) if *h == names => {}
+                Some(_) => {
+                    return Err(TraceError::PartHeader {
+                        path: path.to_path_buf(),
+                    })
+                }
+            }
+            let header = header.as_deref().unwrap_or_default();
+            for record in records {
+                let record = record.map_err(csv_err)?;
+                let line = line_of(&record);
+                if record.len() != header.len() {
+                    return Err(TraceError::Ragged {
+                        path: path.to_path_buf(),
+                        line,
+                        expected: header.len(),
+                        found: record.len(),
+                    });
+                }
+                let kept = row % stride == 0;
+                row += 1;
+                for (i, (text, col)) in record.iter().zip(&mut columns).enumerate() {
+                    let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
+                        path: path.to_path_buf(),
+                        line,
+                        column: i + 1,
+                        name: header[i].clone(),
+                        text: text.to_string(),
+                    })?;
+                    if kept {
+                        col.push(value);
+                    }
+                }
+                if columns.first().is_some_and(|c| c.len() > max_rows) {
+                    // Every other kept row goes: rows 0, 2 s, 4 s, ... stay.
+                    for col in &mut columns {
+                        let mut i = 0;
+                        col.retain(|_| {
+                            i += 1;
+                            i % 2 == 1
+                        });
+                    }
+                    stride *= 2;
+                }
             }
         }
         Ok(Trace {
-            header,
+            header: header.unwrap_or_default(),
             columns,
             cut_row,
         })
@@ -258,6 +307,29 @@ impl Trace {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_split_trace_reads_as_one_and_its_parts_must_agree() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut buf = [0u8; shared_types::run_dir::TRACE_PART_NAME.len()];
+        let mut part = |n: u32, text: &str| {
+            let name = shared_types::run_dir::trace_part_name(n, &mut buf).to_string();
+            std::fs::write(dir.path().join(name), text).expect("part");
+        };
+        part(0, "t_s,x\n0,0\n1,2\n2,4\n");
+        part(1, "t_s,x\n3,6\n4,8\n");
+        // The last part of a plant killed as it began it, its header cut short.
+        part(2, "t_");
+        let t = Trace::read_run(dir.path(), usize::MAX).expect("read");
+        assert_eq!(t.column("x"), Some(&[0.0, 2.0, 4.0, 6.0, 8.0][..]));
+        let t = Trace::read_run(dir.path(), 2).expect("read");
+        assert_eq!(t.column("t_s"), Some(&[0.0, 4.0][..]));
+        part(1, "t_s,y\n3,6\n");
+        assert!(matches!(
+            Trace::read_run(dir.path(), usize::MAX),
+            Err(TraceError::PartHeader { .. })
+        ));
+    }
 
     #[test]
     fn at_most_keeps_evenly_spaced_rows_and_checks_every_one() {

@@ -323,6 +323,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["--trace-every (trace.every)", "must be from 1"],
     },
     BadInput {
+        input: "--trace-rotate-mb 0.5",
+        is_file: false,
+        needles: &["--trace-rotate-mb (trace.rotate_mb)", "must be 0 (one file) or from 1"],
+    },
+    BadInput {
         input: "--rate-hz 0",
         is_file: false,
         needles: &["rate_hz", "0", "greater than 0"],

@@ -385,15 +385,16 @@ fn running_session_is_announced_and_listed() {
 /// trace and timing pass through rings to its writer, so its memory is the rings' whatever the
 /// session's length: 1,100,000 cycles (110 s at 10 kHz, in lockstep) take no more of the
 /// plant's memory than 100,000, where the whole trace in memory took 234 MB for 600,000. The
-/// long run keeps every 100th sample in its trace (`--trace-every`, 11,001 rows in order),
-/// its figures come from every sample, and a replay of it through the processes reproduces
-/// its trace bit for bit.
+/// long run keeps every 100th sample in its trace (`--trace-every`, 11,001 rows in order)
+/// split into parts of about 1 MB (`--trace-rotate-mb`, rosbag2's splitting), its figures
+/// come from every sample, and a replay of it through the processes reproduces its trace, row
+/// for row across the parts, bit for bit.
 #[test]
 fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
     let _g = ipc_lock();
     let dir = scratch_dir("long_ring");
     let mut peak_kib = Vec::new();
-    for (seconds, every) in [("10", "1"), ("110", "100")] {
+    for (seconds, every, rotate) in [("10", "1", "0"), ("110", "100", "1")] {
         let out = dir.join(format!("run{seconds}"));
         let s = run_ok(
             &out,
@@ -404,6 +405,8 @@ fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
                 "10000",
                 "--trace-every",
                 every,
+                "--trace-rotate-mb",
+                rotate,
             ],
         );
         assert_eq!(
@@ -422,21 +425,37 @@ fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
     let long_run = dir.join("run110");
     let s = summary(&long_run);
     assert_eq!(s["cycles_run"], 1_100_000);
-    let file = std::fs::File::open(long_run.join(run_dir::TRACE_FILE)).expect("trace.csv");
+    assert!(
+        !long_run.join(run_dir::TRACE_FILE).exists(),
+        "a split trace has parts only"
+    );
+    let parts = run_dir::trace_files(&long_run);
+    assert!(parts.len() >= 10, "{} parts of about 1 MB", parts.len());
+    let header = shared_types::trace::header().join(",");
     let mut rows = 0u64;
-    for line in std::io::BufRead::lines(std::io::BufReader::new(file)).skip(1) {
-        let line = line.expect("a line");
-        let t: f64 = line
-            .split(',')
-            .next()
-            .and_then(|x| x.parse().ok())
-            .expect("t_s");
+    for part in &parts {
+        let text = std::fs::read_to_string(part).expect("part");
         assert!(
-            (t - rows as f64 * 0.01).abs() < 1e-9,
-            "row {rows} is not sample {}: t = {t}",
-            rows * 100
+            text.len() <= 1_100_000,
+            "{}: {} bytes",
+            part.display(),
+            text.len()
         );
-        rows += 1;
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some(header.as_str()), "{}", part.display());
+        for line in lines {
+            let t: f64 = line
+                .split(',')
+                .next()
+                .and_then(|x| x.parse().ok())
+                .expect("t_s");
+            assert!(
+                (t - rows as f64 * 0.01).abs() < 1e-9,
+                "row {rows} is not sample {}: t = {t}",
+                rows * 100
+            );
+            rows += 1;
+        }
     }
     assert_eq!(rows, 11_001);
     let replay = supervisor(&[
