@@ -813,11 +813,27 @@ fn a_killed_supervisor_s_live_session_file_goes_at_the_next_run() {
     // SIGKILL the supervisor and its children, as an OOM killer would.
     let mut group = vec![killed.id()];
     group.extend(child_pids(killed.id()));
-    for pid in group {
+    for &pid in &group {
         // SAFETY: kill(2) on processes this test started.
         unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) };
     }
     let _ = killed.wait();
+    // The children exit on their own time (a loaded machine took longer than the next run's
+    // start): until then they hold their iceoryx2 nodes, and their session is alive.
+    let exited = |pid: &u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |s| {
+            s.rsplit_once(')')
+                .is_some_and(|(_, r)| r.trim_start().starts_with('Z'))
+        })
+    };
+    let started = Instant::now();
+    while !group.iter().all(exited) {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the killed processes live on"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
     assert!(
         live_files().contains(&format!("{session}.toml")),
         "nothing to clean"
