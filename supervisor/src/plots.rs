@@ -872,15 +872,24 @@ pub const SOAK_LATENCY_SVG: &str = "soak_latency.svg";
 /// The soak's memory over time: `soak_memory.svg`.
 pub const SOAK_MEMORY_SVG: &str = "soak_memory.svg";
 
-/// A soak's plots in `out_dir`: per window, the round trip's maximum, p99.9 and median (us,
-/// log scale, as the OSADL latency plots draw cyclictest's) above the deadlines missed; and
-/// the plant's and the controllers' resident memory and the trace's size over wall time.
-pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
-    let minutes: Vec<f64> = r
-        .windows
-        .iter()
-        .map(|w| w.window as f64 * crate::soak::WINDOW_S / 60.0)
-        .collect();
+/// One window of a soak as [`soak_plots`] draws it: its start (min), the round trip's
+/// median, p99.9 and maximum (ns) and the deadlines missed.
+pub type SoakWindowPoint = (f64, u64, u64, u64, u64);
+/// One memory point of a soak: wall time (min), the plant's and the controllers' resident
+/// memory (KiB) and the trace's size (bytes).
+pub type SoakMemoryPoint = (f64, u64, u64, u64);
+
+/// A soak's plots in `out_dir`: per window of `window_s`, the round trip's maximum, p99.9 and
+/// median (us, log scale, as the OSADL latency plots draw cyclictest's) above the deadlines
+/// missed; and the plant's and the controllers' resident memory and the trace's size over
+/// wall time.
+pub fn soak_plots(
+    windows: &[SoakWindowPoint],
+    memory: &[SoakMemoryPoint],
+    window_s: f64,
+    out_dir: &Path,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let minutes: Vec<f64> = windows.iter().map(|w| w.0).collect();
     let log_us = |ns: u64| (ns.max(1) as f64 / 1e3).log10();
     let series = |label: &str, y: Vec<f64>, color| Series {
         label: label.into(),
@@ -890,7 +899,7 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         dashed: false,
     };
     let latency = Panel {
-        caption: format!("Round trip per {:.0} s window", crate::soak::WINDOW_S),
+        caption: format!("Round trip per {window_s:.0} s window"),
         x_desc: "session time (min)".into(),
         y_desc: "round trip (us)".into(),
         x_axis: Axis::Linear,
@@ -900,26 +909,17 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         series: vec![
             series(
                 "max",
-                r.windows
-                    .iter()
-                    .map(|w| log_us(w.round_trip_max_ns))
-                    .collect(),
+                windows.iter().map(|w| log_us(w.3)).collect(),
                 PALETTE[0],
             ),
             series(
                 "p99.9",
-                r.windows
-                    .iter()
-                    .map(|w| log_us(w.round_trip_p99_9_ns))
-                    .collect(),
+                windows.iter().map(|w| log_us(w.2)).collect(),
                 PALETTE[1],
             ),
             series(
                 "p50",
-                r.windows
-                    .iter()
-                    .map(|w| log_us(w.round_trip_p50_ns))
-                    .collect(),
+                windows.iter().map(|w| log_us(w.1)).collect(),
                 PALETTE[2],
             ),
         ],
@@ -934,11 +934,11 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         y_include: vec![0.0],
         series: vec![series(
             "misses",
-            r.windows.iter().map(|w| w.misses as f64).collect(),
+            windows.iter().map(|w| w.4 as f64).collect(),
             PALETTE[3],
         )],
     };
-    let wall: Vec<f64> = r.memory.iter().map(|m| m.wall_s / 60.0).collect();
+    let wall: Vec<f64> = memory.iter().map(|m| m.0).collect();
     let mem = |label: &str, y: Vec<f64>, color| Series {
         label: label.into(),
         points: wall.iter().copied().zip(y).collect(),
@@ -946,7 +946,7 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         width: 2,
         dashed: false,
     };
-    let memory = Panel {
+    let rss = Panel {
         caption: "Resident memory".into(),
         x_desc: "wall time (min)".into(),
         y_desc: "RSS (MB)".into(),
@@ -957,18 +957,12 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         series: vec![
             mem(
                 "plant",
-                r.memory
-                    .iter()
-                    .map(|m| m.plant_rss_kib as f64 / 1024.0)
-                    .collect(),
+                memory.iter().map(|m| m.1 as f64 / 1024.0).collect(),
                 PALETTE[0],
             ),
             mem(
                 "controllers (all)",
-                r.memory
-                    .iter()
-                    .map(|m| m.controllers_rss_kib as f64 / 1024.0)
-                    .collect(),
+                memory.iter().map(|m| m.2 as f64 / 1024.0).collect(),
                 PALETTE[1],
             ),
         ],
@@ -983,19 +977,16 @@ pub fn soak_plots(r: &crate::soak::SoakReport, out_dir: &Path) -> Result<Vec<Pat
         y_include: vec![0.0],
         series: vec![mem(
             "trace.csv",
-            r.memory
-                .iter()
-                .map(|m| m.trace_bytes as f64 / 1e6)
-                .collect(),
+            memory.iter().map(|m| m.3 as f64 / 1e6).collect(),
             PALETTE[2],
         )],
     };
-    if r.windows.is_empty() || r.memory.is_empty() {
+    if windows.is_empty() || memory.is_empty() {
         return Err(PlotError::NoData("soak".into()));
     }
     Ok(vec![
         write_svg(&out_dir.join(SOAK_LATENCY_SVG), None, &[latency, misses])?,
-        write_svg(&out_dir.join(SOAK_MEMORY_SVG), None, &[memory, trace])?,
+        write_svg(&out_dir.join(SOAK_MEMORY_SVG), None, &[rss, trace])?,
     ])
 }
 

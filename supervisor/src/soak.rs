@@ -177,7 +177,32 @@ pub fn soak(plan: &SoakPlan, stop: &AtomicBool) -> Result<SoakReport, RunError> 
     shared_types::files::write_json(&plan.dir.join(SOAK_FILE), &report)?;
     let md = plan.dir.join(SOAK_REPORT_FILE);
     std::fs::write(&md, render_markdown(&report)).map_err(io_err(&md))?;
-    crate::plots::soak_plots(&report, &plan.dir)?;
+    let windows: Vec<_> = report
+        .windows
+        .iter()
+        .map(|w| {
+            (
+                w.window as f64 * WINDOW_S / 60.0,
+                w.round_trip_p50_ns,
+                w.round_trip_p99_9_ns,
+                w.round_trip_max_ns,
+                w.misses,
+            )
+        })
+        .collect();
+    let memory: Vec<_> = report
+        .memory
+        .iter()
+        .map(|m| {
+            (
+                m.wall_s / 60.0,
+                m.plant_rss_kib,
+                m.controllers_rss_kib,
+                m.trace_bytes,
+            )
+        })
+        .collect();
+    crate::plots::soak_plots(&windows, &memory, WINDOW_S, &plan.dir)?;
     Ok(report)
 }
 
