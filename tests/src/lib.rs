@@ -747,6 +747,63 @@ pub fn half_made_segment_of_a_killed_plant(dir: &Path) -> String {
     segment
 }
 
+/// Another user (`nobody`, 65534) to run the stack as, by `setpriv` (root only): a folder both
+/// reach, 0755, with the binaries copied in (so the other user can run them wherever the
+/// checkout lives) and `theirs`, a folder of the other user's for its runs. Removed when
+/// dropped.
+pub struct OtherUser {
+    shared: tempfile::TempDir,
+    /// The other user's folder, inside the shared one.
+    pub theirs: PathBuf,
+}
+
+impl OtherUser {
+    /// The other user's uid and gid.
+    pub const ID: u32 = 65534;
+
+    /// The shared folder, named `prefix...` in /tmp.
+    pub fn new(prefix: &str) -> Self {
+        use std::os::unix::fs::PermissionsExt;
+        let shared = tempfile::Builder::new()
+            .prefix(prefix)
+            .tempdir_in("/tmp")
+            .expect("tempdir");
+        std::fs::set_permissions(shared.path(), std::fs::Permissions::from_mode(0o755))
+            .expect("chmod");
+        let bins = shared.path().join("bin");
+        std::fs::create_dir(&bins).expect("mkdir");
+        for exe in ["supervisor", "plant-proc", "controller-proc"] {
+            std::fs::copy(bin(exe), bins.join(exe)).expect("copy binary");
+        }
+        let theirs = shared.path().join("theirs");
+        std::fs::create_dir(&theirs).expect("mkdir");
+        std::os::unix::fs::chown(&theirs, Some(Self::ID), Some(Self::ID)).expect("chown");
+        Self { shared, theirs }
+    }
+
+    /// The folder both users reach.
+    pub fn shared(&self) -> &Path {
+        self.shared.path()
+    }
+
+    /// `supervisor ARGS` as the other user, in its folder, without this process's
+    /// `XDG_RUNTIME_DIR` (the other user has its own files).
+    pub fn supervisor(&self, args: &[&str]) -> Command {
+        let mut c = Command::new("setpriv");
+        c.args([
+            &format!("--reuid={}", Self::ID),
+            &format!("--regid={}", Self::ID),
+            "--clear-groups",
+            "--",
+        ])
+        .arg(self.shared.path().join("bin").join("supervisor"))
+        .args(args)
+        .env_remove("XDG_RUNTIME_DIR")
+        .current_dir(&self.theirs);
+        c
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

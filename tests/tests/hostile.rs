@@ -592,7 +592,7 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
 /// followed; each user's folder and iceoryx2 files are its own. Needs root (for `setpriv`).
 #[test]
 fn two_users_run_list_and_watch_their_own_sessions_side_by_side() {
-    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    use std::os::unix::fs::MetadataExt;
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
         eprintln!("not root: running as another user needs setpriv as root; left out");
@@ -600,37 +600,12 @@ fn two_users_run_list_and_watch_their_own_sessions_side_by_side() {
     }
     let _ipc = ipc_lock();
     let before = iceoryx2_resources();
-    const OTHER: u32 = 65534;
-    // A folder both users reach: the binaries (copied, so the other user can run them
-    // wherever the checkout lives) and the other user's run directory.
-    let shared = tempfile::Builder::new()
-        .prefix("nafc-stack-tests-two-users-")
-        .tempdir_in("/tmp")
-        .expect("tempdir");
-    std::fs::set_permissions(shared.path(), std::fs::Permissions::from_mode(0o755)).expect("chmod");
-    let bins = shared.path().join("bin");
-    std::fs::create_dir(&bins).expect("mkdir");
-    for exe in ["supervisor", "plant-proc", "controller-proc"] {
-        std::fs::copy(bin(exe), bins.join(exe)).expect("copy binary");
-    }
-    let theirs = shared.path().join("theirs");
-    std::fs::create_dir(&theirs).expect("mkdir");
-    std::os::unix::fs::chown(&theirs, Some(OTHER), Some(OTHER)).expect("chown");
-    let victim = shared.path().join("victim");
-    let as_other = |args: &[&str]| {
-        let mut c = Command::new("setpriv");
-        c.args([
-            &format!("--reuid={OTHER}"),
-            &format!("--regid={OTHER}"),
-            "--clear-groups",
-            "--",
-        ])
-        .arg(bins.join("supervisor"))
-        .args(args)
-        .env_remove("XDG_RUNTIME_DIR")
-        .current_dir(&theirs);
-        c
-    };
+    const OTHER: u32 = OtherUser::ID;
+    let other = OtherUser::new("nafc-stack-tests-two-users-");
+    let shared = other.shared();
+    let theirs = &other.theirs;
+    let victim = shared.join("victim");
+    let as_other = |args: &[&str]| other.supervisor(args);
     let as_root = |args: &[&str]| {
         let mut c = Command::new(bin("supervisor"));
         c.args(args).env_remove("XDG_RUNTIME_DIR");
@@ -657,7 +632,7 @@ fn two_users_run_list_and_watch_their_own_sessions_side_by_side() {
         "the other user could not plant its links"
     );
 
-    let root_dir = shared.path().join("root-run");
+    let root_dir = shared.join("root-run");
     let run = ["run", "--mode", "realtime", "--duration-s", "3", "--out"];
     let mut root_run = as_root(&run)
         .arg(&root_dir)
@@ -726,7 +701,7 @@ fn two_users_run_list_and_watch_their_own_sessions_side_by_side() {
     assert_eq!(summary(&root_dir)["cycles_run"].as_u64(), Some(3000));
     assert_eq!(summary(&their_dir)["cycles_run"].as_u64(), Some(3000));
     // No planted link was followed: nothing was made where they point.
-    let followed: Vec<_> = std::fs::read_dir(shared.path())
+    let followed: Vec<_> = std::fs::read_dir(shared)
         .expect("ls")
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with("victim"))

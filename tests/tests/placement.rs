@@ -366,40 +366,19 @@ fn beside_busy_loops_auto_asks_for_sched_fifo_and_the_session_ends() {
 /// every future mapping under the 8 MiB limit died of SIGSEGV. Needs root (for `setpriv`).
 #[test]
 fn without_the_permissions_a_session_still_runs_and_says_what_was_refused() {
-    use std::os::unix::fs::PermissionsExt;
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
         eprintln!("not root: running as another user needs setpriv as root; left out");
         return;
     }
     let _g = ipc_lock();
-    const OTHER: u32 = 65534;
-    // A folder the other user reaches: the binaries and its run directories.
-    let shared = tempfile::Builder::new()
-        .prefix("nafc-stack-tests-unprivileged-")
-        .tempdir_in("/tmp")
-        .expect("tempdir");
-    std::fs::set_permissions(shared.path(), std::fs::Permissions::from_mode(0o755)).expect("chmod");
-    let bins = shared.path().join("bin");
-    std::fs::create_dir(&bins).expect("mkdir");
-    for exe in ["supervisor", "plant-proc", "controller-proc"] {
-        std::fs::copy(bin(exe), bins.join(exe)).expect("copy binary");
-    }
-    let theirs = shared.path().join("theirs");
-    std::fs::create_dir(&theirs).expect("mkdir");
-    std::os::unix::fs::chown(&theirs, Some(OTHER), Some(OTHER)).expect("chown");
+    let other = OtherUser::new("nafc-stack-tests-unprivileged-");
+    let theirs = &other.theirs;
     let _busy = busy_loops(&shared_types::os::allowed_cores());
     for (name, extra) in [("auto", None), ("rt", Some("--rt"))] {
         let out_dir = theirs.join(name);
-        let mut c = Command::new("setpriv");
-        c.args([
-            &format!("--reuid={OTHER}"),
-            &format!("--regid={OTHER}"),
-            "--clear-groups",
-            "--",
-        ])
-        .arg(bins.join("supervisor"))
-        .args([
+        let out_arg = out_dir.display().to_string();
+        let mut args = vec![
             "run",
             "--mode",
             "realtime",
@@ -407,13 +386,11 @@ fn without_the_permissions_a_session_still_runs_and_says_what_was_refused() {
             "1000",
             "--duration-s",
             "1",
-        ])
-        .args(extra)
-        .arg("--out")
-        .arg(&out_dir)
-        .env_remove("XDG_RUNTIME_DIR")
-        .current_dir(&theirs)
-        .stdin(Stdio::null());
+        ];
+        args.extend(extra);
+        args.extend(["--out", out_arg.as_str()]);
+        let mut c = other.supervisor(&args);
+        c.stdin(Stdio::null());
         let out = output_within(&mut c, std::time::Duration::from_secs(120));
         assert_exit(&out, 0);
         let stdout = String::from_utf8_lossy(&out.stdout);
