@@ -492,38 +492,54 @@ pub fn cpu_busy_share(cores: &[usize], window: std::time::Duration, ours: &[&str
     (total > 0).then(|| busy as f64 / total as f64)
 }
 
+/// One process as `/proc/PID/stat` gives it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ProcessStat {
+    /// Its pid.
+    pub pid: u32,
+    /// Its name (`comm`).
+    pub comm: String,
+    /// Its parent's pid.
+    pub ppid: u32,
+    /// CPU time, user and system (ticks).
+    pub cpu_ticks: u64,
+}
+
+/// Every process of the machine that /proc shows, as its `stat` file says.
+pub fn processes() -> impl Iterator<Item = ProcessStat> {
+    std::fs::read_dir("/proc")
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| {
+            let pid = e.file_name().to_str()?.parse::<u32>().ok()?;
+            let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+            // "pid (comm) state ppid ...": comm may hold spaces, so split at the last ')'.
+            let (head, rest) = stat.rsplit_once(')')?;
+            let comm = head.split_once('(').map_or("", |(_, c)| c).to_string();
+            // After the comm: state, ppid, ...; utime and stime are fields 14 and 15 of the
+            // line (11 and 12 here).
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            let field = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+            Some(ProcessStat {
+                pid,
+                comm,
+                ppid: u32::try_from(field(1)).unwrap_or(0),
+                cpu_ticks: field(11) + field(12),
+            })
+        })
+}
+
 /// CPU time (user and system, in ticks) of every process whose name (`comm`) is one of
 /// `names`, from /proc.
 fn ticks_of(names: &[&str]) -> u64 {
     if names.is_empty() {
         return 0;
     }
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return 0;
-    };
-    let mut sum = 0;
-    for e in dir.flatten() {
-        let name = e.file_name();
-        if !name.to_string_lossy().bytes().all(|b| b.is_ascii_digit()) {
-            continue;
-        }
-        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
-            continue;
-        };
-        // "pid (comm) state ppid ...": comm may hold spaces, so split at the last ')'.
-        let Some((head, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let comm = head.split_once('(').map_or("", |(_, c)| c);
-        if !names.contains(&comm) {
-            continue;
-        }
-        // After the state: utime and stime are fields 14 and 15 of the line (11 and 12 here).
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
-        sum += ticks(11) + ticks(12);
-    }
-    sum
+    processes()
+        .filter(|p| names.contains(&p.comm.as_str()))
+        .map(|p| p.cpu_ticks)
+        .sum()
 }
 
 /// Per core (by index), its total and idle (idle + iowait) times from /proc/stat, in ticks.

@@ -232,19 +232,8 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
             r.commands, r.handshakes, r.spurious_wakeups, r.events_dropped
         );
     }
-    if s.trace_rows_dropped > 0 {
-        let _ = writeln!(
-            o,
-            "trace: {} rows not written: the plant's writer fell a whole ring behind (the figures count every sample)",
-            s.trace_rows_dropped
-        );
-    }
-    if s.timing_faults_dropped > 0 {
-        let _ = writeln!(
-            o,
-            "timing: {} faults not written to {TIMING_FILE}: the plant's writer fell a whole ring behind, so a replay differs there",
-            s.timing_faults_dropped
-        );
+    for (file, what, why) in writer_losses(s) {
+        let _ = writeln!(o, "{file}: {what}: {why}");
     }
     let _ = write!(o, "\n{}", latency_table(&s.latency_ns).text());
     let (_, events) = fault_reports(s);
@@ -279,7 +268,30 @@ fn first_exchange_text(s: &Summary) -> Option<String> {
     })
 }
 
-/// ", N with the plant itself late" where the plant was stalled past a deadline.
+/// What the plant's writer could not write (a real-time ring that was full): per file, how
+/// much and what it costs, for the terminal report and report.md alike.
+fn writer_losses(s: &Summary) -> Vec<(&'static str, String, &'static str)> {
+    let mut out = Vec::new();
+    if s.trace_rows_dropped > 0 {
+        out.push((
+            "trace",
+            format!("{} rows not written", s.trace_rows_dropped),
+            "the plant's writer fell a whole ring behind (the figures count every sample)",
+        ));
+    }
+    if s.timing_faults_dropped > 0 {
+        out.push((
+            "timing",
+            format!(
+                "{} faults not written to {TIMING_FILE}",
+                s.timing_faults_dropped
+            ),
+            "the plant's writer fell a whole ring behind, so a replay differs there",
+        ));
+    }
+    out
+}
+
 /// A real-time run that kept less than [`PACE_WARNING_SHARE`] of its rate, said in one line.
 fn pace_warning(s: &Summary) -> Option<String> {
     let p = s.pace?;
@@ -297,6 +309,7 @@ fn pace_warning(s: &Summary) -> Option<String> {
     })
 }
 
+/// ", N with the plant itself late" where the plant was stalled past a deadline.
 fn plant_late_text(s: &Summary) -> String {
     match s.plant_late_cycles {
         0 => String::new(),
@@ -481,19 +494,10 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     if let Some(t) = pace_warning(s) {
         let _ = writeln!(o, "**{t}.**\n");
     }
-    if s.trace_rows_dropped > 0 {
-        let _ = writeln!(
-            o,
-            "**Trace: {} rows not written**: the plant's writer fell a whole ring behind (the figures count every sample).\n",
-            s.trace_rows_dropped
-        );
-    }
-    if s.timing_faults_dropped > 0 {
-        let _ = writeln!(
-            o,
-            "**Timing: {} faults not written to {TIMING_FILE}**: the plant's writer fell a whole ring behind, so a replay differs there.\n",
-            s.timing_faults_dropped
-        );
+    for (file, what, why) in writer_losses(s) {
+        let mut label = file.to_string();
+        label[..1].make_ascii_uppercase();
+        let _ = writeln!(o, "**{label}: {what}**: {why}.\n");
     }
     let _ = writeln!(o, "## Latency (us)\n");
     let _ = write!(o, "{}", latency_table(&s.latency_ns).markdown());

@@ -359,30 +359,10 @@ fn growth(memory: &[MemoryPoint], of: impl Fn(&MemoryPoint) -> u64) -> f64 {
 fn children() -> (Option<u32>, Vec<u32>) {
     let me = std::process::id();
     let (mut plant, mut controllers) = (None, Vec::new());
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return (plant, controllers);
-    };
-    for e in dir.flatten() {
-        let Some(pid) = e.file_name().to_str().and_then(|n| n.parse::<u32>().ok()) else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
-            continue;
-        };
-        // "pid (comm) state ppid ...": comm may hold spaces, so split at the last ')'.
-        let Some((head, rest)) = stat.rsplit_once(')') else {
-            continue;
-        };
-        let ppid = rest
-            .split_whitespace()
-            .nth(1)
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid != Some(me) {
-            continue;
-        }
-        match head.split_once('(').map(|(_, c)| c) {
-            Some("plant-proc") => plant = Some(pid),
-            Some("controller-proc") => controllers.push(pid),
+    for p in shared_types::os::processes().filter(|p| p.ppid == me) {
+        match p.comm.as_str() {
+            "plant-proc" => plant = Some(p.pid),
+            "controller-proc" => controllers.push(p.pid),
             _ => {}
         }
     }
