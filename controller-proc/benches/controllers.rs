@@ -39,6 +39,7 @@ fn samples(cfg: &SessionConfig) -> Vec<JointSample> {
                 qd_rad_s: qd_d - edot,
                 ia_a: 5.0 + 3.0 * (0.9 * t).sin(),
                 recovering: false,
+                reference: None,
             }
         })
         .collect()

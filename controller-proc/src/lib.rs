@@ -30,6 +30,9 @@ pub struct JointSample {
     pub ia_a: f64,
     /// Whether the plant flags recovery from an outage (`SAMPLE_RECOVERING`).
     pub recovering: bool,
+    /// The external reference the plant forwards (`SAMPLE_REFERENCE`): q_d (rad), qd_d
+    /// (rad/s); without it the controller computes its trajectory at t_k itself.
+    pub reference: Option<(f64, f64)>,
 }
 
 /// What a controller answers to one sample.
@@ -301,7 +304,7 @@ impl JointController {
     /// Computes this sample's command and advances the estimator; allocates nothing.
     #[inline]
     pub fn update(&mut self, s: &JointSample) -> JointOutput {
-        let (q_d, qd_d) = self.desired(s.t_s);
+        let (q_d, qd_d) = self.desired(s);
         let err = self.law.tracking_error(q_d, qd_d, s.q_rad, s.qd_rad_s);
         let (f_hat, zeta) = match &self.estimator {
             Estimator::Nafc(n) => {
@@ -374,11 +377,12 @@ impl JointController {
         }
     }
 
-    /// The reference the law tracks at sample time `t`: q_d, or q_d - delta during a
-    /// re-entry.
+    /// The reference the law tracks at sample `s`: q_d (the external one the sample carries,
+    /// or the trajectory's), or q_d - delta during a re-entry.
     #[inline]
-    fn desired(&mut self, t: f64) -> (f64, f64) {
-        let (q_d, qd_d) = self.reference.at(t);
+    fn desired(&mut self, s: &JointSample) -> (f64, f64) {
+        let t = s.t_s;
+        let (q_d, qd_d) = self.reference_at(s);
         match self.reentry {
             Some(r) if r.is_over(t) => {
                 self.reentry = None;
@@ -392,6 +396,13 @@ impl JointController {
         }
     }
 
+    /// The desired trajectory at sample `s`, without re-entry: the external reference it
+    /// carries, or this joint's trajectory at t_k.
+    #[inline]
+    fn reference_at(&mut self, s: &JointSample) -> (f64, f64) {
+        s.reference.unwrap_or_else(|| self.reference.at(s.t_s))
+    }
+
     /// Starts a re-entry at sample `s` lasting `duration_s`: the reference starts at the
     /// measured state (see [`Reentry`]). A non-finite sample starts none.
     pub fn begin_reentry(&mut self, s: &JointSample, duration_s: f64, adapting: bool) {
@@ -399,7 +410,7 @@ impl JointController {
             return;
         }
         self.reentry = None;
-        let (q_d, qd_d) = self.reference.at(s.t_s);
+        let (q_d, qd_d) = self.reference_at(s);
         self.reentry = Some(Reentry {
             t0_s: s.t_s,
             offset_rad: q_d - s.q_rad,
@@ -442,6 +453,7 @@ mod tests {
             qd_rad_s: 0.0,
             ia_a: 0.0,
             recovering: false,
+            reference: None,
         }
     }
 
@@ -511,16 +523,20 @@ mod tests {
             qd_rad_s: qd_d + 0.3,
             ia_a: 0.0,
             recovering: false,
+            reference: None,
         };
         c.begin_reentry(&s, 0.2, true);
         // At the start the reference is where the joint is: no error to throw it at.
-        let (r, rd) = c.desired(t0);
+        let (r, rd) = c.desired(&s);
         assert!((r - s.q_rad).abs() < 1e-12 && (rd - s.qd_rad_s).abs() < 1e-12);
         // Halfway it is between; after the duration it is q_d again, and the re-entry ends.
-        let (mid, _) = c.desired(t0 + 0.1);
+        let (mid, _) = c.desired(&JointSample { t_s: t0 + 0.1, ..s });
         let (q_mid, _) = exact.reference.at(t0 + 0.1);
         assert!(mid < q_mid && mid > q_mid - 0.05);
-        assert_eq!(c.desired(t0 + 0.2), exact.reference.at(t0 + 0.2));
+        assert_eq!(
+            c.desired(&JointSample { t_s: t0 + 0.2, ..s }),
+            exact.reference.at(t0 + 0.2)
+        );
         assert!(c.reentry.is_none());
         // The offset's rate is the derivative of the offset.
         let r = Reentry {

@@ -514,6 +514,7 @@ impl Server<'_> {
                 qd_rad_s: s.qd_rad_s[j],
                 ia_a: s.ia_a[j],
                 recovering: s.flags & SAMPLE_RECOVERING != 0,
+                reference: s.reference().map(|d| (d.q_rad[j], d.qd_rad_s[j])),
             };
             if outage {
                 c.begin_reentry(&sample, self.opts.reentry_s, true);

@@ -35,6 +35,7 @@ fn update_allocates_nothing() {
                     ia_a: 1.0,
                     // The shape guard's branch too.
                     recovering: k % 1000 >= 500,
+                    reference: None,
                 });
                 sum += out.voltage_v;
             }

@@ -4,6 +4,7 @@ pub mod faults;
 pub mod motor;
 pub mod output;
 pub mod plant;
+pub mod reference;
 pub mod row;
 pub mod run_loop;
 pub mod session;

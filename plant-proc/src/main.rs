@@ -302,7 +302,17 @@ fn run_plant(
             return ExitCode::from(2);
         }
     }
-    let ports = match PlantPorts::create(session_id, cfg.rate_hz) {
+    if let Some(path) = cfg.trajectory.reference_file.as_deref() {
+        match shared_types::reference::read_references(path) {
+            Ok(points) => session.load_reference(points),
+            Err(e) => {
+                shared_types::errln!("plant-proc: {e}");
+                return ExitCode::from(2);
+            }
+        }
+    }
+    let from_service = cfg.trajectory.reference == shared_types::config::ReferenceSource::Service;
+    let ports = match PlantPorts::create(session_id, cfg.rate_hz, from_service) {
         Ok(p) => p,
         Err(e) => {
             shared_types::errln!("plant-proc: {e}");

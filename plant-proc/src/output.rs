@@ -9,10 +9,12 @@ use crate::trace_rows::TraceReader;
 use shared_types::config::TraceConfig;
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
+use shared_types::messages::ReferencePoint;
 use shared_types::os::Grants;
+use shared_types::reference::ReferenceCsv;
 use shared_types::run_dir::{
-    trace_part_name, JointResult, PlantResult, PLANT_RESULT_FILE, ROUND_TRIP_HIST, TIMING_FILE,
-    TRACE_FILE, TRACE_PART_NAME, WAKE_JITTER_HIST,
+    trace_part_name, JointResult, PlantResult, PLANT_RESULT_FILE, REFERENCES_FILE, ROUND_TRIP_HIST,
+    TIMING_FILE, TRACE_FILE, TRACE_PART_NAME, WAKE_JITTER_HIST,
 };
 use shared_types::timing::TimingCsv;
 use shared_types::trace::{self, TraceJoint, TraceRecord};
@@ -75,6 +77,7 @@ pub fn plant_result(
         first_exchange_ns: report.map_or(0, |r| r.first_exchange_ns),
         trace_rows_dropped: session.trace_rows_dropped(),
         timing_faults_dropped: session.timing_faults_dropped(),
+        reference: session.reference_figures(),
         max_rss_kib: shared_types::os::max_rss_kib(),
     }
 }
@@ -131,8 +134,9 @@ pub struct TraceWriter {
 
 impl TraceWriter {
     /// Creates `TRACE_FILE` (or, with `trace.rotate_mb` or `trace.rotate_s`, the first part
-    /// of a split trace) and `TIMING_FILE` in `dir` with their headers and starts the thread
-    /// that writes the session's rows and timing faults to them; `core` is the loop's, which
+    /// of a split trace), `TIMING_FILE` and, with an external reference, `REFERENCES_FILE` in
+    /// `dir` with their headers and starts the thread that writes the session's rows, timing
+    /// faults and applied reference points to them; `core` is the loop's, which
     /// the thread keeps off (it runs at the lowest priority). With `yields`, a session with
     /// remote joints, it gives its core up every [`YIELD_EVERY_ROWS`] rows to the link's
     /// threads.
@@ -150,6 +154,18 @@ impl TraceWriter {
             .and_then(|mut t| t.flush().map(|_| t))
             .map_err(|e| WriteError::at(&timing_path)(e.into()))?;
         let mut faults = session.timing_reader();
+        let mut references = match session.reference_reader() {
+            Some(reader) => {
+                let path = dir.join(REFERENCES_FILE);
+                let csv = std::fs::File::create(&path)
+                    .map_err(csv::Error::from)
+                    .and_then(ReferenceCsv::new)
+                    .and_then(|mut r| r.flush().map(|_| r))
+                    .map_err(|e| WriteError::at(&path)(e.into()))?;
+                Some(AppliedReference { csv, reader })
+            }
+            None => None,
+        };
         let mut name = [0u8; TRACE_PART_NAME.len()];
         let path = &if cfg.rotates() {
             dir.join(trace_part_name(0, &mut name))
@@ -192,7 +208,12 @@ impl TraceWriter {
                     let _off = shared_types::os::background_thread(core);
                     let mut out = Sinks::new(file, header, rotation, &mut timing);
                     let _ = ready_tx.send(());
-                    append_rows(&mut out, &mut reader, &mut faults, &nominal, &stop, yields)
+                    let rings = Rings {
+                        rows: &mut reader,
+                        faults: &mut faults,
+                        references: references.as_mut(),
+                    };
+                    append_rows(&mut out, rings, &nominal, &stop, yields)
                         .map_err(|(file, e)| WriteError::at(&dir.join(file))(e))
                 })
                 .map_err(&err)?
@@ -346,12 +367,24 @@ impl<'a> Sinks<'a> {
     }
 }
 
-/// Writes rows and timing faults as the loop publishes them, until `stop` and both rings are
-/// empty; the rows written, or the file that failed and why.
+/// An external reference's applied points on their way to `REFERENCES_FILE`.
+struct AppliedReference {
+    csv: ReferenceCsv<std::fs::File>,
+    reader: TraceReader<ReferencePoint>,
+}
+
+/// What the loop hands the writer: its rows, its timing faults, its applied reference points.
+struct Rings<'a> {
+    rows: &'a mut TraceReader,
+    faults: &'a mut TraceReader<TimedCycle>,
+    references: Option<&'a mut AppliedReference>,
+}
+
+/// Writes rows, timing faults and reference points as the loop publishes them, until `stop`
+/// and every ring is empty; the rows written, or the file that failed and why.
 fn append_rows(
     out: &mut Sinks,
-    reader: &mut TraceReader,
-    faults: &mut TraceReader<TimedCycle>,
+    rings: Rings,
     nominal: &NominalModel,
     stop: &AtomicBool,
     yields: bool,
@@ -363,6 +396,12 @@ fn append_rows(
     };
     let trace_err = |e: std::io::Error| (trace_name, e);
     let timing_err = |e: csv::Error| (TIMING_FILE, std::io::Error::from(e));
+    let reference_err = |e: csv::Error| (REFERENCES_FILE, std::io::Error::from(e));
+    let Rings {
+        rows: reader,
+        faults,
+        mut references,
+    } = rings;
     let mut written = 0;
     loop {
         // Read the stop flag before the rows: once it is set, every row is published.
@@ -390,15 +429,27 @@ fn append_rows(
             .take(|f| timing.write(f.cycle, f.timing))
             .map_err(timing_err)?;
         timing.flush().map_err(timing_err)?;
+        if let Some(r) = references.as_deref_mut() {
+            let csv = &mut r.csv;
+            r.reader.take(|p| csv.write(p)).map_err(reference_err)?;
+            csv.flush().map_err(reference_err)?;
+        }
         if last {
             // The writer flushed its sinks above; the rows reach the disk here.
             out.file.borrow().sync_data().map_err(trace_err)?;
             let timing = &*out.timing;
             timing.get_ref().sync_data().map_err(|e| (TIMING_FILE, e))?;
+            if let Some(r) = &references {
+                r.csv
+                    .get_ref()
+                    .sync_data()
+                    .map_err(|e| (REFERENCES_FILE, e))?;
+            }
             return Ok(written);
         }
         // A ring more than half full is taken again at once: the loop may be waiting on it.
-        if !reader.filling() && !faults.filling() {
+        let references_filling = references.as_ref().is_some_and(|r| r.reader.filling());
+        if !reader.filling() && !faults.filling() && !references_filling {
             std::thread::sleep(TRACE_FLUSH_PERIOD);
         }
     }

@@ -19,8 +19,8 @@ use shared_types::alloc_count::allocations;
 use shared_types::config::{Handoff, Mode, PacingStrategy, SafeAction, WaitStrategy};
 use shared_types::latency::new_histogram;
 use shared_types::messages::{
-    sample_skip, CommandKind, JointCommand, JointResume, PlantSample, SAMPLE_FINAL,
-    SAMPLE_INTERRUPTED, SAMPLE_LATE, SAMPLE_RECOVERING,
+    sample_skip, CommandKind, Desired, JointCommand, JointResume, PlantSample, ReferencePoint,
+    SAMPLE_FINAL, SAMPLE_INTERRUPTED, SAMPLE_LATE, SAMPLE_RECOVERING, SAMPLE_REFERENCE,
 };
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::run_dir::{PlantEvent, PlantEventKind};
@@ -175,6 +175,9 @@ pub struct PlantPorts {
     notifier: Notifier<ipc::Service>,
     commands: EventWait,
     resume: Publisher<ipc::Service, JointResume, ()>,
+    /// `trajectory.reference = "service"`: the external reference's points.
+    reference: Option<Subscriber<ipc::Service, ReferencePoint, ()>>,
+    _reference: Option<services::ReferenceService>,
     loans: Cell<u64>,
     _resume: services::ResumeService,
     state: services::StateService,
@@ -200,8 +203,9 @@ impl PlantPorts {
     }
 
     /// Creates the session's services and the plant's ports on them; sample readers may
-    /// queue [`services::state_buffer`] samples at `rate_hz`.
-    pub fn create(session: &str, rate_hz: f64) -> Result<Self, TransportError> {
+    /// queue [`services::state_buffer`] samples at `rate_hz`. With `reference`, also the
+    /// reference service, for another process to feed.
+    pub fn create(session: &str, rate_hz: f64, reference: bool) -> Result<Self, TransportError> {
         let names = ServiceNames::new(session);
         let node = services::create_node(&format!("plant-{session}"))?;
         let buffer = services::state_buffer(rate_hz);
@@ -210,7 +214,15 @@ impl PlantPorts {
         let state_event = services::event_service(&node, &names.state_event(), Role::Create)?;
         let command_event = services::event_service(&node, &names.command_event(), Role::Create)?;
         let resume = services::resume_service(&node, &names, Role::Create)?;
+        let reference_service = reference
+            .then(|| services::reference_service(&node, &names, Role::Create))
+            .transpose()?;
         Ok(Self {
+            reference: reference_service
+                .as_ref()
+                .map(services::subscriber)
+                .transpose()?,
+            _reference: reference_service,
             resume: services::publisher(&resume)?,
             loans: Cell::new(0),
             _resume: resume,
@@ -595,16 +607,32 @@ pub fn run(
         SAMPLE_FINAL
     };
     let last = ports.publish(
-        wire(&session.sample(), monotonic_ns(), flags, &report),
+        wire(
+            &session.sample(),
+            session.reference_in_force(),
+            monotonic_ns(),
+            flags,
+            &report,
+        ),
         true,
     );
     (report, outcome.and(last.map_err(PlantLoopError::from)))
 }
 
-/// The sample as it goes on the wire, with the run's misses so far and the previous cycle's
-/// round trip.
+/// The sample as it goes on the wire, with the run's misses so far, the previous cycle's
+/// round trip, and the external reference in force if there is one.
 #[inline]
-fn wire(s: &Sample, published_ns: u64, flags: u32, report: &LoopReport) -> PlantSample {
+fn wire(
+    s: &Sample,
+    reference: Option<Desired>,
+    published_ns: u64,
+    flags: u32,
+    report: &LoopReport,
+) -> PlantSample {
+    let (flags, desired) = match reference {
+        Some(d) => (flags | SAMPLE_REFERENCE, d),
+        None => (flags, Desired::default()),
+    };
     PlantSample {
         cycle: s.cycle,
         t_s: s.t_s,
@@ -616,6 +644,8 @@ fn wire(s: &Sample, published_ns: u64, flags: u32, report: &LoopReport) -> Plant
         joints: JOINTS as u32,
         deadline_misses: report.deadline_misses,
         round_trip_ns: report.last_round_trip_ns,
+        q_desired_rad: desired.q_rad,
+        qd_desired_rad_s: desired.qd_rad_s,
     }
 }
 
@@ -739,6 +769,7 @@ impl<'a> Cycles<'a> {
             }
             let k = self.session.cycle();
             self.session.timing_mut().begin(k);
+            self.take_reference(k)?;
             let mut period_start = self.start_ns + k * self.pacing.period_ns;
             if self.realtime {
                 period_start = self.start_period(k, period_start);
@@ -765,7 +796,8 @@ impl<'a> Cycles<'a> {
                 .fold(0, |f, j| f | sample_skip(j));
             let published_ns = monotonic_ns();
             let flags = skips | self.recovery_flag(k);
-            let wire = wire(&sample, published_ns, flags, self.report);
+            let reference = self.session.reference_in_force();
+            let wire = wire(&sample, reference, published_ns, flags, self.report);
             // The first sample is always notified: controllers wait for it blocking.
             self.ports.publish(wire, self.notify || k == 0)?;
             let mut command = self.session.last_command();
@@ -829,6 +861,27 @@ impl<'a> Cycles<'a> {
         Ok(())
     }
 
+    /// Cycle k begins: the reference points received since the last cycle are judged, and
+    /// those of a cycle up to k apply. At most [`services::REFERENCE_BUFFER`] are taken, so a
+    /// flood cannot hold the cycle up.
+    #[inline]
+    fn take_reference(&mut self, k: u64) -> Result<(), PlantLoopError> {
+        let Some(reference) = self.session.external_reference() else {
+            return Ok(());
+        };
+        if let Some(sub) = &self.ports.reference {
+            for _ in 0..services::REFERENCE_BUFFER {
+                match sub.receive() {
+                    Ok(Some(p)) => reference.offer(p.payload(), k),
+                    Ok(None) => break,
+                    Err(e) => return Err(TransportError::new("receive reference", e).into()),
+                }
+            }
+        }
+        reference.apply(k);
+        Ok(())
+    }
+
     /// Waits for period k's start; returns it. A plant that stood still for at least
     /// `watchdog_periods` periods (stopped, or its core taken away) slips its schedule
     /// instead of integrating those periods open loop: the simulated arm stood still with
@@ -859,7 +912,13 @@ impl<'a> Cycles<'a> {
     /// which are not woken for it and do not answer it, cost the catch-up nothing.
     fn catch_up(&mut self, sample: &Sample) -> Result<(), PlantLoopError> {
         self.ports.publish(
-            wire(sample, monotonic_ns(), SAMPLE_LATE, self.report),
+            wire(
+                sample,
+                self.session.reference_in_force(),
+                monotonic_ns(),
+                SAMPLE_LATE,
+                self.report,
+            ),
             false,
         )?;
         let mut command = self.session.last_command();

@@ -4,13 +4,15 @@
 
 use crate::faults::{payload_from_config, DisturbanceSchedule, PayloadChange, SensorNoise};
 use crate::plant::{split, Plant, State};
+use crate::reference::ExternalReference;
 pub use crate::row::{AppliedCommand, Sample, TraceRow};
 use crate::timing_log::{TimedCycle, TimingLog, TIMING_RING_FAULTS, TIMING_WINDOW_CYCLES};
 use crate::trace_rows::{TraceReader, TraceRows, WhenFull};
 use nalgebra::Vector3;
 use shared_types::config::SafeAction;
-use shared_types::config::{Mode, TraceConfig};
-use shared_types::run_dir::JointFigures;
+use shared_types::config::{Mode, ReferenceSource, TraceConfig};
+use shared_types::messages::{Desired, ReferencePoint};
+use shared_types::run_dir::{JointFigures, ReferenceFigures};
 use shared_types::{DesiredTrajectory, NominalModel, SessionConfig, JOINTS};
 
 /// Fine-grid figures of one joint, taken at the start of every integration step (SPEC §5).
@@ -59,8 +61,10 @@ pub enum SessionError {
 pub struct PlantSession {
     /// The simulated arm.
     pub plant: Plant,
-    /// What the tracking error is measured against.
+    /// What the tracking error is measured against, without an external reference.
     pub trajectory: DesiredTrajectory,
+    /// The external reference, which then replaces the trajectory.
+    reference: Option<ExternalReference>,
     /// The controllers' nominal model, to report F - F^.
     pub nominal: NominalModel,
     /// Disturbance voltages.
@@ -107,7 +111,7 @@ impl PlantSession {
         } else {
             TraceRows::ring(1, WhenFull::Drop)
         };
-        Self::with_trace(cfg, trace, timing)
+        Self::with_trace(cfg, trace, timing, WhenFull::Drop)
     }
 
     /// A session whose trace passes through a ring of at most `slots` rows to a writer
@@ -122,10 +126,15 @@ impl PlantSession {
         let slots = slots.min(cfg.cycles() as usize + 1);
         let window = TIMING_WINDOW_CYCLES.min(cfg.cycles() as usize + 1);
         let timing = TimingLog::new(window, TIMING_RING_FAULTS, when_full);
-        Self::with_trace(cfg, TraceRows::ring(slots, when_full), timing)
+        Self::with_trace(cfg, TraceRows::ring(slots, when_full), timing, when_full)
     }
 
-    fn with_trace(cfg: &SessionConfig, trace: TraceRows, timing: TimingLog) -> Self {
+    fn with_trace(
+        cfg: &SessionConfig,
+        trace: TraceRows,
+        timing: TimingLog,
+        when_full: WhenFull,
+    ) -> Self {
         let cycles = cfg.cycles();
         let plant = Plant::from_config(cfg);
         // Every slot of the trace was touched as it was made: a first touch in the loop is a
@@ -139,6 +148,9 @@ impl PlantSession {
             recovery_cycles: (cfg.plant.recovery_s * cfg.rate_hz).round() as u64,
             plant,
             trajectory: DesiredTrajectory::from_config(cfg),
+            // A file's points come with load_reference; until then it holds q0 as a live one.
+            reference: (cfg.trajectory.reference != ReferenceSource::Move)
+                .then(|| ExternalReference::live(cfg.plant.initial_q_rad, when_full)),
             nominal: cfg.controller.nominal_model(),
             disturbances: DisturbanceSchedule::from_config(cfg),
             rate_hz: cfg.rate_hz,
@@ -166,6 +178,49 @@ impl PlantSession {
         self.state = states[0];
         self.playback = Some(states);
         Ok(())
+    }
+
+    /// Takes its external reference from recorded `points` (`trajectory.reference = "file"`,
+    /// read and checked by [`shared_types::reference::read_references`]).
+    pub fn load_reference(&mut self, points: Vec<ReferencePoint>) {
+        let when_full = self.trace.when_full();
+        self.reference = Some(ExternalReference::recorded(
+            self.trajectory.start_rad,
+            points,
+            when_full,
+        ));
+    }
+
+    /// The external reference, if the session has one: points are offered to it and applied
+    /// at the start of each cycle.
+    pub fn external_reference(&mut self) -> Option<&mut ExternalReference> {
+        self.reference.as_mut()
+    }
+
+    /// The external reference's desired state in force, if the session has one.
+    #[inline]
+    pub fn reference_in_force(&self) -> Option<Desired> {
+        self.reference.as_ref().map(ExternalReference::current)
+    }
+
+    /// The external reference's applied points as another thread may read them.
+    pub fn reference_reader(&self) -> Option<TraceReader<ReferencePoint>> {
+        self.reference.as_ref().map(ExternalReference::reader)
+    }
+
+    /// What became of the external reference's points, if the session has one.
+    pub fn reference_figures(&self) -> Option<ReferenceFigures> {
+        self.reference.as_ref().map(ExternalReference::figures)
+    }
+
+    /// Desired position of joint `j` at time `t` within the current cycle (rad): the
+    /// external reference in force, or the trajectory.
+    #[inline]
+    fn desired_q(&self, j: usize, t: f64) -> f64 {
+        match &self.reference {
+            Some(r) => r.current().q_rad[j],
+            None => self.trajectory.desired(j, t).0,
+        }
     }
 
     /// N, the number of control cycles.
@@ -262,7 +317,7 @@ impl PlantSession {
 
     fn record_row(&mut self, command: &AppliedCommand) {
         let sample = self.sample();
-        let q_desired_rad = std::array::from_fn(|j| self.trajectory.desired(j, sample.t_s).0);
+        let q_desired_rad = std::array::from_fn(|j| self.desired_q(j, sample.t_s));
         for (j, f) in self.sampled.iter_mut().enumerate() {
             let e = (q_desired_rad[j] - sample.q_rad[j]).abs();
             f.max_abs_error = f.max_abs_error.max(e);
@@ -292,8 +347,8 @@ impl PlantSession {
         let (q, qd, ia) = split(&self.state);
         let end = n == self.cycles * self.substeps;
         for j in 0..JOINTS {
+            let e = (self.desired_q(j, t) - q[j]).abs();
             let f = &mut self.fine[j];
-            let e = (self.trajectory.desired(j, t).0 - q[j]).abs();
             if !e.is_finite() {
                 // A diverged step: advance() reports it; the figures keep what was finite.
                 continue;

@@ -118,6 +118,11 @@ impl<T: Copy + Default> TraceRows<T> {
         })
     }
 
+    /// What the loop does with a row when the ring is full.
+    pub fn when_full(&self) -> WhenFull {
+        self.when_full
+    }
+
     /// Rows dropped because the ring was full.
     pub fn dropped(&self) -> u64 {
         self.dropped

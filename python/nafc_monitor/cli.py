@@ -44,6 +44,33 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--domain", default=None, metavar="NAME",
                    help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
 
+    r = sub.add_parser(
+        "reference",
+        help="publish an external reference into a session run with --reference-service",
+        description="Reads the session's samples to learn where the arm started, its rate and "
+        "cycle, and publishes reference points LEAD cycles ahead of the plant: every joint "
+        "moves by AMPLITUDE and back, q0 + A (1 - cos(2 pi t / T)) / 2. Stops when the session "
+        "ends, after --seconds, or on Ctrl-C/SIGTERM, releasing every port.",
+    )
+    r.add_argument("session", metavar="SESSION_ID", help="the session id (`nafc-monitor sessions`)")
+    r.add_argument("--amplitude-rad", type=float, default=0.3, metavar="A",
+                   help="how far every joint moves from where it started (default 0.3 rad)")
+    r.add_argument("--period-s", type=float, default=4.0, metavar="T",
+                   help="period of the move there and back (default 4 s; at 2 s the NAFC of joints 2 and 3 saturates, at 40 V)")
+    r.add_argument("--lead-cycles", type=int, default=20, metavar="N",
+                   help="how many cycles ahead of the plant each point is sent (default 20)")
+    r.add_argument("--every", type=int, default=1, metavar="N",
+                   help="a point every N cycles; the plant holds each until the next (default 1)")
+    r.add_argument("--seconds", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until the session ends)")
+    r.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="how long to wait for the session's services to appear (default 10)")
+    r.add_argument("--bad-points", action="store_true",
+                   help="first send a point for another joint count, one with a NaN and one for "
+                   "a cycle run already, which the plant refuses and counts")
+    r.add_argument("--domain", default=None, metavar="NAME",
+                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
+
     s = sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
     s.add_argument("--domain", default=None, metavar="NAME",
                    help="the iceoryx2 domain to list (default: iceoryx2's default domain)")
@@ -61,6 +88,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         if args.command == "sessions":
             return sessions(domain=args.domain)
+        if args.command == "reference":
+            from .reference import check_arguments, publish
+
+            try:
+                check_arguments(args.amplitude_rad, args.period_s, args.lead_cycles, args.every)
+            except MonitorError as e:
+                print(f"nafc-monitor: {e}", file=sys.stderr)
+                return 2
+            return publish(
+                args.session,
+                amplitude_rad=args.amplitude_rad,
+                period_s=args.period_s,
+                lead_cycles=args.lead_cycles,
+                every=args.every,
+                seconds=args.seconds,
+                wait_s=args.wait,
+                bad_points=args.bad_points,
+                domain=args.domain,
+            )
         if args.refresh <= 0 or args.poll_ms < 0 or (args.seconds is not None and args.seconds < 0):
             print("nafc-monitor: --refresh must be > 0, --poll-ms and --seconds >= 0",
                   file=sys.stderr)

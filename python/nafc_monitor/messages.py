@@ -24,6 +24,9 @@ SAMPLE_LATE = 4
 #: PlantSample.flags: the arm is recovering from an outage (a watchdog tripped, or cleared
 #: less than plant.recovery_s ago).
 SAMPLE_RECOVERING = 64
+#: PlantSample.flags: the sample carries the external reference the controllers track
+#: (q_desired_rad, qd_desired_rad_s).
+SAMPLE_REFERENCE = 128
 
 #: JointCommand.kind: a voltage for `cycle` (messages::CommandKind::Voltage).
 COMMAND_VOLTAGE = 0
@@ -50,6 +53,8 @@ class PlantSample(ctypes.Structure):
         ("joints", ctypes.c_uint32),  # joints whose command the plant expects
         ("deadline_misses", ctypes.c_uint64),  # cycles with a missed command so far
         ("round_trip_ns", ctypes.c_uint64),  # the previous cycle's round trip, 0 if unanswered (ns)
+        ("q_desired_rad", ctypes.c_double * JOINTS),  # with SAMPLE_REFERENCE: q_d in force (rad)
+        ("qd_desired_rad_s", ctypes.c_double * JOINTS),  # with SAMPLE_REFERENCE: qd_d (rad/s)
     ]
 
     @staticmethod
@@ -79,8 +84,29 @@ class JointCommand(ctypes.Structure):
         return "nafc_stack::JointCommand"
 
 
+class ReferencePoint(ctypes.Structure):
+    """A point of an external reference: the desired state from cycle `from_cycle` on."""
+
+    _fields_ = [
+        ("from_cycle", ctypes.c_uint64),  # the first cycle k it applies to
+        ("q_desired_rad", ctypes.c_double * JOINTS),  # desired positions q_d (rad)
+        ("qd_desired_rad_s", ctypes.c_double * JOINTS),  # desired velocities qd_d (rad/s)
+        ("joints", ctypes.c_uint32),  # the joints meant: JOINTS, or the plant refuses it
+        ("reserved", ctypes.c_uint32),  # 0
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        """The iceoryx2 type name, as Rust's #[type_name(..)] on the struct."""
+        return "nafc_stack::ReferencePoint"
+
+
 #: The mirrored wire types, by their Rust names.
-WIRE_TYPES = {"PlantSample": PlantSample, "JointCommand": JointCommand}
+WIRE_TYPES = {
+    "PlantSample": PlantSample,
+    "JointCommand": JointCommand,
+    "ReferencePoint": ReferencePoint,
+}
 
 
 #: The folder of the user's folder that holds iceoryx2's root paths (services::IOX2_FOLDER).
@@ -113,10 +139,11 @@ def domain_root(domain: Optional[str]) -> str:
 
 
 def service_names(session: str) -> dict:
-    """The session's four service names by the Rust ServiceNames method that makes each:
-    pub/sub of PlantSample (state) and JointCommand (command), and the events that a sample
-    or a command was published."""
+    """The session's service names by the Rust ServiceNames method that makes each:
+    pub/sub of PlantSample (state) and JointCommand (command), the events that a sample or a
+    command was published, and pub/sub of ReferencePoint (reference; only a session run with
+    `--reference-service` has it)."""
     return {
         what: f"{SERVICE_PREFIX}/{session}/{what}"
-        for what in ("state", "command", "state_event", "command_event")
+        for what in ("state", "command", "state_event", "command_event", "reference")
     }

@@ -149,6 +149,22 @@ pub enum TrajectoryShape {
     Quintic,
 }
 
+/// What the controllers track (`trajectory.reference`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ReferenceSource {
+    /// The move of `[trajectory]`, a function of k that every controller computes itself.
+    #[default]
+    Move,
+    /// Points another process publishes on the session's reference service while it runs;
+    /// the arm holds q0 until the first applies. The plant forwards the reference in force in
+    /// each sample and records the points it applied in `references.csv`.
+    Service,
+    /// The points of `trajectory.reference_file` (a `references.csv`), as a recorded service
+    /// reference is replayed.
+    File,
+}
+
 /// Which uncertainty estimator completes the voltage law (SPEC §2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
@@ -452,6 +468,10 @@ pub struct TrajectoryConfig {
     /// Whether the move goes back and forth for as long as the session runs (period 2T)
     /// instead of holding at q0 + travel after T.
     pub repeat: bool,
+    /// What the controllers track: this move, or an external reference.
+    pub reference: ReferenceSource,
+    /// With `reference = "file"`: the points, as `references.csv` holds them.
+    pub reference_file: Option<PathBuf>,
 }
 
 /// `[controller]`.
@@ -1022,6 +1042,8 @@ impl Default for TrajectoryConfig {
             travel_rad: [2.0; JOINTS],
             time_s: 5.0,
             repeat: false,
+            reference: ReferenceSource::Move,
+            reference_file: None,
         }
     }
 }
@@ -1657,6 +1679,23 @@ impl SessionConfig {
         finite_array("trajectory.travel_rad", &self.trajectory.travel_rad)?;
         positive("trajectory.time_s", self.trajectory.time_s)?;
         let t = &self.trajectory;
+        match (t.reference, &t.reference_file) {
+            (ReferenceSource::File, None) => {
+                return Err(ConfigError::invalid(
+                    "trajectory.reference",
+                    "\"file\"",
+                    "needs trajectory.reference_file (--reference-file FILE)",
+                ))
+            }
+            (ReferenceSource::Move | ReferenceSource::Service, Some(p)) => {
+                return Err(ConfigError::invalid(
+                    "trajectory.reference_file",
+                    p.display(),
+                    "needs trajectory.reference = \"file\"",
+                ))
+            }
+            _ => {}
+        }
         for (i, travel) in t.travel_rad.iter().enumerate() {
             let speed_max = no_load_speed_rad_s(&self.plant.motors.motor(i));
             let peak = travel.abs() / t.time_s * t.shape.peak_speed_factor();

@@ -14,6 +14,7 @@ pub mod link;
 pub mod messages;
 pub mod motor;
 pub mod os;
+pub mod reference;
 pub mod run_dir;
 pub mod services;
 pub mod timing;

@@ -17,11 +17,11 @@ pub const KEY_ROOT: &str = "nafc_stack";
 /// `b"NAFC"` as a little-endian u32: what every frame starts with.
 pub const FRAME_MAGIC: u32 = u32::from_le_bytes(*b"NAFC");
 /// The frame layout's version; a reader refuses any other.
-pub const FRAME_VERSION: u16 = 1;
+pub const FRAME_VERSION: u16 = 2;
 /// Bytes of the frame header.
 pub const HEADER_BYTES: usize = 4 + 2 + 2 + 8 + 8 + 8;
 /// Bytes of a state frame.
-pub const STATE_FRAME_BYTES: usize = HEADER_BYTES + 8 + 8 + 3 * 8 * JOINTS + 8 + 4 + 4 + 8 + 8;
+pub const STATE_FRAME_BYTES: usize = HEADER_BYTES + 8 + 8 + 5 * 8 * JOINTS + 8 + 4 + 4 + 8 + 8;
 /// Bytes of a command frame.
 pub const COMMAND_FRAME_BYTES: usize =
     HEADER_BYTES + 8 + 4 + 4 + 8 + 8 + 8 + 4 + 4 + 8 * ADAPTIVE_PARAMETERS;
@@ -213,6 +213,8 @@ pub fn encode_state(s: &PlantSample, plant_wall_ns: u64) -> [u8; STATE_FRAME_BYT
     w.u32(s.joints);
     w.u64(s.deadline_misses);
     w.u64(s.round_trip_ns);
+    w.f64s(&s.q_desired_rad);
+    w.f64s(&s.qd_desired_rad_s);
     w.finish()
 }
 
@@ -231,6 +233,8 @@ pub fn decode_state(bytes: &[u8]) -> Option<(FrameHeader, PlantSample)> {
         joints: r.u32(),
         deadline_misses: r.u64(),
         round_trip_ns: r.u64(),
+        q_desired_rad: r.f64s(),
+        qd_desired_rad_s: r.f64s(),
     };
     (header.cycle == s.cycle && header.plant_ns == s.published_ns).then_some((header, s))
 }
@@ -616,6 +620,8 @@ mod tests {
             joints: 3,
             deadline_misses: 7,
             round_trip_ns: 23_000,
+            q_desired_rad: [0.25, 1.5, -1e-300],
+            qd_desired_rad_s: [0.0, -0.5, 3.0],
         }
     }
 

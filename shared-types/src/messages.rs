@@ -31,6 +31,11 @@ pub const SAMPLE_RECOVERING: u32 = 64;
 
 const _: () = assert!(SAMPLE_RECOVERING > sample_skip(JOINTS - 1));
 
+/// [`PlantSample::flags`]: the sample carries the reference the controllers track
+/// ([`PlantSample::q_desired_rad`], [`PlantSample::qd_desired_rad_s`]): an external one
+/// (`trajectory.reference = "service"` or `"file"`), which no controller could compute itself.
+pub const SAMPLE_REFERENCE: u32 = 128;
+
 /// The sampled plant state at t_k, published by plant-proc once per cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -58,6 +63,68 @@ pub struct PlantSample {
     /// Round trip of the previous cycle as the plant measured it, from its publish to the
     /// last joint's command (ns); 0 when a joint did not answer it.
     pub round_trip_ns: u64,
+    /// With [`SAMPLE_REFERENCE`]: the desired positions q_d(t_k) in force (rad), else 0.
+    pub q_desired_rad: [f64; JOINTS],
+    /// With [`SAMPLE_REFERENCE`]: the desired velocities qd_d(t_k) in force (rad/s), else 0.
+    pub qd_desired_rad_s: [f64; JOINTS],
+}
+
+impl PlantSample {
+    /// The external reference this sample carries, if it carries one.
+    pub fn reference(&self) -> Option<Desired> {
+        (self.flags & SAMPLE_REFERENCE != 0).then_some(Desired {
+            q_rad: self.q_desired_rad,
+            qd_rad_s: self.qd_desired_rad_s,
+        })
+    }
+}
+
+/// A desired state of every joint: what a controller tracks.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Desired {
+    /// Desired positions q_d (rad).
+    pub q_rad: [f64; JOINTS],
+    /// Desired velocities qd_d (rad/s).
+    pub qd_rad_s: [f64; JOINTS],
+}
+
+/// A point of an external reference, published by another process on the session's
+/// reference service (`trajectory.reference = "service"`): the desired state that holds from
+/// cycle `from_cycle` until the next point's. The plant refuses, and counts, a point for a
+/// cycle it has run already, one for another number of joints, one with a non-finite value,
+/// and one before a point it holds already.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("nafc_stack::ReferencePoint")]
+pub struct ReferencePoint {
+    /// The first cycle k it applies to.
+    pub from_cycle: u64,
+    /// Desired positions q_d (rad).
+    pub q_desired_rad: [f64; JOINTS],
+    /// Desired velocities qd_d (rad/s).
+    pub qd_desired_rad_s: [f64; JOINTS],
+    /// The number of joints the publisher means: the arm's, or the point is refused.
+    pub joints: u32,
+    /// 0: room for a later field, so that the layout has no hidden padding.
+    pub reserved: u32,
+}
+
+impl ReferencePoint {
+    /// The desired state it gives.
+    pub fn desired(&self) -> Desired {
+        Desired {
+            q_rad: self.q_desired_rad,
+            qd_rad_s: self.qd_desired_rad_s,
+        }
+    }
+
+    /// Whether every value is finite.
+    pub fn is_finite(&self) -> bool {
+        self.q_desired_rad
+            .iter()
+            .chain(&self.qd_desired_rad_s)
+            .all(|v| v.is_finite())
+    }
 }
 
 /// What a [`JointCommand`] message is.

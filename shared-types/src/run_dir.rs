@@ -71,6 +71,9 @@ pub fn trace_files(dir: &Path) -> Vec<PathBuf> {
         .take_while(|p| p.is_file())
         .collect()
 }
+/// The external reference's points the plant applied, each with its cycle
+/// ([`crate::reference`]); only with `trajectory.reference = "service"` or `"file"`.
+pub const REFERENCES_FILE: &str = "references.csv";
 /// The run's timing faults, one row per cycle that was not nominal ([`crate::timing`]).
 pub const TIMING_FILE: &str = "timing.csv";
 /// A replay's comparison with its recording (`supervisor replay`).
@@ -354,6 +357,9 @@ pub struct PlantResult {
     /// whole ring behind.
     #[serde(default)]
     pub timing_faults_dropped: u64,
+    /// An external reference's points: applied, and refused with why.
+    #[serde(default)]
+    pub reference: Option<ReferenceFigures>,
     /// The plant process's peak resident memory (KiB), at the end of the session.
     #[serde(default)]
     pub max_rss_kib: u64,
@@ -540,6 +546,9 @@ pub struct Summary {
     /// ring behind (a replay of the run then differs where they were).
     #[serde(default)]
     pub timing_faults_dropped: u64,
+    /// An external reference's points: applied, and refused with why.
+    #[serde(default)]
+    pub reference: Option<ReferenceFigures>,
     /// The plant's stalls, summed.
     #[serde(default)]
     pub stalls: StallSummary,
@@ -550,6 +559,41 @@ pub struct Summary {
     /// the session's length.
     #[serde(default)]
     pub plant_max_rss_kib: u64,
+}
+
+/// What became of an external reference's points (`trajectory.reference`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReferenceFigures {
+    /// Where the points came from.
+    pub source: crate::config::ReferenceSource,
+    /// Points that took effect (the rows of references.csv).
+    pub applied: u64,
+    /// Points still waiting for their cycle when the session ended.
+    pub pending_at_end: u64,
+    /// Refused: for a cycle the plant had run already.
+    pub refused_past: u64,
+    /// Refused: for another number of joints.
+    pub refused_wrong_joints: u64,
+    /// Refused: a value was not finite.
+    pub refused_not_finite: u64,
+    /// Refused: for a cycle before a point the plant held already.
+    pub refused_out_of_order: u64,
+    /// Refused: the plant held as many waiting points as it has room for.
+    pub refused_queue_full: u64,
+    /// Real time: applied points references.csv lacks, because its writer had fallen a whole
+    /// ring behind (a replay of the run then differs from where they were).
+    pub rows_dropped: u64,
+}
+
+impl ReferenceFigures {
+    /// Points refused, for whatever reason.
+    pub fn refused(&self) -> u64 {
+        self.refused_past
+            + self.refused_wrong_joints
+            + self.refused_not_finite
+            + self.refused_out_of_order
+            + self.refused_queue_full
+    }
 }
 
 /// What a session's network link carried (`supervisor run --link`), from host A's side.

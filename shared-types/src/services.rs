@@ -5,7 +5,7 @@
 //! processes publish commands, each cycle brings one command per joint, and a restarted or
 //! monitoring process must be able to join; the limits below say why each is what it is.
 
-use crate::messages::{JointCommand, JointResume, PlantSample};
+use crate::messages::{JointCommand, JointResume, PlantSample, ReferencePoint};
 use crate::os::{monotonic_ns, DeadlineWait, Woken};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -118,6 +118,12 @@ impl ServiceNames {
     /// Event: a command was published.
     pub fn command_event(&self) -> String {
         format!("{SERVICE_PREFIX}/{}/command_event", self.session)
+    }
+
+    /// Pub/sub of [`ReferencePoint`]: an external reference into the session (only with
+    /// `trajectory.reference = "service"`).
+    pub fn reference(&self) -> String {
+        format!("{SERVICE_PREFIX}/{}/reference", self.session)
     }
 }
 
@@ -429,6 +435,30 @@ pub fn resume_service(
         buffer: 8,
     };
     pub_sub_service(node, &names.resume(), role, shape)
+}
+
+/// The reference service: points of an external reference ([`ReferencePoint`]).
+pub type ReferenceService = publish_subscribe::PortFactory<ipc::Service, ReferencePoint, ()>;
+
+/// Publishers a reference service admits: the reference's source, and one to take over.
+pub const MAX_REFERENCE_PUBLISHERS: usize = 4;
+
+/// Points the plant's reference subscriber queues between two cycles: it takes them all at
+/// the start of each, so a publisher may send this many per cycle before the oldest go.
+pub const REFERENCE_BUFFER: usize = 64;
+
+/// The reference service of a session.
+pub fn reference_service(
+    node: &Node<ipc::Service>,
+    names: &ServiceNames,
+    role: Role,
+) -> Result<ReferenceService, TransportError> {
+    let shape = PubSubShape {
+        publishers: MAX_REFERENCE_PUBLISHERS,
+        subscribers: 4,
+        buffer: REFERENCE_BUFFER,
+    };
+    pub_sub_service(node, &names.reference(), role, shape)
 }
 
 /// The three numbers in which the session's publish-subscribe services differ.

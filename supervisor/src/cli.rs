@@ -3,7 +3,7 @@
 use clap::{Args, Parser, Subcommand};
 use shared_types::config::{
     Adaptation, ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode,
-    PacingStrategy, Topology, WaitStrategy,
+    PacingStrategy, ReferenceSource, Topology, WaitStrategy,
 };
 use shared_types::{ConfigError, SessionConfig};
 use std::path::PathBuf;
@@ -259,6 +259,14 @@ pub struct RunArgs {
     /// The move goes back and forth for as long as the session runs (trajectory.repeat).
     #[arg(long)]
     pub repeat: bool,
+    /// Track what another process publishes on the session's reference service
+    /// (`nafc_stack/<session>/reference`, trajectory.reference = "service"); the arm holds
+    /// q0 until the first point applies.
+    #[arg(long, conflicts_with = "reference_file")]
+    pub reference_service: bool,
+    /// Track the points of a references.csv (trajectory.reference = "file").
+    #[arg(long, value_name = "FILE")]
+    pub reference_file: Option<PathBuf>,
     /// Write every Nth sample to trace.csv (trace.every); the figures stay full-rate.
     #[arg(long, value_name = "N")]
     pub trace_every: Option<u64>,
@@ -554,6 +562,14 @@ impl RunArgs {
         if self.repeat {
             cfg.trajectory.repeat = true;
         }
+        if self.reference_service {
+            cfg.trajectory.reference = ReferenceSource::Service;
+            cfg.trajectory.reference_file = None;
+        }
+        if let Some(f) = &self.reference_file {
+            cfg.trajectory.reference = ReferenceSource::File;
+            cfg.trajectory.reference_file = Some(f.clone());
+        }
         if let Some(n) = self.trace_every {
             cfg.trace.every = n;
         }
@@ -619,6 +635,7 @@ fn flag_for(key: &str, a: &RunArgs) -> Option<String> {
         "rate_hz" if a.rate_hz.is_some() => "--rate-hz",
         "duration_s" if a.duration_s.is_some() => "--duration-s",
         "trace.every" if a.trace_every.is_some() => "--trace-every",
+        "trajectory.reference_file" if a.reference_file.is_some() => "--reference-file",
         "trace.rotate_mb" if a.trace_rotate_mb.is_some() => "--trace-rotate-mb",
         "trace.rotate_s" if a.trace_rotate_s.is_some() => "--trace-rotate-s",
         "domain" if a.domain.is_some() => "--domain",

@@ -11,9 +11,14 @@ use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVar
 use iceoryx2_userland_record_and_replay::prelude::*;
 use iceoryx2_userland_record_and_replay::recorder::Recorder;
 use plant_proc::faults::SensorNoise;
-use shared_types::messages::{CommandKind, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_LATE};
+use shared_types::config::ReferenceSource;
+use shared_types::messages::{
+    CommandKind, Desired, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_LATE, SAMPLE_REFERENCE,
+};
+use shared_types::reference::read_references;
 use shared_types::run_dir::{
-    read_result, ResultError, Summary, SESSION_FILE, SUMMARY_FILE, TIMING_FILE, TRACE_FILE,
+    read_result, ResultError, Summary, REFERENCES_FILE, SESSION_FILE, SUMMARY_FILE, TIMING_FILE,
+    TRACE_FILE,
 };
 use shared_types::services::ServiceNames;
 use shared_types::timing::{read_timing, TimingError};
@@ -198,6 +203,22 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             message: format!("{e:?}"),
         })
     };
+    let mut reference = match cfg.trajectory.reference {
+        ReferenceSource::Move => None,
+        _ => {
+            let points = read_references(&run.join(REFERENCES_FILE)).map_err(|e| {
+                ExportError::NotExportable {
+                    dir: run.to_path_buf(),
+                    why: format!("its external reference cannot be read back: {e}"),
+                }
+            })?;
+            let start = Desired {
+                q_rad: cfg.plant.initial_q_rad,
+                qd_rad_s: [0.0; JOINTS],
+            };
+            Some((points, 0, start))
+        }
+    };
     for k in 0..t.len().min(n + 1) {
         let mut sample = PlantSample {
             cycle: k as u64,
@@ -211,7 +232,19 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             // The trace keeps neither the live miss count nor the round trips.
             deadline_misses: 0,
             round_trip_ns: 0,
+            q_desired_rad: [0.0; JOINTS],
+            qd_desired_rad_s: [0.0; JOINTS],
         };
+        if let Some((points, next, desired)) = &mut reference {
+            // The points the plant applied, as it forwarded them.
+            while points.get(*next).is_some_and(|p| p.from_cycle <= k as u64) {
+                *desired = points[*next].desired();
+                *next += 1;
+            }
+            sample.flags |= SAMPLE_REFERENCE;
+            sample.q_desired_rad = desired.q_rad;
+            sample.qd_desired_rad_s = desired.qd_rad_s;
+        }
         if k < n {
             // What the plant published: the measurement, noise included (drawn per cycle).
             noise.apply(

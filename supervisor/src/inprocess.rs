@@ -147,6 +147,8 @@ pub fn compute_commands(
             ia_a: sample.ia_a[j],
             // No outage happens in the in-process loop.
             recovering: false,
+            // Nor an external reference: no other process publishes to it.
+            reference: None,
         });
         command.voltage_v[j] = out.voltage_v;
         command.f_hat_v[j] = out.f_hat_v;

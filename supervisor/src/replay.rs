@@ -7,10 +7,10 @@
 use crate::run::{run_session_replaying, Replaying, RunError, RunOutcome};
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{FaultConfig, JointSelector, Mode};
+use shared_types::config::{FaultConfig, JointSelector, Mode, ReferenceSource};
 use shared_types::run_dir::{
     read_result, trace_files, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE,
-    REPLAY_FILE, SESSION_FILE, TIMING_FILE, TRACE_FILE,
+    REFERENCES_FILE, REPLAY_FILE, SESSION_FILE, TIMING_FILE, TRACE_FILE,
 };
 use shared_types::timing::{read_timing, CycleTiming, TimingError};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
@@ -431,7 +431,13 @@ pub fn replay(
             }
         }
     }
-    let session = match counterfactual {
+    let recorded_reference = |mut session: SessionConfig| {
+        if session.trajectory.reference != ReferenceSource::Move {
+            replay_reference(recorded, &cfg, &plant, &mut session).map_err(not)?;
+        }
+        Ok::<_, ReplayError>(session)
+    };
+    let session = match counterfactual.map(recorded_reference).transpose()? {
         // Controllers only: the recorded samples, to this session's controllers.
         Some(cf) if controllers_only => {
             if cf.rate_hz != cfg.rate_hz || cf.cycles() != cfg.cycles() {
@@ -442,7 +448,7 @@ pub fn replay(
             cf
         }
         Some(cf) => return run_counterfactual(recorded, &cfg, &timing, cf, out, stop),
-        None => cfg.clone(),
+        None => recorded_reference(cfg.clone())?,
     };
     let replay_cfg = replay_config(&session, &timing);
     let outcome = run_session_replaying(
@@ -642,6 +648,38 @@ fn compare_traces(
         }
         k += 1;
     }
+}
+
+/// A session that tracked an external reference (`session`, the recording's or a
+/// counterfactual of it) replays the points the recording applied, from its references.csv:
+/// the same points at the same cycles, so it needs the recording's rate.
+fn replay_reference(
+    recorded: &Path,
+    cfg: &SessionConfig,
+    plant: &PlantResult,
+    session: &mut SessionConfig,
+) -> Result<(), String> {
+    let path = recorded.join(REFERENCES_FILE);
+    if !path.is_file() {
+        return Err(format!(
+            "it tracked an external reference and has no {REFERENCES_FILE} of the points it applied"
+        ));
+    }
+    if let Some(d) = plant.reference.filter(|r| r.rows_dropped > 0) {
+        return Err(format!(
+            "its {REFERENCES_FILE} lacks {} applied points (the plant's writer fell behind)",
+            d.rows_dropped
+        ));
+    }
+    if session.rate_hz != cfg.rate_hz {
+        return Err(format!(
+            "its reference points are by cycle at {} Hz, and the replay runs at {} Hz",
+            cfg.rate_hz, session.rate_hz
+        ));
+    }
+    session.trajectory.reference = ReferenceSource::File;
+    session.trajectory.reference_file = Some(std::path::absolute(&path).unwrap_or(path));
+    Ok(())
 }
 
 /// The counterfactual `cf` under `recorded`'s timing, and without it.

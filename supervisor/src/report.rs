@@ -5,8 +5,11 @@ use shared_types::os::Grants;
 // The summary's types live with the run directory's other files; the supervisor's modules
 // name them from here too.
 use crate::table::{Column, Table};
+use shared_types::config::ReferenceSource;
 pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
-use shared_types::run_dir::{JointResult, StallSummary, PACE_WARNING_SHARE, TIMING_FILE};
+use shared_types::run_dir::{
+    JointResult, StallSummary, PACE_WARNING_SHARE, REFERENCES_FILE, TIMING_FILE,
+};
 use std::fmt::Write as _;
 
 /// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
@@ -224,6 +227,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     if let Some(t) = pace_warning(s) {
         let _ = writeln!(o, "{t}");
     }
+    if let Some(t) = reference_text(s) {
+        let _ = writeln!(o, "{t}");
+    }
     if s.refused.any() {
         let r = &s.refused;
         let _ = writeln!(
@@ -268,6 +274,39 @@ fn first_exchange_text(s: &Summary) -> Option<String> {
     })
 }
 
+/// What an external reference did, in one line: where it came from, the points applied,
+/// and each reason a point was refused.
+fn reference_text(s: &Summary) -> Option<String> {
+    let r = s.reference?;
+    let source = match r.source {
+        ReferenceSource::Service => format!(
+            "published on {}",
+            shared_types::services::ServiceNames::new(&s.session_id).reference()
+        ),
+        _ => "from a reference file".to_string(),
+    };
+    let mut text = format!(
+        "reference {source}: {} points applied, {} still waiting at the end",
+        r.applied, r.pending_at_end
+    );
+    if r.refused() > 0 {
+        let why = [
+            (r.refused_past, "for a cycle run already"),
+            (r.refused_wrong_joints, "for another number of joints"),
+            (r.refused_not_finite, "with a non-finite value"),
+            (r.refused_out_of_order, "before a point held already"),
+            (r.refused_queue_full, "with no room left to hold it"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, why)| format!("{n} {why}"))
+        .collect::<Vec<_>>()
+        .join(", ");
+        text.push_str(&format!("; {} refused: {why}", r.refused()));
+    }
+    Some(text)
+}
+
 /// What the plant's writer could not write (a real-time ring that was full): per file, how
 /// much and what it costs, for the terminal report and report.md alike.
 fn writer_losses(s: &Summary) -> Vec<(&'static str, String, &'static str)> {
@@ -277,6 +316,16 @@ fn writer_losses(s: &Summary) -> Vec<(&'static str, String, &'static str)> {
             "trace",
             format!("{} rows not written", s.trace_rows_dropped),
             "the plant's writer fell a whole ring behind (the figures count every sample)",
+        ));
+    }
+    if let Some(r) = s.reference.filter(|r| r.rows_dropped > 0) {
+        out.push((
+            "references",
+            format!(
+                "{} applied points not written to {REFERENCES_FILE}",
+                r.rows_dropped
+            ),
+            "the plant's writer fell a whole ring behind, so a replay differs after them",
         ));
     }
     if s.timing_faults_dropped > 0 {
@@ -493,6 +542,9 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
     }
     if let Some(t) = pace_warning(s) {
         let _ = writeln!(o, "**{t}.**\n");
+    }
+    if let Some(t) = reference_text(s) {
+        let _ = writeln!(o, "{t}.\n");
     }
     for (file, what, why) in writer_losses(s) {
         let mut label = file.to_string();

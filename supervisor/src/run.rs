@@ -421,6 +421,13 @@ pub fn run_session_replaying(
     // sessions hold, and written down: the children read it from the session file, and
     // inherit the supervisor's mask without the shared core.
     let mut cfg = cfg.clone();
+    // A reference file is read through before anything starts, and the plant, which may run
+    // elsewhere, gets its absolute path.
+    if let Some(p) = cfg.trajectory.reference_file.clone() {
+        shared_types::reference::read_references(&p)
+            .map_err(|e| RunError::BadInput(format!("invalid trajectory.reference_file: {e}")))?;
+        cfg.trajectory.reference_file = Some(std::path::absolute(&p).unwrap_or(p));
+    }
     let allowed = shared_types::os::allowed_cores();
     if let Some(core) = cfg.realtime.shared_core {
         if !allowed.contains(&core) {
@@ -1169,6 +1176,7 @@ fn summarise(
         first_exchange_ns: p.first_exchange_ns,
         trace_rows_dropped: p.trace_rows_dropped,
         timing_faults_dropped: p.timing_faults_dropped,
+        reference: p.reference,
         plant_max_rss_kib: p.max_rss_kib,
         stalls: StallSummary::of(&faults),
         pace: (cfg.mode == Mode::Realtime)

@@ -328,6 +328,36 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["--trace-rotate-mb (trace.rotate_mb)", "must be 0 (one file) or from 1"],
     },
     BadInput {
+        input: "--reference-file fixtures/bad-reference-joints.csv",
+        is_file: false,
+        needles: &["bad-reference-joints.csv line 3", "9 values", "has 7"],
+    },
+    BadInput {
+        input: "--reference-file fixtures/bad-reference-nan.csv",
+        is_file: false,
+        needles: &["line 3", "q_d2_rad = NaN is not a finite number"],
+    },
+    BadInput {
+        input: "--reference-file fixtures/bad-reference-backwards.csv",
+        is_file: false,
+        needles: &["line 4", "cycle 400 is not after", "cannot go back in time"],
+    },
+    BadInput {
+        input: "--reference-file fixtures/no-such-reference.csv",
+        is_file: false,
+        needles: &["no-such-reference.csv", "No such file"],
+    },
+    BadInput {
+        input: "[trajectory]\nreference = \"file\"",
+        is_file: true,
+        needles: &["trajectory.reference", "needs trajectory.reference_file"],
+    },
+    BadInput {
+        input: "--reference-service --reference-file fixtures/bad-reference-nan.csv",
+        is_file: false,
+        needles: &["--reference-service", "cannot be used with"],
+    },
+    BadInput {
         input: "--rate-hz 0",
         is_file: false,
         needles: &["rate_hz", "0", "greater than 0"],

@@ -9,8 +9,8 @@
 
 use serde_json::Value;
 use shared_types::messages::{
-    CommandKind, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL, SAMPLE_INTERRUPTED,
-    SAMPLE_LATE, SAMPLE_RECOVERING,
+    CommandKind, JointCommand, PlantSample, ReferencePoint, ADAPTIVE_PARAMETERS, SAMPLE_FINAL,
+    SAMPLE_INTERRUPTED, SAMPLE_LATE, SAMPLE_RECOVERING, SAMPLE_REFERENCE,
 };
 use shared_types::services::{ServiceNames, SERVICE_PREFIX};
 use shared_types::JOINTS;
@@ -200,7 +200,23 @@ fn python_mirrors_match_the_rust_wire_layout() {
             flags,
             joints,
             deadline_misses,
-            round_trip_ns
+            round_trip_ns,
+            q_desired_rad,
+            qd_desired_rad_s
+        }),
+    );
+    check_struct(
+        &mut problems,
+        &py,
+        "ReferencePoint",
+        size_of::<ReferencePoint>(),
+        align_of::<ReferencePoint>(),
+        &fields!(ReferencePoint {
+            from_cycle,
+            q_desired_rad,
+            qd_desired_rad_s,
+            joints,
+            reserved
         }),
     );
     check_struct(
@@ -229,6 +245,7 @@ fn python_mirrors_match_the_rust_wire_layout() {
         ("SAMPLE_INTERRUPTED", SAMPLE_INTERRUPTED as u64),
         ("SAMPLE_LATE", SAMPLE_LATE as u64),
         ("SAMPLE_RECOVERING", SAMPLE_RECOVERING as u64),
+        ("SAMPLE_REFERENCE", SAMPLE_REFERENCE as u64),
         ("COMMAND_VOLTAGE", CommandKind::Voltage as u64),
         ("COMMAND_READY", CommandKind::Ready as u64),
         ("COMMAND_REJOIN", CommandKind::Rejoin as u64),
@@ -249,6 +266,7 @@ fn python_mirrors_match_the_rust_wire_layout() {
         ("command", names.command()),
         ("state_event", names.state_event()),
         ("command_event", names.command_event()),
+        ("reference", names.reference()),
     ] {
         if py["services"][key].as_str() != Some(rust.as_str()) {
             problems.push(format!(
@@ -1029,4 +1047,116 @@ fn monitor_beside_a_half_made_segment_hangs_nothing() {
     // No such session: the monitor says so, after its wait, instead of hanging.
     assert_eq!(attached.status.code(), Some(1), "{attached:?}");
     assert!(!Path::new(&segment).exists(), "attach left {segment}");
+}
+
+/// A second process (the monitor package's reference publisher) drives a real-time session
+/// through its reference service: the joints follow what it publishes, the plant refuses and
+/// counts the bad points it sends first, records what it applied, and a lockstep replay of
+/// the run (which feeds the recorded points back) is bit-identical.
+#[test]
+fn an_external_reference_from_python_drives_the_arm_and_replays_bit_for_bit() {
+    let _venv = ensure_venv();
+    let _g = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("python_reference");
+    let run = dir.join("run");
+    let (mut sup, session) =
+        start_session_with(&run, "3", &["--reference-service", "--rate-hz", "1000"]);
+    let publisher = Command::new(venv_dir().join("bin").join("nafc-monitor"))
+        .args([
+            "reference",
+            &session,
+            "--amplitude-rad",
+            "0.3",
+            "--period-s",
+            "4",
+            "--bad-points",
+        ])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run nafc-monitor reference");
+    let pout = String::from_utf8_lossy(&publisher.stdout);
+    assert!(
+        publisher.status.success(),
+        "publisher: {}\n{pout}\n{}",
+        publisher.status,
+        String::from_utf8_lossy(&publisher.stderr)
+    );
+    println!("{pout}");
+    let status = wait_for(&mut sup, "supervisor", Duration::from_secs(120));
+    let s = assert_session_ok(status, &run);
+    let r = &s["reference"];
+    assert_eq!(r["source"], "service", "{r}");
+    assert_eq!(r["refused_wrong_joints"], 1, "{r}");
+    assert_eq!(r["refused_not_finite"], 1, "{r}");
+    assert_eq!(r["refused_past"], 1, "{r}");
+    assert_eq!(r["rows_dropped"], 0, "{r}");
+    let applied = r["applied"].as_u64().expect("applied");
+    assert!(applied > 1000, "only {applied} points applied: {r}");
+    let stdout = read(&dir.join("supervisor.stdout"));
+    assert!(
+        stdout.contains("3 refused: 1 for a cycle run already, 1 for another number of joints, 1 with a non-finite value"),
+        "{stdout}"
+    );
+
+    // The points the plant applied are in references.csv, and the trace's q_d is theirs.
+    let points = shared_types::reference::read_references(&run.join("references.csv"))
+        .expect("references.csv");
+    assert_eq!(points.len() as u64, applied);
+    let (header, rows) = trace(&run);
+    let col = |name: &str| header.iter().position(|h| h == name).expect(name);
+    let value = |row: &Vec<String>, name: &str| parse_f64(&row[col(name)], name);
+    let first = points[0].from_cycle as usize;
+    let mut next = 0;
+    let mut moved = [0.0f64; JOINTS];
+    for (k, row) in rows.iter().enumerate().take(3000) {
+        while next < points.len() && points[next].from_cycle as usize <= k {
+            next += 1;
+        }
+        for (j, moved) in moved.iter_mut().enumerate() {
+            let q_d = value(row, &format!("q{}_desired_rad", j + 1));
+            let expected = match next {
+                0 => value(&rows[0], &format!("q{}_rad", j + 1)),
+                n => points[n - 1].q_desired_rad[j],
+            };
+            assert_eq!(q_d, expected, "cycle {k}, joint {}", j + 1);
+            *moved = moved.max((q_d - value(&rows[0], &format!("q{}_rad", j + 1))).abs());
+            // The joints follow it, from a tenth of a second after it starts.
+            if k > first + 100 {
+                let e = value(row, &format!("e{}_rad", j + 1)).abs();
+                assert!(
+                    e < 5e-3,
+                    "cycle {k}: joint {} is {e} rad off the reference",
+                    j + 1
+                );
+            }
+        }
+    }
+    assert!(
+        moved.iter().all(|m| *m > 0.2),
+        "the reference moved the joints only {moved:?} rad"
+    );
+
+    let replayed = dir.join("replayed");
+    let out = stack_tests::supervisor(&[
+        "replay",
+        &run.display().to_string(),
+        "--out",
+        &replayed.display().to_string(),
+    ]);
+    assert_exit(&out, 0);
+    let report: Value =
+        serde_json::from_str(&read(&replayed.join("replay.json"))).expect("replay.json");
+    assert_eq!(report["identical"], true, "{report}");
+    assert_eq!(
+        read(&replayed.join("trace.csv")),
+        read(&run.join("trace.csv")),
+        "the replayed trace differs from the recording"
+    );
+    assert_eq!(
+        read(&replayed.join("references.csv")),
+        read(&run.join("references.csv")),
+        "the replay applied other points"
+    );
+    assert_nothing_new_left(&before, &[session]);
 }

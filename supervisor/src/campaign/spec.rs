@@ -11,7 +11,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use shared_types::config::Mode;
+use shared_types::config::{Mode, ReferenceSource};
 use shared_types::input::{elide, read_text, FileCap, ReadError, SESSION_FILE};
 use shared_types::{ConfigError, SessionConfig};
 use statrs::distribution::{ContinuousCDF, Normal};
@@ -458,6 +458,15 @@ impl Campaign {
         }
         base.validate()
             .map_err(|e| base_session("[base] at the campaign's duration", e))?;
+        // Its runs are in-process sessions, where no other process publishes.
+        let no_external = "a campaign runs each session in one process, where no other process publishes a reference: its runs track the move of [trajectory]";
+        if base.trajectory.reference != ReferenceSource::Move {
+            return Err(invalid(
+                "trajectory.reference",
+                &format!("{:?}", base.trajectory.reference).to_lowercase(),
+                no_external,
+            ));
+        }
         if !(s.tracks_max_error_rad.is_finite() && s.tracks_max_error_rad > 0.0) {
             return Err(invalid(
                 "campaign.tracks_max_error_rad",
@@ -480,6 +489,9 @@ impl Campaign {
                     "is not a session key (dotted names, [i] for an element)",
                 )
             })?;
+            if g.key.starts_with("trajectory.reference") {
+                return Err(invalid(&format!("{name}.key"), &g.key, no_external));
+            }
             if key.get(&base_value).is_none() && key.segments.len() > 1 {
                 return Err(invalid(
                     &format!("{name}.key"),
