@@ -359,10 +359,11 @@ fn run_plant(
         Err(e) => (None, Some(e.to_string())),
     };
     drop(ports);
-    let result = plant_result(&session, report.as_ref(), error.clone(), grants);
-    let written = trace
-        .finish()
-        .and_then(|_| write_run(out, report.as_ref(), &result));
+    let written = trace.finish().and_then(|w| {
+        let mut result = plant_result(&session, report.as_ref(), error.clone(), grants);
+        result.trace_writer_cpu_s = w.cpu_s;
+        write_run(out, report.as_ref(), &result)
+    });
     if let Err(e) = written {
         shared_types::errln!("plant-proc: {e}");
         return ExitCode::FAILURE;

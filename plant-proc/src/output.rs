@@ -1,23 +1,24 @@
 //! What the plant leaves in the run directory once the loop has ended: its result (figures,
-//! counters, latency percentiles, what the OS granted), the per-sample trace as CSV, and its
-//! histograms for the supervisor to merge and report.
+//! counters, latency percentiles, what the OS granted), the per-sample trace (CSV or binary),
+//! and its histograms for the supervisor to merge and report.
 
 use crate::run_loop::LoopReport;
 use crate::session::{PlantSession, TraceRow};
 use crate::timing_log::TimedCycle;
 use crate::trace_rows::TraceReader;
-use shared_types::config::TraceConfig;
+use shared_types::config::{TraceConfig, TraceFormat};
 use shared_types::files::{self, WriteError};
 use shared_types::latency::{self, LatencySummary};
 use shared_types::messages::ReferencePoint;
 use shared_types::os::Grants;
 use shared_types::reference::ReferenceCsv;
 use shared_types::run_dir::{
-    trace_part_name, JointResult, PlantResult, PLANT_RESULT_FILE, REFERENCES_FILE, ROUND_TRIP_HIST,
-    TIMING_FILE, TRACE_FILE, TRACE_PART_NAME, WAKE_JITTER_HIST,
+    trace_file_name, trace_part_name, JointResult, PlantResult, PLANT_RESULT_FILE, REFERENCES_FILE,
+    ROUND_TRIP_HIST, TIMING_FILE, TRACE_FILE, TRACE_PART_NAME, WAKE_JITTER_HIST,
 };
 use shared_types::timing::TimingCsv;
 use shared_types::trace::{self, TraceJoint, TraceRecord};
+use shared_types::trace_zst::{self, ZstTraceWriter};
 use shared_types::NominalModel;
 use shared_types::JOINTS;
 use std::cell::{Cell, RefCell};
@@ -78,6 +79,7 @@ pub fn plant_result(
         trace_rows_dropped: session.trace_rows_dropped(),
         timing_faults_dropped: session.timing_faults_dropped(),
         reference: session.reference_figures(),
+        trace_writer_cpu_s: 0.0,
         max_rss_kib: shared_types::os::max_rss_kib(),
     }
 }
@@ -129,7 +131,7 @@ fn trace_record(nominal: &NominalModel, r: &TraceRow) -> TraceRecord {
 /// dies leaves its trace up to then; the loop itself does no I/O.
 pub struct TraceWriter {
     stop: Arc<AtomicBool>,
-    thread: std::thread::JoinHandle<Result<usize, WriteError>>,
+    thread: std::thread::JoinHandle<Result<Written, WriteError>>,
 }
 
 impl TraceWriter {
@@ -166,15 +168,26 @@ impl TraceWriter {
             }
             None => None,
         };
+        let format = cfg.format_for(session.cycles());
         let mut name = [0u8; TRACE_PART_NAME.len()];
         let path = &if cfg.rotates() {
-            dir.join(trace_part_name(0, &mut name))
+            dir.join(trace_part_name(0, format, &mut name))
         } else {
-            dir.join(TRACE_FILE)
+            dir.join(trace_file_name(format))
         };
         let err = WriteError::at(path);
-        let mut header = trace::header().join(",").into_bytes();
-        header.push(b'\n');
+        let header = match format {
+            TraceFormat::Zstd => trace_zst::file_header(&trace::header()),
+            _ => {
+                let mut line = trace::header().join(",").into_bytes();
+                line.push(b'\n');
+                line
+            }
+        };
+        let rows = match format {
+            TraceFormat::Zstd => Some(ZstTraceWriter::new(trace::COLUMNS).map_err(&err)?),
+            _ => None,
+        };
         let mut file = std::fs::File::create(path).map_err(&err)?;
         file.write_all(&header).map_err(&err)?;
         let rotation = cfg.rotates().then(|| Rotation {
@@ -184,6 +197,7 @@ impl TraceWriter {
                 u64::MAX
             },
             period_s: cfg.rotate_s,
+            format,
             part: 0,
             part_t0_s: 0.0,
             // Room for every part's name, so that naming one allocates nothing.
@@ -206,7 +220,7 @@ impl TraceWriter {
                 .name("trace-writer".into())
                 .spawn(move || {
                     let _off = shared_types::os::background_thread(core);
-                    let mut out = Sinks::new(file, header, rotation, &mut timing);
+                    let mut out = Sinks::new(file, header, rows, rotation, &mut timing);
                     let _ = ready_tx.send(());
                     let rings = Rings {
                         rows: &mut reader,
@@ -214,6 +228,10 @@ impl TraceWriter {
                         references: references.as_mut(),
                     };
                     append_rows(&mut out, rings, &nominal, &stop, yields)
+                        .map(|rows| Written {
+                            rows,
+                            cpu_s: shared_types::os::thread_cpu_time_s(),
+                        })
                         .map_err(|(file, e)| WriteError::at(&dir.join(file))(e))
                 })
                 .map_err(&err)?
@@ -222,9 +240,9 @@ impl TraceWriter {
         Ok(Self { stop, thread })
     }
 
-    /// Writes the rows still unwritten (call it once the loop has ended) and gives the
-    /// number of rows in the file.
-    pub fn finish(self) -> Result<usize, WriteError> {
+    /// Writes the rows still unwritten (call it once the loop has ended) and says what it
+    /// wrote and at what cost.
+    pub fn finish(self) -> Result<Written, WriteError> {
         self.stop.store(true, Ordering::Release);
         match self.thread.join() {
             Ok(r) => r,
@@ -234,6 +252,15 @@ impl TraceWriter {
             }),
         }
     }
+}
+
+/// What the writer thread did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Written {
+    /// Trace rows written.
+    pub rows: usize,
+    /// The thread's CPU time (s).
+    pub cpu_s: f64,
 }
 
 /// Rows the writer formats between two yields of its core (about 50 us of work), where it
@@ -279,12 +306,32 @@ impl std::io::Write for WholeRows {
     }
 }
 
+/// The file a binary trace's blocks go to: the current part, counting its bytes.
+struct PartFile<'a> {
+    file: &'a Rc<RefCell<std::fs::File>>,
+    bytes: &'a Rc<Cell<u64>>,
+}
+
+impl std::io::Write for PartFile<'_> {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.borrow_mut().write(bytes)?;
+        self.bytes.set(self.bytes.get() + n as u64);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 /// Where a split trace's next part begins.
 struct Rotation {
     /// Bytes a part may take before the next begins (`u64::MAX`: no limit).
     limit_bytes: u64,
     /// Seconds of the session a part may span before the next begins (0: no limit).
     period_s: f64,
+    /// The trace's format, which names the parts.
+    format: TraceFormat,
     /// The current part.
     part: u32,
     /// The session time its first row has (s).
@@ -299,6 +346,8 @@ const LAST_TRACE_PART: u32 = 99_999;
 /// Where the writer thread writes: the trace (its current part) and the timing faults.
 struct Sinks<'a> {
     csv: csv::Writer<WholeRows>,
+    /// A binary trace's blocks (the csv writer then stays unused).
+    zst: Option<ZstTraceWriter>,
     file: Rc<RefCell<std::fs::File>>,
     bytes: Rc<Cell<u64>>,
     header: Vec<u8>,
@@ -307,10 +356,12 @@ struct Sinks<'a> {
 }
 
 impl<'a> Sinks<'a> {
-    /// Sinks writing the trace to `file`, which holds `header` already.
+    /// Sinks writing the trace to `file`, which holds `header` already: as CSV, or with
+    /// `zst` as a binary trace.
     fn new(
         file: std::fs::File,
         header: Vec<u8>,
+        zst: Option<ZstTraceWriter>,
         rotation: Option<Rotation>,
         timing: &'a mut TimingCsv<std::fs::File>,
     ) -> Self {
@@ -326,6 +377,7 @@ impl<'a> Sinks<'a> {
             });
         Self {
             csv,
+            zst,
             file,
             bytes,
             header,
@@ -334,10 +386,38 @@ impl<'a> Sinks<'a> {
         }
     }
 
+    /// Appends one row.
+    fn row(&mut self, record: &TraceRecord) -> std::io::Result<()> {
+        match &mut self.zst {
+            Some(z) => {
+                let mut sink = PartFile {
+                    file: &self.file,
+                    bytes: &self.bytes,
+                };
+                z.push(&record.values(), &mut sink).map(|_| ())
+            }
+            None => Ok(self.csv.serialize(record)?),
+        }
+    }
+
+    /// Writes out every row so far (a binary trace's as a block).
+    fn flush(&mut self) -> std::io::Result<()> {
+        match &mut self.zst {
+            Some(z) => {
+                let mut sink = PartFile {
+                    file: &self.file,
+                    bytes: &self.bytes,
+                };
+                z.flush(&mut sink).map(|_| ())
+            }
+            None => self.csv.flush(),
+        }
+    }
+
     /// Before the row of session time `t_s`: a split trace whose part is full (or spans its
     /// seconds) goes on in the next part, each beginning with the header. Allocates nothing.
     fn before_row(&mut self, t_s: f64) -> std::io::Result<()> {
-        let Some(r) = &mut self.rotation else {
+        let Some(r) = &self.rotation else {
             return Ok(());
         };
         let full = self.bytes.get() >= r.limit_bytes;
@@ -348,7 +428,10 @@ impl<'a> Sinks<'a> {
         // Every row so far into the part that ends (the last part is synced at the end; the
         // page cache keeps the others through the plant's death, and a sync per part would
         // stall the writer).
-        self.csv.flush()?;
+        self.flush()?;
+        let Some(r) = &mut self.rotation else {
+            return Ok(());
+        };
         let mut file = self.file.borrow_mut();
         r.part += 1;
         // Parts of whole periods from t = 0, whatever rows the trace keeps.
@@ -358,7 +441,8 @@ impl<'a> Sinks<'a> {
             }
         }
         let mut name = [0u8; TRACE_PART_NAME.len()];
-        r.path.set_file_name(trace_part_name(r.part, &mut name));
+        r.path
+            .set_file_name(trace_part_name(r.part, r.format, &mut name));
         let mut next = std::fs::File::create(&r.path)?;
         next.write_all(&self.header)?;
         *file = next;
@@ -410,7 +494,7 @@ fn append_rows(
         written += reader
             .take(|r| {
                 out.before_row(r.sample.t_s)?;
-                out.csv.serialize(trace_record(nominal, r))?;
+                out.row(&trace_record(nominal, r))?;
                 i += 1;
                 if yields && i % YIELD_EVERY_ROWS == 0 {
                     // This kernel preempts nothing in the middle of a burst (PREEMPT_NONE), and
@@ -423,7 +507,7 @@ fn append_rows(
                 Ok::<(), std::io::Error>(())
             })
             .map_err(trace_err)?;
-        out.csv.flush().map_err(trace_err)?;
+        out.flush().map_err(trace_err)?;
         let timing = &mut *out.timing;
         faults
             .take(|f| timing.write(f.cycle, f.timing))

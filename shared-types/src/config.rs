@@ -892,7 +892,29 @@ pub struct TraceConfig {
     /// Split the trace into parts of this many seconds of the session each; 0 does not. With
     /// `rotate_mb` too, a part ends at whichever comes first.
     pub rotate_s: f64,
+    /// CSV, the compressed binary trace, or auto: CSV up to [`CSV_TRACE_MAX_ROWS`] rows.
+    pub format: TraceFormat,
 }
+
+/// How the trace is written (`trace.format`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum TraceFormat {
+    /// CSV for a trace of up to [`CSV_TRACE_MAX_ROWS`] rows (100 s at 10 kHz, about 1 GB),
+    /// the binary trace for a longer one.
+    #[default]
+    Auto,
+    /// `trace.csv`: text, every number in its shortest exact form (about 1 kB a row).
+    Csv,
+    /// `trace.zst`: the same values to the bit in zstd-compressed blocks, a quarter of the
+    /// CSV's size and no number formatted ([`crate::trace_zst`]).
+    Zstd,
+}
+
+/// The most rows `trace.format = "auto"` writes as CSV: a session of the old cap of
+/// 1,000,000 cycles.
+pub const CSV_TRACE_MAX_ROWS: u64 = 1_000_001;
 
 impl Default for TraceConfig {
     fn default() -> Self {
@@ -900,6 +922,7 @@ impl Default for TraceConfig {
             every: 1,
             rotate_mb: 0.0,
             rotate_s: 0.0,
+            format: TraceFormat::Auto,
         }
     }
 }
@@ -913,6 +936,18 @@ impl TraceConfig {
     /// Whether the trace is split into parts.
     pub fn rotates(&self) -> bool {
         self.rotate_mb > 0.0 || self.rotate_s > 0.0
+    }
+
+    /// The format a session of `cycles` cycles writes its trace in: `format`, with auto
+    /// resolved by the rows it keeps.
+    pub fn format_for(&self, cycles: u64) -> TraceFormat {
+        match self.format {
+            TraceFormat::Auto if cycles / self.every.max(1) + 2 > CSV_TRACE_MAX_ROWS => {
+                TraceFormat::Zstd
+            }
+            TraceFormat::Auto => TraceFormat::Csv,
+            f => f,
+        }
     }
 
     /// Whether sample `k` of a session of `cycles` cycles (samples 0..=cycles) has a row.

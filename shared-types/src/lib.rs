@@ -19,6 +19,7 @@ pub mod run_dir;
 pub mod services;
 pub mod timing;
 pub mod trace;
+pub mod trace_zst;
 pub mod trajectory;
 pub mod user_files;
 

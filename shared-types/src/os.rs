@@ -284,6 +284,17 @@ pub fn cpu_time_s() -> f64 {
     tv(ru.ru_utime) + tv(ru.ru_stime)
 }
 
+/// The calling thread's CPU time so far, user and system (s).
+pub fn thread_cpu_time_s() -> f64 {
+    // SAFETY: getrusage fills the struct we own.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut ru) } != 0 {
+        return 0.0;
+    }
+    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    tv(ru.ru_utime) + tv(ru.ru_stime)
+}
+
 /// This process's peak resident memory so far (KiB; 0 if the kernel does not say).
 pub fn max_rss_kib() -> u64 {
     // SAFETY: getrusage fills the struct we own.

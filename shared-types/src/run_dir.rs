@@ -5,7 +5,7 @@
 
 use crate::config::{
     ControllerKind, CorePlacement, FaultConfig, Handoff, Mode, PacingStrategy, SafeAction,
-    Topology, WaitStrategy,
+    Topology, TraceFormat, WaitStrategy,
 };
 use crate::input::{FileCap, ReadError};
 use crate::latency::LatencySummary;
@@ -38,15 +38,25 @@ pub fn live_sessions_dir(domain: Option<&str>) -> Result<PathBuf, crate::user_fi
 pub const PLANT_RESULT_FILE: &str = "plant.json";
 /// The per-sample trace (CSV, one row per sample k = 0..N).
 pub const TRACE_FILE: &str = "trace.csv";
+/// The per-sample trace in binary ([`crate::trace_zst`], `trace.format = "zstd"`).
+pub const TRACE_ZST_FILE: &str = "trace.zst";
 /// Part n of a trace split into parts (`trace.rotate_mb`, `trace.rotate_s`) is named this
-/// with n in five digits: `trace-00000.csv`, `trace-00001.csv`, ...
+/// with n in five digits: `trace-00000.csv`, `trace-00001.csv`, ... (`.zst` for a binary one).
 pub const TRACE_PART_NAME: &str = "trace-00000.csv";
 /// Where the part number starts in [`TRACE_PART_NAME`], and its digits.
 pub const TRACE_PART_DIGITS: std::ops::Range<usize> = 6..11;
 
-/// The name of part `n` of a split trace (n below 100,000), written into `buf` so that a
-/// writer thread beside the loop allocates nothing.
-pub fn trace_part_name(n: u32, buf: &mut [u8; TRACE_PART_NAME.len()]) -> &str {
+/// The whole trace's file name in `format` (auto counts as CSV).
+pub fn trace_file_name(format: TraceFormat) -> &'static str {
+    match format {
+        TraceFormat::Zstd => TRACE_ZST_FILE,
+        TraceFormat::Csv | TraceFormat::Auto => TRACE_FILE,
+    }
+}
+
+/// The name of part `n` of a split trace in `format` (n below 100,000), written into `buf` so
+/// that a writer thread beside the loop allocates nothing.
+pub fn trace_part_name(n: u32, format: TraceFormat, buf: &mut [u8; TRACE_PART_NAME.len()]) -> &str {
     debug_assert!(n < 100_000, "part {n} has more than five digits");
     buf.copy_from_slice(TRACE_PART_NAME.as_bytes());
     let mut v = n;
@@ -54,22 +64,36 @@ pub fn trace_part_name(n: u32, buf: &mut [u8; TRACE_PART_NAME.len()]) -> &str {
         buf[i] = b'0' + (v % 10) as u8;
         v /= 10;
     }
+    if format == TraceFormat::Zstd {
+        buf[TRACE_PART_DIGITS.end + 1..].copy_from_slice(b"zst");
+    }
     // ASCII throughout.
     std::str::from_utf8(buf).unwrap_or(TRACE_PART_NAME)
 }
 
-/// A run's trace files in order: its `trace.csv`, or the parts of its split trace (none
-/// when it has neither).
+/// Whether `path` is a binary trace (or a part of one), by its name.
+pub fn is_zst_trace(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "zst")
+}
+
+/// A run's trace files in order: its `trace.csv` or `trace.zst`, or the parts of its split
+/// trace (none when it has neither).
 pub fn trace_files(dir: &Path) -> Vec<PathBuf> {
-    let whole = dir.join(TRACE_FILE);
-    if whole.is_file() {
-        return vec![whole];
+    for format in [TraceFormat::Csv, TraceFormat::Zstd] {
+        let whole = dir.join(trace_file_name(format));
+        if whole.is_file() {
+            return vec![whole];
+        }
+        let mut buf = [0u8; TRACE_PART_NAME.len()];
+        let parts: Vec<PathBuf> = (0..100_000)
+            .map(|n| dir.join(trace_part_name(n, format, &mut buf)))
+            .take_while(|p| p.is_file())
+            .collect();
+        if !parts.is_empty() {
+            return parts;
+        }
     }
-    let mut buf = [0u8; TRACE_PART_NAME.len()];
-    (0..100_000)
-        .map(|n| dir.join(trace_part_name(n, &mut buf)))
-        .take_while(|p| p.is_file())
-        .collect()
+    Vec::new()
 }
 /// The external reference's points the plant applied, each with its cycle
 /// ([`crate::reference`]); only with `trajectory.reference = "service"` or `"file"`.
@@ -360,6 +384,10 @@ pub struct PlantResult {
     /// An external reference's points: applied, and refused with why.
     #[serde(default)]
     pub reference: Option<ReferenceFigures>,
+    /// CPU time of the thread that wrote the trace, timing and references files (s): what
+    /// the trace's format costs beside the loop.
+    #[serde(default)]
+    pub trace_writer_cpu_s: f64,
     /// The plant process's peak resident memory (KiB), at the end of the session.
     #[serde(default)]
     pub max_rss_kib: u64,
@@ -542,6 +570,9 @@ pub struct Summary {
     /// behind; trace.csv lacks them, the figures do not.
     #[serde(default)]
     pub trace_rows_dropped: u64,
+    /// What the trace was written as, and its size.
+    #[serde(default)]
+    pub trace: TraceSummary,
     /// Real time: rows of timing.csv the plant dropped because its writer had fallen a whole
     /// ring behind (a replay of the run then differs where they were).
     #[serde(default)]
@@ -559,6 +590,21 @@ pub struct Summary {
     /// the session's length.
     #[serde(default)]
     pub plant_max_rss_kib: u64,
+}
+
+/// A run's trace as written: its format (auto resolved), its files and their bytes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TraceSummary {
+    /// CSV or zstd.
+    pub format: TraceFormat,
+    /// Whether `trace.format` was auto, which chose `format`.
+    pub auto: bool,
+    /// Files: 1, or the parts of a split trace.
+    pub files: u64,
+    /// Their bytes.
+    pub bytes: u64,
+    /// CPU time of the plant's writer thread (s), which wrote them.
+    pub writer_cpu_s: f64,
 }
 
 /// What became of an external reference's points (`trajectory.reference`).
@@ -837,12 +883,18 @@ mod tests {
     #[test]
     fn trace_parts_are_named_in_five_digits_and_found_in_order() {
         let mut buf = [0u8; TRACE_PART_NAME.len()];
-        assert_eq!(trace_part_name(0, &mut buf), "trace-00000.csv");
-        assert_eq!(trace_part_name(12345, &mut buf), "trace-12345.csv");
+        let csv = TraceFormat::Csv;
+        assert_eq!(trace_part_name(0, csv, &mut buf), "trace-00000.csv");
+        assert_eq!(trace_part_name(12345, csv, &mut buf), "trace-12345.csv");
+        assert_eq!(
+            trace_part_name(7, TraceFormat::Zstd, &mut buf),
+            "trace-00007.zst"
+        );
         let dir = tempfile::tempdir().expect("tempdir");
         assert!(trace_files(dir.path()).is_empty());
         for n in [0, 1, 2, 4] {
-            std::fs::write(dir.path().join(trace_part_name(n, &mut buf)), "t_s\n").expect("part");
+            std::fs::write(dir.path().join(trace_part_name(n, csv, &mut buf)), "t_s\n")
+                .expect("part");
         }
         let names: Vec<String> = trace_files(dir.path())
             .iter()

@@ -109,6 +109,36 @@ pub struct TraceJoint {
     pub adaptive_parameters_v: [f64; ADAPTIVE_PARAMETERS],
 }
 
+/// Values in a row: t and 19 per joint.
+pub const COLUMNS: usize = 1 + JOINTS * (10 + ADAPTIVE_PARAMETERS);
+
+impl TraceRecord {
+    /// The row's values in [`header`]'s order, the flags as 0 or 1 (the binary trace's row).
+    pub fn values(&self) -> [f64; COLUMNS] {
+        let mut out = [0.0; COLUMNS];
+        out[0] = self.t_s;
+        for (j, c) in self.joints.iter().enumerate() {
+            let at = 1 + j * (COLUMNS - 1) / JOINTS;
+            let scalars = [
+                c.q_rad,
+                c.qd_rad_s,
+                c.q_desired_rad,
+                c.e_rad,
+                c.ia_a,
+                c.v_v,
+                c.f_v,
+                c.f_hat_v,
+                f64::from(c.saturated),
+                f64::from(c.held),
+            ];
+            out[at..at + scalars.len()].copy_from_slice(&scalars);
+            out[at + scalars.len()..at + scalars.len() + ADAPTIVE_PARAMETERS]
+                .copy_from_slice(&c.adaptive_parameters_v);
+        }
+        out
+    }
+}
+
 /// The time column's header name.
 pub const TIME_COLUMN: &str = "t_s";
 
@@ -286,6 +316,29 @@ mod tests {
             r.joints[1].e_rad.to_bits()
         );
         assert_eq!(back[0], r);
+    }
+
+    #[test]
+    fn a_rows_values_are_in_header_order() {
+        let mut r = TraceRecord {
+            t_s: 0.5,
+            ..Default::default()
+        };
+        r.joints[1].held = 1;
+        r.joints[2].adaptive_parameters_v[8] = -3.0;
+        r.joints[0].qd_rad_s = 2.0;
+        let v = r.values();
+        let h = header();
+        let at = |name: &str| v[h.iter().position(|n| n == name).expect(name)];
+        assert_eq!(
+            (at("t_s"), at("held2"), at("p3_9_v"), at("qd1_rad_s")),
+            (0.5, 1.0, -3.0, 2.0)
+        );
+        // Through the CSV and back, every value is the one the binary trace keeps.
+        let text = write(&[r]);
+        let row = text.lines().nth(1).expect("row");
+        let parsed: Vec<f64> = row.split(',').map(|x| x.parse().expect("number")).collect();
+        assert_eq!(parsed, v);
     }
 
     #[test]

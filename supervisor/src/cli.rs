@@ -3,7 +3,7 @@
 use clap::{Args, Parser, Subcommand};
 use shared_types::config::{
     Adaptation, ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode,
-    PacingStrategy, ReferenceSource, Topology, WaitStrategy,
+    PacingStrategy, ReferenceSource, Topology, TraceFormat, WaitStrategy,
 };
 use shared_types::{ConfigError, SessionConfig};
 use std::path::PathBuf;
@@ -267,6 +267,10 @@ pub struct RunArgs {
     /// Track the points of a references.csv (trajectory.reference = "file").
     #[arg(long, value_name = "FILE")]
     pub reference_file: Option<PathBuf>,
+    /// Write the trace as CSV or as the compressed binary trace.zst (trace.format; default
+    /// auto: CSV up to 1,000,001 rows).
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    pub trace_format: Option<TraceFormat>,
     /// Write every Nth sample to trace.csv (trace.every); the figures stay full-rate.
     #[arg(long, value_name = "N")]
     pub trace_every: Option<u64>,
@@ -572,6 +576,9 @@ impl RunArgs {
         }
         if let Some(n) = self.trace_every {
             cfg.trace.every = n;
+        }
+        if let Some(f) = self.trace_format {
+            cfg.trace.format = f;
         }
         if let Some(mb) = self.trace_rotate_mb {
             cfg.trace.rotate_mb = mb;

@@ -7,12 +7,13 @@
 use crate::run::{run_session_replaying, Replaying, RunError, RunOutcome};
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{FaultConfig, JointSelector, Mode, ReferenceSource};
+use shared_types::config::{FaultConfig, JointSelector, Mode, ReferenceSource, TraceFormat};
 use shared_types::run_dir::{
     read_result, trace_files, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE,
     REFERENCES_FILE, REPLAY_FILE, SESSION_FILE, TIMING_FILE, TRACE_FILE,
 };
 use shared_types::timing::{read_timing, CycleTiming, TimingError};
+use shared_types::trace_zst::{ZstTraceError, ZstTraceReader};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
@@ -409,6 +410,11 @@ pub fn replay(
             cfg.trace.every
         )));
     }
+    if controllers_only && cfg.trace.format_for(cfg.cycles()) == TraceFormat::Zstd {
+        return Err(not(format!(
+            "--controllers-only plays the recorded states back from a {TRACE_FILE}, and its trace is binary (trace.format)"
+        )));
+    }
     if controllers_only && cfg.trace.rotates() {
         return Err(not(
             "--controllers-only plays the recorded states back from one trace.csv, and its trace is split into parts (trace.rotate_mb, trace.rotate_s)".into(),
@@ -491,11 +497,44 @@ pub fn replay(
 struct TraceRows {
     paths: Vec<PathBuf>,
     next: usize,
-    current: Option<(
-        PathBuf,
-        csv::StringRecordsIntoIter<std::io::Take<std::fs::File>>,
-    )>,
+    current: Option<(PathBuf, PartRows)>,
     header: Option<csv::StringRecord>,
+}
+
+/// The rows of one part: a CSV's records, or a binary trace's rows written out as the CSV
+/// writes each value (`Display`, shortest exact), so that both compare as text.
+enum PartRows {
+    Csv(csv::StringRecordsIntoIter<std::io::Take<std::fs::File>>),
+    Zst(
+        Box<ZstTraceReader<std::io::BufReader<std::fs::File>>>,
+        Vec<f64>,
+    ),
+}
+
+impl PartRows {
+    fn next(&mut self, path: &Path) -> Result<Option<csv::StringRecord>, ReplayError> {
+        match self {
+            PartRows::Csv(rows) => rows
+                .next()
+                .transpose()
+                .map_err(|source| ReplayError::Trace {
+                    path: path.to_path_buf(),
+                    source,
+                }),
+            PartRows::Zst(reader, values) => {
+                let more = reader.next_row(values).map_err(|e| zst_error(path, e))?;
+                Ok(more.then(|| values.iter().map(f64::to_string).collect()))
+            }
+        }
+    }
+}
+
+/// A binary trace's error as the replay reports a trace's.
+fn zst_error(path: &Path, e: ZstTraceError) -> ReplayError {
+    ReplayError::Trace {
+        path: path.to_path_buf(),
+        source: csv::Error::from(std::io::Error::new(std::io::ErrorKind::InvalidData, e)),
+    }
 }
 
 impl TraceRows {
@@ -522,6 +561,16 @@ impl TraceRows {
         // A plant killed as it began the last part left it without its whole header: the
         // trace ends before it.
         let last = self.next == self.paths.len();
+        if shared_types::run_dir::is_zst_trace(&p) {
+            let reader = match ZstTraceReader::open(std::io::BufReader::new(file.into_inner())) {
+                Err(ZstTraceError::NotATrace) if self.header.is_some() && last => return Ok(false),
+                r => r.map_err(|e| zst_error(&p, e))?,
+            };
+            let h: csv::StringRecord = reader.names().iter().collect();
+            self.check_header(h, &p)?;
+            self.current = Some((p, PartRows::Zst(Box::new(reader), Vec::new())));
+            return Ok(true);
+        }
         if self.header.is_some()
             && last
             && !shared_types::trace::has_header_line(file.get_ref()).map_err(err)?
@@ -537,12 +586,19 @@ impl TraceRows {
                 path: p.clone(),
                 source,
             })?;
+        self.check_header(h, &p)?;
+        self.current = Some((p, PartRows::Csv(reader.into_records())));
+        Ok(true)
+    }
+
+    /// A part's header `h`: the first part's, or the same again.
+    fn check_header(&mut self, h: csv::StringRecord, p: &Path) -> Result<(), ReplayError> {
         match &self.header {
             None => self.header = Some(h),
             Some(first) if *first == h => {}
             Some(_) => {
                 return Err(ReplayError::NotReplayable {
-                    dir: p.parent().unwrap_or(&p).to_path_buf(),
+                    dir: p.parent().unwrap_or(p).to_path_buf(),
                     why: format!(
                         "{} has other columns than the trace's first part",
                         p.display()
@@ -550,8 +606,7 @@ impl TraceRows {
                 })
             }
         }
-        self.current = Some((p, reader.into_records()));
-        Ok(true)
+        Ok(())
     }
 
     /// The header (of the first part); an error when the trace has no file.
@@ -572,13 +627,8 @@ impl TraceRows {
     fn next_row(&mut self) -> Result<Option<csv::StringRecord>, ReplayError> {
         loop {
             if let Some((p, rows)) = &mut self.current {
-                match rows.next() {
-                    Some(r) => {
-                        return r.map(Some).map_err(|source| ReplayError::Trace {
-                            path: p.clone(),
-                            source,
-                        })
-                    }
+                match rows.next(p)? {
+                    Some(r) => return Ok(Some(r)),
                     None => self.current = None,
                 }
             }

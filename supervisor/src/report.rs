@@ -5,11 +5,11 @@ use shared_types::os::Grants;
 // The summary's types live with the run directory's other files; the supervisor's modules
 // name them from here too.
 use crate::table::{Column, Table};
-use shared_types::config::ReferenceSource;
-pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
+use shared_types::config::{ReferenceSource, TraceFormat, CSV_TRACE_MAX_ROWS};
 use shared_types::run_dir::{
-    JointResult, StallSummary, PACE_WARNING_SHARE, REFERENCES_FILE, TIMING_FILE,
+    trace_file_name, JointResult, StallSummary, PACE_WARNING_SHARE, REFERENCES_FILE, TIMING_FILE,
 };
+pub use shared_types::run_dir::{FaultReport, Latencies, ProcessGrants, Refused, Summary};
 use std::fmt::Write as _;
 
 /// Joints that saturated on more than [`shared_types::run_dir::LIMIT_CYCLE_SHARE`] of their
@@ -230,6 +230,9 @@ pub fn render(s: &Summary, run_dir: &str) -> String {
     if let Some(t) = reference_text(s) {
         let _ = writeln!(o, "{t}");
     }
+    if let Some(t) = trace_text(s) {
+        let _ = writeln!(o, "{t}");
+    }
     if s.refused.any() {
         let r = &s.refused;
         let _ = writeln!(
@@ -305,6 +308,36 @@ fn reference_text(s: &Summary) -> Option<String> {
         text.push_str(&format!("; {} refused: {why}", r.refused()));
     }
     Some(text)
+}
+
+/// The trace as written, in one line: its files, size and format, and why auto chose it.
+fn trace_text(s: &Summary) -> Option<String> {
+    let t = s.trace;
+    if t.files == 0 {
+        return None;
+    }
+    let (what, why) = match t.format {
+        TraceFormat::Zstd => (
+            "binary, zstd-compressed",
+            format!("auto: more than {CSV_TRACE_MAX_ROWS} rows"),
+        ),
+        _ => ("CSV", format!("auto: at most {CSV_TRACE_MAX_ROWS} rows")),
+    };
+    let files = if t.files == 1 {
+        trace_file_name(t.format).to_string()
+    } else {
+        format!("{} parts", t.files)
+    };
+    let chosen = if t.auto {
+        format!(" ({why})")
+    } else {
+        String::new()
+    };
+    Some(format!(
+        "trace: {files}, {:.1} MB, {what}{chosen}; the plant's writer took {:.2} s of CPU",
+        t.bytes as f64 / 1e6,
+        t.writer_cpu_s
+    ))
 }
 
 /// What the plant's writer could not write (a real-time ring that was full): per file, how
@@ -544,6 +577,9 @@ pub fn render_markdown(s: &Summary, session_toml: &str, plots: &[String]) -> Str
         let _ = writeln!(o, "**{t}.**\n");
     }
     if let Some(t) = reference_text(s) {
+        let _ = writeln!(o, "{t}.\n");
+    }
+    if let Some(t) = trace_text(s) {
         let _ = writeln!(o, "{t}.\n");
     }
     for (file, what, why) in writer_losses(s) {

@@ -1175,6 +1175,20 @@ fn summarise(
         remote_joints: cfg.link.remote_joints.clone(),
         first_exchange_ns: p.first_exchange_ns,
         trace_rows_dropped: p.trace_rows_dropped,
+        trace: {
+            let files = shared_types::run_dir::trace_files(run_dir);
+            shared_types::run_dir::TraceSummary {
+                format: cfg.trace.format_for(cfg.cycles()),
+                auto: cfg.trace.format == shared_types::config::TraceFormat::Auto,
+                files: files.len() as u64,
+                bytes: files
+                    .iter()
+                    .filter_map(|f| f.metadata().ok())
+                    .map(|m| m.len())
+                    .sum(),
+                writer_cpu_s: p.trace_writer_cpu_s,
+            }
+        },
         timing_faults_dropped: p.timing_faults_dropped,
         reference: p.reference,
         plant_max_rss_kib: p.max_rss_kib,

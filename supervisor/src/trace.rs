@@ -1,4 +1,5 @@
-//! Reading a run's per-sample trace (`trace.csv`) back into columns.
+//! Reading a run's per-sample trace (`trace.csv`, or the binary `trace.zst`) back into
+//! columns.
 //!
 //! The file is a plain CSV of numbers with one header row (`t_s`, then per joint
 //! `q{j}_rad, qd{j}_rad_s, ..., p{j}_9_v`, [`shared_types::trace::header`]) and one row per
@@ -9,6 +10,7 @@
 use shared_types::config::MAX_CYCLES;
 use shared_types::input::{open_regular, FileCap, ReadError};
 use shared_types::trace::{limit_to_whole_rows, MAX_ROW_BYTES};
+use shared_types::trace_zst::{ZstTraceError, ZstTraceReader};
 use std::path::{Path, PathBuf};
 
 /// A trace: the header and the MAX_CYCLES + 1 samples of the longest session.
@@ -75,6 +77,15 @@ pub enum TraceError {
         /// The column.
         name: String,
     },
+    /// A binary trace that cannot be read.
+    #[error("{}: {source}", path.display())]
+    Binary {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        #[source]
+        source: ZstTraceError,
+    },
     /// A part of a split trace whose header is not the first part's.
     #[error("{}: its header is not that of the trace's first part", path.display())]
     PartHeader {
@@ -96,6 +107,59 @@ pub enum TraceError {
         /// Fields on this line.
         found: usize,
     },
+}
+
+/// The rows of a trace as they are read, kept evenly spaced up to a number of them.
+struct Rows {
+    header: Option<Vec<String>>,
+    columns: Vec<Vec<f64>>,
+    max_rows: usize,
+    stride: usize,
+    row: usize,
+}
+
+impl Rows {
+    /// The header of the part at `path`: the first part's, or the same again.
+    fn accept_header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError> {
+        match &self.header {
+            None => {
+                self.columns = vec![Vec::new(); names.len()];
+                self.header = Some(names);
+                Ok(())
+            }
+            Some(h) if *h == names => Ok(()),
+            Some(_) => Err(TraceError::PartHeader {
+                path: path.to_path_buf(),
+            }),
+        }
+    }
+
+    /// A row (one value per column); every `stride`th is kept, the stride doubled whenever
+    /// the kept rows would exceed `max_rows`.
+    fn push(&mut self, values: &[f64]) {
+        let kept = self.row.is_multiple_of(self.stride);
+        self.row += 1;
+        if kept {
+            for (v, col) in values.iter().zip(&mut self.columns) {
+                col.push(*v);
+            }
+        }
+        if self
+            .columns
+            .first()
+            .is_some_and(|c| c.len() > self.max_rows)
+        {
+            // Every other kept row goes: rows 0, 2 s, 4 s, ... stay.
+            for col in &mut self.columns {
+                let mut i = 0;
+                col.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+            }
+            self.stride *= 2;
+        }
+    }
 }
 
 /// A trace held column by column.
@@ -133,13 +197,18 @@ impl Trace {
         Self::read_parts(&files, max_rows)
     }
 
-    /// The parts of one trace, in order, each with the same header, as one trace.
+    /// The parts of one trace, in order, each with the same header, as one trace: CSV, or
+    /// binary (`.zst`, [`shared_types::trace_zst`]).
     fn read_parts(paths: &[PathBuf], max_rows: usize) -> Result<Trace, TraceError> {
-        let max_rows = max_rows.max(2);
-        let mut header: Option<Vec<String>> = None;
-        let mut columns: Vec<Vec<f64>> = Vec::new();
-        let (mut stride, mut row) = (1usize, 0usize);
+        let mut rows = Rows {
+            header: None,
+            columns: Vec::new(),
+            max_rows: max_rows.max(2),
+            stride: 1,
+            row: 0,
+        };
         let mut cut_row = false;
+        let mut values = Vec::new();
         for path in paths {
             let path = path.as_path();
             let csv_err = |source| TraceError::Csv {
@@ -154,11 +223,37 @@ impl Trace {
             // A plant killed as it began the last part left it without its whole header:
             // the trace ends before it.
             let last = Some(path) == paths.last().map(PathBuf::as_path);
-            if header.is_some()
+            let binary = shared_types::run_dir::is_zst_trace(path);
+            if rows.header.is_some()
                 && last
+                && !binary
                 && !shared_types::trace::has_header_line(file.get_ref()).map_err(io_err)?
             {
                 break;
+            }
+            if binary {
+                let zst_err = |source| TraceError::Binary {
+                    path: path.to_path_buf(),
+                    source,
+                };
+                let reader = ZstTraceReader::open(std::io::BufReader::new(file));
+                let mut reader = match reader {
+                    // Cut before its header was whole: as a CSV part without its header.
+                    Err(ZstTraceError::NotATrace) if rows.header.is_some() && last => break,
+                    r => r.map_err(zst_err)?,
+                };
+                rows.accept_header(reader.names().to_vec(), path)?;
+                while reader.next_row(&mut values).map_err(zst_err)? {
+                    rows.push(&values);
+                }
+                if reader.cut() {
+                    cut_row = true;
+                    shared_types::errln!(
+                        "{}: its last block was cut short (the plant was killed while writing it) and is left out",
+                        path.display()
+                    );
+                }
+                continue;
             }
             let cut = limit_to_whole_rows(&mut file).map_err(io_err)?;
             cut_row |= cut;
@@ -192,19 +287,8 @@ impl Trace {
                     });
                 }
             }
-            match &header {
-                None => {
-                    columns = vec![Vec::new(); names.len()];
-                    header = Some(names);
-                }
-                Some(h) if *h == names => {}
-                Some(_) => {
-                    return Err(TraceError::PartHeader {
-                        path: path.to_path_buf(),
-                    })
-                }
-            }
-            let header = header.as_deref().unwrap_or_default();
+            rows.accept_header(names, path)?;
+            let header = rows.header.clone().unwrap_or_default();
             for record in records {
                 let record = record.map_err(csv_err)?;
                 let line = line_of(&record);
@@ -216,36 +300,22 @@ impl Trace {
                         found: record.len(),
                     });
                 }
-                let kept = row % stride == 0;
-                row += 1;
-                for (i, (text, col)) in record.iter().zip(&mut columns).enumerate() {
-                    let value: f64 = text.parse().map_err(|_| TraceError::BadNumber {
+                values.clear();
+                for (i, text) in record.iter().enumerate() {
+                    values.push(text.parse().map_err(|_| TraceError::BadNumber {
                         path: path.to_path_buf(),
                         line,
                         column: i + 1,
                         name: header[i].clone(),
                         text: text.to_string(),
-                    })?;
-                    if kept {
-                        col.push(value);
-                    }
+                    })?);
                 }
-                if columns.first().is_some_and(|c| c.len() > max_rows) {
-                    // Every other kept row goes: rows 0, 2 s, 4 s, ... stay.
-                    for col in &mut columns {
-                        let mut i = 0;
-                        col.retain(|_| {
-                            i += 1;
-                            i % 2 == 1
-                        });
-                    }
-                    stride *= 2;
-                }
+                rows.push(&values);
             }
         }
         Ok(Trace {
-            header: header.unwrap_or_default(),
-            columns,
+            header: rows.header.unwrap_or_default(),
+            columns: rows.columns,
             cut_row,
         })
     }
@@ -313,7 +383,8 @@ mod tests {
         let dir = tempfile::tempdir().expect("tempdir");
         let mut buf = [0u8; shared_types::run_dir::TRACE_PART_NAME.len()];
         let mut part = |n: u32, text: &str| {
-            let name = shared_types::run_dir::trace_part_name(n, &mut buf).to_string();
+            let csv = shared_types::config::TraceFormat::Csv;
+            let name = shared_types::run_dir::trace_part_name(n, csv, &mut buf).to_string();
             std::fs::write(dir.path().join(name), text).expect("part");
         };
         part(0, "t_s,x\n0,0\n1,2\n2,4\n");

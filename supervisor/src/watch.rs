@@ -379,10 +379,16 @@ impl Tally {
                 if s.round_trip_ns > 0 {
                     self.round_trip.saturating_record(s.round_trip_ns);
                 }
+                // An external reference comes with the sample; the move is the session file's.
+                let reference = s.reference();
                 for j in 0..JOINTS {
                     let view = &mut self.joints[j];
                     view.q_rad = s.q_rad[j];
-                    view.e_rad = trajectory.map(|t| t.desired(j, s.t_s).0 - s.q_rad[j]);
+                    let q_d = match reference {
+                        Some(d) => Some(d.q_rad[j]),
+                        None => trajectory.map(|t| t.desired(j, s.t_s).0),
+                    };
+                    view.e_rad = q_d.map(|q_d| q_d - s.q_rad[j]);
                 }
                 if s.flags & SAMPLE_FINAL != 0 {
                     self.state = "ended";

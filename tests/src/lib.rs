@@ -358,6 +358,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["--reference-service", "cannot be used with"],
     },
     BadInput {
+        input: "[trace]\nformat = \"parquet\"",
+        is_file: true,
+        needles: &["format", "parquet", "auto", "csv", "zstd"],
+    },
+    BadInput {
         input: "--rate-hz 0",
         is_file: false,
         needles: &["rate_hz", "0", "greater than 0"],

@@ -474,6 +474,68 @@ fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
     assert_eq!(report["rows_compared"], 11_001, "{report}");
 }
 
+/// Issue 35: the binary trace (`--trace-format zstd`) holds the values the CSV trace holds,
+/// to the bit, split into parts as the CSV one is, at about a quarter of its size; its
+/// loops allocate nothing more than with CSV, and its replay is bit-identical.
+#[test]
+fn the_binary_trace_holds_the_csv_traces_values_and_replays() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("binary_trace");
+    let session = ["--duration-s", "2", "--rate-hz", "10000"];
+    let csv_run = dir.join("csv");
+    let s = run_ok(&csv_run, &session);
+    assert_eq!(s["trace"]["format"], "csv", "{}", s["trace"]);
+    assert_eq!(s["trace"]["auto"], true);
+    let zst_run = dir.join("zst");
+    let mut args = session.to_vec();
+    args.extend(["--trace-format", "zstd", "--trace-rotate-mb", "1"]);
+    let z = run_ok(&zst_run, &args);
+    assert_eq!(z["trace"]["format"], "zstd", "{}", z["trace"]);
+    assert_loops_allocate_only_iceoryx2_loans(&zst_run);
+    let parts = run_dir::trace_files(&zst_run);
+    assert!(parts.len() >= 3, "{parts:?}");
+    assert!(parts.iter().all(|p| run_dir::is_zst_trace(p)), "{parts:?}");
+    let (csv_bytes, zst_bytes) = (
+        s["trace"]["bytes"].as_u64().expect("bytes"),
+        z["trace"]["bytes"].as_u64().expect("bytes"),
+    );
+    assert_eq!(z["trace"]["files"].as_u64(), Some(parts.len() as u64));
+    println!(
+        "trace of 20,001 rows: CSV {csv_bytes} B, zstd {zst_bytes} B in {} parts",
+        parts.len()
+    );
+    assert!(
+        zst_bytes * 3 < csv_bytes,
+        "binary {zst_bytes} B against CSV {csv_bytes} B"
+    );
+    let a = supervisor::trace::Trace::read_run(&csv_run, usize::MAX).expect("csv");
+    let b = supervisor::trace::Trace::read_run(&zst_run, usize::MAX).expect("zst");
+    assert_eq!(a.header, b.header);
+    assert_eq!(a.len(), 20_001);
+    for name in &a.header {
+        let (x, y) = (a.column(name).expect(name), b.column(name).expect(name));
+        let differs = x
+            .iter()
+            .zip(y)
+            .position(|(u, v)| u.to_bits() != v.to_bits());
+        assert_eq!(differs, None, "column {name}");
+    }
+    let replay = supervisor(&[
+        "replay",
+        &zst_run.display().to_string(),
+        "--out",
+        &dir.join("replay").display().to_string(),
+    ]);
+    assert_exit(&replay, 0);
+    let report: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("replay").join(run_dir::REPLAY_FILE))
+            .expect("replay.json"),
+    )
+    .expect("json");
+    assert_eq!(report["identical"], true, "{report}");
+    assert_eq!(report["rows_compared"], 20_001, "{report}");
+}
+
 /// Issue 35: `--repeat` keeps the arm moving for the whole session: the move goes back to q0
 /// at 2T = 10 s and out again, through the real processes, and the controllers, which compute
 /// the reference from the sample time alone, track it all the way.
