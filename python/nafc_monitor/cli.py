@@ -71,6 +71,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--domain", default=None, metavar="NAME",
                    help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
 
+    t = sub.add_parser(
+        "trace",
+        help="write a run's trace (CSV or binary trace.zst, whole or in parts) as one CSV",
+    )
+    t.add_argument("run_dir", metavar="RUN_DIR", help="the run directory")
+    t.add_argument("--csv", required=True, metavar="FILE", help="the CSV to write")
+
     s = sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
     s.add_argument("--domain", default=None, metavar="NAME",
                    help="the iceoryx2 domain to list (default: iceoryx2's default domain)")
@@ -88,6 +95,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         if args.command == "sessions":
             return sessions(domain=args.domain)
+        if args.command == "trace":
+            from .trace import TraceError, to_csv
+
+            try:
+                n = to_csv(args.run_dir, args.csv)
+            except (TraceError, OSError) as e:
+                print(f"nafc-monitor: {e}", file=sys.stderr)
+                return 2
+            print(f"{args.csv}: {n} rows")
+            return 0
         if args.command == "reference":
             from .reference import check_arguments, publish
 

@@ -301,7 +301,7 @@ fn venv_problem() -> Option<String> {
     if !venv_dir().join("bin").join("nafc-monitor").is_file() {
         return Some("the nafc-monitor entry point is missing".to_string());
     }
-    let code = "import importlib.metadata as m, os, iceoryx2, nafc_monitor\n\
+    let code = "import importlib.metadata as m, os, iceoryx2, zstandard, nafc_monitor\n\
                 print(m.version('iceoryx2'))\n\
                 print(os.path.realpath(os.path.dirname(nafc_monitor.__file__)))";
     let out = match Command::new(&py)
@@ -1159,4 +1159,70 @@ fn an_external_reference_from_python_drives_the_arm_and_replays_bit_for_bit() {
         "the replay applied other points"
     );
     assert_nothing_new_left(&before, &[session]);
+}
+
+/// The monitor package reads the binary trace (`trace.zst` parts) as the stack writes it: its
+/// CSV of a binary run holds, value for value and to the bit, the CSV trace of the same
+/// lockstep session.
+#[test]
+fn the_python_reader_gives_a_binary_trace_s_values_to_the_bit() {
+    let _venv = ensure_venv();
+    let _g = ipc_lock();
+    let dir = scratch_dir("python_trace");
+    let session = ["run", "--duration-s", "1.5", "--rate-hz", "2000"];
+    let (csv_run, zst_run) = (dir.join("csv"), dir.join("zst"));
+    let out = stack_tests::supervisor(
+        &[&session[..], &["--out", &csv_run.display().to_string()]].concat(),
+    );
+    assert_exit(&out, 0);
+    let out = stack_tests::supervisor(
+        &[
+            &session[..],
+            &[
+                "--out",
+                &zst_run.display().to_string(),
+                "--trace-format",
+                "zstd",
+                "--trace-rotate-s",
+                "1",
+                "--trace-every",
+                "1",
+            ],
+        ]
+        .concat(),
+    );
+    assert_exit(&out, 0);
+    assert!(zst_run.join("trace-00001.zst").is_file(), "two parts");
+    let converted = dir.join("converted.csv");
+    let py = Command::new(venv_dir().join("bin").join("nafc-monitor"))
+        .args([
+            "trace",
+            &zst_run.display().to_string(),
+            "--csv",
+            &converted.display().to_string(),
+        ])
+        .output()
+        .expect("nafc-monitor trace");
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let rows = |path: &Path| -> Vec<Vec<u64>> {
+        let mut r = csv::Reader::from_path(path).expect("csv");
+        r.records()
+            .map(|rec| {
+                rec.expect("row")
+                    .iter()
+                    .map(|x| parse_f64(x, "value").to_bits())
+                    .collect()
+            })
+            .collect()
+    };
+    let (want, got) = (rows(&csv_run.join("trace.csv")), rows(&converted));
+    assert_eq!(want.len(), 3001);
+    assert_eq!(
+        got, want,
+        "the Python reader's values differ from the CSV trace's"
+    );
 }
