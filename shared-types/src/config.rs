@@ -1994,6 +1994,17 @@ impl SessionConfig {
                 "needs link.kind = \"zenoh\"",
             ));
         }
+        if link.kind != LinkKind::None
+            && self.trajectory.reference == ReferenceSource::Service
+            && link.secret_file.is_none()
+            && !link.insecure
+        {
+            return Err(ConfigError::invalid(
+                "trajectory.reference",
+                "\"service\"",
+                "with a link needs link.secret_file (--link-secret FILE): without it anyone who reaches the link can steer the arm (set link.insecure = true to accept that)",
+            ));
+        }
         if !link.remote_joints.is_empty() && link.secret_file.is_none() && !link.insecure {
             return Err(ConfigError::invalid(
                 "link.remote_joints",

@@ -8,7 +8,9 @@
 //! trusted: [`decode_state`] and [`decode_command`] check the length, the magic, the version
 //! and the kind, and return `None` for anything else.
 
-use crate::messages::{JointCommand, JointResume, PlantSample, ADAPTIVE_PARAMETERS};
+use crate::messages::{
+    JointCommand, JointResume, PlantSample, ReferencePoint, ADAPTIVE_PARAMETERS,
+};
 use crate::JOINTS;
 
 /// First segment of every key of the stack on Zenoh.
@@ -27,6 +29,8 @@ pub const COMMAND_FRAME_BYTES: usize =
     HEADER_BYTES + 8 + 4 + 4 + 8 + 8 + 8 + 4 + 4 + 8 * ADAPTIVE_PARAMETERS;
 /// Bytes of a resume frame.
 pub const RESUME_FRAME_BYTES: usize = HEADER_BYTES + 8 + 4 + 4 + 8 + 8 + 8 * ADAPTIVE_PARAMETERS;
+/// Bytes of a reference frame.
+pub const REFERENCE_FRAME_BYTES: usize = HEADER_BYTES + 8 + 2 * 8 * JOINTS + 4 + 4;
 
 /// What a frame holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,6 +42,8 @@ pub enum FrameKind {
     Command = 2,
     /// A [`JointResume`].
     Resume = 3,
+    /// A [`ReferencePoint`] (the network to host A).
+    Reference = 4,
 }
 
 /// The key expressions of one session's streams.
@@ -73,6 +79,12 @@ impl LinkKeys {
     /// The plant's answers to restarted controllers (host A to the network).
     pub fn resume(&self) -> String {
         format!("{KEY_ROOT}/{}/resume", self.session)
+    }
+
+    /// Points of an external reference (the network to host A, with
+    /// `trajectory.reference = "service"`), which the link publishes on the reference service.
+    pub fn reference(&self) -> String {
+        format!("{KEY_ROOT}/{}/reference", self.session)
     }
 
     /// A queryable answering with the session's file (TOML), for a remote joint's controller.
@@ -269,6 +281,31 @@ pub fn decode_command(bytes: &[u8]) -> Option<(FrameHeader, JointCommand)> {
         adaptive_parameters: r.f64s(),
     };
     Some((header, c))
+}
+
+/// The frame of a reference point; `header.cycle` is its `from_cycle`.
+pub fn encode_reference(p: &ReferencePoint, header: &FrameHeader) -> [u8; REFERENCE_FRAME_BYTES] {
+    let mut w = Writer::<REFERENCE_FRAME_BYTES>::new(FrameKind::Reference, header);
+    w.u64(p.from_cycle);
+    w.f64s(&p.q_desired_rad);
+    w.f64s(&p.qd_desired_rad_s);
+    w.u32(p.joints);
+    w.u32(p.reserved);
+    w.finish()
+}
+
+/// A reference point from a frame; `None` unless it is a well-formed reference frame whose
+/// header agrees with it. Its values are as sent: the plant judges them.
+pub fn decode_reference(bytes: &[u8]) -> Option<ReferencePoint> {
+    let (header, mut r) = Reader::open(bytes, FrameKind::Reference, REFERENCE_FRAME_BYTES)?;
+    let p = ReferencePoint {
+        from_cycle: r.u64(),
+        q_desired_rad: r.f64s(),
+        qd_desired_rad_s: r.f64s(),
+        joints: r.u32(),
+        reserved: r.u32(),
+    };
+    (header.cycle == p.from_cycle).then_some(p)
 }
 
 /// The frame of a resume message.
@@ -592,6 +629,7 @@ fn frame_len(bytes: &[u8]) -> Option<usize> {
         k if k == FrameKind::State as u16 => Some(STATE_FRAME_BYTES),
         k if k == FrameKind::Command as u16 => Some(COMMAND_FRAME_BYTES),
         k if k == FrameKind::Resume as u16 => Some(RESUME_FRAME_BYTES),
+        k if k == FrameKind::Reference as u16 => Some(REFERENCE_FRAME_BYTES),
         _ => None,
     }
 }
@@ -666,6 +704,24 @@ mod tests {
             decode_resume(&encode_resume(&m, &header)),
             Some((header, m))
         );
+        let p = ReferencePoint {
+            from_cycle: 42,
+            q_desired_rad: [0.5, f64::NAN, -1e-300],
+            qd_desired_rad_s: [1.0, 2.0, 3.0],
+            joints: 4,
+            reserved: 0,
+        };
+        let back = decode_reference(&encode_reference(&p, &header)).expect("reference frame");
+        // Values as sent, a NaN too: the plant judges them.
+        assert_eq!((back.from_cycle, back.joints), (42, 4));
+        assert!(back.q_desired_rad[1].is_nan());
+        assert_eq!(back.qd_desired_rad_s, p.qd_desired_rad_s);
+        let other = FrameHeader {
+            cycle: 41,
+            ..header
+        };
+        assert!(decode_reference(&encode_reference(&p, &other)).is_none());
+        assert!(decode_reference(&encode_resume(&m, &header)).is_none());
     }
 
     #[test]

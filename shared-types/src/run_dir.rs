@@ -683,6 +683,13 @@ pub struct LinkStats {
     /// silent (the first [`MAX_TAKEOVERS`]).
     #[serde(default)]
     pub takeovers: Vec<Takeover>,
+    /// Reference points from the network published on the reference service (the plant
+    /// then judges each as a local one).
+    #[serde(default)]
+    pub references_forwarded: u64,
+    /// Reference frames refused on arrival: no valid tag, a replay, or malformed.
+    #[serde(default)]
+    pub references_refused: u64,
 }
 
 /// Takeovers a run's summary lists at most: each needs its predecessor silent for the

@@ -14,8 +14,8 @@
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::ipc;
-use shared_types::config::LinkKind;
-use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Sealer};
+use shared_types::config::{LinkKind, ReferenceSource};
+use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Refused, Sealer};
 use shared_types::messages::{CommandKind, JointCommand, SAMPLE_FINAL, SAMPLE_INTERRUPTED};
 use shared_types::os::{monotonic_ns, realtime_ns, sleep_until_ns};
 use shared_types::run_dir::{LinkStats, Takeover, MAX_TAKEOVERS};
@@ -419,6 +419,7 @@ pub struct LinkHost {
     stop: Arc<AtomicBool>,
     outbound: Option<JoinHandle<Result<LinkStats, LinkError>>>,
     inbound: Option<JoinHandle<Result<InboundCounts, LinkError>>>,
+    references: Option<JoinHandle<Result<ReferenceCounts, LinkError>>>,
     authenticated: bool,
     listening: Vec<String>,
     _loopback: Option<LoopbackFile>,
@@ -490,10 +491,21 @@ impl LinkHost {
                     .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))
             })
             .transpose()?;
+        let references = (cfg.trajectory.reference == ReferenceSource::Service)
+            .then(|| {
+                let (session, z, stop) = (session.to_string(), z.clone(), Arc::clone(&stop));
+                let opener = Opener::new(secret.clone(), &session);
+                std::thread::Builder::new()
+                    .name("link-ref".into())
+                    .spawn(move || references_in(&session, &z, &stop, opener))
+                    .map_err(|e| LinkError::Transport(TransportError::new("start link thread", e)))
+            })
+            .transpose()?;
         Ok(Some(Self {
             stop,
             outbound: Some(outbound),
             inbound,
+            references,
             authenticated: secret.is_some(),
             listening,
             _loopback: loopback,
@@ -528,6 +540,11 @@ impl LinkHost {
             stats.remote_replayed = counts.replayed;
             stats.refused_takeovers = counts.refused_takeovers;
             stats.takeovers = counts.takeovers;
+        }
+        if let Some(Ok(r)) = self.references.take().map(JoinHandle::join) {
+            let counts = r?;
+            stats.references_forwarded = counts.forwarded;
+            stats.references_refused = counts.forged + counts.replayed + counts.malformed;
         }
         stats.authenticated = self.authenticated;
         stats.listening = std::mem::take(&mut self.listening);
@@ -708,6 +725,72 @@ struct InboundCounts {
     replayed: u64,
     refused_takeovers: u64,
     takeovers: Vec<Takeover>,
+}
+
+/// What the reference thread did with the frames it received.
+#[derive(Debug, Default)]
+struct ReferenceCounts {
+    forwarded: u64,
+    forged: u64,
+    replayed: u64,
+    malformed: u64,
+}
+
+/// An external reference from the network (`trajectory.reference = "service"` with a link):
+/// each frame on [`LinkKeys::reference`] with the session secret's tag and a counter above
+/// the last (a recorded frame sent again is refused) and well formed is published on the
+/// plant's reference service, where the plant judges the point as it judges a local one.
+fn references_in(
+    session: &str,
+    z: &zenoh::Session,
+    stop: &AtomicBool,
+    mut opener: Opener,
+) -> Result<ReferenceCounts, LinkError> {
+    let names = ServiceNames::new(session);
+    let keys = LinkKeys::new(session);
+    let node = services::create_node(&format!("link-ref-{session}"))?;
+    let Some(service) = open_waiting(stop, OPEN_TIMEOUT, |role| {
+        services::reference_service(&node, &names, role)
+    })?
+    else {
+        return Ok(ReferenceCounts::default());
+    };
+    let publisher = services::publisher(&service)?;
+    let inbox = z
+        .declare_subscriber(keys.reference())
+        .with(zenoh::handlers::FifoChannel::new(INBOX))
+        .wait()
+        .map_err(LinkError::zenoh_err("subscribe to reference points"))?;
+    let mut n = ReferenceCounts::default();
+    while !stop.load(Ordering::Relaxed) {
+        let sample = match inbox.recv_timeout(POLL_SLICE) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(_) => break,
+        };
+        let bytes = sample.payload().to_bytes();
+        // One lane: the points of a reference are one stream, whoever sends them.
+        let frame = match opener.open(&bytes, |_| 0) {
+            Ok(f) => f,
+            Err(Refused::Forged) => {
+                n.forged += 1;
+                continue;
+            }
+            Err(Refused::Replayed) => {
+                n.replayed += 1;
+                continue;
+            }
+        };
+        let Some(point) = link::decode_reference(frame) else {
+            n.malformed += 1;
+            continue;
+        };
+        publisher
+            .send_copy(point)
+            .map_err(|e| TransportError::new("link: send reference point", e))?;
+        n.forwarded += 1;
+    }
+    Ok(n)
 }
 
 /// Shortest silence of a remote joint's bound controller before another process may take

@@ -135,6 +135,14 @@ fn placement_lines(s: &Summary) -> Vec<String> {
                 l.listening.join(", ")
             }
         ));
+        if s.reference
+            .is_some_and(|r| r.source == ReferenceSource::Service)
+        {
+            lines.push(format!(
+                "link references: {} points passed to the plant, {} frames refused on arrival (no valid tag, replayed or malformed)",
+                l.references_forwarded, l.references_refused
+            ));
+        }
         if !s.remote_joints.is_empty() {
             lines.push(format!(
                 "remote joints {:?}: {} messages passed to the plant, {} refused on arrival (late, malformed or not theirs)",

@@ -358,6 +358,11 @@ pub const BAD_INPUTS: &[BadInput] = &[
         needles: &["--reference-service", "cannot be used with"],
     },
     BadInput {
+        input: "--link zenoh --reference-service",
+        is_file: false,
+        needles: &["trajectory.reference", "needs link.secret_file", "steer the arm"],
+    },
+    BadInput {
         input: "[trace]\nformat = \"parquet\"",
         is_file: true,
         needles: &["format", "parquet", "auto", "csv", "zstd"],

@@ -981,3 +981,165 @@ fn without_a_zenoh_config_the_link_stays_on_loopback_and_same_user_peers_find_it
     assert!(err.contains("loopback"), "{err}");
     assert!(iceoryx2_resources().is_subset(&before), "leftovers");
 }
+
+/// Issue 35: with a link, an external reference may come from the network. A Zenoh peer
+/// (this test's process, on "host B") reads the samples and sends a sealed reference point
+/// 20 cycles ahead of each, plus one frame under a made-up seal and one sealed frame sent
+/// twice. Host A's link passes the points to the plant, which applies them: the joints
+/// follow the move, the forged and the replayed frames are refused and counted, and the
+/// run replays bit for bit from its references.csv.
+#[test]
+fn a_reference_from_across_the_link_drives_the_arm_and_replays() {
+    use shared_types::link::{self, FrameHeader, LinkKeys, LinkSecret, Opener, Sealer};
+    use shared_types::messages::ReferencePoint;
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    use std::sync::Arc;
+    use zenoh::Wait;
+    let _ipc = ipc_lock();
+    let before = iceoryx2_resources();
+    let dir = scratch_dir("link_reference");
+    let (a, b) = zenoh_configs(&dir);
+    let run_dir = dir.join("run");
+    let args = run_args(
+        "realtime",
+        "4",
+        &["--rate-hz", "1000", "--reference-service"],
+    );
+    let (run, session) = start_host_a(&on_host_a(args, &domain("ra"), Some(&a)), &run_dir);
+    let stop = Arc::new(AtomicBool::new(false));
+    let sent = Arc::new(AtomicU64::new(0));
+    let publisher = {
+        let (stop, sent, session, b) = (
+            Arc::clone(&stop),
+            Arc::clone(&sent),
+            session.clone(),
+            b.clone(),
+        );
+        let secret = LinkSecret::from_file(&link_secret_of(&a)).expect("the secret");
+        std::thread::spawn(move || {
+            let z = zenoh::open(zenoh::Config::from_file(&b).expect("B's config"))
+                .wait()
+                .expect("host B's Zenoh session");
+            let keys = LinkKeys::new(&session);
+            let out = z
+                .declare_publisher(keys.reference())
+                .wait()
+                .expect("publisher");
+            let states = z
+                .declare_subscriber(keys.state())
+                .with(zenoh::handlers::FifoChannel::new(4096))
+                .wait()
+                .expect("subscribe to samples");
+            let view = Opener::new(Some(secret.clone()), &session);
+            let mut sealer = Sealer::new(Some(secret), &session);
+            // The first point's cycle, and the next point's.
+            let mut first: Option<(u64, u64)> = None;
+            let mut q0 = [0.0; shared_types::JOINTS];
+            while !stop.load(Ordering::Relaxed) {
+                let Ok(Some(frame)) = states.recv_timeout(Duration::from_millis(5)) else {
+                    continue;
+                };
+                let bytes = frame.payload().to_bytes();
+                let Some((_, s)) = view.verify(&bytes).and_then(link::decode_state) else {
+                    continue;
+                };
+                let (start, mut k) = *first.get_or_insert_with(|| {
+                    q0 = s.q_rad;
+                    (s.cycle + 20, s.cycle + 20)
+                });
+                while k <= s.cycle + 20 {
+                    // 0.2 rad and back in 4 s, from rest, on every joint.
+                    let w = std::f64::consts::PI / 2.0;
+                    let t = (k - start) as f64 / 1000.0;
+                    let p = ReferencePoint {
+                        from_cycle: k,
+                        q_desired_rad: q0.map(|q| q + 0.1 * (1.0 - (w * t).cos())),
+                        qd_desired_rad_s: [0.1 * w * (w * t).sin(); shared_types::JOINTS],
+                        joints: shared_types::JOINTS as u32,
+                        reserved: 0,
+                    };
+                    let frame = link::encode_reference(
+                        &p,
+                        &FrameHeader {
+                            cycle: k,
+                            ..FrameHeader::default()
+                        },
+                    );
+                    let sealed = sealer.seal(&frame);
+                    if k == start + 100 {
+                        // A stranger's seal, and this frame again, after it.
+                        let mut forged = frame.to_vec();
+                        forged.extend_from_slice(&[0x5a; link::SEAL_BYTES]);
+                        let _ = out.put(forged).wait();
+                        let _ = out.put(sealed.clone()).wait();
+                    }
+                    if out.put(sealed).wait().is_ok() {
+                        sent.fetch_add(1, Ordering::Relaxed);
+                    }
+                    k += 1;
+                }
+                first = Some((start, k));
+            }
+        })
+    };
+    let s = ended(run, &run_dir);
+    stop.store(true, Ordering::Relaxed);
+    publisher.join().expect("host B's publisher");
+    let r = &s["reference"];
+    let l = &s["link"];
+    let applied = u(r, "applied");
+    assert!(applied > 2000, "{r}\n{l}");
+    assert!(u(l, "references_forwarded") >= applied, "{l}");
+    println!(
+        "sent {} points; reference {r}",
+        sent.load(Ordering::Relaxed)
+    );
+    assert_eq!(
+        u(l, "references_refused"),
+        2,
+        "the forged and the replayed frame: {l}"
+    );
+    assert_eq!(
+        u(r, "refused_past") + u(r, "refused_out_of_order"),
+        0,
+        "{r}"
+    );
+    // The joints follow the move from a tenth of a second after it starts.
+    let points = shared_types::reference::read_references(&run_dir.join("references.csv"))
+        .expect("references.csv");
+    let first = points[0].from_cycle as usize;
+    let (header, rows) = trace(&run_dir);
+    let moved = header
+        .iter()
+        .position(|h| h == "q1_desired_rad")
+        .expect("q_d");
+    let span = rows
+        .iter()
+        .map(|r| r[moved].parse::<f64>().expect("q_d"))
+        .fold((f64::MAX, f64::MIN), |(lo, hi), q| (lo.min(q), hi.max(q)));
+    assert!(span.1 - span.0 > 0.15, "q_d of joint 1 spans {span:?}");
+    for j in 1..=shared_types::JOINTS {
+        let e = header
+            .iter()
+            .position(|h| *h == format!("e{j}_rad"))
+            .expect("e");
+        let worst = rows[first + 100..]
+            .iter()
+            .map(|r| r[e].parse::<f64>().expect("e").abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 5e-3, "joint {j} off the reference by {worst} rad");
+    }
+    let replayed = dir.join("replayed");
+    let out = supervisor(&[
+        "replay",
+        &run_dir.display().to_string(),
+        "--out",
+        &replayed.display().to_string(),
+    ]);
+    assert_exit(&out, 0);
+    let report: Value =
+        serde_json::from_slice(&std::fs::read(replayed.join("replay.json")).expect("replay.json"))
+            .expect("json");
+    assert_eq!(report["identical"], true, "{report}");
+    stack_tests::assert_nothing_left(&before);
+}
