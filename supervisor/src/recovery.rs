@@ -7,7 +7,6 @@
 //! [`BAND_HISTORY_S`] before the outage (at least [`BAND_FLOOR_RAD`]), i.e. near what the
 //! same run did while it was clean.
 
-use crate::trace::Trace;
 use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::JOINTS;
 
@@ -20,73 +19,110 @@ pub const BAND_HISTORY_S: f64 = 0.5;
 /// The smallest band (rad): a clean 1 kHz run's steady error is about 1e-5 rad.
 pub const BAND_FLOOR_RAD: f64 = 2e-5;
 
-/// The trace columns the figure needs.
-pub struct Tracking<'a> {
-    t_s: &'a [f64],
-    error_rad: [&'a [f64]; JOINTS],
-    saturated: [&'a [f64]; JOINTS],
+/// One outage to assess: when it began, from when tracking is looked for, and optionally the
+/// peak |e| of some joints from its start to a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outage {
+    /// When the outage began (s): each joint's band comes from the [`BAND_HISTORY_S`] before.
+    pub outage_s: f64,
+    /// The first time tracking may be back (s), at or after `outage_s`.
+    pub back_s: f64,
+    /// The peak |e| over [`outage_s`, this time (s)] of the joints whose bit (j - 1) is set.
+    pub peak: Option<(f64, u32)>,
 }
 
-impl<'a> Tracking<'a> {
-    /// The columns of `trace`, if it has them all.
-    pub fn new(trace: &'a Trace) -> Option<Self> {
-        let col = |name: String| trace.column(&name);
-        let mut error_rad = [&[][..]; JOINTS];
-        let mut saturated = [&[][..]; JOINTS];
-        for j in 0..JOINTS {
-            error_rad[j] = col(JointColumn::E.name(j + 1))?;
-            saturated[j] = col(JointColumn::Saturated.name(j + 1))?;
+/// What a scan found of one outage.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Recovery {
+    /// When tracking was back (s); `None` when it was not before the trace ends.
+    pub tracking_at_s: Option<f64>,
+    /// The peak |e| asked for (rad).
+    pub peak_error_rad: Option<f64>,
+}
+
+/// The outages' figures taken row by row in one pass over a trace, so that a session of
+/// hours is assessed in memory that does not grow with its length.
+#[derive(Debug, Clone)]
+pub struct OutageScan {
+    outages: Vec<Outage>,
+    bands: Vec<[f64; JOINTS]>,
+    candidates: Vec<Option<f64>>,
+    found: Vec<Recovery>,
+}
+
+impl OutageScan {
+    /// A scan for `outages`.
+    pub fn new(outages: Vec<Outage>) -> Self {
+        let n = outages.len();
+        Self {
+            found: outages
+                .iter()
+                .map(|o| Recovery {
+                    tracking_at_s: None,
+                    peak_error_rad: o.peak.map(|_| 0.0),
+                })
+                .collect(),
+            outages,
+            bands: vec![[BAND_FLOOR_RAD; JOINTS]; n],
+            candidates: vec![None; n],
         }
-        Some(Self {
-            t_s: trace.column(TIME_COLUMN)?,
-            error_rad,
-            saturated,
-        })
     }
 
-    /// Each joint's band for an outage that started at `outage_s`.
-    pub fn bands(&self, outage_s: f64) -> [f64; JOINTS] {
-        let mut band = [BAND_FLOOR_RAD; JOINTS];
-        for (i, t) in self.t_s.iter().enumerate() {
-            if *t >= outage_s {
-                break;
-            }
-            if *t >= outage_s - BAND_HISTORY_S {
-                for (j, b) in band.iter_mut().enumerate() {
-                    let e = self.error_rad[j][i].abs();
+    /// The trace columns [`OutageScan::row`] takes, in order: t, every joint's e, every
+    /// joint's saturated flag.
+    pub fn columns() -> Vec<String> {
+        std::iter::once(TIME_COLUMN.to_string())
+            .chain((1..=JOINTS).map(|j| JointColumn::E.name(j)))
+            .chain((1..=JOINTS).map(|j| JointColumn::Saturated.name(j)))
+            .collect()
+    }
+
+    /// The next row, in time order ([`OutageScan::columns`]' values).
+    pub fn row(&mut self, values: &[f64]) {
+        let t = values[0];
+        let e = &values[1..1 + JOINTS];
+        let saturated = &values[1 + JOINTS..1 + 2 * JOINTS];
+        for (i, o) in self.outages.iter().enumerate() {
+            if t < o.outage_s && t >= o.outage_s - BAND_HISTORY_S {
+                for (b, e) in self.bands[i].iter_mut().zip(e) {
                     if e.is_finite() {
-                        *b = b.max(BAND_FACTOR * e);
+                        *b = b.max(BAND_FACTOR * e.abs());
                     }
                 }
             }
-        }
-        band
-    }
-
-    /// The first sample time at or after `from_s` from which every joint tracks (within
-    /// `bands`, unsaturated) for [`TRACKING_WINDOW_S`]; `None` when that never happens
-    /// before the run ends.
-    pub fn back_at(&self, from_s: f64, bands: &[f64; JOINTS]) -> Option<f64> {
-        let mut candidate: Option<f64> = None;
-        for (i, t) in self.t_s.iter().enumerate() {
-            if *t < from_s {
+            let found = &mut self.found[i];
+            if let (Some((until, joints)), Some(peak)) = (o.peak, &mut found.peak_error_rad) {
+                if t >= o.outage_s && t <= until {
+                    for (j, e) in e.iter().enumerate() {
+                        if joints & (1 << j) != 0 {
+                            *peak = peak.max(e.abs());
+                        }
+                    }
+                }
+            }
+            if t < o.back_s || found.tracking_at_s.is_some() {
                 continue;
             }
-            let tracks = (0..JOINTS)
-                .all(|j| self.saturated[j][i] == 0.0 && self.error_rad[j][i].abs() <= bands[j]);
-            match (tracks, candidate) {
-                (false, _) => candidate = None,
-                (true, None) => candidate = Some(*t),
-                (true, Some(c)) if *t - c >= TRACKING_WINDOW_S => return Some(c),
+            let band = &self.bands[i];
+            let tracks = (0..JOINTS).all(|j| saturated[j] == 0.0 && e[j].abs() <= band[j]);
+            let candidate = &mut self.candidates[i];
+            match (tracks, *candidate) {
+                (false, _) => *candidate = None,
+                (true, None) => *candidate = Some(t),
+                (true, Some(c)) if t - c >= TRACKING_WINDOW_S => found.tracking_at_s = Some(c),
                 (true, Some(_)) => {}
             }
         }
-        None
     }
 
-    /// [`Self::back_at`] after an outage from `outage_s` to `back_s`.
-    pub fn recovered_at(&self, outage_s: f64, back_s: f64) -> Option<f64> {
-        self.back_at(back_s, &self.bands(outage_s))
+    /// What was found of each outage, in the order given.
+    pub fn finish(self) -> Vec<Recovery> {
+        self.found
+    }
+
+    /// Each joint's band for outage `i` so far.
+    pub fn bands(&self, i: usize) -> [f64; JOINTS] {
+        self.bands[i]
     }
 }
 
@@ -94,19 +130,14 @@ impl<'a> Tracking<'a> {
 mod tests {
     use super::*;
 
-    fn trace(rows: &[(f64, f64, bool)]) -> Trace {
-        let mut columns = vec![(
-            TIME_COLUMN.to_string(),
-            rows.iter().map(|r| r.0).collect::<Vec<f64>>(),
-        )];
-        for j in 1..=JOINTS {
-            columns.push((JointColumn::E.name(j), rows.iter().map(|r| r.1).collect()));
-            columns.push((
-                JointColumn::Saturated.name(j),
-                rows.iter().map(|r| f64::from(u8::from(r.2))).collect(),
-            ));
+    fn scan(rows: &[(f64, f64, bool)], outage: Outage) -> (OutageScan, Recovery) {
+        let mut scan = OutageScan::new(vec![outage]);
+        for &(t, e, sat) in rows {
+            let sat = f64::from(u8::from(sat));
+            scan.row(&[t, e, e, e, sat, sat, sat]);
         }
-        Trace::from_columns(columns).expect("columns of one length")
+        let found = scan.clone().finish()[0];
+        (scan, found)
     }
 
     #[test]
@@ -123,16 +154,21 @@ mod tests {
                 }
             })
             .collect();
-        let tr = trace(&rows);
-        let tracking = Tracking::new(&tr).expect("columns");
-        assert_eq!(tracking.bands(1.0), [4e-5; JOINTS]);
-        let back = tracking.recovered_at(1.0, 1.2).expect("recovers");
+        let outage = Outage {
+            outage_s: 1.0,
+            back_s: 1.2,
+            peak: Some((1.7, 0b010)),
+        };
+        let (s, found) = scan(&rows, outage);
+        assert_eq!(s.bands(0), [4e-5; JOINTS]);
+        let back = found.tracking_at_s.expect("recovers");
         assert!((back - 1.5).abs() < 1e-9, "{back}");
+        assert_eq!(found.peak_error_rad, Some(5e-3));
         // A run that ends in the limit cycle never recovers, whatever commands did.
-        let tr = trace(&rows[..1400]);
+        assert_eq!(scan(&rows[..1400], outage).1.tracking_at_s, None);
         assert_eq!(
-            Tracking::new(&tr).expect("columns").recovered_at(1.0, 1.2),
-            None
+            OutageScan::columns()[..3],
+            ["t_s".to_string(), "e1_rad".into(), "e2_rad".into()]
         );
     }
 }

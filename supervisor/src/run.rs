@@ -4,10 +4,10 @@
 use crate::launch::{self, controller_args, controller_groups, describe, Process};
 use crate::link::{LinkError, LinkHost};
 use crate::placement;
-use crate::recovery::Tracking;
+use crate::recovery::{Outage, OutageScan};
 use crate::report::FaultReport;
 use crate::report::{Latencies, ProcessGrants, Refused, Summary};
-use crate::trace::{Trace, TraceError};
+use crate::trace::TraceError;
 use hdrhistogram::Histogram;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use shared_types::config::{ConfigError, CorePlacement, FaultConfig, Mode};
@@ -16,12 +16,11 @@ use shared_types::input::ReadError;
 use shared_types::latency::{self, HistogramError, LatencySummary};
 use shared_types::os::{monotonic_ns, OffCore};
 use shared_types::run_dir::{
-    self, ControllerFiles, ControllerResult, Pace, PlantEventKind, PlantResult, ResultError,
-    StallSummary, CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST, RUN_FILE,
-    SESSION_FILE, SUMMARY_FILE, WAKE_JITTER_HIST,
+    self, ControllerFiles, ControllerResult, Pace, PlantEvent, PlantEventKind, PlantResult,
+    ResultError, StallSummary, CONTROLLER_COMPUTE_HIST, PLANT_RESULT_FILE, ROUND_TRIP_HIST,
+    RUN_FILE, SESSION_FILE, SUMMARY_FILE, WAKE_JITTER_HIST,
 };
 use shared_types::services::{self, Role, ServiceNames};
-use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::{SessionConfig, JOINTS};
 use std::io::IsTerminal;
 use std::os::unix::process::ExitStatusExt;
@@ -1215,27 +1214,89 @@ fn fault_reports(
         .iter()
         .map(|f| FaultReport::Configured { fault: f.clone() })
         .collect();
-    let outages = !restarts.is_empty()
-        || p.events.iter().any(|e| {
-            matches!(
-                e.kind,
-                PlantEventKind::WatchdogTripped | PlantEventKind::PlantStalled
-            )
-        });
-    let trace = if outages {
-        Trace::read_run(run_dir, usize::MAX).ok()
-    } else {
-        None
-    };
-    let tracking = trace.as_ref().and_then(Tracking::new);
+    // Each outage's figures come from one pass over the trace, in the memory of a row.
     let period_s = cfg.period_s();
-    for r in restarts {
-        let new_pid = r.replacement.pid();
-        let first = new_pid.and_then(|pid| {
+    let firsts: Vec<Option<&PlantEvent>> = restarts
+        .iter()
+        .map(|r| {
+            let pid = r.replacement.pid()?;
             p.events
                 .iter()
                 .find(|e| e.kind == PlantEventKind::ControllerChanged && e.pid == pid)
+        })
+        .collect();
+    // When a restarted controller went down in simulated time: the supervisor knows when it
+    // followed the samples (a kill fault); otherwise, in real time the wall clock maps to t,
+    // and in lockstep the session stood still until the replacement answered.
+    let down_at_s: Vec<f64> = restarts
+        .iter()
+        .zip(&firsts)
+        .map(|(r, first)| {
+            if r.injected {
+                r.at_s
+            } else if cfg.mode == Mode::Realtime && p.cycle0_ns > 0 {
+                r.down_ns.saturating_sub(p.cycle0_ns) as f64 * 1e-9
+            } else {
+                first.map_or(r.at_s, |e| e.t_s)
+            }
+        })
+        .collect();
+    let trips: Vec<(&PlantEvent, Option<&PlantEvent>)> = p
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::WatchdogTripped)
+        .map(|e| {
+            let cleared = p.events.iter().find(|c| {
+                c.kind == PlantEventKind::WatchdogCleared && c.joint == e.joint && c.cycle > e.cycle
+            });
+            (e, cleared)
+        })
+        .collect();
+    let stalls: Vec<&PlantEvent> = p
+        .events
+        .iter()
+        .filter(|e| e.kind == PlantEventKind::PlantStalled)
+        .collect();
+    // The outage began when the joint went silent, watchdog_periods before the trip.
+    let silent_s = |e: &PlantEvent| e.t_s - f64::from(cfg.plant.watchdog_periods) * period_s;
+    let mut outages = Vec::new();
+    for ((r, first), at_s) in restarts.iter().zip(&firsts).zip(&down_at_s) {
+        if let Some(e) = first {
+            let joints = r.joints.iter().fold(0, |m, j| m | 1 << (j - 1));
+            outages.push(Outage {
+                outage_s: *at_s,
+                back_s: e.t_s,
+                peak: Some((e.t_s + 0.5, joints)),
+            });
+        }
+    }
+    for (e, cleared) in &trips {
+        if let Some(c) = cleared {
+            outages.push(Outage {
+                outage_s: silent_s(e),
+                back_s: c.t_s,
+                peak: None,
+            });
+        }
+    }
+    for e in &stalls {
+        outages.push(Outage {
+            outage_s: e.t_s,
+            back_s: e.t_s,
+            peak: None,
         });
+    }
+    let found = if outages.is_empty() {
+        Vec::new()
+    } else {
+        let mut scan = OutageScan::new(outages);
+        crate::trace::for_each_row(run_dir, &OutageScan::columns(), |row| scan.row(row))
+            .map(|()| scan.finish())
+            .unwrap_or_default()
+    };
+    let mut found = found.into_iter();
+    for ((r, first), at_s) in restarts.iter().zip(&firsts).zip(down_at_s) {
+        let new_pid = r.replacement.pid();
         // Resumed: the plant answered the new process's Rejoin with the joint's record, or the
         // process says it restored its parameters (the plant's record outlives a replacement
         // that is itself killed and never writes its result).
@@ -1247,30 +1308,7 @@ fn fault_reports(
                     .iter()
                     .any(|c| c.pid == pid && !c.resumed_joints.is_empty())
         });
-        // When it went down in simulated time: the supervisor knows when it followed the
-        // samples (a kill fault); otherwise, in real time the wall clock maps to t, and in
-        // lockstep the session stood still until the replacement answered.
-        let at_s = if r.injected {
-            r.at_s
-        } else if cfg.mode == Mode::Realtime && p.cycle0_ns > 0 {
-            r.down_ns.saturating_sub(p.cycle0_ns) as f64 * 1e-9
-        } else {
-            first.map_or(r.at_s, |e| e.t_s)
-        };
-        let peak_error_rad = first.and_then(|e| {
-            let t = trace.as_ref()?;
-            let time = t.column(TIME_COLUMN)?;
-            let mut peak: f64 = 0.0;
-            for j in &r.joints {
-                let err = t.column(&JointColumn::E.name(*j))?;
-                for (ti, ei) in time.iter().zip(err) {
-                    if *ti >= at_s && *ti <= e.t_s + 0.5 {
-                        peak = peak.max(ei.abs());
-                    }
-                }
-            }
-            Some(peak)
-        });
+        let recovery = first.and_then(|_| found.next()).unwrap_or_default();
         out.push(FaultReport::ControllerRestart {
             injected: r.injected,
             joints: r.joints.clone(),
@@ -1281,38 +1319,27 @@ fn fault_reports(
             resumed,
             recovery_ms: first.map(|e| e.wall_ns.saturating_sub(r.down_ns) as f64 / 1e6),
             recovered_at_s: first.map(|e| e.t_s),
-            peak_error_rad,
-            tracking_at_s: first.and_then(|e| tracking.as_ref()?.recovered_at(at_s, e.t_s)),
+            peak_error_rad: recovery.peak_error_rad,
+            tracking_at_s: recovery.tracking_at_s,
         });
     }
-    for e in p
-        .events
-        .iter()
-        .filter(|e| e.kind == PlantEventKind::WatchdogTripped)
-    {
-        let cleared = p.events.iter().find(|c| {
-            c.kind == PlantEventKind::WatchdogCleared && c.joint == e.joint && c.cycle > e.cycle
-        });
-        // The outage began when the joint went silent, watchdog_periods before the trip.
-        let silent_s = e.t_s - f64::from(cfg.plant.watchdog_periods) * period_s;
+    for (e, cleared) in trips {
+        let recovery = cleared.and_then(|_| found.next()).unwrap_or_default();
         out.push(FaultReport::Watchdog {
             joint: e.joint,
             tripped_at_s: e.t_s,
             cleared_at_s: cleared.map(|c| c.t_s),
-            tracking_at_s: cleared.and_then(|c| tracking.as_ref()?.recovered_at(silent_s, c.t_s)),
+            tracking_at_s: recovery.tracking_at_s,
             safe_action: cfg.plant.safe_action,
         });
     }
-    for e in p
-        .events
-        .iter()
-        .filter(|e| e.kind == PlantEventKind::PlantStalled)
-    {
+    for e in stalls {
+        let recovery = found.next().unwrap_or_default();
         out.push(FaultReport::PlantStall {
             at_s: e.t_s,
             periods: e.periods,
             duration_ms: e.periods as f64 * period_s * 1e3,
-            tracking_at_s: tracking.as_ref().and_then(|t| t.recovered_at(e.t_s, e.t_s)),
+            tracking_at_s: recovery.tracking_at_s,
         });
     }
     out

@@ -109,6 +109,192 @@ pub enum TraceError {
     },
 }
 
+/// Where the rows of a trace's parts go as they are read.
+trait RowSink {
+    /// The header of the part at `path`: the first part's, or the same again.
+    fn header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError>;
+    /// Whether a header came already.
+    fn has_header(&self) -> bool;
+    /// A row, one value per column.
+    fn row(&mut self, values: &[f64]);
+}
+
+/// Reads the parts of one trace in order into `rows` (CSV, or binary `.zst`,
+/// [`shared_types::trace_zst`]); whether a cut row or block was left out at the end.
+fn read_parts(paths: &[PathBuf], rows: &mut dyn RowSink) -> Result<bool, TraceError> {
+    let mut cut_row = false;
+    let mut values = Vec::new();
+    for path in paths {
+        let path = path.as_path();
+        let csv_err = |source| TraceError::Csv {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut file = open_regular(path, TRACE_FILE_CAP)?;
+        let io_err = |e| TraceError::Csv {
+            path: path.to_path_buf(),
+            source: csv::Error::from(e),
+        };
+        // A plant killed as it began the last part left it without its whole header:
+        // the trace ends before it.
+        let last = Some(path) == paths.last().map(PathBuf::as_path);
+        let binary = shared_types::run_dir::is_zst_trace(path);
+        if rows.has_header()
+            && last
+            && !binary
+            && !shared_types::trace::has_header_line(file.get_ref()).map_err(io_err)?
+        {
+            break;
+        }
+        if binary {
+            let zst_err = |source| TraceError::Binary {
+                path: path.to_path_buf(),
+                source,
+            };
+            let reader = ZstTraceReader::open(std::io::BufReader::new(file));
+            let mut reader = match reader {
+                // Cut before its header was whole: as a CSV part without its header.
+                Err(ZstTraceError::NotATrace) if rows.has_header() && last => break,
+                r => r.map_err(zst_err)?,
+            };
+            rows.header(reader.names().to_vec(), path)?;
+            while reader.next_row(&mut values).map_err(zst_err)? {
+                rows.row(&values);
+            }
+            if reader.cut() {
+                cut_row = true;
+                shared_types::errln!(
+                        "{}: its last block was cut short (the plant was killed while writing it) and is left out",
+                        path.display()
+                    );
+            }
+            continue;
+        }
+        let cut = limit_to_whole_rows(&mut file).map_err(io_err)?;
+        cut_row |= cut;
+        if cut {
+            shared_types::errln!(
+                    "{}: its last row was cut short (the plant was killed while writing it) and is left out",
+                    path.display()
+                );
+        }
+        // Blank lines are no records to the csv reader; row lengths are checked here, to
+        // say which row is ragged.
+        let mut records = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_reader(file)
+            .into_records();
+        let first = records.next().ok_or_else(|| TraceError::NoHeader {
+            path: path.to_path_buf(),
+        })?;
+        let first = first.map_err(csv_err)?;
+        let line_of = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line() as usize);
+        let names: Vec<String> = first.iter().map(str::to_string).collect();
+        for (i, name) in names.iter().enumerate() {
+            if names[..i].contains(name) {
+                return Err(TraceError::DuplicateColumn {
+                    path: path.to_path_buf(),
+                    line: line_of(&first),
+                    column: i + 1,
+                    name: name.clone(),
+                });
+            }
+        }
+        let header = names.clone();
+        rows.header(names, path)?;
+        for record in records {
+            let record = record.map_err(csv_err)?;
+            let line = line_of(&record);
+            if record.len() != header.len() {
+                return Err(TraceError::Ragged {
+                    path: path.to_path_buf(),
+                    line,
+                    expected: header.len(),
+                    found: record.len(),
+                });
+            }
+            values.clear();
+            for (i, text) in record.iter().enumerate() {
+                values.push(text.parse().map_err(|_| TraceError::BadNumber {
+                    path: path.to_path_buf(),
+                    line,
+                    column: i + 1,
+                    name: header[i].clone(),
+                    text: text.to_string(),
+                })?);
+            }
+            rows.row(&values);
+        }
+    }
+    Ok(cut_row)
+}
+
+/// Calls `f` with the values of columns `names` (in that order) of every row of run directory
+/// `dir`'s trace, part after part, without holding the trace: a pass over a session of hours
+/// in the memory of one row.
+pub fn for_each_row(dir: &Path, names: &[String], f: impl FnMut(&[f64])) -> Result<(), TraceError> {
+    let mut files = shared_types::run_dir::trace_files(dir);
+    if files.is_empty() {
+        files.push(dir.join(shared_types::run_dir::TRACE_FILE));
+    }
+    let mut select = Select {
+        want: names,
+        first: None,
+        at: Vec::new(),
+        values: Vec::with_capacity(names.len()),
+        f,
+    };
+    read_parts(&files, &mut select).map(|_| ())
+}
+
+/// A sink that passes the wanted columns of each row on.
+struct Select<'a, F> {
+    want: &'a [String],
+    first: Option<Vec<String>>,
+    at: Vec<usize>,
+    values: Vec<f64>,
+    f: F,
+}
+
+impl<F: FnMut(&[f64])> RowSink for Select<'_, F> {
+    fn has_header(&self) -> bool {
+        self.first.is_some()
+    }
+
+    fn header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError> {
+        match &self.first {
+            Some(h) if *h == names => Ok(()),
+            Some(_) => Err(TraceError::PartHeader {
+                path: path.to_path_buf(),
+            }),
+            None => {
+                self.at =
+                    self.want
+                        .iter()
+                        .map(|w| {
+                            names.iter().position(|n| n == w).ok_or_else(|| {
+                                TraceError::MissingColumn {
+                                    path: path.to_path_buf(),
+                                    name: w.clone(),
+                                }
+                            })
+                        })
+                        .collect::<Result<_, _>>()?;
+                self.first = Some(names);
+                Ok(())
+            }
+        }
+    }
+
+    fn row(&mut self, values: &[f64]) {
+        self.values.clear();
+        self.values.extend(self.at.iter().map(|&i| values[i]));
+        (self.f)(&self.values);
+    }
+}
+
 /// The rows of a trace as they are read, kept evenly spaced up to a number of them.
 struct Rows {
     header: Option<Vec<String>>,
@@ -118,9 +304,12 @@ struct Rows {
     row: usize,
 }
 
-impl Rows {
-    /// The header of the part at `path`: the first part's, or the same again.
-    fn accept_header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError> {
+impl RowSink for Rows {
+    fn has_header(&self) -> bool {
+        self.header.is_some()
+    }
+
+    fn header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError> {
         match &self.header {
             None => {
                 self.columns = vec![Vec::new(); names.len()];
@@ -134,9 +323,9 @@ impl Rows {
         }
     }
 
-    /// A row (one value per column); every `stride`th is kept, the stride doubled whenever
-    /// the kept rows would exceed `max_rows`.
-    fn push(&mut self, values: &[f64]) {
+    /// Every `stride`th row is kept, the stride doubled whenever the kept rows would exceed
+    /// `max_rows`.
+    fn row(&mut self, values: &[f64]) {
         let kept = self.row.is_multiple_of(self.stride);
         self.row += 1;
         if kept {
@@ -207,112 +396,7 @@ impl Trace {
             stride: 1,
             row: 0,
         };
-        let mut cut_row = false;
-        let mut values = Vec::new();
-        for path in paths {
-            let path = path.as_path();
-            let csv_err = |source| TraceError::Csv {
-                path: path.to_path_buf(),
-                source,
-            };
-            let mut file = open_regular(path, TRACE_FILE_CAP)?;
-            let io_err = |e| TraceError::Csv {
-                path: path.to_path_buf(),
-                source: csv::Error::from(e),
-            };
-            // A plant killed as it began the last part left it without its whole header:
-            // the trace ends before it.
-            let last = Some(path) == paths.last().map(PathBuf::as_path);
-            let binary = shared_types::run_dir::is_zst_trace(path);
-            if rows.header.is_some()
-                && last
-                && !binary
-                && !shared_types::trace::has_header_line(file.get_ref()).map_err(io_err)?
-            {
-                break;
-            }
-            if binary {
-                let zst_err = |source| TraceError::Binary {
-                    path: path.to_path_buf(),
-                    source,
-                };
-                let reader = ZstTraceReader::open(std::io::BufReader::new(file));
-                let mut reader = match reader {
-                    // Cut before its header was whole: as a CSV part without its header.
-                    Err(ZstTraceError::NotATrace) if rows.header.is_some() && last => break,
-                    r => r.map_err(zst_err)?,
-                };
-                rows.accept_header(reader.names().to_vec(), path)?;
-                while reader.next_row(&mut values).map_err(zst_err)? {
-                    rows.push(&values);
-                }
-                if reader.cut() {
-                    cut_row = true;
-                    shared_types::errln!(
-                        "{}: its last block was cut short (the plant was killed while writing it) and is left out",
-                        path.display()
-                    );
-                }
-                continue;
-            }
-            let cut = limit_to_whole_rows(&mut file).map_err(io_err)?;
-            cut_row |= cut;
-            if cut {
-                shared_types::errln!(
-                    "{}: its last row was cut short (the plant was killed while writing it) and is left out",
-                    path.display()
-                );
-            }
-            // Blank lines are no records to the csv reader; row lengths are checked here, to
-            // say which row is ragged.
-            let mut records = csv::ReaderBuilder::new()
-                .has_headers(false)
-                .flexible(true)
-                .trim(csv::Trim::All)
-                .from_reader(file)
-                .into_records();
-            let first = records.next().ok_or_else(|| TraceError::NoHeader {
-                path: path.to_path_buf(),
-            })?;
-            let first = first.map_err(csv_err)?;
-            let line_of = |r: &csv::StringRecord| r.position().map_or(0, |p| p.line() as usize);
-            let names: Vec<String> = first.iter().map(str::to_string).collect();
-            for (i, name) in names.iter().enumerate() {
-                if names[..i].contains(name) {
-                    return Err(TraceError::DuplicateColumn {
-                        path: path.to_path_buf(),
-                        line: line_of(&first),
-                        column: i + 1,
-                        name: name.clone(),
-                    });
-                }
-            }
-            rows.accept_header(names, path)?;
-            let header = rows.header.clone().unwrap_or_default();
-            for record in records {
-                let record = record.map_err(csv_err)?;
-                let line = line_of(&record);
-                if record.len() != header.len() {
-                    return Err(TraceError::Ragged {
-                        path: path.to_path_buf(),
-                        line,
-                        expected: header.len(),
-                        found: record.len(),
-                    });
-                }
-                values.clear();
-                for (i, text) in record.iter().enumerate() {
-                    values.push(text.parse().map_err(|_| TraceError::BadNumber {
-                        path: path.to_path_buf(),
-                        line,
-                        column: i + 1,
-                        name: header[i].clone(),
-                        text: text.to_string(),
-                    })?);
-                }
-                rows.push(&values);
-            }
-        }
+        let cut_row = read_parts(paths, &mut rows)?;
         Ok(Trace {
             header: rows.header.unwrap_or_default(),
             columns: rows.columns,
