@@ -594,6 +594,7 @@ pub struct Summary {
 
 /// A run's trace as written: its format (auto resolved), its files and their bytes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct TraceSummary {
     /// CSV or zstd.
     pub format: TraceFormat,
@@ -609,6 +610,7 @@ pub struct TraceSummary {
 
 /// What became of an external reference's points (`trajectory.reference`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ReferenceFigures {
     /// Where the points came from.
     pub source: crate::config::ReferenceSource,

@@ -13,7 +13,8 @@ use iceoryx2_userland_record_and_replay::recorder::Recorder;
 use plant_proc::faults::SensorNoise;
 use shared_types::config::ReferenceSource;
 use shared_types::messages::{
-    CommandKind, Desired, JointCommand, PlantSample, SAMPLE_FINAL, SAMPLE_LATE, SAMPLE_REFERENCE,
+    CommandKind, Desired, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL,
+    SAMPLE_LATE, SAMPLE_REFERENCE,
 };
 use shared_types::reference::read_references;
 use shared_types::run_dir::{
@@ -152,32 +153,20 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
     }
     let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
     let timing = read_timing(&run.join(TIMING_FILE), cfg.cycles())?;
-    let trace = crate::trace::Trace::read_run(run, usize::MAX)?;
-    let column = |name: String| {
-        trace
-            .column(&name)
-            .ok_or_else(|| ExportError::NotExportable {
-                dir: run.to_path_buf(),
-                why: format!("its {TRACE_FILE} has no column {name}"),
-            })
-    };
-    let t = column(TIME_COLUMN.into())?;
-    let per_joint = |name: &dyn Fn(usize) -> String| -> Result<Vec<&[f64]>, ExportError> {
-        (1..=JOINTS).map(|j| column(name(j))).collect()
-    };
-    let q = per_joint(&|j| JointColumn::Q.name(j))?;
-    let qd = per_joint(&|j| JointColumn::Qd.name(j))?;
-    let ia = per_joint(&|j| JointColumn::Ia.name(j))?;
-    let v = per_joint(&|j| JointColumn::V.name(j))?;
-    let f_hat = per_joint(&|j| JointColumn::FHat.name(j))?;
-    let saturated = per_joint(&|j| JointColumn::Saturated.name(j))?;
-    let params: Vec<Vec<&[f64]>> = (1..=JOINTS)
-        .map(|j| {
-            (1..=shared_types::messages::ADAPTIVE_PARAMETERS)
-                .map(|p| column(JointColumn::AdaptiveParameter(p).name(j)))
-                .collect()
-        })
-        .collect::<Result<_, _>>()?;
+    // The columns the wire carried, in this order: t, then per quantity every joint's.
+    let per_joint = |c: JointColumn| (1..=JOINTS).map(move |j| c.name(j));
+    let columns: Vec<String> = std::iter::once(TIME_COLUMN.to_string())
+        .chain(per_joint(JointColumn::Q))
+        .chain(per_joint(JointColumn::Qd))
+        .chain(per_joint(JointColumn::Ia))
+        .chain(per_joint(JointColumn::V))
+        .chain(per_joint(JointColumn::FHat))
+        .chain(per_joint(JointColumn::Saturated))
+        .chain((1..=JOINTS).flat_map(|j| {
+            (1..=ADAPTIVE_PARAMETERS).map(move |p| JointColumn::AdaptiveParameter(p).name(j))
+        }))
+        .collect();
+    let at = |quantity: usize, j: usize| 1 + quantity * JOINTS + j;
     crate::run::check_run_dir(out)?;
     std::fs::create_dir_all(out).map_err(|e| ExportError::Record {
         path: out.to_path_buf(),
@@ -219,13 +208,18 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             Some((points, 0, start))
         }
     };
-    for k in 0..t.len().min(n + 1) {
+    let mut k = 0usize;
+    let mut failed: Option<ExportError> = None;
+    let mut one_row = |row: &[f64]| -> Result<(), ExportError> {
+        if k > n {
+            return Ok(());
+        }
         let mut sample = PlantSample {
             cycle: k as u64,
-            t_s: t[k],
-            q_rad: std::array::from_fn(|j| q[j][k]),
-            qd_rad_s: std::array::from_fn(|j| qd[j][k]),
-            ia_a: std::array::from_fn(|j| ia[j][k]),
+            t_s: row[0],
+            q_rad: std::array::from_fn(|j| row[at(0, j)]),
+            qd_rad_s: std::array::from_fn(|j| row[at(1, j)]),
+            ia_a: std::array::from_fn(|j| row[at(2, j)]),
             published_ns: 0,
             flags: 0,
             joints: JOINTS as u32,
@@ -259,10 +253,11 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
         } else {
             sample.flags |= SAMPLE_FINAL;
         }
-        write(&mut states, &state_path, t[k], bytes_of(&sample))?;
+        write(&mut states, &state_path, row[0], bytes_of(&sample))?;
         samples += 1;
         if k >= n {
-            continue;
+            k += 1;
+            return Ok(());
         }
         for j in 0..JOINTS {
             if timing[k].plant_late() || timing[k].held(j) || !timing[k].computed(j) {
@@ -272,16 +267,29 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
                 cycle: k as u64,
                 joint: j as u32,
                 kind: CommandKind::Voltage as u32,
-                voltage_v: v[j][k],
-                f_hat_v: f_hat[j][k],
+                voltage_v: row[at(3, j)],
+                f_hat_v: row[at(4, j)],
                 compute_ns: 0,
-                saturated: (saturated[j][k] != 0.0) as u32,
+                saturated: (row[at(5, j)] != 0.0) as u32,
                 pid: 0,
-                adaptive_parameters: std::array::from_fn(|p| params[j][p][k]),
+                adaptive_parameters: std::array::from_fn(|p| {
+                    row[1 + 6 * JOINTS + j * ADAPTIVE_PARAMETERS + p]
+                }),
             };
-            write(&mut commands, &command_path, t[k], bytes_of(&command))?;
+            write(&mut commands, &command_path, row[0], bytes_of(&command))?;
             sent += 1;
         }
+        k += 1;
+        Ok(())
+    };
+    // One row at a time: a session of hours exports in the memory of a row.
+    crate::trace::for_each_row(run, &columns, |row| {
+        if failed.is_none() {
+            failed = one_row(row).err();
+        }
+    })?;
+    if let Some(e) = failed {
+        return Err(e);
     }
     Ok(Exported {
         state: (state_path, names.state()),
