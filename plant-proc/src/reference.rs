@@ -14,8 +14,8 @@ use std::collections::VecDeque;
 /// ahead (a second at 10 kHz if it sends a point per cycle).
 pub const REFERENCE_QUEUE: usize = 1 << 14;
 
-/// Applied points the ring to the writer holds: it takes them every few milliseconds, and at
-/// most one point applies per cycle.
+/// Applied points the ring to the writer holds: it takes them every few milliseconds, and a
+/// publisher works a point or a few per cycle.
 pub const REFERENCE_RING: usize = 1 << 16;
 
 /// The external reference of a session.
@@ -69,8 +69,8 @@ impl ExternalReference {
     }
 
     /// A point received while cycle `k` is next: held until its cycle, or refused and
-    /// counted (for a cycle run already, another joint count, a non-finite value, before a
-    /// point held already, or no room).
+    /// counted (for a cycle run already, another joint count, a non-finite value, not after
+    /// the last point held, or no room). Points go strictly forward, as a reference file's do.
     #[inline]
     pub fn offer(&mut self, p: &ReferencePoint, k: u64) {
         let f = &mut self.figures;
@@ -80,7 +80,10 @@ impl ExternalReference {
             f.refused_not_finite += 1;
         } else if p.from_cycle < k {
             f.refused_past += 1;
-        } else if self.last_from_cycle.is_some_and(|last| p.from_cycle < last) {
+        } else if self
+            .last_from_cycle
+            .is_some_and(|last| p.from_cycle <= last)
+        {
             f.refused_out_of_order += 1;
         } else if self.pending.len() >= self.room {
             f.refused_queue_full += 1;
@@ -163,8 +166,8 @@ mod tests {
         r.apply(5);
         assert_eq!(
             r.current().q_rad,
-            [2.0; JOINTS],
-            "the later of two for one cycle"
+            [1.0; JOINTS],
+            "the first of two for one cycle: the second is not after it"
         );
         let f = r.figures();
         assert_eq!(
@@ -175,7 +178,7 @@ mod tests {
                 f.refused_wrong_joints,
                 f.refused_not_finite
             ),
-            (2, 1, 1, 1, 1)
+            (1, 1, 2, 1, 1)
         );
         let mut written = Vec::new();
         reader
@@ -184,7 +187,7 @@ mod tests {
                 Ok::<(), ()>(())
             })
             .expect("taken");
-        assert_eq!(written, [5, 5]);
+        assert_eq!(written, [5]);
     }
 
     #[test]

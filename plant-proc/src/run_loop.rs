@@ -769,11 +769,12 @@ impl<'a> Cycles<'a> {
             }
             let k = self.session.cycle();
             self.session.timing_mut().begin(k);
-            self.take_reference(k)?;
             let mut period_start = self.start_ns + k * self.pacing.period_ns;
             if self.realtime {
                 period_start = self.start_period(k, period_start);
             }
+            // After the wait: a point for cycle k that came while the plant waited applies.
+            self.take_reference(k)?;
             let sample = self.session.measure();
             let planned = self.replay.map(|r| r[k as usize]);
             let first_exchange = self.realtime && k == 0;

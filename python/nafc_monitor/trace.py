@@ -44,11 +44,14 @@ def _read_zst(path: str) -> Tuple[List[str], Iterator[List[float]]]:
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise TraceError("reading a binary trace needs zstandard: pip install zstandard") from e
     f = open(path, "rb")
-    if f.read(8) != MAGIC:
+    try:
+        if f.read(8) != MAGIC:
+            raise ValueError("no magic")
+        (n,) = struct.unpack("<I", f.read(4))
+        names = f.read(n).decode("utf-8").split(",")
+    except (ValueError, struct.error) as e:  # UnicodeDecodeError is a ValueError
         f.close()
-        raise TraceError(f"{path}: not a binary trace of this version")
-    (n,) = struct.unpack("<I", f.read(4))
-    names = f.read(n).decode("utf-8").split(",")
+        raise TraceError(f"{path}: not a binary trace of this version") from e
     columns = len(names)
 
     def rows() -> Iterator[List[float]]:
@@ -59,8 +62,11 @@ def _read_zst(path: str) -> Tuple[List[str], Iterator[List[float]]]:
                 frame = f.read(size)
                 if len(frame) < size:
                     return  # cut short: its writer was killed; the blocks before stand
-                raw = dctx.decompress(frame)
-                (rows_n,) = struct.unpack_from("<I", raw)
+                try:
+                    raw = dctx.decompress(frame)
+                    (rows_n,) = struct.unpack_from("<I", raw)
+                except (zstandard.ZstdError, struct.error) as e:
+                    raise TraceError(f"{path}: a block does not decode: {e}") from e
                 body = memoryview(raw)[4:]
                 if len(body) != rows_n * columns * 8:
                     raise TraceError(f"{path}: a block is not whole rows of {columns} values")
@@ -86,13 +92,19 @@ def _read_zst(path: str) -> Tuple[List[str], Iterator[List[float]]]:
 def _read_csv(path: str) -> Tuple[List[str], Iterator[List[float]]]:
     f = open(path, newline="")
     reader = csvlib.reader(f)
-    names = next(reader)
+    names = next(reader, None)
+    if names is None:
+        f.close()
+        raise TraceError(f"{path}: no header row")
 
     def rows() -> Iterator[List[float]]:
         with f:
             for row in reader:
                 if row:
-                    yield [float(x) for x in row]
+                    try:
+                        yield [float(x) for x in row]
+                    except ValueError as e:
+                        raise TraceError(f"{path}:{reader.line_num}: {e}") from e
 
     return names, rows()
 

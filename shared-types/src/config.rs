@@ -942,12 +942,17 @@ impl TraceConfig {
     /// resolved by the rows it keeps.
     pub fn format_for(&self, cycles: u64) -> TraceFormat {
         match self.format {
-            TraceFormat::Auto if cycles / self.every.max(1) + 2 > CSV_TRACE_MAX_ROWS => {
-                TraceFormat::Zstd
-            }
+            TraceFormat::Auto if self.rows(cycles) > CSV_TRACE_MAX_ROWS => TraceFormat::Zstd,
             TraceFormat::Auto => TraceFormat::Csv,
             f => f,
         }
+    }
+
+    /// The rows the trace of a session of `cycles` cycles has: samples 0, every, 2 every, ...
+    /// and the last, t_N.
+    pub fn rows(&self, cycles: u64) -> u64 {
+        let every = self.every.max(1);
+        cycles / every + 1 + u64::from(!cycles.is_multiple_of(every))
     }
 
     /// Whether sample `k` of a session of `cycles` cycles (samples 0..=cycles) has a row.
@@ -2305,6 +2310,25 @@ mod tests {
 
     fn parse(text: &str) -> Result<SessionConfig, ConfigError> {
         SessionConfig::from_toml_str(text, "test.toml")
+    }
+
+    #[test]
+    fn auto_writes_csv_up_to_a_million_and_one_rows() {
+        let mut t = TraceConfig::default();
+        for (cycles, every, rows) in [(10, 1, 11), (10, 3, 5), (9, 3, 4), (0, 7, 1)] {
+            t.every = every;
+            assert_eq!(t.rows(cycles), rows, "{cycles} cycles, every {every}");
+            let kept = (0..=cycles).filter(|&k| t.keeps(k, cycles)).count() as u64;
+            assert_eq!(kept, rows, "{cycles} cycles, every {every}");
+        }
+        t.every = 1;
+        assert_eq!(t.format_for(1_000_000), TraceFormat::Csv, "100 s at 10 kHz");
+        assert_eq!(t.format_for(1_000_001), TraceFormat::Zstd);
+        t.every = 10;
+        assert_eq!(t.format_for(10_000_000), TraceFormat::Csv);
+        assert_eq!(t.format_for(10_000_001), TraceFormat::Zstd);
+        t.format = TraceFormat::Csv;
+        assert_eq!(t.format_for(u64::MAX / 2), TraceFormat::Csv);
     }
 
     #[test]

@@ -92,7 +92,7 @@ pub struct Desired {
 /// reference service (`trajectory.reference = "service"`): the desired state that holds from
 /// cycle `from_cycle` until the next point's. The plant refuses, and counts, a point for a
 /// cycle it has run already, one for another number of joints, one with a non-finite value,
-/// and one before a point it holds already.
+/// one not after the last point it holds, and one it has no room left for.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("nafc_stack::ReferencePoint")]

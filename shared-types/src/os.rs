@@ -275,20 +275,20 @@ pub fn stop_flag() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, Sign
 
 /// CPU time this process has used, user plus system (s).
 pub fn cpu_time_s() -> f64 {
-    // SAFETY: getrusage fills the struct we own.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } != 0 {
-        return 0.0;
-    }
-    let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
-    tv(ru.ru_utime) + tv(ru.ru_stime)
+    rusage_cpu_s(libc::RUSAGE_SELF)
 }
 
 /// The calling thread's CPU time so far, user and system (s).
 pub fn thread_cpu_time_s() -> f64 {
+    rusage_cpu_s(libc::RUSAGE_THREAD)
+}
+
+/// User and system CPU time of `who` (`RUSAGE_SELF`, `RUSAGE_THREAD`) so far (s); 0 if the
+/// kernel does not say.
+fn rusage_cpu_s(who: libc::c_int) -> f64 {
     // SAFETY: getrusage fills the struct we own.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut ru) } != 0 {
+    if unsafe { libc::getrusage(who, &mut ru) } != 0 {
         return 0.0;
     }
     let tv = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;

@@ -3,13 +3,22 @@
 //! them. A replay feeds them back (`trajectory.reference = "file"`), so a run driven from
 //! outside replays bit for bit; a user may write one by hand too.
 
+use crate::input::{open_regular, FileCap, ReadError};
 use crate::messages::ReferencePoint;
 use crate::JOINTS;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// The most points a reference file may hold: a point per cycle of an hour at 10 kHz.
+/// The most points a reference file may hold: a point per cycle of an hour at 10 kHz (the
+/// plant holds a file's points, 64 bytes each: 2.3 GB at the most).
 pub const MAX_REFERENCE_POINTS: usize = 36_000_000;
+
+/// A reference file: [`MAX_REFERENCE_POINTS`] rows of at most 256 bytes (seven numbers in
+/// shortest exact form are under 200), so a wrong path cannot cost more.
+pub const REFERENCE_FILE_CAP: FileCap = FileCap {
+    what: "reference file",
+    max_bytes: MAX_REFERENCE_POINTS as u64 * 256,
+};
 
 /// One row of `references.csv`: the cycle a point applies from and its desired state.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -67,9 +76,19 @@ impl<W: std::io::Write> ReferenceCsv<W> {
     }
 }
 
-/// Why a reference file cannot be used; every variant names the file and the line.
+/// Why a reference file cannot be used; every variant names the file, and the line where
+/// there is one.
 #[derive(Debug, thiserror::Error)]
 pub enum ReferenceFileError {
+    /// It is not a regular file, or larger than [`REFERENCE_FILE_CAP`].
+    #[error(transparent)]
+    Open(#[from] ReadError),
+    /// Its first line is not [`header`].
+    #[error("reference file {}: its first line must be the header {}", path.display(), header().join(","))]
+    Header {
+        /// The file.
+        path: PathBuf,
+    },
     /// It cannot be read, or is not CSV.
     #[error("reference file {}: {source}", path.display())]
     Csv {
@@ -89,8 +108,8 @@ pub enum ReferenceFileError {
         /// Values in the row.
         values: usize,
     },
-    /// A value is not a number, or not finite.
-    #[error("reference file {} line {line}: {column} = {value} is not a finite number", path.display())]
+    /// A value is not what its column holds: a whole number for `cycle`, else a finite one.
+    #[error("reference file {} line {line}: {column} = {value} is not a {}", path.display(), if column == "cycle" { "whole number" } else { "finite number" })]
     NotFinite {
         /// The file.
         path: PathBuf,
@@ -118,27 +137,52 @@ pub enum ReferenceFileError {
     TooMany {
         /// The file.
         path: PathBuf,
-        /// Points read (one past the limit).
-        count: usize,
     },
 }
 
-/// The points of a reference file, checked: this arm's number of values per row, finite
-/// numbers, and cycles that only go forward. A file of no point (a session whose publisher
-/// never sent one) holds q0 throughout.
+/// The points of a reference file, checked: the header, this arm's number of values per row,
+/// finite numbers, and cycles that only go forward. A file of no point (a session whose
+/// publisher never sent one) holds q0 throughout.
 pub fn read_references(path: &Path) -> Result<Vec<ReferencePoint>, ReferenceFileError> {
+    let mut points = Vec::new();
+    each_reference(path, |p| points.push(p))?;
+    Ok(points)
+}
+
+/// Checks a reference file as [`read_references`] does, without holding its points; their
+/// number.
+pub fn check_references(path: &Path) -> Result<usize, ReferenceFileError> {
+    let mut n = 0;
+    each_reference(path, |_| n += 1)?;
+    Ok(n)
+}
+
+/// Reads and checks the file's points one by one into `f`.
+fn each_reference(
+    path: &Path,
+    mut f: impl FnMut(ReferencePoint),
+) -> Result<(), ReferenceFileError> {
     let csv_err = |source| ReferenceFileError::Csv {
         path: path.to_path_buf(),
         source,
     };
+    let file = open_regular(path, REFERENCE_FILE_CAP)?;
     let mut reader = csv::ReaderBuilder::new()
         .flexible(true)
-        .from_path(path)
-        .map_err(csv_err)?;
+        .from_reader(std::io::BufReader::new(file));
     let names = header();
-    let mut points = Vec::new();
+    if reader
+        .headers()
+        .map_err(csv_err)?
+        .iter()
+        .ne(names.iter().map(String::as_str))
+    {
+        return Err(ReferenceFileError::Header {
+            path: path.to_path_buf(),
+        });
+    }
     let mut previous: Option<u64> = None;
-    for record in reader.records() {
+    for (count, record) in reader.records().enumerate() {
         let record = record.map_err(csv_err)?;
         let line = record.position().map_or(0, |p| p.line());
         if record.len() != VALUES {
@@ -173,13 +217,12 @@ pub fn read_references(path: &Path) -> Result<Vec<ReferencePoint>, ReferenceFile
             });
         }
         previous = Some(cycle);
-        if points.len() == MAX_REFERENCE_POINTS {
+        if count == MAX_REFERENCE_POINTS {
             return Err(ReferenceFileError::TooMany {
                 path: path.to_path_buf(),
-                count: points.len() + 1,
             });
         }
-        points.push(ReferencePoint {
+        f(ReferencePoint {
             from_cycle: cycle,
             q_desired_rad: std::array::from_fn(|j| values[j]),
             qd_desired_rad_s: std::array::from_fn(|j| values[JOINTS + j]),
@@ -187,7 +230,7 @@ pub fn read_references(path: &Path) -> Result<Vec<ReferencePoint>, ReferenceFile
             reserved: 0,
         });
     }
-    Ok(points)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -237,7 +280,7 @@ mod tests {
                 "line 2: q_d3_rad = NaN is not a finite",
             ),
             ("0,1,2,3,4,5,inf\n", "qd_d3_rad_s = inf"),
-            ("-1,1,2,3,4,5,6\n", "cycle = -1"),
+            ("-1,1,2,3,4,5,6\n", "cycle = -1 is not a whole number"),
             ("9,1,2,3,4,5,6\n9,1,2,3,4,5,6\n", "cycle 9 is not after"),
         ];
         for (rows, expected) in cases {
@@ -245,5 +288,14 @@ mod tests {
             let e = read_references(&path).expect_err(rows).to_string();
             assert!(e.contains(expected), "{rows:?}: {e}");
         }
+        std::fs::write(
+            &path,
+            "cycle,q_d2_rad,q_d1_rad,q_d3_rad,qd_d1_rad_s,qd_d2_rad_s,qd_d3_rad_s\n",
+        )
+        .expect("write");
+        let e = check_references(&path)
+            .expect_err("columns swapped")
+            .to_string();
+        assert!(e.contains("must be the header"), "{e}");
     }
 }

@@ -624,7 +624,7 @@ pub struct ReferenceFigures {
     pub refused_wrong_joints: u64,
     /// Refused: a value was not finite.
     pub refused_not_finite: u64,
-    /// Refused: for a cycle before a point the plant held already.
+    /// Refused: for a cycle not after the last point the plant held.
     pub refused_out_of_order: u64,
     /// Refused: the plant held as many waiting points as it has room for.
     pub refused_queue_full: u64,

@@ -443,8 +443,8 @@ pub type ReferenceService = publish_subscribe::PortFactory<ipc::Service, Referen
 /// Publishers a reference service admits: the reference's source, and one to take over.
 pub const MAX_REFERENCE_PUBLISHERS: usize = 4;
 
-/// Points the plant's reference subscriber queues between two cycles: it takes them all at
-/// the start of each, so a publisher may send this many per cycle before the oldest go.
+/// Points the plant's reference subscriber queues between two cycles, and the most it takes
+/// at the start of each: beyond them in one period the oldest go (safe overflow), uncounted.
 pub const REFERENCE_BUFFER: usize = 64;
 
 /// The reference service of a session.

@@ -28,6 +28,14 @@ const LEVEL: i32 = 3;
 /// The longest header a reader accepts (the trace's is about 700 bytes).
 const MAX_HEADER_BYTES: usize = 1 << 16;
 
+/// The most columns a reader accepts (the trace has 58), which bounds a block's size.
+const MAX_COLUMNS: usize = 1024;
+
+/// Bytes a block of `columns` values per row decompresses to at the most.
+fn block_bytes(columns: usize) -> usize {
+    4 + BLOCK_ROWS * columns * 8
+}
+
 /// Why a binary trace cannot be read.
 #[derive(Debug, thiserror::Error)]
 pub enum ZstTraceError {
@@ -72,7 +80,7 @@ pub struct ZstTraceWriter {
 impl ZstTraceWriter {
     /// A writer of rows of `columns` values.
     pub fn new(columns: usize) -> std::io::Result<Self> {
-        let raw_bytes = 4 + BLOCK_ROWS * columns * 8;
+        let raw_bytes = block_bytes(columns);
         Ok(Self {
             columns,
             rows: 0,
@@ -163,6 +171,8 @@ pub struct ZstTraceReader<R: Read> {
     input: R,
     names: Vec<String>,
     decompressor: zstd::bulk::Decompressor<'static>,
+    /// The current block's frame, as read.
+    frame: Vec<u8>,
     /// The current block, column-major as written.
     block: Vec<f64>,
     rows: usize,
@@ -191,11 +201,15 @@ impl<R: Read> ZstTraceReader<R> {
             return Err(ZstTraceError::NotATrace);
         }
         let text = String::from_utf8(text).map_err(|_| ZstTraceError::NotATrace)?;
-        let names = text.split(',').map(str::to_string).collect();
+        let names: Vec<String> = text.split(',').map(str::to_string).collect();
+        if names.len() > MAX_COLUMNS {
+            return Err(ZstTraceError::NotATrace);
+        }
         Ok(Self {
             input,
             names,
             decompressor: zstd::bulk::Decompressor::new()?,
+            frame: Vec::new(),
             block: Vec::new(),
             rows: 0,
             next: 0,
@@ -237,18 +251,25 @@ impl<R: Read> ZstTraceReader<R> {
                 }
             }
             let len = u32::from_le_bytes(len) as usize;
-            let mut frame = vec![0u8; len];
-            if read_full(&mut self.input, &mut frame)? != len {
-                self.cut = true;
-                return Ok(false);
-            }
             let block = self.blocks;
             self.blocks += 1;
             let corrupt = |why: String| ZstTraceError::Corrupt { block, why };
             let columns = self.names.len();
+            // A length no block of these columns compresses to is no block: not read at all.
+            let longest = zstd::zstd_safe::compress_bound(block_bytes(columns));
+            if len > longest {
+                return Err(corrupt(format!(
+                    "{len} bytes, more than a block of {columns} columns can take ({longest})"
+                )));
+            }
+            self.frame.resize(len, 0);
+            if read_full(&mut self.input, &mut self.frame)? != len {
+                self.cut = true;
+                return Ok(false);
+            }
             let raw = self
                 .decompressor
-                .decompress(&frame, 4 + BLOCK_ROWS * columns * 8)
+                .decompress(&self.frame, block_bytes(columns))
                 .map_err(|e| corrupt(format!("zstd: {e}")))?;
             let n = raw
                 .get(..4)
@@ -371,6 +392,14 @@ mod tests {
         assert!(matches!(
             ZstTraceReader::open(&b"trace.csv"[..]),
             Err(ZstTraceError::NotATrace)
+        ));
+        // A block length no block can have is refused before anything is read for it.
+        let mut forged = file_header(&names(5));
+        forged.extend_from_slice(&u32::MAX.to_le_bytes());
+        let mut r = ZstTraceReader::open(&forged[..]).expect("open");
+        assert!(matches!(
+            r.next_row(&mut Vec::new()),
+            Err(ZstTraceError::Corrupt { block: 0, .. })
         ));
     }
 }

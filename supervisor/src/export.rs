@@ -11,10 +11,12 @@ use iceoryx2::service::static_config::message_type_details::{TypeDetail, TypeVar
 use iceoryx2_userland_record_and_replay::prelude::*;
 use iceoryx2_userland_record_and_replay::recorder::Recorder;
 use plant_proc::faults::SensorNoise;
+use plant_proc::reference::ExternalReference;
+use plant_proc::trace_rows::WhenFull;
 use shared_types::config::ReferenceSource;
 use shared_types::messages::{
-    CommandKind, Desired, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL,
-    SAMPLE_LATE, SAMPLE_REFERENCE,
+    CommandKind, JointCommand, PlantSample, ADAPTIVE_PARAMETERS, SAMPLE_FINAL, SAMPLE_LATE,
+    SAMPLE_REFERENCE,
 };
 use shared_types::reference::read_references;
 use shared_types::run_dir::{
@@ -201,11 +203,12 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
                     why: format!("its external reference cannot be read back: {e}"),
                 }
             })?;
-            let start = Desired {
-                q_rad: cfg.plant.initial_q_rad,
-                qd_rad_s: [0.0; JOINTS],
-            };
-            Some((points, 0, start))
+            // The points as the plant applied them (its writer ring unread: nothing waits).
+            Some(ExternalReference::recorded(
+                cfg.plant.initial_q_rad,
+                points,
+                WhenFull::Drop,
+            ))
         }
     };
     let mut k = 0usize;
@@ -229,12 +232,10 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             q_desired_rad: [0.0; JOINTS],
             qd_desired_rad_s: [0.0; JOINTS],
         };
-        if let Some((points, next, desired)) = &mut reference {
+        if let Some(r) = &mut reference {
             // The points the plant applied, as it forwarded them.
-            while points.get(*next).is_some_and(|p| p.from_cycle <= k as u64) {
-                *desired = points[*next].desired();
-                *next += 1;
-            }
+            r.apply(k as u64);
+            let desired = r.current();
             sample.flags |= SAMPLE_REFERENCE;
             sample.q_desired_rad = desired.q_rad;
             sample.qd_desired_rad_s = desired.qd_rad_s;
@@ -283,9 +284,11 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
         Ok(())
     };
     // One row at a time: a session of hours exports in the memory of a row.
-    crate::trace::for_each_row(run, &columns, |row| {
-        if failed.is_none() {
-            failed = one_row(row).err();
+    crate::trace::for_each_row(run, &columns, |row| match one_row(row) {
+        Ok(()) => std::ops::ControlFlow::Continue(()),
+        Err(e) => {
+            failed = Some(e);
+            std::ops::ControlFlow::Break(())
         }
     })?;
     if let Some(e) = failed {

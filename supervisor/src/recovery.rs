@@ -51,8 +51,12 @@ pub struct OutageScan {
 }
 
 impl OutageScan {
-    /// A scan for `outages`.
-    pub fn new(outages: Vec<Outage>) -> Self {
+    /// A scan for `outages` (a `back_s` before its `outage_s` is taken as `outage_s`: the
+    /// bands must be whole before tracking is looked for).
+    pub fn new(mut outages: Vec<Outage>) -> Self {
+        for o in &mut outages {
+            o.back_s = o.back_s.max(o.outage_s);
+        }
         let n = outages.len();
         Self {
             found: outages

@@ -305,7 +305,7 @@ fn reference_text(s: &Summary) -> Option<String> {
             (r.refused_past, "for a cycle run already"),
             (r.refused_wrong_joints, "for another number of joints"),
             (r.refused_not_finite, "with a non-finite value"),
-            (r.refused_out_of_order, "before a point held already"),
+            (r.refused_out_of_order, "not after the last point held"),
             (r.refused_queue_full, "with no room left to hold it"),
         ]
         .iter()

@@ -423,7 +423,7 @@ pub fn run_session_replaying(
     // A reference file is read through before anything starts, and the plant, which may run
     // elsewhere, gets its absolute path.
     if let Some(p) = cfg.trajectory.reference_file.clone() {
-        shared_types::reference::read_references(&p)
+        shared_types::reference::check_references(&p)
             .map_err(|e| RunError::BadInput(format!("invalid trajectory.reference_file: {e}")))?;
         cfg.trajectory.reference_file = Some(std::path::absolute(&p).unwrap_or(p));
     }
@@ -1290,9 +1290,12 @@ fn fault_reports(
         Vec::new()
     } else {
         let mut scan = OutageScan::new(outages);
-        crate::trace::for_each_row(run_dir, &OutageScan::columns(), |row| scan.row(row))
-            .map(|()| scan.finish())
-            .unwrap_or_default()
+        crate::trace::for_each_row(run_dir, &OutageScan::columns(), |row| {
+            scan.row(row);
+            std::ops::ControlFlow::Continue(())
+        })
+        .map(|()| scan.finish())
+        .unwrap_or_default()
     };
     let mut found = found.into_iter();
     for ((r, first), at_s) in restarts.iter().zip(&firsts).zip(down_at_s) {

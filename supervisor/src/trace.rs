@@ -11,6 +11,7 @@ use shared_types::config::MAX_CYCLES;
 use shared_types::input::{open_regular, FileCap, ReadError};
 use shared_types::trace::{limit_to_whole_rows, MAX_ROW_BYTES};
 use shared_types::trace_zst::{ZstTraceError, ZstTraceReader};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 /// A trace: the header and the MAX_CYCLES + 1 samples of the longest session.
@@ -115,8 +116,8 @@ trait RowSink {
     fn header(&mut self, names: Vec<String>, path: &Path) -> Result<(), TraceError>;
     /// Whether a header came already.
     fn has_header(&self) -> bool;
-    /// A row, one value per column.
-    fn row(&mut self, values: &[f64]);
+    /// A row, one value per column; `Break` ends the reading.
+    fn row(&mut self, values: &[f64]) -> ControlFlow<()>;
 }
 
 /// Reads the parts of one trace in order into `rows` (CSV, or binary `.zst`,
@@ -159,7 +160,9 @@ fn read_parts(paths: &[PathBuf], rows: &mut dyn RowSink) -> Result<bool, TraceEr
             };
             rows.header(reader.names().to_vec(), path)?;
             while reader.next_row(&mut values).map_err(zst_err)? {
-                rows.row(&values);
+                if rows.row(&values).is_break() {
+                    return Ok(cut_row);
+                }
             }
             if reader.cut() {
                 cut_row = true;
@@ -225,16 +228,22 @@ fn read_parts(paths: &[PathBuf], rows: &mut dyn RowSink) -> Result<bool, TraceEr
                     text: text.to_string(),
                 })?);
             }
-            rows.row(&values);
+            if rows.row(&values).is_break() {
+                return Ok(cut_row);
+            }
         }
     }
     Ok(cut_row)
 }
 
 /// Calls `f` with the values of columns `names` (in that order) of every row of run directory
-/// `dir`'s trace, part after part, without holding the trace: a pass over a session of hours
-/// in the memory of one row.
-pub fn for_each_row(dir: &Path, names: &[String], f: impl FnMut(&[f64])) -> Result<(), TraceError> {
+/// `dir`'s trace, part after part, until it returns `Break`, without holding the trace: a pass
+/// over a session of hours in the memory of one row.
+pub fn for_each_row(
+    dir: &Path,
+    names: &[String],
+    f: impl FnMut(&[f64]) -> ControlFlow<()>,
+) -> Result<(), TraceError> {
     let mut files = shared_types::run_dir::trace_files(dir);
     if files.is_empty() {
         files.push(dir.join(shared_types::run_dir::TRACE_FILE));
@@ -258,7 +267,7 @@ struct Select<'a, F> {
     f: F,
 }
 
-impl<F: FnMut(&[f64])> RowSink for Select<'_, F> {
+impl<F: FnMut(&[f64]) -> ControlFlow<()>> RowSink for Select<'_, F> {
     fn has_header(&self) -> bool {
         self.first.is_some()
     }
@@ -288,10 +297,10 @@ impl<F: FnMut(&[f64])> RowSink for Select<'_, F> {
         }
     }
 
-    fn row(&mut self, values: &[f64]) {
+    fn row(&mut self, values: &[f64]) -> ControlFlow<()> {
         self.values.clear();
         self.values.extend(self.at.iter().map(|&i| values[i]));
-        (self.f)(&self.values);
+        (self.f)(&self.values)
     }
 }
 
@@ -325,7 +334,7 @@ impl RowSink for Rows {
 
     /// Every `stride`th row is kept, the stride doubled whenever the kept rows would exceed
     /// `max_rows`.
-    fn row(&mut self, values: &[f64]) {
+    fn row(&mut self, values: &[f64]) -> ControlFlow<()> {
         let kept = self.row.is_multiple_of(self.stride);
         self.row += 1;
         if kept {
@@ -348,6 +357,7 @@ impl RowSink for Rows {
             }
             self.stride *= 2;
         }
+        ControlFlow::Continue(())
     }
 }
 

@@ -194,8 +194,26 @@ pub fn assert_undisturbed(s: &Value, reference: &[shared_types::run_dir::JointFi
 }
 
 /// trace.csv of a run directory: the header and the rows, each field as written. Every row
-/// must also read back as the shared row type, as any reader gets it.
+/// must also read back as the shared row type, as any reader gets it. A binary `trace.zst`
+/// (a long session's, `trace.format = "auto"`) reads as its values written as the CSV would
+/// write them.
 pub fn trace(dir: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let zst = dir.join(shared_types::run_dir::TRACE_ZST_FILE);
+    if zst.is_file() {
+        let file = std::fs::File::open(&zst).unwrap_or_else(|e| panic!("{}: {e}", zst.display()));
+        let mut r = shared_types::trace_zst::ZstTraceReader::open(std::io::BufReader::new(file))
+            .unwrap_or_else(|e| panic!("{}: {e}", zst.display()));
+        let header = r.names().to_vec();
+        assert_eq!(header, shared_types::trace::header(), "{}", zst.display());
+        let (mut rows, mut values) = (Vec::new(), Vec::new());
+        while r
+            .next_row(&mut values)
+            .unwrap_or_else(|e| panic!("{}: {e}", zst.display()))
+        {
+            rows.push(values.iter().map(f64::to_string).collect());
+        }
+        return (header, rows);
+    }
     read_trace(dir, false)
 }
 
