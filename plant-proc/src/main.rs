@@ -204,7 +204,7 @@ fn main() -> ExitCode {
                     command_s: command_timeout_s,
                     await_supervisor,
                 },
-                replay.as_deref(),
+                replay.as_ref(),
                 playback,
             )
         }
@@ -223,12 +223,12 @@ fn load_config(path: &std::path::Path) -> Result<SessionConfig, ExitCode> {
 fn load_timing(
     path: &std::path::Path,
     cfg: &SessionConfig,
-) -> Result<Vec<shared_types::timing::CycleTiming>, ExitCode> {
+) -> Result<shared_types::timing::Timing, ExitCode> {
     if cfg.mode != shared_types::config::Mode::Lockstep {
         shared_types::errln!("plant-proc: --replay-timing replays in lockstep only");
         return Err(ExitCode::from(2));
     }
-    shared_types::timing::read_timing(path, cfg.cycles()).map_err(|e| {
+    shared_types::timing::read_timing_faults(path, cfg.cycles()).map_err(|e| {
         shared_types::errln!("plant-proc: {e}");
         ExitCode::from(2)
     })
@@ -277,7 +277,7 @@ fn run_plant(
     session_id: &str,
     out: &std::path::Path,
     waits: Waits,
-    replay: Option<&[shared_types::timing::CycleTiming]>,
+    replay: Option<&shared_types::timing::Timing>,
     playback: Option<Vec<plant_proc::plant::State>>,
 ) -> ExitCode {
     let stop = match shared_types::os::stop_flag() {

@@ -25,7 +25,7 @@ use shared_types::messages::{
 use shared_types::os::{monotonic_ns, parent_pid, sleep_until_ns, Woken};
 use shared_types::run_dir::{PlantEvent, PlantEventKind};
 use shared_types::services::{self, EventWait, Role, ServiceNames, TransportError};
-use shared_types::timing::CycleTiming;
+use shared_types::timing::{CycleTiming, Timing};
 use shared_types::{SessionConfig, JOINTS};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -561,7 +561,7 @@ pub fn run(
     pacing: &Pacing,
     stop: &AtomicBool,
     refused_handshakes: u64,
-    replay: Option<&[CycleTiming]>,
+    replay: Option<&Timing>,
 ) -> (LoopReport, Result<(), PlantLoopError>) {
     let mut report = LoopReport {
         cycles_run: 0,
@@ -673,8 +673,8 @@ struct Cycles<'a> {
     u_max: f64,
     /// CLOCK_MONOTONIC of cycle 0's period start, moved on by plant stalls (ns).
     start_ns: u64,
-    /// A lockstep replay: the recorded timing it imposes, one per cycle.
-    replay: Option<&'a [CycleTiming]>,
+    /// A lockstep replay: the recorded timing it imposes, cycle by cycle.
+    replay: Option<&'a Timing>,
     /// A replay: the restarted controllers each joint has rejoined with so far.
     rejoins: [u32; JOINTS],
     /// The first cycle after the last watchdog clearance's recovery window.
@@ -776,7 +776,7 @@ impl<'a> Cycles<'a> {
             // After the wait: a point for cycle k that came while the plant waited applies.
             self.take_reference(k)?;
             let sample = self.session.measure();
-            let planned = self.replay.map(|r| r[k as usize]);
+            let planned = self.replay.map(|r| r.at(k));
             let first_exchange = self.realtime && k == 0;
             let deadline = if first_exchange {
                 monotonic_ns() + services::FIRST_EXCHANGE_TIMEOUT.as_nanos() as u64

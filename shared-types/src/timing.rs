@@ -194,12 +194,96 @@ fn decimal(mut k: u64, buf: &mut [u8; 20]) -> &str {
     std::str::from_utf8(&buf[i..]).unwrap_or("0")
 }
 
+/// A run's timing as `timing.csv` holds it: the number of cycles, and only the cycles that
+/// were not [`CycleTiming::NOMINAL`], in order, so that its memory follows the faults, not the
+/// session's length (a slot per cycle is 72 MB an hour at 10 kHz).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Timing {
+    cycles: u64,
+    faults: Vec<(u64, CycleTiming)>,
+}
+
+impl Timing {
+    /// `cycles` nominal cycles.
+    pub fn nominal(cycles: u64) -> Self {
+        Self {
+            cycles,
+            faults: Vec::new(),
+        }
+    }
+
+    /// The timing of one slot per cycle.
+    pub fn from_cycles(timing: &[CycleTiming]) -> Self {
+        Self {
+            cycles: timing.len() as u64,
+            faults: (0..)
+                .zip(timing.iter().copied())
+                .filter(|(_, t)| *t != CycleTiming::NOMINAL)
+                .collect(),
+        }
+    }
+
+    /// One slot per cycle.
+    pub fn to_cycles(&self) -> Vec<CycleTiming> {
+        let mut out = vec![CycleTiming::NOMINAL; self.cycles as usize];
+        for &(k, t) in &self.faults {
+            out[k as usize] = t;
+        }
+        out
+    }
+
+    /// The run's cycles.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// The cycles that were not nominal, in order.
+    pub fn faults(&self) -> &[(u64, CycleTiming)] {
+        &self.faults
+    }
+
+    /// Cycle `k`'s timing (nominal past the end).
+    #[inline]
+    pub fn at(&self, k: u64) -> CycleTiming {
+        match self.faults.binary_search_by_key(&k, |f| f.0) {
+            Ok(i) => self.faults[i].1,
+            Err(_) => CycleTiming::NOMINAL,
+        }
+    }
+
+    /// The last cycle before `k` in which joint `j` computed its sample, if any.
+    pub fn last_computed_before(&self, j: usize, k: u64) -> Option<u64> {
+        let below = self.faults.partition_point(|f| f.0 < k);
+        let mut c = k.checked_sub(1)?;
+        // Faults of the cycles c, c - 1, ... in turn; the first cycle that is not one is nominal.
+        for &(fault, t) in self.faults[..below].iter().rev() {
+            if fault != c || t.computed(j) {
+                return Some(c);
+            }
+            c = c.checked_sub(1)?;
+        }
+        Some(c)
+    }
+
+    /// Sets cycle `k` (below `cycles`), keeping the faults in order.
+    pub fn set(&mut self, k: u64, t: CycleTiming) {
+        match self.faults.binary_search_by_key(&k, |f| f.0) {
+            Ok(i) if t == CycleTiming::NOMINAL => {
+                self.faults.remove(i);
+            }
+            Ok(i) => self.faults[i].1 = t,
+            Err(_) if t == CycleTiming::NOMINAL => {}
+            Err(i) => self.faults.insert(i, (k, t)),
+        }
+    }
+}
+
 /// Writes the cycles that were not [`CycleTiming::NOMINAL`] to `path` (a CSV of 0/1 flags).
-pub fn write_timing(path: &Path, timing: &[CycleTiming]) -> Result<(), crate::files::WriteError> {
+pub fn write_timing(path: &Path, timing: &Timing) -> Result<(), crate::files::WriteError> {
     let write = || -> Result<(), csv::Error> {
         let mut w = TimingCsv::new(std::fs::File::create(path)?)?;
-        for (k, t) in timing.iter().enumerate() {
-            w.write(k as u64, *t)?;
+        for &(k, t) in timing.faults() {
+            w.write(k, t)?;
         }
         w.flush()
     };
@@ -226,6 +310,11 @@ pub enum TimingError {
 
 /// Reads `path` back into one timing per cycle of a run of `cycles` cycles.
 pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingError> {
+    read_timing_faults(path, cycles).map(|t| t.to_cycles())
+}
+
+/// Reads `path` back as the timing of a run of `cycles` cycles, holding its faults only.
+pub fn read_timing_faults(path: &Path, cycles: u64) -> Result<Timing, TimingError> {
     let text =
         crate::input::read_text(path, crate::run_dir::RUN_FILE).map_err(ResultError::from)?;
     let bad = |line: u64, message: String| TimingError::Bad {
@@ -243,7 +332,7 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
     if header != HEADER {
         return Err(bad(1, format!("the columns must be {}", HEADER.join(","))));
     }
-    let mut out = vec![CycleTiming::NOMINAL; cycles as usize];
+    let mut out = Timing::nominal(cycles);
     let mut last: Option<u64> = None;
     for (i, rec) in reader.records().enumerate() {
         let line = i as u64 + 2;
@@ -276,7 +365,10 @@ pub fn read_timing(path: &Path, cycles: u64) -> Result<Vec<CycleTiming>, TimingE
             };
         }
         let t = CycleTiming::from_flags(flags);
-        out[k as usize] = t;
+        if t != CycleTiming::NOMINAL {
+            // In order (checked above): appended.
+            out.faults.push((k, t));
+        }
     }
     Ok(out)
 }
@@ -298,7 +390,7 @@ mod tests {
         t[7].set_computed(2);
         t[7].set_held(&[false, true, false]);
         t[7].set_rejoined(1);
-        write_timing(&path, &t).expect("write");
+        write_timing(&path, &Timing::from_cycles(&t)).expect("write");
         let text = std::fs::read_to_string(&path).expect("read");
         assert_eq!(text.lines().count(), 3, "{text}");
         assert_eq!(read_timing(&path, 10).expect("read back"), t);
@@ -308,5 +400,31 @@ mod tests {
             .expect_err("beyond the run")
             .to_string();
         assert!(err.contains("line 3") && err.contains("cycle 7"), "{err}");
+        let sparse = read_timing_faults(&path, 10).expect("read back");
+        assert_eq!(sparse.faults().len(), 2);
+        assert_eq!((0..10).map(|k| sparse.at(k)).collect::<Vec<_>>(), t);
+    }
+
+    #[test]
+    fn the_last_computed_cycle_skips_the_faults_that_did_not_compute() {
+        let mut dense = vec![CycleTiming::NOMINAL; 20];
+        dense[10..15].fill(CycleTiming::EMPTY);
+        dense[12].set_computed(1);
+        let t = Timing::from_cycles(&dense);
+        for j in 0..JOINTS {
+            for k in 0..21u64 {
+                let want = (0..k as usize).rev().find(|&c| dense[c].computed(j));
+                assert_eq!(
+                    t.last_computed_before(j, k),
+                    want.map(|c| c as u64),
+                    "joint {j}, before {k}"
+                );
+            }
+        }
+        let mut u = Timing::nominal(5);
+        u.set(3, CycleTiming::EMPTY);
+        u.set(1, CycleTiming::EMPTY);
+        u.set(3, CycleTiming::NOMINAL);
+        assert_eq!(u.faults(), &[(1, CycleTiming::EMPTY)]);
     }
 }

@@ -24,7 +24,7 @@ use shared_types::run_dir::{
     TRACE_FILE,
 };
 use shared_types::services::ServiceNames;
-use shared_types::timing::{read_timing, TimingError};
+use shared_types::timing::{read_timing_faults, TimingError};
 use shared_types::trace::{JointColumn, TIME_COLUMN};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
 use std::path::{Path, PathBuf};
@@ -154,7 +154,7 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
         });
     }
     let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
-    let timing = read_timing(&run.join(TIMING_FILE), cfg.cycles())?;
+    let timing = read_timing_faults(&run.join(TIMING_FILE), cfg.cycles())?;
     // The columns the wire carried, in this order: t, then per quantity every joint's.
     let per_joint = |c: JointColumn| (1..=JOINTS).map(move |j| c.name(j));
     let columns: Vec<String> = std::iter::once(TIME_COLUMN.to_string())
@@ -217,6 +217,7 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
         if k > n {
             return Ok(());
         }
+        let cycle_timing = timing.at(k as u64);
         let mut sample = PlantSample {
             cycle: k as u64,
             t_s: row[0],
@@ -248,7 +249,7 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
                 &mut sample.qd_rad_s,
                 &mut sample.ia_a,
             );
-            if timing[k].plant_late() {
+            if cycle_timing.plant_late() {
                 sample.flags |= SAMPLE_LATE;
             }
         } else {
@@ -261,7 +262,7 @@ pub fn export_iox2(run: &Path, out: &Path) -> Result<Exported, ExportError> {
             return Ok(());
         }
         for j in 0..JOINTS {
-            if timing[k].plant_late() || timing[k].held(j) || !timing[k].computed(j) {
+            if cycle_timing.plant_late() || cycle_timing.held(j) || !cycle_timing.computed(j) {
                 continue;
             }
             let command = JointCommand {

@@ -12,7 +12,7 @@ use shared_types::run_dir::{
     read_result, trace_files, PlantEventKind, PlantResult, ResultError, PLANT_RESULT_FILE,
     REFERENCES_FILE, REPLAY_FILE, SESSION_FILE, TIMING_FILE, TRACE_FILE,
 };
-use shared_types::timing::{read_timing, CycleTiming, TimingError};
+use shared_types::timing::{read_timing_faults, CycleTiming, Timing, TimingError};
 use shared_types::trace_zst::{ZstTraceError, ZstTraceReader};
 use shared_types::{ConfigError, SessionConfig, JOINTS};
 use std::io::Read as _;
@@ -123,9 +123,10 @@ pub struct Imposed {
 }
 
 impl Imposed {
-    /// The counts of `timing`.
-    pub fn of(timing: &[CycleTiming]) -> Self {
-        let count = |f: fn(CycleTiming) -> u32| timing.iter().map(|t| u64::from(f(*t))).sum();
+    /// The counts of `timing` (a nominal cycle counts nowhere).
+    pub fn of(timing: &Timing) -> Self {
+        let count =
+            |f: fn(CycleTiming) -> u32| timing.faults().iter().map(|(_, t)| u64::from(f(*t))).sum();
         Self {
             imposed_cycles: count(|t| u32::from(t != CycleTiming::NOMINAL)),
             skipped_joint_cycles: count(|t| JOINTS as u32 - t.computed_mask().count_ones()),
@@ -199,7 +200,7 @@ pub struct Replay {
 /// quarter period before the sample after the last one it computed. In lockstep the plant
 /// does not wait for that joint until the cycle its successor rejoined in, and there waits
 /// for the successor, so the replay's kill and restart land on the recorded cycles.
-pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConfig {
+pub fn replay_config(cfg: &SessionConfig, timing: &Timing) -> SessionConfig {
     let mut replay = cfg.clone();
     replay.mode = Mode::Lockstep;
     // A replay runs on this host alone: a joint recorded on another host gets a local
@@ -212,12 +213,12 @@ pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConf
         )
     });
     let period = cfg.period_s();
-    for (k, t) in timing.iter().enumerate() {
+    for &(k, t) in timing.faults() {
         // One kill per process: with one process for all joints they rejoin together.
         let Some(j) = (0..JOINTS).find(|&j| t.rejoined(j)) else {
             continue;
         };
-        let last = timing[..k].iter().rposition(|p| p.computed(j));
+        let last = timing.last_computed_before(j, k);
         let stopped_after = last.map_or(0.0, |c| (c + 1) as f64);
         replay.faults.push(FaultConfig::KillController {
             joint: JointSelector::One(j as i64 + 1),
@@ -229,30 +230,34 @@ pub fn replay_config(cfg: &SessionConfig, timing: &[CycleTiming]) -> SessionConf
 
 /// The recorded timing on `to`'s cycles: cycle k' takes the recorded cycle its time falls in,
 /// and each rejoin lands once, on the cycle nearest its time.
-pub fn map_timing(
-    timing: &[CycleTiming],
-    from: &SessionConfig,
-    to: &SessionConfig,
-) -> Vec<CycleTiming> {
-    let n = to.cycles() as usize;
-    if from.rate_hz == to.rate_hz && n == timing.len() {
-        return timing.to_vec();
+pub fn map_timing(timing: &Timing, from: &SessionConfig, to: &SessionConfig) -> Timing {
+    let n = to.cycles();
+    if from.rate_hz == to.rate_hz && n == timing.cycles() {
+        return timing.clone();
     }
     let ratio = from.rate_hz / to.rate_hz;
-    let mut out: Vec<CycleTiming> = (0..n)
-        .map(|k| {
-            timing
-                .get((k as f64 * ratio).floor() as usize)
-                .map_or(CycleTiming::NOMINAL, |t| t.without_rejoins())
-        })
-        .collect();
-    for (k, t) in timing.iter().enumerate() {
-        let to_k = ((k as f64) / ratio).round() as usize;
-        for j in (0..JOINTS).filter(|&j| t.rejoined(j)) {
-            if let Some(c) = out.get_mut(to_k) {
-                c.set_rejoined(j);
+    let source = |k: u64| (k as f64 * ratio).floor() as u64;
+    let mut out = Timing::nominal(n);
+    for &(c, t) in timing.faults() {
+        // The cycles k' whose time falls in recorded cycle c, found from just below it.
+        let mut k = ((c as f64 / ratio).floor() as u64).saturating_sub(1);
+        while k < n && source(k) <= c {
+            if source(k) == c {
+                out.set(k, t.without_rejoins());
             }
+            k += 1;
         }
+    }
+    for &(c, t) in timing.faults() {
+        let to_k = ((c as f64) / ratio).round() as u64;
+        if to_k >= n {
+            continue;
+        }
+        let mut mapped = out.at(to_k);
+        for j in (0..JOINTS).filter(|&j| t.rejoined(j)) {
+            mapped.set_rejoined(j);
+        }
+        out.set(to_k, mapped);
     }
     out
 }
@@ -378,15 +383,16 @@ pub fn replay(
         )));
     }
     let timing_path = recorded.join(TIMING_FILE);
-    let timing = read_timing(&timing_path, cfg.cycles())?;
+    let timing = read_timing_faults(&timing_path, cfg.cycles())?;
     let resumes = plant
         .events
         .iter()
         .filter(|e| e.kind == PlantEventKind::ResumeSent)
         .count();
     let rejoins = timing
+        .faults()
         .iter()
-        .filter(|t| (0..JOINTS).any(|j| t.rejoined(j)))
+        .filter(|(_, t)| (0..JOINTS).any(|j| t.rejoined(j)))
         .count();
     if resumes != rejoins {
         return Err(not(format!(
@@ -396,7 +402,11 @@ pub fn replay(
     // What would fail only after the whole replay fails here, before anything runs.
     let max = cfg.supervisor.max_restarts as usize;
     for j in 0..JOINTS {
-        let n = timing.iter().filter(|t| t.rejoined(j)).count();
+        let n = timing
+            .faults()
+            .iter()
+            .filter(|(_, t)| t.rejoined(j))
+            .count();
         if n > max {
             return Err(not(format!(
                 "its {TIMING_FILE} records {n} restart(s) of joint {}'s controller, more than its supervisor.max_restarts = {max} allows (was it modified?)",
@@ -736,7 +746,7 @@ fn replay_reference(
 fn run_counterfactual(
     recorded: &Path,
     cfg: &SessionConfig,
-    timing: &[CycleTiming],
+    timing: &Timing,
     cf: SessionConfig,
     out: Option<PathBuf>,
     stop: &AtomicBool,
@@ -759,7 +769,7 @@ fn run_counterfactual(
     )?;
     let baseline_dir = outcome.run_dir.join(NO_TIMING_FAULTS_DIR);
     // No timing faults: no stalls, no kills (replay_config of an empty timing adds none).
-    let baseline = replay_config(&cf, &[]);
+    let baseline = replay_config(&cf, &Timing::nominal(cf.cycles()));
     run_session_replaying(
         &baseline,
         Some(baseline_dir.clone()),
@@ -797,6 +807,56 @@ fn run_counterfactual(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The mapping of one slot per cycle that `map_timing` keeps sparse.
+    fn map_dense(timing: &[CycleTiming], ratio: f64, n: usize) -> Vec<CycleTiming> {
+        let mut out: Vec<CycleTiming> = (0..n)
+            .map(|k| {
+                timing
+                    .get((k as f64 * ratio).floor() as usize)
+                    .map_or(CycleTiming::NOMINAL, |t| t.without_rejoins())
+            })
+            .collect();
+        for (k, t) in timing.iter().enumerate() {
+            let to_k = ((k as f64) / ratio).round() as usize;
+            for j in (0..JOINTS).filter(|&j| t.rejoined(j)) {
+                if let Some(c) = out.get_mut(to_k) {
+                    c.set_rejoined(j);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn timing_maps_onto_another_rate_as_one_slot_per_cycle_would() {
+        let mut dense = vec![CycleTiming::NOMINAL; 1000];
+        for k in [0, 1, 7, 300, 301, 302, 999] {
+            dense[k] = CycleTiming::EMPTY;
+            dense[k].set_computed(k % JOINTS);
+        }
+        dense[500].set_rejoined(1);
+        dense[998].set_plant_late();
+        let timing = Timing::from_cycles(&dense);
+        let from = SessionConfig {
+            rate_hz: 1000.0,
+            duration_s: 1.0,
+            ..SessionConfig::default()
+        };
+        for (rate_hz, duration_s) in [(1000.0, 1.0), (10_000.0, 1.0), (300.0, 1.0), (2000.0, 0.5)] {
+            let to = SessionConfig {
+                rate_hz,
+                duration_s,
+                ..SessionConfig::default()
+            };
+            let want = map_dense(&dense, from.rate_hz / rate_hz, to.cycles() as usize);
+            assert_eq!(
+                map_timing(&timing, &from, &to).to_cycles(),
+                want,
+                "onto {rate_hz} Hz for {duration_s} s"
+            );
+        }
+    }
 
     #[test]
     fn the_first_differing_value_is_named() {

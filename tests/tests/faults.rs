@@ -510,7 +510,7 @@ fn a_plant_that_awaits_the_supervisor_starts_only_once_it_follows_the_samples() 
 #[test]
 fn a_long_outage_at_1khz_is_recovered_deterministically() {
     use shared_types::run_dir::{SESSION_FILE, TIMING_FILE};
-    use shared_types::timing::{write_timing, CycleTiming};
+    use shared_types::timing::{write_timing, CycleTiming, Timing};
     let _g = ipc_lock();
     let dir = scratch_dir("outage-recovery");
     let recorded = dir.join("recorded");
@@ -535,7 +535,7 @@ fn a_long_outage_at_1khz_is_recovered_deterministically() {
         t.set_computed(2);
         t.set_held(&[false, true, false]);
     }
-    write_timing(&recorded.join(TIMING_FILE), &timing).expect("write timing");
+    write_timing(&recorded.join(TIMING_FILE), &Timing::from_cycles(&timing)).expect("write timing");
     let unguarded = dir.join("unguarded");
     copy_dir(&recorded, &unguarded);
     let session = std::fs::read_to_string(recorded.join(SESSION_FILE)).expect("session");
