@@ -27,6 +27,7 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 /// The plant's result of a loop that ran (fully, partly, or until it failed).
 pub fn plant_result(
@@ -324,6 +325,15 @@ impl std::io::Write for PartFile<'_> {
     }
 }
 
+/// The rows at which a binary trace's block ends at a writer's pass: shorter blocks compress
+/// worse (10 s real-time sessions at 1 kHz with `--repeat`: 287 bytes a row with a block per
+/// 100 ms pass, 100 rows; 274 with blocks of 1,024 rows).
+const ZST_PASS_ROWS: usize = 1024;
+
+/// The longest a binary trace's rows wait for their block: what a plant that dies loses of a
+/// binary trace at most (a CSV's rows go out at every pass).
+const ZST_BLOCK_AGE: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// Where a split trace's next part begins.
 struct Rotation {
     /// Bytes a part may take before the next begins (`u64::MAX`: no limit).
@@ -348,6 +358,8 @@ struct Sinks<'a> {
     csv: csv::Writer<WholeRows>,
     /// A binary trace's blocks (the csv writer then stays unused).
     zst: Option<ZstTraceWriter>,
+    /// When the writer first saw the binary trace's unwritten rows.
+    zst_since: Option<Instant>,
     file: Rc<RefCell<std::fs::File>>,
     bytes: Rc<Cell<u64>>,
     header: Vec<u8>,
@@ -378,6 +390,7 @@ impl<'a> Sinks<'a> {
         Self {
             csv,
             zst,
+            zst_since: None,
             file,
             bytes,
             header,
@@ -398,6 +411,25 @@ impl<'a> Sinks<'a> {
             }
             None => Ok(self.csv.serialize(record)?),
         }
+    }
+
+    /// The end of a writer's pass: a CSV's rows go out; a binary trace's block ends once it
+    /// holds [`ZST_PASS_ROWS`] rows, once its first row waited [`ZST_BLOCK_AGE`], or at the
+    /// `last` pass.
+    fn end_pass(&mut self, last: bool) -> std::io::Result<()> {
+        let Some(z) = &self.zst else {
+            return self.csv.flush();
+        };
+        if z.pending_rows() == 0 {
+            self.zst_since = None;
+            return Ok(());
+        }
+        let since = *self.zst_since.get_or_insert_with(Instant::now);
+        if last || z.pending_rows() >= ZST_PASS_ROWS || since.elapsed() >= ZST_BLOCK_AGE {
+            self.zst_since = None;
+            self.flush()?;
+        }
+        Ok(())
     }
 
     /// Writes out every row so far (a binary trace's as a block).
@@ -507,7 +539,7 @@ fn append_rows(
                 Ok::<(), std::io::Error>(())
             })
             .map_err(trace_err)?;
-        out.flush().map_err(trace_err)?;
+        out.end_pass(last).map_err(trace_err)?;
         let timing = &mut *out.timing;
         faults
             .take(|f| timing.write(f.cycle, f.timing))
