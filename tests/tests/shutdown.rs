@@ -212,14 +212,16 @@ fn interrupt_stops_children_and_writes_what_ran() {
         if whole_group {
             std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         }
-        let child = cmd.spawn().expect("start");
-        // Let it get going: its plant and three controllers on the session's services, alive.
+        let mut child = cmd.spawn().expect("start");
+        // Let it get going: its plant and three controllers on its session's services, alive
+        // (another session on the machine, a soak say, is not this one).
+        let session = session_of(&mut child);
         let start = Instant::now();
         while start.elapsed() < Duration::from_secs(20) {
             let running = shared_types::services::live_sessions()
                 .unwrap_or_default()
                 .iter()
-                .any(|s| s.alive >= 4);
+                .any(|s| s.session == session && s.alive >= 4);
             if running {
                 break;
             }
