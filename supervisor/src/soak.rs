@@ -8,7 +8,7 @@ use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 use shared_types::config::{Mode, MAX_TRACE_EVERY};
 use shared_types::latency::new_histogram;
-use shared_types::run_dir::TRACE_FILE;
+use shared_types::run_dir::trace_files;
 use shared_types::services::{self, Role, ServiceNames};
 use shared_types::SessionConfig;
 use std::path::{Path, PathBuf};
@@ -151,7 +151,7 @@ pub fn soak(plan: &SoakPlan, stop: &AtomicBool) -> Result<SoakReport, RunError> 
     let outcome = outcome?;
     let s = &outcome.summary;
     let windows = windows_with_misses(windows, s.deadline_misses);
-    let trace_bytes = std::fs::metadata(run_dir.join(TRACE_FILE)).map_or(0, |m| m.len());
+    let trace_bytes = s.trace.bytes;
     let hours = s.cycles_run as f64 / plan.rate_hz / 3600.0;
     let report = SoakReport {
         machine: crate::bench::machine(),
@@ -299,8 +299,11 @@ impl<'a> Observer<'a> {
                     wall_s: started.elapsed().as_secs_f64(),
                     plant_rss_kib: rss_kib(plant),
                     controllers_rss_kib: controllers.iter().map(|&p| rss_kib(p)).sum(),
-                    trace_bytes: std::fs::metadata(self.run_dir.join(TRACE_FILE))
-                        .map_or(0, |m| m.len()),
+                    trace_bytes: trace_files(self.run_dir)
+                        .iter()
+                        .filter_map(|f| f.metadata().ok())
+                        .map(|m| m.len())
+                        .sum(),
                 });
             }
         }
