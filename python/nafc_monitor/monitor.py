@@ -205,6 +205,17 @@ def _open(iox2, node, name: str, payload: type, deadline: float, stop: _Stop):
             time.sleep(0.05)
 
 
+def _node(iox2, config, name: str):
+    """An iceoryx2 node of this process named `name`, which leaves signals to Python."""
+    return (
+        iox2.NodeBuilder.new()
+        .config(config)
+        .name(iox2.NodeName.new(name))
+        .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+        .create(iox2.ServiceType.Ipc)
+    )
+
+
 def _monotonic_ns() -> int:
     return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
@@ -421,13 +432,7 @@ def attach(
     attached_at = time.monotonic()
     try:
         _remove_half_made_segments(domain)
-        node = (
-            iox2.NodeBuilder.new()
-            .config(config)
-            .name(iox2.NodeName.new(f"nafc-monitor-{os.getpid()}"))
-            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
-            .create(iox2.ServiceType.Ipc)
-        )
+        node = _node(iox2, config, f"nafc-monitor-{os.getpid()}")
         deadline = time.monotonic() + wait_s
         names = messages.service_names(session)
         state_svc = _open(iox2, node, names["state"], messages.PlantSample, deadline, stop)

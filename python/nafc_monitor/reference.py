@@ -24,7 +24,16 @@ from typing import Optional, TextIO
 
 from . import messages
 from .messages import JOINTS, SAMPLE_FINAL, SAMPLE_INTERRUPTED
-from .monitor import MonitorError, _config, _drain, _iox2, _open, _remove_half_made_segments, _Stop
+from .monitor import (
+    MonitorError,
+    _config,
+    _drain,
+    _iox2,
+    _node,
+    _open,
+    _remove_half_made_segments,
+    _Stop,
+)
 
 
 class _Move:
@@ -81,13 +90,7 @@ def publish(
     started = time.monotonic()
     try:
         _remove_half_made_segments(domain)
-        node = (
-            iox2.NodeBuilder.new()
-            .config(config)
-            .name(iox2.NodeName.new(f"nafc-reference-{os.getpid()}"))
-            .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
-            .create(iox2.ServiceType.Ipc)
-        )
+        node = _node(iox2, config, f"nafc-reference-{os.getpid()}")
         deadline = time.monotonic() + wait_s
         names = messages.service_names(session)
         state_svc = _open(iox2, node, names["state"], messages.PlantSample, deadline, stop)

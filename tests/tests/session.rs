@@ -16,6 +16,23 @@ fn run_ok(dir: &std::path::Path, extra: &[&str]) -> Value {
     summary(dir)
 }
 
+/// `supervisor replay RECORDED --out OUT` compares `rows` trace rows and finds them identical.
+fn assert_replays_identically(recorded: &std::path::Path, out: &std::path::Path, rows: u64) {
+    let replay = supervisor(&[
+        "replay",
+        &recorded.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+    ]);
+    assert_exit(&replay, 0);
+    let report: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join(run_dir::REPLAY_FILE)).expect("replay.json"),
+    )
+    .expect("json");
+    assert_eq!(report["identical"], true, "{report}");
+    assert_eq!(report["rows_compared"], rows, "{report}");
+}
+
 fn assert_nothing_left(before: &std::collections::BTreeSet<String>, s: &Value) {
     let after = iceoryx2_resources();
     let new: Vec<_> = after.difference(before).collect();
@@ -458,20 +475,7 @@ fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
         }
     }
     assert_eq!(rows, 11_001);
-    let replay = supervisor(&[
-        "replay",
-        &long_run.display().to_string(),
-        "--out",
-        &dir.join("replay").display().to_string(),
-    ]);
-    assert_exit(&replay, 0);
-    let report: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("replay").join(run_dir::REPLAY_FILE))
-            .expect("replay.json"),
-    )
-    .expect("json");
-    assert_eq!(report["identical"], true, "{report}");
-    assert_eq!(report["rows_compared"], 11_001, "{report}");
+    assert_replays_identically(&long_run, &dir.join("replay"), 11_001);
 }
 
 /// Issue 35: the binary trace (`--trace-format zstd`) holds the values the CSV trace holds,
@@ -520,20 +524,7 @@ fn the_binary_trace_holds_the_csv_traces_values_and_replays() {
             .position(|(u, v)| u.to_bits() != v.to_bits());
         assert_eq!(differs, None, "column {name}");
     }
-    let replay = supervisor(&[
-        "replay",
-        &zst_run.display().to_string(),
-        "--out",
-        &dir.join("replay").display().to_string(),
-    ]);
-    assert_exit(&replay, 0);
-    let report: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("replay").join(run_dir::REPLAY_FILE))
-            .expect("replay.json"),
-    )
-    .expect("json");
-    assert_eq!(report["identical"], true, "{report}");
-    assert_eq!(report["rows_compared"], 20_001, "{report}");
+    assert_replays_identically(&zst_run, &dir.join("replay"), 20_001);
 }
 
 /// Issue 35: `--repeat` keeps the arm moving for the whole session: the move goes back to q0
