@@ -4,8 +4,10 @@
 `trace.format = "zstd"`) is the compressed binary trace of shared-types/src/trace_zst.rs:
 the magic `NAFCTZ01`, the header's length (u32 LE) and the header (the CSV's column names
 joined by commas), then blocks, each its compressed length (u32 LE) and one zstd frame of:
-the row count n (u32 LE), then column after column n f64s as bits, each XORed with the row
-before it in the block, their bytes transposed (every value's byte 0, then byte 1, ...).
+the row count n (u32 LE), then column after column the predictor order o (one byte) and n
+zigzagged residuals as u64s, bytes transposed (every residual's byte 0, then byte 1, ...):
+row r's residual is the finite difference of order min(o, r) of the column's f64 bits taken
+as integers modulo 2^64.
 tests/tests/python_monitor.rs checks this reader against the Rust one on a real run.
 
 `nafc-monitor trace RUN_DIR --csv FILE` writes either as one CSV, for pandas and friends.
@@ -18,6 +20,24 @@ from typing import Iterator, List, Tuple
 
 #: The first bytes of a binary trace (trace_zst::MAGIC).
 MAGIC = b"NAFCTZ01"
+#: The highest predictor order (trace_zst::MAX_ORDER).
+MAX_ORDER = 5
+_MASK = (1 << 64) - 1
+
+
+def _undo(residuals: List[int], order: int) -> List[float]:
+    """A column's values from its zigzagged residuals (trace_zst::Differences::undo)."""
+    previous: List[int] = []
+    values = []
+    for r, z in enumerate(residuals):
+        o = min(order, r)
+        d = [0] * (o + 1)
+        d[o] = (z >> 1) ^ (-(z & 1) & _MASK)
+        for j in range(o - 1, -1, -1):
+            d[j] = (d[j + 1] + previous[j]) & _MASK
+        previous = d
+        values.append(struct.unpack("<d", struct.pack("<Q", d[0]))[0])
+    return values
 
 
 class TraceError(Exception):
@@ -68,21 +88,20 @@ def _read_zst(path: str) -> Tuple[List[str], Iterator[List[float]]]:
                 except (zstandard.ZstdError, struct.error) as e:
                     raise TraceError(f"{path}: a block does not decode: {e}") from e
                 body = memoryview(raw)[4:]
-                if len(body) != rows_n * columns * 8:
+                width = 1 + rows_n * 8
+                if len(body) != columns * width:
                     raise TraceError(f"{path}: a block is not whole rows of {columns} values")
                 cols = []
                 for c in range(columns):
-                    col = body[c * rows_n * 8:(c + 1) * rows_n * 8]
-                    planes = [col[b * rows_n:(b + 1) * rows_n] for b in range(8)]
-                    prev = 0
-                    values = []
-                    for r in range(rows_n):
-                        x = 0
-                        for b in range(8):
-                            x |= planes[b][r] << (8 * b)
-                        prev ^= x
-                        values.append(struct.unpack("<d", struct.pack("<Q", prev))[0])
-                    cols.append(values)
+                    col = body[c * width:(c + 1) * width]
+                    order = col[0]
+                    if not 1 <= order <= MAX_ORDER:
+                        raise TraceError(f"{path}: column {c}: predictor order {order}")
+                    planes = [col[1 + b * rows_n:1 + (b + 1) * rows_n] for b in range(8)]
+                    residuals = [
+                        sum(planes[b][r] << (8 * b) for b in range(8)) for r in range(rows_n)
+                    ]
+                    cols.append(_undo(residuals, order))
                 for r in range(rows_n):
                     yield [cols[c][r] for c in range(columns)]
 

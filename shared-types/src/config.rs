@@ -907,8 +907,9 @@ pub enum TraceFormat {
     Auto,
     /// `trace.csv`: text, every number in its shortest exact form (about 1 kB a row).
     Csv,
-    /// `trace.zst`: the same values to the bit in zstd-compressed blocks, a quarter of the
-    /// CSV's size and no number formatted ([`crate::trace_zst`]).
+    /// `trace.zst`: the same values to the bit in zstd-compressed blocks of predictor
+    /// residuals, a fifteenth of the CSV's size and no number formatted
+    /// ([`crate::trace_zst`]).
     Zstd,
 }
 

@@ -1,15 +1,22 @@
 //! The compressed binary trace (`trace.format = "zstd"`, [`crate::run_dir::TRACE_ZST_FILE`]):
-//! the rows of the CSV trace, every value kept to the bit, at a quarter of its size and
-//! without formatting a number, for sessions that run for hours.
+//! the rows of the CSV trace, every value kept to the bit, at about a fifteenth of its size
+//! and without formatting a number, for sessions that run for hours.
 //!
 //! A file is [`MAGIC`], the header's length (u32 LE) and the header (the CSV trace's column
 //! names joined by commas), then blocks of at most [`BLOCK_ROWS`] rows, each its compressed
-//! length (u32 LE) and one zstd frame. A frame holds the block's row count (u32 LE), then
-//! column after column the rows' values as f64 bits, each XORed with the row before it in the
-//! block (the first with 0), bytes transposed (every value's byte 0, then every byte 1, ...):
-//! neighbouring samples share their sign, exponent and high mantissa, so the transposed XORs
-//! are long runs of zeros. Measured on a 5 s trace at 10 kHz (50,001 rows of 58 values): CSV
-//! 52.1 MB, its zstd 23.2 MB, the raw f64s 23.2 MB, their zstd 19.1 MB, this 12.1 MB.
+//! length (u32 LE) and one zstd frame. A frame holds the block's row count n (u32 LE), then
+//! column after column: the column's predictor order o (one byte, 1 to [`MAX_ORDER`]) and n
+//! residuals as u64s, their bytes transposed (every residual's byte 0, then every byte 1, ...).
+//! Row r's residual is the finite difference of order min(o, r) of the column's f64 bits as
+//! integers (wrapping), zigzag-coded: the error of predicting the value by the polynomial
+//! through the rows before it. The samples of a 1-10 kHz loop are smooth, and for floats of
+//! one sign and exponent the bits are monotone in the value, so the residuals are small
+//! integers whose high bytes are runs of zeros. The writer picks each column's order per
+//! block as the one whose residuals have the fewest significant bits.
+//!
+//! Measured on a 5 s lockstep trace at 10 kHz (50,001 rows of 58 values): CSV 52.1 MB, its zstd 23.2 MB, the raw f64s 23.2 MB, their zstd
+//! 19.1 MB, each value XORed with the one before 12.1 MB, the differences of order 1, 2, 3, 4
+//! for every column 8.7, 5.6, 3.9, 3.3 MB, the order chosen per column and block 3.1 MB.
 //!
 //! Blocks are independent, so a plant killed mid-write leaves every block before the cut
 //! readable, as a CSV trace keeps its whole rows.
@@ -18,6 +25,10 @@ use std::io::{Read, Write};
 
 /// The first bytes of a binary trace (format version 1).
 pub const MAGIC: [u8; 8] = *b"NAFCTZ01";
+
+/// The highest predictor order: on the 10 kHz trace, order 5 was the best for a fifth of
+/// the columns and blocks, and no fixed order beat order 4.
+pub const MAX_ORDER: usize = 5;
 
 /// The most rows a block holds.
 pub const BLOCK_ROWS: usize = 4096;
@@ -31,9 +42,61 @@ const MAX_HEADER_BYTES: usize = 1 << 16;
 /// The most columns a reader accepts (the trace has 58), which bounds a block's size.
 const MAX_COLUMNS: usize = 1024;
 
+/// Bytes a block of `rows` rows of `columns` values decompresses to.
+fn block_bytes_of(rows: usize, columns: usize) -> usize {
+    4 + columns * (1 + rows * 8)
+}
+
 /// Bytes a block of `columns` values per row decompresses to at the most.
 fn block_bytes(columns: usize) -> usize {
-    4 + BLOCK_ROWS * columns * 8
+    block_bytes_of(BLOCK_ROWS, columns)
+}
+
+/// Zigzag: small negative and positive differences both become small integers.
+fn zigzag(d: u64) -> u64 {
+    (d << 1) ^ (((d as i64) >> 63) as u64)
+}
+
+/// The inverse of [`zigzag`].
+fn unzigzag(z: u64) -> u64 {
+    (z >> 1) ^ (z & 1).wrapping_neg()
+}
+
+/// The finite differences of orders 0..=[`MAX_ORDER`] of a column, row after row: order j of
+/// row r is defined for j <= r.
+#[derive(Default)]
+struct Differences {
+    /// Row r-1's differences.
+    previous: [u64; MAX_ORDER + 1],
+    row: usize,
+}
+
+impl Differences {
+    /// Row r's differences from its bits (orders above r left 0).
+    fn next(&mut self, bits: u64) -> [u64; MAX_ORDER + 1] {
+        let mut d = [0u64; MAX_ORDER + 1];
+        d[0] = bits;
+        for j in 1..=self.row.min(MAX_ORDER) {
+            d[j] = d[j - 1].wrapping_sub(self.previous[j - 1]);
+        }
+        self.previous = d;
+        self.row += 1;
+        d
+    }
+
+    /// Row r's bits from its difference of order o (o = min(order, r)), the inverse of
+    /// [`Differences::next`].
+    fn undo(&mut self, residual: u64, order: usize) -> u64 {
+        let o = order.min(self.row);
+        let mut d = [0u64; MAX_ORDER + 1];
+        d[o] = residual;
+        for j in (0..o).rev() {
+            d[j] = d[j + 1].wrapping_add(self.previous[j]);
+        }
+        self.previous = d;
+        self.row += 1;
+        d[0]
+    }
 }
 
 /// Why a binary trace cannot be read.
@@ -72,6 +135,8 @@ pub struct ZstTraceWriter {
     rows: usize,
     /// Column-major: value (row r, column c) at c * BLOCK_ROWS + r.
     values: Box<[u64]>,
+    /// One column's zigzagged residuals: order o (1-based) of row r at (o - 1) * BLOCK_ROWS + r.
+    residuals: Box<[u64]>,
     raw: Vec<u8>,
     compressed: Vec<u8>,
     compressor: zstd::bulk::Compressor<'static>,
@@ -85,6 +150,7 @@ impl ZstTraceWriter {
             columns,
             rows: 0,
             values: vec![0; BLOCK_ROWS * columns].into_boxed_slice(),
+            residuals: vec![0; BLOCK_ROWS * MAX_ORDER].into_boxed_slice(),
             raw: Vec::with_capacity(raw_bytes),
             compressed: Vec::with_capacity(4 + zstd::zstd_safe::compress_bound(raw_bytes)),
             compressor: zstd::bulk::Compressor::new(LEVEL)?,
@@ -120,12 +186,25 @@ impl ZstTraceWriter {
         self.raw.extend_from_slice(&(n as u32).to_le_bytes());
         for c in 0..self.columns {
             let column = &self.values[c * BLOCK_ROWS..c * BLOCK_ROWS + n];
-            for byte in 0..8 {
-                let mut previous = 0u64;
-                for &bits in column {
-                    self.raw.push(((bits ^ previous) >> (8 * byte)) as u8);
-                    previous = bits;
+            let mut differences = Differences::default();
+            let mut significant_bits = [0u64; MAX_ORDER];
+            for (r, &bits) in column.iter().enumerate() {
+                let d = differences.next(bits);
+                for o in 1..=MAX_ORDER {
+                    let z = zigzag(d[o.min(r)]);
+                    self.residuals[(o - 1) * BLOCK_ROWS + r] = z;
+                    significant_bits[o - 1] += u64::from(64 - z.leading_zeros());
                 }
+            }
+            // The first order of the fewest bits (min_by_key keeps the first of equals).
+            let order = (1..=MAX_ORDER)
+                .min_by_key(|o| significant_bits[o - 1])
+                .unwrap_or(1);
+            self.raw.push(order as u8);
+            let chosen = &self.residuals[(order - 1) * BLOCK_ROWS..(order - 1) * BLOCK_ROWS + n];
+            for byte in 0..8 {
+                self.raw
+                    .extend(chosen.iter().map(|z| (z >> (8 * byte)) as u8));
             }
         }
         self.compressed.clear();
@@ -274,7 +353,7 @@ impl<R: Read> ZstTraceReader<R> {
             let n = raw
                 .get(..4)
                 .map_or(0, |b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
-            if raw.len() < 4 || n > BLOCK_ROWS || raw.len() != 4 + n * columns * 8 {
+            if raw.len() < 4 || n > BLOCK_ROWS || raw.len() != block_bytes_of(n, columns) {
                 return Err(corrupt(format!(
                     "{} bytes are not whole rows of {columns} values",
                     raw.len()
@@ -287,15 +366,22 @@ impl<R: Read> ZstTraceReader<R> {
             self.block.resize(n * columns, 0.0);
             let bytes = &raw[4..];
             for c in 0..columns {
-                let column = &bytes[c * n * 8..(c + 1) * n * 8];
-                let mut previous = 0u64;
+                let column = &bytes[c * (1 + n * 8)..(c + 1) * (1 + n * 8)];
+                let order = usize::from(column[0]);
+                if !(1..=MAX_ORDER).contains(&order) {
+                    return Err(corrupt(format!(
+                        "column {c}: predictor order {order}, not 1 to {MAX_ORDER}"
+                    )));
+                }
+                let planes = &column[1..];
+                let mut differences = Differences::default();
                 for r in 0..n {
-                    let mut xor = 0u64;
+                    let mut z = 0u64;
                     for byte in 0..8 {
-                        xor |= u64::from(column[byte * n + r]) << (8 * byte);
+                        z |= u64::from(planes[byte * n + r]) << (8 * byte);
                     }
-                    previous ^= xor;
-                    self.block[c * n + r] = f64::from_bits(previous);
+                    let bits = differences.undo(unzigzag(z), order);
+                    self.block[c * n + r] = f64::from_bits(bits);
                 }
             }
             self.rows = n;
@@ -323,6 +409,8 @@ fn read_full(input: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 mod tests {
     use super::*;
 
+    const COLUMNS: usize = 7;
+
     fn names(n: usize) -> Vec<String> {
         (0..n).map(|i| format!("c{i}")).collect()
     }
@@ -331,20 +419,27 @@ mod tests {
         (0..n)
             .map(|k| {
                 let t = k as f64 * 1e-4;
+                // Bits that no polynomial predicts (a 64-bit LCG).
+                let noise = (k as u64)
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 vec![
                     t,
                     t.sin(),
                     -f64::MIN_POSITIVE / 8.0,
                     f64::NAN,
                     (k % 2) as f64,
+                    // Crosses zero (the sign bit flips) and spans exponents.
+                    (t * 50.0).cos() * 1e300,
+                    f64::from_bits(noise),
                 ]
             })
             .collect()
     }
 
     fn write(rows: &[Vec<f64>], flush_every: usize) -> Vec<u8> {
-        let mut file = file_header(&names(5));
-        let mut w = ZstTraceWriter::new(5).expect("writer");
+        let mut file = file_header(&names(COLUMNS));
+        let mut w = ZstTraceWriter::new(COLUMNS).expect("writer");
         for (k, r) in rows.iter().enumerate() {
             w.push(r, &mut file).expect("push");
             if (k + 1) % flush_every == 0 {
@@ -357,7 +452,7 @@ mod tests {
 
     fn read(bytes: &[u8]) -> (Vec<Vec<f64>>, bool) {
         let mut r = ZstTraceReader::open(bytes).expect("open");
-        assert_eq!(r.names(), names(5));
+        assert_eq!(r.names(), names(COLUMNS));
         let mut out = Vec::new();
         let mut row = Vec::new();
         while r.next_row(&mut row).expect("row") {
@@ -383,6 +478,33 @@ mod tests {
     }
 
     #[test]
+    fn every_order_undoes_to_the_bits_and_smooth_columns_take_a_high_one() {
+        let column: Vec<u64> = rows(300).iter().map(|r| r[6].to_bits()).collect();
+        for order in 1..=MAX_ORDER {
+            let mut forward = Differences::default();
+            let mut back = Differences::default();
+            for (r, &bits) in column.iter().enumerate() {
+                let z = zigzag(forward.next(bits)[order.min(r)]);
+                assert_eq!(
+                    back.undo(unzigzag(z), order),
+                    bits,
+                    "order {order}, row {r}"
+                );
+            }
+        }
+        // The smooth sine is written with a predictor above order 1, and its block is far
+        // smaller than its raw bits.
+        let smooth: Vec<Vec<f64>> = rows(BLOCK_ROWS).iter().map(|r| vec![r[1]]).collect();
+        let mut w = ZstTraceWriter::new(1).expect("writer");
+        let mut file = Vec::new();
+        for r in &smooth {
+            w.push(r, &mut file).expect("push");
+        }
+        assert!(w.raw[4] > 1, "order {}", w.raw[4]);
+        assert!(file.len() < BLOCK_ROWS * 8 / 4, "{} bytes", file.len());
+    }
+
+    #[test]
     fn a_file_cut_mid_block_keeps_the_blocks_before() {
         let written = rows(300);
         let file = write(&written, 100);
@@ -394,7 +516,7 @@ mod tests {
             Err(ZstTraceError::NotATrace)
         ));
         // A block length no block can have is refused before anything is read for it.
-        let mut forged = file_header(&names(5));
+        let mut forged = file_header(&names(COLUMNS));
         forged.extend_from_slice(&u32::MAX.to_le_bytes());
         let mut r = ZstTraceReader::open(&forged[..]).expect("open");
         assert!(matches!(

@@ -479,13 +479,14 @@ fn a_session_past_a_million_cycles_keeps_the_plant_s_memory_flat_and_replays() {
 }
 
 /// Issue 35: the binary trace (`--trace-format zstd`) holds the values the CSV trace holds,
-/// to the bit, split into parts as the CSV one is, at about a quarter of its size; its
+/// to the bit, split into parts as the CSV one is, at about a fifteenth of its size; its
 /// loops allocate nothing more than with CSV, and its replay is bit-identical.
 #[test]
 fn the_binary_trace_holds_the_csv_traces_values_and_replays() {
     let _g = ipc_lock();
     let dir = scratch_dir("binary_trace");
-    let session = ["--duration-s", "2", "--rate-hz", "10000"];
+    // 40,001 rows: about 2.6 MB of binary trace, so three parts of 1 MB.
+    let session = ["--duration-s", "4", "--rate-hz", "10000"];
     let csv_run = dir.join("csv");
     let s = run_ok(&csv_run, &session);
     assert_eq!(s["trace"]["format"], "csv", "{}", s["trace"]);
@@ -505,17 +506,18 @@ fn the_binary_trace_holds_the_csv_traces_values_and_replays() {
     );
     assert_eq!(z["trace"]["files"].as_u64(), Some(parts.len() as u64));
     println!(
-        "trace of 20,001 rows: CSV {csv_bytes} B, zstd {zst_bytes} B in {} parts",
+        "trace of 40,001 rows: CSV {csv_bytes} B, zstd {zst_bytes} B in {} parts",
         parts.len()
     );
+    // Measured: 16 times smaller at 10 kHz (3.2 MB against 52.1 MB for 5 s).
     assert!(
-        zst_bytes * 3 < csv_bytes,
+        zst_bytes * 8 < csv_bytes,
         "binary {zst_bytes} B against CSV {csv_bytes} B"
     );
     let a = supervisor::trace::Trace::read_run(&csv_run, usize::MAX).expect("csv");
     let b = supervisor::trace::Trace::read_run(&zst_run, usize::MAX).expect("zst");
     assert_eq!(a.header, b.header);
-    assert_eq!(a.len(), 20_001);
+    assert_eq!(a.len(), 40_001);
     for name in &a.header {
         let (x, y) = (a.column(name).expect(name), b.column(name).expect(name));
         let differs = x
@@ -524,7 +526,7 @@ fn the_binary_trace_holds_the_csv_traces_values_and_replays() {
             .position(|(u, v)| u.to_bits() != v.to_bits());
         assert_eq!(differs, None, "column {name}");
     }
-    assert_replays_identically(&zst_run, &dir.join("replay"), 20_001);
+    assert_replays_identically(&zst_run, &dir.join("replay"), 40_001);
 }
 
 /// Issue 35: `--repeat` keeps the arm moving for the whole session: the move goes back to q0
