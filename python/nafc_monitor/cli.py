@@ -1,11 +1,21 @@
 """The `nafc-monitor` command line."""
 
 import argparse
+import os
 import sys
 from typing import Optional, Sequence
 
 from . import __version__
 from .monitor import PRIORITIES, MonitorError, attach, sessions
+
+
+#: The environment variable naming the domain when no --domain does
+#: (shared_types::config::DOMAIN_ENV); empty is none.
+DOMAIN_ENV = "NAFC_DOMAIN"
+
+
+def _domain_default() -> Optional[str]:
+    return os.environ.get(DOMAIN_ENV) or None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,8 +51,9 @@ def _parser() -> argparse.ArgumentParser:
                    "SCHED_IDLE, only CPU time nobody else wants (may lose samples when the "
                    "machine is busy); normal = unchanged")
     a.add_argument("--quiet", action="store_true", help="no live view, only the final summary")
-    a.add_argument("--domain", default=None, metavar="NAME",
-                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
+    a.add_argument("--domain", default=_domain_default(), metavar="NAME",
+                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`; "
+                   "default: $NAFC_DOMAIN)")
 
     r = sub.add_parser(
         "reference",
@@ -68,8 +79,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--bad-points", action="store_true",
                    help="first send a point for another joint count, one with a NaN and one for "
                    "a cycle run already, which the plant refuses and counts")
-    r.add_argument("--domain", default=None, metavar="NAME",
-                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`)")
+    r.add_argument("--domain", default=_domain_default(), metavar="NAME",
+                   help="the iceoryx2 domain the session runs in (`supervisor run --domain`; "
+                   "default: $NAFC_DOMAIN)")
 
     t = sub.add_parser(
         "trace",
@@ -79,8 +91,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--csv", required=True, metavar="FILE", help="the CSV to write")
 
     s = sub.add_parser("sessions", help="list sessions whose nafc_stack/ services exist")
-    s.add_argument("--domain", default=None, metavar="NAME",
-                   help="the iceoryx2 domain to list (default: iceoryx2's default domain)")
+    s.add_argument("--domain", default=_domain_default(), metavar="NAME",
+                   help="the iceoryx2 domain to list (default: $NAFC_DOMAIN, else iceoryx2's "
+                   "default domain)")
     sub.add_parser("layout", help="print the wire mirrors' sizes and offsets as JSON")
     return p
 

@@ -284,6 +284,27 @@ pub struct SessionConfig {
 /// name, which Linux limits to 255 bytes with iceoryx2's hashes and suffixes.
 pub const MAX_DOMAIN_CHARS: usize = 32;
 
+/// The environment variable naming the iceoryx2 domain of whatever names none (as
+/// `ROS_DOMAIN_ID` does for ROS 2): a `--domain` flag or a session's `domain` key wins.
+pub const DOMAIN_ENV: &str = "NAFC_DOMAIN";
+
+/// `given`, or else the domain [`DOMAIN_ENV`] names (validated; unset or empty is none).
+pub fn domain_or_environment(given: Option<&str>) -> Result<Option<String>, ConfigError> {
+    if let Some(d) = given {
+        return Ok(Some(d.to_string()));
+    }
+    let key = format!("{DOMAIN_ENV} (environment)");
+    match std::env::var(DOMAIN_ENV) {
+        Ok(d) if d.is_empty() => Ok(None),
+        Ok(d) => validate_domain(&key, &d).map(|_| Some(d)),
+        Err(std::env::VarError::NotPresent) => Ok(None),
+        // Not UTF-8, so not ASCII: refused with the rule.
+        Err(std::env::VarError::NotUnicode(v)) => {
+            validate_domain(&key, &v.to_string_lossy()).map(|_| None)
+        }
+    }
+}
+
 /// The network link a session's streams cross hosts by.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]

@@ -44,14 +44,14 @@ pub enum Command {
     /// List the sessions running on this machine (to attach a monitor to).
     Sessions {
         /// The iceoryx2 domain to list (default: iceoryx2's default domain).
-        #[arg(long, value_name = "NAME")]
+        #[arg(long, value_name = "NAME", env = shared_types::config::DOMAIN_ENV)]
         domain: Option<String>,
     },
     /// Print the iceoryx2 settings (root path, file prefix) of a domain of this user's, for
     /// iceoryx2's own tools: save as `config/iceoryx2.toml` where `iox2` runs.
     Iceoryx2Config {
         /// The iceoryx2 domain (default: the stack's default domain).
-        #[arg(long, value_name = "NAME")]
+        #[arg(long, value_name = "NAME", env = shared_types::config::DOMAIN_ENV)]
         domain: Option<String>,
     },
     /// Watch a running session live: per joint q, e, v, F^ and saturation, the rate, the
@@ -99,7 +99,7 @@ pub struct WatchArgs {
     /// The session id (`supervisor sessions`).
     pub session: String,
     /// The iceoryx2 domain the session runs in.
-    #[arg(long, value_name = "NAME")]
+    #[arg(long, value_name = "NAME", env = shared_types::config::DOMAIN_ENV)]
     pub domain: Option<String>,
     /// Watch over the network link instead: `zenoh` or `zenoh=CONFIG.json5`.
     #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
@@ -128,7 +128,7 @@ pub struct JoinArgs {
     #[arg(long, value_name = "JOINT")]
     pub joint: usize,
     /// This host's iceoryx2 domain.
-    #[arg(long, value_name = "NAME")]
+    #[arg(long, value_name = "NAME", env = shared_types::config::DOMAIN_ENV)]
     pub domain: Option<String>,
     /// The link to the plant's host: `zenoh` or `zenoh=CONFIG.json5`.
     #[arg(long, value_name = "zenoh[=CONFIG]", value_parser = parse_link)]
@@ -289,7 +289,8 @@ pub struct RunArgs {
     /// Print summary.json instead of the report.
     #[arg(long)]
     pub json: bool,
-    /// The iceoryx2 domain the session's processes meet in (`domain`).
+    /// The iceoryx2 domain the session's processes meet in (`domain`; with neither, the one
+    /// `NAFC_DOMAIN` names).
     #[arg(long, value_name = "NAME")]
     pub domain: Option<String>,
     /// Put the session's state and command streams on a network link (`[link]`):

@@ -393,7 +393,12 @@ pub fn run_session_replaying(
     stop: &AtomicBool,
     replaying: Replaying<'_>,
 ) -> Result<RunOutcome, RunError> {
-    // The domain first: every node of this process is in it.
+    // The domain first: every node of this process is in it. A session that names none runs
+    // in the one the environment names, and its session file says so.
+    let mut in_domain = cfg.clone();
+    in_domain.domain = shared_types::config::domain_or_environment(cfg.domain.as_deref())
+        .map_err(|e| RunError::BadInput(e.to_string()))?;
+    let cfg = &in_domain;
     services::select_domain(cfg.domain.as_deref())
         .map_err(|e| RunError::BadInput(e.to_string()))?;
     if let Some(p) = &cfg.link.zenoh_config {

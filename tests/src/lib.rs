@@ -5,18 +5,82 @@ use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use std::sync::{Mutex, MutexGuard};
+use std::sync::{Mutex, MutexGuard, OnceLock};
 
 static IPC: Mutex<()> = Mutex::new(());
 
 /// Serialises the IPC tests of one test binary, so that checks of what is left in shared
 /// memory see only their own sessions.
 pub fn ipc_lock() -> MutexGuard<'static, ()> {
+    test_domain();
     IPC.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Test domains the tests name themselves (the link's two hosts, say), which
+/// [`iceoryx2_resources`] checks beside [`test_domain`].
+pub const NAMED_TEST_DOMAINS: &str = "nafc-test-";
+
+/// The iceoryx2 domain every session of this test process runs in, and its own nodes: set as
+/// `NAFC_DOMAIN` for the whole process (so for every process it starts) at its first use,
+/// before any of them starts ([`bin`] and [`ipc_lock`] make sure). A session another user
+/// or terminal runs meanwhile, in the default domain or its own, shares nothing with the
+/// tests', and their leak checks do not see it. The name is `t-<test binary>-<slot>`, the
+/// slot the first one that no other process holds (a `flock` held for the process's life),
+/// so that a second copy of the suite gets domains of its own while the names, and the one
+/// management segment iceoryx2 keeps per domain for the machine's life, stay a few.
+pub fn test_domain() -> &'static str {
+    static DOMAIN: OnceLock<String> = OnceLock::new();
+    DOMAIN.get_or_init(|| {
+        use std::os::unix::io::AsRawFd;
+        let exe = std::env::current_exe().expect("test executable path");
+        let stem = exe
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string())
+            .unwrap_or_default();
+        // Cargo names a test binary `<name>-<hash>`. The domain's name goes into the paths of
+        // iceoryx2's sockets, which Unix limits to 107 bytes, so it is short: `t`, three
+        // letters of the name and the slot.
+        let name: String = stem
+            .split('-')
+            .next()
+            .unwrap_or("tests")
+            .chars()
+            .filter(char::is_ascii_alphanumeric)
+            .take(3)
+            .collect();
+        let dir = shared_types::user_files::private_dir(Path::new("test-domains"))
+            .expect("this user's folder for the test domains' locks");
+        let domain = (0..64)
+            .find_map(|slot| {
+                let domain = format!("t{name}{slot}");
+                let lock = std::fs::OpenOptions::new()
+                    .create(true)
+                    .truncate(false)
+                    .write(true)
+                    .open(dir.join(format!("{domain}.lock")))
+                    .expect("a test domain's lock file");
+                // SAFETY: flock on a descriptor this process owns; the file is kept open
+                // (leaked) so the lock holds until the process ends.
+                let held = unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+                (held == 0).then(|| {
+                    std::mem::forget(lock);
+                    domain
+                })
+            })
+            .expect("a free test domain slot of 64");
+        // The test process's other threads read the environment only through std, which
+        // takes its lock against this write.
+        std::env::set_var(shared_types::config::DOMAIN_ENV, &domain);
+        // And the test process's own nodes (a rogue publisher, a squatter) are there too.
+        shared_types::services::select_domain(Some(&domain))
+            .expect("the test process's nodes in the test domain");
+        domain
+    })
 }
 
 /// The workspace's executable `name`, built by `cargo test` next to the test binaries.
 pub fn bin(name: &str) -> PathBuf {
+    test_domain();
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe
         .parent()
@@ -113,41 +177,62 @@ pub fn supervisor_at_nice(args: &[&str], nice: i32) -> Output {
     cmd.output().expect("start supervisor")
 }
 
-/// This user's iceoryx2 root path of the default domain, as the stack sets it.
+/// This user's iceoryx2 root path of the test domain ([`test_domain`]), as the stack sets it.
 pub fn iceoryx2_root() -> PathBuf {
-    shared_types::user_files::user_root().join(shared_types::services::domain_folder(None))
+    shared_types::user_files::user_root()
+        .join(shared_types::services::domain_folder(Some(test_domain())))
 }
 
-/// The iceoryx2 shared-memory objects and node files present now.
+/// iceoryx2's file prefix of the test domain ([`test_domain`]).
+pub fn iceoryx2_prefix() -> String {
+    shared_types::services::domain_prefix(Some(test_domain()))
+}
+
+/// The iceoryx2 shared-memory objects and node files present now of the tests' domains:
+/// [`test_domain`] and those the tests name ([`NAMED_TEST_DOMAINS`]), none of anyone else's.
 pub fn iceoryx2_resources() -> BTreeSet<String> {
     let mut out = BTreeSet::new();
-    let root = iceoryx2_root();
-    let mut dirs: Vec<String> = vec!["/dev/shm".to_string()];
-    for sub in ["nodes", "services"] {
-        dirs.push(root.join(sub).display().to_string());
-    }
-    // Every other domain's node and service folders.
-    if let Ok(domains) = std::fs::read_dir(root.join("domains")) {
-        for d in domains.flatten() {
-            for sub in ["nodes", "services"] {
-                dirs.push(d.path().join(sub).display().to_string());
+    let user = shared_types::user_files::user_root();
+    let mut domains = vec![test_domain().to_string()];
+    let named = user.join(shared_types::services::domain_folder(Some("x")));
+    if let Some(all) = named.parent() {
+        for d in std::fs::read_dir(all).into_iter().flatten().flatten() {
+            let name = d.file_name().to_string_lossy().to_string();
+            if name.starts_with(NAMED_TEST_DOMAINS) {
+                domains.push(name);
             }
         }
     }
+    let mut dirs = Vec::new();
+    let mut prefixes = Vec::new();
+    for d in &domains {
+        let root = user.join(shared_types::services::domain_folder(Some(d)));
+        for sub in ["nodes", "services"] {
+            dirs.push(root.join(sub));
+        }
+        prefixes.push(shared_types::services::domain_prefix(Some(d)));
+    }
+    let keep = |name: &str| {
+        // iceoryx2 keeps one management segment per domain for the machine's lifetime; it
+        // is no session's leftover.
+        !name.ends_with(".global_mgmt")
+    };
     for dir in &dirs {
-        let dir = dir.as_str();
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for e in entries.flatten() {
-                let name = e.file_name().to_string_lossy().to_string();
-                // iceoryx2 keeps one management segment per domain for the machine's
-                // lifetime; it is no session's leftover.
-                if name.ends_with(".global_mgmt") {
-                    continue;
-                }
-                if dir != "/dev/shm" || name.starts_with("iox2_") {
-                    out.insert(format!("{dir}/{name}"));
-                }
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if keep(&name) {
+                out.insert(format!("{}/{name}", dir.display()));
             }
+        }
+    }
+    for e in std::fs::read_dir("/dev/shm")
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().to_string();
+        if keep(&name) && prefixes.iter().any(|p| name.starts_with(p.as_str())) {
+            out.insert(format!("/dev/shm/{name}"));
         }
     }
     out
@@ -730,7 +815,7 @@ pub fn iceoryx2_node_entries_of(pids: &[u32]) -> Vec<String> {
     {
         let name = e.file_name().to_string_lossy().to_string();
         let id = name
-            .strip_prefix(&shared_types::services::domain_prefix(None))
+            .strip_prefix(&iceoryx2_prefix())
             .and_then(|n| n.split('.').next())
             .unwrap_or(&name);
         if let Ok(id) = id.parse::<u128>() {

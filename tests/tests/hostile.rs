@@ -509,12 +509,14 @@ fn the_stack_s_folder_is_this_user_s_and_follows_no_link() {
         0,
         "a planted link was followed"
     );
-    for sub in ["", "cores", "sessions", "sessions/.default"] {
+    // The live session files of the session's domain, the test domain.
+    let live = format!("sessions/{}", stack_tests::test_domain());
+    for sub in ["", "cores", "sessions", live.as_str()] {
         let meta = std::fs::symlink_metadata(root.join(sub)).expect("stat");
         assert_eq!(meta.mode() & 0o777, 0o700, "{sub}");
     }
     assert!(
-        std::fs::read_dir(root.join("sessions/.default"))
+        std::fs::read_dir(root.join(&live))
             .expect("ls")
             .next()
             .is_none(),
@@ -533,7 +535,8 @@ fn the_live_session_file_appears_only_once_the_services_exist() {
     let before = iceoryx2_resources();
     let dir = scratch_dir("live_file_race");
     // This user's own folder: the squatter, this process, uses this user's iceoryx2 root.
-    let sessions = shared_types::run_dir::live_sessions_dir(None).expect("sessions folder");
+    let sessions = shared_types::run_dir::live_sessions_dir(Some(stack_tests::test_domain()))
+        .expect("sessions folder");
     let names = || -> std::collections::BTreeSet<String> {
         std::fs::read_dir(&sessions)
             .map(|d| {
@@ -768,7 +771,9 @@ fn a_killed_supervisor_s_live_session_file_goes_at_the_next_run() {
             .spawn()
             .expect("start supervisor")
     };
-    let sessions = xdg.join("nafc_stack/sessions/.default");
+    let sessions = xdg
+        .join("nafc_stack/sessions")
+        .join(stack_tests::test_domain());
     let live_files = || -> Vec<String> {
         std::fs::read_dir(&sessions)
             .map(|d| {

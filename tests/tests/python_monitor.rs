@@ -479,7 +479,7 @@ fn assert_session_ok(status: ExitStatus, run: &Path) -> Value {
     s
 }
 
-/// iceoryx2's folder `sub` of the default domain, as a path and as the prefix of its
+/// iceoryx2's folder `sub` of the test domain, as a path and as the prefix of its
 /// entries in `iceoryx2_resources()`.
 fn iceoryx2_dir(sub: &str) -> (PathBuf, String) {
     let dir = stack_tests::iceoryx2_root().join(sub);
@@ -489,10 +489,7 @@ fn iceoryx2_dir(sub: &str) -> (PathBuf, String) {
 
 /// The file in a node's directory that names the node and its process.
 fn node_details() -> String {
-    format!(
-        "{}node.details",
-        shared_types::services::domain_prefix(None)
-    )
+    format!("{}node.details", stack_tests::iceoryx2_prefix())
 }
 
 /// The iceoryx2 node directories of process `pid` (their details file names it).
@@ -525,7 +522,7 @@ fn owner_of(resource: &str) -> Option<String> {
     } else if resource.starts_with(&nodes_prefix) {
         // `<node id>` (a directory) or `<prefix><node id>.node_monitor*`.
         let id = name
-            .strip_prefix(&shared_types::services::domain_prefix(None))
+            .strip_prefix(&stack_tests::iceoryx2_prefix())
             .and_then(|n| n.split('.').next())
             .unwrap_or(&name);
         read(&nodes.join(id).join(node_details()))

@@ -555,3 +555,45 @@ fn a_repeated_move_goes_back_and_forth_for_the_whole_session() {
         assert!((at(t, q1) - at(t, q1_d)).abs() < 2e-3, "t = {t} s");
     }
 }
+
+/// Issue 32: a session that names no domain runs in the one `NAFC_DOMAIN` names (the tests'
+/// own, [`stack_tests::test_domain`]), and says so in its session file and report; a bad
+/// value is refused with exit 2 before anything starts, naming the variable.
+#[test]
+fn nafc_domain_chooses_the_domain_and_a_bad_one_is_refused() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("nafc_domain");
+    let run = dir.join("run");
+    let out = supervisor(&[
+        "run",
+        "--duration-s",
+        "0.2",
+        "--out",
+        &run.display().to_string(),
+    ]);
+    assert_exit(&out, 0);
+    let cfg = SessionConfig::from_file(&run.join(run_dir::SESSION_FILE)).expect("session");
+    assert_eq!(cfg.domain.as_deref(), Some(test_domain()));
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(report.contains(test_domain()), "{report}");
+    // The listing of the domain, through the same variable, is empty again.
+    let listed = supervisor(&["sessions"]);
+    assert_exit(&listed, 0);
+    assert_eq!(
+        String::from_utf8_lossy(&listed.stdout).trim(),
+        "no live session"
+    );
+    let bad = dir.join("bad");
+    let refused = std::process::Command::new(bin("supervisor"))
+        .args(["run", "--duration-s", "0.2", "--out"])
+        .arg(&bad)
+        .env(shared_types::config::DOMAIN_ENV, "a/b")
+        .output()
+        .expect("supervisor");
+    assert_exit(&refused, 2);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    for needle in ["NAFC_DOMAIN (environment)", "a/b", "ASCII letters"] {
+        assert!(err.contains(needle), "{needle:?} not in {err}");
+    }
+    assert!(!bad.exists(), "the run directory of a refused session");
+}
