@@ -54,7 +54,15 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Err(e) = shared_types::services::select_domain(cfg.domain.as_deref()) {
+    // As the plant: no domain in the file is the one NAFC_DOMAIN names.
+    let domain = match shared_types::config::domain_or_environment(cfg.domain.as_deref()) {
+        Ok(d) => d,
+        Err(e) => {
+            shared_types::errln!("controller-proc: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    if let Err(e) = shared_types::services::select_domain(domain.as_deref()) {
         shared_types::errln!("controller-proc: {e}");
         return ExitCode::FAILURE;
     }

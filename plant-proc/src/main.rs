@@ -183,7 +183,16 @@ fn main() -> ExitCode {
                 Ok(c) => c,
                 Err(code) => return code,
             };
-            if let Err(e) = shared_types::services::select_domain(cfg.domain.as_deref()) {
+            // A session file that names no domain (one not written by the supervisor) runs
+            // in the one NAFC_DOMAIN names, as the supervisor's sessions do.
+            let domain = match shared_types::config::domain_or_environment(cfg.domain.as_deref()) {
+                Ok(d) => d,
+                Err(e) => {
+                    shared_types::errln!("plant-proc: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            if let Err(e) = shared_types::services::select_domain(domain.as_deref()) {
                 shared_types::errln!("plant-proc: {e}");
                 return ExitCode::FAILURE;
             }
