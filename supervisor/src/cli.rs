@@ -1,6 +1,6 @@
 //! The supervisor's command line: a session file, if any, then flags that override it.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{ArgGroup, Args, Parser, Subcommand};
 use shared_types::config::{
     Adaptation, ControllerKind, CorePlacement, FaultConfig, JointSelector, LinkKind, Mode,
     PacingStrategy, ReferenceSource, Topology, TraceFormat, WaitStrategy,
@@ -64,16 +64,21 @@ pub enum Command {
     Bench(BenchArgs),
     /// Run a robustness campaign: one base session over many perturbed plants and gains.
     Campaign(CampaignArgs),
-    /// Write a run's state and command streams as iceoryx2 record files, which `iox2 service
-    /// replay` republishes onto a live service.
+    /// Write a run as iceoryx2 record files, which `iox2 service replay` republishes onto a
+    /// live service, or as one MCAP file for Foxglove, PlotJuggler and Rerun.
+    #[command(group(ArgGroup::new("format").required(true).args(["iox2", "mcap"])))]
     Export {
         /// The run directory (never written to).
         run_dir: PathBuf,
-        /// iceoryx2's record format (human-readable), the one format there is.
-        #[arg(long, required = true)]
-        iox2: bool,
-        /// Output directory (default runs/export-<time>).
+        /// The state and command streams in iceoryx2's record format (human-readable).
         #[arg(long)]
+        iox2: bool,
+        /// One MCAP file (ROS 2 messages, CDR): /joint_states, each joint's controller, the
+        /// timing faults and the run's events; FILE must not exist.
+        #[arg(long, value_name = "FILE")]
+        mcap: Option<PathBuf>,
+        /// `--iox2`'s output directory (default runs/export-<time>).
+        #[arg(long, conflicts_with = "mcap")]
         out: Option<PathBuf>,
     },
     /// Re-run a recorded run in lockstep under its recorded timing and compare it bit for bit;

@@ -10,6 +10,7 @@ pub mod inprocess;
 pub mod join;
 pub mod launch;
 pub mod link;
+pub mod mcap_export;
 pub mod placement;
 pub mod plots;
 pub mod recovery;

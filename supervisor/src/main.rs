@@ -52,6 +52,34 @@ fn main() -> ExitCode {
             controllers_only,
             args,
         } => replay(&run_dir, controllers_only, &args),
+        Command::Export {
+            run_dir,
+            mcap: Some(file),
+            ..
+        } => match supervisor::mcap_export::export_mcap(&run_dir, &file) {
+            Ok(e) => {
+                let every = match e.trace_every {
+                    1 => "every sample".to_string(),
+                    n => format!("every {n}th sample only: trace.every = {n}"),
+                };
+                let mut text = format!(
+                    "{}: {} trace rows ({every}), {} bytes in {:.2} s\n",
+                    e.path.display(),
+                    e.rows,
+                    e.bytes,
+                    e.seconds
+                );
+                let width = e.topics.iter().map(|t| t.0.len()).max().unwrap_or(0);
+                for (topic, type_name, n) in &e.topics {
+                    text += &format!("  {topic:<width$}  {type_name:<31} {n:>10}\n");
+                }
+                print_then("supervisor", &text, ExitCode::SUCCESS)
+            }
+            Err(e) => {
+                shared_types::errln!("supervisor: {e}");
+                ExitCode::from(e.exit_code())
+            }
+        },
         Command::Export { run_dir, out, .. } => {
             let out = out.unwrap_or_else(|| default_dir("export"));
             match supervisor::export::export_iox2(&run_dir, &out) {

@@ -492,7 +492,8 @@ fn fault_lines(events: &[&FaultReport]) -> Vec<String> {
     lines
 }
 
-fn fault_text(f: &FaultReport) -> String {
+/// One fault's line in words, as the report and the MCAP export's events give it.
+pub(crate) fn fault_text(f: &FaultReport) -> String {
     let opt = |v: Option<f64>, unit: &str, digits: usize| match v {
         Some(x) => format!("{x:.digits$} {unit}"),
         None => "never".to_string(),
