@@ -947,6 +947,169 @@ impl OtherUser {
     }
 }
 
+/// The project's Python venv `target/py-venv`: the monitor (python/, editable) with its pinned
+/// iceoryx2 bindings and the `test` extra (the MCAP readers), made or repaired here when it is
+/// missing or stale, so a fresh clone's `cargo test` works. Without the package registry the
+/// tests that need it fail, saying so; they never skip.
+pub mod py_venv {
+    use std::os::unix::io::AsRawFd;
+    use std::path::{Path, PathBuf};
+    use std::process::Command;
+    use std::sync::Mutex;
+
+    /// The bindings the monitor needs: the services' shared-memory layout is iceoryx2's,
+    /// versioned (python/pyproject.toml pins the same).
+    pub const ICEORYX2_PIN: &str = "iceoryx2==0.10.0";
+
+    /// pip's arguments that install the venv, run in the workspace: the one install command,
+    /// which `.ci/run` runs too (its dependencies pin iceoryx2; `[test]` adds the readers).
+    pub const PIP_INSTALL: [&str; 3] = ["install", "-e", "python/[test]"];
+
+    /// The workspace's root.
+    pub fn workspace() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .parent()
+            .expect("workspace root")
+            .to_path_buf()
+    }
+
+    /// The Python package's folder.
+    pub fn python_dir() -> PathBuf {
+        workspace().join("python")
+    }
+
+    /// The venv's folder.
+    pub fn venv_dir() -> PathBuf {
+        workspace().join("target").join("py-venv")
+    }
+
+    /// The interpreter that makes the venv and checks the layout (`NAFC_PYTHON` overrides).
+    pub fn system_python() -> String {
+        std::env::var("NAFC_PYTHON").unwrap_or_else(|_| "python3".to_string())
+    }
+
+    static VENV: Mutex<()> = Mutex::new(());
+
+    /// The venv's interpreter (which may not exist yet: see [`ensure_venv`]).
+    pub fn venv_python() -> PathBuf {
+        venv_dir().join("bin").join("python")
+    }
+
+    /// Whether the venv lacks the pinned bindings, the test extra's readers or this
+    /// checkout's package (editable).
+    fn venv_problem() -> Option<String> {
+        let py = venv_python();
+        if !py.is_file() {
+            return Some(format!("{} is missing", py.display()));
+        }
+        if !venv_dir().join("bin").join("nafc-monitor").is_file() {
+            return Some("the nafc-monitor entry point is missing".to_string());
+        }
+        let code = "import importlib.metadata as m, os, iceoryx2, zstandard, nafc_monitor\n\
+                    import mcap.reader, mcap_ros2.decoder\n\
+                    print(m.version('iceoryx2'))\n\
+                    print(os.path.realpath(os.path.dirname(nafc_monitor.__file__)))";
+        let out = match Command::new(&py)
+            .args(["-c", code])
+            .env("PYTHONDONTWRITEBYTECODE", "1")
+            .output()
+        {
+            Ok(o) => o,
+            Err(e) => return Some(format!("cannot run {}: {e}", py.display())),
+        };
+        if !out.status.success() {
+            return Some(format!(
+                "imports fail: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ));
+        }
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        let mut lines = text.lines();
+        let version = lines.next().unwrap_or("");
+        let pkg = lines.next().unwrap_or("");
+        let want_pkg = python_dir()
+            .join("nafc_monitor")
+            .canonicalize()
+            .expect("python/nafc_monitor");
+        if Some(version) != ICEORYX2_PIN.split("==").nth(1) {
+            return Some(format!(
+                "iceoryx2 {version} installed, {ICEORYX2_PIN} wanted"
+            ));
+        }
+        if Path::new(pkg) != want_pkg {
+            return Some(format!(
+                "nafc_monitor comes from {pkg}, not {}",
+                want_pkg.display()
+            ));
+        }
+        None
+    }
+
+    fn run_step(what: &str, cmd: &mut Command) {
+        let out = cmd
+            .current_dir(workspace())
+            .output()
+            .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
+        if !out.status.success() {
+            let err = String::from_utf8_lossy(&out.stderr);
+            let tail: Vec<&str> = err.lines().rev().take(15).collect();
+            panic!(
+                "{what} failed ({}). The Python tests need the package registry (PyPI) for \
+                 {ICEORYX2_PIN}, mcap, mcap-ros2-support and setuptools, or wheels in \
+                 PIP_FIND_LINKS; they do not skip.\n\
+                 output:\n{}\n{}",
+                out.status,
+                String::from_utf8_lossy(&out.stdout)
+                    .lines()
+                    .rev()
+                    .take(5)
+                    .collect::<Vec<_>>()
+                    .into_iter()
+                    .rev()
+                    .collect::<Vec<_>>()
+                    .join("\n"),
+                tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            );
+        }
+    }
+
+    /// The venv's python, after making or repairing `target/py-venv` if needed. Serialised
+    /// within a test binary by a mutex and across processes by an flock on
+    /// `target/py-venv.lock`.
+    pub fn ensure_venv() -> PathBuf {
+        let _g = VENV.lock().unwrap_or_else(|p| p.into_inner());
+        let target = workspace().join("target");
+        std::fs::create_dir_all(&target).expect("target dir");
+        let lock = std::fs::File::create(target.join("py-venv.lock")).expect("venv lock file");
+        // SAFETY: flock on a descriptor we own; released when `lock` is dropped.
+        assert_eq!(
+            unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) },
+            0,
+            "flock"
+        );
+        if let Some(why) = venv_problem() {
+            eprintln!("making {}: {why}", venv_dir().display());
+            let _ = std::fs::remove_dir_all(venv_dir());
+            run_step(
+                &format!("{} -m venv target/py-venv", system_python()),
+                Command::new(system_python()).args(["-m", "venv", "target/py-venv"]),
+            );
+            run_step(
+                &format!("target/py-venv/bin/pip {}", PIP_INSTALL.join(" ")),
+                Command::new(venv_dir().join("bin").join("pip")).args(PIP_INSTALL),
+            );
+            if let Some(why) = venv_problem() {
+                panic!(
+                    "{} is still not usable after installing: {why}",
+                    venv_dir().display()
+                );
+            }
+        }
+        drop(lock);
+        venv_python()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

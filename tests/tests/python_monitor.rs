@@ -3,7 +3,8 @@
 //! killing it never disturbs the session or leaves anything in shared memory.
 //!
 //! The live tests run the monitor from the venv `target/py-venv`, made here if it is missing or
-//! stale (`python3 -m venv` and `pip install iceoryx2==0.10.0 -e python/`, as `.ci/run` does),
+//! stale (`python3 -m venv` and `pip install -e python/[test]`, as `.ci/run` does;
+//! [`stack_tests::py_venv`]),
 //! so `cargo test --release --workspace` works on a fresh clone. Without the package registry
 //! they fail, saying so; they never skip.
 
@@ -14,40 +15,17 @@ use shared_types::messages::{
 };
 use shared_types::services::{ServiceNames, SERVICE_PREFIX};
 use shared_types::JOINTS;
+use stack_tests::py_venv::*;
 use stack_tests::*;
 use std::collections::BTreeSet;
 use std::mem::{align_of, offset_of, size_of};
-use std::os::unix::io::AsRawFd;
 use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// The bindings the monitor needs: the services' shared-memory layout is iceoryx2's, versioned.
-const ICEORYX2_PIN: &str = "iceoryx2==0.10.0";
 /// Seconds the live sessions run.
 const SESSION_S: &str = "6";
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("workspace root")
-        .to_path_buf()
-}
-
-fn python_dir() -> PathBuf {
-    workspace().join("python")
-}
-
-fn venv_dir() -> PathBuf {
-    workspace().join("target").join("py-venv")
-}
-
-/// The interpreter that makes the venv and checks the layout (`NAFC_PYTHON` overrides).
-fn system_python() -> String {
-    std::env::var("NAFC_PYTHON").unwrap_or_else(|_| "python3".to_string())
-}
 
 // ---------------------------------------------------------------------------------------------
 // Layout guard
@@ -281,130 +259,6 @@ fn python_mirrors_match_the_rust_wire_layout() {
          (fix the ctypes classes; a wrong mirror opens the services fine and reads garbage)",
         problems.join("\n  ")
     );
-}
-
-// ---------------------------------------------------------------------------------------------
-// The venv
-
-static VENV: Mutex<()> = Mutex::new(());
-
-fn venv_python() -> PathBuf {
-    venv_dir().join("bin").join("python")
-}
-
-/// Whether the venv has the pinned bindings and this checkout's package (editable).
-fn venv_problem() -> Option<String> {
-    let py = venv_python();
-    if !py.is_file() {
-        return Some(format!("{} is missing", py.display()));
-    }
-    if !venv_dir().join("bin").join("nafc-monitor").is_file() {
-        return Some("the nafc-monitor entry point is missing".to_string());
-    }
-    let code = "import importlib.metadata as m, os, iceoryx2, zstandard, nafc_monitor\n\
-                print(m.version('iceoryx2'))\n\
-                print(os.path.realpath(os.path.dirname(nafc_monitor.__file__)))";
-    let out = match Command::new(&py)
-        .args(["-c", code])
-        .env("PYTHONDONTWRITEBYTECODE", "1")
-        .output()
-    {
-        Ok(o) => o,
-        Err(e) => return Some(format!("cannot run {}: {e}", py.display())),
-    };
-    if !out.status.success() {
-        return Some(format!(
-            "imports fail: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        ));
-    }
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    let mut lines = text.lines();
-    let version = lines.next().unwrap_or("");
-    let pkg = lines.next().unwrap_or("");
-    let want_pkg = python_dir()
-        .join("nafc_monitor")
-        .canonicalize()
-        .expect("python/nafc_monitor");
-    if Some(version) != ICEORYX2_PIN.split("==").nth(1) {
-        return Some(format!(
-            "iceoryx2 {version} installed, {ICEORYX2_PIN} wanted"
-        ));
-    }
-    if Path::new(pkg) != want_pkg {
-        return Some(format!(
-            "nafc_monitor comes from {pkg}, not {}",
-            want_pkg.display()
-        ));
-    }
-    None
-}
-
-fn run_step(what: &str, cmd: &mut Command) {
-    let out = cmd
-        .current_dir(workspace())
-        .output()
-        .unwrap_or_else(|e| panic!("{what}: cannot start: {e}"));
-    if !out.status.success() {
-        let err = String::from_utf8_lossy(&out.stderr);
-        let tail: Vec<&str> = err.lines().rev().take(15).collect();
-        panic!(
-            "{what} failed ({}). The Python monitor tests need the package registry (PyPI) \
-             for {ICEORYX2_PIN} and setuptools, or wheels in PIP_FIND_LINKS; they do not skip.\n\
-             output:\n{}\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stdout)
-                .lines()
-                .rev()
-                .take(5)
-                .collect::<Vec<_>>()
-                .into_iter()
-                .rev()
-                .collect::<Vec<_>>()
-                .join("\n"),
-            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
-        );
-    }
-}
-
-/// The venv's python, after making or repairing `target/py-venv` if needed. Serialised within
-/// this binary by a mutex and across processes by an flock on `target/py-venv.lock`.
-fn ensure_venv() -> PathBuf {
-    let _g = VENV.lock().unwrap_or_else(|p| p.into_inner());
-    let target = workspace().join("target");
-    std::fs::create_dir_all(&target).expect("target dir");
-    let lock = std::fs::File::create(target.join("py-venv.lock")).expect("venv lock file");
-    // SAFETY: flock on a descriptor we own; released when `lock` is dropped.
-    assert_eq!(
-        unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) },
-        0,
-        "flock"
-    );
-    if let Some(why) = venv_problem() {
-        eprintln!("making {}: {why}", venv_dir().display());
-        let _ = std::fs::remove_dir_all(venv_dir());
-        run_step(
-            &format!("{} -m venv target/py-venv", system_python()),
-            Command::new(system_python()).args(["-m", "venv", "target/py-venv"]),
-        );
-        run_step(
-            &format!("target/py-venv/bin/pip install {ICEORYX2_PIN} -e python/"),
-            Command::new(venv_dir().join("bin").join("pip")).args([
-                "install",
-                ICEORYX2_PIN,
-                "-e",
-                "python/",
-            ]),
-        );
-        if let Some(why) = venv_problem() {
-            panic!(
-                "{} is still not usable after installing: {why}",
-                venv_dir().display()
-            );
-        }
-    }
-    drop(lock);
-    venv_python()
 }
 
 // ---------------------------------------------------------------------------------------------
