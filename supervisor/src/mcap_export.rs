@@ -545,7 +545,7 @@ pub fn export_mcap(run: &Path, path: &Path) -> Result<McapExported, McapExportEr
     let summary: Summary = read_result(&run.join(SUMMARY_FILE))?;
     let timing = read_timing_faults(&run.join(TIMING_FILE), cfg.cycles())?;
     let events = run_events(&summary);
-    // The motor's torque from its current, Km Ia, as the plant drives the joint with it.
+    // Km Ia: the motor's torque on its shaft (the joint gets it through the gear, over r).
     let km = cfg.plant.motors.torque_constant_n_m_per_a;
     let rate_hz = cfg.rate_hz;
 
