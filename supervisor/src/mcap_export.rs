@@ -615,30 +615,59 @@ pub fn export_mcap(run: &Path, path: &Path) -> Result<McapExported, McapExportEr
 
     let mut faults = timing.faults().iter().peekable();
     let mut pending = events.iter().peekable();
-    let write_timing = |out: &mut Out, k: u64, t: CycleTiming| {
-        let ns = t_ns(k as f64 / rate_hz);
-        for (kind, joint, computed, held, rejoined) in timing_faults(t) {
-            let m = TimingFault {
-                header: Header::at(ns),
-                cycle: k,
-                kind,
-                joint,
-                computed,
-                held,
-                rejoined,
-            };
-            out.write(timing_channel, ns, &m)?;
+    // The timing faults of cycles up to `cycle` and the events up to `ns`, merged in time
+    // order; `after` marks events past the trace's last sample (at `after` ns).
+    let drain = |out: &mut Out,
+                 faults: &mut std::iter::Peekable<std::slice::Iter<(u64, CycleTiming)>>,
+                 pending: &mut std::iter::Peekable<std::slice::Iter<RunEvent>>,
+                 cycle: u64,
+                 ns: u64,
+                 after: Option<u64>| {
+        loop {
+            let fault_ns = faults
+                .peek()
+                .filter(|(k, _)| *k <= cycle)
+                .map(|(k, _)| t_ns(*k as f64 / rate_hz));
+            let event_ns = pending.peek().filter(|e| e.at_ns <= ns).map(|e| e.at_ns);
+            match (fault_ns, event_ns) {
+                (Some(f), e) if e.is_none_or(|e| f <= e) => {
+                    if let Some((k, t)) = faults.next() {
+                        for (kind, joint, computed, held, rejoined) in timing_faults(*t) {
+                            let m = TimingFault {
+                                header: Header::at(f),
+                                cycle: *k,
+                                kind,
+                                joint,
+                                computed,
+                                held,
+                                rejoined,
+                            };
+                            out.write(timing_channel, f, &m)?;
+                        }
+                    }
+                }
+                (_, Some(at_ns)) => {
+                    if let Some(e) = pending.next() {
+                        let detail = match after {
+                            Some(last) => format!(
+                                "{} (after the trace's last sample, t = {} s)",
+                                e.detail,
+                                last as f64 * 1e-9
+                            ),
+                            None => e.detail.clone(),
+                        };
+                        let m = Event {
+                            header: Header::at(at_ns),
+                            kind: e.kind,
+                            joint: e.joint,
+                            detail: &detail,
+                        };
+                        out.write(events_channel, at_ns, &m)?;
+                    }
+                }
+                _ => return Ok::<(), McapExportError>(()),
+            }
         }
-        Ok::<(), McapExportError>(())
-    };
-    let write_event = |out: &mut Out, e: &RunEvent, detail: &str| {
-        let m = Event {
-            header: Header::at(e.at_ns),
-            kind: e.kind,
-            joint: e.joint,
-            detail,
-        };
-        out.write(events_channel, e.at_ns, &m)
     };
     let mut rows = 0u64;
     let mut last_ns = 0u64;
@@ -646,6 +675,9 @@ pub fn export_mcap(run: &Path, path: &Path) -> Result<McapExported, McapExportEr
     let mut one_row = |row: &[f64]| -> Result<(), McapExportError> {
         let t_s = row[0];
         let ns = t_ns(t_s);
+        // What happened up to this sample goes first: the file is in time order.
+        let cycle = (t_s * rate_hz).round() as u64;
+        drain(&mut out, &mut faults, &mut pending, cycle, ns, None)?;
         let joint = |j: usize, c: usize| row[1 + j * per_joint + c];
         let position: [f64; JOINTS] = std::array::from_fn(|j| joint(j, q));
         let velocity: [f64; JOINTS] = std::array::from_fn(|j| joint(j, qd));
@@ -673,14 +705,6 @@ pub fn export_mcap(run: &Path, path: &Path) -> Result<McapExported, McapExportEr
             };
             out.write(c, ns, &m)?;
         }
-        // The timing faults and events up to this sample, in time order beside it.
-        let cycle = (t_s * rate_hz).round() as u64;
-        while let Some((k, t)) = faults.next_if(|(k, _)| *k <= cycle) {
-            write_timing(&mut out, *k, *t)?;
-        }
-        while let Some(e) = pending.next_if(|e| e.at_ns <= ns) {
-            write_event(&mut out, e, &e.detail)?;
-        }
         rows += 1;
         last_ns = ns;
         Ok(())
@@ -696,17 +720,14 @@ pub fn export_mcap(run: &Path, path: &Path) -> Result<McapExported, McapExportEr
         return Err(e);
     }
     // What came after the trace's last row (a fault timed past the session's end).
-    for (k, t) in faults {
-        write_timing(&mut out, *k, *t)?;
-    }
-    for e in pending {
-        let detail = format!(
-            "{} (after the trace's last sample, t = {} s)",
-            e.detail,
-            last_ns as f64 * 1e-9
-        );
-        write_event(&mut out, e, &detail)?;
-    }
+    drain(
+        &mut out,
+        &mut faults,
+        &mut pending,
+        u64::MAX,
+        u64::MAX,
+        Some(last_ns),
+    )?;
     let topics = out.finish()?;
     let bytes = tmp.as_file().metadata().map_err(io_err)?.len();
     tmp.persist_noclobber(&target).map_err(|e| {

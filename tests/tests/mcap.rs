@@ -27,6 +27,9 @@ with open(sys.argv[1], "rb") as f:
     for c in summary.channels.values():
         s = summary.schemas[c.schema_id]
         out["channels"][c.topic] = [c.message_encoding, s.name, s.encoding, s.data.decode()]
+    # As written: a viewer that streams the file sees it in time order.
+    times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=False)]
+    out["written_in_time_order"] = times == sorted(times)
     for schema, channel, message, m in reader.iter_decoded_messages():
         stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
         row = [message.log_time, message.publish_time, stamp]
@@ -116,6 +119,7 @@ fn an_mcap_export_reads_back_in_python_as_the_trace_to_the_bit() {
 
     let got = read_back(&file);
     assert_eq!(got["profile"], "ros2");
+    assert_eq!(got["written_in_time_order"], true);
     let types = [
         ("/joint_states", "sensor_msgs/msg/JointState"),
         ("/nafc/joint1/controller", "nafc_stack/msg/JointController"),
