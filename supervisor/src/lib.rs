@@ -5,6 +5,7 @@ pub mod bench;
 pub mod campaign;
 pub mod cli;
 pub mod compare;
+pub mod events;
 pub mod export;
 pub mod inprocess;
 pub mod join;

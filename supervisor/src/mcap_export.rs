@@ -3,10 +3,10 @@
 //! recording. Every message's log and publish time is the run's simulated t; the trace is read
 //! a row at a time, so an export of hours takes the memory of a row and a chunk.
 
-use crate::report::FaultReport;
+pub use crate::events::t_ns;
+use crate::events::{run_events, RunEvent};
 use byteorder::LittleEndian;
 use serde::Serialize;
-use shared_types::config::{FaultConfig, JointSelector};
 use shared_types::run_dir::{
     read_result, trace_files, ResultError, Summary, SESSION_FILE, SUMMARY_FILE, TIMING_FILE,
     TRACE_FILE,
@@ -173,11 +173,6 @@ pub struct McapExported {
     pub seconds: f64,
 }
 
-/// `t_s` in whole nanoseconds, the file's timestamps (a time before 0 counts as 0).
-pub fn t_ns(t_s: f64) -> u64 {
-    (t_s.max(0.0) * 1e9).round() as u64
-}
-
 #[derive(Serialize)]
 struct Time {
     sec: i32,
@@ -241,121 +236,6 @@ struct Event<'a> {
     kind: &'a str,
     joint: u8,
     detail: &'a str,
-}
-
-/// One event of the run, at its simulated time.
-#[derive(Debug, Clone, PartialEq)]
-struct RunEvent {
-    at_ns: u64,
-    kind: &'static str,
-    joint: u8,
-    detail: String,
-}
-
-/// The joint a selector names, 0 for all.
-fn joint_of(selector: &JointSelector) -> u8 {
-    match selector {
-        JointSelector::One(n) => u8::try_from(*n).unwrap_or(0),
-        JointSelector::All(_) => 0,
-    }
-}
-
-/// The run's events from summary.json's faults, in time order: each configured fault at its
-/// time (its session entry as JSON), each restart, watchdog trip and plant stall as the report
-/// words it, and when commands and tracking came back.
-fn run_events(summary: &Summary) -> Vec<RunEvent> {
-    let mut out = Vec::new();
-    let mut push = |at_s: f64, kind: &'static str, joint: u8, detail: String| {
-        out.push(RunEvent {
-            at_ns: t_ns(at_s),
-            kind,
-            joint,
-            detail,
-        })
-    };
-    for f in &summary.faults {
-        let text = crate::report::fault_text(f);
-        match f {
-            FaultReport::Configured { fault } => {
-                let (kind, at_s, joint) = match fault {
-                    FaultConfig::StepDisturbance { joint, at_s, .. } => {
-                        ("step_disturbance", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::SensorNoise { joint, at_s, .. } => {
-                        ("sensor_noise", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::Payload { at_s, .. } => ("payload", *at_s, 0),
-                    FaultConfig::ControllerStall { joint, at_s, .. } => {
-                        ("controller_stall", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::KillController { joint, at_s } => {
-                        ("kill_controller", *at_s, joint_of(joint))
-                    }
-                };
-                let detail = serde_json::to_string(fault).unwrap_or(text);
-                push(at_s, kind, joint, detail);
-            }
-            FaultReport::ControllerRestart {
-                joints,
-                at_s,
-                recovered_at_s,
-                tracking_at_s,
-                ..
-            } => {
-                let joint = match joints.as_slice() {
-                    [j] => u8::try_from(*j).unwrap_or(0),
-                    _ => 0,
-                };
-                push(*at_s, "controller_restart", joint, text);
-                if let Some(t) = recovered_at_s {
-                    let d = format!("joints {joints:?}: the replacement's first command");
-                    push(*t, "commands_back", joint, d);
-                }
-                if let Some(t) = tracking_at_s {
-                    push(
-                        *t,
-                        "tracking_back",
-                        joint,
-                        "every joint tracks again".into(),
-                    );
-                }
-            }
-            FaultReport::Watchdog {
-                joint,
-                tripped_at_s,
-                cleared_at_s,
-                tracking_at_s,
-                ..
-            } => {
-                let joint = u8::try_from(*joint).unwrap_or(0);
-                push(*tripped_at_s, "watchdog_tripped", joint, text);
-                if let Some(t) = cleared_at_s {
-                    push(*t, "watchdog_cleared", joint, "valid commands back".into());
-                }
-                if let Some(t) = tracking_at_s {
-                    push(
-                        *t,
-                        "tracking_back",
-                        joint,
-                        "every joint tracks again".into(),
-                    );
-                }
-            }
-            FaultReport::PlantStall {
-                at_s,
-                tracking_at_s,
-                ..
-            } => {
-                push(*at_s, "plant_stall", 0, text);
-                if let Some(t) = tracking_at_s {
-                    push(*t, "tracking_back", 0, "every joint tracks again".into());
-                }
-            }
-        }
-    }
-    // Stable: events of one time keep the summary's order.
-    out.sort_by_key(|e| e.at_ns);
-    out
 }
 
 /// The messages a non-nominal cycle gives: the plant's lateness, and each joint that did not

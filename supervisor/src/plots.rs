@@ -15,6 +15,7 @@
 //! decimated for drawing only ([`decimate`]: first and last point plus the minimum and
 //! maximum of every pixel column), never for any number a report prints.
 
+use crate::events::RunEvent;
 use crate::trace::{Trace, TraceError};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -38,8 +39,8 @@ pub const VOLTAGES_SVG: &str = "voltages.svg";
 pub const LATENCY_SVG: &str = "latency_percentiles.svg";
 /// The joint whose uncertainty and adaptive parameters a run directory gets (the paper's).
 pub const RUN_PLOT_JOINT: usize = 2;
-/// Names of the fuzzy sets of each input, in rule order.
-pub const FUZZY_SETS: [&str; 3] = ["N", "Z", "P"];
+/// The fuzzy sets of each input in rule order (N, Z, P), in words for the legend.
+pub const FUZZY_WORDS: [&str; 3] = ["neg", "zero", "pos"];
 
 const WIDTH: u32 = 1200;
 const HEIGHT: u32 = 640;
@@ -229,6 +230,8 @@ struct Panel {
     /// Values the y range must include.
     y_include: Vec<f64>,
     series: Vec<Series>,
+    /// Vertical markers at these x, each with a few words (the run's events).
+    markers: Vec<(f64, String)>,
 }
 
 fn draw_err(path: &Path) -> impl Fn(String) -> PlotError + '_ {
@@ -453,6 +456,43 @@ fn draw_panel(
         }
     }
 
+    // The run's events: a dashed line each, its words at the top, in the first row where they
+    // do not run into the words before (events close in time stay readable).
+    let marker_style = ShapeStyle::from(&RGBColor(200, 40, 40)).stroke_width(1);
+    const MARKER_ROWS: usize = 6;
+    let mut row_ends = [i32::MIN; MARKER_ROWS];
+    for (x, words) in panel
+        .markers
+        .iter()
+        .filter(|(x, _)| (x_lo..=x_hi).contains(x))
+    {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(*x, y_lo), (*x, y_hi)],
+                6,
+                4,
+                marker_style,
+            ))
+            .map_err(|e| err(e.to_string()))?;
+        let (px, _) = chart.backend_coord(&(*x, y_hi));
+        let row = row_ends
+            .iter()
+            .position(|end| *end < px)
+            .unwrap_or_else(|| (0..MARKER_ROWS).min_by_key(|r| row_ends[*r]).unwrap_or(0));
+        // About 7 px a character at 13 px.
+        row_ends[row] = px + 7 * words.len() as i32 + 4;
+        let y = y_hi - (y_hi - y_lo) * (0.02 + 0.05 * row as f64);
+        chart
+            .draw_series(std::iter::once(Text::new(
+                words.clone(),
+                (*x, y),
+                TextStyle::from((FONT, 13).into_font())
+                    .color(&RGBColor(160, 30, 30))
+                    .pos(Pos::new(HPos::Left, VPos::Top)),
+            )))
+            .map_err(|e| err(e.to_string()))?;
+    }
+
     if let Some(legend_area) = legend_area {
         // Lined up with the plotting area's top edge.
         let top = 12 + 34;
@@ -545,13 +585,41 @@ fn joints_or_err(trace: &Trace) -> Result<Vec<usize>, PlotError> {
 
 const TIME_DESC: &str = "time t (s)";
 
+/// The markers of `events` within the trace's time, and the caption's note of those after
+/// its end (a fault timed past `duration_s` was never applied, so it is not drawn as if).
+fn event_markers(t: &[f64], events: &[RunEvent]) -> (Vec<(f64, String)>, String) {
+    let end = t
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(f64::NEG_INFINITY, f64::max);
+    let (within, after): (Vec<&RunEvent>, Vec<&RunEvent>) =
+        events.iter().partition(|e| e.at_s() <= end);
+    let markers = within.iter().map(|e| (e.at_s(), e.label())).collect();
+    let note = match after.len() {
+        0 => String::new(),
+        1 => format!(
+            " ({} at {} s is after the run's end)",
+            after[0].label(),
+            after[0].at_s()
+        ),
+        n => format!(" ({n} events after the run's end, not drawn)"),
+    };
+    (markers, note)
+}
+
 // ---------------------------------------------------------------------------------
 // The figures
 
-/// Tracking error e = q_d - q of every joint against time (the paper's Figs. 4 and 9):
-/// `out_dir/tracking_error.svg`.
-pub fn tracking_error(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
+/// Tracking error e = q_d - q of every joint against time (the paper's Figs. 4 and 9), with
+/// a marker at each of the run's `events`: `out_dir/tracking_error.svg`.
+pub fn tracking_error(
+    trace: &Trace,
+    out_dir: &Path,
+    events: &[RunEvent],
+) -> Result<PathBuf, PlotError> {
     let t = col(trace, TIME_COLUMN)?;
+    let (markers, note) = event_markers(t, events);
     let mut series = Vec::new();
     for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
         let e = col(trace, &JointColumn::E.name(j))?;
@@ -563,12 +631,13 @@ pub fn tracking_error(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotErro
         ));
     }
     let panel = Panel {
-        caption: "Tracking error e = q_d - q".into(),
+        caption: format!("Tracking error e = q_d - q{note}"),
         x_desc: TIME_DESC.into(),
         y_desc: "tracking error e (rad)".into(),
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers,
         y_include: vec![],
         series,
     };
@@ -590,6 +659,7 @@ pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBu
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![],
         series: vec![
             Series::line("F", t, f, PALETTE[0]),
@@ -603,6 +673,7 @@ pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBu
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![],
         series: vec![Series::line("F - F^", t, &diff, PALETTE[2])],
     };
@@ -614,9 +685,11 @@ pub fn uncertainty(trace: &Trace, joint: usize, out_dir: &Path) -> Result<PathBu
 }
 
 /// The applied voltage v of every joint (Fig. 8): `out_dir/voltages.svg`, with the
-/// +/- 40 V limit as dashed lines when any |v| exceeds 30 V.
-pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
+/// +/- 40 V limit as dashed lines when any |v| exceeds 30 V, and a marker at each of the
+/// run's `events`.
+pub fn voltages(trace: &Trace, out_dir: &Path, events: &[RunEvent]) -> Result<PathBuf, PlotError> {
     let t = col(trace, TIME_COLUMN)?;
+    let (markers, note) = event_markers(t, events);
     let mut series = Vec::new();
     let mut v_max = 0.0f64;
     for (i, j) in joints_or_err(trace)?.into_iter().enumerate() {
@@ -651,12 +724,13 @@ pub fn voltages(trace: &Trace, out_dir: &Path) -> Result<PathBuf, PlotError> {
         y_include = vec![U_MAX_V, -U_MAX_V];
     }
     let panel = Panel {
-        caption: "Motor voltages v".into(),
+        caption: format!("Motor voltages v{note}"),
         x_desc: TIME_DESC.into(),
         y_desc: "voltage v (V)".into(),
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers,
         y_include,
         series,
     };
@@ -678,7 +752,7 @@ pub fn adaptive_parameters(
         let p = col(trace, &JointColumn::AdaptiveParameter(l).name(joint))?;
         let (a, b) = ((l - 1) / 3, (l - 1) % 3);
         let mut s = Series::line(
-            format!("p{l} (x1 {}, x2 {})", FUZZY_SETS[a], FUZZY_SETS[b]),
+            format!("p{l}: e {}, de/dt {}", FUZZY_WORDS[a], FUZZY_WORDS[b]),
             t,
             p,
             PALETTE[l - 1],
@@ -690,12 +764,15 @@ pub fn adaptive_parameters(
         series.push(s);
     }
     let panel = Panel {
-        caption: format!("NAFC adaptive parameters p^, joint {joint}"),
+        caption: format!(
+            "NAFC adaptive parameters p^, joint {joint}: rule l for the sets of e and de/dt"
+        ),
         x_desc: TIME_DESC.into(),
         y_desc: "parameter p^ (V)".into(),
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![],
         series,
     };
@@ -724,6 +801,19 @@ pub fn compare_joint_error(
         ));
     }
     let labels: Vec<&str> = runs.iter().map(|r| r.0).collect();
+    // On a linear axis a controller whose error is a hundredth of another's lies flat on
+    // zero (the paper's Fig. 10); log10 |e| below shows both. Exact zeros have no log.
+    let mut log_series = Vec::new();
+    for (i, (label, trace)) in runs.iter().enumerate() {
+        let (t, e) = (col(trace, TIME_COLUMN)?, col(trace, &name)?);
+        let (t, log_e): (Vec<f64>, Vec<f64>) = t
+            .iter()
+            .zip(e)
+            .filter(|(_, e)| e.is_finite() && **e != 0.0)
+            .map(|(t, e)| (*t, e.abs().log10()))
+            .unzip();
+        log_series.push(Series::line(*label, &t, &log_e, PALETTE[i % PALETTE.len()]));
+    }
     let panel = Panel {
         caption: format!(
             "Tracking error e{joint}, joint {joint}: {}",
@@ -734,20 +824,38 @@ pub fn compare_joint_error(
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![],
         series,
     };
-    write_svg(out_path, None, &[panel])
+    let log_panel = Panel {
+        caption: format!("|e{joint}| on a log scale"),
+        x_desc: TIME_DESC.into(),
+        y_desc: format!("|e{joint}| (rad, log scale)"),
+        x_axis: Axis::Linear,
+        y_axis: Axis::Log10,
+        x_range: None,
+        markers: vec![],
+        y_include: vec![],
+        series: log_series,
+    };
+    write_svg(
+        out_path,
+        Some(&format!("Tracking error, joint {joint}")),
+        &[panel, log_panel],
+    )
 }
 
 /// Percentile curves of histogram files, drawn the way HdrHistogram's own plotter draws
 /// them: x = percentile on a logarithmic 1/(1-p) axis (0%, 90%, 99%, 99.9%, ...), y =
 /// latency in microseconds, one series per file. The y axis turns logarithmic when the
-/// curves span more than two decades (then it says so). Empty files are skipped; if
-/// all are empty, this is [`PlotError::NoData`].
+/// curves span more than two decades (then it says so). `deadline_us` (the period) is a
+/// dashed line: a round trip above it missed its deadline. Empty files are skipped; if all
+/// are empty, this is [`PlotError::NoData`].
 pub fn latency_percentiles(
     histograms: &[(&str, &Path)],
     out_path: &Path,
+    deadline_us: Option<f64>,
 ) -> Result<PathBuf, PlotError> {
     let mut curves = Vec::new();
     for (label, path) in histograms {
@@ -778,8 +886,13 @@ pub fn latency_percentiles(
             .filter(|v| *v > 0.0),
     )
     .unwrap_or((1.0, 1.0));
+    let deadline_us = deadline_us.filter(|d| d.is_finite() && *d > 0.0);
+    let (v_lo, v_hi) = match deadline_us {
+        Some(d) => (v_lo.min(d), v_hi.max(d)),
+        None => (v_lo, v_hi),
+    };
     let log_y = v_hi / v_lo > 100.0;
-    let series = curves
+    let mut series: Vec<Series> = curves
         .into_iter()
         .enumerate()
         .map(|(i, (label, pts))| Series {
@@ -797,6 +910,19 @@ pub fn latency_percentiles(
             dashed: false,
         })
         .collect();
+    if let Some(d) = deadline_us {
+        let y = if log_y { d.log10() } else { d };
+        series.push(Series {
+            label: format!(
+                "deadline (the period, {} us)",
+                trim_zeros(format!("{d:.1}"))
+            ),
+            points: vec![(0.0, y), (x_hi, y)],
+            color: RGBColor(0, 0, 0),
+            width: 2,
+            dashed: true,
+        });
+    }
     let panel = Panel {
         caption: "Latency by percentile".into(),
         x_desc: "percentile".into(),
@@ -808,6 +934,7 @@ pub fn latency_percentiles(
         x_axis: Axis::PercentileLog,
         y_axis: if log_y { Axis::Log10 } else { Axis::Linear },
         x_range: Some((0.0, x_hi)),
+        markers: vec![],
         y_include: if log_y { vec![] } else { vec![0.0] },
         series,
     };
@@ -834,14 +961,19 @@ pub const PLOT_ROWS: usize = 100_001;
 /// Every plot that applies to a run directory, written into it: from `trace.csv` (if
 /// present) the tracking error, voltages, and for joint 2 the uncertainty and (when
 /// any is non-zero, i.e. NAFC ran) the adaptive parameters; and the latency
-/// percentiles of the non-empty histograms. Returns the files written.
-pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+/// percentiles of the non-empty histograms. With the run's `summary`, the tracking error
+/// and voltages mark its events and the latencies its deadline. Returns the files written.
+pub fn write_run_plots(
+    run_dir: &Path,
+    summary: Option<&shared_types::run_dir::Summary>,
+) -> Result<Vec<PathBuf>, PlotError> {
+    let events = summary.map(crate::events::run_events).unwrap_or_default();
     let mut out = Vec::new();
     if !shared_types::run_dir::trace_files(run_dir).is_empty() {
         let trace = Trace::read_run(run_dir, PLOT_ROWS)?;
         if !trace.is_empty() {
-            out.push(tracking_error(&trace, run_dir)?);
-            out.push(voltages(&trace, run_dir)?);
+            out.push(tracking_error(&trace, run_dir, &events)?);
+            out.push(voltages(&trace, run_dir, &events)?);
             let j = RUN_PLOT_JOINT;
             if trace.column(&JointColumn::F.name(j)).is_some() {
                 out.push(uncertainty(&trace, j, run_dir)?);
@@ -862,7 +994,12 @@ pub fn write_run_plots(run_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
             .iter()
             .map(|(l, p)| (l.as_str(), p.as_path()))
             .collect();
-        out.push(latency_percentiles(&refs, &run_dir.join(LATENCY_SVG))?);
+        let period_us = summary.map(|s| 1e6 / s.rate_hz);
+        out.push(latency_percentiles(
+            &refs,
+            &run_dir.join(LATENCY_SVG),
+            period_us,
+        )?);
     }
     Ok(out)
 }
@@ -905,6 +1042,7 @@ pub fn soak_plots(
         x_axis: Axis::Linear,
         y_axis: Axis::Log10,
         x_range: None,
+        markers: vec![],
         y_include: vec![],
         series: vec![
             series(
@@ -931,6 +1069,7 @@ pub fn soak_plots(
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![0.0],
         series: vec![series(
             "misses",
@@ -953,6 +1092,7 @@ pub fn soak_plots(
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![0.0],
         series: vec![
             mem(
@@ -974,6 +1114,7 @@ pub fn soak_plots(
         x_axis: Axis::Linear,
         y_axis: Axis::Linear,
         x_range: None,
+        markers: vec![],
         y_include: vec![0.0],
         series: vec![mem(
             "trace.csv",

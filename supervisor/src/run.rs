@@ -666,7 +666,7 @@ impl Drop for LiveSessionFile {
 /// Draws the run's plots and writes `report.md`; a plot that cannot be drawn is said in the
 /// report, it does not fail the run.
 fn write_report(run_dir: &Path, summary: &Summary) -> Result<(), RunError> {
-    let (plots, note) = match crate::plots::write_run_plots(run_dir) {
+    let (plots, note) = match crate::plots::write_run_plots(run_dir, Some(summary)) {
         Ok(paths) => (
             paths
                 .iter()

@@ -113,7 +113,7 @@ fn non_empty_histograms(dir: &Path) -> usize {
 fn run_plots_are_well_formed_svg() {
     let run = real_run("run");
     let dir = run.path();
-    let written = plots::write_run_plots(dir).expect("write_run_plots");
+    let written = plots::write_run_plots(dir, None).expect("write_run_plots");
     let names: Vec<String> = written
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
@@ -183,22 +183,26 @@ fn run_plots_are_well_formed_svg() {
     let p = dir.join("adaptive_parameters_joint2.svg");
     let svg = parse_svg(&p);
     let mut want = vec![
-        "NAFC adaptive parameters p^, joint 2".to_string(),
+        "NAFC adaptive parameters p^, joint 2: rule l for the sets of e and de/dt".to_string(),
         "time t (s)".to_string(),
         "parameter p^ (V)".to_string(),
     ];
     for l in 1..=9 {
         let (a, b) = ((l - 1) / 3, (l - 1) % 3);
         want.push(format!(
-            "p{l} (x1 {}, x2 {})",
-            plots::FUZZY_SETS[a],
-            plots::FUZZY_SETS[b]
+            "p{l}: e {}, de/dt {}",
+            plots::FUZZY_WORDS[a],
+            plots::FUZZY_WORDS[b]
         ));
     }
     svg.assert_texts(&p, &want.iter().map(String::as_str).collect::<Vec<_>>());
     svg.assert_texts(
         &p,
-        &["p1 (x1 N, x2 N)", "p2 (x1 N, x2 Z)", "p9 (x1 P, x2 P)"],
+        &[
+            "p1: e neg, de/dt neg",
+            "p2: e neg, de/dt zero",
+            "p9: e pos, de/dt pos",
+        ],
     );
     svg.assert_series(&p, 9);
 
@@ -265,18 +269,22 @@ fn compare_and_saturated_voltages() {
     svg.assert_texts(
         &p,
         &[
+            "Tracking error, joint 2",
             "Tracking error e2, joint 2: NAFC vs RNC",
+            "|e2| on a log scale",
             "time t (s)",
             "tracking error e2 (rad)",
+            "|e2| (rad, log scale)",
             "NAFC",
             "RNC",
         ],
     );
-    svg.assert_series(&p, 2);
+    // Each run twice, in its colour: e, and log10 |e| below.
+    assert_eq!(svg.series().len(), 4, "{p:?}");
 
     let out = dir.join("sat");
     std::fs::create_dir_all(&out).unwrap();
-    let p = plots::voltages(&other, &out).expect("voltages");
+    let p = plots::voltages(&other, &out, &[]).expect("voltages");
     let svg = parse_svg(&p);
     svg.assert_texts(&p, &["+/-40 V limit", "v1 (joint 1)"]);
     svg.assert_series(&p, 3);
@@ -362,11 +370,12 @@ fn histogram_files_give_percentile_curves() {
 
     // Into a plot with one series.
     let out = dir.join("lat.svg");
-    plots::latency_percentiles(&[("x", f.as_path()), ("empty", e.as_path())], &out).expect("plot");
+    plots::latency_percentiles(&[("x", f.as_path()), ("empty", e.as_path())], &out, None)
+        .expect("plot");
     let svg = parse_svg(&out);
     svg.assert_texts(&out, &["0%", "99.999%"]);
     assert!(matches!(
-        plots::latency_percentiles(&[("empty", e.as_path())], &dir.join("none.svg")),
+        plots::latency_percentiles(&[("empty", e.as_path())], &dir.join("none.svg"), None),
         Err(plots::PlotError::NoData(_))
     ));
 }
@@ -425,7 +434,7 @@ fn run_plots_end_on_hostile_data() {
         let (tx, rx) = std::sync::mpsc::channel();
         let d = run_dir.clone();
         std::thread::spawn(move || {
-            let _ = tx.send(plots::write_run_plots(&d).map_err(|e| e.to_string()));
+            let _ = tx.send(plots::write_run_plots(&d, None).map_err(|e| e.to_string()));
         });
         let result = rx
             .recv_timeout(std::time::Duration::from_secs(60))

@@ -597,3 +597,50 @@ fn nafc_domain_chooses_the_domain_and_a_bad_one_is_refused() {
     }
     assert!(!bad.exists(), "the run directory of a refused session");
 }
+
+/// Issue 34: the run's plots mark what happened: the tracking error and the voltages have a
+/// marker with its words at each injected fault, kill and restart; a fault timed after the
+/// end is said in the caption, not drawn; the latency plot has the deadline.
+#[test]
+fn the_plots_mark_the_runs_events_and_the_deadline() {
+    let _g = ipc_lock();
+    let dir = scratch_dir("plot_markers");
+    run_ok(
+        &dir,
+        &[
+            "--mode",
+            "lockstep",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "1",
+            "--step-disturbance",
+            "2:1.0@0.5",
+            "--kill-controller",
+            "3@0.6",
+            "--payload",
+            "1.0@5",
+        ],
+    );
+    for svg in [
+        supervisor::plots::TRACKING_ERROR_SVG,
+        supervisor::plots::VOLTAGES_SVG,
+    ] {
+        let text = std::fs::read_to_string(dir.join(svg)).expect(svg);
+        for words in [
+            "step disturbance j2",
+            "kill controller j3",
+            "controller restart j3",
+            "(payload at 5 s is after the run&apos;s end)",
+        ] {
+            let plain = text.replace("&#39;", "&apos;");
+            assert!(plain.contains(words), "{svg}: no {words:?}");
+        }
+        assert!(!text.contains(">payload<"), "{svg}: the payload drawn");
+    }
+    let latency = std::fs::read_to_string(dir.join(supervisor::plots::LATENCY_SVG)).expect("svg");
+    assert!(
+        latency.contains("deadline (the period, 1000 us)"),
+        "{latency}"
+    );
+}
