@@ -250,17 +250,13 @@ fn a_slurm_job_array_of_4_shards_merges_to_the_one_machine_campaign() {
             "{f}: the merged shards differ from one machine"
         );
     }
-    // The worst runs' session files: the same sessions; the comment on the first line names
-    // where the merge read them (a shard's directory) rather than the campaign file.
+    // The worst runs' session files, byte for byte: their first line names the campaign
+    // file also after the merge (the manifest keeps it).
     let mut worst = 0;
     for e in std::fs::read_dir(&one).expect("read dir").flatten() {
         let name = e.file_name().to_string_lossy().to_string();
         if name.starts_with("worst-") && name.ends_with(".toml") {
-            let body = |p: &Path| {
-                let text = String::from_utf8(read(p)).expect("utf-8");
-                text.split_once('\n').map(|(_, b)| b.to_string())
-            };
-            assert_eq!(body(&merged.join(&name)), body(&e.path()), "{name}");
+            assert!(read(&merged.join(&name)) == read(&e.path()), "{name}");
             worst += 1;
         }
     }

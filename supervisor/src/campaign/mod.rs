@@ -218,6 +218,10 @@ pub struct Manifest {
     pub duration_s: Option<f64>,
     /// This directory's part of the runs.
     pub shard: Shard,
+    /// The campaign file as it was given (the worst runs' files name it, also after a
+    /// merge); not part of what identifies the runs, so a shard run from elsewhere merges.
+    #[serde(default)]
+    pub campaign_file: String,
 }
 
 /// A manifest holds the campaign file's text (at most [`spec::CAMPAIGN_FILE`]) and a few
@@ -228,12 +232,15 @@ const MANIFEST_FILE: shared_types::input::FileCap = shared_types::input::FileCap
 };
 
 impl Manifest {
+    /// Whether both draw the same runs, whichever shard of them each holds.
     fn same_campaign(&self, other: &Manifest) -> bool {
         Manifest {
             shard: Shard::WHOLE,
+            campaign_file: String::new(),
             ..self.clone()
         } == Manifest {
             shard: Shard::WHOLE,
+            campaign_file: String::new(),
             ..other.clone()
         }
     }
@@ -390,7 +397,7 @@ fn prepare_dir(dir: &Path, manifest: &Manifest) -> Result<DirLock, CampaignError
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let lock = DirLock::take(dir)?;
     match Manifest::read(dir)? {
-        Some(found) if found == *manifest => Ok(lock),
+        Some(found) if found.same_campaign(manifest) && found.shard == manifest.shard => Ok(lock),
         Some(found) if found.same_campaign(manifest) => Err(CampaignError::BadInput(format!(
             "invalid --out = {}: it holds shard {}/{} of this campaign, not {}/{}",
             dir.display(),
@@ -476,6 +483,7 @@ pub fn run_campaign(
         runs: c.runs,
         duration_s: c.overrides.duration_s,
         shard: opts.shard,
+        campaign_file: c.origin.clone(),
     };
     let _lock = prepare_dir(&opts.out, &manifest)?;
     let (mut journal, done) = Journal::open(c, &opts.out)?;
@@ -803,7 +811,12 @@ pub fn merge(dirs: &[PathBuf], out: &Path) -> Result<Outcome, CampaignError> {
                     dirs[0].display()
                 )))
             }
-            None => manifest.campaign(&dir.display().to_string())?,
+            // Named as the shard's campaign was, or by the shard's directory for a manifest
+            // from before the name was kept.
+            None if manifest.campaign_file.is_empty() => {
+                manifest.campaign(&dir.display().to_string())?
+            }
+            None => manifest.campaign(&manifest.campaign_file)?,
         };
         let (rows, _) = read_rows(&campaign, &dir.join(JOURNAL_CSV))?;
         for r in rows {
