@@ -284,6 +284,17 @@ pub struct SessionConfig {
 /// name, which Linux limits to 255 bytes with iceoryx2's hashes and suffixes.
 pub const MAX_DOMAIN_CHARS: usize = 32;
 
+/// How the session file spells `value` (`per-joint`, `event`, `auto`): what reports and
+/// tables print, never Rust's own names. A value serde does not spell as one string is
+/// given as its JSON.
+pub fn spelling<T: Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(serde_json::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(e) => format!("({e})"),
+    }
+}
+
 /// The environment variable naming the iceoryx2 domain of whatever names none (as
 /// `ROS_DOMAIN_ID` does for ROS 2): a `--domain` flag or a session's `domain` key wins.
 pub const DOMAIN_ENV: &str = "NAFC_DOMAIN";

@@ -9,7 +9,9 @@ use crate::run::{io_err, run_session, RunError, TimerBaselineError};
 use crate::stats::{mean, median};
 use crate::table::{Column, Table};
 use serde::{Deserialize, Serialize};
-use shared_types::config::{CorePlacement, Handoff, Mode, PacingStrategy, Topology, WaitStrategy};
+use shared_types::config::{
+    spelling, CorePlacement, Handoff, Mode, PacingStrategy, Topology, WaitStrategy,
+};
 use shared_types::latency::LatencySummary;
 use shared_types::run_dir::{self, TimerBaseline};
 use shared_types::SessionConfig;
@@ -752,7 +754,11 @@ fn timer_cell(r: &BenchReport, x: &RealtimeRow) -> String {
 
 /// How a loop waited, and whether at SCHED_FIFO.
 fn pacing_cell(pacing: PacingStrategy, sched_fifo: bool) -> String {
-    format!("{pacing:?}{}", if sched_fifo { ", FIFO" } else { "" })
+    format!(
+        "{}{}",
+        spelling(&pacing),
+        if sched_fifo { ", FIFO" } else { "" }
+    )
 }
 
 fn pct(x: f64) -> String {
@@ -790,7 +796,7 @@ fn render_in_process(o: &mut String, r: &BenchReport) {
         t.row([
             (x.round + 1).to_string(),
             x.rate_hz.to_string(),
-            format!("{:?}", x.cores),
+            spelling(&x.cores),
             pacing_cell(x.pacing, x.sched_fifo),
             m.cycles.to_string(),
             format!("{} ({})", m.deadline_misses, pct(m.miss_rate())),
@@ -861,9 +867,9 @@ fn render_rounds(o: &mut String, r: &BenchReport) {
         let work_mean = mean(&column(|y| y.in_process_miss_rate));
         t.row([
             x.rate_hz.to_string(),
-            format!("{:?}", x.topology),
-            format!("{:?}", x.wait),
-            format!("{:?}", x.cores),
+            spelling(&x.topology),
+            spelling(&x.wait),
+            spelling(&x.cores),
             per_round.join(", "),
             pct(miss),
             pct(timer),
@@ -928,9 +934,9 @@ pub fn render_markdown(r: &BenchReport) -> String {
     );
     for l in &r.lockstep {
         t.row([
-            format!("{:?}", l.topology),
-            format!("{:?}", l.wait),
-            format!("{:?}", l.cores),
+            spelling(&l.topology),
+            spelling(&l.wait),
+            spelling(&l.cores),
             format!("{:.3}", l.wall_s),
             format!("{:.0}", l.cycles_per_s),
             format!("{:.3}", l.ratio_to_in_process),
@@ -974,9 +980,9 @@ pub fn render_markdown(r: &BenchReport) -> String {
         t.row([
             (x.round + 1).to_string(),
             x.rate_hz.to_string(),
-            format!("{:?}", x.topology),
-            format!("{:?}", x.wait),
-            format!("{:?}", x.cores),
+            spelling(&x.topology),
+            spelling(&x.wait),
+            spelling(&x.cores),
             pacing_cell(x.pacing, x.sched_fifo),
             pct(x.miss_rate),
             pct(x.plant_late_rate),
@@ -1005,8 +1011,10 @@ pub fn render_markdown(r: &BenchReport) -> String {
     for x in &r.realtime {
         if let Some(reason) = &x.skipped {
             let line = format!(
-                "- {:?} / {:?} / {:?}: {reason}",
-                x.topology, x.wait, x.cores
+                "- {} / {} / {}: {reason}",
+                spelling(&x.topology),
+                spelling(&x.wait),
+                spelling(&x.cores)
             );
             if !skipped.contains(&line) {
                 skipped.push(line);

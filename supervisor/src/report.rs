@@ -532,7 +532,8 @@ pub(crate) fn fault_text(f: &FaultReport) -> String {
             tracking_at_s,
             safe_action,
         } => format!(
-            "watchdog joint {joint}: tripped at t = {tripped_at_s:.4} s ({safe_action:?}), commands back at {}; {}",
+            "watchdog joint {joint}: tripped at t = {tripped_at_s:.4} s (safe action {}), commands back at {}; {}",
+            shared_types::config::spelling(safe_action),
             opt(*cleared_at_s, "s", 4),
             tracking_text(*tracking_at_s, *cleared_at_s)
         ),

@@ -107,7 +107,7 @@ impl Table {
     }
 
     /// The markdown table: the header, the alignment row and a line per row (an empty cell is
-    /// `| |`).
+    /// `| |`; a `|` in a cell, `peak |e|` say, is escaped so that it does not end the cell).
     pub(crate) fn markdown(&self) -> String {
         let line = |cells: &mut dyn Iterator<Item = &str>| {
             let mut out = String::from("|");
@@ -115,7 +115,7 @@ impl Table {
                 out += &if cell.is_empty() {
                     " |".to_string()
                 } else {
-                    format!(" {cell} |")
+                    format!(" {} |", cell.replace('|', "\\|"))
                 };
             }
             out + "\n"
@@ -150,6 +150,12 @@ mod tests {
         assert_eq!(
             t.markdown(),
             "| | n | note |\n|---|---:|---|\n| a | 1 | x |\n| b | 0 | |\n"
+        );
+        let mut t = Table::new(vec![Column::markdown("what |e| is")]);
+        t.row(["peak |e| 0.1"]);
+        assert_eq!(
+            t.markdown(),
+            "| what \\|e\\| is |\n|---|\n| peak \\|e\\| 0.1 |\n"
         );
     }
 }
