@@ -2208,6 +2208,17 @@ impl MotorsConfig {
 }
 
 impl FaultConfig {
+    /// Its `kind` as the session file spells it (`step_disturbance`, `kill_controller`, ...).
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            FaultConfig::StepDisturbance { .. } => "step_disturbance",
+            FaultConfig::SensorNoise { .. } => "sensor_noise",
+            FaultConfig::Payload { .. } => "payload",
+            FaultConfig::ControllerStall { .. } => "controller_stall",
+            FaultConfig::KillController { .. } => "kill_controller",
+        }
+    }
+
     /// The simulated time the fault starts (s).
     pub fn at_s(&self) -> f64 {
         match self {

@@ -66,21 +66,14 @@ pub fn run_events(summary: &Summary) -> Vec<RunEvent> {
         let text = crate::report::fault_text(f);
         match f {
             FaultReport::Configured { fault } => {
-                let (kind, at_s, joint) = match fault {
-                    FaultConfig::StepDisturbance { joint, at_s, .. } => {
-                        ("step_disturbance", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::SensorNoise { joint, at_s, .. } => {
-                        ("sensor_noise", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::Payload { at_s, .. } => ("payload", *at_s, 0),
-                    FaultConfig::ControllerStall { joint, at_s, .. } => {
-                        ("controller_stall", *at_s, joint_of(joint))
-                    }
-                    FaultConfig::KillController { joint, at_s } => {
-                        ("kill_controller", *at_s, joint_of(joint))
-                    }
+                let joint = match fault {
+                    FaultConfig::StepDisturbance { joint, .. }
+                    | FaultConfig::SensorNoise { joint, .. }
+                    | FaultConfig::ControllerStall { joint, .. }
+                    | FaultConfig::KillController { joint, .. } => joint_of(joint),
+                    FaultConfig::Payload { .. } => 0,
                 };
+                let (kind, at_s) = (fault.kind_name(), fault.at_s());
                 let detail = serde_json::to_string(fault).unwrap_or(text);
                 push(at_s, kind, joint, detail);
             }

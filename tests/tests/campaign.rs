@@ -54,6 +54,14 @@ fn one_machine_two_shards_and_a_resume_write_the_same_csv() {
     let one = dir("one");
     let out = campaign(&[&[file][..], &SMALL, &["--out", &s(&one)]].concat());
     assert_exit(&out, 0);
+    // The example's 2 V step starts at 2 s; cut to 1 s, no run applies it, and the campaign
+    // says so on the terminal and in campaign.md rather than let it pass as applied.
+    let late =
+        "fault[1] (step_disturbance) starts at 2 s, after the runs end at 1 s: no run applies it";
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(late), "{err}");
+    let md = std::fs::read_to_string(one.join("campaign.md")).expect("campaign.md");
+    assert!(md.contains(&format!("**Not applied:** {late}.")), "{md}");
 
     // Two shards, merged.
     for i in 0..2 {

@@ -309,6 +309,9 @@ fn markdown(
         c.base.rate_hz,
         c.base.controller.estimate_ratio,
     );
+    for late in c.faults_after_end() {
+        let _ = writeln!(o, "**Not applied:** {late}.\n");
+    }
     if results.manifest.shard.count > 1 {
         let _ = writeln!(
             o,

@@ -453,6 +453,9 @@ pub fn run_campaign(
     stop: &AtomicBool,
 ) -> Result<Outcome, CampaignError> {
     let mine: Vec<u64> = (0..c.runs).filter(|&r| opts.shard.holds(r)).collect();
+    for late in c.faults_after_end() {
+        shared_types::errln!("campaign: {late}");
+    }
     // Every run's session is checked before any runs: a bad draw is bad input. Tens of
     // thousands a second: a large campaign says so rather than stay silent for minutes.
     if mine.len() >= LARGE_CAMPAIGN {

@@ -391,6 +391,37 @@ pub struct Overrides {
 }
 
 impl Campaign {
+    /// The base's faults that start after its runs end (`duration_s`, after `--duration-s`),
+    /// which no run applies unless its draw moves the fault or the duration: a sentence each,
+    /// for the terminal and `campaign.md`.
+    pub fn faults_after_end(&self) -> Vec<String> {
+        let drawn: Vec<String> = self
+            .dims
+            .iter()
+            .map(|d| d.key.to_string())
+            .chain(self.grid.iter().map(|g| g.key.to_string()))
+            .collect();
+        let end = self.base.duration_s;
+        self.base
+            .faults
+            .iter()
+            .enumerate()
+            .filter(|(i, f)| {
+                let moved = drawn
+                    .iter()
+                    .any(|k| k == "duration_s" || k == &format!("fault[{i}].at_s"));
+                f.at_s() > end && !moved
+            })
+            .map(|(i, f)| {
+                format!(
+                    "fault[{i}] ({}) starts at {} s, after the runs end at {end} s: no run applies it",
+                    f.kind_name(),
+                    f.at_s()
+                )
+            })
+            .collect()
+    }
+
     /// Reads and resolves a campaign file.
     pub fn from_file(path: &Path, overrides: Overrides) -> Result<Self, SpecError> {
         let text = read_text(path, CAMPAIGN_FILE)?;
