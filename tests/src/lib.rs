@@ -150,6 +150,20 @@ pub fn scratch_dir(test: &str) -> ScratchDir {
     ScratchDir(dir)
 }
 
+/// Children killed (SIGKILL) and reaped when dropped, so that a test that fails halfway
+/// leaves none of the processes it started by hand.
+pub struct Reaped(pub Vec<std::process::Child>);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            // An ended and reaped child refuses the kill; that is fine.
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Runs `supervisor` with `args` to its end.
 pub fn supervisor(args: &[&str]) -> Output {
     Command::new(bin("supervisor"))

@@ -432,19 +432,22 @@ fn a_plant_that_awaits_the_supervisor_starts_only_once_it_follows_the_samples() 
             .stderr(Stdio::piped())
             .spawn()
             .expect("start plant");
-        let mut controllers: Vec<_> = (1..=3)
-            .map(|j| {
-                Command::new(bin("controller-proc"))
-                    .args(["--session", &session, "--config"])
-                    .arg(&cfg)
-                    .args(["--joint", &j.to_string(), "--out"])
-                    .arg(&out)
-                    .stdout(Stdio::null())
-                    .stderr(Stdio::null())
-                    .spawn()
-                    .expect("start controller")
-            })
-            .collect();
+        // Killed if the test fails before they end: they would wait for a plant for ever.
+        let mut controllers = stack_tests::Reaped(
+            (1..=3)
+                .map(|j| {
+                    Command::new(bin("controller-proc"))
+                        .args(["--session", &session, "--config"])
+                        .arg(&cfg)
+                        .args(["--joint", &j.to_string(), "--out"])
+                        .arg(&out)
+                        .stdout(Stdio::null())
+                        .stderr(Stdio::null())
+                        .spawn()
+                        .expect("start controller")
+                })
+                .collect(),
+        );
         // Long enough for every controller to connect: the 40 cycles would be over by then.
         std::thread::sleep(Duration::from_secs(1));
         if follow {
@@ -481,7 +484,7 @@ fn a_plant_that_awaits_the_supervisor_starts_only_once_it_follows_the_samples() 
                 "{}",
                 String::from_utf8_lossy(&done.stderr)
             );
-            for c in controllers.iter_mut() {
+            for c in controllers.0.iter_mut() {
                 assert!(c.wait().expect("wait for a controller").success());
             }
         } else {
@@ -492,7 +495,7 @@ fn a_plant_that_awaits_the_supervisor_starts_only_once_it_follows_the_samples() 
                 stderr.contains("the supervisor did not subscribe to the samples within 3 s"),
                 "{stderr}"
             );
-            for c in controllers.iter_mut() {
+            for c in controllers.0.iter_mut() {
                 assert_eq!(unsafe { libc::kill(c.id() as i32, libc::SIGTERM) }, 0);
                 c.wait().expect("wait for a controller");
             }
