@@ -106,6 +106,8 @@ fn main() -> ExitCode {
         Command::Watch(args) => watch(&args),
         Command::Join(args) => join(&args),
         Command::Iceoryx2Config { domain } => {
+            // An empty NAFC_DOMAIN is none, as for `run`.
+            let domain = domain.filter(|d| !d.is_empty());
             if let Some(d) = domain.as_deref() {
                 if let Err(e) = shared_types::config::validate_domain("--domain", d) {
                     shared_types::errln!("supervisor: {e}");
@@ -115,29 +117,33 @@ fn main() -> ExitCode {
             let text = shared_types::services::iceoryx2_toml(domain.as_deref());
             print_then("supervisor", &text, ExitCode::SUCCESS)
         }
-        Command::Sessions { domain } => match sessions_in(domain.as_deref()) {
-            Ok(list) if list.is_empty() => {
-                print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
-            }
-            Ok(list) => {
-                let mut text = format!("{:<14} {:>6} {:>6}\n", "session", "nodes", "alive");
-                for s in list {
-                    text += &format!("{:<14} {:>6} {:>6}\n", s.session, s.nodes, s.alive);
+        Command::Sessions { domain } => {
+            // An empty NAFC_DOMAIN is none, as for `run`.
+            let domain = domain.filter(|d| !d.is_empty());
+            match sessions_in(domain.as_deref()) {
+                Ok(list) if list.is_empty() => {
+                    print_then("supervisor", "no live session\n", ExitCode::SUCCESS)
                 }
-                let d = domain
-                    .as_deref()
-                    .map(|d| format!(" --domain {d}"))
-                    .unwrap_or_default();
-                text += &format!(
+                Ok(list) => {
+                    let mut text = format!("{:<14} {:>6} {:>6}\n", "session", "nodes", "alive");
+                    for s in list {
+                        text += &format!("{:<14} {:>6} {:>6}\n", s.session, s.nodes, s.alive);
+                    }
+                    let d = domain
+                        .as_deref()
+                        .map(|d| format!(" --domain {d}"))
+                        .unwrap_or_default();
+                    text += &format!(
                     "\nwatch: supervisor watch SESSION{d} (or target/py-venv/bin/nafc-monitor attach SESSION{d}, python/README.md)\n"
                 );
-                print_then("supervisor", &text, ExitCode::SUCCESS)
+                    print_then("supervisor", &text, ExitCode::SUCCESS)
+                }
+                Err(e) => {
+                    shared_types::errln!("supervisor: {e}");
+                    ExitCode::FAILURE
+                }
             }
-            Err(e) => {
-                shared_types::errln!("supervisor: {e}");
-                ExitCode::FAILURE
-            }
-        },
+        }
     }
 }
 
@@ -157,7 +163,8 @@ fn watch(args: &supervisor::cli::WatchArgs) -> ExitCode {
     };
     let req = supervisor::watch::WatchRequest {
         session: args.session.clone(),
-        domain: args.domain.clone(),
+        // An empty NAFC_DOMAIN is none, as for `run`.
+        domain: args.domain.clone().filter(|d| !d.is_empty()),
         link: args.link.clone().map(|l| supervisor::cli::LinkSpec {
             secret: args.link_secret.clone(),
             ..l
@@ -194,7 +201,8 @@ fn join(args: &supervisor::cli::JoinArgs) -> ExitCode {
     let req = supervisor::join::JoinRequest {
         session: args.session.clone(),
         joint: args.joint,
-        domain: args.domain.clone(),
+        // An empty NAFC_DOMAIN is none, as for `run`.
+        domain: args.domain.clone().filter(|d| !d.is_empty()),
         link: supervisor::cli::LinkSpec {
             secret: args.link_secret.clone(),
             insecure: args.link_insecure,
