@@ -913,10 +913,8 @@ pub fn latency_percentiles(
     if let Some(d) = deadline_us {
         let y = if log_y { d.log10() } else { d };
         series.push(Series {
-            label: format!(
-                "deadline (the period, {} us)",
-                trim_zeros(format!("{d:.1}"))
-            ),
+            // Short enough for the legend's column; the deadline is the period.
+            label: format!("deadline {} us", trim_zeros(format!("{d:.1}"))),
             points: vec![(0.0, y), (x_hi, y)],
             color: RGBColor(0, 0, 0),
             width: 2,

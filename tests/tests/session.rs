@@ -639,8 +639,5 @@ fn the_plots_mark_the_runs_events_and_the_deadline() {
         assert!(!text.contains(">payload<"), "{svg}: the payload drawn");
     }
     let latency = std::fs::read_to_string(dir.join(supervisor::plots::LATENCY_SVG)).expect("svg");
-    assert!(
-        latency.contains("deadline (the period, 1000 us)"),
-        "{latency}"
-    );
+    assert!(latency.contains("deadline 1000 us"), "{latency}");
 }
