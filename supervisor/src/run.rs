@@ -395,10 +395,9 @@ pub fn run_session_replaying(
 ) -> Result<RunOutcome, RunError> {
     // The domain first: every node of this process is in it. A session that names none runs
     // in the one the environment names, and its session file says so.
-    let mut in_domain = cfg.clone();
-    in_domain.domain = shared_types::config::domain_or_environment(cfg.domain.as_deref())
+    let mut cfg = cfg.clone();
+    cfg.domain = shared_types::config::domain_or_environment(cfg.domain.as_deref())
         .map_err(|e| RunError::BadInput(e.to_string()))?;
-    let cfg = &in_domain;
     services::select_domain(cfg.domain.as_deref())
         .map_err(|e| RunError::BadInput(e.to_string()))?;
     if let Some(p) = &cfg.link.zenoh_config {
@@ -421,10 +420,6 @@ pub fn run_session_replaying(
     // and then their live session files.
     services::cleanup_dead_nodes();
     remove_stale_live_files(cfg.domain.as_deref());
-    // The placement is chosen here, from the supervisor's own mask and the cores other
-    // sessions hold, and written down: the children read it from the session file, and
-    // inherit the supervisor's mask without the shared core.
-    let mut cfg = cfg.clone();
     // A reference file is read through before anything starts, and the plant, which may run
     // elsewhere, gets its absolute path.
     if let Some(p) = cfg.trajectory.reference_file.clone() {
@@ -432,6 +427,9 @@ pub fn run_session_replaying(
             .map_err(|e| RunError::BadInput(format!("invalid trajectory.reference_file: {e}")))?;
         cfg.trajectory.reference_file = Some(std::path::absolute(&p).unwrap_or(p));
     }
+    // The placement is chosen here, from the supervisor's own mask and the cores other
+    // sessions hold, and written down: the children read it from the session file, and
+    // inherit the supervisor's mask without the shared core.
     let allowed = shared_types::os::allowed_cores();
     if let Some(core) = cfg.realtime.shared_core {
         if !allowed.contains(&core) {

@@ -636,7 +636,12 @@ fn the_plots_mark_the_runs_events_and_the_deadline() {
             let plain = text.replace("&#39;", "&apos;");
             assert!(plain.contains(words), "{svg}: no {words:?}");
         }
-        assert!(!text.contains(">payload<"), "{svg}: the payload drawn");
+        // A marker's words are a text element of their own (the SVG puts them on a line of
+        // their own inside it).
+        let drawn = text
+            .split("</text>")
+            .any(|t| t.rsplit('>').next().map(str::trim) == Some("payload"));
+        assert!(!drawn, "{svg}: the payload drawn");
     }
     let latency = std::fs::read_to_string(dir.join(supervisor::plots::LATENCY_SVG)).expect("svg");
     assert!(latency.contains("deadline 1000 us"), "{latency}");
